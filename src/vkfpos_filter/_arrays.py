@@ -1,0 +1,59 @@
+"""Input checks shared by the numeric modules."""
+
+import numpy as np
+
+from .errors import InputError
+
+
+def as_float_array(x, name, trailing):
+    """Return ``x`` as a float64 array after checking its trailing shape and values.
+
+    Parameters
+    ----------
+    x : array_like
+        The user's input.
+    name : str
+        Argument name used in error messages.
+    trailing : tuple of int
+        Required trailing shape, e.g. ``(3,)`` or ``(4, 4)``.
+
+    Raises
+    ------
+    InputError
+        If the trailing shape differs, the dtype is not numeric, or a value is
+        NaN or infinite.
+    """
+    try:
+        array = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise InputError(f"`{name}` must be a numeric array, got {type(x).__name__}") from error
+    k = len(trailing)
+    if array.ndim < k or array.shape[array.ndim - k :] != tuple(trailing):
+        expected = "(..., " + ", ".join(str(n) for n in trailing) + ")"
+        raise InputError(f"expected `{name}` to have shape {expected}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        bad = np.argwhere(~np.isfinite(array))[0]
+        raise InputError(f"`{name}` contains NaN or inf (first at index {tuple(int(i) for i in bad)})")
+    return array
+
+
+#: Batch elements per chunk in :func:`map_chunks`: temporaries stay in the CPU cache.
+CHUNK = 4096
+
+
+def map_chunks(f, x, trailing_in, trailing_out):
+    """Apply an elementwise-over-batch function ``f`` to ``x`` chunk by chunk.
+
+    ``f`` maps (n, *trailing_in) to (n, *trailing_out). Large batches are cut into
+    chunks of ``CHUNK`` elements, which keeps numpy's temporaries in cache and
+    makes the closed-form Lie maps several times faster on 10^5 elements.
+    """
+    batch = x.shape[: x.ndim - len(trailing_in)]
+    flat = x.reshape((-1,) + tuple(trailing_in))
+    n = flat.shape[0]
+    if n <= CHUNK:
+        return f(flat).reshape(batch + tuple(trailing_out))
+    out = np.empty((n,) + tuple(trailing_out))
+    for start in range(0, n, CHUNK):
+        out[start : start + CHUNK] = f(flat[start : start + CHUNK])
+    return out.reshape(batch + tuple(trailing_out))

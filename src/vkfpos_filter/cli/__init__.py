@@ -1,0 +1,49 @@
+"""The ``vkfpos`` command: one sub-command a task, each in its own module.
+
+Each verb module has ``add_parser(subparsers)`` and ``run(args) -> int``; heavy
+imports happen inside ``run`` so that ``vkfpos --help`` stays fast.
+"""
+
+import argparse
+import importlib
+import sys
+
+from .. import __version__
+from ..errors import VkfposError
+
+#: verb -> (module, one-line help)
+VERBS = {}
+
+
+def build_parser():
+    """The argument parser with every registered verb."""
+    parser = argparse.ArgumentParser(
+        prog="vkfpos",
+        description="Camera localization from absolute and relative pose networks fused on SE(3).",
+    )
+    parser.add_argument("--version", action="version", version=f"vkfpos {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
+    subparsers = parser.add_subparsers(dest="verb", metavar="VERB")
+    for verb in VERBS:
+        importlib.import_module(f".{verb}", __name__).add_parser(subparsers)
+    return parser
+
+
+def main(argv=None):
+    """Entry point of the ``vkfpos`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.verb is None:
+        parser.print_help()
+        return 0
+    try:
+        return args.run(args)
+    except (VkfposError, OSError) as error:
+        if args.debug:
+            raise
+        print(f"vkfpos {args.verb}: error: {error}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

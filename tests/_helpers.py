@@ -1,0 +1,32 @@
+"""Shared test helpers: manifold finite differences and random samples."""
+
+import numpy as np
+
+
+
+def numerical_jacobian(f, x, *, eps=1e-6):
+    """Central differences of a vector function f at the vector x: column i is
+    (f(x + eps e_i) - f(x - eps e_i)) / (2 eps). Manifold Jacobians are taken by
+    writing f on the tangent, e.g. d -> Log(Y^-1 g(X Exp(d))) at d = 0."""
+    x = np.asarray(x, dtype=float)
+    columns = []
+    for i in range(x.size):
+        d = np.zeros_like(x)
+        d[i] = eps
+        columns.append((np.asarray(f(x + d)) - np.asarray(f(x - d))) / (2 * eps))
+    return np.stack(columns, axis=-1)
+
+
+def random_rotvec(rng, angle=None):
+    """A rotation vector with a random axis and the given (or a uniform random) angle."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    return axis * (rng.uniform(0, np.pi) if angle is None else angle)
+
+
+def random_tangent(rng, angle=None, scale=1.0):
+    return np.concatenate((scale * rng.normal(size=3), random_rotvec(rng, angle)))
+
+
+def relative_error(a, b):
+    return np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300)
