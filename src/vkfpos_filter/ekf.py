@@ -1,0 +1,317 @@
+"""The error-state extended Kalman filter on SE(3), exact to first order.
+
+State: the camera pose ``X = T_wc`` and the covariance ``P`` of the error
+``delta`` in ``X_true = X Exp(delta)`` (right tangent, order (rho, theta)).
+All functions are batched over leading axes: B independent sequences filter in
+one call, identical to B separate runs.
+
+Prediction (the RPR output ``U`` is the control, ``Q`` its tangent covariance,
+noise model ``U_true = U Exp(w)``, ``w ~ N(0, Q)``)::
+
+    X^- = X U
+    F   = Ad(U^-1)                  # X Exp(d) U = X U Exp(Ad(U^-1) d)
+    P^- = F P F^T + Q
+
+Correction (the APR output ``Z`` is the measurement of the pose, ``R`` its
+tangent covariance, noise model ``X_true = Z Exp(v)``, ``v ~ N(0, R)``): the
+error function ``e(X) = Log(Z^-1 X)`` is zero-mean with covariance ``R`` at the
+true pose (GTSAM's prior factor). Linearizing ``e(X^- Exp(delta))`` at 0::
+
+    r = Log((X^-)^-1 Z)             # innovation, = -e(X^-)
+    H = Jl^-1(r)                    # = Jr^-1(e(X^-)), exact Jacobian of e
+    S = H P^- H^T + R               # the noise enters e with Jacobian -I
+    K = P^- H^T S^-1
+    delta = K r
+    P+ = (I - K H) P^- (I - K H)^T + K R K^T      # Joseph form
+    X  = X^- Exp(delta)
+    P  = Jr(delta) P+ Jr(delta)^T   # reset: chart of X^- -> chart of X
+    NIS = r^T S^-1 r                # chi-square with 6 dof when consistent
+
+Writing the innovation in the chart of ``X^-`` instead gives the equivalent
+form ``r = delta + Jl(r) v``: H = I with the noise mapped by ``M = Jl(r)``
+(``Jl(r) r = r``); both give the same gain, update and NIS, and both tend to
+the textbook ``H = I, M = I`` as ``r -> 0``.
+
+The reset follows from ``X^- Exp(delta + eps) = X Exp(Jr(delta) eps)`` to first
+order: the posterior error, centred at ``delta`` in the old chart, is
+``Jr(delta) eps`` in the chart of the corrected pose. The iterated update
+(``iterations > 1``) relinearizes ``e`` at ``X^- Exp(delta_i)`` with
+``H_i = Jr^-1(e_i) Jr(delta_i)`` (Gauss-Newton on the posterior).
+
+Index convention shared with the smoother: step k (k >= 1) predicts frame k
+from frame k-1 with ``U_k`` and ``F_k = Ad(U_k^-1)``, then corrects with
+``Z_k``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import se3
+from ._arrays import as_float_array
+from .errors import InputError
+
+__all__ = ["EKF", "UpdateInfo", "predict", "update", "gate_threshold", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER"]
+
+#: Default chi-square gate probability. A consistent APR is rejected on 0.1 % of
+#: the frames, while errors beyond ~4.7 sigma (NIS > 22.5) are refused.
+DEFAULT_GATE = 0.999
+#: Default number of consecutive rejected APR updates after which the filter is
+#: re-initialized from the APR (a third of a second at 30 fps).
+DEFAULT_REINIT_AFTER = 10
+
+
+@dataclass(frozen=True)
+class UpdateInfo:
+    """What a correction did, per batch element.
+
+    Attributes
+    ----------
+    accepted : ndarray of bool, shape (...)
+        The measurement was applied (it passed the gate).
+    nis : ndarray of shape (...)
+        Normalized innovation squared r^T S^-1 r (NaN where there was no measurement).
+    residual : ndarray of shape (..., 6)
+        Innovation r = Log((X^-)^-1 Z) in the tangent at the prior (rho, theta).
+    reinitialized : ndarray of bool, shape (...)
+        The filter was reset to the measurement after too many rejections.
+    """
+
+    accepted: np.ndarray
+    nis: np.ndarray
+    residual: np.ndarray
+    reinitialized: np.ndarray
+
+
+def gate_threshold(probability):
+    """NIS threshold of a chi-square gate with 6 dof (inf when ``probability`` is None)."""
+    if probability is None:
+        return np.inf
+    if not 0.0 < probability < 1.0:
+        raise InputError(f"gate probability must lie in (0, 1), got {probability}")
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(probability, 6))
+
+
+def _T(A):
+    return np.swapaxes(A, -1, -2)
+
+
+def _symmetric(P):
+    return 0.5 * (P + _T(P))
+
+
+def _predict(X, P, U, F, Q):
+    X_prior = X @ U  # X^- = X U
+    P_prior = F @ P @ _T(F) + Q  # P^- = F P F^T + Q
+    return X_prior, _symmetric(P_prior)
+
+
+def _gain(P, H, R):
+    S = H @ P @ _T(H) + R  # S = H P H^T + R
+    K = _T(np.linalg.solve(S, H @ P))  # K = P H^T S^-1  (S, P symmetric)
+    return S, K
+
+
+def _update(X, P, Z, R, threshold, iterations):
+    """One correction on a batch; returns (X, P, accepted, nis, residual)."""
+    r = se3._log(se3._inverse(X) @ Z)  # r = Log((X^-)^-1 Z)
+    H = se3._jacobian_inv(r, 1.0)  # H = Jl^-1(r)
+    S, K = _gain(P, H, R)
+    nis = np.einsum("...i,...i->...", r, np.linalg.solve(S, r[..., None])[..., 0])  # r^T S^-1 r
+    accepted = nis <= threshold
+    delta = np.einsum("...ij,...j->...i", K, r)  # delta = K r
+    for _ in range(iterations - 1):
+        X_i = X @ se3._exp(delta)
+        e = se3._log(se3._inverse(Z) @ X_i)  # e_i = Log(Z^-1 X^- Exp(delta_i))
+        H = se3._jacobian_inv(e, -1.0) @ se3._jacobian(delta, -1.0)  # H_i = Jr^-1(e_i) Jr(delta_i)
+        S, K = _gain(P, H, R)
+        step = np.einsum("...ij,...j->...i", H, delta) - e
+        delta_next = np.einsum("...ij,...j->...i", K, step)  # delta_{i+1} = K_i (H_i delta_i - e_i)
+        converged = np.max(np.abs(delta_next - delta), initial=0.0) < 1e-12
+        delta = delta_next
+        if converged:
+            break
+    I_KH = np.eye(6) - K @ H
+    P_post = I_KH @ P @ _T(I_KH) + K @ R @ _T(K)  # Joseph form
+    J = se3._jacobian(delta, -1.0)  # Jr(delta)
+    P_post = _symmetric(J @ P_post @ _T(J))  # reset to the chart of X^- Exp(delta)
+    X_post = X @ se3._exp(delta)  # X = X^- Exp(delta)
+    X_out = np.where(accepted[..., None, None], X_post, X)
+    P_out = np.where(accepted[..., None, None], P_post, P)
+    return X_out, P_out, accepted, nis, r
+
+
+def _as_covariance(C, name):
+    C = as_float_array(C, name, (6, 6))
+    if np.abs(C - _T(C)).max(initial=0.0) > 1e-9 * max(1.0, np.abs(C).max(initial=0.0)):
+        raise InputError(f"`{name}` must be symmetric")
+    try:
+        np.linalg.cholesky(C)
+    except np.linalg.LinAlgError as error:
+        raise InputError(f"`{name}` must be positive definite") from error
+    return C
+
+
+def predict(X, P, U, Q):
+    """Prediction step with the relative pose ``U`` as control.
+
+    Parameters
+    ----------
+    X : array_like of shape (..., 4, 4)
+        Posterior pose T_wc at frame k-1.
+    P : array_like of shape (..., 6, 6)
+        Its covariance in the right tangent (rho, theta).
+    U : array_like of shape (..., 4, 4)
+        Relative pose T_{k-1}^-1 T_k.
+    Q : array_like of shape (..., 6, 6)
+        Covariance of U in its right tangent.
+
+    Returns
+    -------
+    X_prior : ndarray of shape (..., 4, 4)
+        ``X U``.
+    P_prior : ndarray of shape (..., 6, 6)
+        ``Ad(U^-1) P Ad(U^-1)^T + Q``.
+    """
+    X, U = se3._as_pose(X, "X"), se3._as_pose(U, "U")
+    return _predict(X, _as_covariance(P, "P"), U, se3._adjoint(se3._inverse(U)), _as_covariance(Q, "Q"))
+
+
+def update(X, P, Z, R, *, gate=DEFAULT_GATE, iterations=1):
+    """Correction step with the absolute pose ``Z`` as measurement (h = identity).
+
+    Parameters
+    ----------
+    X : array_like of shape (..., 4, 4)
+        Prior pose X^-.
+    P : array_like of shape (..., 6, 6)
+        Prior covariance P^-.
+    Z : array_like of shape (..., 4, 4)
+        Measured pose T_wc.
+    R : array_like of shape (..., 6, 6)
+        Covariance of the measurement in its right tangent.
+    gate : float or None
+        Chi-square gate probability on the NIS (6 dof); None disables gating.
+    iterations : int
+        1 for the EKF, more for the iterated EKF.
+
+    Returns
+    -------
+    X, P : ndarray
+        Posterior (unchanged where the measurement was rejected).
+    info : UpdateInfo
+    """
+    if int(iterations) < 1:
+        raise InputError(f"`iterations` must be >= 1, got {iterations}")
+    X, Z = se3._as_pose(X, "X"), se3._as_pose(Z, "Z")
+    X, P, accepted, nis, r = _update(
+        X, _as_covariance(P, "P"), Z, _as_covariance(R, "R"), gate_threshold(gate), int(iterations)
+    )
+    return X, P, UpdateInfo(accepted, nis, r, np.zeros_like(accepted))
+
+
+class EKF:
+    """SE(3) error-state EKF: RPR as control, APR as measurement (see module notes).
+
+    Parameters
+    ----------
+    gate : float or None
+        Chi-square gate probability for APR updates (default 0.999); None
+        accepts every measurement.
+    reinit_after : int or None
+        Re-initialize from the APR after this many consecutive rejected updates
+        (default 10); None never does.
+    iterations : int
+        Iterations of the update (1: EKF; more: iterated EKF).
+
+    Attributes
+    ----------
+    pose : ndarray of shape (..., 4, 4)
+        Current estimate of T_wc.
+    cov : ndarray of shape (..., 6, 6)
+        Its covariance in the right tangent (rho, theta).
+
+    Examples
+    --------
+    >>> ekf = EKF()
+    >>> ekf.initialize(Z0, R0)
+    >>> ekf.predict(U1, Q1)
+    >>> info = ekf.update(Z1, R1)
+    """
+
+    def __init__(self, *, gate=DEFAULT_GATE, reinit_after=DEFAULT_REINIT_AFTER, iterations=1):
+        if reinit_after is not None and int(reinit_after) < 1:
+            raise InputError(f"`reinit_after` must be >= 1 or None, got {reinit_after}")
+        if int(iterations) < 1:
+            raise InputError(f"`iterations` must be >= 1, got {iterations}")
+        self.gate = gate
+        self.reinit_after = reinit_after
+        self.iterations = int(iterations)
+        self._threshold = gate_threshold(gate)
+        self.pose = None
+        self.cov = None
+        self._rejections = None
+
+    def initialize(self, Z, cov):
+        """Start from a pose (..., 4, 4) with covariance (..., 6, 6); the leading axes set the batch."""
+        Z = se3._as_pose(Z, "Z")
+        cov = _as_covariance(cov, "cov")
+        shape = np.broadcast_shapes(Z.shape[:-2], cov.shape[:-2])
+        self.pose = np.broadcast_to(Z, shape + (4, 4)).copy()
+        self.cov = np.broadcast_to(cov, shape + (6, 6)).copy()
+        self._rejections = np.zeros(shape, dtype=int)
+
+    def _require_initialized(self):
+        if self.pose is None:
+            raise InputError("the filter is not initialized: call initialize(Z, cov) first")
+
+    def predict(self, U, cov):
+        """Propagate with the relative pose U (..., 4, 4) of covariance cov (..., 6, 6)."""
+        self._require_initialized()
+        U = se3._as_pose(U, "U")
+        self._predict(U, se3._adjoint(se3._inverse(U)), _as_covariance(cov, "cov"))
+
+    def update(self, Z, cov, valid=None):
+        """Correct with the absolute pose Z (..., 4, 4), covariance cov (..., 6, 6).
+
+        Parameters
+        ----------
+        valid : array_like of bool, shape (...), optional
+            False where a sequence has no measurement at this step (its Z and
+            cov are then ignored and may be NaN).
+
+        Returns
+        -------
+        UpdateInfo
+        """
+        self._require_initialized()
+        batch = self.pose.shape[:-2]
+        valid = np.ones(batch, bool) if valid is None else np.broadcast_to(np.asarray(valid, bool), batch)
+        Z = np.where(valid[..., None, None], np.asarray(Z, dtype=np.float64), self.pose)
+        cov = np.where(valid[..., None, None], np.asarray(cov, dtype=np.float64), np.eye(6))
+        return self._update(se3._as_pose(Z, "Z"), _as_covariance(cov, "cov"), valid)
+
+    # Unchecked steps, for callers that validated whole sequences up front.
+
+    def _predict(self, U, F, Q):
+        self.pose, self.cov = _predict(self.pose, self.cov, U, F, Q)
+
+    def _update(self, Z, R, valid):
+        pose, P, accepted, nis, r = _update(self.pose, self.cov, Z, R, self._threshold, self.iterations)
+        accepted &= valid
+        self.pose = np.where(accepted[..., None, None], pose, self.pose)
+        self.cov = np.where(accepted[..., None, None], P, self.cov)
+        reinitialized = self._recover(valid, accepted, Z, R)
+        return UpdateInfo(accepted, np.where(valid, nis, np.nan), r, reinitialized)
+
+    def _recover(self, valid, accepted, Z, R):
+        self._rejections = np.where(accepted, 0, self._rejections + (valid & ~accepted))
+        if self.reinit_after is None:
+            return np.zeros_like(accepted)
+        reset = self._rejections >= self.reinit_after
+        self.pose = np.where(reset[..., None, None], Z, self.pose)
+        self.cov = np.where(reset[..., None, None], R, self.cov)
+        self._rejections = np.where(reset, 0, self._rejections)
+        return reset

@@ -1,0 +1,94 @@
+"""Pose covariances: from network log-variances to the tangent space of a pose.
+
+A network predicts a pose vector ``p = (t, phi)`` and log-variances, either per
+block (translation, rotation) of shape (..., 2) or per axis (..., 6). The
+variances form a diagonal covariance ``Sigma_p`` on the pose vector; the filter
+needs the covariance of the right tangent at ``T(p)``, which to first order is
+``C = G Sigma_p G^T`` with ``G = blockdiag(R^T, Jr_SO3(phi))``
+(:func:`vkfpos_filter.se3.pose_vector_to_tangent_jacobian`). For an isotropic
+translation block ``R^T sigma^2 I R = sigma^2 I``, but the rotation block is not
+unchanged unless phi is small.
+"""
+
+import numpy as np
+
+from . import se3
+from ._arrays import as_float_array
+from .errors import InputError
+
+__all__ = [
+    "variances_from_log_var",
+    "pose_vector_covariance",
+    "tangent_covariance",
+    "pose_vector_covariance_from_tangent",
+]
+
+
+def variances_from_log_var(log_var):
+    """Per-axis variances (..., 6) from block (..., 2) or per-axis (..., 6) log-variances.
+
+    Parameters
+    ----------
+    log_var : array_like of shape (..., 2) or (..., 6)
+        Natural log of the variances: (translation [m^2], rotation [rad^2]) per
+        block, or (tx, ty, tz, phi_x, phi_y, phi_z) per axis.
+
+    Returns
+    -------
+    ndarray of shape (..., 6)
+    """
+    log_var = np.asarray(log_var, dtype=np.float64)
+    if log_var.ndim == 0 or log_var.shape[-1] not in (2, 6):
+        raise InputError(f"expected `log_var` of shape (..., 2) or (..., 6), got {log_var.shape}")
+    if log_var.shape[-1] == 2:
+        log_var = np.repeat(log_var, 3, axis=-1)
+    return np.exp(log_var)
+
+
+def pose_vector_covariance(log_var, scale=1.0):
+    """Diagonal covariance (..., 6, 6) of the pose vector from log-variances.
+
+    Parameters
+    ----------
+    log_var : array_like of shape (..., 2) or (..., 6)
+    scale : float or array_like of shape (2,)
+        Multiplies the variances (a calibration factor); two values scale the
+        translation and rotation blocks separately.
+    """
+    variances = variances_from_log_var(log_var)
+    scale = np.asarray(scale, dtype=np.float64)
+    if scale.shape == (2,):
+        scale = np.repeat(scale, 3)
+    elif scale.shape != ():
+        raise InputError(f"`scale` must be a number or two numbers (translation, rotation), got shape {scale.shape}")
+    if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
+        raise InputError(f"`scale` must be positive and finite, got {scale}")
+    return (variances * scale)[..., :, None] * np.eye(6)
+
+
+def tangent_covariance(p, Sigma_p):
+    """Covariance in the right tangent at ``T(p)`` of a covariance on the pose vector.
+
+    Parameters
+    ----------
+    p : array_like of shape (..., 6)
+        Pose vectors (t [m], phi [rad]).
+    Sigma_p : array_like of shape (..., 6, 6)
+        Covariance of the pose vector.
+
+    Returns
+    -------
+    ndarray of shape (..., 6, 6)
+        ``G Sigma_p G^T`` with ``G = blockdiag(R^T, Jr_SO3(phi))``, exact to first
+        order (``T(p)^-1 T(p + n) = Exp(G n)``).
+    """
+    G = se3.pose_vector_to_tangent_jacobian(p)
+    Sigma_p = as_float_array(Sigma_p, "Sigma_p", (6, 6))
+    return G @ Sigma_p @ np.swapaxes(G, -1, -2)
+
+
+def pose_vector_covariance_from_tangent(p, C):
+    """Inverse of :func:`tangent_covariance`: ``G^-1 C G^-T``; shapes (..., 6) and (..., 6, 6)."""
+    G_inv = se3.tangent_to_pose_vector_jacobian(p)
+    C = as_float_array(C, "C", (6, 6))
+    return G_inv @ C @ np.swapaxes(G_inv, -1, -2)

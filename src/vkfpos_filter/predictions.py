@@ -1,0 +1,192 @@
+"""The predictions file: the interchange format between networks and filter.
+
+A ``.npz`` archive with these keys (N frames):
+
+=================  ====================  ===============================================
+key                shape                 meaning
+=================  ====================  ===============================================
+``timestamps``     (N,) float64          seconds, strictly increasing
+``apr_pose``       (N, 6)                pose vector (t [m], phi [rad]) of T_wc
+``apr_log_var``    (N, 2) or (N, 6)      log-variance per block (t, phi) or per axis
+``rpr_pose``       (N-1, 6)              pose vector of T_i^-1 T_{i+1}
+``rpr_log_var``    (N-1, 2) or (N-1, 6)  as above
+``apr_valid``      (N,) bool, optional   False where a frame has no absolute measurement
+``gt_pose``        (N, 6), optional      ground-truth pose vectors, for evaluation
+=================  ====================  ===============================================
+
+Where ``apr_valid`` is False the APR rows are ignored and may be NaN.
+"""
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import se3
+from .errors import FileFormatError
+
+__all__ = ["Predictions", "load_predictions", "save_predictions", "LOG_VAR_RANGE"]
+
+#: Accepted range of log-variances: exp(-30) ~ 1e-13, exp(30) ~ 1e13.
+LOG_VAR_RANGE = (-30.0, 30.0)
+_REQUIRED = ("timestamps", "apr_pose", "apr_log_var", "rpr_pose", "rpr_log_var")
+_OPTIONAL = ("apr_valid", "gt_pose")
+
+
+@dataclass
+class Predictions:
+    """Absolute and relative pose predictions of one sequence (see the module table).
+
+    Construct it directly from arrays (it validates itself) or with
+    :func:`load_predictions`.
+    """
+
+    timestamps: np.ndarray
+    apr_pose: np.ndarray
+    apr_log_var: np.ndarray
+    rpr_pose: np.ndarray
+    rpr_log_var: np.ndarray
+    apr_valid: np.ndarray = None
+    gt_pose: np.ndarray = None
+    source: str = field(default="predictions", compare=False)
+
+    def __post_init__(self):
+        _validate(self, self.source)
+
+    def __len__(self):
+        return len(self.timestamps)
+
+    @property
+    def apr_T(self):
+        """APR poses T_wc, (N, 4, 4); identity where ``apr_valid`` is False."""
+        return se3.from_pose_vector(np.where(self.apr_valid[:, None], self.apr_pose, 0.0))
+
+    @property
+    def rpr_T(self):
+        """RPR relative poses T_i^-1 T_{i+1}, (N-1, 4, 4)."""
+        return se3.from_pose_vector(self.rpr_pose)
+
+    @property
+    def gt_T(self):
+        """Ground-truth poses (N, 4, 4), or None."""
+        return None if self.gt_pose is None else se3.from_pose_vector(self.gt_pose)
+
+    def to_dict(self):
+        """The arrays under their file keys (optional keys only when present)."""
+        arrays = {key: getattr(self, key) for key in _REQUIRED + ("apr_valid",)}
+        if self.gt_pose is not None:
+            arrays["gt_pose"] = self.gt_pose
+        return arrays
+
+
+def _fail(source, key, message):
+    raise FileFormatError(f"{source}: `{key}` {message}")
+
+
+def _first_bad_row(mask):
+    rows = np.flatnonzero(mask.reshape(len(mask), -1).any(axis=1) if mask.ndim > 1 else mask)
+    return int(rows[0])
+
+
+def _check_array(source, key, value, shape, rows_required=None):
+    """Convert to float64 and check the shape; NaN/inf is checked on ``rows_required``."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        _fail(source, key, f"must be numeric, got dtype {np.asarray(value).dtype}")
+    if array.ndim != len(shape) or any(s is not None and a != s for a, s in zip(array.shape, shape, strict=True)):
+        expected = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        _fail(source, key, f"has shape {array.shape}, expected {expected}")
+    bad = ~np.isfinite(array)
+    if rows_required is not None:
+        bad &= rows_required.reshape((-1,) + (1,) * (array.ndim - 1))
+    if bad.any():
+        _fail(source, key, f"is NaN or inf at frame {_first_bad_row(bad)}")
+    return array
+
+
+def _validate(p, source):
+    t = _check_array(source, "timestamps", p.timestamps, (None,))
+    n = len(t)
+    if n == 0:
+        _fail(source, "timestamps", "is empty, expected at least one frame")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.flatnonzero(steps <= 0)[0]) + 1
+        _fail(source, "timestamps", f"is not strictly increasing at frame {k} ({t[k - 1]!r} then {t[k]!r})")
+    if p.apr_valid is None:
+        valid = np.ones(n, bool)
+    else:
+        valid = np.asarray(p.apr_valid)
+        if valid.shape != (n,):
+            _fail(source, "apr_valid", f"has shape {valid.shape}, expected ({n},)")
+        if valid.dtype != bool:
+            if not np.all(np.isin(valid, (0, 1))):
+                _fail(source, "apr_valid", f"must be boolean, got dtype {valid.dtype}")
+            valid = valid.astype(bool)
+    if not valid.any():
+        _fail(source, "apr_valid", "is False on every frame: at least one absolute measurement is needed")
+    p.timestamps = t
+    p.apr_valid = valid
+    p.apr_pose = _check_array(source, "apr_pose", p.apr_pose, (n, 6), valid)
+    p.rpr_pose = _check_array(source, "rpr_pose", p.rpr_pose, (n - 1, 6), np.ones(n - 1, bool))
+    for key, rows, required in (("apr_log_var", n, valid), ("rpr_log_var", n - 1, np.ones(n - 1, bool))):
+        value = np.asarray(getattr(p, key))
+        width = value.shape[-1] if value.ndim == 2 else None
+        if width not in (2, 6):
+            _fail(source, key, f"has shape {value.shape}, expected ({rows}, 2) per block or ({rows}, 6) per axis")
+        array = _check_array(source, key, value, (rows, width), required)
+        low, high = LOG_VAR_RANGE
+        outside = ((array < low) | (array > high)) & required[:, None]
+        if outside.any():
+            k = _first_bad_row(outside)
+            _fail(source, key, f"is {array[k][outside[k]][0]:.4g} at frame {k}, outside the sane range [{low}, {high}]")
+        setattr(p, key, array)
+    if p.gt_pose is not None:
+        p.gt_pose = _check_array(source, "gt_pose", p.gt_pose, (n, 6), np.ones(n, bool))
+
+
+def load_predictions(path):
+    """Read and validate a predictions ``.npz`` file.
+
+    Raises
+    ------
+    FileFormatError
+        Naming the file, the key, the frame and what was expected.
+    """
+    path = Path(path)
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, EOFError) as error:
+        raise FileFormatError(f"{path}: not a readable .npz archive ({error})") from error
+    if not hasattr(archive, "files"):
+        raise FileFormatError(f"{path}: expected an .npz archive of named arrays, got a single array")
+    with archive:
+        missing = [key for key in _REQUIRED if key not in archive.files]
+        if missing:
+            raise FileFormatError(
+                f"{path}: missing key(s) {', '.join(missing)}; a predictions file needs {', '.join(_REQUIRED)}"
+            )
+        arrays = {key: archive[key] for key in _REQUIRED + _OPTIONAL if key in archive.files}
+    return Predictions(**arrays, source=str(path))
+
+
+def _atomic_savez(path, arrays):
+    path = Path(path)
+    fd, temporary = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as file:
+            np.savez(file, **arrays)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def save_predictions(path, predictions):
+    """Write a :class:`Predictions` atomically (temporary file, then rename)."""
+    _atomic_savez(path, predictions.to_dict())

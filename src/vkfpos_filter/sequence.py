@@ -1,0 +1,368 @@
+"""Filter, smooth or dead-reckon a whole sequence of predictions.
+
+The functions here take :class:`~vkfpos_filter.predictions.Predictions` (one, or
+a list of equally long ones that then run as one batch), convert the network
+covariances into the tangent space once for the whole sequence, and run the
+SE(3) EKF (:mod:`vkfpos_filter.ekf`) forward and, for smoothing, the RTS pass
+(:mod:`vkfpos_filter.smoother`) backward.
+
+The filter starts at the first frame with an absolute measurement; frames
+before it are dead-reckoned backwards from there through the RPR.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import se3
+from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, EKF
+from .errors import InputError
+from .gaussian import pose_vector_covariance, tangent_covariance
+from .predictions import Predictions, _atomic_savez
+from .smoother import rts_smooth
+
+__all__ = [
+    "Trajectory",
+    "filter_sequence",
+    "smooth_sequence",
+    "dead_reckoning",
+    "single_shot",
+    "calibrate",
+    "Calibration",
+    "ESTIMATORS",
+]
+
+ESTIMATORS = ("ekf", "ukf")
+#: Median of the chi-square distribution with 6 and 3 degrees of freedom.
+_CHI2_MEDIAN = {6: 5.348120627447122, 3: 2.3659738843753377}
+
+
+@dataclass
+class Trajectory:
+    """Poses with covariances over time.
+
+    Attributes
+    ----------
+    timestamps : ndarray of shape (N,)
+        Seconds.
+    poses : ndarray of shape (N, 4, 4)
+        T_wc.
+    covs : ndarray of shape (N, 6, 6) or None
+        Covariances in the right tangent (rho, theta).
+    nis : ndarray of shape (N,)
+        NIS of each frame's APR update (NaN where there was none).
+    accepted : ndarray of bool, shape (N,)
+        Whether each frame's APR update was applied.
+    """
+
+    timestamps: np.ndarray
+    poses: np.ndarray
+    covs: np.ndarray = None
+    nis: np.ndarray = None
+    accepted: np.ndarray = None
+
+    def __post_init__(self):
+        n = len(self.timestamps)
+        if self.nis is None:
+            self.nis = np.full(n, np.nan)
+        if self.accepted is None:
+            self.accepted = np.zeros(n, bool)
+
+    def __len__(self):
+        return len(self.timestamps)
+
+    def save_npz(self, path):
+        """Write keys timestamps (N,), pose (N,4,4), cov (N,6,6), nis (N,), accepted (N,), atomically."""
+        arrays = {"timestamps": self.timestamps, "pose": self.poses, "nis": self.nis, "accepted": self.accepted}
+        if self.covs is not None:
+            arrays["cov"] = self.covs
+        _atomic_savez(path, arrays)
+
+
+def _as_batch(predictions):
+    if isinstance(predictions, Predictions):
+        return [predictions], False
+    batch = list(predictions)
+    if not batch or not all(isinstance(p, Predictions) for p in batch):
+        raise InputError("expected a Predictions or a non-empty list of Predictions")
+    lengths = {len(p) for p in batch}
+    if len(lengths) > 1:
+        raise InputError(f"a batch of sequences must have one length, got lengths {sorted(lengths)}")
+    return batch, True
+
+
+def _tangent_inputs(batch, apr_scale, rpr_scale):
+    """Time-major (N, B, ...) arrays: Z, R, valid, U, Q, F."""
+    apr_pose = np.stack([np.where(p.apr_valid[:, None], p.apr_pose, 0.0) for p in batch], axis=1)
+    apr_log_var = np.stack([np.where(p.apr_valid[:, None], p.apr_log_var, 0.0) for p in batch], axis=1)
+    valid = np.stack([p.apr_valid for p in batch], axis=1)
+    rpr_pose = np.stack([p.rpr_pose for p in batch], axis=1)
+    rpr_log_var = np.stack([p.rpr_log_var for p in batch], axis=1)
+    Z = se3.from_pose_vector(apr_pose)
+    R = tangent_covariance(apr_pose, pose_vector_covariance(apr_log_var, apr_scale))
+    U = se3.from_pose_vector(rpr_pose)
+    Q = tangent_covariance(rpr_pose, pose_vector_covariance(rpr_log_var, rpr_scale))
+    F = se3._adjoint(se3._inverse(U))
+    return Z, R, valid, U, Q, F
+
+
+def _forward(Z, R, valid, U, Q, F, *, gate, reinit_after, iterations, keep_priors):
+    """EKF over time-major arrays; returns X, P, nis, accepted and (optionally) priors."""
+    N, B = valid.shape
+    start = np.argmax(valid, axis=0)  # first frame with an APR, per sequence
+    ekf = EKF(gate=gate, reinit_after=reinit_after, iterations=iterations)
+    initial_pose, initial_cov = Z[start, np.arange(B)], R[start, np.arange(B)]
+    ekf.pose, ekf.cov = initial_pose.copy(), initial_cov.copy()
+    ekf._rejections = np.zeros(B, dtype=int)
+    X, P = np.empty((N, B, 4, 4)), np.empty((N, B, 6, 6))
+    X_prior, P_prior = (np.empty((N, B, 4, 4)), np.empty((N, B, 6, 6))) if keep_priors else (None, None)
+    nis, accepted = np.full((N, B), np.nan), np.zeros((N, B), bool)
+    late_start = bool(np.any(start > 0))
+    for k in range(N):
+        if k > 0:
+            ekf._predict(U[k - 1], F[k - 1], Q[k - 1])
+            if keep_priors:
+                X_prior[k], P_prior[k] = ekf.pose, ekf.cov
+            if late_start:  # sequences whose first APR is still ahead wait at it
+                waiting = (k <= start)[:, None, None]
+                ekf.pose = np.where(waiting, initial_pose, ekf.pose)
+                ekf.cov = np.where(waiting, initial_cov, ekf.cov)
+        info = ekf._update(Z[k], R[k], valid[k] & (k > start))
+        X[k], P[k] = ekf.pose, ekf.cov
+        nis[k], accepted[k] = info.nis, info.accepted | (k == start)
+    return X, P, nis, accepted, X_prior, P_prior, start
+
+
+def _backfill(X, P, U, Q, start):
+    """Dead-reckon frames before each sequence's first APR backwards: X_k = X_{k+1} U_k^-1."""
+    for b in np.flatnonzero(start > 0):
+        for k in range(start[b] - 1, -1, -1):
+            Ad = se3._adjoint(U[k, b])
+            X[k, b] = X[k + 1, b] @ se3._inverse(U[k, b])
+            P[k, b] = Ad @ (P[k + 1, b] + Q[k, b]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
+
+
+def _trajectories(batch, is_batch, X, P, nis, accepted):
+    out = [
+        Trajectory(p.timestamps.copy(), X[:, b].copy(), P[:, b].copy(), nis[:, b].copy(), accepted[:, b].copy())
+        for b, p in enumerate(batch)
+    ]
+    return out if is_batch else out[0]
+
+
+def _check_estimator(estimator):
+    if estimator not in ESTIMATORS:
+        raise InputError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+
+
+def _run(predictions, *, smooth, gate, apr_scale, rpr_scale, reinit_after, iterations, estimator):
+    _check_estimator(estimator)
+    batch, is_batch = _as_batch(predictions)
+    Z, R, valid, U, Q, F = _tangent_inputs(batch, apr_scale, rpr_scale)
+    if estimator == "ukf":
+        from .ukf import ukf_forward
+
+        X, P, nis, accepted, X_prior, P_prior, start = ukf_forward(Z, R, valid, U, Q, gate=gate, reinit_after=reinit_after)
+    else:
+        X, P, nis, accepted, X_prior, P_prior, start = _forward(
+            Z, R, valid, U, Q, F, gate=gate, reinit_after=reinit_after, iterations=iterations, keep_priors=smooth
+        )
+    if smooth:
+        F_padded = np.concatenate((np.broadcast_to(np.eye(6), (1,) + F.shape[1:]), F))
+        X, P = rts_smooth(X, P, X_prior, P_prior, F_padded)
+    _backfill(X, P, U, Q, start)
+    return _trajectories(batch, is_batch, X, P, nis, accepted)
+
+
+def filter_sequence(
+    predictions,
+    *,
+    gate=DEFAULT_GATE,
+    apr_scale=1.0,
+    rpr_scale=1.0,
+    reinit_after=DEFAULT_REINIT_AFTER,
+    iterations=1,
+    estimator="ekf",
+):
+    """Causal filtering (the paper's "temporal" result) of one sequence or a batch.
+
+    Parameters
+    ----------
+    predictions : Predictions or list of Predictions
+        A list runs as one batch (all sequences of one length).
+    gate : float or None
+        Chi-square gate probability on the APR updates; None disables it.
+    apr_scale, rpr_scale : float or (float, float)
+        Factors on the predicted variances (see :func:`calibrate`); two
+        values scale the translation and rotation blocks separately.
+    reinit_after : int or None
+        Re-initialize from the APR after this many consecutive rejections.
+    iterations : int
+        Update iterations (1: EKF, more: iterated EKF).
+    estimator : {"ekf", "ukf"}
+        "ukf" runs the unscented filter built on filterpy (:mod:`vkfpos_filter.ukf`).
+
+    Returns
+    -------
+    Trajectory or list of Trajectory
+    """
+    return _run(
+        predictions,
+        smooth=False,
+        gate=gate,
+        apr_scale=apr_scale,
+        rpr_scale=rpr_scale,
+        reinit_after=reinit_after,
+        iterations=iterations,
+        estimator=estimator,
+    )
+
+
+def smooth_sequence(
+    predictions,
+    *,
+    gate=DEFAULT_GATE,
+    apr_scale=1.0,
+    rpr_scale=1.0,
+    reinit_after=DEFAULT_REINIT_AFTER,
+    iterations=1,
+    estimator="ekf",
+):
+    """Offline smoothing: the forward filter, then the SE(3) RTS pass backwards.
+
+    Same parameters and return type as :func:`filter_sequence`; ``nis`` and
+    ``accepted`` are those of the forward pass.
+    """
+    return _run(
+        predictions,
+        smooth=True,
+        gate=gate,
+        apr_scale=apr_scale,
+        rpr_scale=rpr_scale,
+        reinit_after=reinit_after,
+        iterations=iterations,
+        estimator=estimator,
+    )
+
+
+def dead_reckoning(predictions, *, rpr_scale=1.0):
+    """RPR alone: chain the relative poses from the first APR pose, with covariances.
+
+    Returns
+    -------
+    Trajectory or list of Trajectory
+    """
+    batch, is_batch = _as_batch(predictions)
+    Z, R, valid, U, Q, F = _tangent_inputs(batch, 1.0, rpr_scale)
+    first_only = np.zeros_like(valid)
+    first_only[np.argmax(valid, axis=0), np.arange(valid.shape[1])] = True
+    X, P, nis, accepted, _, _, start = _forward(
+        Z, R, first_only, U, Q, F, gate=None, reinit_after=None, iterations=1, keep_priors=False
+    )
+    _backfill(X, P, U, Q, start)
+    return _trajectories(batch, is_batch, X, P, nis, accepted)
+
+
+def single_shot(predictions, *, apr_scale=1.0):
+    """APR alone (the paper's "single-shot" result) on the frames that have one."""
+    p = predictions
+    keep = p.apr_valid
+    poses = se3.from_pose_vector(p.apr_pose[keep])
+    covs = tangent_covariance(p.apr_pose[keep], pose_vector_covariance(p.apr_log_var[keep], apr_scale))
+    return Trajectory(p.timestamps[keep].copy(), poses, covs, np.full(keep.sum(), np.nan), np.ones(keep.sum(), bool))
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Variance scale factors fitted against ground truth, and the NEES they give.
+
+    ``*_scale`` multiply the predicted variances (one number, or (translation,
+    rotation) when fitted per block). NEES values are means over frames (6 is
+    ideal for a consistent 6-dof estimate).
+    """
+
+    apr_scale: object
+    rpr_scale: object
+    apr_nees_before: float
+    apr_nees_after: float
+    rpr_nees_before: float
+    rpr_nees_after: float
+    filter_nees_before: float
+    filter_nees_after: float
+
+    def as_dict(self):
+        def plain(value):
+            return np.asarray(value).tolist()
+
+        return {key: plain(value) for key, value in self.__dict__.items()}
+
+
+def _nees(errors, covs):
+    return np.einsum("...i,...i->...", errors, np.linalg.solve(covs, errors[..., None])[..., 0])
+
+
+def _fit_scale(errors, covs, per_block):
+    """Median-based variance scale: robust to the gross errors learned regressors make."""
+    if not per_block:
+        return float(np.median(_nees(errors, covs)) / _CHI2_MEDIAN[6])
+    blocks = (slice(0, 3), slice(3, 6))
+    return tuple(float(np.median(_nees(errors[:, s], covs[:, s, s])) / _CHI2_MEDIAN[3]) for s in blocks)
+
+
+def _scaled(covs, scale):
+    scale = np.asarray(scale, dtype=np.float64)
+    if scale.ndim == 0:
+        return covs * scale
+    root = np.sqrt(np.repeat(scale, 3))
+    return covs * root[:, None] * root[None, :]
+
+
+def calibrate(predictions, *, per_block=False, gate=DEFAULT_GATE):
+    """Fit APR and RPR variance scales against ``gt_pose`` and report NEES before and after.
+
+    The APR error of frame k is ``Log(Z_k^-1 T_k)`` in the tangent at ``Z_k``
+    and the RPR error ``Log(U_k^-1 T_{k-1}^-1 T_k)``; each scale is the median
+    NEES over the frames divided by the chi-square median, which ignores the
+    gross errors that a mean would chase. ``filter_nees_*`` is the mean NEES of
+    the EKF trajectory against the ground truth with the original and the
+    fitted scales.
+
+    Parameters
+    ----------
+    predictions : Predictions
+        With ``gt_pose``.
+    per_block : bool
+        Fit (translation, rotation) scales separately.
+
+    Returns
+    -------
+    Calibration
+    """
+    p = predictions
+    if p.gt_pose is None:
+        raise InputError(f"{p.source}: calibration needs `gt_pose`, which this predictions file lacks")
+    gt = p.gt_T
+    valid = p.apr_valid
+    Z = se3.from_pose_vector(p.apr_pose[valid])
+    R = tangent_covariance(p.apr_pose[valid], pose_vector_covariance(p.apr_log_var[valid]))
+    apr_errors = se3._log(se3._inverse(Z) @ gt[valid])
+    U = p.rpr_T
+    Q = tangent_covariance(p.rpr_pose, pose_vector_covariance(p.rpr_log_var))
+    rpr_errors = se3._log(se3._inverse(U) @ se3._inverse(gt[:-1]) @ gt[1:])
+    apr_scale = _fit_scale(apr_errors, R, per_block)
+    rpr_scale = _fit_scale(rpr_errors, Q, per_block) if len(p) > 1 else 1.0
+
+    def filter_nees(a, r):
+        trajectory = filter_sequence(p, gate=gate, apr_scale=a, rpr_scale=r)
+        return float(np.mean(_nees(se3._log(se3._inverse(trajectory.poses) @ gt), trajectory.covs)))
+
+    return Calibration(
+        apr_scale=apr_scale,
+        rpr_scale=rpr_scale,
+        apr_nees_before=float(np.mean(_nees(apr_errors, R))),
+        apr_nees_after=float(np.mean(_nees(apr_errors, _scaled(R, apr_scale)))),
+        rpr_nees_before=float(np.mean(_nees(rpr_errors, Q))) if len(p) > 1 else float("nan"),
+        rpr_nees_after=float(np.mean(_nees(rpr_errors, _scaled(Q, rpr_scale)))) if len(p) > 1 else float("nan"),
+        filter_nees_before=filter_nees(1.0, 1.0),
+        filter_nees_after=filter_nees(apr_scale, rpr_scale),
+    )

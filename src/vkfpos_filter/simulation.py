@@ -1,0 +1,153 @@
+"""Simulated trajectories and network predictions with known, honest covariances.
+
+Used by the tests, the benchmarks and the examples: a handheld-like camera path
+(or any real ground truth), and APR / RPR predictions drawn from the noise model
+the filter assumes — Gaussian noise on the pose vector with the variances the
+"network" reports — plus, optionally, gross APR outliers that claim the usual
+small variance.
+"""
+
+import numpy as np
+
+from . import se3, so3
+from ._arrays import as_float_array
+from .errors import InputError
+from .predictions import Predictions
+
+__all__ = ["handheld_trajectory", "simulate_predictions"]
+
+#: Camera looking along world +x with world z up (OpenCV axes: x right, y down, z forward).
+_R_LOOK_ALONG_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), centre=(0.0, 0.0, 1.4), seed=0):
+    """A smooth handheld-like camera path: wandering position, turning gaze.
+
+    Parameters
+    ----------
+    n : int
+        Number of frames.
+    fps : float
+        Frame rate (Hz); timestamps are k / fps.
+    speed : float
+        Mean speed (m/s) the path is scaled to.
+    extent : (float, float, float)
+        Amplitudes (m) of the motion along world x, y, z (z up).
+    centre : (float, float, float)
+        Centre of the motion (m).
+    seed : int
+
+    Returns
+    -------
+    timestamps : ndarray of shape (n,)
+    poses : ndarray of shape (n, 4, 4)
+        T_wc, camera axes as OpenCV's (z forward), world z up.
+    """
+    if int(n) < 1:
+        raise InputError(f"`n` must be >= 1, got {n}")
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(n)) / float(fps)
+    frequencies = rng.uniform(0.03, 0.12, size=(3, 3))
+    phases = rng.uniform(0, 2 * np.pi, size=(3, 3))
+    weights = rng.uniform(0.5, 1.0, size=(3, 3))
+    shape = np.sin(2 * np.pi * frequencies[..., None] * t + phases[..., None])  # (axis, component, time)
+    path = np.einsum("ac,act->ta", weights / weights.sum(1, keepdims=True), shape) * np.asarray(extent)
+    if n > 1:
+        mean_speed = np.linalg.norm(np.diff(path, axis=0), axis=1).mean() * fps
+        path = path * (speed / mean_speed) if mean_speed > 0 else path
+    position = path + np.asarray(centre)
+    yaw = 2.0 * np.sin(2 * np.pi * rng.uniform(0.02, 0.05) * t + rng.uniform(0, 2 * np.pi))
+    pitch = 0.25 * np.sin(2 * np.pi * rng.uniform(0.05, 0.15) * t + rng.uniform(0, 2 * np.pi))
+    roll = 0.1 * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * t + rng.uniform(0, 2 * np.pi))
+    R_yaw = so3.exp(yaw[:, None] * np.array([0.0, 0.0, 1.0]))
+    R_cam = so3.exp(np.stack((pitch, np.zeros_like(t), roll), axis=1))
+    R_wc = R_yaw @ _R_LOOK_ALONG_X @ R_cam
+    return t, se3.from_rotation_translation(R_wc, position)
+
+
+def _sigmas(value, name):
+    value = np.asarray(value, dtype=np.float64)
+    if value.shape == ():
+        value = np.repeat(value, 2)
+    if value.shape != (2,) or np.any(value <= 0) or np.any(~np.isfinite(value)):
+        raise InputError(f"`{name}` must be two positive numbers (translation m, rotation rad), got {value}")
+    return value
+
+
+def simulate_predictions(
+    timestamps,
+    poses,
+    *,
+    apr_sigma=(0.15, np.deg2rad(3.0)),
+    rpr_sigma=(0.005, np.deg2rad(0.2)),
+    outlier_rate=0.0,
+    outlier_distance=(2.0, 5.0),
+    apr_every=1,
+    log_var="block",
+    seed=0,
+):
+    """APR and RPR predictions along a ground-truth path, as a network would give them.
+
+    Each APR pose vector is the true one plus N(0, diag(sigma^2)) noise, each RPR
+    pose vector the true relative one plus noise, and both report exactly those
+    variances: the filter's model holds, so its NEES should be chi-square.
+
+    Parameters
+    ----------
+    timestamps : array_like of shape (N,)
+    poses : array_like of shape (N, 4, 4)
+        Ground truth T_wc.
+    apr_sigma, rpr_sigma : (float, float)
+        Standard deviations (translation m, rotation rad) per axis.
+    outlier_rate : float
+        Share of APR frames replaced by a gross error: the translation moved by
+        a uniform distance in ``outlier_distance`` (m) in a random direction,
+        with the usual small variance claimed.
+    apr_every : int
+        Keep an APR on every k-th frame only (``apr_valid`` False elsewhere).
+    log_var : {"block", "axis"}
+        Layout of the reported log-variances.
+    seed : int
+
+    Returns
+    -------
+    Predictions
+        With ``gt_pose`` set.
+    """
+    timestamps = as_float_array(timestamps, "timestamps", (len(np.atleast_1d(timestamps)),))
+    poses = se3._as_pose(poses, "poses")
+    n = len(timestamps)
+    if poses.shape != (n, 4, 4):
+        raise InputError(f"expected `poses` of shape ({n}, 4, 4) to match the timestamps, got {poses.shape}")
+    if log_var not in ("block", "axis"):
+        raise InputError(f"`log_var` must be 'block' or 'axis', got {log_var!r}")
+    apr_sigma, rpr_sigma = _sigmas(apr_sigma, "apr_sigma"), _sigmas(rpr_sigma, "rpr_sigma")
+    rng = np.random.default_rng(seed)
+    gt_pose = se3.to_pose_vector(poses)
+    apr_std = np.repeat(apr_sigma, 3)
+    rpr_std = np.repeat(rpr_sigma, 3)
+    apr_pose = gt_pose + apr_std * rng.standard_normal((n, 6))
+    outliers = rng.random(n) < outlier_rate
+    direction = rng.standard_normal((n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    distance = rng.uniform(*outlier_distance, size=n)
+    apr_pose[outliers, :3] = gt_pose[outliers, :3] + (direction * distance[:, None])[outliers]
+    relative = se3.to_pose_vector(se3._inverse(poses[:-1]) @ poses[1:])
+    rpr_pose = relative + rpr_std * rng.standard_normal((n - 1, 6))
+
+    def log_variances(sigma, rows):
+        values = 2.0 * np.log(sigma if log_var == "block" else np.repeat(sigma, 3))
+        return np.tile(values, (rows, 1))
+
+    apr_valid = np.zeros(n, bool)
+    apr_valid[:: int(apr_every)] = True
+    return Predictions(
+        timestamps=timestamps,
+        apr_pose=apr_pose,
+        apr_log_var=log_variances(apr_sigma, n),
+        rpr_pose=rpr_pose,
+        rpr_log_var=log_variances(rpr_sigma, n - 1),
+        apr_valid=apr_valid,
+        gt_pose=gt_pose,
+        source="simulated predictions",
+    )

@@ -1,0 +1,101 @@
+"""The predictions file: round trips, and a clear error for every malformation."""
+
+import os
+
+import numpy as np
+import pytest
+
+from vkfpos_filter import FileFormatError
+from vkfpos_filter.predictions import Predictions, load_predictions, save_predictions
+from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+
+
+@pytest.fixture
+def arrays():
+    t, T = handheld_trajectory(20, seed=0)
+    return simulate_predictions(t, T, seed=1).to_dict()
+
+
+def _write(path, arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+def test_round_trip_block_and_axis(tmp_path, arrays):
+    for layout in ("block", "axis"):
+        t, T = handheld_trajectory(20, seed=0)
+        p = simulate_predictions(t, T, seed=1, log_var=layout, apr_every=3)
+        save_predictions(tmp_path / "p.npz", p)
+        q = load_predictions(tmp_path / "p.npz")
+        for key, value in p.to_dict().items():
+            assert np.array_equal(getattr(q, key), value), key
+        assert q.apr_log_var.shape[1] == (2 if layout == "block" else 6)
+    del arrays
+
+
+def test_optional_keys_default(tmp_path, arrays):
+    del arrays["apr_valid"], arrays["gt_pose"]
+    p = load_predictions(_write(tmp_path / "p.npz", arrays))
+    assert p.apr_valid.all() and p.gt_pose is None
+
+
+def test_invalid_frames_may_hold_nan(tmp_path, arrays):
+    arrays["apr_valid"][3] = False
+    arrays["apr_pose"][3] = np.nan
+    arrays["apr_log_var"][3] = np.nan
+    p = load_predictions(_write(tmp_path / "p.npz", arrays))
+    assert not p.apr_valid[3]
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda a: a.pop("rpr_pose"), r"missing key\(s\) rpr_pose"),
+        (lambda a: a.update(apr_pose=a["apr_pose"][:, :5]), r"`apr_pose` has shape \(20, 5\), expected \(20, 6\)"),
+        (lambda a: a.update(rpr_pose=a["rpr_pose"][:-1]), r"`rpr_pose` has shape \(18, 6\), expected \(19, 6\)"),
+        (lambda a: a["apr_pose"].__setitem__((7, 2), np.nan), "`apr_pose` is NaN or inf at frame 7"),
+        (lambda a: a["rpr_log_var"].__setitem__((4, 1), np.inf), "`rpr_log_var` is NaN or inf at frame 4"),
+        (lambda a: a["timestamps"].__setitem__(5, a["timestamps"][4]), "not strictly increasing at frame 5"),
+        (lambda a: a["apr_log_var"].__setitem__((9, 0), 45.0), r"`apr_log_var` is 45 at frame 9, outside"),
+        (lambda a: a["rpr_log_var"].__setitem__((2, 1), -31.0), r"`rpr_log_var` is -31 at frame 2, outside"),
+        (lambda a: a.update(apr_log_var=np.zeros((20, 3))), r"expected \(20, 2\) per block or \(20, 6\) per axis"),
+        (lambda a: a.update(apr_valid=np.zeros(20, bool)), "at least one absolute measurement"),
+        (lambda a: a.update(apr_valid=np.ones(19, bool)), r"`apr_valid` has shape \(19,\)"),
+        (lambda a: a.update(gt_pose=a["gt_pose"][:, :3]), r"`gt_pose` has shape"),
+        (lambda a: a.update(timestamps=np.array([], float)), "`timestamps`"),
+        (lambda a: a.update(apr_pose=np.array(["a"] * 120).reshape(20, 6)), "must be numeric"),
+    ],
+)
+def test_malformed_file_names_key_frame_and_expectation(tmp_path, arrays, change, message):
+    change(arrays)
+    path = _write(tmp_path / "bad.npz", arrays)
+    with pytest.raises(FileFormatError, match=message) as error:
+        load_predictions(path)
+    assert "bad.npz" in str(error.value)
+
+
+def test_not_an_archive(tmp_path):
+    path = tmp_path / "p.npz"
+    path.write_text("hello")
+    with pytest.raises(FileFormatError, match="not a readable .npz"):
+        load_predictions(path)
+    np.save(tmp_path / "single.npy", np.zeros(3))
+    with pytest.raises(FileFormatError, match="single array"):
+        load_predictions(tmp_path / "single.npy")
+
+
+def test_failed_write_leaves_no_partial_file(tmp_path, arrays, monkeypatch):
+    p = Predictions(**arrays)
+    target = tmp_path / "out.npz"
+    save_predictions(target, p)
+    before = target.read_bytes()
+
+    def broken_savez(file, **kwargs):
+        file.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", broken_savez)
+    with pytest.raises(OSError, match="disk full"):
+        save_predictions(target, p)
+    assert target.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["out.npz"]
