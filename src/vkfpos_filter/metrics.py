@@ -1,27 +1,205 @@
-"""Localization errors: the papers' per-frame errors and their summaries."""
+"""Localization metrics: the papers' errors, evo's APE/RPE, and filter consistency.
+
+Correspondence with evo (``evo_ape`` / ``evo_rpe``, same inputs, same numbers):
+
+- :func:`translation_errors` is evo's APE with ``--pose_relation trans_part``;
+- :func:`rotation_errors` is evo's APE with ``--pose_relation angle_deg``, the
+  angle of ``R_est^T R_true`` in degrees (the papers' ``2 arccos |<q, q'>|``);
+- :func:`ate` with ``align="se3"`` / ``"sim3"`` is ``evo_ape -a`` / ``-as``
+  (Umeyama alignment of the estimate onto the reference; ``n_align`` is
+  ``--n_to_align``), and its RMSE is evo's ``rmse``;
+- :func:`rpe` is ``evo_rpe`` with ``--delta N --delta_unit f`` (frames) or
+  ``--delta_unit m`` (metres travelled on the reference), consecutive pairs
+  (no ``--all_pairs``), relation ``trans_part`` and ``angle_deg``.
+"""
 
 import numpy as np
+from scipy.stats import chi2
 
 from . import se3, so3
+from .errors import InputError
 
-__all__ = ["translation_errors", "rotation_errors", "nees"]
+__all__ = [
+    "translation_errors",
+    "rotation_errors",
+    "summarize",
+    "success_rates",
+    "DEFAULT_THRESHOLDS",
+    "umeyama",
+    "align",
+    "ate",
+    "rpe_pairs",
+    "rpe",
+    "nees",
+    "calibration_summary",
+]
+
+#: (metres, degrees) thresholds of the usual success rates.
+DEFAULT_THRESHOLDS = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+
+
+def _pairs(T_est, T_true):
+    T_est, T_true = se3._as_pose(T_est, "T_est", 1e-3), se3._as_pose(T_true, "T_true", 1e-3)
+    if T_est.shape != T_true.shape:
+        raise InputError(f"estimate and reference must have the same shape, got {T_est.shape} and {T_true.shape}")
+    return T_est, T_true
 
 
 def translation_errors(T_est, T_true):
     """||t_est - t_true|| in metres; (..., 4, 4) pairs -> (...)."""
-    T_est, T_true = se3._as_pose(T_est, "T_est"), se3._as_pose(T_true, "T_true")
+    T_est, T_true = _pairs(T_est, T_true)
     return np.linalg.norm(T_est[..., :3, 3] - T_true[..., :3, 3], axis=-1)
 
 
 def rotation_errors(T_est, T_true):
-    """Angle of R_est^T R_true in degrees (= 2 arccos|<q_est, q_true>|); -> (...)."""
-    T_est, T_true = se3._as_pose(T_est, "T_est"), se3._as_pose(T_true, "T_true")
+    """Angle of R_est^T R_true in degrees (= 2 arccos|<q_est, q_true>|); (..., 4, 4) pairs -> (...)."""
+    T_est, T_true = _pairs(T_est, T_true)
     R = np.swapaxes(T_est[..., :3, :3], -1, -2) @ T_true[..., :3, :3]
-    return np.rad2deg(so3.angle(R))
+    return np.rad2deg(so3.angle(so3.project(R)))
+
+
+def summarize(errors, percentiles=(50, 90, 95, 99)):
+    """Median, mean, RMSE, max, min, std and percentiles of a 1-D error array."""
+    e = np.asarray(errors, dtype=np.float64).ravel()
+    if e.size == 0:
+        raise InputError("cannot summarize an empty set of errors")
+    summary = {
+        "median": float(np.median(e)),
+        "mean": float(np.mean(e)),
+        "rmse": float(np.sqrt(np.mean(e * e))),
+        "max": float(np.max(e)),
+        "min": float(np.min(e)),
+        "std": float(np.std(e)),
+    }
+    summary.update({f"p{p:g}": float(np.percentile(e, p)) for p in percentiles})
+    return summary
+
+
+def success_rates(translation_m, rotation_deg, thresholds=DEFAULT_THRESHOLDS):
+    """Share of frames with both errors within each (metres, degrees) threshold.
+
+    Returns
+    -------
+    dict
+        ``{"0.25m,2deg": fraction, ...}``.
+    """
+    t, r = np.asarray(translation_m), np.asarray(rotation_deg)
+    return {f"{m:g}m,{d:g}deg": float(np.mean((t <= m) & (r <= d))) for m, d in thresholds}
+
+
+def umeyama(source, target, *, with_scale=False):
+    """Similarity (R, t, s) minimizing sum ||target - (s R source + t)||^2 (Umeyama 1991).
+
+    Parameters
+    ----------
+    source, target : ndarray of shape (N, 3)
+    with_scale : bool
+        Estimate s (Sim(3)); otherwise s = 1 (SE(3)).
+
+    Returns
+    -------
+    R : ndarray of shape (3, 3)
+    t : ndarray of shape (3,)
+    s : float
+    """
+    x, y = np.asarray(source, float), np.asarray(target, float)
+    if x.shape != y.shape or x.ndim != 2 or x.shape[1] != 3 or len(x) < 3:
+        raise InputError(f"alignment needs two (N, 3) point sets with N >= 3, got {x.shape} and {y.shape}")
+    mu_x, mu_y = x.mean(axis=0), y.mean(axis=0)
+    var_x = np.mean(np.sum((x - mu_x) ** 2, axis=1))  # Eq. (36)
+    Sigma = (y - mu_y).T @ (x - mu_x) / len(x)  # Eq. (38)
+    U, D, Vt = np.linalg.svd(Sigma)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:  # Eq. (39)
+        S[2, 2] = -1.0
+    R = U @ S @ Vt  # Eq. (40)
+    s = float(np.trace(np.diag(D) @ S) / var_x) if with_scale else 1.0  # Eq. (42)
+    t = mu_y - s * R @ mu_x  # Eq. (41)
+    return R, t, s
+
+
+def align(T_est, T_true, method="se3", *, n_align=None):
+    """Align an estimated trajectory onto the reference: (N, 4, 4) -> (N, 4, 4).
+
+    Parameters
+    ----------
+    method : {"none", "se3", "sim3"}
+    n_align : int, optional
+        Use only the first n poses to estimate the alignment (evo's ``--n_to_align``).
+    """
+    if method not in ("none", "se3", "sim3"):
+        raise InputError(f"alignment must be 'none', 'se3' or 'sim3', got {method!r}")
+    T_est, T_true = _pairs(T_est, T_true)
+    if method == "none":
+        return T_est.copy()
+    n = len(T_est) if n_align is None else int(n_align)
+    R, t, s = umeyama(T_est[:n, :3, 3], T_true[:n, :3, 3], with_scale=(method == "sim3"))
+    aligned = T_est.copy()
+    aligned[:, :3, :3] = R @ T_est[:, :3, :3]
+    aligned[:, :3, 3] = s * T_est[:, :3, 3] @ R.T + t
+    return aligned
+
+
+def ate(T_est, T_true, align_method="none", *, n_align=None):
+    """Absolute trajectory error: RMSE (m) of the translation errors after alignment."""
+    aligned = align(T_est, T_true, align_method, n_align=n_align)
+    e = translation_errors(aligned, T_true)
+    return float(np.sqrt(np.mean(e * e)))
+
+
+def rpe_pairs(T_true, delta, unit="frames"):
+    """Index pairs (i, j) for the RPE, chosen on the reference as evo does.
+
+    ``unit="frames"``: i = 0, delta, 2 delta, ... and j = i + delta.
+    ``unit="m"``: the frames where the path travelled since the previous one
+    reaches ``delta`` metres, paired consecutively.
+    """
+    T_true = np.asarray(T_true)
+    n = len(T_true)
+    if unit == "frames":
+        delta = int(delta)
+        if delta < 1:
+            raise InputError(f"RPE delta must be >= 1 frame, got {delta}")
+        ids = np.arange(0, n, delta)
+    elif unit == "m":
+        if not delta > 0:
+            raise InputError(f"RPE delta must be > 0 m, got {delta}")
+        steps = np.linalg.norm(np.diff(T_true[:, :3, 3], axis=0), axis=1)
+        ids, path = [], 0.0
+        for i, step in enumerate(np.concatenate(([0.0], steps))):
+            path += step
+            if path >= delta:
+                ids.append(i)
+                path = 0.0
+        ids = np.array(ids, dtype=int)
+    else:
+        raise InputError(f"RPE unit must be 'frames' or 'm', got {unit!r}")
+    pairs = np.column_stack((ids[:-1], ids[1:])) if len(ids) > 1 else np.zeros((0, 2), int)
+    if len(pairs) == 0:
+        raise InputError(f"RPE delta {delta} {unit} leaves no pair among {n} poses; use a smaller delta")
+    return pairs
+
+
+def rpe(T_est, T_true, delta=1, unit="frames"):
+    """Relative pose errors of pairs: E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j), P estimate, Q reference.
+
+    Returns
+    -------
+    translation_m : ndarray of shape (M,)
+        ||t(E)||.
+    rotation_deg : ndarray of shape (M,)
+        Angle of R(E) in degrees.
+    """
+    T_est, T_true = _pairs(T_est, T_true)
+    i, j = rpe_pairs(T_true, delta, unit).T
+    relative_true = se3._inverse(T_true[i]) @ T_true[j]
+    relative_est = se3._inverse(T_est[i]) @ T_est[j]
+    E = se3._inverse(relative_true) @ relative_est
+    return np.linalg.norm(E[:, :3, 3], axis=1), np.rad2deg(so3.angle(so3.project(E[:, :3, :3])))
 
 
 def nees(T_est, covs, T_true):
-    """Normalized estimation error squared of each pose: e^T P^-1 e, e = Log(T_est^-1 T_true).
+    """Normalized estimation error squared e^T P^-1 e with e = Log(T_est^-1 T_true).
 
     Parameters
     ----------
@@ -37,3 +215,22 @@ def nees(T_est, covs, T_true):
     """
     e = se3.minus(T_true, T_est)
     return np.einsum("...i,...i->...", e, np.linalg.solve(covs, e[..., None])[..., 0])
+
+
+def calibration_summary(nees_values, dof=6):
+    """Share of frames inside the 1/2/3-sigma regions against the Gaussian ideal.
+
+    The k-sigma region of a dof-dimensional Gaussian holds the NEES values below
+    the chi-square quantile of probability P(|N(0,1)| <= k).
+
+    Returns
+    -------
+    dict
+        ``{"mean_nees": ..., "dof": dof, "regions": {"1sigma": {"observed": .., "ideal": ..}, ...}}``
+    """
+    values = np.asarray(nees_values, dtype=np.float64).ravel()
+    regions = {}
+    for k in (1, 2, 3):
+        ideal = float(chi2.cdf(k * k, 1))  # P(|N(0,1)| <= k)
+        regions[f"{k}sigma"] = {"observed": float(np.mean(values <= chi2.ppf(ideal, dof))), "ideal": ideal}
+    return {"mean_nees": float(np.mean(values)), "dof": dof, "regions": regions}

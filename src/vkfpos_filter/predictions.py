@@ -17,14 +17,13 @@ key                shape                 meaning
 Where ``apr_valid`` is False the APR rows are ignored and may be NaN.
 """
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import se3
+from ._files import atomic_savez
 from .errors import FileFormatError
 
 __all__ = ["Predictions", "load_predictions", "save_predictions", "LOG_VAR_RANGE"]
@@ -175,18 +174,6 @@ def load_predictions(path):
     return Predictions(**arrays, source=str(path))
 
 
-def _atomic_savez(path, arrays):
-    path = Path(path)
-    fd, temporary = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as file:
-            np.savez(file, **arrays)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
 def save_predictions(path, predictions):
     """Write a :class:`Predictions` atomically (temporary file, then rename)."""
-    _atomic_savez(path, predictions.to_dict())
+    atomic_savez(path, predictions.to_dict())

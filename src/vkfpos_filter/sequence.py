@@ -18,8 +18,9 @@ from . import se3
 from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, EKF
 from .errors import InputError
 from .gaussian import pose_vector_covariance, tangent_covariance
-from .predictions import Predictions, _atomic_savez
+from .predictions import Predictions
 from .smoother import rts_smooth
+from .trajectory import Trajectory
 
 __all__ = [
     "Trajectory",
@@ -35,48 +36,6 @@ __all__ = [
 ESTIMATORS = ("ekf", "ukf")
 #: Median of the chi-square distribution with 6 and 3 degrees of freedom.
 _CHI2_MEDIAN = {6: 5.348120627447122, 3: 2.3659738843753377}
-
-
-@dataclass
-class Trajectory:
-    """Poses with covariances over time.
-
-    Attributes
-    ----------
-    timestamps : ndarray of shape (N,)
-        Seconds.
-    poses : ndarray of shape (N, 4, 4)
-        T_wc.
-    covs : ndarray of shape (N, 6, 6) or None
-        Covariances in the right tangent (rho, theta).
-    nis : ndarray of shape (N,)
-        NIS of each frame's APR update (NaN where there was none).
-    accepted : ndarray of bool, shape (N,)
-        Whether each frame's APR update was applied.
-    """
-
-    timestamps: np.ndarray
-    poses: np.ndarray
-    covs: np.ndarray = None
-    nis: np.ndarray = None
-    accepted: np.ndarray = None
-
-    def __post_init__(self):
-        n = len(self.timestamps)
-        if self.nis is None:
-            self.nis = np.full(n, np.nan)
-        if self.accepted is None:
-            self.accepted = np.zeros(n, bool)
-
-    def __len__(self):
-        return len(self.timestamps)
-
-    def save_npz(self, path):
-        """Write keys timestamps (N,), pose (N,4,4), cov (N,6,6), nis (N,), accepted (N,), atomically."""
-        arrays = {"timestamps": self.timestamps, "pose": self.poses, "nis": self.nis, "accepted": self.accepted}
-        if self.covs is not None:
-            arrays["cov"] = self.covs
-        _atomic_savez(path, arrays)
 
 
 def _as_batch(predictions):

@@ -1,0 +1,28 @@
+"""Atomic file writes: a temporary file in the target folder, then a rename."""
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+
+@contextmanager
+def atomic_open(path, mode="w"):
+    """Open a temporary file beside ``path``; on success it replaces ``path``, on error it vanishes."""
+    path = Path(path)
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as file:
+            yield file
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def atomic_savez(path, arrays):
+    """``np.savez`` of a dict of arrays to exactly ``path``, atomically."""
+    with atomic_open(path, "wb") as file:
+        np.savez(file, **arrays)

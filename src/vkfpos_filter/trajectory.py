@@ -1,0 +1,61 @@
+"""A trajectory: timestamped poses, optionally with covariances and filter diagnostics."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._files import atomic_savez
+
+__all__ = ["Trajectory"]
+
+
+@dataclass
+class Trajectory:
+    """Poses with covariances over time.
+
+    Attributes
+    ----------
+    timestamps : ndarray of shape (N,)
+        Seconds.
+    poses : ndarray of shape (N, 4, 4)
+        T_wc.
+    covs : ndarray of shape (N, 6, 6) or None
+        Covariances in the right tangent (rho, theta).
+    nis : ndarray of shape (N,)
+        NIS of each frame's APR update (NaN where there was none).
+    accepted : ndarray of bool, shape (N,)
+        Whether each frame's APR update was applied.
+    """
+
+    timestamps: np.ndarray
+    poses: np.ndarray
+    covs: np.ndarray = None
+    nis: np.ndarray = None
+    accepted: np.ndarray = None
+
+    def __post_init__(self):
+        n = len(self.timestamps)
+        if self.nis is None:
+            self.nis = np.full(n, np.nan)
+        if self.accepted is None:
+            self.accepted = np.zeros(n, bool)
+
+    def __len__(self):
+        return len(self.timestamps)
+
+    def save_npz(self, path):
+        """Write keys timestamps (N,), pose (N,4,4), cov (N,6,6), nis (N,), accepted (N,), atomically."""
+        arrays = {"timestamps": self.timestamps, "pose": self.poses, "nis": self.nis, "accepted": self.accepted}
+        if self.covs is not None:
+            arrays["cov"] = self.covs
+        atomic_savez(path, arrays)
+
+    def subset(self, indices):
+        """The frames at ``indices`` (an index array or boolean mask), as a new Trajectory."""
+        return Trajectory(
+            self.timestamps[indices],
+            self.poses[indices],
+            None if self.covs is None else self.covs[indices],
+            self.nis[indices],
+            self.accepted[indices],
+        )
