@@ -32,7 +32,12 @@ def main():
     rows = [
         ("se3.exp", best_time(lambda: se3.exp(tau), args.repeat), scipy_exp, "Rotation.from_rotvec().as_matrix()"),
         ("se3.log", best_time(lambda: se3.log(T), args.repeat), scipy_log, "Rotation.from_matrix().as_rotvec()"),
-        ("se3.adjoint", best_time(lambda: se3.adjoint(T), args.repeat), scipy_exp, "Rotation.from_rotvec().as_matrix()"),
+        (
+            "se3.adjoint",
+            best_time(lambda: se3.adjoint(T), args.repeat),
+            scipy_exp,
+            "Rotation.from_rotvec().as_matrix()",
+        ),
         (
             "se3.right_jacobian",
             best_time(lambda: se3.right_jacobian(tau), args.repeat),

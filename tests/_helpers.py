@@ -3,7 +3,6 @@
 import numpy as np
 
 
-
 def numerical_jacobian(f, x, *, eps=1e-6):
     """Central differences of a vector function f at the vector x: column i is
     (f(x + eps e_i) - f(x - eps e_i)) / (2 eps). Manifold Jacobians are taken by

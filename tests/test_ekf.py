@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from _helpers import numerical_jacobian, random_tangent, relative_error
 
 from vkfpos_filter import InputError, se3
 from vkfpos_filter.ekf import EKF, _update, gate_threshold, predict, update
-from _helpers import numerical_jacobian, random_tangent, relative_error
 
 
 def _random_covariance(rng, scale=0.1):

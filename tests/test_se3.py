@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
+from _helpers import numerical_jacobian, random_rotvec, random_tangent, relative_error
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from vkfpos_filter import InputError, se3, so3
-from _helpers import numerical_jacobian, random_rotvec, random_tangent, relative_error
 
 ANGLES = [0.0, 1e-12, 1e-8, 1e-4, 0.3, 1.0, 2.5, np.pi - 1e-9]
 JACOBIAN_ANGLES = [1e-8, 3e-8, 0.01, 0.019, 0.021, 0.7, 2.0, np.pi - 1e-6]
@@ -133,8 +133,18 @@ def test_pose_vector_covariance_to_tangent_by_monte_carlo():
     rng = np.random.default_rng(16)
     p = np.array([0.5, 1.0, -0.2, 0.9, -1.4, 0.6])  # |phi| ~ 1.8 rad: Jr far from I
     sigma = np.array([0.02, 0.05, 0.03, 0.01, 0.03, 0.02])
-    L = np.diag(sigma) @ np.linalg.cholesky(np.array([[1, .3, 0, 0, 0, .1], [.3, 1, 0, 0, 0, 0], [0, 0, 1, .2, 0, 0],
-                                                        [0, 0, .2, 1, 0, 0], [0, 0, 0, 0, 1, 0], [.1, 0, 0, 0, 0, 1]]))
+    L = np.diag(sigma) @ np.linalg.cholesky(
+        np.array(
+            [
+                [1, 0.3, 0, 0, 0, 0.1],
+                [0.3, 1, 0, 0, 0, 0],
+                [0, 0, 1, 0.2, 0, 0],
+                [0, 0, 0.2, 1, 0, 0],
+                [0, 0, 0, 0, 1, 0],
+                [0.1, 0, 0, 0, 0, 1],
+            ]
+        )
+    )
     Sigma_p = L @ L.T
     samples = p + rng.standard_normal((200_000, 6)) @ L.T
     T_inv = se3.inverse(se3.from_pose_vector(p))

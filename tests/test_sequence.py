@@ -124,8 +124,15 @@ def test_sparse_apr_and_late_first_measurement():
     p = simulate_predictions(t, T, seed=8, apr_every=10)
     valid = p.apr_valid.copy()
     valid[:25] = False  # the first absolute measurement comes at frame 30
-    p = Predictions(p.timestamps, np.where(valid[:, None], p.apr_pose, np.nan), p.apr_log_var, p.rpr_pose,
-                    p.rpr_log_var, valid, p.gt_pose)
+    p = Predictions(
+        p.timestamps,
+        np.where(valid[:, None], p.apr_pose, np.nan),
+        p.apr_log_var,
+        p.rpr_pose,
+        p.rpr_log_var,
+        valid,
+        p.gt_pose,
+    )
     for method in (filter_sequence, smooth_sequence):
         tr = method(p)
         assert np.all(np.isfinite(tr.poses)) and len(tr) == 300
@@ -157,8 +164,14 @@ def test_calibration_recovers_variance_scales():
     t, T = handheld_trajectory(1500, seed=9)
     honest = simulate_predictions(t, T, seed=10)
     # the network claims variances 4x too small for the APR and 10x too large for the RPR
-    p = Predictions(honest.timestamps, honest.apr_pose, honest.apr_log_var - np.log(4.0), honest.rpr_pose,
-                    honest.rpr_log_var + np.log(10.0), gt_pose=honest.gt_pose)
+    p = Predictions(
+        honest.timestamps,
+        honest.apr_pose,
+        honest.apr_log_var - np.log(4.0),
+        honest.rpr_pose,
+        honest.rpr_log_var + np.log(10.0),
+        gt_pose=honest.gt_pose,
+    )
     result = calibrate(p)
     assert result.apr_scale == pytest.approx(4.0, rel=0.15)
     assert result.rpr_scale == pytest.approx(0.1, rel=0.15)

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
+from _helpers import numerical_jacobian, random_rotvec, relative_error
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from vkfpos_filter import InputError, so3
-from _helpers import numerical_jacobian, random_rotvec, relative_error
 
 ANGLES = [0.0, 1e-12, 1e-8, 1e-4, 0.3, 1.0, 2.5, np.pi - 1e-9]
 JACOBIAN_ANGLES = [1e-8, 3e-8, 0.01, 0.019, 0.021, 0.7, 2.0, np.pi - 1e-6]
@@ -62,7 +62,6 @@ def test_hat_vee():
     assert np.allclose(so3.vee(so3.hat(theta)), theta)
     with pytest.raises(InputError, match="skew"):
         so3.vee(np.eye(3))
-
 
 
 @pytest.mark.parametrize("angle", JACOBIAN_ANGLES)

@@ -83,7 +83,11 @@ def _log(T):
     angle = so3._norm(theta)
     D = so3._D(angle)
     # rho = Jl(theta)^-1 t = t - 1/2 theta x t + D (theta (theta . t) - |theta|^2 t)
-    rho = t - 0.5 * so3._cross(theta, t) + D[..., None] * (so3._dot(theta, t)[..., None] * theta - (angle * angle)[..., None] * t)
+    rho = (
+        t
+        - 0.5 * so3._cross(theta, t)
+        + D[..., None] * (so3._dot(theta, t)[..., None] * theta - (angle * angle)[..., None] * t)
+    )
     return np.concatenate((rho, theta), axis=-1)
 
 

@@ -121,7 +121,9 @@ def _run(predictions, *, smooth, gate, apr_scale, rpr_scale, reinit_after, itera
     if estimator == "ukf":
         from .ukf import ukf_forward
 
-        X, P, nis, accepted, X_prior, P_prior, start = ukf_forward(Z, R, valid, U, Q, gate=gate, reinit_after=reinit_after)
+        X, P, nis, accepted, X_prior, P_prior, start = ukf_forward(
+            Z, R, valid, U, Q, gate=gate, reinit_after=reinit_after
+        )
     else:
         X, P, nis, accepted, X_prior, P_prior, start = _forward(
             Z, R, valid, U, Q, F, gate=gate, reinit_after=reinit_after, iterations=iterations, keep_priors=smooth

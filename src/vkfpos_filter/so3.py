@@ -100,7 +100,9 @@ def _jacobian(theta, sign):
     t = _norm(theta)
     _, B, C = _sin_terms(t)
     scale = (1.0 - C * t * t)[..., None, None]
-    return scale * _identity_like(t.shape) + sign * B[..., None, None] * _hat(theta) + C[..., None, None] * _outer(theta)
+    return (
+        scale * _identity_like(t.shape) + sign * B[..., None, None] * _hat(theta) + C[..., None, None] * _outer(theta)
+    )
 
 
 def _jacobian_inv(theta, sign):

@@ -33,6 +33,9 @@ from .trajectory import Trajectory
 __all__ = ["read_trajectory", "write_trajectory", "detect_format", "associate", "FORMATS"]
 
 FORMATS = ("tum", "kitti", "euroc", "csv", "npz")
+_EUROC_HEADER = (
+    "#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_R_w [], q_RS_R_x [], q_RS_R_y [], q_RS_R_z []\n"
+)
 #: Tolerance on quaternion norms and rotation orthonormality in text files.
 TEXT_TOL = 1e-3
 
@@ -191,7 +194,9 @@ def _read_csv(path):
             continue
         fields = line.split(",")
         if len(fields) != len(header):
-            raise FileFormatError(f"{path}:{number}: expected {len(header)} columns as in the header, got {len(fields)}")
+            raise FileFormatError(
+                f"{path}:{number}: expected {len(header)} columns as in the header, got {len(fields)}"
+            )
         try:
             rows.append([float(fields[index[key]]) for key in _CSV_NAMES])
         except ValueError as error:
@@ -222,7 +227,9 @@ def _read_npz(path):
         t, poses = archive["timestamps"].astype(np.float64), archive["pose"].astype(np.float64)
         n = len(t)
         if t.ndim != 1 or poses.shape != (n, 4, 4):
-            raise FileFormatError(f"{path}: expected timestamps (N,) and pose (N, 4, 4), got {t.shape} and {poses.shape}")
+            raise FileFormatError(
+                f"{path}: expected timestamps (N,) and pose (N, 4, 4), got {t.shape} and {poses.shape}"
+            )
         covs = archive["cov"].astype(np.float64) if "cov" in archive.files else None
         if covs is not None and covs.shape != (n, 6, 6):
             raise FileFormatError(f"{path}: `cov` has shape {covs.shape}, expected ({n}, 6, 6)")
@@ -295,7 +302,7 @@ def write_trajectory(path, trajectory, format=None):
         elif format == "kitti":
             file.write(_format_rows(trajectory.poses[:, :3, :].reshape(-1, 12), "%.12e"))
         elif format == "euroc":
-            file.write("#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []\n")
+            file.write(_EUROC_HEADER)
             wxyz = q_xyzw[:, [3, 0, 1, 2]]
             for ns, p, q in zip(np.round(t * 1e9).astype(np.int64), position, wxyz, strict=True):
                 file.write(f"{ns}," + ",".join(f"{x:.9f}" for x in (*p, *q)) + "\n")
