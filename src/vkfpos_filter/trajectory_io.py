@@ -130,7 +130,7 @@ def _check_increasing(path, timestamps, lines):
     steps = np.diff(timestamps)
     if np.any(steps <= 0):
         k = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise FileFormatError(f"{path}:{lines[k]}: timestamp {timestamps[k]!r} does not increase")
+        raise FileFormatError(f"{path}:{lines[k]}: timestamp {float(timestamps[k])!r} does not increase")
 
 
 def _read_tum(path):

@@ -11,8 +11,8 @@ import sys
 from .. import __version__
 from ..errors import VkfposError
 
-#: verb -> (module, one-line help)
-VERBS = {}
+#: The verbs, in the order `vkfpos --help` lists them (module names under vkfpos_filter.cli).
+VERBS = ("filter", "calibrate", "eval", "plot", "compare")
 
 
 def build_parser():

@@ -1,0 +1,40 @@
+"""Filter and smooth a predictions file from Python.
+
+Simulates APR/RPR predictions (with 3 % gross APR outliers) along a handheld
+camera path, saves them in the predictions format, then loads, filters,
+smooths and evaluates them. Run: python examples/filter_predictions.py [OUT_DIR]
+"""
+
+import sys
+from pathlib import Path
+
+from vkfpos_filter.evaluation import evaluate, paper_table
+from vkfpos_filter.predictions import load_predictions, save_predictions
+from vkfpos_filter.sequence import dead_reckoning, filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.trajectory import Trajectory
+from vkfpos_filter.trajectory_io import write_trajectory
+
+
+def main(out_dir="vkfpos-example"):
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    timestamps, poses = handheld_trajectory(900, seed=7)  # 30 s at 30 fps
+    save_predictions(out / "predictions.npz", simulate_predictions(timestamps, poses, outlier_rate=0.03, seed=8))
+
+    predictions = load_predictions(out / "predictions.npz")
+    ground_truth = Trajectory(predictions.timestamps, predictions.gt_T)
+    methods = {
+        "APR alone (single-shot)": single_shot(predictions),
+        "RPR dead-reckoning": dead_reckoning(predictions),
+        "EKF (temporal)": filter_sequence(predictions),
+        "RTS smoother": smooth_sequence(predictions),
+    }
+    write_trajectory(out / "ekf.tum", methods["EKF (temporal)"])
+    write_trajectory(out / "smoother.tum", methods["RTS smoother"])
+    print(paper_table({name: evaluate(trajectory, ground_truth) for name, trajectory in methods.items()}))
+    print(f"\nwrote {out / 'predictions.npz'}, {out / 'ekf.tum'} and {out / 'smoother.tum'}")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])

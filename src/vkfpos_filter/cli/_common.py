@@ -1,0 +1,86 @@
+"""Pieces shared by the verbs: common options, tables, JSON output."""
+
+import json
+import math
+from pathlib import Path
+
+from .._files import atomic_open
+
+
+def add_filter_options(parser):
+    """Options of the filter itself, shared by `filter`, `run` and `demo`."""
+    group = parser.add_argument_group("filter")
+    gate = group.add_mutually_exclusive_group()
+    gate.add_argument(
+        "--gate",
+        type=float,
+        default=0.999,
+        metavar="P",
+        help="chi-square gate probability for APR updates (default 0.999)",
+    )
+    gate.add_argument("--no-gate", action="store_true", help="accept every APR update")
+    group.add_argument("--apr-scale", type=scale_value, default=1.0, metavar="S", help="factor on APR variances: S or ST,SR")
+    group.add_argument("--rpr-scale", type=scale_value, default=1.0, metavar="S", help="factor on RPR variances: S or ST,SR")
+    group.add_argument("--estimator", choices=("ekf", "ukf"), default="ekf", help="EKF (default) or filterpy UKF")
+    group.add_argument("--iterations", type=int, default=1, metavar="N", help="update iterations (>1: iterated EKF)")
+    group.add_argument(
+        "--reinit-after",
+        type=int,
+        default=10,
+        metavar="K",
+        help="re-initialize from the APR after K consecutive rejections (0: never; default 10)",
+    )
+
+
+def filter_kwargs(args):
+    """Keyword arguments of filter_sequence/smooth_sequence from the parsed options."""
+    return {
+        "gate": None if args.no_gate else args.gate,
+        "apr_scale": args.apr_scale,
+        "rpr_scale": args.rpr_scale,
+        "estimator": args.estimator,
+        "iterations": args.iterations,
+        "reinit_after": args.reinit_after or None,
+    }
+
+
+def scale_value(text):
+    """'2' -> 2.0 and '2,3' -> (2.0, 3.0) (translation, rotation)."""
+    import argparse
+
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected a number or two numbers 'ST,SR', got {text!r}") from error
+    if len(values) not in (1, 2) or not all(v > 0 and math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected one or two positive numbers, got {text!r}")
+    return values[0] if len(values) == 1 else values
+
+
+def write_json(path, data):
+    """Write JSON atomically (NaN written as null)."""
+
+    def clean(value):
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        if isinstance(value, dict):
+            return {key: clean(v) for key, v in value.items()}
+        if isinstance(value, list | tuple):
+            return [clean(v) for v in value]
+        return value
+
+    with atomic_open(Path(path), "w") as file:
+        json.dump(clean(data), file, indent=2)
+        file.write("\n")
+
+
+def table(headers, rows):
+    """A Markdown table with aligned columns."""
+    cells = [list(map(str, headers))] + [[str(c) for c in row] for row in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(headers))]
+
+    def line(row):
+        return "| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |"
+
+    separator = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+    return "\n".join([line(cells[0]), separator] + [line(row) for row in cells[1:]])

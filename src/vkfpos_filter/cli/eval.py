@@ -1,0 +1,61 @@
+"""`vkfpos eval`: errors of an estimate against ground truth (paper metrics, ATE, RPE)."""
+
+
+def add_parser(subparsers):
+    from ._io_options import add_association_options
+
+    parser = subparsers.add_parser(
+        "eval",
+        help="errors of an estimated trajectory against ground truth",
+        description="Median/mean/RMSE/max translation (m) and rotation (deg) errors as the papers report "
+        "them, ATE, RPE and success rates, with the definitions of evo's APE (trans_part, angle_deg) and RPE.",
+    )
+    parser.add_argument("estimate", metavar="EST", help="estimated trajectory (TUM, KITTI, EuRoC, CSV or .npz)")
+    parser.add_argument("ground_truth", metavar="GT", help="ground-truth trajectory")
+    parser.add_argument("--align", choices=("none", "se3", "sim3"), default="none", help="alignment (default none)")
+    parser.add_argument("--n-align", type=int, metavar="N", help="align on the first N matched poses only")
+    parser.add_argument("--rpe-delta", type=float, default=1, metavar="N", help="RPE pair spacing (default 1)")
+    parser.add_argument("--rpe-unit", choices=("frames", "m"), default="frames", help="unit of --rpe-delta")
+    parser.add_argument("--json", metavar="OUT.json", help="also write the results as JSON")
+    add_association_options(parser)
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    from ..evaluation import evaluate
+    from ._common import table, write_json
+    from ._io_options import read_inputs
+
+    (estimate,), gt = read_inputs(args, [args.estimate], args.ground_truth)
+    delta = int(args.rpe_delta) if args.rpe_unit == "frames" else args.rpe_delta
+    result = evaluate(
+        estimate,
+        gt,
+        align=args.align,
+        max_diff=args.t_max_diff,
+        offset=args.t_offset,
+        rpe_delta=delta,
+        rpe_unit=args.rpe_unit,
+        n_align=args.n_align,
+    )
+    t, r = result["translation_m"], result["rotation_deg"]
+    print(f"{result['frames']} matched frames (of {len(estimate)} estimated, {len(gt)} ground truth), align {args.align}")
+    rows = [
+        ("translation (m)", *(f"{t[k]:.4f}" for k in ("median", "mean", "rmse", "max"))),
+        ("rotation (deg)", *(f"{r[k]:.3f}" for k in ("median", "mean", "rmse", "max"))),
+    ]
+    print(table(("error", "median", "mean", "rmse", "max"), rows))
+    print(f"\nATE RMSE: {result['ate_rmse_m']:.4f} m")
+    print(
+        f"RPE (delta {args.rpe_delta:g} {args.rpe_unit}): translation RMSE {result['rpe_translation_m']['rmse']:.4f} m, "
+        f"rotation RMSE {result['rpe_rotation_deg']['rmse']:.3f} deg"
+    )
+    print("success rates: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in result["success_rates"].items()))
+    if "calibration" in result:
+        c = result["calibration"]
+        regions = ", ".join(f"{k} {100 * v['observed']:.1f} % (ideal {100 * v['ideal']:.1f} %)" for k, v in c["regions"].items())
+        print(f"calibration: mean NEES {c['mean_nees']:.2f} (ideal 6); inside {regions}")
+    if args.json:
+        write_json(args.json, result)
+        print(f"wrote {args.json}")
+    return 0

@@ -1,0 +1,67 @@
+"""`vkfpos filter`: fuse a predictions file into a trajectory."""
+
+import sys
+
+
+def add_parser(subparsers):
+    from ._common import add_filter_options
+
+    parser = subparsers.add_parser(
+        "filter",
+        help="filter (or smooth) a predictions .npz into a TUM trajectory",
+        description="Fuse APR measurements and RPR controls of a predictions file with the SE(3) EKF "
+        "(and, with --smooth, the RTS smoother). Prints a summary and, when the file holds gt_pose, "
+        "the errors of APR alone, RPR dead-reckoning, the EKF and the smoother.",
+    )
+    parser.add_argument("predictions", metavar="PRED.npz", help="predictions file (see the README)")
+    parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write (TUM)")
+    parser.add_argument("--smooth", action="store_true", help="write the smoothed trajectory instead of the filtered")
+    parser.add_argument("--save-npz", metavar="OUT.npz", help="also write poses, covariances, NIS and acceptance")
+    add_filter_options(parser)
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    import numpy as np
+
+    from ..evaluation import evaluate
+    from ..predictions import load_predictions
+    from ..sequence import dead_reckoning, filter_sequence, single_shot, smooth_sequence
+    from ..trajectory import Trajectory
+    from ..trajectory_io import write_trajectory
+    from ._common import filter_kwargs, table
+
+    predictions = load_predictions(args.predictions)
+    options = filter_kwargs(args)
+    filtered = filter_sequence(predictions, **options)
+    smoothed = smooth_sequence(predictions, **options) if args.smooth or predictions.gt_pose is not None else None
+    result = smoothed if args.smooth else filtered
+    write_trajectory(args.output, result, "tum")
+    if args.save_npz:
+        result.save_npz(args.save_npz)
+    valid = predictions.apr_valid
+    updates = int(valid.sum()) - 1
+    rejected = int((valid & ~filtered.accepted).sum())
+    nis = filtered.nis[valid & filtered.accepted & np.isfinite(filtered.nis)]
+    print(f"{args.predictions}: {len(predictions)} frames, {updates + 1} with an APR")
+    print(f"APR updates rejected by the gate: {rejected} of {updates}")
+    print(f"mean NIS of accepted updates: {nis.mean() if len(nis) else float('nan'):.2f} (6 when consistent)")
+    print(f"wrote {args.output}" + (f" and {args.save_npz}" if args.save_npz else ""))
+    if predictions.gt_pose is not None:
+        gt = Trajectory(predictions.timestamps, predictions.gt_T)
+        methods = {
+            "APR alone (single-shot)": single_shot(predictions, apr_scale=args.apr_scale),
+            "RPR dead-reckoning": dead_reckoning(predictions, rpr_scale=args.rpr_scale),
+            f"{args.estimator.upper()} (temporal)": filtered,
+            "smoother": smoothed,
+        }
+        rows = []
+        for name, trajectory in methods.items():
+            r = evaluate(trajectory, gt, max_diff=1e-6)
+            t, q = r["translation_m"], r["rotation_deg"]
+            rows.append((name, f"{t['median']:.3f}", f"{q['median']:.2f}", f"{t['mean']:.3f}", f"{q['mean']:.2f}"))
+        headers = ("method", "median m", "median deg", "mean m", "mean deg")
+        print()
+        print(table(headers, rows))
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,96 @@
+"""Evaluate an estimated trajectory against ground truth, the way `vkfpos eval` reports it."""
+
+import numpy as np
+
+from . import metrics
+from .errors import InputError
+from .trajectory_io import associate
+
+__all__ = ["evaluate", "paper_table"]
+
+
+def evaluate(
+    estimate,
+    reference,
+    *,
+    align="none",
+    max_diff=0.01,
+    offset=0.0,
+    rpe_delta=1,
+    rpe_unit="frames",
+    n_align=None,
+    thresholds=metrics.DEFAULT_THRESHOLDS,
+):
+    """Errors of ``estimate`` against ``reference`` after timestamp association.
+
+    Parameters
+    ----------
+    estimate, reference : Trajectory
+    align : {"none", "se3", "sim3"}
+        Alignment of the estimate before computing errors (default none: APR
+        results live in the scene frame, as in the papers).
+    max_diff, offset : float
+        Association tolerance and the offset added to the estimate's times (s).
+    rpe_delta, rpe_unit
+        RPE pair spacing, in frames or metres travelled.
+    n_align : int, optional
+        Estimate the alignment on the first n matched poses only.
+
+    Returns
+    -------
+    dict
+        ``frames``, ``translation_m`` and ``rotation_deg`` (median, mean, rmse,
+        max), ``ate_rmse_m``, ``rpe_translation_m`` and ``rpe_rotation_deg``
+        (rmse, median), ``success_rates`` and ``alignment``.
+    """
+    i_ref, i_est = associate(reference, estimate, max_diff=max_diff, offset=offset)
+    T_true = reference.poses[i_ref]
+    T_est = metrics.align(estimate.poses[i_est], T_true, align, n_align=n_align)
+    t_err = metrics.translation_errors(T_est, T_true)
+    r_err = metrics.rotation_errors(T_est, T_true)
+
+    def keys(summary, names):
+        return {name: summary[name] for name in names}
+
+    result = {
+        "frames": int(len(i_ref)),
+        "alignment": align,
+        "translation_m": keys(metrics.summarize(t_err), ("median", "mean", "rmse", "max")),
+        "rotation_deg": keys(metrics.summarize(r_err), ("median", "mean", "rmse", "max")),
+        "ate_rmse_m": float(np.sqrt(np.mean(t_err**2))),
+        "success_rates": metrics.success_rates(t_err, r_err, thresholds),
+    }
+    try:
+        rpe_t, rpe_r = metrics.rpe(T_est, T_true, rpe_delta, rpe_unit)
+        result["rpe_translation_m"] = keys(metrics.summarize(rpe_t), ("rmse", "median"))
+        result["rpe_rotation_deg"] = keys(metrics.summarize(rpe_r), ("rmse", "median"))
+    except InputError:  # too few frames for one pair at this delta
+        result["rpe_translation_m"] = {"rmse": float("nan"), "median": float("nan")}
+        result["rpe_rotation_deg"] = {"rmse": float("nan"), "median": float("nan")}
+    if estimate.covs is not None and align == "none":  # covariances hold in the estimate's own frame
+        nees = metrics.nees(estimate.poses[i_est], estimate.covs[i_est], T_true)
+        result["calibration"] = metrics.calibration_summary(nees)
+    return result
+
+
+def paper_table(results):
+    """Rows (method, median m, median deg, mean m, mean deg) of named :func:`evaluate` results.
+
+    Parameters
+    ----------
+    results : dict of str -> dict
+        Method name to its :func:`evaluate` result.
+
+    Returns
+    -------
+    str
+        A Markdown table.
+    """
+    lines = [
+        "| method | median translation (m) | median rotation (deg) | mean translation (m) | mean rotation (deg) |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, r in results.items():
+        t, q = r["translation_m"], r["rotation_deg"]
+        lines.append(f"| {name} | {t['median']:.3f} | {q['median']:.2f} | {t['mean']:.3f} | {q['mean']:.2f} |")
+    return "\n".join(lines)

@@ -1,0 +1,90 @@
+"""Smoke and behaviour tests of the filter, calibrate, eval, plot and compare verbs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from vkfpos_filter.cli import main
+from vkfpos_filter.predictions import save_predictions
+from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.trajectory import Trajectory
+from vkfpos_filter.trajectory_io import read_trajectory, write_trajectory
+
+
+@pytest.fixture
+def files(tmp_path):
+    t, T = handheld_trajectory(300, seed=0)
+    p = simulate_predictions(t, T, seed=1, outlier_rate=0.02)
+    save_predictions(tmp_path / "pred.npz", p)
+    write_trajectory(tmp_path / "gt.tum", Trajectory(t, T))
+    return tmp_path
+
+
+def test_filter_writes_tum_and_npz_and_prints_table(files, capsys):
+    assert main(["filter", str(files / "pred.npz"), "-o", str(files / "out.tum"), "--save-npz", str(files / "out.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "APR updates rejected by the gate" in out and "smoother" in out and "RPR dead-reckoning" in out
+    traj = read_trajectory(files / "out.tum")
+    assert len(traj) == 300
+    with np.load(files / "out.npz") as archive:
+        assert set(archive.files) == {"timestamps", "pose", "cov", "nis", "accepted"}
+        assert archive["cov"].shape == (300, 6, 6) and archive["accepted"].dtype == bool
+        assert np.allclose(archive["pose"], traj.poses, atol=1e-8)
+
+
+def test_filter_options(files, capsys):
+    base = ["filter", str(files / "pred.npz"), "-o", str(files / "s.tum")]
+    assert main(base + ["--smooth", "--no-gate", "--apr-scale", "2", "--rpr-scale", "1,2"]) == 0
+    assert main(base + ["--estimator", "ukf", "--gate", "0.99"]) == 0
+    assert main(base + ["--iterations", "2", "--reinit-after", "0"]) == 0
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(base + ["--apr-scale", "-1"])
+    with pytest.raises(SystemExit):
+        main(base + ["--gate", "0.9", "--no-gate"])
+
+
+def test_filter_reports_bad_file_in_one_line(files, capsys):
+    np.savez(files / "bad.npz", timestamps=np.zeros(3))
+    assert main(["filter", str(files / "bad.npz"), "-o", str(files / "x.tum")]) == 1
+    err = capsys.readouterr().err
+    assert "bad.npz: missing key(s)" in err and "Traceback" not in err
+    assert not (files / "x.tum").exists()
+
+
+def test_calibrate(files, capsys):
+    assert main(["calibrate", str(files / "pred.npz"), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert 0.7 < result["apr_scale"] < 1.4 and "filter_nees_after" in result
+    assert main(["calibrate", str(files / "pred.npz"), "--per-block"]) == 0
+    assert "--apr-scale" in capsys.readouterr().out
+
+
+def test_eval_json_keys(files, capsys):
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "out.tum")])
+    capsys.readouterr()
+    assert main(["eval", str(files / "out.tum"), str(files / "gt.tum"), "--json", str(files / "r.json")]) == 0
+    assert "ATE RMSE" in capsys.readouterr().out
+    r = json.loads((files / "r.json").read_text())
+    assert r["frames"] == 300
+    for key in ("translation_m", "rotation_deg"):
+        assert set(r[key]) == {"median", "mean", "rmse", "max"}
+    assert set(r["rpe_translation_m"]) == {"rmse", "median"} and "ate_rmse_m" in r
+    assert "0.25m,2deg" in r["success_rates"]
+    assert main(["eval", str(files / "out.tum"), str(files / "gt.tum"), "--align", "sim3", "--rpe-delta", "0.2",
+                 "--rpe-unit", "m"]) == 0
+
+
+def test_plot_and_compare(files, capsys):
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "ekf.tum"), "--save-npz", str(files / "ekf.npz")])
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "rts.tum"), "--smooth"])
+    capsys.readouterr()
+    png = files / "fig.png"
+    assert main(["plot", str(files / "ekf.tum"), str(files / "gt.tum"), "-o", str(png), "--cov", str(files / "ekf.npz")]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert main(["compare", str(files / "gt.tum"), str(files / "ekf.tum"), str(files / "rts.tum"), "--names", "EKF",
+                 "RTS"]) == 0
+    out = capsys.readouterr().out
+    assert "| EKF |" in out and "| RTS |" in out and "median translation (m)" in out
+    assert main(["compare", str(files / "gt.tum"), str(files / "ekf.tum"), "--names", "a", "b"]) == 1

@@ -1,0 +1,130 @@
+"""Trajectory files: round trips of every format, real files, association, malformed rows."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vkfpos_filter import FileFormatError, InputError, se3
+from vkfpos_filter.simulation import handheld_trajectory
+from vkfpos_filter.trajectory import Trajectory
+from vkfpos_filter.trajectory_io import associate, detect_format, read_trajectory, write_trajectory
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
+
+
+@pytest.fixture
+def trajectory():
+    t, T = handheld_trajectory(50, seed=0)
+    return Trajectory(t + 1_400_000_000.0, T, np.broadcast_to(np.eye(6), (50, 6, 6)).copy())
+
+
+@pytest.mark.parametrize("format, name", [("tum", "a.tum"), ("tum", "a.txt"), ("euroc", "a.csv"), ("csv", "b.csv"),
+                                          ("npz", "a.npz")])
+def test_round_trip(tmp_path, trajectory, format, name):
+    path = tmp_path / name
+    write_trajectory(path, trajectory, format)
+    assert detect_format(path) == format
+    back = read_trajectory(path)
+    assert np.allclose(back.timestamps, trajectory.timestamps, atol=1e-6 if format != "euroc" else 1e-6)
+    assert np.allclose(back.poses, trajectory.poses, atol=2e-9)
+    if format == "npz":
+        assert np.array_equal(back.covs, trajectory.covs)
+
+
+def test_kitti_round_trip_with_times(tmp_path, trajectory):
+    write_trajectory(tmp_path / "poses.txt", trajectory, "kitti")
+    assert detect_format(tmp_path / "poses.txt") == "kitti"
+    np.savetxt(tmp_path / "times.txt", trajectory.timestamps, fmt="%.9f")
+    back = read_trajectory(tmp_path / "poses.txt", times=tmp_path / "times.txt")
+    assert np.allclose(back.poses, trajectory.poses, atol=1e-11)
+    assert np.allclose(back.timestamps, trajectory.timestamps)
+    assert np.array_equal(read_trajectory(tmp_path / "poses.txt").timestamps, np.arange(50))
+
+
+def test_real_tum_file():
+    traj = read_trajectory(DATA / "freiburg1_xyz-groundtruth.txt")
+    assert len(traj) == 3000
+    first = [1305031098.6659, 1.3563, 0.6305, 1.6380, 0.6132, 0.5962, -0.3311, -0.3986]
+    lines = [l for l in (DATA / "freiburg1_xyz-groundtruth.txt").read_text().splitlines() if not l.startswith("#")]
+    values = [float(x) for x in lines[0].split()]
+    assert np.allclose(values, first, atol=1e-4)
+    q = np.array(values[4:])
+    assert np.allclose(traj.poses[0, :3, :3], se3.from_quaternion(np.zeros(3), q / np.linalg.norm(q), order="xyzw")[:3, :3])
+    assert np.allclose(traj.poses[0, :3, 3], values[1:4])
+
+
+def test_real_kitti_file():
+    traj = read_trajectory(DATA / "KITTI_00_gt.txt", times=DATA / "KITTI_00_gt_times.txt")
+    assert len(traj) == 4541
+    row = np.array([float(x) for x in (DATA / "KITTI_00_gt.txt").read_text().splitlines()[100].split()])
+    assert np.allclose(traj.poses[100, :3, :], row.reshape(3, 4), atol=1e-6)
+    assert traj.timestamps[-1] > 400
+
+
+def test_real_euroc_file():
+    traj = read_trajectory(DATA / "V102_groundtruth.csv")
+    assert len(traj) == 16702
+    line = (DATA / "V102_groundtruth.csv").read_text().splitlines()[1].split(",")
+    assert traj.timestamps[0] == pytest.approx(int(line[0]) * 1e-9)
+    w, x, y, z = (float(v) for v in line[4:8])
+    R = se3.from_quaternion(np.zeros(3), [w, x, y, z], order="wxyz")[:3, :3]
+    assert np.allclose(traj.poses[0, :3, :3], R, atol=1e-6)
+
+
+def test_association_with_offset_and_jitter():
+    rng = np.random.default_rng(1)
+    t = np.arange(100) * 0.1
+    a = Trajectory(t, se3.identity((100,)))
+    b_times = t[::2] + 100.0 + rng.uniform(-0.004, 0.004, 50)
+    b = Trajectory(b_times, se3.identity((50,)))
+    i, j = associate(a, b, max_diff=0.01, offset=-100.0)
+    assert np.array_equal(i, np.arange(0, 100, 2)) and np.array_equal(j, np.arange(50))
+    with pytest.raises(InputError, match="no matching timestamps"):
+        associate(a, b, max_diff=0.01)
+    # a frame farther than max_diff is dropped
+    b_times[10] += 0.02
+    i, j = associate(a, Trajectory(b_times, se3.identity((50,))), max_diff=0.01, offset=-100.0)
+    assert 10 not in j and len(j) == 49
+
+
+def test_association_real_tum_pair():
+    gt = read_trajectory(DATA / "freiburg1_xyz-groundtruth.txt")
+    est = read_trajectory(DATA / "freiburg1_xyz-rgbdslam.txt")
+    i, j = associate(gt, est, max_diff=0.01)
+    assert 700 < len(i) <= len(est)
+    assert np.all(np.abs(gt.timestamps[i] - est.timestamps[j]) <= 0.01)
+
+
+@pytest.mark.parametrize(
+    "content, format, message",
+    [
+        ("0 1 2 3 0 0 0 1\n1 1 2 3 0 0 0\n", "tum", r"bad.txt:2: expected 8 columns"),
+        ("# c\n0 1 2 3 0 0 0 1\n1 1 x 3 0 0 0 1\n", "tum", r"bad.txt:3: not a number"),
+        ("0 1 2 3 0 0 0 2\n", "tum", r"bad.txt:1: quaternion norm 2"),
+        ("0 1 2 3 0 0 0 1\n0 1 2 3 0 0 0 1\n", "tum", r"bad.txt:2: timestamp 0.0 does not increase"),
+        ("1 0 0 0 0 1 0 0 0 0 2 0\n", "kitti", r"bad.txt:1: the 3x3 block is not a rotation"),
+        ("0 1 2 3 nan 0 0 1\n", "tum", r"bad.txt:1: NaN or inf"),
+        ("1 2 3\n", None, r"bad.txt:1: cannot detect the format from 3 columns"),
+        ("", "tum", r"bad.txt: no data lines"),
+    ],
+)
+def test_malformed_rows_name_file_and_line(tmp_path, content, format, message):
+    path = tmp_path / "bad.txt"
+    path.write_text(content)
+    with pytest.raises(FileFormatError, match=message):
+        read_trajectory(path, format)
+
+
+def test_malformed_csv_and_npz(tmp_path):
+    path = tmp_path / "t.csv"
+    path.write_text("time,x,y,z,qx,qy,qz\n0,1,2,3,0,0,0\n")
+    with pytest.raises(FileFormatError, match=r"t.csv:1: the header lacks a column for qw"):
+        read_trajectory(path, "csv")
+    np.savez(tmp_path / "t.npz", timestamps=np.zeros(2))
+    with pytest.raises(FileFormatError, match="missing key `pose`"):
+        read_trajectory(tmp_path / "t.npz")
+    with pytest.raises(FileNotFoundError):
+        read_trajectory(tmp_path / "missing.tum")
+    with pytest.raises(InputError, match="unknown trajectory format"):
+        read_trajectory(path, "bag")
