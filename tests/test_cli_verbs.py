@@ -22,7 +22,10 @@ def files(tmp_path):
 
 
 def test_filter_writes_tum_and_npz_and_prints_table(files, capsys):
-    assert main(["filter", str(files / "pred.npz"), "-o", str(files / "out.tum"), "--save-npz", str(files / "out.npz")]) == 0
+    assert (
+        main(["filter", str(files / "pred.npz"), "-o", str(files / "out.tum"), "--save-npz", str(files / "out.npz")])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "APR updates rejected by the gate" in out and "smoother" in out and "RPR dead-reckoning" in out
     traj = read_trajectory(files / "out.tum")
@@ -72,8 +75,22 @@ def test_eval_json_keys(files, capsys):
         assert set(r[key]) == {"median", "mean", "rmse", "max"}
     assert set(r["rpe_translation_m"]) == {"rmse", "median"} and "ate_rmse_m" in r
     assert "0.25m,2deg" in r["success_rates"]
-    assert main(["eval", str(files / "out.tum"), str(files / "gt.tum"), "--align", "sim3", "--rpe-delta", "0.2",
-                 "--rpe-unit", "m"]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                str(files / "out.tum"),
+                str(files / "gt.tum"),
+                "--align",
+                "sim3",
+                "--rpe-delta",
+                "0.2",
+                "--rpe-unit",
+                "m",
+            ]
+        )
+        == 0
+    )
 
 
 def test_plot_and_compare(files, capsys):
@@ -81,10 +98,17 @@ def test_plot_and_compare(files, capsys):
     main(["filter", str(files / "pred.npz"), "-o", str(files / "rts.tum"), "--smooth"])
     capsys.readouterr()
     png = files / "fig.png"
-    assert main(["plot", str(files / "ekf.tum"), str(files / "gt.tum"), "-o", str(png), "--cov", str(files / "ekf.npz")]) == 0
+    assert (
+        main(["plot", str(files / "ekf.tum"), str(files / "gt.tum"), "-o", str(png), "--cov", str(files / "ekf.npz")])
+        == 0
+    )
     assert png.read_bytes()[:4] == b"\x89PNG"
-    assert main(["compare", str(files / "gt.tum"), str(files / "ekf.tum"), str(files / "rts.tum"), "--names", "EKF",
-                 "RTS"]) == 0
+    assert (
+        main(
+            ["compare", str(files / "gt.tum"), str(files / "ekf.tum"), str(files / "rts.tum"), "--names", "EKF", "RTS"]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "| EKF |" in out and "| RTS |" in out and "median translation (m)" in out
     assert main(["compare", str(files / "gt.tum"), str(files / "ekf.tum"), "--names", "a", "b"]) == 1

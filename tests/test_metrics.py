@@ -22,7 +22,9 @@ from vkfpos_filter.simulation import handheld_trajectory
 
 
 def _noisy(T, rng, t_sigma=0.05, r_sigma=0.02):
-    return T @ se3.exp(np.concatenate((t_sigma * rng.normal(size=(len(T), 3)), r_sigma * rng.normal(size=(len(T), 3))), 1))
+    return T @ se3.exp(
+        np.concatenate((t_sigma * rng.normal(size=(len(T), 3)), r_sigma * rng.normal(size=(len(T), 3))), 1)
+    )
 
 
 def test_known_offsets_and_rotations():
@@ -72,7 +74,6 @@ def test_alignment_removes_a_rigid_offset_and_ate_is_rmse():
     T_est = offset @ T
     assert ate(T_est, T, "se3") < 1e-10
     assert ate(T_est, T, "none") > 1.0
-    S = np.diag([2.0, 2.0, 2.0, 1.0])
     scaled = offset @ T.copy()
     scaled[:, :3, 3] *= 2.0
     assert ate(scaled, T, "sim3") < 1e-10 and ate(scaled, T, "se3") > 0.1
@@ -129,7 +130,9 @@ def test_ape_matches_evo_definitions():
     _, Q = handheld_trajectory(100, seed=3)
     P = _noisy(Q, rng)
     trans = np.linalg.norm(Q[:, :3, 3] - P[:, :3, 3], axis=1)
-    angle = [np.degrees(Rotation.from_matrix((np.linalg.inv(p) @ q)[:3, :3]).magnitude()) for p, q in zip(P, Q)]
+    angle = [
+        np.degrees(Rotation.from_matrix((np.linalg.inv(p) @ q)[:3, :3]).magnitude()) for p, q in zip(P, Q, strict=True)
+    ]
     assert np.allclose(translation_errors(P, Q), trans, atol=1e-12)
     assert np.allclose(rotation_errors(P, Q), angle, atol=1e-9)
 

@@ -19,8 +19,9 @@ def trajectory():
     return Trajectory(t + 1_400_000_000.0, T, np.broadcast_to(np.eye(6), (50, 6, 6)).copy())
 
 
-@pytest.mark.parametrize("format, name", [("tum", "a.tum"), ("tum", "a.txt"), ("euroc", "a.csv"), ("csv", "b.csv"),
-                                          ("npz", "a.npz")])
+@pytest.mark.parametrize(
+    "format, name", [("tum", "a.tum"), ("tum", "a.txt"), ("euroc", "a.csv"), ("csv", "b.csv"), ("npz", "a.npz")]
+)
 def test_round_trip(tmp_path, trajectory, format, name):
     path = tmp_path / name
     write_trajectory(path, trajectory, format)
@@ -50,7 +51,9 @@ def test_real_tum_file():
     values = [float(x) for x in lines[0].split()]
     assert np.allclose(values, first, atol=1e-4)
     q = np.array(values[4:])
-    assert np.allclose(traj.poses[0, :3, :3], se3.from_quaternion(np.zeros(3), q / np.linalg.norm(q), order="xyzw")[:3, :3])
+    assert np.allclose(
+        traj.poses[0, :3, :3], se3.from_quaternion(np.zeros(3), q / np.linalg.norm(q), order="xyzw")[:3, :3]
+    )
     assert np.allclose(traj.poses[0, :3, 3], values[1:4])
 
 

@@ -19,8 +19,12 @@ def add_filter_options(parser):
         help="chi-square gate probability for APR updates (default 0.999)",
     )
     gate.add_argument("--no-gate", action="store_true", help="accept every APR update")
-    group.add_argument("--apr-scale", type=scale_value, default=1.0, metavar="S", help="factor on APR variances: S or ST,SR")
-    group.add_argument("--rpr-scale", type=scale_value, default=1.0, metavar="S", help="factor on RPR variances: S or ST,SR")
+    group.add_argument(
+        "--apr-scale", type=scale_value, default=1.0, metavar="S", help="APR variance factor: S or ST,SR"
+    )
+    group.add_argument(
+        "--rpr-scale", type=scale_value, default=1.0, metavar="S", help="RPR variance factor: S or ST,SR"
+    )
     group.add_argument("--estimator", choices=("ekf", "ukf"), default="ekf", help="EKF (default) or filterpy UKF")
     group.add_argument("--iterations", type=int, default=1, metavar="N", help="update iterations (>1: iterated EKF)")
     group.add_argument(

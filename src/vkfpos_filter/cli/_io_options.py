@@ -5,7 +5,7 @@ from ..trajectory_io import FORMATS
 
 def add_association_options(parser):
     group = parser.add_argument_group("association")
-    group.add_argument("--t-max-diff", type=float, default=0.01, metavar="S", help="max time difference (default 0.01 s)")
+    group.add_argument("--t-max-diff", type=float, default=0.01, metavar="S", help="max time difference (0.01 s)")
     group.add_argument("--t-offset", type=float, default=0.0, metavar="S", help="offset added to the estimate's times")
     group.add_argument("--format", choices=FORMATS, help="format of the estimate(s) (default: detected)")
     group.add_argument("--gt-format", choices=FORMATS, help="format of the ground truth (default: detected)")

@@ -39,7 +39,9 @@ def run(args):
         n_align=args.n_align,
     )
     t, r = result["translation_m"], result["rotation_deg"]
-    print(f"{result['frames']} matched frames (of {len(estimate)} estimated, {len(gt)} ground truth), align {args.align}")
+    print(
+        f"{result['frames']} matched frames (of {len(estimate)} estimated, {len(gt)} ground truth), align {args.align}"
+    )
     rows = [
         ("translation (m)", *(f"{t[k]:.4f}" for k in ("median", "mean", "rmse", "max"))),
         ("rotation (deg)", *(f"{r[k]:.3f}" for k in ("median", "mean", "rmse", "max"))),
@@ -47,13 +49,16 @@ def run(args):
     print(table(("error", "median", "mean", "rmse", "max"), rows))
     print(f"\nATE RMSE: {result['ate_rmse_m']:.4f} m")
     print(
-        f"RPE (delta {args.rpe_delta:g} {args.rpe_unit}): translation RMSE {result['rpe_translation_m']['rmse']:.4f} m, "
+        f"RPE (delta {args.rpe_delta:g} {args.rpe_unit}): "
+        f"translation RMSE {result['rpe_translation_m']['rmse']:.4f} m, "
         f"rotation RMSE {result['rpe_rotation_deg']['rmse']:.3f} deg"
     )
     print("success rates: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in result["success_rates"].items()))
     if "calibration" in result:
         c = result["calibration"]
-        regions = ", ".join(f"{k} {100 * v['observed']:.1f} % (ideal {100 * v['ideal']:.1f} %)" for k, v in c["regions"].items())
+        regions = ", ".join(
+            f"{k} {100 * v['observed']:.1f} % (ideal {100 * v['ideal']:.1f} %)" for k, v in c["regions"].items()
+        )
         print(f"calibration: mean NEES {c['mean_nees']:.2f} (ideal 6); inside {regions}")
     if args.json:
         write_json(args.json, result)
