@@ -20,7 +20,7 @@ __all__ = ["handheld_trajectory", "simulate_predictions"]
 _R_LOOK_ALONG_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
-def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), centre=(0.0, 0.0, 1.4), seed=0):
+def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), centre=(0.0, 0.0, 1.4), tilt=0.0, seed=0):
     """A smooth handheld-like camera path: wandering position, turning gaze.
 
     Parameters
@@ -35,6 +35,8 @@ def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), cent
         Amplitudes (m) of the motion along world x, y, z (z up).
     centre : (float, float, float)
         Centre of the motion (m).
+    tilt : float
+        Mean pitch of the gaze (rad, negative looks down).
     seed : int
 
     Returns
@@ -57,7 +59,7 @@ def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), cent
         path = path * (speed / mean_speed) if mean_speed > 0 else path
     position = path + np.asarray(centre)
     yaw = 2.0 * np.sin(2 * np.pi * rng.uniform(0.02, 0.05) * t + rng.uniform(0, 2 * np.pi))
-    pitch = 0.25 * np.sin(2 * np.pi * rng.uniform(0.05, 0.15) * t + rng.uniform(0, 2 * np.pi))
+    pitch = tilt + 0.25 * np.sin(2 * np.pi * rng.uniform(0.05, 0.15) * t + rng.uniform(0, 2 * np.pi))
     roll = 0.1 * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * t + rng.uniform(0, 2 * np.pi))
     R_yaw = so3.exp(yaw[:, None] * np.array([0.0, 0.0, 1.0]))
     R_cam = so3.exp(np.stack((pitch, np.zeros_like(t), roll), axis=1))

@@ -1,0 +1,64 @@
+"""`vkfpos synth`: render synthetic sequences in the 7-Scenes layout."""
+
+
+def _size(text):
+    import argparse
+
+    try:
+        width, height = (int(x) for x in text.lower().split("x"))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected WxH such as 160x120, got {text!r}") from error
+    return width, height
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "synth",
+        help="render a synthetic room dataset (7-Scenes layout)",
+        description="Render handheld-like sequences through a procedurally textured room into OUT_DIR in the "
+        "7-Scenes layout (seq-XX/frame-XXXXXX.color.png and .pose.txt, TrainSplit.txt, TestSplit.txt). The same "
+        "seed gives the same bytes.",
+    )
+    parser.add_argument("out_dir", metavar="OUT_DIR", help="folder to write")
+    parser.add_argument("--frames", type=int, default=300, metavar="N", help="frames per sequence (default 300)")
+    parser.add_argument("--sequences", type=int, default=4, metavar="K", help="number of sequences (default 4)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    parser.add_argument("--size", type=_size, default=(160, 120), metavar="WxH", help="image size (default 160x120)")
+    parser.add_argument(
+        "--scene",
+        default="seed",
+        metavar="SCENE",
+        help="'seed' (default: the scene follows --seed), 'demo' (the demo models' scene; --seed then picks "
+        "only the trajectories) or an integer scene seed",
+    )
+    parser.add_argument("--lighting", type=float, default=0.0, metavar="A", help="lighting change amplitude")
+    parser.add_argument("--motion-blur", type=int, default=0, metavar="K", help="sub-frames averaged for blur")
+    parser.add_argument("--noise", type=float, default=0.0, metavar="SIGMA", help="pixel noise std in [0, 1] units")
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    from ..datasets.synthetic import Augmentation, Scene, write_dataset
+    from ..errors import InputError
+
+    if args.scene == "seed":
+        scene = Scene(args.seed)
+    elif args.scene == "demo":
+        scene = Scene.demo()
+    else:
+        try:
+            scene = Scene(int(args.scene))
+        except ValueError as error:
+            raise InputError(f"--scene must be 'seed', 'demo' or an integer, got {args.scene!r}") from error
+    augmentation = Augmentation(lighting=args.lighting, motion_blur=args.motion_blur, noise=args.noise)
+    out = write_dataset(
+        args.out_dir,
+        frames=args.frames,
+        sequences=args.sequences,
+        seed=args.seed,
+        size=args.size,
+        scene=scene,
+        augmentation=augmentation,
+    )
+    print(f"wrote {args.sequences} sequences of {args.frames} frames ({args.size[0]}x{args.size[1]}) to {out}")
+    return 0

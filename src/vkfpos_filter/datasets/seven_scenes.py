@@ -1,0 +1,114 @@
+"""Microsoft 7-Scenes layout (also written by `vkfpos synth`).
+
+``<scene>/seq-XX/frame-XXXXXX.color.png`` with ``frame-XXXXXX.pose.txt`` (4x4
+T_wc), split files ``TrainSplit.txt`` / ``TestSplit.txt`` (or AtLoc's
+``train_split.txt`` / ``test_split.txt``) listing ``sequenceN`` lines,
+optional ``pose_stats.txt`` (translation mean, then std) and ``stats.txt``
+(pixel mean, then pixel variance, RGB in [0, 1]). Frames are at 30 Hz.
+"""
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .. import so3
+from ..errors import FileFormatError
+from ._sequence import Sequence, natural_key
+
+FPS = 30.0
+_SPLIT_FILES = {"train": ("TrainSplit.txt", "train_split.txt"), "test": ("TestSplit.txt", "test_split.txt")}
+
+
+def is_seven_scenes(root):
+    root = Path(root)
+    if any((root / name).is_file() for names in _SPLIT_FILES.values() for name in names):
+        return True
+    return any(p.is_dir() and any(p.glob("frame-*.color.*")) for p in root.glob("seq-*"))
+
+
+def read_split(path):
+    """Sequence numbers listed in a split file (``sequence1`` lines; ``#`` lines ignored)."""
+    numbers = []
+    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        match = re.fullmatch(r"sequence\s*(\d+)", line, re.IGNORECASE)
+        if match is None:
+            raise FileFormatError(f"{path}:{number}: expected a line like 'sequence1', got {line!r}")
+        numbers.append(int(match.group(1)))
+    return numbers
+
+
+def read_stats(root):
+    """pose_stats.txt and stats.txt of a scene folder, as a dict (empty when absent)."""
+    stats = {}
+    pose_stats, pixel_stats = Path(root) / "pose_stats.txt", Path(root) / "stats.txt"
+    for path, names in (
+        (pose_stats, ("translation_mean", "translation_std")),
+        (pixel_stats, ("pixel_mean", "pixel_var")),
+    ):
+        if path.is_file():
+            try:
+                values = np.loadtxt(path, comments="#", ndmin=2)
+            except ValueError as error:
+                raise FileFormatError(f"{path}: expected two rows of three numbers ({error})") from error
+            if values.shape != (2, 3):
+                raise FileFormatError(f"{path}: expected two rows of three numbers, got shape {values.shape}")
+            stats[names[0]], stats[names[1]] = values[0], values[1]
+    if "pixel_var" in stats:
+        if np.any(stats["pixel_var"] <= 0):
+            raise FileFormatError(f"{pixel_stats}: row 2 holds pixel variances and must be positive")
+        stats["pixel_std"] = np.sqrt(stats.pop("pixel_var"))
+    return stats
+
+
+def _read_pose(path):
+    if not path.is_file():
+        raise FileFormatError(f"{path}: pose file missing for this frame")
+    try:
+        T = np.loadtxt(path, ndmin=2)
+    except ValueError as error:
+        raise FileFormatError(f"{path}: expected a 4x4 matrix ({error})") from error
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise FileFormatError(f"{path}: expected a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if not so3.is_valid(R, 1e-3):
+        raise FileFormatError(f"{path}: the 3x3 block is not a rotation matrix")
+    T = T.copy()
+    T[:3, :3] = so3.project(R)
+    T[3] = (0.0, 0.0, 0.0, 1.0)
+    return T
+
+
+def read_sequence(folder, name, stats):
+    """One ``seq-XX`` folder as a Sequence (frames sorted by number)."""
+    images = sorted(Path(folder).glob("frame-*.color.*"), key=natural_key)
+    if not images:
+        raise FileFormatError(f"{folder}: no frame-XXXXXX.color.png images")
+    frame_numbers = [int(re.search(r"frame-(\d+)", p.name).group(1)) for p in images]
+    poses = np.stack([_read_pose(p.with_name(p.name.split(".")[0] + ".pose.txt")) for p in images])
+    return Sequence(name, np.asarray(frame_numbers, float) / FPS, poses, images, stats)
+
+
+def open_seven_scenes(root, split=None):
+    """The sequences of a 7-Scenes scene folder; ``split`` "train", "test" or None (all)."""
+    root = Path(root)
+    stats = read_stats(root)
+    available = {
+        int(m.group(1)): p for p in root.glob("seq-*") if p.is_dir() and (m := re.fullmatch(r"seq-(\d+)", p.name))
+    }
+    if split is None:
+        numbers = sorted(available)
+    else:
+        split_file = next((root / n for n in _SPLIT_FILES[split] if (root / n).is_file()), None)
+        if split_file is None:
+            raise FileFormatError(f"{root}: no {' or '.join(_SPLIT_FILES[split])} for split {split!r}")
+        numbers = read_split(split_file)
+        missing = [n for n in numbers if n not in available]
+        if missing:
+            raise FileFormatError(
+                f"{split_file}: lists sequence{missing[0]}, but {root}/seq-{missing[0]:02d} is missing"
+            )
+    return [read_sequence(available[n], f"{root.name}/seq-{n:02d}", stats) for n in numbers]

@@ -1,0 +1,347 @@
+"""The synthetic scene: a procedurally textured room rendered by vectorized ray casting.
+
+The room is the box [0, W] x [0, D] x [0, H] (metres, world z up) with a floor,
+a ceiling, four walls and a few boxes standing on the floor, each surface with
+its own texture (value noise, stripes, checkers, dots and "posters" in varied
+colours, so that a CNN can tell where it looks). A pinhole camera (OpenCV axes:
+x right, y down, z forward) casts one ray per pixel; the nearest surface gives
+the texel, shaded by a lamp under the ceiling. Everything is deterministic:
+the scene from its seed, each trajectory from its own.
+
+:func:`write_dataset` renders sequences of handheld-like motion (0.2-0.5 m/s,
+30 fps, turning gaze) into the 7-Scenes layout that
+:func:`vkfpos_filter.datasets.open_dataset` reads.
+"""
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+from ..simulation import handheld_trajectory
+
+__all__ = ["Scene", "Augmentation", "DEMO_SCENE_SEED", "render_sequence", "scene_trajectory", "write_dataset"]
+
+#: Seed of the scene the shipped demo models were trained in.
+DEMO_SCENE_SEED = 2025
+TEXTURE_SIZE = 256
+TEXELS_PER_METRE = 64.0
+#: Wall faces: (axis, side) for x=0, x=W, y=0, y=D, floor z=0, ceiling z=H.
+ROOM_FACES = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1))
+
+
+def _value_noise(rng, size, cells):
+    """Smooth random field in [0, 1] of shape (size, size): bicubic upsampling of random cells."""
+    grid = rng.random((cells, cells)).astype(np.float32)
+    tiled = np.tile(grid, (3, 3))  # wrap so the texture tiles seamlessly
+    big = cv2.resize(tiled, (3 * size, 3 * size), interpolation=cv2.INTER_CUBIC)
+    field = big[size : 2 * size, size : 2 * size]
+    return (field - field.min()) / max(float(np.ptp(field)), 1e-6)
+
+
+def _random_colour(rng):
+    hsv = np.uint8([[[rng.integers(0, 180), rng.integers(90, 255), rng.integers(90, 255)]]])
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32) / 255.0
+
+
+def _stripes(rng, image, x, y):
+    angle, period = rng.uniform(0, np.pi), int(rng.integers(2, 9))
+    wave = np.sin(2 * np.pi * period * (np.cos(angle) * x + np.sin(angle) * y))
+    return np.where((wave > 0)[..., None], image, 0.6 * image + 0.4 * _random_colour(rng))
+
+
+def _checkers(rng, image, x, y):
+    period = int(rng.integers(2, 8))
+    checks = ((np.floor(x * period) + np.floor(y * period)) % 2).astype(bool)
+    return np.where(checks[..., None], image, 0.5 * image + 0.5 * _random_colour(rng))
+
+
+def _dots(rng, image, x, y):
+    period = int(rng.integers(3, 8))
+    fx, fy = (x * period) % 1 - 0.5, (y * period) % 1 - 0.5
+    return np.where((fx * fx + fy * fy < 0.08)[..., None], _random_colour(rng), image)
+
+
+_PATTERNS = (_stripes, _checkers, _dots)
+
+
+def make_texture(rng, size=TEXTURE_SIZE):
+    """One procedural texture (size, size, 3) float32 in [0, 1]."""
+    a, b = _random_colour(rng), _random_colour(rng)
+    noise = _value_noise(rng, size, int(rng.integers(4, 12)))
+    image = a * noise[..., None] + b * (1.0 - noise[..., None])
+    y, x = np.mgrid[0:size, 0:size].astype(np.float32) / size
+    for pattern in rng.choice(3, size=int(rng.integers(1, 3)), replace=False):
+        image = _PATTERNS[pattern](rng, image, x, y)
+    for _ in range(int(rng.integers(2, 6))):  # posters
+        w, h = rng.integers(size // 10, size // 3, size=2)
+        x0, y0 = rng.integers(0, size - w), rng.integers(0, size - h)
+        poster = _random_colour(rng) * (0.6 + 0.4 * _value_noise(rng, size, 16)[y0 : y0 + h, x0 : x0 + w, None])
+        image[y0 : y0 + h, x0 : x0 + w] = poster
+    grain = rng.normal(0.0, 0.03, size=(size, size, 1)).astype(np.float32)
+    return np.clip(image + grain, 0.0, 1.0).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """Rendering effects for training data; all off by default.
+
+    Attributes
+    ----------
+    lighting : float
+        Amplitude of slow changes of brightness and colour of the light (0: none).
+    motion_blur : int
+        Sub-frames averaged between the previous and the current pose (0 or 1: none).
+    noise : float
+        Standard deviation of Gaussian pixel noise, in [0, 1] intensity units.
+    """
+
+    lighting: float = 0.0
+    motion_blur: int = 0
+    noise: float = 0.0
+
+
+class Scene:
+    """A textured room with boxes, deterministic from ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+    size : (float, float, float)
+        Room width, depth and height (m).
+    boxes : int
+        Number of boxes on the floor (0.3-0.9 m tall, below the camera path).
+    """
+
+    def __init__(self, seed=0, size=(4.0, 4.0, 2.6), boxes=4):
+        self.seed = int(seed)
+        self.size = np.asarray(size, dtype=np.float64)
+        rng = np.random.default_rng(self.seed)
+        W, D, _ = self.size
+        lows, highs = [], []
+        while len(lows) < boxes:
+            extent = rng.uniform([0.3, 0.3, 0.3], [0.9, 0.9, 0.9])
+            corner = rng.uniform([0.05, 0.05], [W - extent[0] - 0.05, D - extent[1] - 0.05])
+            lo, hi = np.array([corner[0], corner[1], 0.0]), np.array([corner[0], corner[1], 0.0]) + extent
+            centre = 0.5 * (lo + hi)
+            if np.hypot(centre[0] - W / 2, centre[1] - D / 2) < 0.6:  # keep the middle of the room free
+                continue
+            lows.append(lo)
+            highs.append(hi)
+        self.box_lo = np.array(lows).reshape(-1, 3)
+        self.box_hi = np.array(highs).reshape(-1, 3)
+        self.textures = np.stack([make_texture(rng) for _ in range(len(ROOM_FACES) + boxes)])
+        self.lamp = np.array([W / 2, D / 2, self.size[2] - 0.2])
+        self._rays = {}
+
+    @classmethod
+    def demo(cls):
+        """The scene of the shipped demo models."""
+        return cls(DEMO_SCENE_SEED)
+
+    @staticmethod
+    def intrinsics(width, height):
+        """Pinhole matrix K (3, 3): focal 0.9 width (a 58 degree horizontal field), centred."""
+        f = 0.9 * width
+        return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+    def _camera_rays(self, width, height):
+        """Ray directions in the camera frame, (3, H*W), z = 1 (so ray length is z-depth)."""
+        key = (width, height)
+        if key not in self._rays:
+            K = self.intrinsics(width, height)
+            v, u = np.mgrid[0:height, 0:width].astype(np.float64) + 0.5
+            rays = np.stack(((u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)))
+            self._rays[key] = rays.reshape(3, -1)
+        return self._rays[key]
+
+    def trace(self, T_wc, width, height):
+        """Cast the rays of one camera: depth, surface id, normal axis and hit points.
+
+        Returns
+        -------
+        depth : ndarray of shape (H*W,)
+            z-depth in the camera frame (m).
+        surface : ndarray of int, shape (H*W,)
+            0-5 the room faces (x=0, x=W, y=0, y=D, floor, ceiling), 6+ the boxes.
+        axis : ndarray of int, shape (H*W,)
+            Axis of the surface normal (0, 1, 2 for x, y, z).
+        points : ndarray of shape (3, H*W)
+            World hit points, one row per coordinate.
+        """
+        T_wc = np.asarray(T_wc, dtype=np.float64)
+        c = T_wc[:3, 3]
+        if np.any(c <= 0.0) or np.any(c >= self.size):
+            raise InputError(f"camera centre {c} is outside the room [0, {self.size}]")
+        d = T_wc[:3, :3] @ self._camera_rays(width, height)  # world directions, one row per axis
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            # the room: each axis leaves through the wall the ray points to
+            t_axis = [np.where(d[a] > 0, self.size[a] - c[a], -c[a]) * inv[a] for a in range(3)]
+            t_axis = [np.where(np.isfinite(x), x, np.inf) for x in t_axis]
+            axis = np.where(t_axis[0] <= t_axis[1], 0, 1)
+            t = np.minimum(t_axis[0], t_axis[1])
+            axis = np.where(t_axis[2] < t, 2, axis)
+            t = np.minimum(t, t_axis[2])
+            surface = 2 * axis + (np.choose(axis, d) > 0)
+            # boxes: slab test, nearest entry in front of the camera
+            for k, (lo, hi) in enumerate(zip(self.box_lo, self.box_hi, strict=True)):
+                near, far = [], []
+                for a in range(3):
+                    t1, t2 = (lo[a] - c[a]) * inv[a], (hi[a] - c[a]) * inv[a]
+                    near.append(np.fmin(t1, t2))
+                    far.append(np.fmax(t1, t2))
+                t_near = np.maximum(np.maximum(near[0], near[1]), near[2])
+                t_far = np.minimum(np.minimum(far[0], far[1]), far[2])
+                hit = (t_near <= t_far) & (t_near > 1e-9) & (t_near < t)
+                if hit.any():
+                    entry = np.where(near[0] >= near[1], 0, 1)
+                    entry = np.where(near[2] > np.maximum(near[0], near[1]), 2, entry)
+                    t = np.where(hit, t_near, t)
+                    axis = np.where(hit, entry, axis)
+                    surface = np.where(hit, len(ROOM_FACES) + k, surface)
+        points = c[:, None] + t * d
+        return t, surface, axis, points
+
+    def render(self, T_wc, width, height, *, light=(1.0, 1.0, 1.0)):
+        """Render one RGB float32 image (H, W, 3) in [0, 1] from the camera pose T_wc.
+
+        Parameters
+        ----------
+        T_wc : array_like of shape (4, 4)
+            Camera pose inside the room.
+        width, height : int
+            Image size in pixels.
+        light : (float, float, float)
+            RGB gain of the lamp.
+        """
+        _, surface, axis, points = self.trace(T_wc, width, height)
+        x, y, z = points
+        # texture coordinates: the two world coordinates across the surface normal
+        u = np.where(axis == 0, y, x) * TEXELS_PER_METRE
+        v = np.where(axis == 2, y, z) * TEXELS_PER_METRE
+        iu = np.floor(u).astype(np.intp) % TEXTURE_SIZE
+        iv = np.floor(v).astype(np.intp) % TEXTURE_SIZE
+        colour = self.textures[surface, iv, iu]
+        # Lambert shading from the lamp, with the normal on the side the camera sees
+        to_lamp = self.lamp[:, None] - points
+        distance2 = np.einsum("ij,ij->j", to_lamp, to_lamp)
+        c = np.asarray(T_wc, dtype=np.float64)[:3, 3]
+        normal_sign = np.sign(c[axis] - np.choose(axis, points))
+        cosine = np.maximum(normal_sign * np.choose(axis, to_lamp), 0.0) / np.sqrt(distance2)
+        shade = (0.35 + 0.9 * cosine / (1.0 + 0.15 * distance2)).astype(np.float32)
+        image = colour * (shade[:, None] * np.asarray(light, dtype=np.float32))
+        return np.clip(image, 0.0, 1.0).reshape(height, width, 3)
+
+
+def scene_trajectory(scene, frames, seed, fps=30.0):
+    """A handheld-like trajectory inside the scene: (timestamps (N,), poses (N, 4, 4))."""
+    rng = np.random.default_rng(seed)
+    W, D, _ = scene.size
+    return handheld_trajectory(
+        frames,
+        fps=fps,
+        speed=float(rng.uniform(0.2, 0.5)),
+        extent=(W / 2 - 0.8, D / 2 - 0.8, 0.25),
+        centre=(W / 2, D / 2, 1.4),
+        tilt=-0.3,
+        seed=int(rng.integers(2**31)),
+    )
+
+
+def render_sequence(scene, poses, width, height, *, augmentation=Augmentation(), seed=0):
+    """Render frames along poses (N, 4, 4); yields RGB uint8 images (H, W, 3)."""
+    from .. import se3
+
+    rng = np.random.default_rng(seed)
+    phase = rng.uniform(0, 2 * np.pi, size=4)
+    for k, T in enumerate(poses):
+        light = np.ones(3)
+        if augmentation.lighting:
+            s = augmentation.lighting
+            light = (1.0 + s * np.sin(0.05 * k + phase[0])) * (1.0 + 0.5 * s * np.sin(0.03 * k + phase[1:]))
+        if augmentation.motion_blur > 1 and k > 0:
+            previous = poses[k - 1]
+            subframes = [se3.interpolate(previous, T, s) for s in np.linspace(0.0, 1.0, augmentation.motion_blur)]
+            image = np.mean([scene.render(S, width, height, light=light) for S in subframes], axis=0)
+        else:
+            image = scene.render(T, width, height, light=light)
+        if augmentation.noise:
+            image = image + rng.normal(0.0, augmentation.noise, size=image.shape).astype(np.float32)
+        yield (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def _split_numbers(sequences):
+    """Sequence numbers (1-based) for training and testing: the last quarter (at least one) is held out."""
+    held_out = max(1, sequences // 4) if sequences > 1 else 0
+    numbers = list(range(1, sequences + 1))
+    return numbers[: sequences - held_out], numbers[sequences - held_out :]
+
+
+def write_dataset(
+    out_dir,
+    *,
+    frames=300,
+    sequences=4,
+    seed=0,
+    size=(160, 120),
+    scene=None,
+    augmentation=Augmentation(),
+    progress=True,
+):
+    """Render sequences into the 7-Scenes layout (``seq-XX/frame-XXXXXX.color.png`` and ``.pose.txt``).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+    frames : int
+        Frames per sequence (30 fps).
+    sequences : int
+        Number of sequences; the last quarter (at least one when there are two
+        or more) goes to TestSplit.txt, the others to TrainSplit.txt.
+    seed : int
+        Picks the trajectories (and the scene when ``scene`` is None).
+    size : (int, int)
+        Image width and height.
+    scene : Scene, optional
+        The scene to render (``Scene.demo()`` for the demo models' scene).
+    augmentation : Augmentation
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+    """
+    from tqdm import tqdm
+
+    if frames < 1 or sequences < 1:
+        raise InputError(f"need at least one frame and one sequence, got frames={frames}, sequences={sequences}")
+    width, height = (int(s) for s in size)
+    if width < 8 or height < 8:
+        raise InputError(f"image size must be at least 8x8, got {width}x{height}")
+    scene = Scene(seed) if scene is None else scene
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    train, test = _split_numbers(sequences)
+    (out / "TrainSplit.txt").write_text("".join(f"sequence{n}\n" for n in train))
+    (out / "TestSplit.txt").write_text("".join(f"sequence{n}\n" for n in test))
+    (out / "pose_stats.txt").write_text("0.0 0.0 0.0\n1.0 1.0 1.0\n")
+    info = {"scene_seed": scene.seed, "trajectory_seed": seed, "size": [width, height], "fps": 30.0}
+    info["intrinsics"] = Scene.intrinsics(width, height).tolist()
+    (out / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
+    bar = tqdm(total=frames * sequences, desc="rendering", unit="frame", disable=not progress)
+    for n in range(1, sequences + 1):
+        folder = out / f"seq-{n:02d}"
+        folder.mkdir(exist_ok=True)
+        trajectory_seed = int(np.random.default_rng([seed, n]).integers(2**31))
+        _, poses = scene_trajectory(scene, frames, trajectory_seed)
+        images = render_sequence(scene, poses, width, height, augmentation=augmentation, seed=trajectory_seed)
+        for k, (T, image) in enumerate(zip(poses, images, strict=True)):
+            cv2.imwrite(str(folder / f"frame-{k:06d}.color.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            np.savetxt(folder / f"frame-{k:06d}.pose.txt", T, fmt="%.10f")
+            bar.update()
+    bar.close()
+    return out

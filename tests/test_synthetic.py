@@ -1,0 +1,137 @@
+"""The synthetic renderer, checked geometrically, and the dataset it writes."""
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from vkfpos_filter import se3
+from vkfpos_filter.cli import main
+from vkfpos_filter.datasets import open_dataset
+from vkfpos_filter.datasets.synthetic import ROOM_FACES, Augmentation, Scene, render_sequence, scene_trajectory
+
+LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera z along world +x, y down
+
+
+def _pose(R, c):
+    return se3.from_rotation_translation(R, np.asarray(c, float))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return Scene(seed=5)
+
+
+def test_camera_facing_a_wall_sees_it_everywhere(scene):
+    T = _pose(LOOK_X, [2.0, 2.0, 1.3])
+    depth, surface, axis, points = scene.trace(T, 40, 30)
+    assert np.all(surface.reshape(30, 40)[10:20, 15:25] == 1)  # the x = W wall, straight ahead
+    assert depth.reshape(30, 40)[15, 20] == pytest.approx(scene.size[0] - 2.0, rel=1e-3)
+    x, y, z = points[:, 15 * 40 + 20]
+    assert x == pytest.approx(scene.size[0]) and y == pytest.approx(2.0 - 0.5 / 36 * 2.0) and z < 1.3
+    image = scene.render(T, 40, 30)
+    # the pixel shows the wall's texture at its hit point, shaded by a grey factor
+    texel = scene.textures[1][int(np.floor(z * 64)) % 256, int(np.floor(y * 64)) % 256]
+    ratio = image[15, 20] / np.maximum(texel, 1e-3)
+    assert np.allclose(ratio, ratio[0], rtol=1e-4)  # a grey shading factor of the true texel colour
+
+
+def test_looking_down_sees_the_floor_below_the_horizon(scene):
+    tilt = se3.exp([0, 0, 0, -0.5, 0, 0])[:3, :3]  # pitch down
+    T = _pose(LOOK_X @ tilt, [2.0, 2.0, 1.3])
+    _, surface, _, points = scene.trace(T, 40, 30)
+    surface = surface.reshape(30, 40)
+    floor = ROOM_FACES.index((2, 0))
+    assert np.all(surface[-3:, 18:22] == floor) and np.all(surface[:3, 18:22] != floor)
+    assert np.allclose(points[2][surface.ravel() == floor], 0.0, atol=1e-9)
+
+
+def test_box_appears_where_its_corners_project(scene):
+    lo, hi = scene.box_lo[0], scene.box_hi[0]
+    centre = 0.5 * (lo + hi)
+    c = np.array([centre[0], centre[1], 2.3])  # above the box, looking straight down
+    R_down = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # z forward = world -z
+    T = _pose(R_down, c)
+    width, height = 64, 48
+    _, surface, _, _ = scene.trace(T, width, height)
+    box_pixels = np.argwhere(surface.reshape(height, width) == len(ROOM_FACES))
+    K = Scene.intrinsics(width, height)
+    corners = np.array([[x, y, hi[2]] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    cam = (corners - c) @ R_down  # R^T (p - c)
+    uv = (K @ cam.T).T
+    uv = uv[:, :2] / uv[:, 2:]
+    (v0, u0), (v1, u1) = box_pixels.min(axis=0), box_pixels.max(axis=0)
+    assert u0 == pytest.approx(uv[:, 0].min(), abs=1.5) and u1 == pytest.approx(uv[:, 0].max() - 1, abs=1.5)
+    assert v0 == pytest.approx(uv[:, 1].min(), abs=1.5) and v1 == pytest.approx(uv[:, 1].max() - 1, abs=1.5)
+
+
+def test_moving_the_camera_right_moves_the_image_left(scene):
+    width, height = 160, 120
+    T = _pose(LOOK_X, [1.5, 2.0, 1.4])
+    moved = T @ se3.exp([0.05, 0, 0, 0, 0, 0])  # 5 cm along the camera's x (right)
+    a, b = (scene.render(X, width, height).mean(axis=2) for X in (T, moved))
+    shifts = range(-12, 13)
+    errors = [np.mean((a[:, 20:-20] - np.roll(b, s, axis=1)[:, 20:-20]) ** 2) for s in shifts]
+    shift = list(shifts)[int(np.argmin(errors))]
+    depth = scene.size[0] - 1.5
+    expected = 0.9 * width * 0.05 / depth  # fx * dx / depth pixels
+    assert shift > 0  # b rolled right matches a: the content of b moved left
+    assert shift == pytest.approx(expected, abs=1.0)
+
+
+def test_deterministic_and_augmentations(scene):
+    _, poses = scene_trajectory(scene, 5, seed=1)
+    first = [img.tobytes() for img in render_sequence(scene, poses, 32, 24)]
+    again = [img.tobytes() for img in render_sequence(Scene(seed=5), poses, 32, 24)]
+    assert first == again
+    augmented = list(render_sequence(scene, poses, 32, 24, augmentation=Augmentation(0.3, 3, 0.02), seed=2))
+    assert augmented[0].shape == (24, 32, 3) and augmented[0].dtype == np.uint8
+    assert any(a.tobytes() != b for a, b in zip(augmented, first, strict=True))
+
+
+def test_trajectories_are_handheld_like(scene):
+    t, poses = scene_trajectory(scene, 600, seed=3)
+    speed = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1) * 30
+    assert 0.2 <= speed.mean() <= 0.5 and np.allclose(np.diff(t), 1 / 30)
+    angles = np.degrees(np.linalg.norm(se3.log(se3.inverse(poses[:-1]) @ poses[1:])[:, 3:], axis=1)) * 30
+    assert angles.mean() > 5  # deg/s: the gaze turns
+    assert np.all(poses[:, :3, 3] > 0.3) and np.all(poses[:, :3, 3] < scene.size - 0.3)
+
+
+def _digest(folder):
+    h = hashlib.sha256()
+    for path in sorted(folder.rglob("*")):
+        if path.is_file():
+            h.update(path.name.encode() + path.read_bytes())
+    return h.hexdigest()
+
+
+def test_synth_command_writes_a_readable_dataset(tmp_path, capsys):
+    args = ["synth", str(tmp_path / "a"), "--frames", "6", "--sequences", "4", "--seed", "7", "--size", "40x30"]
+    assert main(args) == 0
+    assert main(["synth", str(tmp_path / "b")] + args[2:]) == 0
+    assert _digest(tmp_path / "a") == _digest(tmp_path / "b")  # same seed, same bytes
+    train, test = open_dataset(tmp_path / "a", "train"), open_dataset(tmp_path / "a", "test")
+    assert len(train) == 3 and len(test) == 1 and len(test[0]) == 6
+    assert test[0].read_image(0).shape == (30, 40, 3)
+    assert (
+        main(
+            [
+                "synth",
+                str(tmp_path / "c"),
+                "--frames",
+                "3",
+                "--sequences",
+                "1",
+                "--scene",
+                "demo",
+                "--seed",
+                "1",
+                "--size",
+                "40x30",
+            ]
+        )
+        == 0
+    )
+    assert main(["synth", str(tmp_path / "d"), "--frames", "3", "--scene", "nope"]) == 1
+    capsys.readouterr()
