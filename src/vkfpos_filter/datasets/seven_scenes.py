@@ -41,26 +41,40 @@ def read_split(path):
     return numbers
 
 
+def _two_rows(path):
+    try:
+        values = np.loadtxt(path, comments="#", ndmin=2)
+    except ValueError as error:
+        raise FileFormatError(f"{path}: expected two rows of three numbers ({error})") from error
+    if values.shape != (2, 3) or not np.all(np.isfinite(values)):
+        raise FileFormatError(f"{path}: expected two rows of three finite numbers, got shape {values.shape}")
+    return values[0], values[1]
+
+
+def read_pose_stats(path):
+    """pose_stats.txt: (translation mean, translation std), each (3,) in metres."""
+    mean, std = _two_rows(path)
+    if np.any(std <= 0):
+        raise FileFormatError(f"{path}: row 2 holds translation standard deviations and must be positive")
+    return mean, std
+
+
+def read_pixel_stats(path):
+    """stats.txt: (pixel mean, pixel std), RGB in [0, 1]; the file's second row is a variance."""
+    mean, variance = _two_rows(path)
+    if np.any(variance <= 0):
+        raise FileFormatError(f"{path}: row 2 holds pixel variances and must be positive")
+    return mean, np.sqrt(variance)
+
+
 def read_stats(root):
     """pose_stats.txt and stats.txt of a scene folder, as a dict (empty when absent)."""
     stats = {}
     pose_stats, pixel_stats = Path(root) / "pose_stats.txt", Path(root) / "stats.txt"
-    for path, names in (
-        (pose_stats, ("translation_mean", "translation_std")),
-        (pixel_stats, ("pixel_mean", "pixel_var")),
-    ):
-        if path.is_file():
-            try:
-                values = np.loadtxt(path, comments="#", ndmin=2)
-            except ValueError as error:
-                raise FileFormatError(f"{path}: expected two rows of three numbers ({error})") from error
-            if values.shape != (2, 3):
-                raise FileFormatError(f"{path}: expected two rows of three numbers, got shape {values.shape}")
-            stats[names[0]], stats[names[1]] = values[0], values[1]
-    if "pixel_var" in stats:
-        if np.any(stats["pixel_var"] <= 0):
-            raise FileFormatError(f"{pixel_stats}: row 2 holds pixel variances and must be positive")
-        stats["pixel_std"] = np.sqrt(stats.pop("pixel_var"))
+    if pose_stats.is_file():
+        stats["translation_mean"], stats["translation_std"] = read_pose_stats(pose_stats)
+    if pixel_stats.is_file():
+        stats["pixel_mean"], stats["pixel_std"] = read_pixel_stats(pixel_stats)
     return stats
 
 

@@ -1,0 +1,55 @@
+"""`vkfpos inspect`: what an ONNX model (or a folder of them) declares, and what does not fit."""
+
+from pathlib import Path
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "inspect",
+        help="show the roles, inputs, outputs and metadata of ONNX models",
+        description="Print each model's role, inputs, outputs and vkfpos metadata, and any problem with the contract.",
+    )
+    parser.add_argument("path", metavar="MODEL.onnx|DIR", help="a model file or a folder of models")
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    import onnxruntime as ort
+
+    from ..errors import ModelError
+    from ..onnx_models import OnnxModel, load_models
+
+    path = Path(args.path)
+    files = sorted(path.glob("*.onnx")) if path.is_dir() else [path]
+    if not files or not all(f.is_file() for f in files):
+        raise FileNotFoundError(f"{path}: no ONNX model files")
+    problems = 0
+    for file in files:
+        print(f"== {file}")
+        try:
+            session = ort.InferenceSession(str(file), providers=["CPUExecutionProvider"])
+        except Exception as error:  # onnxruntime raises its own exception types
+            print(f"  problem: not a loadable ONNX model ({error})")
+            problems += 1
+            continue
+        for kind, values in (("input", session.get_inputs()), ("output", session.get_outputs())):
+            for value in values:
+                print(f"  {kind:6s} {value.name}: {value.type} {value.shape}")
+        for key, value in sorted(session.get_modelmeta().custom_metadata_map.items()):
+            print(f"  meta   {key} = {value}")
+        try:
+            OnnxModel(file, provider="CPUExecutionProvider")
+            print("  ok: fits the vkfpos contract")
+        except ModelError as error:
+            print(f"  problem: {error}")
+            problems += 1
+    if path.is_dir() and not problems:
+        try:
+            models = load_models(path, provider="CPUExecutionProvider")
+            form = "shared-encoder" if models.shared else "full"
+            rpr = "with" if models.has_rpr else "without"
+            print(f"set: {form} models {rpr} an RPR")
+        except ModelError as error:
+            print(f"set problem: {error}")
+            problems += 1
+    return 1 if problems else 0

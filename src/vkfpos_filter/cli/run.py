@@ -1,0 +1,82 @@
+"""`vkfpos run`: images to trajectories with ONNX models."""
+
+import re
+from pathlib import Path
+
+
+def add_parser(subparsers):
+    from ._common import add_filter_options
+
+    parser = subparsers.add_parser(
+        "run",
+        help="localize images with ONNX models (APR + RPR) and filter",
+        description="Run the networks over every sequence of INPUT (anything `open_dataset` reads: 7-Scenes, "
+        "Cambridge, TUM RGB-D, a folder of images or a video), filter or smooth, and write one TUM trajectory "
+        "per sequence. With ground truth it prints single-shot, EKF and smoother errors.",
+    )
+    parser.add_argument("input", metavar="INPUT", help="dataset folder, image folder or video")
+    parser.add_argument("--models", required=True, metavar="DIR", help="a folder of .onnx models (or one model)")
+    parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write")
+    parser.add_argument("--mode", choices=("single", "filter", "smooth"), default="filter", help="default filter")
+    parser.add_argument("--predictions", metavar="PRED.npz", help="also write the predictions file")
+    parser.add_argument("--batch", type=int, default=16, metavar="N", help="frames per inference call (16)")
+    parser.add_argument("--provider", metavar="P", help="onnxruntime execution provider (default CUDA if available)")
+    parser.add_argument("--skip-unreadable", action="store_true", help="skip images that do not decode (counted)")
+    parser.add_argument("--split", choices=("train", "test"), help="only this split of the dataset")
+    parser.add_argument("--poses", metavar="FILE", help="poses file of an image folder or video (ground truth)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_filter_options(parser)
+    parser.set_defaults(run=run)
+
+
+def output_paths(path, names):
+    """One output path per sequence: the path itself, or PATH_STEM_<name><suffix> when there are several."""
+    path = Path(path)
+    if len(names) == 1:
+        return [path]
+    clean = [re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") for name in names]
+    return [path.with_name(f"{path.stem}_{name}{path.suffix}") for name in clean]
+
+
+def run(args):
+    from ..datasets import open_dataset
+    from ..evaluation import evaluate
+    from ..onnx_models import load_models
+    from ..pipeline import predict
+    from ..predictions import save_predictions
+    from ..sequence import filter_sequence, single_shot, smooth_sequence
+    from ..trajectory import Trajectory
+    from ..trajectory_io import write_trajectory
+    from ._common import filter_kwargs, table
+
+    models = load_models(args.models, provider=args.provider)
+    sequences = open_dataset(args.input, args.split, poses=args.poses)
+    outputs = output_paths(args.output, [s.name for s in sequences])
+    prediction_paths = output_paths(args.predictions, [s.name for s in sequences]) if args.predictions else None
+    options = filter_kwargs(args)
+    rows = []
+    for k, sequence in enumerate(sequences):
+        p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable, progress=not args.quiet)
+        skipped = int((~p.apr_valid).sum())
+        methods = {"single-shot (APR)": single_shot(p, apr_scale=args.apr_scale)}
+        if len(p) > 1:
+            methods["temporal (EKF)"] = filter_sequence(p, **options)
+            methods["smoother"] = smooth_sequence(p, **options)
+        chosen = {"single": "single-shot (APR)", "filter": "temporal (EKF)", "smooth": "smoother"}[args.mode]
+        result = methods.get(chosen, methods["single-shot (APR)"])
+        write_trajectory(outputs[k], result, "tum")
+        if prediction_paths:
+            save_predictions(prediction_paths[k], p)
+        note = f", {skipped} unreadable image(s) skipped" if skipped else ""
+        print(f"{sequence.name}: {len(p)} frames{note}; wrote {outputs[k]}")
+        if sequence.poses is not None:
+            gt = Trajectory(p.timestamps, sequence.poses)
+            for name, trajectory in methods.items():
+                r = evaluate(trajectory, gt, max_diff=1e-6)
+                t, q = r["translation_m"], r["rotation_deg"]
+                cells = (f"{t['median']:.3f}", f"{q['median']:.2f}", f"{t['mean']:.3f}", f"{q['mean']:.2f}")
+                rows.append((sequence.name, name, *cells))
+    if rows:
+        print()
+        print(table(("sequence", "method", "median m", "median deg", "mean m", "mean deg"), rows))
+    return 0

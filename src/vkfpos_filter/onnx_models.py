@@ -1,0 +1,401 @@
+"""The ONNX plug-in: models that describe themselves, OpenCV preprocessing, batched inference.
+
+Two forms of model, each describing itself in ONNX ``metadata_props``:
+
+- full models: ``apr`` (input ``image`` [N,3,H,W] -> ``pose`` [N,6], ``log_var``
+  [N,2|6]) and ``rpr`` (inputs ``image_prev``, ``image_curr`` -> ``pose``,
+  ``log_var``: the current frame in the previous one);
+- shared-encoder models: ``encoder`` (``image`` -> ``feature`` [N,D]),
+  ``apr_head`` (``feature`` -> ``pose``, ``log_var``) and ``rpr_head``
+  (``feature_prev``, ``feature_curr`` -> ``pose``, ``log_var``). The encoder runs
+  once per frame.
+
+Metadata keys (``vkfpos.`` prefix): ``role``, ``version``, ``resize``
+(``shorter_side=256`` or ``exact=HxW``), ``crop`` (``none`` or ``center=HxW``),
+``pixel_mean`` and ``pixel_std`` (three floats, RGB, pixels in [0, 1]),
+``rotation`` (``rotvec`` or ``logq``, the half-angle log quaternion of
+MapNet/AtLoc), ``log_var`` (``block`` or ``axis``), ``translation_mean`` and
+``translation_std`` (three floats: the network predicts (t - mean) / std).
+Image models (apr, rpr, encoder) carry the preprocessing keys; pose models
+(apr, rpr, apr_head, rpr_head) the output keys.
+"""
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import ModelError
+
+__all__ = [
+    "ModelSpec",
+    "OnnxModel",
+    "Models",
+    "load_model",
+    "load_models",
+    "preprocess",
+    "decode_outputs",
+    "read_metadata",
+    "write_metadata",
+    "ROLES",
+]
+
+ROLES = ("apr", "rpr", "encoder", "apr_head", "rpr_head")
+PREFIX = "vkfpos."
+IMAGE_ROLES = ("apr", "rpr", "encoder")
+POSE_ROLES = ("apr", "rpr", "apr_head", "rpr_head")
+IO = {
+    "apr": (("image",), ("pose", "log_var")),
+    "rpr": (("image_prev", "image_curr"), ("pose", "log_var")),
+    "encoder": (("image",), ("feature",)),
+    "apr_head": (("feature",), ("pose", "log_var")),
+    "rpr_head": (("feature_prev", "feature_curr"), ("pose", "log_var")),
+}
+INPUT_RANKS = {"image": 4, "image_prev": 4, "image_curr": 4, "feature": 2, "feature_prev": 2, "feature_curr": 2}
+
+
+def _floats(text, key, source):
+    try:
+        values = np.array([float(x) for x in text.replace(",", " ").split()])
+    except ValueError as error:
+        raise ModelError(f"{source}: metadata {PREFIX}{key}={text!r} must be three numbers") from error
+    if values.shape != (3,) or not np.all(np.isfinite(values)):
+        raise ModelError(f"{source}: metadata {PREFIX}{key}={text!r} must be three finite numbers")
+    return values
+
+
+def _size(text, key, source):
+    try:
+        height, width = (int(x) for x in text.lower().split("x"))
+    except ValueError as error:
+        raise ModelError(f"{source}: metadata {PREFIX}{key} expects HxW, got {text!r}") from error
+    if height < 1 or width < 1:
+        raise ModelError(f"{source}: metadata {PREFIX}{key} must be positive, got {text!r}")
+    return height, width
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """What a model's metadata says (see the module notes for the keys).
+
+    Attributes
+    ----------
+    role : str
+    resize : ("shorter_side", int) or ("exact", (H, W)) or None
+    crop : (H, W) or None
+    pixel_mean, pixel_std : ndarray of shape (3,) or None
+    rotation : {"rotvec", "logq"} or None
+    log_var : {"block", "axis"} or None
+    translation_mean, translation_std : ndarray of shape (3,)
+    version : str
+    """
+
+    role: str
+    version: str = "1"
+    resize: tuple = None
+    crop: tuple = None
+    pixel_mean: np.ndarray = None
+    pixel_std: np.ndarray = None
+    rotation: str = None
+    log_var: str = None
+    translation_mean: np.ndarray = None
+    translation_std: np.ndarray = None
+
+    @classmethod
+    def from_metadata(cls, metadata, source):
+        """Parse and check ``vkfpos.*`` metadata (a dict of strings)."""
+        meta = {k[len(PREFIX) :]: v for k, v in metadata.items() if k.startswith(PREFIX)}
+        role = meta.get("role")
+        if role not in ROLES:
+            found = f"{role!r}" if role is not None else "none"
+            raise ModelError(f"{source}: metadata {PREFIX}role must be one of {', '.join(ROLES)}, found {found}")
+
+        def need(key):
+            if key not in meta:
+                raise ModelError(f"{source}: a {role} model needs metadata {PREFIX}{key}")
+            return meta[key]
+
+        fields = {"role": role, "version": meta.get("version", "1")}
+        if role in IMAGE_ROLES:
+            resize = need("resize").strip().lower()
+            if resize.startswith("shorter_side="):
+                try:
+                    fields["resize"] = ("shorter_side", int(resize.split("=", 1)[1]))
+                except ValueError as error:
+                    raise ModelError(
+                        f"{source}: metadata {PREFIX}resize={resize!r}: expected shorter_side=N"
+                    ) from error
+            elif resize.startswith("exact="):
+                fields["resize"] = ("exact", _size(resize.split("=", 1)[1], "resize", source))
+            else:
+                raise ModelError(f"{source}: metadata {PREFIX}resize={resize!r}: expected shorter_side=N or exact=HxW")
+            crop = meta.get("crop", "none").strip().lower()
+            if crop == "none":
+                fields["crop"] = None
+            elif crop.startswith("center="):
+                fields["crop"] = _size(crop.split("=", 1)[1], "crop", source)
+            else:
+                raise ModelError(f"{source}: metadata {PREFIX}crop={crop!r}: expected none or center=HxW")
+            fields["pixel_mean"] = _floats(need("pixel_mean"), "pixel_mean", source)
+            fields["pixel_std"] = _floats(need("pixel_std"), "pixel_std", source)
+            if np.any(fields["pixel_std"] <= 0):
+                raise ModelError(f"{source}: metadata {PREFIX}pixel_std must be positive")
+        if role in POSE_ROLES:
+            fields["rotation"] = need("rotation")
+            if fields["rotation"] not in ("rotvec", "logq"):
+                raise ModelError(
+                    f"{source}: metadata {PREFIX}rotation must be rotvec or logq, got {fields['rotation']!r}"
+                )
+            fields["log_var"] = need("log_var")
+            if fields["log_var"] not in ("block", "axis"):
+                raise ModelError(f"{source}: metadata {PREFIX}log_var must be block or axis, got {fields['log_var']!r}")
+            mean = meta.get("translation_mean", "0 0 0")
+            std = meta.get("translation_std", "1 1 1")
+            fields["translation_mean"] = _floats(mean, "translation_mean", source)
+            fields["translation_std"] = _floats(std, "translation_std", source)
+            if np.any(fields["translation_std"] <= 0):
+                raise ModelError(f"{source}: metadata {PREFIX}translation_std must be positive")
+        return cls(**fields)
+
+
+def read_metadata(path):
+    """The metadata_props of an ONNX file as a dict (through onnxruntime, no onnx package needed)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    try:
+        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as error:  # onnxruntime raises its own exception types
+        raise ModelError(f"{path}: not a loadable ONNX model ({error})") from error
+    return dict(session.get_modelmeta().custom_metadata_map)
+
+
+def write_metadata(source, target, metadata):
+    """Copy an ONNX model with ``metadata`` (dict of str) set in its metadata_props (needs the onnx package)."""
+    import onnx
+
+    from ._files import atomic_open
+
+    try:
+        model = onnx.load(str(source))
+    except Exception as error:  # onnx raises several types for corrupt files
+        raise ModelError(f"{source}: not a readable ONNX model ({error})") from error
+    existing = {p.key: p for p in model.metadata_props}
+    for key, value in metadata.items():
+        if key in existing:
+            existing[key].value = str(value)
+        else:
+            entry = model.metadata_props.add()
+            entry.key, entry.value = key, str(value)
+    with atomic_open(target, "wb") as file:
+        file.write(model.SerializeToString())
+
+
+def available_providers():
+    import onnxruntime as ort
+
+    return ort.get_available_providers()
+
+
+def _session(path, provider=None, threads=None):
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.intra_op_num_threads = threads or os.cpu_count() or 1
+    options.inter_op_num_threads = 1
+    available = ort.get_available_providers()
+    if provider is None:
+        providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in available]
+    elif provider not in available:
+        raise ModelError(f"execution provider {provider!r} is not available; available: {', '.join(available)}")
+    else:
+        providers = [provider] + (["CPUExecutionProvider"] if provider != "CPUExecutionProvider" else [])
+    try:
+        return ort.InferenceSession(str(path), options, providers=providers)
+    except Exception as error:  # onnxruntime raises its own exception types
+        raise ModelError(f"{path}: not a loadable ONNX model ({error})") from error
+
+
+class OnnxModel:
+    """One ONNX model of the contract: a session, its spec, and checked inputs and outputs."""
+
+    def __init__(self, path, *, provider=None, threads=None):
+        self.path = Path(path)
+        self.session = _session(self.path, provider, threads)
+        metadata = dict(self.session.get_modelmeta().custom_metadata_map)
+        self.spec = ModelSpec.from_metadata(metadata, self.path)
+        self._check_io()
+
+    def _check_io(self):
+        inputs, outputs = IO[self.spec.role]
+        have_in = {i.name: i for i in self.session.get_inputs()}
+        have_out = {o.name: o for o in self.session.get_outputs()}
+        for name in inputs:
+            if name not in have_in:
+                raise ModelError(
+                    f"{self.path}: a {self.spec.role} model needs input {name!r}; it has {', '.join(have_in) or 'none'}"
+                )
+            rank = len(have_in[name].shape)
+            if rank != INPUT_RANKS[name]:
+                raise ModelError(
+                    f"{self.path}: input {name!r} has rank {rank} ({have_in[name].shape}), expected {INPUT_RANKS[name]}"
+                )
+        for name in outputs:
+            if name not in have_out:
+                found = ", ".join(have_out) or "none"
+                raise ModelError(f"{self.path}: a {self.spec.role} model needs output {name!r}; it has {found}")
+            if len(have_out[name].shape) != 2:
+                raise ModelError(f"{self.path}: output {name!r} must have rank 2 [N, K], got {have_out[name].shape}")
+        if "pose" in outputs and isinstance(have_out["pose"].shape[1], int) and have_out["pose"].shape[1] != 6:
+            raise ModelError(f"{self.path}: output 'pose' must be [N, 6], got {have_out['pose'].shape}")
+        if "log_var" in outputs:
+            width = have_out["log_var"].shape[1]
+            expected = 2 if self.spec.log_var == "block" else 6
+            if isinstance(width, int) and width != expected:
+                raise ModelError(
+                    f"{self.path}: output 'log_var' is [N, {width}] but metadata {PREFIX}log_var="
+                    f"{self.spec.log_var} means [N, {expected}]"
+                )
+
+    def __call__(self, **inputs):
+        names = IO[self.spec.role][1]
+        outputs = self.session.run(list(names), {k: np.ascontiguousarray(v, np.float32) for k, v in inputs.items()})
+        return dict(zip(names, outputs, strict=True))
+
+
+def load_model(path, *, provider=None, threads=None):
+    """Load and check one ONNX model of the contract."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such model file")
+    return OnnxModel(path, provider=provider, threads=threads)
+
+
+@dataclass
+class Models:
+    """A complete set: shared-encoder (encoder, apr_head, rpr_head) or full (apr, rpr) models."""
+
+    encoder: OnnxModel = None
+    apr_head: OnnxModel = None
+    rpr_head: OnnxModel = None
+    apr: OnnxModel = None
+    rpr: OnnxModel = None
+
+    @property
+    def shared(self):
+        return self.encoder is not None
+
+    @property
+    def image_spec(self):
+        """The preprocessing spec (of the encoder, or of the APR model)."""
+        return (self.encoder or self.apr).spec
+
+    @property
+    def has_rpr(self):
+        return (self.rpr_head if self.shared else self.rpr) is not None
+
+
+def load_models(path, *, provider=None, threads=None):
+    """Load a model file or a folder of them and check that they form a usable set.
+
+    A folder must hold either ``encoder`` and ``apr_head`` models (and an
+    ``rpr_head`` for filtering) or an ``apr`` model (and an ``rpr``), recognized
+    by their ``vkfpos.role`` metadata, not by file name.
+
+    Raises
+    ------
+    ModelError
+        Naming the file and what does not fit.
+    """
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(path.glob("*.onnx"))
+        if not files:
+            raise ModelError(f"{path}: no .onnx files in this folder")
+    elif path.is_file():
+        files = [path]
+    else:
+        raise FileNotFoundError(f"{path}: no such model file or folder")
+    models = Models()
+    for file in files:
+        model = OnnxModel(file, provider=provider, threads=threads)
+        previous = getattr(models, model.spec.role)
+        if previous is not None:
+            raise ModelError(f"{path}: two models claim role {model.spec.role!r}: {previous.path.name} and {file.name}")
+        setattr(models, model.spec.role, model)
+    if models.encoder is not None or models.apr_head is not None or models.rpr_head is not None:
+        if models.encoder is None or models.apr_head is None:
+            raise ModelError(f"{path}: a shared-encoder set needs an encoder and an apr_head model")
+        if models.apr is not None or models.rpr is not None:
+            raise ModelError(f"{path}: mixes shared-encoder and full models; keep one form per folder")
+    elif models.apr is None:
+        raise ModelError(f"{path}: no APR model: expected an apr model or an encoder with an apr_head")
+    return models
+
+
+def _resize_shape(height, width, resize):
+    kind, value = resize
+    if kind == "exact":
+        return value
+    scale = value / min(height, width)
+    return max(1, round(height * scale)), max(1, round(width * scale))
+
+
+def preprocess(image, spec):
+    """One RGB uint8 image (H, W, 3) to the network input (3, h, w) float32, as ``spec`` says.
+
+    Resize (INTER_AREA when shrinking, INTER_LINEAR when enlarging), centre crop,
+    scale to [0, 1], normalize by the pixel mean and std, HWC -> CHW.
+    """
+    height, width = image.shape[:2]
+    new_h, new_w = _resize_shape(height, width, spec.resize)
+    if (new_h, new_w) != (height, width):
+        shrinking = new_h * new_w < height * width
+        image = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+    if spec.crop is not None:
+        crop_h, crop_w = spec.crop
+        if crop_h > image.shape[0] or crop_w > image.shape[1]:
+            raise ModelError(
+                f"crop {crop_h}x{crop_w} is larger than the resized image {image.shape[0]}x{image.shape[1]}"
+            )
+        top, left = (image.shape[0] - crop_h) // 2, (image.shape[1] - crop_w) // 2
+        image = image[top : top + crop_h, left : left + crop_w]
+    x = image.astype(np.float32) / 255.0
+    x = (x - spec.pixel_mean.astype(np.float32)) / spec.pixel_std.astype(np.float32)
+    return np.ascontiguousarray(x.transpose(2, 0, 1))
+
+
+def decode_outputs(pose, log_var, spec):
+    """Network outputs to pose vectors (t [m], phi [rad]) and log-variances of that vector.
+
+    Undoes the translation normalization (t = mean + std * t_net, variances times
+    std^2, so a block log-variance becomes per-axis when std differs between
+    axes) and converts ``logq`` (u, with q = (cos|u|, sin|u| u/|u|)) to the
+    rotation vector phi = 2 u (variances times 4).
+
+    Returns
+    -------
+    pose : ndarray of shape (N, 6)
+    log_var : ndarray of shape (N, 2) or (N, 6)
+    """
+    pose = np.asarray(pose, dtype=np.float64).copy()
+    log_var = np.asarray(log_var, dtype=np.float64).copy()
+    mean, std = spec.translation_mean, spec.translation_std
+    pose[:, :3] = mean + std * pose[:, :3]
+    rotation_scale = 2.0 if spec.rotation == "logq" else 1.0
+    pose[:, 3:] *= rotation_scale
+    log_std2 = 2.0 * np.log(std)
+    log_rot = 2.0 * np.log(rotation_scale)
+    if log_var.shape[1] == 2 and not np.allclose(std, std[0]):
+        log_var = np.repeat(log_var, 3, axis=1)
+    if log_var.shape[1] == 2:
+        log_var[:, 0] += log_std2[0]
+        log_var[:, 1] += log_rot
+    else:
+        log_var[:, :3] += log_std2
+        log_var[:, 3:] += log_rot
+    return pose, log_var

@@ -1,0 +1,223 @@
+"""From images to a trajectory: decode, preprocess, run the networks once per frame, filter.
+
+With shared-encoder models the encoder runs once per frame and its feature
+serves that frame's APR and both RPR pairs the frame belongs to; full models
+need three encoder passes per frame (APR, and each image of the RPR pair).
+Images are decoded and preprocessed in a thread pool while inference runs.
+
+An unreadable image (with ``skip_unreadable``) keeps its place in time: the
+frame gets no APR (``apr_valid`` False) and the RPR bridges it, running on the
+readable frames on either side and sharing that motion equally between the
+steps (each with the variance divided by the number of steps). Without a
+readable frame on one side the steps get an identity motion with a variance of
+exp(20) (no information).
+"""
+
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from . import se3
+from .datasets import ImageReadError, Sequence
+from .errors import InputError
+from .onnx_models import decode_outputs, preprocess
+from .predictions import Predictions
+from .sequence import filter_sequence, single_shot, smooth_sequence
+
+__all__ = ["localize", "predict", "MODES"]
+
+MODES = ("single", "filter", "smooth")
+#: Log-variance given to RPR steps that no readable pair covers.
+UNKNOWN_LOG_VAR = 20.0
+
+
+def _as_sequence(source):
+    if isinstance(source, Sequence):
+        return source
+    paths = [Path(p) for p in source]
+    if not paths:
+        raise InputError("no images given")
+    return Sequence("images", np.arange(len(paths)) / 30.0, None, paths)
+
+
+class _Frames:
+    """Preprocessed frames in order, decoded by a thread pool a few batches ahead."""
+
+    def __init__(self, sequence, spec, batch, workers, skip_unreadable):
+        self.sequence, self.spec, self.batch, self.skip = sequence, spec, batch, skip_unreadable
+        self.pool = ThreadPoolExecutor(max_workers=workers) if workers > 0 else None
+        self.unreadable = []
+
+    def _load(self, i):
+        try:
+            return preprocess(self.sequence.read_image(i), self.spec)
+        except ImageReadError:
+            if not self.skip:
+                raise
+            return None
+
+    def batches(self):
+        """Yield (indices, images) with None for an unreadable image."""
+        n = len(self.sequence)
+        starts = list(range(0, n, self.batch))
+        if self.pool is None:
+            for start in starts:
+                indices = range(start, min(n, start + self.batch))
+                yield list(indices), [self._load(i) for i in indices]
+            return
+        pending, submitted = deque(), 0
+        for _ in starts:
+            while submitted < len(starts) and len(pending) <= 3:  # keep three batches decoding ahead
+                indices = list(range(starts[submitted], min(n, starts[submitted] + self.batch)))
+                pending.append((indices, [self.pool.submit(self._load, i) for i in indices]))
+                submitted += 1
+            indices, futures = pending.popleft()
+            yield indices, [f.result() for f in futures]
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _stack(images):
+    return np.stack(images).astype(np.float32, copy=False)
+
+
+def _rpr_from_bridges(n, readable, run_pair, spec):
+    """RPR pose vectors and log-variances for all n-1 steps, bridging unreadable frames."""
+    good = np.flatnonzero(readable)
+    pose = np.zeros((n - 1, 6))
+    width = None
+    log_var = None
+    pairs = [(a, b) for a, b in zip(good[:-1], good[1:], strict=True)]
+    if pairs:
+        p, lv = run_pair(np.array(pairs))
+        p, lv = decode_outputs(p, lv, spec)
+        width = lv.shape[1]
+        log_var = np.full((n - 1, width), UNKNOWN_LOG_VAR)
+        for (a, b), pv, v in zip(pairs, p, lv, strict=True):
+            steps = b - a
+            if steps == 1:
+                pose[a], log_var[a] = pv, v
+            else:
+                step = se3.to_pose_vector(se3.exp(se3.log(se3.from_pose_vector(pv)) / steps))
+                pose[a:b] = step
+                log_var[a:b] = v - np.log(steps)
+    if log_var is None:
+        log_var = np.full((n - 1, 2), UNKNOWN_LOG_VAR)
+    return pose, log_var
+
+
+def predict(source, models, *, batch=16, workers=2, skip_unreadable=False, progress=True):
+    """Run the networks over a sequence and return its :class:`Predictions`.
+
+    Parameters
+    ----------
+    source : Sequence or list of image paths
+    models : Models
+        From :func:`vkfpos_filter.onnx_models.load_models`.
+    batch : int
+        Frames per inference call.
+    workers : int
+        Decoding threads (0: decode in the main thread, without overlap).
+    skip_unreadable : bool
+        Count unreadable images and treat them as frames without APR instead of failing.
+    progress : bool
+        Show a tqdm progress bar with frames/s.
+    """
+    from tqdm import tqdm
+
+    sequence = _as_sequence(source)
+    n = len(sequence)
+    if batch < 1:
+        raise InputError(f"batch must be >= 1, got {batch}")
+    if n > 1 and not models.has_rpr:
+        raise InputError("these models have no RPR (rpr or rpr_head): only single frames can be localized")
+    frames = _Frames(sequence, models.image_spec, batch, workers, skip_unreadable)
+    readable = np.zeros(n, bool)
+    apr_pose, apr_log_var = np.full((n, 6), np.nan), None
+    features, images = None, {}
+    bar = tqdm(total=n, desc=sequence.name, unit="frame", disable=not progress)
+    apr_spec = (models.apr_head or models.apr).spec
+    try:
+        for indices, batch_images in frames.batches():
+            ok = [i for i, image in zip(indices, batch_images, strict=True) if image is not None]
+            readable[ok] = True
+            if ok:
+                stacked = _stack([image for image in batch_images if image is not None])
+                if models.shared:
+                    feature = models.encoder(image=stacked)["feature"]
+                    if features is None:
+                        features = np.zeros((n, feature.shape[1]), np.float32)
+                    features[ok] = feature
+                    out = models.apr_head(feature=feature)
+                else:
+                    out = models.apr(image=stacked)
+                    images.update(zip(ok, stacked, strict=True))  # kept for the RPR pairs
+                pose, log_var = decode_outputs(out["pose"], out["log_var"], apr_spec)
+                if apr_log_var is None:
+                    apr_log_var = np.full((n, log_var.shape[1]), np.nan)
+                apr_pose[ok], apr_log_var[ok] = pose, log_var
+            bar.update(len(indices))
+    finally:
+        frames.close()
+        bar.close()
+    if not readable.any():
+        raise ImageReadError(f"{sequence.name}: none of the {n} images could be read")
+
+    def run_pairs(pairs):
+        outputs = []
+        for start in range(0, len(pairs), batch):
+            a, b = pairs[start : start + batch].T
+            if models.shared:
+                outputs.append(models.rpr_head(feature_prev=features[a], feature_curr=features[b]))
+            else:
+                prev, curr = _stack([images[i] for i in a]), _stack([images[i] for i in b])
+                outputs.append(models.rpr(image_prev=prev, image_curr=curr))
+        return np.concatenate([o["pose"] for o in outputs]), np.concatenate([o["log_var"] for o in outputs])
+
+    if n > 1:
+        rpr_spec = (models.rpr_head or models.rpr).spec
+        rpr_pose, rpr_log_var = _rpr_from_bridges(n, readable, run_pairs, rpr_spec)
+    else:
+        rpr_pose, rpr_log_var = np.zeros((0, 6)), np.zeros((0, 2))
+    gt = None if sequence.poses is None else se3.to_pose_vector(sequence.poses)
+    return Predictions(
+        timestamps=np.asarray(sequence.timestamps, float),
+        apr_pose=apr_pose,
+        apr_log_var=apr_log_var,
+        rpr_pose=rpr_pose,
+        rpr_log_var=rpr_log_var,
+        apr_valid=readable,
+        gt_pose=gt,
+        source=sequence.name,
+    )
+
+
+def localize(source, models, mode="filter", *, batch=16, workers=2, skip_unreadable=False, progress=True, **options):
+    """Localize a sequence of images: (Trajectory, Predictions).
+
+    Parameters
+    ----------
+    source : Sequence or list of image paths
+    models : Models
+    mode : {"single", "filter", "smooth"}
+        APR alone, the causal EKF, or the offline smoother.
+    **options
+        Passed to :func:`~vkfpos_filter.sequence.filter_sequence` (gate,
+        apr_scale, rpr_scale, estimator, ...).
+    """
+    if mode not in MODES:
+        raise InputError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    predictions = predict(
+        source, models, batch=batch, workers=workers, skip_unreadable=skip_unreadable, progress=progress
+    )
+    if mode == "single":
+        trajectory = single_shot(predictions, apr_scale=options.get("apr_scale", 1.0))
+    elif mode == "filter":
+        trajectory = filter_sequence(predictions, **options)
+    else:
+        trajectory = smooth_sequence(predictions, **options)
+    return trajectory, predictions
