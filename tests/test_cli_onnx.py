@@ -1,9 +1,9 @@
 """`vkfpos run`, `inspect` and `annotate` with small ONNX models (no torch)."""
 
+import _onnx_models as build
 import numpy as np
 import onnx
 
-import _onnx_models as build
 from vkfpos_filter.cli import main
 from vkfpos_filter.datasets.synthetic import write_dataset
 from vkfpos_filter.predictions import load_predictions
