@@ -1,5 +1,7 @@
 """Atomic file writes: a temporary file in the target folder, then a rename."""
 
+import json
+import math
 import os
 import tempfile
 from contextlib import contextmanager
@@ -26,3 +28,20 @@ def atomic_savez(path, arrays):
     """``np.savez`` of a dict of arrays to exactly ``path``, atomically."""
     with atomic_open(path, "wb") as file:
         np.savez(file, **arrays)
+
+
+def write_json(path, data):
+    """Write JSON atomically (NaN written as null)."""
+
+    def clean(value):
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        if isinstance(value, dict):
+            return {key: clean(v) for key, v in value.items()}
+        if isinstance(value, list | tuple):
+            return [clean(v) for v in value]
+        return value
+
+    with atomic_open(Path(path), "w") as file:
+        json.dump(clean(data), file, indent=2)
+        file.write("\n")

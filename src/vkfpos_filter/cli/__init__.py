@@ -12,7 +12,7 @@ from .. import __version__
 from ..errors import VkfposError
 
 #: The verbs, in the order `vkfpos --help` lists them (module names under vkfpos_filter.cli).
-VERBS = ("filter", "calibrate", "eval", "plot", "compare", "synth", "run", "inspect", "annotate")
+VERBS = ("demo", "filter", "calibrate", "eval", "plot", "compare", "synth", "run", "inspect", "annotate")
 
 
 def build_parser():

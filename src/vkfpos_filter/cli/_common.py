@@ -1,10 +1,6 @@
 """Pieces shared by the verbs: common options, tables, JSON output."""
 
-import json
 import math
-from pathlib import Path
-
-from .._files import atomic_open
 
 
 def add_filter_options(parser):
@@ -59,23 +55,6 @@ def scale_value(text):
     if len(values) not in (1, 2) or not all(v > 0 and math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"expected one or two positive numbers, got {text!r}")
     return values[0] if len(values) == 1 else values
-
-
-def write_json(path, data):
-    """Write JSON atomically (NaN written as null)."""
-
-    def clean(value):
-        if isinstance(value, float) and not math.isfinite(value):
-            return None
-        if isinstance(value, dict):
-            return {key: clean(v) for key, v in value.items()}
-        if isinstance(value, list | tuple):
-            return [clean(v) for v in value]
-        return value
-
-    with atomic_open(Path(path), "w") as file:
-        json.dump(clean(data), file, indent=2)
-        file.write("\n")
 
 
 def table(headers, rows):

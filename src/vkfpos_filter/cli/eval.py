@@ -22,8 +22,9 @@ def add_parser(subparsers):
 
 
 def run(args):
+    from .._files import write_json
     from ..evaluation import evaluate
-    from ._common import table, write_json
+    from ._common import table
     from ._io_options import read_inputs
 
     (estimate,), gt = read_inputs(args, [args.estimate], args.ground_truth)

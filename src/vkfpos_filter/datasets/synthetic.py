@@ -10,7 +10,10 @@ the scene from its seed, each trajectory from its own.
 
 :func:`write_dataset` renders sequences of handheld-like motion (0.2-0.5 m/s,
 30 fps, turning gaze) into the 7-Scenes layout that
-:func:`vkfpos_filter.datasets.open_dataset` reads.
+:func:`vkfpos_filter.datasets.open_dataset` reads. The poses it writes are in
+the *dataset frame* (``DATASET_FROM_SCENE``): the axes of a camera looking along
+the room's x axis, y pointing down as in 7-Scenes, so that the camera
+orientations stay far from the rotation-vector wrap at pi.
 """
 
 import json
@@ -20,15 +23,26 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .. import se3
 from ..errors import InputError
-from ..simulation import handheld_trajectory
+from ..simulation import _R_LOOK_ALONG_X, handheld_trajectory
 
-__all__ = ["Scene", "Augmentation", "DEMO_SCENE_SEED", "render_sequence", "scene_trajectory", "write_dataset"]
+__all__ = [
+    "Scene",
+    "Augmentation",
+    "DEMO_SCENE_SEED",
+    "DATASET_FROM_SCENE",
+    "render_sequence",
+    "scene_trajectory",
+    "write_dataset",
+]
 
 #: Seed of the scene the shipped demo models were trained in.
 DEMO_SCENE_SEED = 2025
 TEXTURE_SIZE = 256
 TEXELS_PER_METRE = 64.0
+#: Maps room (scene) coordinates, z up, to the dataset frame, y down: T_dataset = DATASET_FROM_SCENE @ T_scene.
+DATASET_FROM_SCENE = se3.from_rotation_translation(_R_LOOK_ALONG_X.T, np.zeros(3))
 #: Wall faces: (axis, side) for x=0, x=W, y=0, y=D, floor z=0, ceiling z=H.
 ROOM_FACES = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1))
 
@@ -253,9 +267,7 @@ def scene_trajectory(scene, frames, seed, fps=30.0):
 
 
 def render_sequence(scene, poses, width, height, *, augmentation=Augmentation(), seed=0):
-    """Render frames along poses (N, 4, 4); yields RGB uint8 images (H, W, 3)."""
-    from .. import se3
-
+    """Render frames along scene-frame poses (N, 4, 4); yields RGB uint8 images (H, W, 3)."""
     rng = np.random.default_rng(seed)
     phase = rng.uniform(0, 2 * np.pi, size=4)
     for k, T in enumerate(poses):
@@ -330,6 +342,7 @@ def write_dataset(
     (out / "TestSplit.txt").write_text("".join(f"sequence{n}\n" for n in test))
     (out / "pose_stats.txt").write_text("0.0 0.0 0.0\n1.0 1.0 1.0\n")
     info = {"scene_seed": scene.seed, "trajectory_seed": seed, "size": [width, height], "fps": 30.0}
+    info["dataset_from_scene"] = DATASET_FROM_SCENE.tolist()
     info["intrinsics"] = Scene.intrinsics(width, height).tolist()
     (out / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
     bar = tqdm(total=frames * sequences, desc="rendering", unit="frame", disable=not progress)
@@ -341,7 +354,7 @@ def write_dataset(
         images = render_sequence(scene, poses, width, height, augmentation=augmentation, seed=trajectory_seed)
         for k, (T, image) in enumerate(zip(poses, images, strict=True)):
             cv2.imwrite(str(folder / f"frame-{k:06d}.color.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-            np.savetxt(folder / f"frame-{k:06d}.pose.txt", T, fmt="%.10f")
+            np.savetxt(folder / f"frame-{k:06d}.pose.txt", DATASET_FROM_SCENE @ T, fmt="%.10f")
             bar.update()
     bar.close()
     return out

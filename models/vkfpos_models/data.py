@@ -1,0 +1,100 @@
+"""Training data: frame pairs from any dataset `vkfpos_filter.datasets.open_dataset` reads.
+
+Images go through the same preprocessing as at inference
+(:func:`vkfpos_filter.onnx_models.preprocess`), so the exported models see
+exactly what they were trained on. Targets are pose vectors (t, phi): of T_wc
+for the APR (translation normalized with the training statistics) and of
+T_i^-1 T_j for the RPR, with j - i drawn from 1..max_skip.
+"""
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vkfpos_filter import se3
+from vkfpos_filter.onnx_models import ModelSpec, preprocess
+
+
+def image_spec(resize, pixel_mean, pixel_std, crop=None):
+    return ModelSpec(
+        role="encoder",
+        resize=resize,
+        crop=crop,
+        pixel_mean=np.asarray(pixel_mean, float),
+        pixel_std=np.asarray(pixel_std, float),
+    )
+
+
+def color_jitter(image, rng, brightness=0.7, contrast=0.7, saturation=0.7, hue=0.5):
+    """torchvision-style ColorJitter on an RGB uint8 image: random factors in [1 - x, 1 + x], hue shift in [-x, x]/2."""
+    x = image.astype(np.float32) / 255.0
+    x = x * rng.uniform(max(0.0, 1 - brightness), 1 + brightness)
+    grey = x.mean()
+    x = (x - grey) * rng.uniform(max(0.0, 1 - contrast), 1 + contrast) + grey
+    luminance = x @ np.array([0.299, 0.587, 0.114], np.float32)
+    x = (x - luminance[..., None]) * rng.uniform(max(0.0, 1 - saturation), 1 + saturation) + luminance[..., None]
+    x = np.clip(x, 0.0, 1.0)
+    hsv = cv2.cvtColor(x, cv2.COLOR_RGB2HSV)
+    hsv[..., 0] = (hsv[..., 0] + 360.0 * rng.uniform(-hue, hue) / 2) % 360.0
+    return (cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB) * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
+
+
+class PairDataset(torch.utils.data.Dataset):
+    """Pairs (i, i + s) within sequences, s uniform in 1..max_skip; images cached after preprocessing."""
+
+    def __init__(self, sequences, spec, *, max_skip=1, jitter=False, seed=0, progress=True):
+        if not sequences or any(s.poses is None for s in sequences):
+            raise ValueError("training needs sequences with ground-truth poses")
+        self.spec, self.max_skip, self.jitter = spec, max_skip, jitter
+        self.rng = np.random.default_rng(seed)
+        self.sequences = sequences
+        self.frames = [(k, i) for k, s in enumerate(sequences) for i in range(len(s) - 1)]
+        self.poses = [se3.to_pose_vector(s.poses) for s in sequences]
+        self.cache = {}
+        if not jitter:  # preprocessed images are reused every epoch
+            total = sum(len(s) for s in sequences)
+            with tqdm(total=total, desc="loading images", unit="frame", disable=not progress) as bar:
+                for k, s in enumerate(sequences):
+                    for i in range(len(s)):
+                        self.cache[k, i] = preprocess(s.read_image(i), spec)
+                        bar.update()
+
+    def __len__(self):
+        return len(self.frames)
+
+    def image(self, k, i):
+        if (k, i) in self.cache:
+            return self.cache[k, i]
+        image = self.sequences[k].read_image(i)
+        if self.jitter:
+            image = color_jitter(image, self.rng)
+        return preprocess(image, self.spec)
+
+    def __getitem__(self, index):
+        k, i = self.frames[index]
+        j = min(len(self.sequences[k]) - 1, i + int(self.rng.integers(1, self.max_skip + 1)))
+        T = self.sequences[k].poses
+        relative = se3.to_pose_vector(se3.inverse(T[i]) @ T[j])
+        return (
+            torch.from_numpy(self.image(k, i)),
+            torch.from_numpy(self.image(k, j)),
+            torch.from_numpy(self.poses[k][i].astype(np.float32)),
+            torch.from_numpy(self.poses[k][j].astype(np.float32)),
+            torch.from_numpy(relative.astype(np.float32)),
+        )
+
+
+def translation_stats(sequences, max_skip):
+    """Mean and std (m) of the absolute translations, and of the relative ones at skips 1..max_skip."""
+    absolute = np.concatenate([s.poses[:, :3, 3] for s in sequences])
+    relative = []
+    for s in sequences:
+        for skip in range(1, max_skip + 1):
+            relative.append(se3.to_pose_vector(se3.inverse(s.poses[:-skip]) @ s.poses[skip:])[:, :3])
+    relative = np.concatenate(relative)
+    floor = 1e-3
+    return (absolute.mean(0), np.maximum(absolute.std(0), floor)), (
+        relative.mean(0),
+        np.maximum(relative.std(0), floor),
+    )

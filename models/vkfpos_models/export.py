@@ -1,0 +1,132 @@
+"""Export the networks to the vkfpos ONNX contract, with metadata, and check parity.
+
+Shared-encoder form (the default): ``encoder.onnx``, ``apr_head.onnx`` and
+``rpr_head.onnx``; full form (``full=True``): ``apr.onnx`` and ``rpr.onnx``.
+Dropout is off (eval mode). Every file carries the ``vkfpos.*`` metadata, and
+the ONNX outputs are compared with torch's on random images (max abs difference
+<= 1e-4) before the export is accepted.
+"""
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import torch
+from torch import nn
+
+from vkfpos_filter.onnx_models import write_metadata
+
+PARITY_TOL = 1e-4
+
+
+class _FullAPR(nn.Module):
+    def __init__(self, net):
+        super().__init__()
+        self.encoder, self.apr_head = net.encoder, net.apr_head
+
+    def forward(self, image):
+        return self.apr_head(self.encoder(image))
+
+
+class _FullRPR(nn.Module):
+    def __init__(self, net):
+        super().__init__()
+        self.encoder, self.rpr_head = net.encoder, net.rpr_head
+
+    def forward(self, image_prev, image_curr):
+        return self.rpr_head(self.encoder(image_prev), self.encoder(image_curr))
+
+
+def _floats(values):
+    return " ".join(f"{float(v):.9g}" for v in values)
+
+
+def metadata_for(role, stats):
+    """The vkfpos.* metadata of one exported model; ``stats`` holds the training statistics."""
+    meta = {"vkfpos.role": role, "vkfpos.version": "1"}
+    if role in ("apr", "rpr", "encoder"):
+        meta["vkfpos.resize"] = stats["resize"]
+        meta["vkfpos.crop"] = stats.get("crop", "none")
+        meta["vkfpos.pixel_mean"] = _floats(stats["pixel_mean"])
+        meta["vkfpos.pixel_std"] = _floats(stats["pixel_std"])
+    if role in ("apr", "rpr", "apr_head", "rpr_head"):
+        which = "apr" if role.startswith("apr") else "rpr"
+        meta["vkfpos.rotation"] = "rotvec"
+        meta["vkfpos.log_var"] = "block"
+        meta["vkfpos.translation_mean"] = _floats(stats[f"{which}_translation_mean"])
+        meta["vkfpos.translation_std"] = _floats(stats[f"{which}_translation_std"])
+    return meta
+
+
+def _export(module, args, input_names, output_names, path):
+    dynamic = {name: {0: "N"} for name in input_names + output_names}
+    torch.onnx.export(
+        module,
+        args,
+        str(path),
+        input_names=input_names,
+        output_names=output_names,
+        dynamic_axes=dynamic,
+        opset_version=17,
+        dynamo=False,
+    )
+
+
+def _parity(path, module, inputs):
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feed = {name: value.numpy() for name, value in inputs.items()}
+    onnx_outputs = session.run(None, feed)
+    with torch.no_grad():
+        torch_outputs = module(*inputs.values())
+    torch_outputs = torch_outputs if isinstance(torch_outputs, tuple) else (torch_outputs,)
+    return max(float(np.abs(o - t.numpy()).max()) for o, t in zip(onnx_outputs, torch_outputs, strict=True))
+
+
+def export_models(net, out_dir, stats, *, input_size, full=False, seed=0):
+    """Write the ONNX models of ``net`` into ``out_dir``; returns {file name: parity max abs diff}.
+
+    Parameters
+    ----------
+    net : VKFPosNet
+    stats : dict
+        ``resize``, ``pixel_mean``, ``pixel_std``, ``apr_translation_mean/std`` and
+        ``rpr_translation_mean/std`` (what training normalized with).
+    input_size : (int, int)
+        (H, W) of the network input, for the example tensors.
+
+    Raises
+    ------
+    RuntimeError
+        If an exported model differs from torch by more than 1e-4.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    net = net.eval()
+    generator = torch.Generator().manual_seed(seed)
+    H, W = input_size
+    image = torch.randn(2, 3, H, W, generator=generator)
+    image2 = torch.randn(2, 3, H, W, generator=generator)
+    with torch.no_grad():
+        feature, feature2 = net.encoder(image), net.encoder(image2)
+    if full:
+        jobs = [
+            ("apr", _FullAPR(net), {"image": image}, ["pose", "log_var"]),
+            ("rpr", _FullRPR(net), {"image_prev": image, "image_curr": image2}, ["pose", "log_var"]),
+        ]
+    else:
+        jobs = [
+            ("encoder", net.encoder, {"image": image}, ["feature"]),
+            ("apr_head", net.apr_head, {"feature": feature}, ["pose", "log_var"]),
+            ("rpr_head", net.rpr_head, {"feature_prev": feature, "feature_curr": feature2}, ["pose", "log_var"]),
+        ]
+    parity = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        for role, module, inputs, outputs in jobs:
+            raw = Path(scratch) / f"{role}.onnx"
+            _export(module.eval(), tuple(inputs.values()), list(inputs), outputs, raw)
+            write_metadata(raw, out / f"{role}.onnx", metadata_for(role, stats))
+            parity[f"{role}.onnx"] = _parity(out / f"{role}.onnx", module, inputs)
+            if parity[f"{role}.onnx"] > PARITY_TOL:
+                raise RuntimeError(f"{role}.onnx differs from torch by {parity[f'{role}.onnx']:.2e} > {PARITY_TOL}")
+    return parity

@@ -1,0 +1,214 @@
+"""The VKFPos networks: one shared encoder, an APR head and an RPR head.
+
+Encoder: a ResNet backbone (ResNet34 or ResNet18 with torchvision's state_dict
+key names, so an ImageNet checkpoint such as ``resnet34-b627a593.pth`` loads by
+name, or a small CPU-friendly backbone), global average pooling, a linear
+projection to the feature size and AtLoc's non-local self-attention block.
+Heads: four fully connected layers each, for the mean translation, the mean
+rotation (rotation vector), and the log-variances of translation and rotation
+(one per block). The APR head reads one frame's feature, the RPR head the
+concatenated features of two frames.
+"""
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+BACKBONES = ("tiny", "resnet18", "resnet34")
+
+
+class BasicBlock(nn.Module):
+    """torchvision's ResNet BasicBlock, with the same attribute names."""
+
+    expansion = 1
+
+    def __init__(self, inplanes, planes, stride=1, downsample=None):
+        super().__init__()
+        self.conv1 = nn.Conv2d(inplanes, planes, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(planes)
+        self.relu = nn.ReLU(inplace=True)
+        self.conv2 = nn.Conv2d(planes, planes, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(planes)
+        self.downsample = downsample
+
+    def forward(self, x):
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.relu(out + identity)
+
+
+class ResNet(nn.Module):
+    """ResNet up to global average pooling (no fc), torchvision's module names.
+
+    Parameters
+    ----------
+    layers : sequence of 4 ints
+        Blocks per stage: (2, 2, 2, 2) is ResNet18, (3, 4, 6, 3) ResNet34.
+    widths : sequence of 4 ints
+        Channels per stage; (64, 128, 256, 512) as torchvision.
+    stem : int
+        Channels of the first convolution (64 as torchvision).
+    """
+
+    def __init__(self, layers, widths=(64, 128, 256, 512), stem=64):
+        super().__init__()
+        self.inplanes = stem
+        self.conv1 = nn.Conv2d(3, stem, 7, 2, 3, bias=False)
+        self.bn1 = nn.BatchNorm2d(stem)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, 1)
+        self.layer1 = self._make_layer(widths[0], layers[0], 1)
+        self.layer2 = self._make_layer(widths[1], layers[1], 2)
+        self.layer3 = self._make_layer(widths[2], layers[2], 2)
+        self.layer4 = self._make_layer(widths[3], layers[3], 2)
+        self.avgpool = nn.AdaptiveAvgPool2d(1)
+        self.out_channels = widths[3]
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+
+    def _make_layer(self, planes, blocks, stride):
+        downsample = None
+        if stride != 1 or self.inplanes != planes:
+            downsample = nn.Sequential(
+                nn.Conv2d(self.inplanes, planes, 1, stride, bias=False),
+                nn.BatchNorm2d(planes),
+            )
+        layers = [BasicBlock(self.inplanes, planes, stride, downsample)]
+        self.inplanes = planes
+        layers += [BasicBlock(planes, planes) for _ in range(1, blocks)]
+        return nn.Sequential(*layers)
+
+    def forward(self, x):
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        return torch.flatten(self.avgpool(x), 1)
+
+
+def make_backbone(name):
+    """A backbone by name: "resnet34", "resnet18" (torchvision layouts) or "tiny" (for CPUs)."""
+    if name == "resnet34":
+        return ResNet((3, 4, 6, 3))
+    if name == "resnet18":
+        return ResNet((2, 2, 2, 2))
+    if name == "tiny":
+        return ResNet((1, 1, 1, 1), widths=(24, 48, 96, 192), stem=24)
+    raise ValueError(f"unknown backbone {name!r}; choose one of {', '.join(BACKBONES)}")
+
+
+def load_pretrained(backbone, path):
+    """Load a torchvision ImageNet checkpoint into a ResNet backbone by key name (fc is ignored).
+
+    The file is read with ``torch.load(weights_only=True)``: it cannot run code.
+    Returns the list of backbone keys the checkpoint did not provide.
+    """
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, dict) and "state_dict" in state:
+        state = state["state_dict"]
+    state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+    own = backbone.state_dict()
+    unexpected = sorted(set(state) - set(own))
+    if unexpected:
+        raise ValueError(f"{path}: keys that this backbone does not have, e.g. {unexpected[:3]}")
+    mismatched = [k for k, v in state.items() if own[k].shape != v.shape]
+    if mismatched:
+        raise ValueError(f"{path}: shape mismatch for {mismatched[:3]} (is it the same ResNet depth?)")
+    result = backbone.load_state_dict(state, strict=False)
+    return list(result.missing_keys)
+
+
+class AttentionBlock(nn.Module):
+    """AtLoc's non-local self-attention on a feature vector (Wang et al. 2020, Eq. (2)-(4)).
+
+    The C-dim feature is embedded by three linear maps into C/8 values each,
+    attention weights softmax(theta phi^T) mix the g values, and a last linear
+    map adds the result back to the input (residual).
+    """
+
+    def __init__(self, channels):
+        super().__init__()
+        inner = max(1, channels // 8)
+        self.g = nn.Linear(channels, inner)
+        self.theta = nn.Linear(channels, inner)
+        self.phi = nn.Linear(channels, inner)
+        self.W = nn.Linear(inner, channels)
+
+    def forward(self, x):
+        g = self.g(x).unsqueeze(2)  # (N, C/8, 1)
+        theta = self.theta(x).unsqueeze(2)  # (N, C/8, 1)
+        phi = self.phi(x).unsqueeze(1)  # (N, 1, C/8)
+        attention = F.softmax(theta @ phi, dim=-1)  # (N, C/8, C/8)
+        y = (attention @ g).squeeze(2)  # (N, C/8)
+        return x + self.W(y)
+
+
+class Encoder(nn.Module):
+    """image (N, 3, H, W) -> feature (N, D): backbone, pooling, projection, attention."""
+
+    def __init__(self, backbone="tiny", feature_dim=256):
+        super().__init__()
+        self.backbone = make_backbone(backbone)
+        self.project = nn.Linear(self.backbone.out_channels, feature_dim)
+        self.attention = AttentionBlock(feature_dim)
+        self.feature_dim = feature_dim
+
+    def forward(self, image):
+        return self.attention(F.relu(self.project(self.backbone(image))))
+
+
+class PoseHead(nn.Module):
+    """Four fully connected heads: translation (3), rotation (3), log-variances (1 + 1)."""
+
+    def __init__(self, in_features, dropout=0.5):
+        super().__init__()
+        self.dropout = nn.Dropout(dropout)
+        self.translation = nn.Linear(in_features, 3)
+        self.rotation = nn.Linear(in_features, 3)
+        self.log_var_translation = nn.Linear(in_features, 1)
+        self.log_var_rotation = nn.Linear(in_features, 1)
+
+    def forward(self, x):
+        x = self.dropout(x)
+        pose = torch.cat((self.translation(x), self.rotation(x)), dim=1)
+        log_var = torch.cat((self.log_var_translation(x), self.log_var_rotation(x)), dim=1)
+        return pose, log_var
+
+
+class APRHead(nn.Module):
+    """feature (N, D) -> pose (N, 6), log_var (N, 2) of T_wc (translation normalized)."""
+
+    def __init__(self, feature_dim, dropout=0.5):
+        super().__init__()
+        self.head = PoseHead(feature_dim, dropout)
+
+    def forward(self, feature):
+        return self.head(feature)
+
+
+class RPRHead(nn.Module):
+    """(feature_prev, feature_curr) -> relative pose of the current frame in the previous one."""
+
+    def __init__(self, feature_dim, dropout=0.5):
+        super().__init__()
+        self.fuse = nn.Linear(2 * feature_dim, feature_dim)
+        self.head = PoseHead(feature_dim, dropout)
+
+    def forward(self, feature_prev, feature_curr):
+        return self.head(F.relu(self.fuse(torch.cat((feature_prev, feature_curr), dim=1))))
+
+
+class VKFPosNet(nn.Module):
+    """The shared encoder with both heads."""
+
+    def __init__(self, backbone="tiny", feature_dim=256, dropout=0.5):
+        super().__init__()
+        self.encoder = Encoder(backbone, feature_dim)
+        self.apr_head = APRHead(feature_dim, dropout)
+        self.rpr_head = RPRHead(feature_dim, dropout)
+        self.config = {"backbone": backbone, "feature_dim": feature_dim, "dropout": dropout}
+
+    def forward(self, image_prev, image_curr):
+        """APR outputs of both frames and the RPR output of the pair."""
+        f_prev, f_curr = self.encoder(image_prev), self.encoder(image_curr)
+        return self.apr_head(f_prev), self.apr_head(f_curr), self.rpr_head(f_prev, f_curr)

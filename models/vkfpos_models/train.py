@@ -1,0 +1,227 @@
+"""Train the VKFPos networks and export them to ONNX.
+
+    python -m vkfpos_models.train --data PATH --out DIR [options]
+
+PATH is anything ``vkfpos_filter.datasets.open_dataset`` reads. Defaults follow
+the paper: batch 64, Adam lr 5e-5, weight decay 5e-4, dropout 0.5, shorter side
+256, no random crop; ``--color-jitter`` adds ColorJitter(0.7, 0.7, 0.7, 0.5) for
+outdoor data. The encoder is shared: each step sums the APR loss of both frames
+of a pair and the RPR loss of the pair (pairs i, i + s with s in 1..max_skip).
+Translation statistics of the training split normalize the targets and go into
+the ONNX metadata. Checkpoints (``checkpoint.pt``) are written every epoch and
+``--resume`` continues from one; they are read with ``weights_only=True``.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vkfpos_filter.datasets import open_dataset
+from vkfpos_filter.metrics import rotation_errors, translation_errors
+from vkfpos_filter.onnx_models import preprocess
+
+from . import networks
+from .data import PairDataset, image_spec, translation_stats
+from .export import export_models
+from .losses import pose_nll
+
+IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
+
+
+def parse_resize(text):
+    kind, _, value = text.partition("=")
+    if kind == "shorter_side":
+        return ("shorter_side", int(value))
+    if kind == "exact":
+        h, w = (int(x) for x in value.lower().split("x"))
+        return ("exact", (h, w))
+    raise argparse.ArgumentTypeError(f"expected shorter_side=N or exact=HxW, got {text!r}")
+
+
+def resize_text(resize):
+    kind, value = resize
+    return f"shorter_side={value}" if kind == "shorter_side" else f"exact={value[0]}x{value[1]}"
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="python -m vkfpos_models.train", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", required=True, help="dataset path (anything open_dataset reads)")
+    parser.add_argument("--out", required=True, help="output folder: checkpoint, ONNX models, training log")
+    parser.add_argument("--backbone", choices=networks.BACKBONES, default="resnet34")
+    parser.add_argument("--pretrained", help="torchvision ImageNet checkpoint for the ResNet backbone")
+    parser.add_argument("--feature-dim", type=int, default=2048, help="feature size (AtLoc: 2048)")
+    parser.add_argument("--epochs", type=int, default=100)
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--lr", type=float, default=5e-5)
+    parser.add_argument("--weight-decay", type=float, default=5e-4)
+    parser.add_argument("--dropout", type=float, default=0.5)
+    parser.add_argument(
+        "--resize", type=parse_resize, default=("shorter_side", 256), help="shorter_side=N or exact=HxW"
+    )
+    parser.add_argument("--max-skip", type=int, default=3, help="RPR pairs are i, i+s with s in 1..K (3)")
+    parser.add_argument("--color-jitter", action="store_true", help="ColorJitter(0.7, 0.7, 0.7, 0.5), for outdoors")
+    parser.add_argument("--train-split", default="train", help="split to train on ('all' for every sequence)")
+    parser.add_argument("--val-split", default="test", help="split to validate on each epoch ('none' to skip)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    parser.add_argument("--paper-loss", action="store_true", help="the paper's 1/2 log sigma^2 term (see losses)")
+    parser.add_argument("--full", action="store_true", help="also export the full apr/rpr models to OUT/full")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    return parser
+
+
+def seed_everything(seed):
+    torch.manual_seed(seed)  # numpy draws come from explicit Generators seeded with the same seed
+
+
+def _open(path, split):
+    return open_dataset(path, None if split == "all" else split)
+
+
+def _normalized(pose, mean, std):
+    out = pose.clone()
+    out[:, :3] = (out[:, :3] - mean) / std
+    return out
+
+
+def validate(net, sequences, spec, stats):
+    """Median translation (m) and rotation (deg) errors of the APR on the validation sequences."""
+    net.eval()
+    mean = np.asarray(stats["apr_translation_mean"])
+    std = np.asarray(stats["apr_translation_std"])
+    from vkfpos_filter import se3
+
+    t_errors, r_errors = [], []
+    with torch.no_grad():
+        for s in sequences:
+            for start in range(0, len(s), 64):
+                idx = range(start, min(len(s), start + 64))
+                images = torch.from_numpy(np.stack([preprocess(s.read_image(i), spec) for i in idx]))
+                pose, _ = net.apr_head(net.encoder(images))
+                pose = pose.numpy().astype(np.float64)
+                pose[:, :3] = mean + std * pose[:, :3]
+                T = se3.from_pose_vector(pose)
+                t_errors.append(translation_errors(T, s.poses[list(idx)]))
+                r_errors.append(rotation_errors(T, s.poses[list(idx)]))
+    return float(np.median(np.concatenate(t_errors))), float(np.median(np.concatenate(r_errors)))
+
+
+def train(args):
+    seed_everything(args.seed)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    train_sequences = _open(args.data, args.train_split)
+    val_sequences = [] if args.val_split == "none" else _open(args.data, args.val_split)
+    stats_seqs = train_sequences[0].stats
+    pixel_mean = stats_seqs.get("pixel_mean", IMAGENET_MEAN)
+    pixel_std = stats_seqs.get("pixel_std", IMAGENET_STD)
+    spec = image_spec(args.resize, pixel_mean, pixel_std)
+    (apr_mean, apr_std), (rpr_mean, rpr_std) = translation_stats(train_sequences, args.max_skip)
+    stats = {
+        "resize": resize_text(args.resize),
+        "pixel_mean": list(map(float, pixel_mean)),
+        "pixel_std": list(map(float, pixel_std)),
+        "apr_translation_mean": apr_mean.tolist(),
+        "apr_translation_std": apr_std.tolist(),
+        "rpr_translation_mean": rpr_mean.tolist(),
+        "rpr_translation_std": rpr_std.tolist(),
+    }
+    net = networks.VKFPosNet(args.backbone, args.feature_dim, args.dropout)
+    if args.pretrained:
+        missing = networks.load_pretrained(net.encoder.backbone, args.pretrained)
+        print(f"loaded {args.pretrained}" + (f"; missing keys: {missing}" if missing else ""))
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    start_epoch, history = 0, []
+    checkpoint_path = out / "checkpoint.pt"
+    if args.resume:
+        if not checkpoint_path.is_file():
+            sys.exit(f"--resume: no checkpoint at {checkpoint_path}")
+        checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
+        net.load_state_dict(checkpoint["model"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        start_epoch, history = int(checkpoint["epoch"]), json.loads(checkpoint["history"])
+        torch.set_rng_state(checkpoint["torch_rng"])
+    dataset = PairDataset(
+        train_sequences, spec, max_skip=args.max_skip, jitter=args.color_jitter, seed=args.seed, progress=not args.quiet
+    )
+    generator = torch.Generator().manual_seed(args.seed + start_epoch)
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=args.batch, shuffle=True, generator=generator, drop_last=len(dataset) > args.batch
+    )
+    a_mean, a_std = torch.tensor(apr_mean, dtype=torch.float32), torch.tensor(apr_std, dtype=torch.float32)
+    r_mean, r_std = torch.tensor(rpr_mean, dtype=torch.float32), torch.tensor(rpr_std, dtype=torch.float32)
+    started = time.perf_counter()
+    for epoch in range(start_epoch, args.epochs):
+        net.train()
+        totals = np.zeros(2)
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{args.epochs}", unit="batch", disable=args.quiet)
+        for image_i, image_j, pose_i, pose_j, relative in bar:
+            (p_i, s_i), (p_j, s_j), (p_r, s_r) = net(image_i, image_j)
+            loss_apr = 0.5 * (
+                pose_nll(p_i, s_i, _normalized(pose_i, a_mean, a_std), paper_form=args.paper_loss)
+                + pose_nll(p_j, s_j, _normalized(pose_j, a_mean, a_std), paper_form=args.paper_loss)
+            )
+            loss_rpr = pose_nll(p_r, s_r, _normalized(relative, r_mean, r_std), paper_form=args.paper_loss)
+            loss = loss_apr + loss_rpr
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            totals += (loss_apr.item(), loss_rpr.item())
+            bar.set_postfix(L_APR=f"{loss_apr.item():.3f}", L_RPR=f"{loss_rpr.item():.3f}")
+        entry = {"epoch": epoch + 1, "L_APR": totals[0] / len(loader), "L_RPR": totals[1] / len(loader)}
+        if val_sequences:
+            entry["val_median_m"], entry["val_median_deg"] = validate(net, val_sequences, spec, stats)
+        history.append(entry)
+        print(json.dumps(entry), flush=True)
+        torch.save(
+            {
+                "model": net.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "epoch": epoch + 1,
+                "history": json.dumps(history),
+                "torch_rng": torch.get_rng_state(),
+            },
+            checkpoint_path,
+        )
+    elapsed = time.perf_counter() - started
+    input_size = _input_size(train_sequences[0], spec)
+    parity = export_models(net, out, stats, input_size=input_size)
+    if args.full:
+        parity.update(
+            {
+                f"full/{k}": v
+                for k, v in export_models(net, out / "full", stats, input_size=input_size, full=True).items()
+            }
+        )
+    summary = {
+        "config": net.config,
+        "stats": stats,
+        "history": history,
+        "seconds": elapsed,
+        "parity": parity,
+        "args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(args).items()},
+    }
+    (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"exported ONNX models to {out} (parity max abs diff {max(parity.values()):.2e})")
+    return summary
+
+
+def _input_size(sequence, spec):
+    return preprocess(sequence.read_image(0), spec).shape[1:]
+
+
+def main(argv=None):
+    return train(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""The demo: the shipped networks localize a synthetic sequence they never saw.
+
+It renders a held-out trajectory in the scene the demo models were trained in,
+runs the ONNX models through the pipeline (the encoder once per frame), and
+compares single-shot APR, RPR dead-reckoning, the EKF and the smoother against
+the ground truth. The models live in the repository's ``models/demo`` folder.
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from ._files import write_json
+from .datasets import Sequence
+from .datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory
+from .errors import InputError
+from .evaluation import evaluate, paper_table
+from .onnx_models import load_models
+from .pipeline import predict
+from .plots import report_figure
+from .predictions import save_predictions
+from .sequence import dead_reckoning, filter_sequence, single_shot, smooth_sequence
+from .trajectory import Trajectory
+from .trajectory_io import write_trajectory
+
+__all__ = ["DEMO_MODELS", "run_demo", "demo_sequence"]
+
+#: The shipped demo models (in a checkout or an editable install).
+DEMO_MODELS = Path(__file__).resolve().parents[2] / "models" / "demo"
+METHODS = {
+    "single_shot": "single-shot (APR)",
+    "rpr_only": "RPR dead-reckoning",
+    "ekf": "temporal (EKF)",
+    "smoother": "smoother (RTS)",
+}
+
+
+def demo_sequence(frames=300, seed=2026, size=(128, 96)):
+    """A held-out sequence of the demo scene, rendered in memory; poses in the dataset frame."""
+    scene = Scene.demo()
+    timestamps, poses = scene_trajectory(scene, frames, int(np.random.default_rng([seed, 0]).integers(2**31)))
+    images = list(render_sequence(scene, poses, *size))
+    return Sequence(f"demo-seed{seed}", timestamps, DATASET_FROM_SCENE @ poses, None, _reader=lambda i: images[i])
+
+
+def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, progress=True):
+    """Run the demo and write its files; returns the report (also written as report.json).
+
+    Files in ``out_dir``: ``<method>.tum`` for the four methods, ``predictions.npz``,
+    ``ekf.npz`` (with covariances), ``demo.png`` and ``report.json`` whose
+    ``methods`` hold, per method, the keys of ``vkfpos eval --json``.
+    """
+    folder = Path(models) if models is not None else DEMO_MODELS
+    if not folder.is_dir():
+        raise InputError(f"{folder}: the demo models are not there; pass --models DIR")
+    if frames < 2:
+        raise InputError(f"the demo needs at least 2 frames, got {frames}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    model_set = load_models(folder)
+    size = model_set.image_spec.resize[1][::-1] if model_set.image_spec.resize[0] == "exact" else (128, 96)
+    sequence = demo_sequence(frames, seed, size)
+    predictions = predict(sequence, model_set, progress=progress)
+    save_predictions(out / "predictions.npz", predictions)
+    trajectories = {
+        "single_shot": single_shot(predictions),
+        "rpr_only": dead_reckoning(predictions),
+        "ekf": filter_sequence(predictions),
+        "smoother": smooth_sequence(predictions),
+    }
+    gt = Trajectory(sequence.timestamps, sequence.poses)
+    results = {name: evaluate(trajectory, gt, max_diff=1e-6) for name, trajectory in trajectories.items()}
+    for name, trajectory in trajectories.items():
+        write_trajectory(out / f"{name}.tum", trajectory)
+    trajectories["ekf"].save_npz(out / "ekf.npz")
+    write_trajectory(out / "ground_truth.tum", gt)
+    ekf = trajectories["ekf"]
+    report_figure(out / "demo.png", ekf.timestamps, ekf.poses, gt.poses, covs=ekf.covs, title="demo: EKF")
+    report = {
+        "sequence": sequence.name,
+        "frames": frames,
+        "models": str(folder),
+        "methods": results,
+        "table": paper_table({METHODS[k]: v for k, v in results.items()}),
+    }
+    write_json(out / "report.json", report)
+    return report
