@@ -86,15 +86,15 @@ class PairDataset(torch.utils.data.Dataset):
 
 
 def translation_stats(sequences, max_skip):
-    """Mean and std (m) of the absolute translations, and of the relative ones at skips 1..max_skip."""
+    """Mean and std (m) of the absolute translations and of the relative ones at skips 1..max_skip,
+    and the RMS (rad) of the relative rotation-vector components."""
     absolute = np.concatenate([s.poses[:, :3, 3] for s in sequences])
     relative = []
     for s in sequences:
         for skip in range(1, max_skip + 1):
-            relative.append(se3.to_pose_vector(se3.inverse(s.poses[:-skip]) @ s.poses[skip:])[:, :3])
+            relative.append(se3.to_pose_vector(se3.inverse(s.poses[:-skip]) @ s.poses[skip:]))
     relative = np.concatenate(relative)
     floor = 1e-3
-    return (absolute.mean(0), np.maximum(absolute.std(0), floor)), (
-        relative.mean(0),
-        np.maximum(relative.std(0), floor),
-    )
+    absolute_stats = (absolute.mean(0), np.maximum(absolute.std(0), floor))
+    relative_stats = (relative[:, :3].mean(0), np.maximum(relative[:, :3].std(0), floor))
+    return absolute_stats, relative_stats, max(float(np.sqrt(np.mean(relative[:, 3:] ** 2))), 1e-4)

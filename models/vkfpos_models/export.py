@@ -3,8 +3,9 @@
 Shared-encoder form (the default): ``encoder.onnx``, ``apr_head.onnx`` and
 ``rpr_head.onnx``; full form (``full=True``): ``apr.onnx`` and ``rpr.onnx``.
 Dropout is off (eval mode). Every file carries the ``vkfpos.*`` metadata, and
-the ONNX outputs are compared with torch's on random images (max abs difference
-<= 1e-4) before the export is accepted.
+the ONNX outputs are compared with torch's on random images before the export is
+accepted: max abs difference <= 1e-4, relative to the largest output when that
+exceeds 1 (untrained deep networks have large activations).
 """
 
 import tempfile
@@ -80,7 +81,10 @@ def _parity(path, module, inputs):
     with torch.no_grad():
         torch_outputs = module(*inputs.values())
     torch_outputs = torch_outputs if isinstance(torch_outputs, tuple) else (torch_outputs,)
-    return max(float(np.abs(o - t.numpy()).max()) for o, t in zip(onnx_outputs, torch_outputs, strict=True))
+    return max(
+        float(np.abs(o - t.numpy()).max() / max(1.0, float(np.abs(t.numpy()).max())))
+        for o, t in zip(onnx_outputs, torch_outputs, strict=True)
+    )
 
 
 def export_models(net, out_dir, stats, *, input_size, full=False, seed=0):

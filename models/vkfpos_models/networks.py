@@ -2,7 +2,8 @@
 
 Encoder: a ResNet backbone (ResNet34 or ResNet18 with torchvision's state_dict
 key names, so an ImageNet checkpoint such as ``resnet34-b627a593.pth`` loads by
-name, or a small CPU-friendly backbone), global average pooling, a linear
+name, or a small CPU-friendly backbone), global average pooling (optionally
+with coordinate moments, see :class:`MomentPooling`), a linear
 projection to the feature size and AtLoc's non-local self-attention block.
 Heads: four fully connected layers each, for the mean translation, the mean
 rotation (rotation vector), and the log-variances of translation and rotation
@@ -81,9 +82,9 @@ class ResNet(nn.Module):
         return nn.Sequential(*layers)
 
     def forward(self, x):
+        """Feature map (N, C, h, w) before pooling."""
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
-        return torch.flatten(self.avgpool(x), 1)
+        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
 
 
 def make_backbone(name):
@@ -143,35 +144,72 @@ class AttentionBlock(nn.Module):
         return x + self.W(y)
 
 
-class Encoder(nn.Module):
-    """image (N, 3, H, W) -> feature (N, D): backbone, pooling, projection, attention."""
+POOLINGS = ("average", "moments")
 
-    def __init__(self, backbone="tiny", feature_dim=256):
+
+class MomentPooling(nn.Module):
+    """Global average pooling of the activations and of the activations weighted by the pixel coordinates.
+
+    Returns (N, 3C): the mean of x, of x u and of x v over the map, with u, v in
+    [-1, 1] across its width and height. Plain average pooling is nearly blind to
+    small image shifts; the first moments move with them, which is what a
+    relative pose head needs to see small motions.
+    """
+
+    def forward(self, x):
+        h, w = x.shape[-2:]
+        u = torch.linspace(-1.0, 1.0, w, dtype=x.dtype, device=x.device).view(1, 1, 1, w)
+        v = torch.linspace(-1.0, 1.0, h, dtype=x.dtype, device=x.device).view(1, 1, h, 1)
+        return torch.cat((x.mean(dim=(2, 3)), (x * u).mean(dim=(2, 3)), (x * v).mean(dim=(2, 3))), dim=1)
+
+
+class Encoder(nn.Module):
+    """image (N, 3, H, W) -> feature (N, D): backbone, global pooling, projection, attention.
+
+    ``pooling="average"`` is the paper's global average pooling; ``"moments"``
+    adds the coordinate-weighted averages of :class:`MomentPooling`.
+    """
+
+    def __init__(self, backbone="tiny", feature_dim=256, pooling="average"):
         super().__init__()
+        if pooling not in POOLINGS:
+            raise ValueError(f"unknown pooling {pooling!r}; choose one of {', '.join(POOLINGS)}")
         self.backbone = make_backbone(backbone)
-        self.project = nn.Linear(self.backbone.out_channels, feature_dim)
+        self.pool = MomentPooling() if pooling == "moments" else nn.AdaptiveAvgPool2d(1)
+        pooled = self.backbone.out_channels * (3 if pooling == "moments" else 1)
+        self.project = nn.Linear(pooled, feature_dim)
         self.attention = AttentionBlock(feature_dim)
         self.feature_dim = feature_dim
 
     def forward(self, image):
-        return self.attention(F.relu(self.project(self.backbone(image))))
+        pooled = torch.flatten(self.pool(self.backbone(image)), 1)
+        return self.attention(F.relu(self.project(pooled)))
 
 
 class PoseHead(nn.Module):
-    """Four fully connected heads: translation (3), rotation (3), log-variances (1 + 1)."""
+    """Four fully connected heads: translation (3), rotation (3), log-variances (1 + 1).
 
-    def __init__(self, in_features, dropout=0.5):
+    ``rotation_scale`` (a buffer, rad) is the unit of the rotation layer's
+    output: the head returns ``scale * rotation(x)`` and adds ``2 log scale`` to
+    the rotation log-variance, so the outputs are in radians while the layer
+    works at unit scale (the per-frame rotations of an RPR are a few
+    milliradians, too small to learn unscaled next to normalized translations).
+    """
+
+    def __init__(self, in_features, dropout=0.5, rotation_scale=1.0):
         super().__init__()
         self.dropout = nn.Dropout(dropout)
         self.translation = nn.Linear(in_features, 3)
         self.rotation = nn.Linear(in_features, 3)
         self.log_var_translation = nn.Linear(in_features, 1)
         self.log_var_rotation = nn.Linear(in_features, 1)
+        self.register_buffer("rotation_scale", torch.tensor(float(rotation_scale)))
 
     def forward(self, x):
         x = self.dropout(x)
-        pose = torch.cat((self.translation(x), self.rotation(x)), dim=1)
-        log_var = torch.cat((self.log_var_translation(x), self.log_var_rotation(x)), dim=1)
+        pose = torch.cat((self.translation(x), self.rotation_scale * self.rotation(x)), dim=1)
+        log_rotation = self.log_var_rotation(x) + 2.0 * torch.log(self.rotation_scale)
+        log_var = torch.cat((self.log_var_translation(x), log_rotation), dim=1)
         return pose, log_var
 
 
@@ -201,12 +239,12 @@ class RPRHead(nn.Module):
 class VKFPosNet(nn.Module):
     """The shared encoder with both heads."""
 
-    def __init__(self, backbone="tiny", feature_dim=256, dropout=0.5):
+    def __init__(self, backbone="tiny", feature_dim=256, dropout=0.5, pooling="average"):
         super().__init__()
-        self.encoder = Encoder(backbone, feature_dim)
+        self.encoder = Encoder(backbone, feature_dim, pooling)
         self.apr_head = APRHead(feature_dim, dropout)
         self.rpr_head = RPRHead(feature_dim, dropout)
-        self.config = {"backbone": backbone, "feature_dim": feature_dim, "dropout": dropout}
+        self.config = {"backbone": backbone, "feature_dim": feature_dim, "dropout": dropout, "pooling": pooling}
 
     def forward(self, image_prev, image_curr):
         """APR outputs of both frames and the RPR output of the pair."""

@@ -56,6 +56,12 @@ def build_parser():
     parser.add_argument("--backbone", choices=networks.BACKBONES, default="resnet34")
     parser.add_argument("--pretrained", help="torchvision ImageNet checkpoint for the ResNet backbone")
     parser.add_argument("--feature-dim", type=int, default=2048, help="feature size (AtLoc: 2048)")
+    parser.add_argument("--pooling", choices=networks.POOLINGS, default="average", help="global pooling (average)")
+    parser.add_argument(
+        "--no-calibrate",
+        action="store_true",
+        help="do not fold variance scales fitted on the validation split into the exported heads",
+    )
     parser.add_argument("--epochs", type=int, default=100)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--lr", type=float, default=5e-5)
@@ -125,7 +131,7 @@ def train(args):
     pixel_mean = stats_seqs.get("pixel_mean", IMAGENET_MEAN)
     pixel_std = stats_seqs.get("pixel_std", IMAGENET_STD)
     spec = image_spec(args.resize, pixel_mean, pixel_std)
-    (apr_mean, apr_std), (rpr_mean, rpr_std) = translation_stats(train_sequences, args.max_skip)
+    (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = translation_stats(train_sequences, args.max_skip)
     stats = {
         "resize": resize_text(args.resize),
         "pixel_mean": list(map(float, pixel_mean)),
@@ -134,8 +140,10 @@ def train(args):
         "apr_translation_std": apr_std.tolist(),
         "rpr_translation_mean": rpr_mean.tolist(),
         "rpr_translation_std": rpr_std.tolist(),
+        "rpr_rotation_scale": rpr_rotation,
     }
-    net = networks.VKFPosNet(args.backbone, args.feature_dim, args.dropout)
+    net = networks.VKFPosNet(args.backbone, args.feature_dim, args.dropout, args.pooling)
+    net.rpr_head.head.rotation_scale.fill_(rpr_rotation)
     if args.pretrained:
         missing = networks.load_pretrained(net.encoder.backbone, args.pretrained)
         print(f"loaded {args.pretrained}" + (f"; missing keys: {missing}" if missing else ""))
@@ -193,6 +201,10 @@ def train(args):
             checkpoint_path,
         )
     elapsed = time.perf_counter() - started
+    calibration = None
+    if val_sequences and not args.no_calibrate:
+        calibration = calibrate_heads(net, val_sequences, spec, stats)
+        print(f"variance scales fitted on the validation split: {json.dumps(calibration)}")
     input_size = _input_size(train_sequences[0], spec)
     parity = export_models(net, out, stats, input_size=input_size)
     if args.full:
@@ -208,11 +220,61 @@ def train(args):
         "history": history,
         "seconds": elapsed,
         "parity": parity,
+        "calibration": calibration,
         "args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(args).items()},
     }
     (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"exported ONNX models to {out} (parity max abs diff {max(parity.values()):.2e})")
     return summary
+
+
+CHI2_3_MEDIAN = 2.3659738843753377
+
+
+def _block_scales(pose, log_var, target):
+    """Median-NEES variance scale per block (translation, rotation) of (N, 6) predictions."""
+    scales = []
+    for block, column in ((slice(0, 3), 0), (slice(3, 6), 1)):
+        nees = ((pose[:, block] - target[:, block]) ** 2).sum(1) * np.exp(-log_var[:, column])
+        scales.append(float(np.median(nees) / CHI2_3_MEDIAN))
+    return scales
+
+
+def calibrate_heads(net, sequences, spec, stats):
+    """Fit per-block variance scales on held-out sequences and fold them into the log-variance biases.
+
+    Learned variances are fitted on training images the network has come to know
+    and are overconfident elsewhere; this is temperature scaling on the
+    validation split (median NEES against the chi-square median, robust to gross
+    errors). Targets are in the networks' normalized units.
+    """
+    net.eval()
+    a_mean, a_std = np.asarray(stats["apr_translation_mean"]), np.asarray(stats["apr_translation_std"])
+    r_mean, r_std = np.asarray(stats["rpr_translation_mean"]), np.asarray(stats["rpr_translation_std"])
+    apr, rpr = [], []
+    from vkfpos_filter import se3
+
+    with torch.no_grad():
+        for s in sequences:
+            images = torch.from_numpy(np.stack([preprocess(s.read_image(i), spec) for i in range(len(s))]))
+            features = torch.cat([net.encoder(images[k : k + 64]) for k in range(0, len(images), 64)])
+            pose, log_var = net.apr_head(features)
+            target = se3.to_pose_vector(s.poses)
+            target[:, :3] = (target[:, :3] - a_mean) / a_std
+            apr.append((pose.numpy(), log_var.numpy(), target))
+            pose, log_var = net.rpr_head(features[:-1], features[1:])
+            target = se3.to_pose_vector(se3.inverse(s.poses[:-1]) @ s.poses[1:])
+            target[:, :3] = (target[:, :3] - r_mean) / r_std
+            rpr.append((pose.numpy(), log_var.numpy(), target))
+    result = {}
+    for name, head, data in (("apr", net.apr_head.head, apr), ("rpr", net.rpr_head.head, rpr)):
+        pose, log_var, target = (np.concatenate(x) for x in zip(*data, strict=True))
+        scales = _block_scales(pose, log_var, target)
+        with torch.no_grad():
+            head.log_var_translation.bias += float(np.log(scales[0]))
+            head.log_var_rotation.bias += float(np.log(scales[1]))
+        result[name] = scales
+    return result
 
 
 def _input_size(sequence, spec):

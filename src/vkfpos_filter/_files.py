@@ -18,6 +18,9 @@ def atomic_open(path, mode="w"):
     try:
         with os.fdopen(fd, mode) as file:
             yield file
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)  # as a plainly created file, not mkstemp's 0600
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

@@ -110,7 +110,7 @@ def _rpr_from_bridges(n, readable, run_pair, spec):
     return pose, log_var
 
 
-def predict(source, models, *, batch=16, workers=2, skip_unreadable=False, progress=True):
+def predict(source, models, *, batch=16, workers=1, skip_unreadable=False, progress=True):
     """Run the networks over a sequence and return its :class:`Predictions`.
 
     Parameters
@@ -196,7 +196,7 @@ def predict(source, models, *, batch=16, workers=2, skip_unreadable=False, progr
     )
 
 
-def localize(source, models, mode="filter", *, batch=16, workers=2, skip_unreadable=False, progress=True, **options):
+def localize(source, models, mode="filter", *, batch=16, workers=1, skip_unreadable=False, progress=True, **options):
     """Localize a sequence of images: (Trajectory, Predictions).
 
     Parameters

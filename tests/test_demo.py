@@ -1,0 +1,52 @@
+"""`vkfpos demo` with the shipped models: runs, writes its files, and shows the paper's effect."""
+
+import json
+
+import numpy as np
+
+from vkfpos_filter.cli import main
+from vkfpos_filter.demo import DEMO_MODELS
+from vkfpos_filter.onnx_models import load_models
+from vkfpos_filter.trajectory_io import read_trajectory
+
+EVAL_KEYS = {
+    "frames",
+    "translation_m",
+    "rotation_deg",
+    "ate_rmse_m",
+    "rpe_translation_m",
+    "rpe_rotation_deg",
+    "success_rates",
+}
+
+
+def test_shipped_models_fit_the_contract():
+    models = load_models(DEMO_MODELS)
+    assert models.shared and models.has_rpr
+    size = sum(p.stat().st_size for p in DEMO_MODELS.glob("*.onnx"))
+    assert size < 8 * 2**20  # a few MB
+
+
+def test_demo_writes_report_and_files(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--frames", "60", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "temporal (EKF)" in printed and "RPR dead-reckoning" in printed
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["methods"]) == {"single_shot", "rpr_only", "ekf", "smoother"}
+    for result in report["methods"].values():
+        assert EVAL_KEYS <= set(result)
+    for name in ("single_shot", "rpr_only", "ekf", "smoother"):
+        assert len(read_trajectory(out / f"{name}.tum")) in (60,)
+    assert (out / "demo.png").read_bytes()[:4] == b"\x89PNG" and (out / "predictions.npz").is_file()
+
+
+def test_demo_rpr_alone_drifts(tmp_path, capsys):
+    """On the default held-out sequence the RPR alone drifts far beyond the APR and the filter."""
+    main(["demo", "--out", str(tmp_path), "--quiet"])
+    capsys.readouterr()
+    methods = json.loads((tmp_path / "report.json").read_text())["methods"]
+    apr, ekf, rpr = methods["single_shot"], methods["ekf"], methods["rpr_only"]
+    assert rpr["translation_m"]["median"] > apr["translation_m"]["median"]
+    assert rpr["rotation_deg"]["median"] > 3 * max(apr["rotation_deg"]["median"], ekf["rotation_deg"]["median"])
+    assert ekf["frames"] == 300 and np.isfinite(methods["smoother"]["translation_m"]["median"])
