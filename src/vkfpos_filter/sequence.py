@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import se3
-from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, EKF
+from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, gate_threshold
 from .errors import InputError
 from .gaussian import pose_vector_covariance, tangent_covariance
 from .predictions import Predictions
@@ -66,30 +66,29 @@ def _tangent_inputs(batch, apr_scale, rpr_scale):
 
 
 def _forward(Z, R, valid, U, Q, F, *, gate, reinit_after, iterations, keep_priors):
-    """EKF over time-major arrays; returns X, P, nis, accepted and (optionally) priors."""
-    N, B = valid.shape
-    start = np.argmax(valid, axis=0)  # first frame with an APR, per sequence
-    ekf = EKF(gate=gate, reinit_after=reinit_after, iterations=iterations)
-    initial_pose, initial_cov = Z[start, np.arange(B)], R[start, np.arange(B)]
-    ekf.pose, ekf.cov = initial_pose.copy(), initial_cov.copy()
-    ekf._rejections = np.zeros(B, dtype=int)
-    X, P = np.empty((N, B, 4, 4)), np.empty((N, B, 6, 6))
-    X_prior, P_prior = (np.empty((N, B, 4, 4)), np.empty((N, B, 6, 6))) if keep_priors else (None, None)
-    nis, accepted = np.full((N, B), np.nan), np.zeros((N, B), bool)
-    late_start = bool(np.any(start > 0))
-    for k in range(N):
-        if k > 0:
-            ekf._predict(U[k - 1], F[k - 1], Q[k - 1])
-            if keep_priors:
-                X_prior[k], P_prior[k] = ekf.pose, ekf.cov
-            if late_start:  # sequences whose first APR is still ahead wait at it
-                waiting = (k <= start)[:, None, None]
-                ekf.pose = np.where(waiting, initial_pose, ekf.pose)
-                ekf.cov = np.where(waiting, initial_cov, ekf.cov)
-        info = ekf._update(Z[k], R[k], valid[k] & (k > start))
-        X[k], P[k] = ekf.pose, ekf.cov
-        nis[k], accepted[k] = info.nis, info.accepted | (k == start)
-    return X, P, nis, accepted, X_prior, P_prior, start
+    """EKF over time-major arrays (compiled kernel, same equations as vkfpos_filter.ekf).
+
+    Returns X, P, nis, accepted, X_prior, P_prior and the first APR frame of
+    each sequence (frames before it wait there; they are back-filled later).
+    """
+    from ._kernels import ekf_forward
+
+    for name, value in (("reinit_after", reinit_after), ("iterations", iterations)):
+        if value is not None and int(value) < 1:
+            raise InputError(f"`{name}` must be >= 1, got {value}")
+    X, P, nis, accepted, X_prior, P_prior, start = ekf_forward(
+        Z,
+        R,
+        valid,
+        U,
+        Q,
+        F,
+        gate_threshold(gate),
+        -1 if reinit_after is None else int(reinit_after),
+        int(iterations),
+        keep_priors,
+    )
+    return X, P, nis, accepted, (X_prior if keep_priors else None), (P_prior if keep_priors else None), start
 
 
 def _backfill(X, P, U, Q, start):

@@ -18,12 +18,13 @@ The Jacobians carry each covariance into the chart where it is used:
 ``X^-_{k+1}``, and ``Jr(d_k)`` takes the result from the tangent at ``X_k`` to
 the tangent at ``Xs_k``. The gains depend only on the forward pass, so they
 are computed for every frame at once; only the mean and the covariance
-recursions run frame by frame.
+recursions run frame by frame, in a compiled kernel (:mod:`vkfpos_filter._kernels`).
 """
 
 import numpy as np
 
 from . import se3
+from ._kernels import rts_backward
 
 __all__ = ["rts_smooth"]
 
@@ -54,9 +55,21 @@ def rts_smooth(X, P, X_prior, P_prior, F):
     Ps : ndarray of shape (N, ..., 6, 6)
     """
     N = X.shape[0]
-    Xs, Ps = X.copy(), P.copy()
     if N < 2:
-        return Xs, Ps
+        return X.copy(), P.copy()
+    # G_k = P_k F_{k+1}^T (P^-_{k+1})^-1 for k = 0..N-2, as (P^-)^-1 F P transposed
+    G = _T(np.linalg.solve(P_prior[1:], F[1:] @ P[:-1]))
+    batch = X.shape[1:-2]
+    flat = (N, int(np.prod(batch, dtype=int)))
+    Xs, Ps = rts_backward(
+        np.ascontiguousarray(X.reshape(flat + (4, 4))),
+        np.ascontiguousarray(P.reshape(flat + (6, 6))),
+        np.ascontiguousarray(se3._inverse(X_prior[1:]).reshape((N - 1,) + flat[1:] + (4, 4))),
+        np.ascontiguousarray(P_prior.reshape(flat + (6, 6))),
+        np.ascontiguousarray(G.reshape((N - 1,) + flat[1:] + (6, 6))),
+    )
+    Xs, Ps = Xs.reshape(X.shape), Ps.reshape(P.shape)
+    return Xs, Ps
     # G_k = P_k F_{k+1}^T (P^-_{k+1})^-1 for k = 0..N-2, as (P^-)^-1 F P transposed
     G = _T(np.linalg.solve(P_prior[1:], F[1:] @ P[:-1]))
     X_prior_inv = se3._inverse(X_prior[1:])
