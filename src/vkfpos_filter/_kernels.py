@@ -15,6 +15,60 @@ SMALL = 2e-2  # the Taylor switch of vkfpos_filter.so3
 
 
 @njit(cache=True)
+def _mm(A, B):
+    """A @ B for small matrices, without a BLAS call."""
+    n, m = A.shape
+    p = B.shape[1]
+    C = np.zeros((n, p))
+    for i in range(n):
+        for k in range(m):
+            a = A[i, k]
+            for j in range(p):
+                C[i, j] += a * B[k, j]
+    return C
+
+
+@njit(cache=True)
+def _mv(A, x):
+    """A @ x for a small matrix and vector."""
+    n, m = A.shape
+    y = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for k in range(m):
+            acc += A[i, k] * x[k]
+        y[i] = acc
+    return y
+
+
+@njit(cache=True)
+def _cholesky_solve(S, B):
+    """S^-1 B for a symmetric positive definite S (n, n) and B (n, m), by Cholesky."""
+    n = S.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = np.sqrt(acc) if i == j else acc / L[j, j]
+    X = B.copy()
+    m = B.shape[1]
+    for c in range(m):
+        for i in range(n):  # L y = b
+            acc = X[i, c]
+            for k in range(i):
+                acc -= L[i, k] * X[k, c]
+            X[i, c] = acc / L[i, i]
+        for i in range(n - 1, -1, -1):  # L^T x = y
+            acc = X[i, c]
+            for k in range(i + 1, n):
+                acc -= L[k, i] * X[k, c]
+            X[i, c] = acc / L[i, i]
+    return X
+
+
+@njit(cache=True)
 def _series(t):
     """A = sin t/t, B = (1-cos t)/t^2, C = (t-sin t)/t^3, D = (1-(t/2)cot(t/2))/t^2."""
     t2 = t * t
@@ -44,19 +98,19 @@ def _hat(v):
 @njit(cache=True)
 def _so3_jacobian(theta, sign):
     """Jl (sign +1) or Jr (sign -1): I + sign B [theta]x + C [theta]x^2."""
-    t = np.sqrt(theta @ theta)
+    t = np.sqrt(theta[0] ** 2 + theta[1] ** 2 + theta[2] ** 2)
     _, B, C, _ = _series(t)
     W = _hat(theta)
-    return np.eye(3) + sign * B * W + C * (W @ W)
+    return np.eye(3) + sign * B * W + C * _mm(W, W)
 
 
 @njit(cache=True)
 def _so3_jacobian_inv(theta, sign):
     """Jl^-1 (sign -1) or Jr^-1 (sign +1): I + sign 1/2 [theta]x + D [theta]x^2."""
-    t = np.sqrt(theta @ theta)
+    t = np.sqrt(theta[0] ** 2 + theta[1] ** 2 + theta[2] ** 2)
     _, _, _, D = _series(t)
     W = _hat(theta)
-    return np.eye(3) + sign * 0.5 * W + D * (W @ W)
+    return np.eye(3) + sign * 0.5 * W + D * _mm(W, W)
 
 
 @njit(cache=True)
@@ -73,7 +127,7 @@ def _so3_log(R):
         q[0], q[1], q[2], q[3] = R[1, 0] + R[0, 1], 1.0 + 2.0 * r11 - trace, R[2, 1] + R[1, 2], R[0, 2] - R[2, 0]
     else:
         q[0], q[1], q[2], q[3] = R[2, 0] + R[0, 2], R[2, 1] + R[1, 2], 1.0 + 2.0 * r22 - trace, R[1, 0] - R[0, 1]
-    q /= np.sqrt(q @ q)
+    q /= np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
     if q[3] < 0.0:
         q = -q
     n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
@@ -89,7 +143,7 @@ def _so3_log(R):
 @njit(cache=True)
 def _Q(rho, theta):
     """Coupling block of the SE(3) left Jacobian (Sola 2018, Eq. (180))."""
-    t = np.sqrt(theta @ theta)
+    t = np.sqrt(theta[0] ** 2 + theta[1] ** 2 + theta[2] ** 2)
     _, _, C, _ = _series(t)
     t2 = t * t
     if t < SMALL:
@@ -99,21 +153,21 @@ def _Q(rho, theta):
         c2 = (t2 + 2.0 * np.cos(t) - 2.0) / (2.0 * t2 * t2)
         c3 = (2.0 * t - 3.0 * np.sin(t) + t * np.cos(t)) / (2.0 * t2 * t2 * t)
     P, W = _hat(rho), _hat(theta)
-    WP, PW = W @ P, P @ W
-    WPW = WP @ W
-    W2 = W @ W
-    return 0.5 * P + C * (WP + PW + WPW) + c2 * (W2 @ P + P @ W2 - 3.0 * WPW) + c3 * (WPW @ W + W2 @ PW)
+    WP, PW = _mm(W, P), _mm(P, W)
+    WPW = _mm(WP, W)
+    W2 = _mm(W, W)
+    return 0.5 * P + C * (WP + PW + WPW) + c2 * (_mm(W2, P) + _mm(P, W2) - 3.0 * WPW) + c3 * (_mm(WPW, W) + _mm(W2, PW))
 
 
 @njit(cache=True)
 def se3_exp(tau):
     rho, theta = tau[:3].copy(), tau[3:].copy()
-    t = np.sqrt(theta @ theta)
+    t = np.sqrt(theta[0] ** 2 + theta[1] ** 2 + theta[2] ** 2)
     A, B, _, _ = _series(t)
     W = _hat(theta)
     T = np.eye(4)
-    T[:3, :3] = np.eye(3) + A * W + B * (W @ W)
-    T[:3, 3] = _so3_jacobian(theta, 1.0) @ rho
+    T[:3, :3] = np.eye(3) + A * W + B * _mm(W, W)
+    T[:3, 3] = _mv(_so3_jacobian(theta, 1.0), rho)
     return T
 
 
@@ -121,7 +175,7 @@ def se3_exp(tau):
 def se3_log(T):
     theta = _so3_log(T[:3, :3])
     tau = np.empty(6)
-    tau[:3] = _so3_jacobian_inv(theta, -1.0) @ T[:3, 3].copy()
+    tau[:3] = _mv(_so3_jacobian_inv(theta, -1.0), T[:3, 3].copy())
     tau[3:] = theta
     return tau
 
@@ -131,7 +185,7 @@ def se3_inverse(T):
     Ti = np.eye(4)
     Rt = T[:3, :3].T.copy()
     Ti[:3, :3] = Rt
-    Ti[:3, 3] = -(Rt @ T[:3, 3].copy())
+    Ti[:3, 3] = -_mv(Rt, T[:3, 3].copy())
     return Ti
 
 
@@ -155,42 +209,43 @@ def se3_jacobian_inv(tau, sign):
     Jl_inv = _so3_jacobian_inv(theta, -1.0)
     J[:3, :3] = Jl_inv
     J[3:, 3:] = Jl_inv
-    J[:3, 3:] = -Jl_inv @ _Q(rho, theta) @ Jl_inv
+    J[:3, 3:] = -_mm(_mm(Jl_inv, _Q(rho, theta)), Jl_inv)
     return J
 
 
 @njit(cache=True)
 def _gain(P, H, R):
-    S = H @ P @ H.T + R  # S = H P H^T + R
-    K = np.linalg.solve(S, H @ P).T  # K = P H^T S^-1
+    HP = _mm(H, P)
+    S = _mm(HP, H.T) + R  # S = H P H^T + R
+    K = _cholesky_solve(S, HP).T  # K = P H^T S^-1
     return S, K
 
 
 @njit(cache=True)
 def ekf_update(X, P, Z, R, threshold, iterations):
     """One correction (see vkfpos_filter.ekf); returns X, P, accepted, nis."""
-    r = se3_log(se3_inverse(X) @ Z)  # r = Log((X^-)^-1 Z)
+    r = se3_log(_mm(se3_inverse(X), Z))  # r = Log((X^-)^-1 Z)
     H = se3_jacobian_inv(r, 1.0)  # H = Jl^-1(r)
     S, K = _gain(P, H, R)
-    nis = r @ np.linalg.solve(S, r)  # r^T S^-1 r
+    nis = np.sum(r * _cholesky_solve(S, r.reshape(6, 1))[:, 0])  # r^T S^-1 r
     if nis > threshold:
         return X, P, False, nis
-    delta = K @ r  # delta = K r
+    delta = _mv(K, r)  # delta = K r
     Z_inv = se3_inverse(Z)
     for _ in range(iterations - 1):
-        e = se3_log(Z_inv @ X @ se3_exp(delta))  # e_i = Log(Z^-1 X^- Exp(delta_i))
-        H = se3_jacobian_inv(e, -1.0) @ se3_jacobian(delta, -1.0)  # H_i = Jr^-1(e_i) Jr(delta_i)
+        e = se3_log(_mm(_mm(Z_inv, X), se3_exp(delta)))  # e_i = Log(Z^-1 X^- Exp(delta_i))
+        H = _mm(se3_jacobian_inv(e, -1.0), se3_jacobian(delta, -1.0))  # H_i = Jr^-1(e_i) Jr(delta_i)
         S, K = _gain(P, H, R)
-        delta_next = K @ (H @ delta - e)  # delta_{i+1} = K_i (H_i delta_i - e_i)
+        delta_next = _mv(K, _mv(H, delta) - e)  # delta_{i+1} = K_i (H_i delta_i - e_i)
         converged = np.max(np.abs(delta_next - delta)) < 1e-12
         delta = delta_next
         if converged:
             break
-    I_KH = np.eye(6) - K @ H
-    P_post = I_KH @ P @ I_KH.T + K @ R @ K.T  # Joseph form
+    I_KH = np.eye(6) - _mm(K, H)
+    P_post = _mm(_mm(I_KH, P), I_KH.T) + _mm(_mm(K, R), K.T)  # Joseph form
     J = se3_jacobian(delta, -1.0)  # Jr(delta)
-    P_post = J @ P_post @ J.T  # reset to the chart of X^- Exp(delta)
-    return X @ se3_exp(delta), 0.5 * (P_post + P_post.T), True, nis
+    P_post = _mm(_mm(J, P_post), J.T)  # reset to the chart of X^- Exp(delta)
+    return _mm(X, se3_exp(delta)), 0.5 * (P_post + P_post.T), True, nis
 
 
 @njit(cache=True)
@@ -216,8 +271,8 @@ def ekf_forward(Z, R, valid, U, Q, F, threshold, reinit_after, iterations, keep_
         rejections = 0
         for k in range(N):
             if k > k0:
-                x = x @ U[k - 1, b]  # X^- = X U
-                p = F[k - 1, b] @ p @ F[k - 1, b].T + Q[k - 1, b]  # P^- = F P F^T + Q
+                x = _mm(x, U[k - 1, b])  # X^- = X U
+                p = _mm(_mm(F[k - 1, b], p), F[k - 1, b].T) + Q[k - 1, b]  # P^- = F P F^T + Q
                 p = 0.5 * (p + p.T)
                 if keep_priors:
                     X_prior[k, b], P_prior[k, b] = x, p
@@ -241,12 +296,13 @@ def rts_backward(X, P, X_prior_inv, P_prior, G):
     Xs, Ps = X.copy(), P.copy()
     for b in range(B):
         for k in range(N - 2, -1, -1):
-            Delta = se3_log(X_prior_inv[k, b] @ Xs[k + 1, b])  # Log((X^-_{k+1})^-1 Xs_{k+1})
-            d = G[k, b] @ Delta  # d_k = G_k Delta
-            Xs[k, b] = X[k, b] @ se3_exp(d)  # Xs_k = X_k Exp(d_k)
-            A = se3_jacobian(d, -1.0) @ G[k, b] @ se3_jacobian_inv(Delta, -1.0)  # Jr(d) G Jr^-1(Delta)
+            Delta = se3_log(_mm(X_prior_inv[k, b], Xs[k + 1, b]))  # Log((X^-_{k+1})^-1 Xs_{k+1})
+            d = _mv(G[k, b], Delta)  # d_k = G_k Delta
+            Xs[k, b] = _mm(X[k, b], se3_exp(d))  # Xs_k = X_k Exp(d_k)
             Jr_d = se3_jacobian(d, -1.0)
-            Bk = Jr_d @ (P[k, b] - G[k, b] @ P_prior[k + 1, b] @ G[k, b].T) @ Jr_d.T
-            Ps_k = A @ Ps[k + 1, b] @ A.T + Bk
+            A = _mm(_mm(Jr_d, G[k, b]), se3_jacobian_inv(Delta, -1.0))  # Jr(d) G Jr^-1(Delta)
+            GPG = _mm(_mm(G[k, b], P_prior[k + 1, b]), G[k, b].T)
+            Bk = _mm(_mm(Jr_d, P[k, b] - GPG), Jr_d.T)
+            Ps_k = _mm(_mm(A, Ps[k + 1, b]), A.T) + Bk
             Ps[k, b] = 0.5 * (Ps_k + Ps_k.T)
     return Xs, Ps
