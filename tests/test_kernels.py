@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-
-from vkfpos_filter import se3
-from vkfpos_filter import _kernels as kernels
-from vkfpos_filter.ekf import EKF, gate_threshold
 from _helpers import random_tangent
+
+from vkfpos_filter import _kernels as kernels
+from vkfpos_filter import se3
+from vkfpos_filter.ekf import EKF, gate_threshold
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 0.015, 0.025, 1.0, np.pi - 1e-6])
