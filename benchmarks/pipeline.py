@@ -51,7 +51,7 @@ def timed(f):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=48)
+    parser.add_argument("--frames", type=int, default=64)
     parser.add_argument("--batch", type=int, default=8)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
@@ -67,10 +67,12 @@ def main():
             for start in range(0, len(frames), args.batch):
                 shared.encoder(image=frames[start : start + args.batch])
 
-        encoder_only()  # warm up
+        encoder_only()  # warm up every session before timing
+        localize(sequence, shared, "filter", batch=args.batch, progress=False)
+        localize(sequence, full, "filter", batch=1, progress=False)
         n = len(sequence)
         encoder = timed(encoder_only) / n
-        overlap = timed(lambda: localize(sequence, shared, "filter", batch=args.batch, progress=False)) / n
+        overlap = timed(lambda: localize(sequence, shared, "filter", batch=args.batch, workers=1, progress=False)) / n
         inline = timed(lambda: localize(sequence, shared, "filter", batch=args.batch, workers=0, progress=False)) / n
         full_time = timed(lambda: localize(sequence, full, "filter", batch=1, progress=False)) / n
     print(f"{n} frames at 341x256 (input 256x341), ResNet34 backbone, batch {args.batch}\n")

@@ -100,7 +100,7 @@ def test_shared_and_full_forms_give_the_same_trajectory(tmp_path, dataset):
     full = load_models(build.full_set(tmp_path / "f", rotation="logq"))
     assert not full.shared
     for mode in ("single", "filter", "smooth"):
-        a, pa = localize(dataset, shared, mode, progress=False, batch=5)
+        a, pa = localize(dataset, shared, mode, progress=False, batch=5, workers=2)  # decoding thread pool
         b, pb = localize(dataset, full, mode, progress=False, batch=3)
         assert np.allclose(pa.apr_pose, pb.apr_pose, atol=1e-5) and np.allclose(pa.rpr_pose, pb.rpr_pose, atol=1e-5)
         assert np.allclose(a.poses, b.poses, atol=1e-4)

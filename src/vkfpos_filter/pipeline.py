@@ -13,6 +13,7 @@ readable frame on one side the steps get an identity motion with a variance of
 exp(20) (no information).
 """
 
+import os
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -110,7 +111,7 @@ def _rpr_from_bridges(n, readable, run_pair, spec):
     return pose, log_var
 
 
-def predict(source, models, *, batch=16, workers=1, skip_unreadable=False, progress=True):
+def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, progress=True):
     """Run the networks over a sequence and return its :class:`Predictions`.
 
     Parameters
@@ -120,8 +121,11 @@ def predict(source, models, *, batch=16, workers=1, skip_unreadable=False, progr
         From :func:`vkfpos_filter.onnx_models.load_models`.
     batch : int
         Frames per inference call.
-    workers : int
-        Decoding threads (0: decode in the main thread, without overlap).
+    workers : int, optional
+        Decoding threads (0: decode in the main thread, without overlap). By
+        default one thread where the machine has more than two cores, else 0:
+        with two cores onnxruntime's threads already use both, and a decoding
+        thread only competes with them (measured in benchmarks/pipeline.py).
     skip_unreadable : bool
         Count unreadable images and treat them as frames without APR instead of failing.
     progress : bool
@@ -135,6 +139,8 @@ def predict(source, models, *, batch=16, workers=1, skip_unreadable=False, progr
         raise InputError(f"batch must be >= 1, got {batch}")
     if n > 1 and not models.has_rpr:
         raise InputError("these models have no RPR (rpr or rpr_head): only single frames can be localized")
+    if workers is None:
+        workers = 1 if (os.cpu_count() or 1) > 2 else 0
     frames = _Frames(sequence, models.image_spec, batch, workers, skip_unreadable)
     readable = np.zeros(n, bool)
     apr_pose, apr_log_var = np.full((n, 6), np.nan), None
@@ -196,7 +202,7 @@ def predict(source, models, *, batch=16, workers=1, skip_unreadable=False, progr
     )
 
 
-def localize(source, models, mode="filter", *, batch=16, workers=1, skip_unreadable=False, progress=True, **options):
+def localize(source, models, mode="filter", *, batch=16, workers=None, skip_unreadable=False, progress=True, **options):
     """Localize a sequence of images: (Trajectory, Predictions).
 
     Parameters
