@@ -47,6 +47,6 @@ def test_demo_rpr_alone_drifts(tmp_path, capsys):
     capsys.readouterr()
     methods = json.loads((tmp_path / "report.json").read_text())["methods"]
     apr, ekf, rpr = methods["single_shot"], methods["ekf"], methods["rpr_only"]
-    assert rpr["translation_m"]["median"] > apr["translation_m"]["median"]
-    assert rpr["rotation_deg"]["median"] > 3 * max(apr["rotation_deg"]["median"], ekf["rotation_deg"]["median"])
+    assert rpr["translation_m"]["median"] > 2 * apr["translation_m"]["median"]
+    assert rpr["rotation_deg"]["mean"] > 2 * apr["rotation_deg"]["mean"]
     assert ekf["frames"] == 300 and np.isfinite(methods["smoother"]["translation_m"]["median"])

@@ -98,3 +98,76 @@ def translation_stats(sequences, max_skip):
     absolute_stats = (absolute.mean(0), np.maximum(absolute.std(0), floor))
     relative_stats = (relative[:, :3].mean(0), np.maximum(relative[:, :3].std(0), floor))
     return absolute_stats, relative_stats, max(float(np.sqrt(np.mean(relative[:, 3:] ** 2))), 1e-4)
+
+
+class SyntheticPairs(torch.utils.data.Dataset):
+    """Frame pairs rendered on the fly in a synthetic scene: a new set of views every epoch.
+
+    Each item is a random camera pose in the room (the height, gaze and tilt
+    ranges of the handheld trajectories) and a second pose moved by a random
+    motion of 1..max_skip frames of handheld speed. Rendering fresh views keeps
+    the networks from memorizing a few trajectories. Poses are in the dataset
+    frame of :func:`vkfpos_filter.datasets.synthetic.write_dataset`.
+    """
+
+    def __init__(self, scene, spec, *, pairs=4000, size=(128, 96), max_skip=3, seed=0, lighting=0.15, noise=0.01):
+        self.scene, self.spec, self.pairs, self.size = scene, spec, pairs, size
+        self.max_skip, self.seed, self.lighting, self.noise = max_skip, seed, lighting, noise
+        self.epoch = 0
+
+    def __len__(self):
+        return self.pairs
+
+    def sample_pose(self, rng):
+        from vkfpos_filter import so3
+        from vkfpos_filter.simulation import _R_LOOK_ALONG_X
+
+        W, D, _ = self.scene.size
+        position = rng.uniform([0.9, 0.9, 1.1], [W - 0.9, D - 0.9, 1.7])
+        yaw = rng.uniform(-2.1, 2.1)
+        R = so3.exp([0.0, 0.0, yaw]) @ _R_LOOK_ALONG_X @ so3.exp([rng.normal(-0.3, 0.15), 0.0, rng.normal(0.0, 0.07)])
+        return se3.from_rotation_translation(R, position)
+
+    def motion(self, rng):
+        skip = int(rng.integers(1, self.max_skip + 1))
+        rho = rng.normal(0.0, 0.012 * skip, size=3)
+        theta = rng.normal(0.0, np.deg2rad(0.6) * skip, size=3)
+        return se3.exp(np.concatenate((rho, theta)))
+
+    def render(self, T, rng):
+        light = rng.uniform(1.0 - self.lighting, 1.0 + self.lighting, size=3)
+        image = self.scene.render(T, *self.size, light=light)
+        image = image + rng.normal(0.0, self.noise, size=image.shape).astype(np.float32)
+        return preprocess((np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), self.spec)
+
+    def __getitem__(self, index):
+        from vkfpos_filter.datasets.synthetic import DATASET_FROM_SCENE
+
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        T_i = self.sample_pose(rng)
+        T_j = T_i @ self.motion(rng)
+        W, D, H = self.scene.size
+        if not (np.all(T_j[:3, 3] > 0.3) and np.all(T_j[:3, 3] < self.scene.size - 0.3)):
+            T_j = T_i
+        pose_i = se3.to_pose_vector(DATASET_FROM_SCENE @ T_i)
+        pose_j = se3.to_pose_vector(DATASET_FROM_SCENE @ T_j)
+        relative = se3.to_pose_vector(se3.inverse(T_i) @ T_j)  # the same in either world frame
+        return (
+            torch.from_numpy(self.render(T_i, rng)),
+            torch.from_numpy(self.render(T_j, rng)),
+            torch.from_numpy(pose_i.astype(np.float32)),
+            torch.from_numpy(pose_j.astype(np.float32)),
+            torch.from_numpy(relative.astype(np.float32)),
+        )
+
+    def statistics(self, samples=4000):
+        """Translation statistics of the views and motions (as translation_stats) and the RPR rotation RMS."""
+        from vkfpos_filter.datasets.synthetic import DATASET_FROM_SCENE
+
+        rng = np.random.default_rng([self.seed, 999])
+        positions = np.array([(DATASET_FROM_SCENE @ self.sample_pose(rng))[:3, 3] for _ in range(samples)])
+        motions = se3.to_pose_vector(np.stack([self.motion(rng) for _ in range(samples)]))
+        floor = 1e-3
+        absolute = (positions.mean(0), np.maximum(positions.std(0), floor))
+        relative = (motions[:, :3].mean(0), np.maximum(motions[:, :3].std(0), floor))
+        return absolute, relative, float(np.sqrt(np.mean(motions[:, 3:] ** 2)))

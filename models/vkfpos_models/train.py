@@ -27,7 +27,7 @@ from vkfpos_filter.metrics import rotation_errors, translation_errors
 from vkfpos_filter.onnx_models import preprocess
 
 from . import networks
-from .data import PairDataset, image_spec, translation_stats
+from .data import PairDataset, SyntheticPairs, image_spec, translation_stats
 from .export import export_models
 from .losses import pose_nll
 
@@ -74,6 +74,13 @@ def build_parser():
     parser.add_argument("--color-jitter", action="store_true", help="ColorJitter(0.7, 0.7, 0.7, 0.5), for outdoors")
     parser.add_argument("--train-split", default="train", help="split to train on ('all' for every sequence)")
     parser.add_argument("--val-split", default="test", help="split to validate on each epoch ('none' to skip)")
+    parser.add_argument(
+        "--synthetic-scene",
+        metavar="SCENE",
+        help="train on views of this synthetic scene ('demo' or a seed) rendered afresh each epoch; "
+        "--data then serves for validation",
+    )
+    parser.add_argument("--synthetic-pairs", type=int, default=4000, metavar="N", help="rendered pairs per epoch")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
@@ -131,7 +138,18 @@ def train(args):
     pixel_mean = stats_seqs.get("pixel_mean", IMAGENET_MEAN)
     pixel_std = stats_seqs.get("pixel_std", IMAGENET_STD)
     spec = image_spec(args.resize, pixel_mean, pixel_std)
-    (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = translation_stats(train_sequences, args.max_skip)
+    synthetic = None
+    if args.synthetic_scene:
+        from vkfpos_filter.datasets.synthetic import Scene
+
+        scene = Scene.demo() if args.synthetic_scene == "demo" else Scene(int(args.synthetic_scene))
+        width, height = _input_size(train_sequences[0], spec)[::-1]
+        synthetic = SyntheticPairs(
+            scene, spec, pairs=args.synthetic_pairs, size=(width, height), max_skip=args.max_skip, seed=args.seed
+        )
+        (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = synthetic.statistics()
+    else:
+        (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = translation_stats(train_sequences, args.max_skip)
     stats = {
         "resize": resize_text(args.resize),
         "pixel_mean": list(map(float, pixel_mean)),
@@ -158,9 +176,17 @@ def train(args):
         optimizer.load_state_dict(checkpoint["optimizer"])
         start_epoch, history = int(checkpoint["epoch"]), json.loads(checkpoint["history"])
         torch.set_rng_state(checkpoint["torch_rng"])
-    dataset = PairDataset(
-        train_sequences, spec, max_skip=args.max_skip, jitter=args.color_jitter, seed=args.seed, progress=not args.quiet
-    )
+    if synthetic is not None:
+        dataset = synthetic
+    else:
+        dataset = PairDataset(
+            train_sequences,
+            spec,
+            max_skip=args.max_skip,
+            jitter=args.color_jitter,
+            seed=args.seed,
+            progress=not args.quiet,
+        )
     generator = torch.Generator().manual_seed(args.seed + start_epoch)
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=args.batch, shuffle=True, generator=generator, drop_last=len(dataset) > args.batch
@@ -170,6 +196,8 @@ def train(args):
     started = time.perf_counter()
     for epoch in range(start_epoch, args.epochs):
         net.train()
+        if synthetic is not None:
+            synthetic.epoch = epoch
         totals = np.zeros(2)
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{args.epochs}", unit="batch", disable=args.quiet)
         for image_i, image_j, pose_i, pose_j, relative in bar:
