@@ -179,8 +179,9 @@ def test_short_training_run_gives_models_vkfpos_run_accepts(tmp_path, capsys):
 
 
 def test_training_on_views_rendered_afresh(tmp_path):
-    from vkfpos_filter.datasets.synthetic import Scene
     from vkfpos_models.data import SyntheticPairs, image_spec
+
+    from vkfpos_filter.datasets.synthetic import Scene
 
     spec = image_spec(("exact", (24, 32)), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25))
     pairs = SyntheticPairs(Scene(3), spec, pairs=4, size=(32, 24), seed=1)
@@ -190,7 +191,29 @@ def test_training_on_views_rendered_afresh(tmp_path):
     pairs.epoch = 1
     assert not torch.equal(pairs[0][0], first[0])  # a new view next epoch
     data = write_dataset(tmp_path / "val", frames=6, sequences=2, seed=3, size=(32, 24), scene=Scene(3), progress=False)
-    summary = train_main(["--data", str(data), "--train-split", "test", "--out", str(tmp_path / "m"), "--backbone",
-                          "tiny", "--feature-dim", "16", "--epochs", "1", "--batch", "4", "--resize", "exact=24x32",
-                          "--synthetic-scene", "3", "--synthetic-pairs", "8", "--quiet"])
+    summary = train_main(
+        [
+            "--data",
+            str(data),
+            "--train-split",
+            "test",
+            "--out",
+            str(tmp_path / "m"),
+            "--backbone",
+            "tiny",
+            "--feature-dim",
+            "16",
+            "--epochs",
+            "1",
+            "--batch",
+            "4",
+            "--resize",
+            "exact=24x32",
+            "--synthetic-scene",
+            "3",
+            "--synthetic-pairs",
+            "8",
+            "--quiet",
+        ]
+    )
     assert summary["history"][0]["epoch"] == 1 and load_models(tmp_path / "m").shared
