@@ -233,3 +233,15 @@ def test_rotation_error_matches_quaternion_formula():
     q1 = so3.to_quaternion(R1, order="wxyz")
     q2 = so3.to_quaternion(R2, order="wxyz")
     assert so3.angle(R1.T @ R2) == pytest.approx(2 * np.arccos(min(1.0, abs(q1 @ q2))), abs=1e-10)
+
+
+def test_network_covariance_round_trip():
+    from vkfpos_filter.gaussian import pose_vector_covariance, pose_vector_covariance_from_tangent, tangent_covariance
+
+    p = np.array([0.5, 1.0, -0.2, 0.9, -1.4, 0.6])
+    Sigma_p = pose_vector_covariance(np.array([-3.0, -6.0]), scale=(2.0, 0.5))
+    assert np.allclose(np.diag(Sigma_p), [2 * np.exp(-3.0)] * 3 + [0.5 * np.exp(-6.0)] * 3)
+    C = tangent_covariance(p, Sigma_p)
+    assert np.allclose(C[:3, :3], Sigma_p[:3, :3])  # isotropic translation block: R^T s^2 I R = s^2 I
+    assert not np.allclose(C[3:, 3:], Sigma_p[3:, 3:], rtol=1e-2)  # the rotation block is not unchanged
+    assert np.allclose(pose_vector_covariance_from_tangent(p, C), Sigma_p, atol=1e-15)

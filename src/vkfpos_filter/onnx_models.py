@@ -37,7 +37,6 @@ __all__ = [
     "load_models",
     "preprocess",
     "decode_outputs",
-    "read_metadata",
     "write_metadata",
     "ROLES",
 ]
@@ -160,19 +159,6 @@ class ModelSpec:
         return cls(**fields)
 
 
-def read_metadata(path):
-    """The metadata_props of an ONNX file as a dict (through onnxruntime, no onnx package needed)."""
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
-    try:
-        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    except Exception as error:  # onnxruntime raises its own exception types
-        raise ModelError(f"{path}: not a loadable ONNX model ({error})") from error
-    return dict(session.get_modelmeta().custom_metadata_map)
-
-
 def write_metadata(source, target, metadata):
     """Copy an ONNX model with ``metadata`` (dict of str) set in its metadata_props (needs the onnx package)."""
     import onnx
@@ -192,12 +178,6 @@ def write_metadata(source, target, metadata):
             entry.key, entry.value = key, str(value)
     with atomic_open(target, "wb") as file:
         file.write(model.SerializeToString())
-
-
-def available_providers():
-    import onnxruntime as ort
-
-    return ort.get_available_providers()
 
 
 def _session(path, provider=None, threads=None):

@@ -49,13 +49,3 @@ class Trajectory:
         if self.covs is not None:
             arrays["cov"] = self.covs
         atomic_savez(path, arrays)
-
-    def subset(self, indices):
-        """The frames at ``indices`` (an index array or boolean mask), as a new Trajectory."""
-        return Trajectory(
-            self.timestamps[indices],
-            self.poses[indices],
-            None if self.covs is None else self.covs[indices],
-            self.nis[indices],
-            self.accepted[indices],
-        )
