@@ -18,6 +18,7 @@ import argparse
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
@@ -62,8 +63,16 @@ def speed(quick):
     rows = [("single-sequence EKF step", ours * 1e6, "filterpy ExtendedKalmanFilter step", theirs * 1e6)]
     B, steps = (200, 20) if quick else (1000, 50)
     batch = [simulate_predictions(*handheld_trajectory(steps, seed=b), seed=b) for b in range(B)]
-    batched = best(lambda: filter_sequence(batch), repeat=2) / (B * steps)
+    filter_sequence(batch[:2])  # warm up
+    batched = best(lambda: filter_sequence(batch)) / (B * steps)
     rows.append((f"batched EKF, B = {B}, per sequence-step", batched * 1e6, "single-sequence EKF step", ours * 1e6))
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    one_thread = best(lambda: filter_sequence(batch)) / (B * steps)
+    numba.set_num_threads(threads)
+    rows.append(
+        (f"batched EKF, B = {B}, one thread, per sequence-step", one_thread * 1e6, f"{threads} threads", batched * 1e6)
+    )
     smoothing = best(lambda: smooth_sequence(p), repeat=2)
     rows.append((f"smooth {n} frames (forward + backward, with covariances)", smoothing * 1e6, "", float("nan")))
     m = 300 if quick else 1000

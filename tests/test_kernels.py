@@ -7,6 +7,7 @@ from _helpers import random_tangent
 from vkfpos_filter import _kernels as kernels
 from vkfpos_filter import se3
 from vkfpos_filter.ekf import EKF, gate_threshold
+from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 0.015, 0.025, 1.0, np.pi - 1e-6])
@@ -28,23 +29,56 @@ def test_lie_kernels_match_numpy(angle):
 def test_forward_kernel_matches_the_numpy_filter(iterations, reinit_after):
     rng = np.random.default_rng(1)
     N, B = 60, 3
-    U = se3.exp(0.05 * rng.normal(size=(N - 1, B, 6)))
-    Z = se3.exp(rng.normal(size=(N, B, 6)) * [1, 1, 1, 0.3, 0.3, 0.3])
-    Z[::7] = Z[::7] @ se3.exp(np.array([3.0, 0, 0, 0, 0, 0]))  # outliers for the gate and the recovery
+    rpr_pose = 0.05 * rng.normal(size=(N - 1, B, 6))
+    rpr_var = np.exp(rng.normal(np.log(0.01), 0.5, size=(N - 1, B, 6)))
+    apr_pose = rng.normal(size=(N, B, 6)) * [1, 1, 1, 0.3, 0.3, 0.3]
+    apr_pose[::7, :, 0] += 3.0  # outliers for the gate and the recovery
+    apr_var = np.exp(rng.normal(np.log(0.2), 0.5, size=(N, B, 6)))
     valid = rng.random((N, B)) > 0.2
     valid[0] = True
-    Q = np.broadcast_to(0.01 * np.eye(6), (N - 1, B, 6, 6)).copy()
-    R = np.broadcast_to(0.2 * np.eye(6), (N, B, 6, 6)).copy()
-    F = se3.adjoint(se3.inverse(U))
     threshold = gate_threshold(0.999)
-    X, P, nis, accepted, _, _, _ = kernels.ekf_forward(Z, R, valid, U, Q, F, threshold, reinit_after, iterations, False)
+    X, P, nis, accepted, _, _, _ = kernels.ekf_forward(
+        apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, False, 4
+    )
+    Z, R = se3.from_pose_vector(apr_pose), tangent_covariance(apr_pose, pose_vector_covariance(np.log(apr_var)))
+    U, Q = se3.from_pose_vector(rpr_pose), tangent_covariance(rpr_pose, pose_vector_covariance(np.log(rpr_var)))
     ekf = EKF(reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
     ekf.initialize(Z[0], R[0])
     for k in range(1, N):
         ekf.predict(U[k - 1], Q[k - 1])
         info = ekf.update(Z[k], R[k], valid=valid[k])
-        assert np.abs(ekf.pose - X[k]).max() <= 1e-10
-        assert np.abs(ekf.cov - P[k]).max() <= 1e-10
-        assert np.array_equal(info.accepted, accepted[k])
-        assert np.allclose(info.nis, nis[k], equal_nan=True, rtol=1e-9)
-    assert not accepted[1:][valid[1:]].all()  # the gate was exercised
+        assert np.abs(ekf.pose - X[:, k]).max() <= 1e-10  # the kernel's results are batch-major
+        assert np.abs(ekf.cov - P[:, k]).max() <= 1e-10
+        assert np.array_equal(info.accepted, accepted[:, k])
+        assert np.allclose(info.nis, nis[:, k], equal_nan=True, rtol=1e-9)
+    assert not accepted[:, 1:][valid[1:].T].all()  # the gate was exercised
+
+
+def test_forward_kernel_is_independent_of_the_batch_split():
+    rng = np.random.default_rng(3)
+    N, B = 20, 37  # more sequences than blocks, not a multiple of them
+    rpr_pose, apr_pose = 0.05 * rng.normal(size=(N - 1, B, 6)), 0.3 * rng.normal(size=(N, B, 6))
+    rpr_var, apr_var = np.full((N - 1, B, 6), 0.01), np.full((N, B, 6), 0.2)
+    valid = rng.random((N, B)) > 0.3
+    valid[:3] = False  # frames before the first APR
+    valid[3] = True
+    together = kernels.ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, 20.0, 3, 1, True, 8)
+    for b in (0, 17, 36):
+        one = kernels.ekf_forward(
+            apr_pose[:, b : b + 1], apr_var[:, b : b + 1], valid[:, b : b + 1], rpr_pose[:, b : b + 1],
+            rpr_var[:, b : b + 1], 20.0, 3, 1, True, 8,
+        )  # fmt: skip
+        for a, c in zip(together, one, strict=True):
+            assert np.array_equal(a[b : b + 1], c, equal_nan=True)
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.015, 0.025, 1.0, np.pi - 1e-6])
+def test_pose_inputs_match_numpy(angle):
+    rng = np.random.default_rng(2)
+    N, B = 4, 3
+    pose = np.array([[random_tangent(rng, angle, scale=2.0) for _ in range(B)] for _ in range(N)])
+    var = np.exp(rng.normal(size=(N, B, 6)))
+    T, C = kernels.pose_inputs(pose, var)
+    assert np.abs(T - se3.from_pose_vector(pose)).max() <= 1e-13
+    assert np.abs(C - tangent_covariance(pose, pose_vector_covariance(np.log(var)))).max() <= 1e-12
+    assert np.abs(kernels.adjoint_inverse(T) - se3.adjoint(se3.inverse(T))).max() <= 1e-12

@@ -55,7 +55,11 @@ def pose_vector_covariance(log_var, scale=1.0):
         Multiplies the variances (a calibration factor); two values scale the
         translation and rotation blocks separately.
     """
-    variances = variances_from_log_var(log_var)
+    return (variances_from_log_var(log_var) * variance_scale(scale))[..., :, None] * np.eye(6)
+
+
+def variance_scale(scale):
+    """Per-axis factors (6,) from a number or (translation, rotation) factors; checked positive and finite."""
     scale = np.asarray(scale, dtype=np.float64)
     if scale.shape == (2,):
         scale = np.repeat(scale, 3)
@@ -63,7 +67,7 @@ def pose_vector_covariance(log_var, scale=1.0):
         raise InputError(f"`scale` must be a number or two numbers (translation, rotation), got shape {scale.shape}")
     if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
         raise InputError(f"`scale` must be positive and finite, got {scale}")
-    return (variances * scale)[..., :, None] * np.eye(6)
+    return np.broadcast_to(scale, (6,))
 
 
 def tangent_covariance(p, Sigma_p):

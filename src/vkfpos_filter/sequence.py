@@ -17,7 +17,7 @@ import numpy as np
 from . import se3
 from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, gate_threshold
 from .errors import InputError
-from .gaussian import pose_vector_covariance, tangent_covariance
+from .gaussian import pose_vector_covariance, tangent_covariance, variance_scale, variances_from_log_var
 from .predictions import Predictions
 from .smoother import rts_smooth
 from .trajectory import Trajectory
@@ -50,61 +50,76 @@ def _as_batch(predictions):
     return batch, True
 
 
-def _tangent_inputs(batch, apr_scale, rpr_scale):
-    """Time-major (N, B, ...) arrays: Z, R, valid, U, Q, F."""
-    apr_pose = np.stack([np.where(p.apr_valid[:, None], p.apr_pose, 0.0) for p in batch], axis=1)
-    apr_log_var = np.stack([np.where(p.apr_valid[:, None], p.apr_log_var, 0.0) for p in batch], axis=1)
+def _vector_inputs(batch, apr_scale, rpr_scale):
+    """Time-major arrays: APR pose vectors and scaled per-axis variances (N, B, 6), valid (N, B), and the
+    RPR's (N - 1, B, 6); frames without an APR get placeholders (zero pose, unit variances)."""
     valid = np.stack([p.apr_valid for p in batch], axis=1)
+    apr_pose = np.stack([p.apr_pose for p in batch], axis=1)
+    apr_pose[~valid] = 0.0
+    apr_var = _variances([p.apr_log_var for p in batch], apr_scale)
+    apr_var[~valid] = 1.0
     rpr_pose = np.stack([p.rpr_pose for p in batch], axis=1)
-    rpr_log_var = np.stack([p.rpr_log_var for p in batch], axis=1)
-    Z = se3.from_pose_vector(apr_pose)
-    R = tangent_covariance(apr_pose, pose_vector_covariance(apr_log_var, apr_scale))
-    U = se3.from_pose_vector(rpr_pose)
-    Q = tangent_covariance(rpr_pose, pose_vector_covariance(rpr_log_var, rpr_scale))
-    F = se3._adjoint(se3._inverse(U))
-    return Z, R, valid, U, Q, F
+    rpr_var = _variances([p.rpr_log_var for p in batch], rpr_scale)
+    return apr_pose, apr_var, valid, rpr_pose, rpr_var
 
 
-def _forward(Z, R, valid, U, Q, F, *, gate, reinit_after, iterations, keep_priors):
-    """EKF over time-major arrays (compiled kernel, same equations as vkfpos_filter.ekf).
+def _variances(log_vars, scale):
+    """Scaled per-axis variances (N, B, 6) of the sequences' log-variances (see gaussian.pose_vector_covariance)."""
+    if len({v.shape for v in log_vars}) == 1:  # one call for the whole batch
+        return variances_from_log_var(np.stack(log_vars, axis=1)) * variance_scale(scale)
+    return np.stack([variances_from_log_var(v) for v in log_vars], axis=1) * variance_scale(scale)
 
-    Returns X, P, nis, accepted, X_prior, P_prior and the first APR frame of
-    each sequence (frames before it wait there; they are back-filled later).
+
+def _forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, *, gate, reinit_after, iterations, keep_priors):
+    """EKF over time-major inputs (compiled kernel, same equations as vkfpos_filter.ekf).
+
+    Returns X, P, nis, accepted, X_prior, P_prior, batch-major ((B, N, ...)),
+    and the first APR frame of each sequence (frames before it wait there; they
+    are back-filled later).
     """
+    from numba import get_num_threads
+
     from ._kernels import ekf_forward
 
     for name, value in (("reinit_after", reinit_after), ("iterations", iterations)):
         if value is not None and int(value) < 1:
             raise InputError(f"`{name}` must be >= 1, got {value}")
     X, P, nis, accepted, X_prior, P_prior, start = ekf_forward(
-        Z,
-        R,
+        apr_pose,
+        apr_var,
         valid,
-        U,
-        Q,
-        F,
+        rpr_pose,
+        rpr_var,
         gate_threshold(gate),
         -1 if reinit_after is None else int(reinit_after),
         int(iterations),
         keep_priors,
+        8 * get_num_threads(),
     )
     return X, P, nis, accepted, (X_prior if keep_priors else None), (P_prior if keep_priors else None), start
 
 
-def _backfill(X, P, U, Q, start):
+def _backfill(X, P, rpr_pose, rpr_var, start):
     """Dead-reckon frames before each sequence's first APR backwards: X_k = X_{k+1} U_k^-1."""
+    from ._kernels import pose_inputs
+
     for b in np.flatnonzero(start > 0):
+        U, Q = pose_inputs(rpr_pose[: start[b], b : b + 1], rpr_var[: start[b], b : b + 1])
         for k in range(start[b] - 1, -1, -1):
-            Ad = se3._adjoint(U[k, b])
-            X[k, b] = X[k + 1, b] @ se3._inverse(U[k, b])
-            P[k, b] = Ad @ (P[k + 1, b] + Q[k, b]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
+            Ad = se3._adjoint(U[k, 0])
+            X[b, k] = X[b, k + 1] @ se3._inverse(U[k, 0])
+            P[b, k] = Ad @ (P[b, k + 1] + Q[k, 0]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
+
+
+def _T(a):
+    """Swap the time and batch axes (a view)."""
+    return a.swapaxes(0, 1)
 
 
 def _trajectories(batch, is_batch, X, P, nis, accepted):
-    out = [
-        Trajectory(p.timestamps.copy(), X[:, b].copy(), P[:, b].copy(), nis[:, b].copy(), accepted[:, b].copy())
-        for b, p in enumerate(batch)
-    ]
+    """Trajectories of batch-major results (B, N, ...), each a contiguous block of its own."""
+    X, P, nis, accepted = (np.ascontiguousarray(a) for a in (X, P, nis, accepted))
+    out = [Trajectory(p.timestamps.copy(), X[b], P[b], nis[b], accepted[b]) for b, p in enumerate(batch)]
     return out if is_batch else out[0]
 
 
@@ -114,23 +129,38 @@ def _check_estimator(estimator):
 
 
 def _run(predictions, *, smooth, gate, apr_scale, rpr_scale, reinit_after, iterations, estimator):
+    from ._kernels import adjoint_inverse, pose_inputs
+
     _check_estimator(estimator)
     batch, is_batch = _as_batch(predictions)
-    Z, R, valid, U, Q, F = _tangent_inputs(batch, apr_scale, rpr_scale)
+    apr_pose, apr_var, valid, rpr_pose, rpr_var = _vector_inputs(batch, apr_scale, rpr_scale)
+    U, Q = pose_inputs(rpr_pose, rpr_var) if smooth or estimator == "ukf" else (None, None)
     if estimator == "ukf":
         from .ukf import ukf_forward
 
+        Z, R = pose_inputs(apr_pose, apr_var)
         X, P, nis, accepted, X_prior, P_prior, start = ukf_forward(
             Z, R, valid, U, Q, gate=gate, reinit_after=reinit_after
         )
+        X, P, nis, accepted, X_prior, P_prior = (_T(a) for a in (X, P, nis, accepted, X_prior, P_prior))
     else:
         X, P, nis, accepted, X_prior, P_prior, start = _forward(
-            Z, R, valid, U, Q, F, gate=gate, reinit_after=reinit_after, iterations=iterations, keep_priors=smooth
+            apr_pose,
+            apr_var,
+            valid,
+            rpr_pose,
+            rpr_var,
+            gate=gate,
+            reinit_after=reinit_after,
+            iterations=iterations,
+            keep_priors=smooth,
         )
     if smooth:
+        F = adjoint_inverse(U)
         F_padded = np.concatenate((np.broadcast_to(np.eye(6), (1,) + F.shape[1:]), F))
-        X, P = rts_smooth(X, P, X_prior, P_prior, F_padded)
-    _backfill(X, P, U, Q, start)
+        Xs, Ps = rts_smooth(_T(X), _T(P), _T(X_prior), _T(P_prior), F_padded)
+        X, P = _T(Xs), _T(Ps)
+    _backfill(X, P, rpr_pose, rpr_var, start)
     return _trajectories(batch, is_batch, X, P, nis, accepted)
 
 
@@ -213,13 +243,13 @@ def dead_reckoning(predictions, *, rpr_scale=1.0):
     Trajectory or list of Trajectory
     """
     batch, is_batch = _as_batch(predictions)
-    Z, R, valid, U, Q, F = _tangent_inputs(batch, 1.0, rpr_scale)
+    apr_pose, apr_var, valid, rpr_pose, rpr_var = _vector_inputs(batch, 1.0, rpr_scale)
     first_only = np.zeros_like(valid)
     first_only[np.argmax(valid, axis=0), np.arange(valid.shape[1])] = True
     X, P, nis, accepted, _, _, start = _forward(
-        Z, R, first_only, U, Q, F, gate=None, reinit_after=None, iterations=1, keep_priors=False
+        apr_pose, apr_var, first_only, rpr_pose, rpr_var, gate=None, reinit_after=None, iterations=1, keep_priors=False
     )
-    _backfill(X, P, U, Q, start)
+    _backfill(X, P, rpr_pose, rpr_var, start)
     return _trajectories(batch, is_batch, X, P, nis, accepted)
 
 
