@@ -115,8 +115,37 @@ def test_a_training_step_lowers_the_loss():
     assert loss().item() < before - 0.1
 
 
-def test_export_parity_and_contract(tmp_path):
-    net = networks.VKFPosNet("tiny", feature_dim=64)
+def _shifted_pattern(shift, brightness=1.0):
+    """A smooth grey image (1, 3, 96, 128) moved right by ``shift`` pixels."""
+    y, x = np.mgrid[0:96, 0:128].astype(np.float32)
+    grey = np.sin(0.1 * (x - shift)) * np.cos(0.07 * y) + 0.5 * np.sin(0.05 * (x - shift) + 0.09 * y)
+    return torch.from_numpy(np.broadcast_to(brightness * grey, (1, 3, 96, 128)).copy())
+
+
+def test_motion_features_measure_sub_pixel_shifts():
+    thumbnail, flow = networks.GreyThumbnail(), networks.LucasKanadeFlow()
+    still = thumbnail(_shifted_pattern(0.0))
+    assert torch.allclose(thumbnail(_shifted_pattern(0.0, brightness=1.3)), still, atol=1e-5)  # blind to the light
+    for shift in (-2.0, 1.0, 2.0):  # image pixels; the thumbnail is 4x smaller
+        u, v = flow(still, thumbnail(_shifted_pattern(shift)))[0, :24].reshape(2, 12)
+        assert abs(float(u.median()) - shift / 4) < 0.1 * abs(shift / 4) and float(v.abs().median()) < 0.02
+    assert torch.allclose(flow(still, still)[0, :24], torch.zeros(24), atol=1e-6)
+
+
+def test_motion_network_shapes():
+    net = networks.VKFPosNet("tiny", feature_dim=32, motion=True).eval()
+    image = torch.randn(2, 3, 96, 128)
+    feature = net.encoder(image)
+    assert feature.shape == (2, 32 + 24 * 32)
+    (pose, log_var), _, (relative, relative_log_var) = net(image, image)
+    assert pose.shape == relative.shape == (2, 6) and log_var.shape == relative_log_var.shape == (2, 2)
+    with pytest.raises(ValueError, match="grid 5x4"):
+        networks.LucasKanadeFlow(grids=((5, 4),))
+
+
+@pytest.mark.parametrize("motion", [False, True])
+def test_export_parity_and_contract(tmp_path, motion):
+    net = networks.VKFPosNet("tiny", feature_dim=64, motion=motion)
     stats = {
         "resize": "exact=48x64",
         "pixel_mean": [0.5, 0.5, 0.5],
@@ -126,16 +155,18 @@ def test_export_parity_and_contract(tmp_path):
         "rpr_translation_mean": [0, 0, 0],
         "rpr_translation_std": [0.01, 0.01, 0.01],
     }
-    parity = export_models(net, tmp_path / "shared", stats, input_size=(48, 64))
+    size = (96, 128) if motion else (48, 64)
+    stats["resize"] = "exact={}x{}".format(*size)
+    parity = export_models(net, tmp_path / "shared", stats, input_size=size)
     assert set(parity) == {"encoder.onnx", "apr_head.onnx", "rpr_head.onnx"} and max(parity.values()) <= 1e-4
-    full = export_models(net, tmp_path / "full", stats, input_size=(48, 64), full=True)
+    full = export_models(net, tmp_path / "full", stats, input_size=size, full=True)
     assert set(full) == {"apr.onnx", "rpr.onnx"} and max(full.values()) <= 1e-4
     shared_models, full_models = load_models(tmp_path / "shared"), load_models(tmp_path / "full")
     assert shared_models.shared and not full_models.shared
     spec = shared_models.apr_head.spec
     assert np.allclose(spec.translation_mean, [1, 2, 3]) and spec.rotation == "rotvec"
     # same input through both forms, with dropout off
-    image = np.random.default_rng(0).standard_normal((3, 3, 48, 64)).astype(np.float32)
+    image = np.random.default_rng(0).standard_normal((3, 3) + size).astype(np.float32)
     feature = shared_models.encoder(image=image)["feature"]
     a = shared_models.apr_head(feature=feature)["pose"]
     b = full_models.apr(image=image)["pose"]
@@ -213,7 +244,55 @@ def test_training_on_views_rendered_afresh(tmp_path):
             "3",
             "--synthetic-pairs",
             "8",
+            "--motion",
+            "--rpr-calibration-horizon",
+            "3",
             "--quiet",
         ]
     )
-    assert summary["history"][0]["epoch"] == 1 and load_models(tmp_path / "m").shared
+    entry = summary["history"][0]
+    assert entry["epoch"] == 1 and load_models(tmp_path / "m").shared
+    assert 0 < entry["val_rpr_ratio_translation"] < 10 and 0 < entry["val_rpr_ratio_rotation"] < 10
+    assert summary["config"]["motion"] and all(s > 0 for s in summary["calibration"]["rpr"])
+
+
+def test_synthetic_pairs_move_like_a_handheld_camera_under_one_light():
+    from vkfpos_models.data import SyntheticPairs, image_spec
+
+    from vkfpos_filter import se3
+    from vkfpos_filter.datasets.synthetic import Scene, scene_trajectory
+
+    spec = image_spec(("exact", (24, 32)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    pairs = SyntheticPairs(Scene(3), spec, size=(32, 24), max_skip=2, seed=1, noise=0.0)
+    _, poses = scene_trajectory(Scene(3), 300, 12345)
+    handheld = np.linalg.norm(se3.to_pose_vector(se3.inverse(poses[:-1]) @ poses[1:])[:, :3], axis=1).mean()
+    bank = np.linalg.norm(se3.to_pose_vector(pairs.motions)[:, :3], axis=1).mean()
+    assert handheld < bank < 2 * handheld  # skips 1 and 2 of handheld paths
+    bank_vectors = se3.to_pose_vector(pairs.motions)
+    for i in range(8):  # each pair's motion comes from the bank (or is none, where it would leave the room)
+        relative = pairs[i][4].numpy()
+        assert np.abs(bank_vectors - relative).max(axis=1).min() < 1e-6 or not relative.any()
+    for i in range(8):  # both frames under the same light, up to a drift of a few frames
+        image_i, image_j = pairs[i][0].numpy(), pairs[i][1].numpy()
+        assert abs(image_j.mean() / image_i.mean() - 1) < 0.06
+
+
+def test_chained_rpr_calibration_sees_a_bias():
+    from vkfpos_models.train import CHI2_3_MEDIAN, _chained_nees
+
+    from vkfpos_filter import se3
+    from vkfpos_filter.datasets.synthetic import Scene, scene_trajectory
+
+    _, poses = scene_trajectory(Scene(3), 3000, 7)
+    truth = se3.to_pose_vector(se3.inverse(poses[:-1]) @ poses[1:])
+    sigma_t, sigma_r = 2e-3, 2e-3  # m, rad per axis
+    log_var = np.log(np.tile([sigma_t**2, sigma_r**2], (len(truth), 1)))
+    rng = np.random.default_rng(0)
+    white = truth + rng.normal(size=truth.shape) * np.repeat([sigma_t, sigma_r], 3)
+    biased = truth + [sigma_t, 0, 0, sigma_r, 0, 0]  # one sigma a frame, always the same way
+    zero, one = np.zeros(3), np.ones(3)
+    for horizon in (1, 20):
+        scales = [np.median(n) / CHI2_3_MEDIAN for n in _chained_nees(white, log_var, poses, zero, one, horizon)]
+        assert np.allclose(scales, 1.0, atol=0.25)  # white errors with the right variance stay consistent
+    bias_scales = [np.median(n) / CHI2_3_MEDIAN for n in _chained_nees(biased, log_var, poses, zero, one, 20)]
+    assert min(bias_scales) > 5  # chained, a bias grows like K^2 against a variance growing like K

@@ -7,6 +7,8 @@ for the APR (translation normalized with the training statistics) and of
 T_i^-1 T_j for the RPR, with j - i drawn from 1..max_skip.
 """
 
+import functools
+
 import cv2
 import numpy as np
 import torch
@@ -14,6 +16,13 @@ from tqdm import tqdm
 
 from vkfpos_filter import se3
 from vkfpos_filter.onnx_models import ModelSpec, preprocess
+
+MOTION_TRAJECTORIES = 60
+"""Handheld trajectories (300 frames each) whose frame-to-frame motions the synthetic RPR pairs draw from."""
+
+LIGHT_DRIFT_PER_FRAME = 0.05
+"""Largest relative change of the light from one frame to the next, per unit of lighting amplitude
+(the slow drift of :func:`vkfpos_filter.datasets.synthetic.render_sequence`)."""
 
 
 def image_spec(resize, pixel_mean, pixel_std, crop=None):
@@ -104,8 +113,13 @@ class SyntheticPairs(torch.utils.data.Dataset):
     """Frame pairs rendered on the fly in a synthetic scene: a new set of views every epoch.
 
     Each item is a random camera pose in the room (the height, gaze and tilt
-    ranges of the handheld trajectories) and a second pose moved by a random
-    motion of 1..max_skip frames of handheld speed. Rendering fresh views keeps
+    ranges of the handheld trajectories) and a second pose moved by the motion
+    over 1..max_skip frames of a handheld trajectory of the scene (drawn from
+    :attr:`motions`): an RPR trained on motions of another distribution, say
+    isotropic ones, splits ambiguous image motion (a turn or a sideways step)
+    by that distribution's prior and is biased on real paths. Both views share the light
+    up to the drift of a few frames: light that jumps between the two frames of a
+    pair would drown the sub-pixel image motion the RPR has to see. Rendering fresh views keeps
     the networks from memorizing a few trajectories. Poses are in the dataset
     frame of :func:`vkfpos_filter.datasets.synthetic.write_dataset`.
     """
@@ -128,14 +142,22 @@ class SyntheticPairs(torch.utils.data.Dataset):
         R = so3.exp([0.0, 0.0, yaw]) @ _R_LOOK_ALONG_X @ so3.exp([rng.normal(-0.3, 0.15), 0.0, rng.normal(0.0, 0.07)])
         return se3.from_rotation_translation(R, position)
 
-    def motion(self, rng):
-        skip = int(rng.integers(1, self.max_skip + 1))
-        rho = rng.normal(0.0, 0.012 * skip, size=3)
-        theta = rng.normal(0.0, np.deg2rad(0.6) * skip, size=3)
-        return se3.exp(np.concatenate((rho, theta)))
+    @functools.cached_property
+    def motions(self):
+        """Relative poses (M, 4, 4) over 1..max_skip frames along handheld trajectories of the scene."""
+        from vkfpos_filter.datasets.synthetic import scene_trajectory
 
-    def render(self, T, rng):
-        light = rng.uniform(1.0 - self.lighting, 1.0 + self.lighting, size=3)
+        rng = np.random.default_rng([self.seed, 1])
+        bank = []
+        for _ in range(MOTION_TRAJECTORIES):
+            _, poses = scene_trajectory(self.scene, 300, int(rng.integers(2**31)))
+            bank += [se3.inverse(poses[:-skip]) @ poses[skip:] for skip in range(1, self.max_skip + 1)]
+        return np.concatenate(bank)
+
+    def motion(self, rng):
+        return self.motions[rng.integers(len(self.motions))]
+
+    def render(self, T, light, rng):
         image = self.scene.render(T, *self.size, light=light)
         image = image + rng.normal(0.0, self.noise, size=image.shape).astype(np.float32)
         return preprocess((np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), self.spec)
@@ -152,9 +174,11 @@ class SyntheticPairs(torch.utils.data.Dataset):
         pose_i = se3.to_pose_vector(DATASET_FROM_SCENE @ T_i)
         pose_j = se3.to_pose_vector(DATASET_FROM_SCENE @ T_j)
         relative = se3.to_pose_vector(se3.inverse(T_i) @ T_j)  # the same in either world frame
+        light_i = rng.uniform(1.0 - self.lighting, 1.0 + self.lighting, size=3)
+        light_j = light_i * (1.0 + rng.normal(0.0, self.lighting * LIGHT_DRIFT_PER_FRAME * self.max_skip, size=3))
         return (
-            torch.from_numpy(self.render(T_i, rng)),
-            torch.from_numpy(self.render(T_j, rng)),
+            torch.from_numpy(self.render(T_i, light_i, rng)),
+            torch.from_numpy(self.render(T_j, light_j, rng)),
             torch.from_numpy(pose_i.astype(np.float32)),
             torch.from_numpy(pose_j.astype(np.float32)),
             torch.from_numpy(relative.astype(np.float32)),

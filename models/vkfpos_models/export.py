@@ -9,6 +9,7 @@ exceeds 1 (untrained deep networks have large activations).
 """
 
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -62,16 +63,18 @@ def metadata_for(role, stats):
 
 def _export(module, args, input_names, output_names, path):
     dynamic = {name: {0: "N"} for name in input_names + output_names}
-    torch.onnx.export(
-        module,
-        args,
-        str(path),
-        input_names=input_names,
-        output_names=output_names,
-        dynamic_axes=dynamic,
-        opset_version=17,
-        dynamo=False,
-    )
+    with warnings.catch_warnings():  # the exporter's note on the thumbnails' strided slices, harmless
+        warnings.filterwarnings("ignore", message="Constant folding - Only steps=1", category=UserWarning)
+        torch.onnx.export(
+            module,
+            args,
+            str(path),
+            input_names=input_names,
+            output_names=output_names,
+            dynamic_axes=dynamic,
+            opset_version=17,
+            dynamo=False,
+        )
 
 
 def _parity(path, module, inputs):

@@ -163,14 +163,73 @@ class MomentPooling(nn.Module):
         return torch.cat((x.mean(dim=(2, 3)), (x * u).mean(dim=(2, 3)), (x * v).mean(dim=(2, 3))), dim=1)
 
 
+THUMBNAIL = (24, 32)
+"""Size (h, w) of the grey thumbnails the motion features compare."""
+
+
+class GreyThumbnail(nn.Module):
+    """image (N, 3, H, W) -> (N, h w): the grey image averaged down to ``shape`` = (h, w), zero mean and unit RMS.
+
+    Normalizing each thumbnail makes it blind to the brightness of the light;
+    H and W must be multiples of h and w (exact average pooling, as exported).
+    """
+
+    def __init__(self, shape=THUMBNAIL):
+        super().__init__()
+        self.shape = tuple(shape)
+
+    def forward(self, image):
+        grey = F.adaptive_avg_pool2d(image.mean(dim=1, keepdim=True), self.shape)
+        grey = grey - grey.mean(dim=(2, 3), keepdim=True)
+        return torch.flatten(grey / torch.sqrt((grey**2).mean(dim=(2, 3), keepdim=True) + 1e-6), 1)
+
+
+class LucasKanadeFlow(nn.Module):
+    """Two thumbnails (N, h w) -> the image motion between them, region by region (N, 3 R).
+
+    Over each region of the ``grids`` it solves the Lucas-Kanade normal equations
+    [[Ixx, Ixy], [Ixy, Iyy]] (u, v) = -(Ixt, Iyt), with spatial gradients of the
+    mean of both images and It their difference, and returns u, v (thumbnail
+    pixels) and log det of the structure tensor (how well the region constrains
+    them). No parameters: it hands the RPR head the sub-pixel motion that
+    globally pooled features cannot show.
+    """
+
+    def __init__(self, shape=THUMBNAIL, grids=((3, 4), (6, 8)), eps=1e-3):
+        super().__init__()
+        h, w = shape
+        for gh, gw in grids:
+            if h % gh or w % gw:
+                raise ValueError(f"grid {gh}x{gw} does not divide the thumbnail {h}x{w}")
+        self.shape, self.grids, self.eps = (h, w), tuple(grids), eps
+        self.out_features = 3 * sum(gh * gw for gh, gw in grids)
+
+    def forward(self, a, b):
+        h, w = self.shape
+        a, b = a.view(-1, 1, h, w), b.view(-1, 1, h, w)
+        mean = F.pad(0.5 * (a + b), (1, 1, 1, 1), mode="replicate")
+        gx = 0.5 * (mean[:, :, 1:-1, 2:] - mean[:, :, 1:-1, :-2])
+        gy = 0.5 * (mean[:, :, 2:, 1:-1] - mean[:, :, :-2, 1:-1])
+        gt = b - a
+        products = torch.cat((gx * gx, gy * gy, gx * gy, gx * gt, gy * gt), dim=1)
+        out = []
+        for gh, gw in self.grids:
+            xx, yy, xy, xt, yt = F.avg_pool2d(products, (h // gh, w // gw)).flatten(2).unbind(1)
+            det = xx * yy - xy * xy + self.eps
+            out += [-(yy * xt - xy * yt) / det, -(xx * yt - xy * xt) / det, torch.log(det)]
+        return torch.cat(out, dim=1)
+
+
 class Encoder(nn.Module):
     """image (N, 3, H, W) -> feature (N, D): backbone, global pooling, projection, attention.
 
     ``pooling="average"`` is the paper's global average pooling; ``"moments"``
-    adds the coordinate-weighted averages of :class:`MomentPooling`.
+    adds the coordinate-weighted averages of :class:`MomentPooling`. With
+    ``motion=True`` the feature also carries the frame's :class:`GreyThumbnail`
+    (D = feature_dim + h w), which the RPR head compares between frames.
     """
 
-    def __init__(self, backbone="tiny", feature_dim=256, pooling="average"):
+    def __init__(self, backbone="tiny", feature_dim=256, pooling="average", motion=False):
         super().__init__()
         if pooling not in POOLINGS:
             raise ValueError(f"unknown pooling {pooling!r}; choose one of {', '.join(POOLINGS)}")
@@ -179,11 +238,15 @@ class Encoder(nn.Module):
         pooled = self.backbone.out_channels * (3 if pooling == "moments" else 1)
         self.project = nn.Linear(pooled, feature_dim)
         self.attention = AttentionBlock(feature_dim)
+        self.thumbnail = GreyThumbnail() if motion else None
         self.feature_dim = feature_dim
 
     def forward(self, image):
         pooled = torch.flatten(self.pool(self.backbone(image)), 1)
-        return self.attention(F.relu(self.project(pooled)))
+        feature = self.attention(F.relu(self.project(pooled)))
+        if self.thumbnail is None:
+            return feature
+        return torch.cat((feature, self.thumbnail(image)), dim=1)
 
 
 class PoseHead(nn.Module):
@@ -214,37 +277,61 @@ class PoseHead(nn.Module):
 
 
 class APRHead(nn.Module):
-    """feature (N, D) -> pose (N, 6), log_var (N, 2) of T_wc (translation normalized)."""
+    """feature (N, D) -> pose (N, 6), log_var (N, 2) of T_wc (translation normalized); reads the first feature_dim."""
 
     def __init__(self, feature_dim, dropout=0.5):
         super().__init__()
+        self.feature_dim = feature_dim
         self.head = PoseHead(feature_dim, dropout)
 
     def forward(self, feature):
-        return self.head(feature)
+        return self.head(feature[:, : self.feature_dim])
 
 
 class RPRHead(nn.Module):
-    """(feature_prev, feature_curr) -> relative pose of the current frame in the previous one."""
+    """(feature_prev, feature_curr) -> relative pose of the current frame in the previous one.
 
-    def __init__(self, feature_dim, dropout=0.5):
+    The concatenated global features go through one fully connected layer; with
+    ``motion=True`` the :class:`LucasKanadeFlow` of the two frames' thumbnails
+    goes through another, and a third mixes both before the head: image motion
+    means a translation only together with the depth of the scene, which the
+    global features know.
+    """
+
+    def __init__(self, feature_dim, dropout=0.5, motion=False):
         super().__init__()
+        self.feature_dim = feature_dim
         self.fuse = nn.Linear(2 * feature_dim, feature_dim)
+        self.flow = LucasKanadeFlow() if motion else None
+        if motion:
+            self.motion = nn.Linear(self.flow.out_features, feature_dim)
+            self.mix = nn.Linear(2 * feature_dim, feature_dim)
         self.head = PoseHead(feature_dim, dropout)
 
     def forward(self, feature_prev, feature_curr):
-        return self.head(F.relu(self.fuse(torch.cat((feature_prev, feature_curr), dim=1))))
+        d = self.feature_dim
+        x = F.relu(self.fuse(torch.cat((feature_prev[:, :d], feature_curr[:, :d]), dim=1)))
+        if self.flow is not None:
+            motion = F.relu(self.motion(self.flow(feature_prev[:, d:], feature_curr[:, d:])))
+            x = F.relu(self.mix(torch.cat((x, motion), dim=1)))
+        return self.head(x)
 
 
 class VKFPosNet(nn.Module):
     """The shared encoder with both heads."""
 
-    def __init__(self, backbone="tiny", feature_dim=256, dropout=0.5, pooling="average"):
+    def __init__(self, backbone="tiny", feature_dim=256, dropout=0.5, pooling="average", motion=False):
         super().__init__()
-        self.encoder = Encoder(backbone, feature_dim, pooling)
+        self.encoder = Encoder(backbone, feature_dim, pooling, motion)
         self.apr_head = APRHead(feature_dim, dropout)
-        self.rpr_head = RPRHead(feature_dim, dropout)
-        self.config = {"backbone": backbone, "feature_dim": feature_dim, "dropout": dropout, "pooling": pooling}
+        self.rpr_head = RPRHead(feature_dim, dropout, motion)
+        self.config = {
+            "backbone": backbone,
+            "feature_dim": feature_dim,
+            "dropout": dropout,
+            "pooling": pooling,
+            "motion": motion,
+        }
 
     def forward(self, image_prev, image_curr):
         """APR outputs of both frames and the RPR output of the pair."""

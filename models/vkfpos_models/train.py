@@ -58,9 +58,21 @@ def build_parser():
     parser.add_argument("--feature-dim", type=int, default=2048, help="feature size (AtLoc: 2048)")
     parser.add_argument("--pooling", choices=networks.POOLINGS, default="average", help="global pooling (average)")
     parser.add_argument(
+        "--motion",
+        action="store_true",
+        help="give the RPR head Lucas-Kanade image motion between the two frames (see networks.LucasKanadeFlow)",
+    )
+    parser.add_argument(
         "--no-calibrate",
         action="store_true",
         help="do not fold variance scales fitted on the validation split into the exported heads",
+    )
+    parser.add_argument(
+        "--rpr-calibration-horizon",
+        type=int,
+        default=1,
+        metavar="K",
+        help="fit the RPR variance scales on the RPR chained over K validation frames (1: each frame)",
     )
     parser.add_argument("--epochs", type=int, default=100)
     parser.add_argument("--batch", type=int, default=64)
@@ -105,25 +117,49 @@ def _normalized(pose, mean, std):
 
 
 def validate(net, sequences, spec, stats):
-    """Median translation (m) and rotation (deg) errors of the APR on the validation sequences."""
+    """Validation errors on consecutive frames of the sequences.
+
+    Returns the APR's median translation (m) and rotation (deg) errors and the
+    RPR's RMS error over the RMS of the true motion, for translation and
+    rotation: 1 is what predicting no motion scores, an RPR that sees motion
+    goes below it.
+    """
     net.eval()
     mean = np.asarray(stats["apr_translation_mean"])
     std = np.asarray(stats["apr_translation_std"])
+    r_mean = np.asarray(stats["rpr_translation_mean"])
+    r_std = np.asarray(stats["rpr_translation_std"])
     from vkfpos_filter import se3
 
-    t_errors, r_errors = [], []
+    t_errors, r_errors, rpr_errors, motions = [], [], [], []
     with torch.no_grad():
         for s in sequences:
+            features = []
             for start in range(0, len(s), 64):
                 idx = range(start, min(len(s), start + 64))
                 images = torch.from_numpy(np.stack([preprocess(s.read_image(i), spec) for i in idx]))
-                pose, _ = net.apr_head(net.encoder(images))
+                features.append(net.encoder(images))
+                pose, _ = net.apr_head(features[-1])
                 pose = pose.numpy().astype(np.float64)
                 pose[:, :3] = mean + std * pose[:, :3]
                 T = se3.from_pose_vector(pose)
                 t_errors.append(translation_errors(T, s.poses[list(idx)]))
                 r_errors.append(rotation_errors(T, s.poses[list(idx)]))
-    return float(np.median(np.concatenate(t_errors))), float(np.median(np.concatenate(r_errors)))
+            features = torch.cat(features)
+            relative, _ = net.rpr_head(features[:-1], features[1:])
+            relative = relative.numpy().astype(np.float64)
+            relative[:, :3] = r_mean + r_std * relative[:, :3]
+            motion = se3.to_pose_vector(se3.inverse(s.poses[:-1]) @ s.poses[1:])
+            rpr_errors.append(relative - motion)
+            motions.append(motion)
+    rpr_errors, motions = np.concatenate(rpr_errors), np.concatenate(motions)
+    ratio = np.sqrt(np.mean(rpr_errors**2, axis=0) / np.maximum(np.mean(motions**2, axis=0), 1e-18))
+    return {
+        "val_median_m": float(np.median(np.concatenate(t_errors))),
+        "val_median_deg": float(np.median(np.concatenate(r_errors))),
+        "val_rpr_ratio_translation": float(np.sqrt(np.mean(ratio[:3] ** 2))),
+        "val_rpr_ratio_rotation": float(np.sqrt(np.mean(ratio[3:] ** 2))),
+    }
 
 
 def train(args):
@@ -160,7 +196,7 @@ def train(args):
         "rpr_translation_std": rpr_std.tolist(),
         "rpr_rotation_scale": rpr_rotation,
     }
-    net = networks.VKFPosNet(args.backbone, args.feature_dim, args.dropout, args.pooling)
+    net = networks.VKFPosNet(args.backbone, args.feature_dim, args.dropout, args.pooling, args.motion)
     net.rpr_head.head.rotation_scale.fill_(rpr_rotation)
     if args.pretrained:
         missing = networks.load_pretrained(net.encoder.backbone, args.pretrained)
@@ -215,7 +251,7 @@ def train(args):
             bar.set_postfix(L_APR=f"{loss_apr.item():.3f}", L_RPR=f"{loss_rpr.item():.3f}")
         entry = {"epoch": epoch + 1, "L_APR": totals[0] / len(loader), "L_RPR": totals[1] / len(loader)}
         if val_sequences:
-            entry["val_median_m"], entry["val_median_deg"] = validate(net, val_sequences, spec, stats)
+            entry.update(validate(net, val_sequences, spec, stats))
         history.append(entry)
         print(json.dumps(entry), flush=True)
         torch.save(
@@ -231,7 +267,7 @@ def train(args):
     elapsed = time.perf_counter() - started
     calibration = None
     if val_sequences and not args.no_calibrate:
-        calibration = calibrate_heads(net, val_sequences, spec, stats)
+        calibration = calibrate_heads(net, val_sequences, spec, stats, rpr_horizon=args.rpr_calibration_horizon)
         print(f"variance scales fitted on the validation split: {json.dumps(calibration)}")
     input_size = _input_size(train_sequences[0], spec)
     parity = export_models(net, out, stats, input_size=input_size)
@@ -268,18 +304,51 @@ def _block_scales(pose, log_var, target):
     return scales
 
 
-def calibrate_heads(net, sequences, spec, stats):
+def _chained_nees(pose, log_var, poses, r_mean, r_std, horizon):
+    """NEES per block (translation, rotation) of the RPR chained over ``horizon`` frames of one sequence.
+
+    pose (N-1, 6) and log_var (N-1, 2) are the RPR outputs for consecutive frames
+    (translation normalized), poses (N, 4, 4) the ground truth. The chained
+    covariance is the sum of the steps' (block-isotropic, so rotation-invariant)
+    covariances; the error is that of the composed relative pose.
+    """
+    from vkfpos_filter import se3
+
+    metric = pose.astype(np.float64)
+    metric[:, :3] = r_mean + r_std * metric[:, :3]
+    prefix = [np.eye(4)]
+    for U in se3.from_pose_vector(metric):
+        prefix.append(prefix[-1] @ U)
+    prefix = np.stack(prefix)
+    var = np.exp(log_var.astype(np.float64))
+    var_t = np.concatenate(([np.zeros(3)], np.cumsum(var[:, :1] * r_std**2, axis=0)))  # per axis, metric
+    var_r = np.concatenate(([0.0], np.cumsum(var[:, 1])))
+    k = np.arange(len(poses) - horizon)
+    chained = se3.inverse(prefix[k]) @ prefix[k + horizon]
+    truth = se3.inverse(poses[k]) @ poses[k + horizon]
+    e_t = chained[:, :3, 3] - truth[:, :3, 3]
+    e_r = se3.to_pose_vector(se3.inverse(truth) @ chained)[:, 3:]
+    nees_t = (e_t**2 / (var_t[k + horizon] - var_t[k])).sum(1)
+    nees_r = (e_r**2).sum(1) / (var_r[k + horizon] - var_r[k])
+    return nees_t, nees_r
+
+
+def calibrate_heads(net, sequences, spec, stats, *, rpr_horizon=1):
     """Fit per-block variance scales on held-out sequences and fold them into the log-variance biases.
 
     Learned variances are fitted on training images the network has come to know
     and are overconfident elsewhere; this is temperature scaling on the
     validation split (median NEES against the chi-square median, robust to gross
-    errors). Targets are in the networks' normalized units.
+    errors). Targets are in the networks' normalized units. With
+    ``rpr_horizon`` K > 1 the RPR's scales make the RPR chained over K frames
+    consistent instead of each frame alone: an RPR whose errors persist from
+    frame to frame (a bias) is overconfident once chained, which is how the filter
+    uses it between APR corrections.
     """
     net.eval()
     a_mean, a_std = np.asarray(stats["apr_translation_mean"]), np.asarray(stats["apr_translation_std"])
     r_mean, r_std = np.asarray(stats["rpr_translation_mean"]), np.asarray(stats["rpr_translation_std"])
-    apr, rpr = [], []
+    apr, rpr, chained = [], [], []
     from vkfpos_filter import se3
 
     with torch.no_grad():
@@ -294,10 +363,14 @@ def calibrate_heads(net, sequences, spec, stats):
             target = se3.to_pose_vector(se3.inverse(s.poses[:-1]) @ s.poses[1:])
             target[:, :3] = (target[:, :3] - r_mean) / r_std
             rpr.append((pose.numpy(), log_var.numpy(), target))
+            if rpr_horizon > 1 and len(s) > rpr_horizon:
+                chained.append(_chained_nees(pose.numpy(), log_var.numpy(), s.poses, r_mean, r_std, rpr_horizon))
     result = {}
     for name, head, data in (("apr", net.apr_head.head, apr), ("rpr", net.rpr_head.head, rpr)):
         pose, log_var, target = (np.concatenate(x) for x in zip(*data, strict=True))
         scales = _block_scales(pose, log_var, target)
+        if name == "rpr" and chained:
+            scales = [float(np.median(np.concatenate(n)) / CHI2_3_MEDIAN) for n in zip(*chained, strict=True)]
         with torch.no_grad():
             head.log_var_translation.bias += float(np.log(scales[0]))
             head.log_var_rotation.bias += float(np.log(scales[1]))
