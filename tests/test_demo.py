@@ -2,8 +2,6 @@
 
 import json
 
-import numpy as np
-
 from vkfpos_filter.cli import main
 from vkfpos_filter.demo import DEMO_MODELS
 from vkfpos_filter.onnx_models import load_models
@@ -41,12 +39,16 @@ def test_demo_writes_report_and_files(tmp_path, capsys):
     assert (out / "demo.png").read_bytes()[:4] == b"\x89PNG" and (out / "predictions.npz").is_file()
 
 
-def test_demo_rpr_alone_drifts(tmp_path, capsys):
-    """On the default held-out sequence the RPR alone drifts far beyond the APR and the filter."""
+def test_demo_fusion_and_drift(tmp_path, capsys):
+    """On the default held-out sequence: the smoother beats the APR alone in median translation and
+    rotation, the EKF in median translation, and the RPR alone drifts far beyond all of them."""
     main(["demo", "--out", str(tmp_path), "--quiet"])
     capsys.readouterr()
     methods = json.loads((tmp_path / "report.json").read_text())["methods"]
-    apr, ekf, rpr = methods["single_shot"], methods["ekf"], methods["rpr_only"]
+    apr, ekf, rts, rpr = (methods[k] for k in ("single_shot", "ekf", "smoother", "rpr_only"))
+    assert ekf["frames"] == apr["frames"] == 300
+    for block in ("translation_m", "rotation_deg"):
+        assert rts[block]["median"] < apr[block]["median"]
+    assert ekf["translation_m"]["median"] < apr["translation_m"]["median"]
     assert rpr["translation_m"]["median"] > 2 * apr["translation_m"]["median"]
     assert rpr["rotation_deg"]["mean"] > 2 * apr["rotation_deg"]["mean"]
-    assert ekf["frames"] == 300 and np.isfinite(methods["smoother"]["translation_m"]["median"])
