@@ -37,9 +37,8 @@ def test_forward_kernel_matches_the_numpy_filter(iterations, reinit_after):
     valid = rng.random((N, B)) > 0.2
     valid[0] = True
     threshold = gate_threshold(0.999)
-    X, P, nis, accepted, _, _, _ = kernels.ekf_forward(
-        apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, False, 4
-    )
+    inputs = (np.ascontiguousarray(np.swapaxes(a, 0, 1)) for a in (apr_pose, apr_var, valid, rpr_pose, rpr_var))
+    X, P, nis, accepted, _, _, _ = kernels.ekf_forward(*inputs, threshold, reinit_after, iterations, False, 4)
     Z, R = se3.from_pose_vector(apr_pose), tangent_covariance(apr_pose, pose_vector_covariance(np.log(apr_var)))
     U, Q = se3.from_pose_vector(rpr_pose), tangent_covariance(rpr_pose, pose_vector_covariance(np.log(rpr_var)))
     ekf = EKF(reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
@@ -47,7 +46,7 @@ def test_forward_kernel_matches_the_numpy_filter(iterations, reinit_after):
     for k in range(1, N):
         ekf.predict(U[k - 1], Q[k - 1])
         info = ekf.update(Z[k], R[k], valid=valid[k])
-        assert np.abs(ekf.pose - X[:, k]).max() <= 1e-10  # the kernel's results are batch-major
+        assert np.abs(ekf.pose - X[:, k]).max() <= 1e-10  # the kernel is batch-major
         assert np.abs(ekf.cov - P[:, k]).max() <= 1e-10
         assert np.array_equal(info.accepted, accepted[:, k])
         assert np.allclose(info.nis, nis[:, k], equal_nan=True, rtol=1e-9)
@@ -57,16 +56,16 @@ def test_forward_kernel_matches_the_numpy_filter(iterations, reinit_after):
 def test_forward_kernel_is_independent_of_the_batch_split():
     rng = np.random.default_rng(3)
     N, B = 20, 37  # more sequences than blocks, not a multiple of them
-    rpr_pose, apr_pose = 0.05 * rng.normal(size=(N - 1, B, 6)), 0.3 * rng.normal(size=(N, B, 6))
-    rpr_var, apr_var = np.full((N - 1, B, 6), 0.01), np.full((N, B, 6), 0.2)
-    valid = rng.random((N, B)) > 0.3
-    valid[:3] = False  # frames before the first APR
-    valid[3] = True
+    rpr_pose, apr_pose = 0.05 * rng.normal(size=(B, N - 1, 6)), 0.3 * rng.normal(size=(B, N, 6))
+    rpr_var, apr_var = np.full((B, N - 1, 6), 0.01), np.full((B, N, 6), 0.2)
+    valid = rng.random((B, N)) > 0.3
+    valid[:, :3] = False  # frames before the first APR
+    valid[:, 3] = True
     together = kernels.ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, 20.0, 3, 1, True, 8)
     for b in (0, 17, 36):
         one = kernels.ekf_forward(
-            apr_pose[:, b : b + 1], apr_var[:, b : b + 1], valid[:, b : b + 1], rpr_pose[:, b : b + 1],
-            rpr_var[:, b : b + 1], 20.0, 3, 1, True, 8,
+            apr_pose[b : b + 1], apr_var[b : b + 1], valid[b : b + 1], rpr_pose[b : b + 1],
+            rpr_var[b : b + 1], 20.0, 3, 1, True, 8,
         )  # fmt: skip
         for a, c in zip(together, one, strict=True):
             assert np.array_equal(a[b : b + 1], c, equal_nan=True)

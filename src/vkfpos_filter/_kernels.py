@@ -432,8 +432,8 @@ def _adjoint_inv_into(T, Ad):
 
 @njit(cache=True)
 def pose_inputs(pose, var):
-    """Poses T(p) (N, B, 4, 4) and tangent covariances G diag(var) G^T (N, B, 6, 6) of pose vectors
-    (N, B, 6) with per-axis variances (N, B, 6) (vkfpos_filter.gaussian.tangent_covariance)."""
+    """Poses T(p) (M, L, 4, 4) and tangent covariances G diag(var) G^T (M, L, 6, 6) of pose vectors
+    (M, L, 6) with per-axis variances (M, L, 6) (vkfpos_filter.gaussian.tangent_covariance)."""
     N, B = pose.shape[0], pose.shape[1]
     T, C = np.empty((N, B, 4, 4)), np.empty((N, B, 6, 6))
     Jr = np.empty((3, 3))
@@ -446,7 +446,7 @@ def pose_inputs(pose, var):
 
 @njit(cache=True)
 def adjoint_inverse(U):
-    """Ad(U^-1) (N, B, 6, 6) of poses (N, B, 4, 4)."""
+    """Ad(U^-1) (M, L, 6, 6) of poses (M, L, 4, 4)."""
     N, B = U.shape[0], U.shape[1]
     F = np.empty((N, B, 6, 6))
     for k in range(N):
@@ -555,7 +555,7 @@ def _measurement_into(pose, var, Z, R, Jr):
 
 @njit(cache=True, parallel=True)
 def ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, keep_priors, blocks):
-    """The EKF over time-major pose vectors and per-axis variances (N, B, 6) (N - 1 for the RPR).
+    """The EKF over pose vectors and per-axis variances (B, N, 6) (N - 1 for the RPR), valid (B, N).
 
     reinit_after < 0 means never. Returns X, P, nis, accepted, X_prior,
     P_prior (batch-major: (B, N, ...)) and start as vkfpos_filter.sequence._forward. Each step converts its
@@ -566,7 +566,7 @@ def ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_a
     works in place on scratch arrays: at 6x6, allocating temporaries costs
     more than the arithmetic.
     """
-    N, B = valid.shape
+    B, N = valid.shape
     X = np.empty((B, N, 4, 4))
     P = np.empty((B, N, 6, 6))
     X_prior = np.empty((B, N, 4, 4)) if keep_priors else np.empty((1, 1, 4, 4))
@@ -576,7 +576,7 @@ def ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_a
     start = np.zeros(B, np.int64)
     rejections = np.zeros(B, np.int64)
     for b in range(B):
-        while not valid[start[b], b]:
+        while not valid[b, start[b]]:
             start[b] += 1
     blocks = max(1, min(B, blocks))
     for block in prange(blocks):
@@ -587,16 +587,16 @@ def ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_a
                 k0 = start[b]
                 x, p = X[b, k], P[b, k]
                 if k <= k0:  # frames up to the first APR wait at it
-                    _measurement_into(apr_pose[k0, b], apr_var[k0, b], x, p, m3[0])
+                    _measurement_into(apr_pose[b, k0], apr_var[b, k0], x, p, m3[0])
                     accepted[b, k] = k == k0
                 else:
-                    _measurement_into(rpr_pose[k - 1, b], rpr_var[k - 1, b], U, Q, m3[0])
+                    _measurement_into(rpr_pose[b, k - 1], rpr_var[b, k - 1], U, Q, m3[0])
                     _adjoint_inv_into(U, F)
                     _predict_into(X[b, k - 1], P[b, k - 1], U, Q, F, x, p, m6)
                 if keep_priors:
                     X_prior[b, k], P_prior[b, k] = x, p
-                if k > k0 and valid[k, b]:
-                    _measurement_into(apr_pose[k, b], apr_var[k, b], Z, R, m3[0])
+                if k > k0 and valid[b, k]:
+                    _measurement_into(apr_pose[b, k], apr_var[b, k], Z, R, m3[0])
                     ok, value = _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
                     nis[b, k], accepted[b, k] = value, ok
                     rejections[b] = 0 if ok else rejections[b] + 1

@@ -51,27 +51,27 @@ def _as_batch(predictions):
 
 
 def _vector_inputs(batch, apr_scale, rpr_scale):
-    """Time-major arrays: APR pose vectors and scaled per-axis variances (N, B, 6), valid (N, B), and the
-    RPR's (N - 1, B, 6); frames without an APR get placeholders (zero pose, unit variances)."""
-    valid = np.stack([p.apr_valid for p in batch], axis=1)
-    apr_pose = np.stack([p.apr_pose for p in batch], axis=1)
+    """Batch-major arrays: APR pose vectors and scaled per-axis variances (B, N, 6), valid (B, N), and the
+    RPR's (B, N - 1, 6); frames without an APR get placeholders (zero pose, unit variances)."""
+    valid = np.stack([p.apr_valid for p in batch])
+    apr_pose = np.stack([p.apr_pose for p in batch])
     apr_pose[~valid] = 0.0
     apr_var = _variances([p.apr_log_var for p in batch], apr_scale)
     apr_var[~valid] = 1.0
-    rpr_pose = np.stack([p.rpr_pose for p in batch], axis=1)
+    rpr_pose = np.stack([p.rpr_pose for p in batch])
     rpr_var = _variances([p.rpr_log_var for p in batch], rpr_scale)
     return apr_pose, apr_var, valid, rpr_pose, rpr_var
 
 
 def _variances(log_vars, scale):
-    """Scaled per-axis variances (N, B, 6) of the sequences' log-variances (see gaussian.pose_vector_covariance)."""
+    """Scaled per-axis variances (B, N, 6) of the sequences' log-variances (see gaussian.pose_vector_covariance)."""
     if len({v.shape for v in log_vars}) == 1:  # one call for the whole batch
-        return variances_from_log_var(np.stack(log_vars, axis=1)) * variance_scale(scale)
-    return np.stack([variances_from_log_var(v) for v in log_vars], axis=1) * variance_scale(scale)
+        return variances_from_log_var(np.stack(log_vars)) * variance_scale(scale)
+    return np.stack([variances_from_log_var(v) for v in log_vars]) * variance_scale(scale)
 
 
 def _forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, *, gate, reinit_after, iterations, keep_priors):
-    """EKF over time-major inputs (compiled kernel, same equations as vkfpos_filter.ekf).
+    """EKF over batch-major inputs (compiled kernel, same equations as vkfpos_filter.ekf).
 
     Returns X, P, nis, accepted, X_prior, P_prior, batch-major ((B, N, ...)),
     and the first APR frame of each sequence (frames before it wait there; they
@@ -104,11 +104,11 @@ def _backfill(X, P, rpr_pose, rpr_var, start):
     from ._kernels import pose_inputs
 
     for b in np.flatnonzero(start > 0):
-        U, Q = pose_inputs(rpr_pose[: start[b], b : b + 1], rpr_var[: start[b], b : b + 1])
+        U, Q = pose_inputs(rpr_pose[b : b + 1, : start[b]], rpr_var[b : b + 1, : start[b]])
         for k in range(start[b] - 1, -1, -1):
-            Ad = se3._adjoint(U[k, 0])
-            X[b, k] = X[b, k + 1] @ se3._inverse(U[k, 0])
-            P[b, k] = Ad @ (P[b, k + 1] + Q[k, 0]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
+            Ad = se3._adjoint(U[0, k])
+            X[b, k] = X[b, k + 1] @ se3._inverse(U[0, k])
+            P[b, k] = Ad @ (P[b, k + 1] + Q[0, k]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
 
 
 def _T(a):
@@ -140,7 +140,7 @@ def _run(predictions, *, smooth, gate, apr_scale, rpr_scale, reinit_after, itera
 
         Z, R = pose_inputs(apr_pose, apr_var)
         X, P, nis, accepted, X_prior, P_prior, start = ukf_forward(
-            Z, R, valid, U, Q, gate=gate, reinit_after=reinit_after
+            _T(Z), _T(R), _T(valid), _T(U), _T(Q), gate=gate, reinit_after=reinit_after
         )
         X, P, nis, accepted, X_prior, P_prior = (_T(a) for a in (X, P, nis, accepted, X_prior, P_prior))
     else:
@@ -157,8 +157,8 @@ def _run(predictions, *, smooth, gate, apr_scale, rpr_scale, reinit_after, itera
         )
     if smooth:
         F = adjoint_inverse(U)
-        F_padded = np.concatenate((np.broadcast_to(np.eye(6), (1,) + F.shape[1:]), F))
-        Xs, Ps = rts_smooth(_T(X), _T(P), _T(X_prior), _T(P_prior), F_padded)
+        F_padded = np.concatenate((np.broadcast_to(np.eye(6), (F.shape[0], 1, 6, 6)), F), axis=1)
+        Xs, Ps = rts_smooth(_T(X), _T(P), _T(X_prior), _T(P_prior), _T(F_padded))
         X, P = _T(Xs), _T(Ps)
     _backfill(X, P, rpr_pose, rpr_var, start)
     return _trajectories(batch, is_batch, X, P, nis, accepted)
@@ -245,7 +245,7 @@ def dead_reckoning(predictions, *, rpr_scale=1.0):
     batch, is_batch = _as_batch(predictions)
     apr_pose, apr_var, valid, rpr_pose, rpr_var = _vector_inputs(batch, 1.0, rpr_scale)
     first_only = np.zeros_like(valid)
-    first_only[np.argmax(valid, axis=0), np.arange(valid.shape[1])] = True
+    first_only[np.arange(valid.shape[0]), np.argmax(valid, axis=1)] = True
     X, P, nis, accepted, _, _, start = _forward(
         apr_pose, apr_var, first_only, rpr_pose, rpr_var, gate=None, reinit_after=None, iterations=1, keep_priors=False
     )
