@@ -116,6 +116,15 @@ def _normalized(pose, mean, std):
     return out
 
 
+def _encode(net, sequence, spec, batch=64):
+    """Encoder features (N, D) of every frame of a sequence, in batches (call under torch.no_grad())."""
+    features = []
+    for start in range(0, len(sequence), batch):
+        images = [preprocess(sequence.read_image(i), spec) for i in range(start, min(len(sequence), start + batch))]
+        features.append(net.encoder(torch.from_numpy(np.stack(images))))
+    return torch.cat(features)
+
+
 def validate(net, sequences, spec, stats):
     """Validation errors on consecutive frames of the sequences.
 
@@ -134,18 +143,13 @@ def validate(net, sequences, spec, stats):
     t_errors, r_errors, rpr_errors, motions = [], [], [], []
     with torch.no_grad():
         for s in sequences:
-            features = []
-            for start in range(0, len(s), 64):
-                idx = range(start, min(len(s), start + 64))
-                images = torch.from_numpy(np.stack([preprocess(s.read_image(i), spec) for i in idx]))
-                features.append(net.encoder(images))
-                pose, _ = net.apr_head(features[-1])
-                pose = pose.numpy().astype(np.float64)
-                pose[:, :3] = mean + std * pose[:, :3]
-                T = se3.from_pose_vector(pose)
-                t_errors.append(translation_errors(T, s.poses[list(idx)]))
-                r_errors.append(rotation_errors(T, s.poses[list(idx)]))
-            features = torch.cat(features)
+            features = _encode(net, s, spec)
+            pose, _ = net.apr_head(features)
+            pose = pose.numpy().astype(np.float64)
+            pose[:, :3] = mean + std * pose[:, :3]
+            T = se3.from_pose_vector(pose)
+            t_errors.append(translation_errors(T, s.poses))
+            r_errors.append(rotation_errors(T, s.poses))
             relative, _ = net.rpr_head(features[:-1], features[1:])
             relative = relative.numpy().astype(np.float64)
             relative[:, :3] = r_mean + r_std * relative[:, :3]
@@ -353,8 +357,7 @@ def calibrate_heads(net, sequences, spec, stats, *, rpr_horizon=1):
 
     with torch.no_grad():
         for s in sequences:
-            images = torch.from_numpy(np.stack([preprocess(s.read_image(i), spec) for i in range(len(s))]))
-            features = torch.cat([net.encoder(images[k : k + 64]) for k in range(0, len(images), 64)])
+            features = _encode(net, s, spec)
             pose, log_var = net.apr_head(features)
             target = se3.to_pose_vector(s.poses)
             target[:, :3] = (target[:, :3] - a_mean) / a_std

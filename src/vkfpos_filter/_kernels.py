@@ -506,10 +506,11 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
         return False, nis
     for i in range(6):
         delta[i] = _dot(K[i], r)  # delta = K r
+    if iterations > 1:
+        _inverse_into(Z, T)
+        _matmul(T, x, E)  # Z^-1 X^-, the same in every iteration
     for _ in range(iterations - 1):
         _exp_into(delta, A[:4, :4])
-        _inverse_into(Z, T)
-        _matmul(T, x, E)
         _matmul(E, A[:4, :4], T)
         _log_into(T, e)  # e_i = Log(Z^-1 X^- Exp(delta_i))
         _jacobian_inv_into(e, -1.0, A, m3)
