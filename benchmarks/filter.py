@@ -64,11 +64,11 @@ def speed(quick):
     B, steps = (200, 20) if quick else (1000, 50)
     batch = [simulate_predictions(*handheld_trajectory(steps, seed=b), seed=b) for b in range(B)]
     filter_sequence(batch[:2])  # warm up
-    batched = best(lambda: filter_sequence(batch)) / (B * steps)
+    batched = best(lambda: filter_sequence(batch), repeat=7) / (B * steps)
     rows.append((f"batched EKF, B = {B}, per sequence-step", batched * 1e6, "single-sequence EKF step", ours * 1e6))
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
-    one_thread = best(lambda: filter_sequence(batch)) / (B * steps)
+    one_thread = best(lambda: filter_sequence(batch), repeat=7) / (B * steps)
     numba.set_num_threads(threads)
     rows.append(
         (f"batched EKF, B = {B}, one thread, per sequence-step", one_thread * 1e6, f"{threads} threads", batched * 1e6)
@@ -86,7 +86,7 @@ def speed(quick):
     for name, value, ref_name, ref in rows:
         ratio = f"{value / ref:.2f}x" if np.isfinite(ref) else ""
         ref_text = f"{ref:.1f}" if np.isfinite(ref) else ""
-        print(f"| {name} | {value:.1f} | {ref_name} | {ref_text} | {ratio} |")
+        print(f"| {name} | {value:.2f} | {ref_name} | {ref_text} | {ratio} |")
     ukf_err = np.median(translation_errors(filter_sequence(q, estimator="ukf").poses, q.gt_T))
     ekf_err = np.median(translation_errors(filter_sequence(q).poses, q.gt_T))
     print(f"\nUKF vs EKF median translation error on the same sequence: {ukf_err:.4f} m vs {ekf_err:.4f} m")

@@ -1,5 +1,7 @@
 """Whole-sequence filtering and smoothing on simulated networks with honest covariances."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -154,6 +156,17 @@ def test_batched_sequences_equal_single_runs(monte_carlo):
         assert np.abs(alone.covs - tr.covs).max() <= 1e-12
     with pytest.raises(InputError, match="one length"):
         filter_sequence([batch[0], single_cut(batch[1])])
+
+
+def test_a_batch_may_mix_block_and_per_axis_log_variances(monte_carlo):
+    batch, _ = monte_carlo
+    per_axis = dataclasses.replace(batch[1], apr_log_var=np.repeat(batch[1].apr_log_var, 3, axis=1) + [0, 0.5, 1] * 2)
+    mixed = filter_sequence([batch[0], per_axis], apr_scale=(2.0, 0.5))
+    for p, tr in zip([batch[0], per_axis], mixed, strict=True):
+        alone = filter_sequence(p, apr_scale=(2.0, 0.5))
+        assert np.abs(alone.poses - tr.poses).max() <= 1e-12
+        assert np.abs(alone.covs - tr.covs).max() <= 1e-12
+    assert np.abs(mixed[1].covs - filter_sequence(batch[1], apr_scale=(2.0, 0.5)).covs).max() > 1e-6
 
 
 def single_cut(p):

@@ -59,14 +59,50 @@ def _matmul(A, B, out):
 
 
 @njit(cache=True)
-def _matmul6_t(A, B, out):
-    """out = A @ B^T for 6x6 matrices."""
+def _copy_into(src, dst):
+    """dst[...] = src for small 2-D arrays of one shape (a loop: numba's slice assignment checks for
+    overlap and costs more than the copy)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@njit(cache=True)
+def _copy_vector_into(src, dst):
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@njit(cache=True)
+def _matmul6(A, B, out):
+    """out = A @ B for 6x6 matrices (fixed sizes let the compiler unroll: 3x faster than _matmul)."""
     for i in range(6):
         for j in range(6):
             acc = 0.0
             for k in range(6):
-                acc += A[i, k] * B[j, k]
+                acc += A[i, k] * B[k, j]
             out[i, j] = acc
+
+
+@njit(cache=True)
+def _matmul3(A, B, out):
+    """out = A @ B for 3x3 matrices."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True)
+def _compose_into(A, B, out):
+    """out = A @ B for SE(3) matrices: [Ra Rb, Ra tb + ta]."""
+    for i in range(3):
+        for j in range(4):
+            acc = A[i, 3] if j == 3 else 0.0
+            for k in range(3):
+                acc += A[i, k] * B[k, j]
+            out[i, j] = acc
+        out[3, i] = 0.0
+    out[3, 3] = 1.0
 
 
 @njit(cache=True)
@@ -82,45 +118,62 @@ def _matmul6_block(A, B, out):
 
 
 @njit(cache=True)
-def _matmul6_t_block(A, B, out):
-    """out = A @ B^T for 6x6 matrices with B = [[B11, B12], [0, B22]] in 3x3 blocks."""
+def _matmul6_by_block(A, B, out):
+    """out = A @ B for 6x6 matrices with B = [[B11, B12], [0, B22]] in 3x3 blocks."""
     for i in range(6):
         for j in range(6):
             acc = 0.0
-            for k in range(3 if j >= 3 else 0, 6):
-                acc += A[i, k] * B[j, k]
+            for k in range(3 if j < 3 else 6):  # B[k, j] = 0 for k >= 3 > j
+                acc += A[i, k] * B[k, j]
             out[i, j] = acc
 
 
 @njit(cache=True)
+def _matmul6_by_blockdiag(A, D, out):
+    """out = A @ D for 6x6 matrices with D = blockdiag(D11, D22) in 3x3 blocks (a tangent covariance of
+    per-axis pose-vector variances, see _tangent_covariance_into)."""
+    for i in range(6):
+        for j in range(6):
+            k = 3 if j >= 3 else 0
+            out[i, j] = A[i, k] * D[k, j] + A[i, k + 1] * D[k + 1, j] + A[i, k + 2] * D[k + 2, j]
+
+
+@njit(cache=True)
+def _symmetric_product_block(A, B, out):
+    """out = A @ B^T for 6x6 matrices whose product is symmetric (A = B M with M symmetric), with
+    B = [[B11, B12], [0, B22]] in 3x3 blocks: the upper triangle is computed and mirrored."""
+    for i in range(6):
+        for j in range(i, 6):
+            acc = 0.0
+            for k in range(3 if j >= 3 else 0, 6):
+                acc += A[i, k] * B[j, k]
+            out[i, j] = out[j, i] = acc
+
+
+@njit(cache=True)
 def _sandwich_block(A, M, out, tmp):
-    """out = A M A^T for 6x6 matrices with A = [[A11, A12], [0, A22]], symmetrized; tmp is 6x6 scratch."""
+    """out = A M A^T (exactly symmetric) for 6x6 matrices, M symmetric, A = [[A11, A12], [0, A22]];
+    tmp is 6x6 scratch."""
     _matmul6_block(A, M, tmp)
-    _matmul6_t_block(tmp, A, out)
-    _symmetrize(out)
+    _symmetric_product_block(tmp, A, out)
 
 
 @njit(cache=True)
-def _sandwich(A, M, out, tmp):
-    """out = A M A^T for 6x6 matrices, symmetrized; tmp is 6x6 scratch."""
-    _matmul(A, M, tmp)
-    _matmul6_t(tmp, A, out)
-    _symmetrize(out)
-
-
-@njit(cache=True)
-def _symmetrize(M):
-    """M <- (M + M^T) / 2 in place."""
-    for i in range(M.shape[0]):
-        for j in range(i):
-            M[i, j] = M[j, i] = 0.5 * (M[i, j] + M[j, i])
+def _joseph_into(IKH, IKHP, K, KR, out):
+    """out = (I - K H) P (I - K H)^T + K R K^T (exactly symmetric) from IKH = I - K H, IKHP = (I - K H) P
+    and KR = K R."""
+    for i in range(6):
+        for j in range(i, 6):
+            acc = 0.0
+            for k in range(6):
+                acc += IKHP[i, k] * IKH[j, k] + KR[i, k] * K[j, k]
+            out[i, j] = out[j, i] = acc
 
 
 @njit(cache=True)
 def _cholesky(S, L, inv_diag):
-    """Lower-triangular L with L L^T = S (symmetric positive definite) and 1 / diag(L)."""
-    n = S.shape[0]
-    for i in range(n):
+    """Lower-triangular L with L L^T = S (6x6, symmetric positive definite) and 1 / diag(L)."""
+    for i in range(6):
         for j in range(i + 1):
             acc = S[i, j]
             for k in range(j):
@@ -130,23 +183,23 @@ def _cholesky(S, L, inv_diag):
                 inv_diag[i] = 1.0 / L[i, i]
             else:
                 L[i, j] = acc * inv_diag[j]
-        for j in range(i + 1, n):
+        for j in range(i + 1, 6):
             L[i, j] = 0.0
 
 
 @njit(cache=True)
 def _cholesky_solve_into(L, inv_diag, B):
-    """B <- (L L^T)^-1 B in place, B (n, m); the columns are solved together (innermost loop)."""
-    n, m = B.shape
-    for i in range(n):  # L Y = B
+    """B <- (L L^T)^-1 B in place, L (6, 6), B (6, m); the columns are solved together (innermost loop)."""
+    m = B.shape[1]
+    for i in range(6):  # L Y = B
         for k in range(i):
             a = L[i, k]
             for c in range(m):
                 B[i, c] -= a * B[k, c]
         for c in range(m):
             B[i, c] *= inv_diag[i]
-    for i in range(n - 1, -1, -1):  # L^T X = Y
-        for k in range(i + 1, n):
+    for i in range(5, -1, -1):  # L^T X = Y
+        for k in range(i + 1, 6):
             a = L[k, i]
             for c in range(m):
                 B[i, c] -= a * B[k, c]
@@ -341,8 +394,8 @@ def _jacobian_inv_into(tau, sign, J, w3):
     _so3_poly_into(theta, -0.5, D, J, 3, 3)
     Qm, Ji, QJi = w3[1], w3[2], w3[3]
     _Q_into(rho, theta, C, E, G, Qm, 0, 0)
-    Ji[:, :] = J[:3, :3]
-    _matmul(Qm, Ji, QJi)
+    _copy_into(J[:3, :3], Ji)
+    _matmul3(Qm, Ji, QJi)
     for i in range(3):
         for j in range(3):
             J[i, 3 + j] = -(Ji[i, 0] * QJi[0, j] + Ji[i, 1] * QJi[1, j] + Ji[i, 2] * QJi[2, j])
@@ -431,16 +484,38 @@ def _adjoint_inv_into(T, Ad):
 
 
 @njit(cache=True)
-def pose_inputs(pose, var):
+def _variances_into(log_var, scale, var):
+    """var = per-axis variances (6,) of block (2,) or per-axis (6,) log-variances, times per-axis scales (6,)
+    (vkfpos_filter.gaussian.variances_from_log_var)."""
+    if log_var.shape[0] == 2:
+        translation, rotation = np.exp(log_var[0]), np.exp(log_var[1])
+        for a in range(3):
+            var[a], var[3 + a] = translation * scale[a], rotation * scale[3 + a]
+    else:
+        for a in range(6):
+            var[a] = np.exp(log_var[a]) * scale[a]
+
+
+@njit(cache=True)
+def _measurement_into(pose, log_var, scale, Z, R, Jr, var):
+    """Z = T(p) and R = G diag(var) G^T of one pose vector and its log-variances; Jr (3, 3) and var (6,)
+    are scratch."""
+    _variances_into(log_var, scale, var)
+    _pose_vector_into(pose, Z, Jr)
+    _tangent_covariance_into(Z, Jr, var, R)
+
+
+@njit(cache=True)
+def pose_inputs(pose, log_var, scale):
     """Poses T(p) (M, L, 4, 4) and tangent covariances G diag(var) G^T (M, L, 6, 6) of pose vectors
-    (M, L, 6) with per-axis variances (M, L, 6) (vkfpos_filter.gaussian.tangent_covariance)."""
+    (M, L, 6) with block or per-axis log-variances (M, L, 2 | 6) and per-axis variance scales (6,)
+    (vkfpos_filter.gaussian.tangent_covariance)."""
     N, B = pose.shape[0], pose.shape[1]
     T, C = np.empty((N, B, 4, 4)), np.empty((N, B, 6, 6))
-    Jr = np.empty((3, 3))
+    Jr, var = np.empty((3, 3)), np.empty(6)
     for k in range(N):
         for b in range(B):
-            _pose_vector_into(pose[k, b], T[k, b], Jr)
-            _tangent_covariance_into(T[k, b], Jr, var[k, b], C[k, b])
+            _measurement_into(pose[k, b], log_var[k, b], scale, T[k, b], C[k, b], Jr, var)
     return T, C
 
 
@@ -462,12 +537,12 @@ def _gain_into(P, Rm, H, HP, S, L, d, KT, K):
     H is block upper triangular, as every SE(3) Jacobian and their products are.
     """
     _matmul6_block(H, P, HP)
-    _matmul6_t_block(HP, H, S)
+    _symmetric_product_block(HP, H, S)
     for i in range(6):
         for j in range(6):
             S[i, j] += Rm[i, j]
     _cholesky(S, L, d)
-    KT[:, :] = HP
+    _copy_into(HP, KT)
     _cholesky_solve_into(L, d, KT)
     for i in range(6):
         for j in range(6):
@@ -477,7 +552,7 @@ def _gain_into(P, Rm, H, HP, S, L, d, KT, K):
 @njit(cache=True)
 def _predict_into(x_prev, p_prev, U, Q, F, x, p, m6):
     """X^- = X U, P^- = F P F^T + Q, from x_prev, p_prev into x, p; m6 is (2, 6, 6) scratch."""
-    _matmul(x_prev, U, x)
+    _compose_into(x_prev, U, x)
     _sandwich_block(F, p_prev, m6[0], m6[1])
     for i in range(6):
         for j in range(6):
@@ -495,11 +570,11 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
     r, delta, e, y, d = v6[0], v6[1], v6[2], v6[3], v6[4]
     T, E = m4[0], m4[1]
     _inverse_into(x, T)
-    _matmul(T, Z, E)
+    _compose_into(T, Z, E)
     _log_into(E, r)  # r = Log((X^-)^-1 Z)
     _jacobian_inv_into(r, 1.0, H, m3)  # H = Jl^-1(r)
     _gain_into(p, Rm, H, HP, S, L, d, KT, K)
-    y[:] = r
+    _copy_vector_into(r, y)
     _cholesky_solve_into(L, d, y.reshape(6, 1))
     nis = _dot(r, y)  # r^T S^-1 r
     if nis > threshold:
@@ -508,14 +583,14 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
         delta[i] = _dot(K[i], r)  # delta = K r
     if iterations > 1:
         _inverse_into(Z, T)
-        _matmul(T, x, E)  # Z^-1 X^-, the same in every iteration
+        _compose_into(T, x, E)  # Z^-1 X^-, the same in every iteration
     for _ in range(iterations - 1):
         _exp_into(delta, A[:4, :4])
-        _matmul(E, A[:4, :4], T)
+        _compose_into(E, A[:4, :4], T)
         _log_into(T, e)  # e_i = Log(Z^-1 X^- Exp(delta_i))
         _jacobian_inv_into(e, -1.0, A, m3)
         _jacobian_into(delta, -1.0, B, m3)
-        _matmul(A, B, H)  # H_i = Jr^-1(e_i) Jr(delta_i)
+        _matmul6(A, B, H)  # H_i = Jr^-1(e_i) Jr(delta_i)
         _gain_into(p, Rm, H, HP, S, L, d, KT, K)
         for i in range(6):
             y[i] = _dot(H[i], delta) - e[i]  # H_i delta_i - e_i
@@ -524,39 +599,32 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
             step = _dot(K[i], y)  # delta_{i+1} = K_i (H_i delta_i - e_i)
             converged = converged and abs(step - delta[i]) < 1e-12
             e[i] = step
-        delta[:] = e
+        _copy_vector_into(e, delta)
         if converged:
             break
-    # Joseph form and reset to the chart of X^- Exp(delta) in one: P = M P^- M^T + N R N^T
-    # with M = Jr(delta) (I - K H) and N = Jr(delta) K
-    _matmul(K, H, IKH)
+    # Joseph form, then the reset to the chart of X^- Exp(delta): P = Jr(delta) P^+ Jr(delta)^T
+    _matmul6_by_block(K, H, IKH)
     for i in range(6):
         for j in range(6):
             IKH[i, j] = (1.0 if i == j else 0.0) - IKH[i, j]
+    _matmul6(IKH, p, A)  # (I - K H) P^-
+    _matmul6_by_blockdiag(K, Rm, B)  # K R
+    _joseph_into(IKH, A, K, B, S)
     _jacobian_into(delta, -1.0, J, m3)
-    _matmul6_block(J, IKH, HP)  # M
-    _matmul6_block(J, K, KT)  # N
-    _sandwich(HP, p, A, B)
-    _sandwich(KT, Rm, S, B)
-    for i in range(6):
-        for j in range(6):
-            p[i, j] = A[i, j] + S[i, j]
+    _sandwich_block(J, S, p, A)
     _exp_into(delta, E)
-    _matmul(x, E, T)  # X = X^- Exp(delta)
-    x[:, :] = T
+    _compose_into(x, E, T)  # X = X^- Exp(delta)
+    _copy_into(T, x)
     return True, nis
 
 
-@njit(cache=True)
-def _measurement_into(pose, var, Z, R, Jr):
-    """Z = T(p) and R = G diag(var) G^T of one pose vector."""
-    _pose_vector_into(pose, Z, Jr)
-    _tangent_covariance_into(Z, Jr, var, R)
-
-
 @njit(cache=True, parallel=True)
-def ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, keep_priors, blocks):
-    """The EKF over pose vectors and per-axis variances (B, N, 6) (N - 1 for the RPR), valid (B, N).
+def ekf_forward(
+    apr_pose, apr_log_var, apr_scale, valid, rpr_pose, rpr_log_var, rpr_scale, threshold, reinit_after, iterations,
+    keep_priors, blocks,
+):  # fmt: skip
+    """The EKF over pose vectors (B, N, 6) and their block or per-axis log-variances (B, N, 2 | 6) (N - 1
+    for the RPR), per-axis variance scales (6,) and valid (B, N).
 
     reinit_after < 0 means never. Returns X, P, nis, accepted, X_prior,
     P_prior (batch-major: (B, N, ...)) and start as vkfpos_filter.sequence._forward. Each step converts its
@@ -583,26 +651,30 @@ def ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_a
     for block in prange(blocks):
         m6, v6, m4, m3 = np.empty((13, 6, 6)), np.empty((5, 6)), np.empty((3, 4, 4)), np.empty((4, 3, 3))
         Z, R, U, Q, F = m4[2], m6[10], m4[1], m6[11], m6[12]
+        var = np.empty(6)
         for k in range(N):
             for b in range(block * B // blocks, (block + 1) * B // blocks):
                 k0 = start[b]
                 x, p = X[b, k], P[b, k]
                 if k <= k0:  # frames up to the first APR wait at it
-                    _measurement_into(apr_pose[b, k0], apr_var[b, k0], x, p, m3[0])
+                    _measurement_into(apr_pose[b, k0], apr_log_var[b, k0], apr_scale, x, p, m3[0], var)
                     accepted[b, k] = k == k0
                 else:
-                    _measurement_into(rpr_pose[b, k - 1], rpr_var[b, k - 1], U, Q, m3[0])
+                    _measurement_into(rpr_pose[b, k - 1], rpr_log_var[b, k - 1], rpr_scale, U, Q, m3[0], var)
                     _adjoint_inv_into(U, F)
                     _predict_into(X[b, k - 1], P[b, k - 1], U, Q, F, x, p, m6)
                 if keep_priors:
-                    X_prior[b, k], P_prior[b, k] = x, p
+                    _copy_into(x, X_prior[b, k])
+                    _copy_into(p, P_prior[b, k])
                 if k > k0 and valid[b, k]:
-                    _measurement_into(apr_pose[b, k], apr_var[b, k], Z, R, m3[0])
+                    _measurement_into(apr_pose[b, k], apr_log_var[b, k], apr_scale, Z, R, m3[0], var)
                     ok, value = _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
                     nis[b, k], accepted[b, k] = value, ok
                     rejections[b] = 0 if ok else rejections[b] + 1
                     if reinit_after > 0 and rejections[b] >= reinit_after:
-                        x[:, :], p[:, :], rejections[b] = Z, R, 0
+                        _copy_into(Z, x)
+                        _copy_into(R, p)
+                        rejections[b] = 0
     return X, P, nis, accepted, X_prior, P_prior, start
 
 

@@ -11,13 +11,14 @@ before it are dead-reckoned backwards from there through the RPR.
 """
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from . import se3
 from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, gate_threshold
 from .errors import InputError
-from .gaussian import pose_vector_covariance, tangent_covariance, variance_scale, variances_from_log_var
+from .gaussian import pose_vector_covariance, tangent_covariance, variance_scale
 from .predictions import Predictions
 from .smoother import rts_smooth
 from .trajectory import Trajectory
@@ -50,27 +51,41 @@ def _as_batch(predictions):
     return batch, True
 
 
+class _Inputs(NamedTuple):
+    """Batch-major pose vectors (B, M, 6), their block or per-axis log-variances (B, M, 2 | 6) and
+    per-axis variance scales (6,): what the kernels take for the APR (M = N) or the RPR (M = N - 1)."""
+
+    pose: np.ndarray
+    log_var: np.ndarray
+    scale: np.ndarray
+
+
 def _vector_inputs(batch, apr_scale, rpr_scale):
-    """Batch-major arrays: APR pose vectors and scaled per-axis variances (B, N, 6), valid (B, N), and the
-    RPR's (B, N - 1, 6); frames without an APR get placeholders (zero pose, unit variances)."""
-    valid = np.stack([p.apr_valid for p in batch])
-    apr_pose = np.stack([p.apr_pose for p in batch])
-    apr_pose[~valid] = 0.0
-    apr_var = _variances([p.apr_log_var for p in batch], apr_scale)
-    apr_var[~valid] = 1.0
-    rpr_pose = np.stack([p.rpr_pose for p in batch])
-    rpr_var = _variances([p.rpr_log_var for p in batch], rpr_scale)
-    return apr_pose, apr_var, valid, rpr_pose, rpr_var
+    """The APR's and the RPR's _Inputs and valid (B, N); frames without an APR get placeholders (zero pose
+    and log-variance)."""
+    valid = np.array([p.apr_valid for p in batch])
+    apr = _Inputs(_stack(p.apr_pose for p in batch), _log_vars(p.apr_log_var for p in batch), variance_scale(apr_scale))
+    if not valid.all():
+        apr.pose[~valid] = 0.0
+        apr.log_var[~valid] = 0.0
+    rpr = _Inputs(_stack(p.rpr_pose for p in batch), _log_vars(p.rpr_log_var for p in batch), variance_scale(rpr_scale))
+    return apr, valid, rpr
 
 
-def _variances(log_vars, scale):
-    """Scaled per-axis variances (B, N, 6) of the sequences' log-variances (see gaussian.pose_vector_covariance)."""
-    if len({v.shape for v in log_vars}) == 1:  # one call for the whole batch
-        return variances_from_log_var(np.stack(log_vars)) * variance_scale(scale)
-    return np.stack([variances_from_log_var(v) for v in log_vars]) * variance_scale(scale)
+def _stack(arrays):
+    """One float64 array (B, ...) of equally shaped arrays."""
+    return np.array(list(arrays), dtype=np.float64)
 
 
-def _forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, *, gate, reinit_after, iterations, keep_priors):
+def _log_vars(log_vars):
+    """(B, M, 2 | 6) log-variances; a batch that mixes block and per-axis ones is stacked per axis."""
+    log_vars = list(log_vars)
+    if len({v.shape[-1] for v in log_vars}) > 1:
+        log_vars = [np.repeat(v, 3, axis=-1) if v.shape[-1] == 2 else v for v in log_vars]
+    return _stack(log_vars)
+
+
+def _forward(apr, valid, rpr, *, gate, reinit_after, iterations, keep_priors):
     """EKF over batch-major inputs (compiled kernel, same equations as vkfpos_filter.ekf).
 
     Returns X, P, nis, accepted, X_prior, P_prior, batch-major ((B, N, ...)),
@@ -85,11 +100,9 @@ def _forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, *, gate, reinit_after,
         if value is not None and int(value) < 1:
             raise InputError(f"`{name}` must be >= 1, got {value}")
     X, P, nis, accepted, X_prior, P_prior, start = ekf_forward(
-        apr_pose,
-        apr_var,
+        *apr,
         valid,
-        rpr_pose,
-        rpr_var,
+        *rpr,
         gate_threshold(gate),
         -1 if reinit_after is None else int(reinit_after),
         int(iterations),
@@ -99,12 +112,12 @@ def _forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, *, gate, reinit_after,
     return X, P, nis, accepted, (X_prior if keep_priors else None), (P_prior if keep_priors else None), start
 
 
-def _backfill(X, P, rpr_pose, rpr_var, start):
+def _backfill(X, P, rpr, start):
     """Dead-reckon frames before each sequence's first APR backwards: X_k = X_{k+1} U_k^-1."""
     from ._kernels import pose_inputs
 
     for b in np.flatnonzero(start > 0):
-        U, Q = pose_inputs(rpr_pose[b : b + 1, : start[b]], rpr_var[b : b + 1, : start[b]])
+        U, Q = pose_inputs(rpr.pose[b : b + 1, : start[b]], rpr.log_var[b : b + 1, : start[b]], rpr.scale)
         for k in range(start[b] - 1, -1, -1):
             Ad = se3._adjoint(U[0, k])
             X[b, k] = X[b, k + 1] @ se3._inverse(U[0, k])
@@ -119,7 +132,8 @@ def _T(a):
 def _trajectories(batch, is_batch, X, P, nis, accepted):
     """Trajectories of batch-major results (B, N, ...), each a contiguous block of its own."""
     X, P, nis, accepted = (np.ascontiguousarray(a) for a in (X, P, nis, accepted))
-    out = [Trajectory(p.timestamps.copy(), X[b], P[b], nis[b], accepted[b]) for b, p in enumerate(batch)]
+    times = np.stack([p.timestamps for p in batch])
+    out = [Trajectory(times[b], X[b], P[b], nis[b], accepted[b]) for b in range(len(batch))]
     return out if is_batch else out[0]
 
 
@@ -133,23 +147,21 @@ def _run(predictions, *, smooth, gate, apr_scale, rpr_scale, reinit_after, itera
 
     _check_estimator(estimator)
     batch, is_batch = _as_batch(predictions)
-    apr_pose, apr_var, valid, rpr_pose, rpr_var = _vector_inputs(batch, apr_scale, rpr_scale)
-    U, Q = pose_inputs(rpr_pose, rpr_var) if smooth or estimator == "ukf" else (None, None)
+    apr, valid, rpr = _vector_inputs(batch, apr_scale, rpr_scale)
+    U, Q = pose_inputs(*rpr) if smooth or estimator == "ukf" else (None, None)
     if estimator == "ukf":
         from .ukf import ukf_forward
 
-        Z, R = pose_inputs(apr_pose, apr_var)
+        Z, R = pose_inputs(*apr)
         X, P, nis, accepted, X_prior, P_prior, start = ukf_forward(
             _T(Z), _T(R), _T(valid), _T(U), _T(Q), gate=gate, reinit_after=reinit_after
         )
         X, P, nis, accepted, X_prior, P_prior = (_T(a) for a in (X, P, nis, accepted, X_prior, P_prior))
     else:
         X, P, nis, accepted, X_prior, P_prior, start = _forward(
-            apr_pose,
-            apr_var,
+            apr,
             valid,
-            rpr_pose,
-            rpr_var,
+            rpr,
             gate=gate,
             reinit_after=reinit_after,
             iterations=iterations,
@@ -160,7 +172,7 @@ def _run(predictions, *, smooth, gate, apr_scale, rpr_scale, reinit_after, itera
         F_padded = np.concatenate((np.broadcast_to(np.eye(6), (F.shape[0], 1, 6, 6)), F), axis=1)
         Xs, Ps = rts_smooth(_T(X), _T(P), _T(X_prior), _T(P_prior), _T(F_padded))
         X, P = _T(Xs), _T(Ps)
-    _backfill(X, P, rpr_pose, rpr_var, start)
+    _backfill(X, P, rpr, start)
     return _trajectories(batch, is_batch, X, P, nis, accepted)
 
 
@@ -243,13 +255,13 @@ def dead_reckoning(predictions, *, rpr_scale=1.0):
     Trajectory or list of Trajectory
     """
     batch, is_batch = _as_batch(predictions)
-    apr_pose, apr_var, valid, rpr_pose, rpr_var = _vector_inputs(batch, 1.0, rpr_scale)
+    apr, valid, rpr = _vector_inputs(batch, 1.0, rpr_scale)
     first_only = np.zeros_like(valid)
     first_only[np.arange(valid.shape[0]), np.argmax(valid, axis=1)] = True
     X, P, nis, accepted, _, _, start = _forward(
-        apr_pose, apr_var, first_only, rpr_pose, rpr_var, gate=None, reinit_after=None, iterations=1, keep_priors=False
+        apr, first_only, rpr, gate=None, reinit_after=None, iterations=1, keep_priors=False
     )
-    _backfill(X, P, rpr_pose, rpr_var, start)
+    _backfill(X, P, rpr, start)
     return _trajectories(batch, is_batch, X, P, nis, accepted)
 
 
