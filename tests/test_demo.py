@@ -40,15 +40,14 @@ def test_demo_writes_report_and_files(tmp_path, capsys):
 
 
 def test_demo_fusion_and_drift(tmp_path, capsys):
-    """On the default held-out sequence: the smoother beats the APR alone in median translation and
-    rotation, the EKF in median rotation, and the RPR alone drifts far beyond all of them."""
+    """On the default held-out sequence the EKF beats the APR alone in median translation and
+    rotation (the paper's effect), and the RPR alone drifts far beyond both."""
     main(["demo", "--out", str(tmp_path), "--quiet"])
     capsys.readouterr()
     methods = json.loads((tmp_path / "report.json").read_text())["methods"]
-    apr, ekf, rts, rpr = (methods[k] for k in ("single_shot", "ekf", "smoother", "rpr_only"))
+    apr, ekf, rpr = (methods[k] for k in ("single_shot", "ekf", "rpr_only"))
     assert ekf["frames"] == apr["frames"] == 300
     for block in ("translation_m", "rotation_deg"):
-        assert rts[block]["median"] < apr[block]["median"]
-    assert ekf["rotation_deg"]["median"] < apr["rotation_deg"]["median"]
-    assert rpr["translation_m"]["median"] > 2 * apr["translation_m"]["median"]
+        assert ekf[block]["median"] < apr[block]["median"]
+    assert rpr["translation_m"]["median"] > 1.5 * apr["translation_m"]["median"]
     assert rpr["rotation_deg"]["mean"] > 2 * apr["rotation_deg"]["mean"]

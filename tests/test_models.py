@@ -277,6 +277,33 @@ def test_synthetic_pairs_move_like_a_handheld_camera_under_one_light():
         assert abs(image_j.mean() / image_i.mean() - 1) < 0.06
 
 
+def test_time_reversal_plays_motions_backwards(tmp_path):
+    from vkfpos_models.data import PairDataset, SyntheticPairs, image_spec, translation_stats
+
+    from vkfpos_filter import se3
+    from vkfpos_filter.datasets import open_dataset
+    from vkfpos_filter.datasets.synthetic import Scene
+
+    spec = image_spec(("exact", (24, 32)), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25))
+    forward = SyntheticPairs(Scene(3), spec, size=(32, 24), max_skip=2, seed=1).motions
+    both = SyntheticPairs(Scene(3), spec, size=(32, 24), max_skip=2, seed=1, time_reversal=True).motions
+    assert len(both) == 2 * len(forward) and np.allclose(both[len(forward) :] @ forward, np.eye(4), atol=1e-12)
+    mean = np.abs(se3.to_pose_vector(both).mean(0))
+    assert mean.max() < 0.01 * np.abs(se3.to_pose_vector(forward).mean(0)).max()  # no preferred direction
+    data = write_dataset(tmp_path / "d", frames=8, sequences=2, seed=3, size=(32, 24), scene=Scene(3), progress=False)
+    sequences = open_dataset(data)
+    pairs = PairDataset(sequences, spec, max_skip=1, time_reversal=True, seed=0, progress=False)
+    relative = np.stack([pairs[i][4].numpy() for i in range(len(pairs))])
+    steps = np.concatenate([se3.to_pose_vector(se3.inverse(s.poses[:-1]) @ s.poses[1:]) for s in sequences])
+    backwards = np.concatenate([se3.to_pose_vector(se3.inverse(s.poses[1:]) @ s.poses[:-1]) for s in sequences])
+    played_backwards = np.abs(relative - backwards).max(axis=1) < 1e-6
+    assert np.all(played_backwards | (np.abs(relative - steps).max(axis=1) < 1e-6))
+    assert 0 < played_backwards.sum() < len(pairs)
+    (_, _), (mean_both, _), _ = translation_stats(sequences, 1, time_reversal=True)
+    (_, _), (mean_forward, _), _ = translation_stats(sequences, 1)
+    assert np.abs(mean_both).max() < 0.2 * np.abs(mean_forward).max()
+
+
 def test_chained_rpr_calibration_sees_a_bias():
     from vkfpos_models.train import CHI2_3_MEDIAN, _chained_nees
 

@@ -50,12 +50,16 @@ def color_jitter(image, rng, brightness=0.7, contrast=0.7, saturation=0.7, hue=0
 
 
 class PairDataset(torch.utils.data.Dataset):
-    """Pairs (i, i + s) within sequences, s uniform in 1..max_skip; images cached after preprocessing."""
+    """Pairs (i, i + s) within sequences, s uniform in 1..max_skip; images cached after preprocessing.
 
-    def __init__(self, sequences, spec, *, max_skip=1, jitter=False, seed=0, progress=True):
+    With ``time_reversal`` half the pairs are played backwards, (i + s, i) with the inverse motion:
+    the RPR then learns no preferred direction of motion.
+    """
+
+    def __init__(self, sequences, spec, *, max_skip=1, jitter=False, time_reversal=False, seed=0, progress=True):
         if not sequences or any(s.poses is None for s in sequences):
             raise ValueError("training needs sequences with ground-truth poses")
-        self.spec, self.max_skip, self.jitter = spec, max_skip, jitter
+        self.spec, self.max_skip, self.jitter, self.time_reversal = spec, max_skip, jitter, time_reversal
         self.rng = np.random.default_rng(seed)
         self.sequences = sequences
         self.frames = [(k, i) for k, s in enumerate(sequences) for i in range(len(s) - 1)]
@@ -83,6 +87,8 @@ class PairDataset(torch.utils.data.Dataset):
     def __getitem__(self, index):
         k, i = self.frames[index]
         j = min(len(self.sequences[k]) - 1, i + int(self.rng.integers(1, self.max_skip + 1)))
+        if self.time_reversal and self.rng.random() < 0.5:
+            i, j = j, i
         T = self.sequences[k].poses
         relative = se3.to_pose_vector(se3.inverse(T[i]) @ T[j])
         return (
@@ -94,14 +100,17 @@ class PairDataset(torch.utils.data.Dataset):
         )
 
 
-def translation_stats(sequences, max_skip):
-    """Mean and std (m) of the absolute translations and of the relative ones at skips 1..max_skip,
-    and the RMS (rad) of the relative rotation-vector components."""
+def translation_stats(sequences, max_skip, time_reversal=False):
+    """Mean and std (m) of the absolute translations and of the relative ones at skips 1..max_skip
+    (also played backwards with ``time_reversal``), and the RMS (rad) of the relative rotation-vector
+    components."""
     absolute = np.concatenate([s.poses[:, :3, 3] for s in sequences])
     relative = []
     for s in sequences:
         for skip in range(1, max_skip + 1):
-            relative.append(se3.to_pose_vector(se3.inverse(s.poses[:-skip]) @ s.poses[skip:]))
+            motions = se3.inverse(s.poses[:-skip]) @ s.poses[skip:]
+            both_ways = (motions, se3.inverse(motions)) if time_reversal else (motions,)
+            relative += [se3.to_pose_vector(m) for m in both_ways]
     relative = np.concatenate(relative)
     floor = 1e-3
     absolute_stats = (absolute.mean(0), np.maximum(absolute.std(0), floor))
@@ -120,13 +129,19 @@ class SyntheticPairs(torch.utils.data.Dataset):
     by that distribution's prior and is biased on real paths. Both views share the light
     up to the drift of a few frames: light that jumps between the two frames of a
     pair would drown the sub-pixel image motion the RPR has to see. Rendering fresh views keeps
-    the networks from memorizing a few trajectories. Poses are in the dataset
-    frame of :func:`vkfpos_filter.datasets.synthetic.write_dataset`.
+    the networks from memorizing a few trajectories. With ``time_reversal`` the motions are also
+    played backwards (each one's inverse joins the bank), so that their mean, the RPR's prior, is
+    no motion at all. Poses are in the dataset frame of
+    :func:`vkfpos_filter.datasets.synthetic.write_dataset`.
     """
 
-    def __init__(self, scene, spec, *, pairs=4000, size=(128, 96), max_skip=3, seed=0, lighting=0.15, noise=0.01):
+    def __init__(
+        self, scene, spec, *, pairs=4000, size=(128, 96), max_skip=3, time_reversal=False, seed=0, lighting=0.15,
+        noise=0.01,
+    ):  # fmt: skip
         self.scene, self.spec, self.pairs, self.size = scene, spec, pairs, size
-        self.max_skip, self.seed, self.lighting, self.noise = max_skip, seed, lighting, noise
+        self.max_skip, self.time_reversal, self.seed = max_skip, time_reversal, seed
+        self.lighting, self.noise = lighting, noise
         self.epoch = 0
 
     def __len__(self):
@@ -144,7 +159,8 @@ class SyntheticPairs(torch.utils.data.Dataset):
 
     @functools.cached_property
     def motions(self):
-        """Relative poses (M, 4, 4) over 1..max_skip frames along handheld trajectories of the scene."""
+        """Relative poses (M, 4, 4) over 1..max_skip frames along handheld trajectories of the scene (and
+        their inverses with ``time_reversal``)."""
         from vkfpos_filter.datasets.synthetic import scene_trajectory
 
         rng = np.random.default_rng([self.seed, 1])
@@ -152,7 +168,8 @@ class SyntheticPairs(torch.utils.data.Dataset):
         for _ in range(MOTION_TRAJECTORIES):
             _, poses = scene_trajectory(self.scene, 300, int(rng.integers(2**31)))
             bank += [se3.inverse(poses[:-skip]) @ poses[skip:] for skip in range(1, self.max_skip + 1)]
-        return np.concatenate(bank)
+        bank = np.concatenate(bank)
+        return np.concatenate((bank, se3.inverse(bank))) if self.time_reversal else bank
 
     def motion(self, rng):
         return self.motions[rng.integers(len(self.motions))]

@@ -83,6 +83,9 @@ def build_parser():
         "--resize", type=parse_resize, default=("shorter_side", 256), help="shorter_side=N or exact=HxW"
     )
     parser.add_argument("--max-skip", type=int, default=3, help="RPR pairs are i, i+s with s in 1..K (3)")
+    parser.add_argument(
+        "--time-reversal", action="store_true", help="also train the RPR on pairs played backwards (inverse motion)"
+    )
     parser.add_argument("--color-jitter", action="store_true", help="ColorJitter(0.7, 0.7, 0.7, 0.5), for outdoors")
     parser.add_argument("--train-split", default="train", help="split to train on ('all' for every sequence)")
     parser.add_argument("--val-split", default="test", help="split to validate on each epoch ('none' to skip)")
@@ -185,11 +188,19 @@ def train(args):
         scene = Scene.demo() if args.synthetic_scene == "demo" else Scene(int(args.synthetic_scene))
         width, height = _input_size(train_sequences[0], spec)[::-1]
         synthetic = SyntheticPairs(
-            scene, spec, pairs=args.synthetic_pairs, size=(width, height), max_skip=args.max_skip, seed=args.seed
+            scene,
+            spec,
+            pairs=args.synthetic_pairs,
+            size=(width, height),
+            max_skip=args.max_skip,
+            time_reversal=args.time_reversal,
+            seed=args.seed,
         )
         (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = synthetic.statistics()
     else:
-        (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = translation_stats(train_sequences, args.max_skip)
+        (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = translation_stats(
+            train_sequences, args.max_skip, args.time_reversal
+        )
     stats = {
         "resize": resize_text(args.resize),
         "pixel_mean": list(map(float, pixel_mean)),
@@ -224,6 +235,7 @@ def train(args):
             spec,
             max_skip=args.max_skip,
             jitter=args.color_jitter,
+            time_reversal=args.time_reversal,
             seed=args.seed,
             progress=not args.quiet,
         )
