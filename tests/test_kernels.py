@@ -34,16 +34,14 @@ def test_forward_kernel_matches_the_numpy_filter(iterations, reinit_after):
     apr_pose = rng.normal(size=(N, B, 6)) * [1, 1, 1, 0.3, 0.3, 0.3]
     apr_pose[::7, :, 0] += 3.0  # outliers for the gate and the recovery
     apr_log_var = rng.normal(np.log(0.2), 0.5, size=(N, B, 6))  # per axis
-    apr_scale, rpr_scale = np.array([2.0, 2.0, 2.0, 0.5, 0.5, 0.5]), np.full(6, 3.0)
+    apr_var, rpr_var = np.exp(apr_log_var) * [2.0, 2.0, 2.0, 0.5, 0.5, 0.5], np.exp(rpr_log_var) * 3.0
     valid = rng.random((N, B)) > 0.2
     valid[0] = True
     threshold = gate_threshold(0.999)
-    apr_b, apr_lv_b, valid_b, rpr_b, rpr_lv_b = (
-        np.ascontiguousarray(np.swapaxes(a, 0, 1)) for a in (apr_pose, apr_log_var, valid, rpr_pose, rpr_log_var)
-    )  # the kernel is batch-major
-    X, P, nis, accepted, _, _, _ = kernels.ekf_forward(
-        apr_b, apr_lv_b, apr_scale, valid_b, rpr_b, rpr_lv_b, rpr_scale, threshold, reinit_after, iterations, False, 4
+    inputs = (  # the kernel is batch-major
+        np.ascontiguousarray(np.swapaxes(a, 0, 1)) for a in (apr_pose, apr_var, valid, rpr_pose, rpr_var)
     )
+    X, P, nis, accepted, _, _, _ = kernels.ekf_forward(*inputs, threshold, reinit_after, iterations, False, 4)
     Z = se3.from_pose_vector(apr_pose)
     R = tangent_covariance(apr_pose, pose_vector_covariance(apr_log_var, (2.0, 0.5)))
     U, Q = se3.from_pose_vector(rpr_pose), tangent_covariance(rpr_pose, pose_vector_covariance(rpr_log_var, 3.0))
@@ -63,16 +61,15 @@ def test_forward_kernel_is_independent_of_the_batch_split():
     rng = np.random.default_rng(3)
     N, B = 20, 37  # more sequences than blocks, not a multiple of them
     rpr_pose, apr_pose = 0.05 * rng.normal(size=(B, N - 1, 6)), 0.3 * rng.normal(size=(B, N, 6))
-    rpr_log_var, apr_log_var = np.full((B, N - 1, 2), np.log(0.01)), np.full((B, N, 6), np.log(0.2))
-    ones = np.ones(6)
+    rpr_var, apr_var = np.full((B, N - 1, 2), 0.01), np.full((B, N, 6), 0.2)
     valid = rng.random((B, N)) > 0.3
     valid[:, :3] = False  # frames before the first APR
     valid[:, 3] = True
-    together = kernels.ekf_forward(apr_pose, apr_log_var, ones, valid, rpr_pose, rpr_log_var, ones, 20.0, 3, 1, True, 8)
+    together = kernels.ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, 20.0, 3, 1, True, 8)
     for b in (0, 17, 36):
         one = kernels.ekf_forward(
-            apr_pose[b : b + 1], apr_log_var[b : b + 1], ones, valid[b : b + 1], rpr_pose[b : b + 1],
-            rpr_log_var[b : b + 1], ones, 20.0, 3, 1, True, 8,
+            apr_pose[b : b + 1], apr_var[b : b + 1], valid[b : b + 1], rpr_pose[b : b + 1],
+            rpr_var[b : b + 1], 20.0, 3, 1, True, 8,
         )  # fmt: skip
         for a, c in zip(together, one, strict=True):
             assert np.array_equal(a[b : b + 1], c, equal_nan=True)
@@ -84,7 +81,8 @@ def test_pose_inputs_match_numpy(angle):
     N, B = 4, 3
     pose = np.array([[random_tangent(rng, angle, scale=2.0) for _ in range(B)] for _ in range(N)])
     for log_var, scale in ((rng.normal(size=(N, B, 6)), 1.0), (rng.normal(size=(N, B, 2)), (3.0, 0.5))):
-        T, C = kernels.pose_inputs(pose, log_var, variance_scale(scale))
+        columns = [0, 3] if log_var.shape[-1] == 2 else slice(None)
+        T, C = kernels.pose_inputs(pose, np.exp(log_var) * variance_scale(scale)[columns])
         assert np.abs(T - se3.from_pose_vector(pose)).max() <= 1e-13
         assert np.abs(C - tangent_covariance(pose, pose_vector_covariance(log_var, scale))).max() <= 1e-12
     assert np.abs(kernels.adjoint_inverse(T) - se3.adjoint(se3.inverse(T))).max() <= 1e-12

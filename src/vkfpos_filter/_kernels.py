@@ -469,53 +469,50 @@ def _tangent_covariance_into(T, Jr, var, C):
 @njit(cache=True)
 def _adjoint_inv_into(T, Ad):
     """Ad = Ad(T^-1) = [[R^T, [-R^T t]x R^T], [0, R^T]]."""
-    s = np.empty(3)
-    for i in range(3):
-        s[i] = -(T[0, i] * T[0, 3] + T[1, i] * T[1, 3] + T[2, i] * T[2, 3])
+    s0 = -(T[0, 0] * T[0, 3] + T[1, 0] * T[1, 3] + T[2, 0] * T[2, 3])  # s = -R^T t
+    s1 = -(T[0, 1] * T[0, 3] + T[1, 1] * T[1, 3] + T[2, 1] * T[2, 3])
+    s2 = -(T[0, 2] * T[0, 3] + T[1, 2] * T[1, 3] + T[2, 2] * T[2, 3])
     for i in range(3):
         for j in range(3):
             Ad[i, j] = Ad[3 + i, 3 + j] = T[j, i]
             Ad[3 + i, j] = 0.0
     for j in range(3):
         c0, c1, c2 = T[j, 0], T[j, 1], T[j, 2]  # column j of R^T
-        Ad[0, 3 + j] = s[1] * c2 - s[2] * c1
-        Ad[1, 3 + j] = s[2] * c0 - s[0] * c2
-        Ad[2, 3 + j] = s[0] * c1 - s[1] * c0
+        Ad[0, 3 + j] = s1 * c2 - s2 * c1
+        Ad[1, 3 + j] = s2 * c0 - s0 * c2
+        Ad[2, 3 + j] = s0 * c1 - s1 * c0
 
 
 @njit(cache=True)
-def _variances_into(log_var, scale, var):
-    """var = per-axis variances (6,) of block (2,) or per-axis (6,) log-variances, times per-axis scales (6,)
-    (vkfpos_filter.gaussian.variances_from_log_var)."""
-    if log_var.shape[0] == 2:
-        translation, rotation = np.exp(log_var[0]), np.exp(log_var[1])
+def _axis_variances_into(variances, var):
+    """var = per-axis variances (6,) of block (2,) or per-axis (6,) ones."""
+    if variances.shape[0] == 2:
         for a in range(3):
-            var[a], var[3 + a] = translation * scale[a], rotation * scale[3 + a]
+            var[a], var[3 + a] = variances[0], variances[1]
     else:
         for a in range(6):
-            var[a] = np.exp(log_var[a]) * scale[a]
+            var[a] = variances[a]
 
 
 @njit(cache=True)
-def _measurement_into(pose, log_var, scale, Z, R, Jr, var):
-    """Z = T(p) and R = G diag(var) G^T of one pose vector and its log-variances; Jr (3, 3) and var (6,)
-    are scratch."""
-    _variances_into(log_var, scale, var)
+def _measurement_into(pose, variances, Z, R, Jr, var):
+    """Z = T(p) and R = G diag(var) G^T of one pose vector and its block (2,) or per-axis (6,)
+    variances; Jr (3, 3) and var (6,) are scratch."""
+    _axis_variances_into(variances, var)
     _pose_vector_into(pose, Z, Jr)
     _tangent_covariance_into(Z, Jr, var, R)
 
 
 @njit(cache=True)
-def pose_inputs(pose, log_var, scale):
+def pose_inputs(pose, variances):
     """Poses T(p) (M, L, 4, 4) and tangent covariances G diag(var) G^T (M, L, 6, 6) of pose vectors
-    (M, L, 6) with block or per-axis log-variances (M, L, 2 | 6) and per-axis variance scales (6,)
-    (vkfpos_filter.gaussian.tangent_covariance)."""
+    (M, L, 6) with block or per-axis variances (M, L, 2 | 6) (vkfpos_filter.gaussian.tangent_covariance)."""
     N, B = pose.shape[0], pose.shape[1]
     T, C = np.empty((N, B, 4, 4)), np.empty((N, B, 6, 6))
     Jr, var = np.empty((3, 3)), np.empty(6)
     for k in range(N):
         for b in range(B):
-            _measurement_into(pose[k, b], log_var[k, b], scale, T[k, b], C[k, b], Jr, var)
+            _measurement_into(pose[k, b], variances[k, b], T[k, b], C[k, b], Jr, var)
     return T, C
 
 
@@ -620,11 +617,10 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
 
 @njit(cache=True, parallel=True)
 def ekf_forward(
-    apr_pose, apr_log_var, apr_scale, valid, rpr_pose, rpr_log_var, rpr_scale, threshold, reinit_after, iterations,
-    keep_priors, blocks,
+    apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, keep_priors, blocks
 ):  # fmt: skip
-    """The EKF over pose vectors (B, N, 6) and their block or per-axis log-variances (B, N, 2 | 6) (N - 1
-    for the RPR), per-axis variance scales (6,) and valid (B, N).
+    """The EKF over pose vectors (B, N, 6) and their block or per-axis variances (B, N, 2 | 6) (N - 1 for
+    the RPR), and valid (B, N).
 
     reinit_after < 0 means never. Returns X, P, nis, accepted, X_prior,
     P_prior (batch-major: (B, N, ...)) and start as vkfpos_filter.sequence._forward. Each step converts its
@@ -657,17 +653,17 @@ def ekf_forward(
                 k0 = start[b]
                 x, p = X[b, k], P[b, k]
                 if k <= k0:  # frames up to the first APR wait at it
-                    _measurement_into(apr_pose[b, k0], apr_log_var[b, k0], apr_scale, x, p, m3[0], var)
+                    _measurement_into(apr_pose[b, k0], apr_var[b, k0], x, p, m3[0], var)
                     accepted[b, k] = k == k0
                 else:
-                    _measurement_into(rpr_pose[b, k - 1], rpr_log_var[b, k - 1], rpr_scale, U, Q, m3[0], var)
+                    _measurement_into(rpr_pose[b, k - 1], rpr_var[b, k - 1], U, Q, m3[0], var)
                     _adjoint_inv_into(U, F)
                     _predict_into(X[b, k - 1], P[b, k - 1], U, Q, F, x, p, m6)
                 if keep_priors:
                     _copy_into(x, X_prior[b, k])
                     _copy_into(p, P_prior[b, k])
                 if k > k0 and valid[b, k]:
-                    _measurement_into(apr_pose[b, k], apr_log_var[b, k], apr_scale, Z, R, m3[0], var)
+                    _measurement_into(apr_pose[b, k], apr_var[b, k], Z, R, m3[0], var)
                     ok, value = _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
                     nis[b, k], accepted[b, k] = value, ok
                     rejections[b] = 0 if ok else rejections[b] + 1

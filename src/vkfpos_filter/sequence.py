@@ -52,23 +52,22 @@ def _as_batch(predictions):
 
 
 class _Inputs(NamedTuple):
-    """Batch-major pose vectors (B, M, 6), their block or per-axis log-variances (B, M, 2 | 6) and
-    per-axis variance scales (6,): what the kernels take for the APR (M = N) or the RPR (M = N - 1)."""
+    """Batch-major pose vectors (B, M, 6) and their scaled block or per-axis variances (B, M, 2 | 6): what
+    the kernels take for the APR (M = N) or the RPR (M = N - 1)."""
 
     pose: np.ndarray
-    log_var: np.ndarray
-    scale: np.ndarray
+    var: np.ndarray
 
 
 def _vector_inputs(batch, apr_scale, rpr_scale):
-    """The APR's and the RPR's _Inputs and valid (B, N); frames without an APR get placeholders (zero pose
-    and log-variance)."""
+    """The APR's and the RPR's _Inputs and valid (B, N); frames without an APR get placeholders (zero pose,
+    unit variances)."""
     valid = np.array([p.apr_valid for p in batch])
-    apr = _Inputs(_stack(p.apr_pose for p in batch), _log_vars(p.apr_log_var for p in batch), variance_scale(apr_scale))
+    apr = _Inputs(_stack(p.apr_pose for p in batch), _variances([p.apr_log_var for p in batch], apr_scale))
     if not valid.all():
         apr.pose[~valid] = 0.0
-        apr.log_var[~valid] = 0.0
-    rpr = _Inputs(_stack(p.rpr_pose for p in batch), _log_vars(p.rpr_log_var for p in batch), variance_scale(rpr_scale))
+        apr.var[~valid] = 1.0
+    rpr = _Inputs(_stack(p.rpr_pose for p in batch), _variances([p.rpr_log_var for p in batch], rpr_scale))
     return apr, valid, rpr
 
 
@@ -77,12 +76,14 @@ def _stack(arrays):
     return np.array(list(arrays), dtype=np.float64)
 
 
-def _log_vars(log_vars):
-    """(B, M, 2 | 6) log-variances; a batch that mixes block and per-axis ones is stacked per axis."""
-    log_vars = list(log_vars)
+def _variances(log_vars, scale):
+    """Scaled variances (B, M, 2 | 6) of the sequences' block or per-axis log-variances (a batch that mixes
+    the two is expanded per axis); see gaussian.pose_vector_covariance."""
     if len({v.shape[-1] for v in log_vars}) > 1:
         log_vars = [np.repeat(v, 3, axis=-1) if v.shape[-1] == 2 else v for v in log_vars]
-    return _stack(log_vars)
+    var = np.exp(_stack(log_vars))
+    var *= variance_scale(scale)[[0, 3]] if var.shape[-1] == 2 else variance_scale(scale)
+    return var
 
 
 def _forward(apr, valid, rpr, *, gate, reinit_after, iterations, keep_priors):
@@ -117,7 +118,7 @@ def _backfill(X, P, rpr, start):
     from ._kernels import pose_inputs
 
     for b in np.flatnonzero(start > 0):
-        U, Q = pose_inputs(rpr.pose[b : b + 1, : start[b]], rpr.log_var[b : b + 1, : start[b]], rpr.scale)
+        U, Q = pose_inputs(rpr.pose[b : b + 1, : start[b]], rpr.var[b : b + 1, : start[b]])
         for k in range(start[b] - 1, -1, -1):
             Ad = se3._adjoint(U[0, k])
             X[b, k] = X[b, k + 1] @ se3._inverse(U[0, k])
