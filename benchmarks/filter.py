@@ -5,7 +5,9 @@ Run: python benchmarks/filter.py [--data ../shared/data/trajectories] [--quick]
 Speed, measured in one run so that the ratios are meaningful on a noisy machine:
 - one EKF step (predict + update) of a single sequence against filterpy's
   ExtendedKalmanFilter on the same 6-D problem (a vector-space reference);
-- the batched EKF (B sequences at once) per sequence-step;
+- the batched EKF (B sequences at once) per sequence-step, against the same filterpy
+  step (the issue's 1.5 us target is 0.068x of the 22 us filterpy takes on this
+  machine when it is quiet);
 - smoothing 2000 frames with covariances;
 - the filterpy-based UKF against the EKF.
 
@@ -65,7 +67,7 @@ def speed(quick):
     batch = [simulate_predictions(*handheld_trajectory(steps, seed=b), seed=b) for b in range(B)]
     filter_sequence(batch[:2])  # warm up
     batched = best(lambda: filter_sequence(batch), repeat=7) / (B * steps)
-    rows.append((f"batched EKF, B = {B}, per sequence-step", batched * 1e6, "single-sequence EKF step", ours * 1e6))
+    rows.append((f"batched EKF, B = {B}, per sequence-step", batched * 1e6, "filterpy EKF step", theirs * 1e6))
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
     one_thread = best(lambda: filter_sequence(batch), repeat=7) / (B * steps)
@@ -84,7 +86,7 @@ def speed(quick):
     print("| what | time (us) | reference | reference time (us) | ratio |")
     print("|---|---:|---|---:|---:|")
     for name, value, ref_name, ref in rows:
-        ratio = f"{value / ref:.2f}x" if np.isfinite(ref) else ""
+        ratio = f"{value / ref:.3f}x" if np.isfinite(ref) else ""
         ref_text = f"{ref:.1f}" if np.isfinite(ref) else ""
         print(f"| {name} | {value:.2f} | {ref_name} | {ref_text} | {ratio} |")
     ukf_err = np.median(translation_errors(filter_sequence(q, estimator="ukf").poses, q.gt_T))

@@ -10,10 +10,37 @@ arrays (the ``*_into`` functions write into arrays they are given) and runs
 blocks of a batch on all cores.
 """
 
+import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 SMALL = 2e-2  # the Taylor switch of vkfpos_filter.so3
+
+
+@intrinsic
+def _data_pointer(typingctx, array):
+    """The data pointer of an array, typed (a plain pointer: no reference to the array's owner)."""
+    signature = types.CPointer(array.dtype)(array)
+
+    def codegen(context, builder, signature, args):
+        return context.make_array(signature.args[0])(context, builder, args[0]).data
+
+    return signature, codegen
+
+
+@njit(cache=True)
+def _unmanaged(a):
+    """A view of the C-contiguous array ``a`` that numba does not reference-count; ``a`` must outlive it.
+
+    Every view numba takes of an array (``X[b, k]``) and every array a compiled function receives
+    costs an atomic increment and decrement of the owner's reference count, on a cache line that all
+    threads share: in the EKF step they took about half the time. Views of an unmanaged array cost
+    none.
+    """
+    if not a.flags.c_contiguous:
+        raise ValueError("an unmanaged view needs a C-contiguous array")
+    return numba.carray(_data_pointer(a), a.shape)
 
 
 @njit(cache=True)
@@ -632,22 +659,35 @@ def ekf_forward(
     more than the arithmetic.
     """
     B, N = valid.shape
-    X = np.empty((B, N, 4, 4))
-    P = np.empty((B, N, 6, 6))
-    X_prior = np.empty((B, N, 4, 4)) if keep_priors else np.empty((1, 1, 4, 4))
-    P_prior = np.empty((B, N, 6, 6)) if keep_priors else np.empty((1, 1, 6, 6))
-    nis = np.full((B, N), np.nan)
-    accepted = np.zeros((B, N), np.bool_)
-    start = np.zeros(B, np.int64)
-    rejections = np.zeros(B, np.int64)
+    out_X, out_P = np.empty((B, N, 4, 4)), np.empty((B, N, 6, 6))
+    prior_shape = (B, N) if keep_priors else (1, 1)
+    out_X_prior, out_P_prior = np.empty(prior_shape + (4, 4)), np.empty(prior_shape + (6, 6))
+    nis, accepted = np.full((B, N), np.nan), np.zeros((B, N), np.bool_)
+    start, rejections = np.zeros(B, np.int64), np.zeros(B, np.int64)
     for b in range(B):
         while not valid[b, start[b]]:
             start[b] += 1
     blocks = max(1, min(B, blocks))
+    scratch6, scratch4, scratch3 = (
+        np.empty((blocks, 13, 6, 6)),
+        np.empty((blocks, 3, 4, 4)),
+        np.empty((blocks, 4, 3, 3)),
+    )
+    scratch_vectors = np.empty((blocks, 6, 6))
+    # unmanaged views (see _unmanaged) of the arrays the loop takes views of, all of which outlive it:
+    # arguments, results, and scratch the loop itself indexes
+    apr_pose, apr_var, rpr_pose, rpr_var = (
+        _unmanaged(apr_pose),
+        _unmanaged(apr_var),
+        _unmanaged(rpr_pose),
+        _unmanaged(rpr_var),
+    )
+    X, P, X_prior, P_prior = _unmanaged(out_X), _unmanaged(out_P), _unmanaged(out_X_prior), _unmanaged(out_P_prior)
     for block in prange(blocks):
-        m6, v6, m4, m3 = np.empty((13, 6, 6)), np.empty((5, 6)), np.empty((3, 4, 4)), np.empty((4, 3, 3))
+        m6, m4, m3 = _unmanaged(scratch6[block]), _unmanaged(scratch4[block]), _unmanaged(scratch3[block])
+        v6 = _unmanaged(scratch_vectors[block])
         Z, R, U, Q, F = m4[2], m6[10], m4[1], m6[11], m6[12]
-        var = np.empty(6)
+        var = v6[5]
         for k in range(N):
             for b in range(block * B // blocks, (block + 1) * B // blocks):
                 k0 = start[b]
@@ -671,7 +711,7 @@ def ekf_forward(
                         _copy_into(Z, x)
                         _copy_into(R, p)
                         rejections[b] = 0
-    return X, P, nis, accepted, X_prior, P_prior, start
+    return out_X, out_P, nis, accepted, out_X_prior, out_P_prior, start
 
 
 @njit(cache=True)
