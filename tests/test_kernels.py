@@ -86,3 +86,13 @@ def test_pose_inputs_match_numpy(angle):
         assert np.abs(T - se3.from_pose_vector(pose)).max() <= 1e-13
         assert np.abs(C - tangent_covariance(pose, pose_vector_covariance(log_var, scale))).max() <= 1e-12
     assert np.abs(kernels.adjoint_inverse(T) - se3.adjoint(se3.inverse(T))).max() <= 1e-12
+
+
+def test_unmanaged_views_share_the_data_and_need_contiguous_arrays():
+    a = np.arange(24.0).reshape(2, 3, 4)
+    view = kernels._unmanaged(a)
+    assert view.shape == a.shape and np.array_equal(view, a)
+    view[1, 2, 3] = -1.0
+    assert a[1, 2, 3] == -1.0  # the same memory, not a copy
+    with pytest.raises(ValueError, match="C-contiguous"):
+        kernels._unmanaged(a[:, ::2])
