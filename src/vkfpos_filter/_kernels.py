@@ -6,8 +6,9 @@ dominates (hundreds of microseconds a step). These kernels run the same
 equations as :mod:`vkfpos_filter.ekf` and :mod:`vkfpos_filter.smoother`, one
 frame at a time, compiled by numba; the tests check them against the numpy
 implementation to 1e-10. The EKF step works in place on preallocated scratch
-arrays (the ``*_into`` functions write into arrays they are given) and runs
-blocks of a batch on all cores.
+arrays (the ``*_into`` functions write into arrays they are given), takes its
+views without reference counts (:func:`_unmanaged`) and runs blocks of a batch
+on all cores; ``benchmarks/RESULTS.md`` tells what each of these bought.
 """
 
 import numba
@@ -649,14 +650,12 @@ def ekf_forward(
     """The EKF over pose vectors (B, N, 6) and their block or per-axis variances (B, N, 2 | 6) (N - 1 for
     the RPR), and valid (B, N).
 
-    reinit_after < 0 means never. Returns X, P, nis, accepted, X_prior,
-    P_prior (batch-major: (B, N, ...)) and start as vkfpos_filter.sequence._forward. Each step converts its
-    own APR and RPR into the tangent space (Z, R, U, Q, F), so nothing of size
-    (N, B, 6, 6) goes through memory but the results; the batch is cut into
-    ``blocks`` that run on all cores, time outside, batch inside (memory
-    order), and each step
-    works in place on scratch arrays: at 6x6, allocating temporaries costs
-    more than the arithmetic.
+    reinit_after < 0 means never. Returns X, P, nis, accepted, X_prior, P_prior (batch-major: (B, N, ...))
+    and start as vkfpos_filter.sequence._forward. Each step converts its own APR and RPR into the tangent
+    space (Z, R, U, Q, F), so nothing of size (N, B, 6, 6) goes through memory but the results; the batch
+    is cut into ``blocks`` that run on all cores, time outside, batch inside (memory order); each step
+    works in place on scratch arrays (at 6x6, allocating temporaries costs more than the arithmetic) and
+    takes its views of unmanaged arrays (see _unmanaged).
     """
     B, N = valid.shape
     out_X, out_P = np.empty((B, N, 4, 4)), np.empty((B, N, 6, 6))
