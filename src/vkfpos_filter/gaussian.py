@@ -67,7 +67,7 @@ def variance_scale(scale):
         raise InputError(f"`scale` must be a number or two numbers (translation, rotation), got shape {scale.shape}")
     if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
         raise InputError(f"`scale` must be positive and finite, got {scale}")
-    return np.broadcast_to(scale, (6,)).copy()
+    return np.broadcast_to(scale, (6,))
 
 
 def tangent_covariance(p, Sigma_p):

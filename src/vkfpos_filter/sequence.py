@@ -82,7 +82,8 @@ def _variances(log_vars, scale):
     if len({v.shape[-1] for v in log_vars}) > 1:
         log_vars = [np.repeat(v, 3, axis=-1) if v.shape[-1] == 2 else v for v in log_vars]
     var = np.exp(_stack(log_vars))
-    var *= variance_scale(scale)[[0, 3]] if var.shape[-1] == 2 else variance_scale(scale)
+    per_axis = variance_scale(scale)
+    var *= per_axis[[0, 3]] if var.shape[-1] == 2 else per_axis
     return var
 
 
