@@ -24,8 +24,8 @@ import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from vkfpos_filter.fusion import dead_reckoning, filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.metrics import rotation_errors, translation_errors
-from vkfpos_filter.sequence import dead_reckoning, filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.trajectory_io import read_trajectory
 

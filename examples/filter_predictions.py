@@ -8,9 +8,9 @@ smooths and evaluates them. Run: python examples/filter_predictions.py [OUT_DIR]
 import sys
 from pathlib import Path
 
-from vkfpos_filter.evaluation import evaluate, paper_table
+from vkfpos_filter.evaluation import paper_table
+from vkfpos_filter.methods import comparison, run_methods
 from vkfpos_filter.predictions import load_predictions, save_predictions
-from vkfpos_filter.sequence import dead_reckoning, filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.trajectory import Trajectory
 from vkfpos_filter.trajectory_io import write_trajectory
@@ -24,15 +24,10 @@ def main(out_dir="vkfpos-example"):
 
     predictions = load_predictions(out / "predictions.npz")
     ground_truth = Trajectory(predictions.timestamps, predictions.gt_T)
-    methods = {
-        "APR alone (single-shot)": single_shot(predictions),
-        "RPR dead-reckoning": dead_reckoning(predictions),
-        "EKF (temporal)": filter_sequence(predictions),
-        "RTS smoother": smooth_sequence(predictions),
-    }
-    write_trajectory(out / "ekf.tum", methods["EKF (temporal)"])
-    write_trajectory(out / "smoother.tum", methods["RTS smoother"])
-    print(paper_table({name: evaluate(trajectory, ground_truth) for name, trajectory in methods.items()}))
+    methods = run_methods(predictions)  # APR alone, RPR dead-reckoning, EKF, smoother
+    write_trajectory(out / "ekf.tum", methods["ekf"])
+    write_trajectory(out / "smoother.tum", methods["smoother"])
+    print(paper_table(comparison(methods, ground_truth)))
     print(f"\nwrote {out / 'predictions.npz'}, {out / 'ekf.tum'} and {out / 'smoother.tum'}")
 
 

@@ -1,13 +1,19 @@
-"""The compiled kernels run the same equations as the numpy EKF, step for step."""
+"""Every compiled kernel equals its numpy reference: the Lie maps, the conversions, the EKF forward pass
+(step by step and under the sequence policy) and the RTS smoother."""
 
 import numpy as np
 import pytest
 from _helpers import random_tangent
 
-from vkfpos_filter import _kernels as kernels
 from vkfpos_filter import se3
+from vkfpos_filter._kernels import ekf as ekf_kernels
+from vkfpos_filter._kernels import lie as lie_kernels
+from vkfpos_filter._kernels import memory
+from vkfpos_filter._kernels import smoother as smoother_kernels
 from vkfpos_filter.ekf import EKF, gate_threshold
+from vkfpos_filter.forward import forward_pass
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance, variance_scale
+from vkfpos_filter.smoother import rts_smooth
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 0.015, 0.025, 1.0, np.pi - 1e-6])
@@ -16,13 +22,13 @@ def test_lie_kernels_match_numpy(angle):
     for _ in range(5):
         tau = random_tangent(rng, angle, scale=2.0)
         T = se3.exp(tau)
-        assert np.abs(kernels.se3_exp(tau) - T).max() <= 1e-13
-        assert np.abs(kernels.se3_log(T) - se3.log(T)).max() <= 1e-10
-        assert np.abs(kernels.se3_inverse(T) - se3.inverse(T)).max() <= 1e-13
-        for sign, numpy_jacobian in ((-1.0, se3.right_jacobian), (1.0, se3.left_jacobian)):
-            assert np.abs(kernels.se3_jacobian(tau, sign) - numpy_jacobian(tau)).max() <= 1e-12
-        for sign, numpy_inverse in ((-1.0, se3.right_jacobian_inv), (1.0, se3.left_jacobian_inv)):
-            assert np.abs(kernels.se3_jacobian_inv(tau, sign) - numpy_inverse(tau)).max() <= 1e-9
+        assert np.abs(lie_kernels.exp(tau) - T).max() <= 1e-13
+        assert np.abs(lie_kernels.log(T) - se3.log(T)).max() <= 1e-10
+        assert np.abs(lie_kernels.inverse(T) - se3.inverse(T)).max() <= 1e-13
+        assert np.abs(lie_kernels.jr(tau) - se3.right_jacobian(tau)).max() <= 1e-12
+        assert np.abs(lie_kernels.jl(tau) - se3.left_jacobian(tau)).max() <= 1e-12
+        assert np.abs(lie_kernels.jr_inv(tau) - se3.right_jacobian_inv(tau)).max() <= 1e-9
+        assert np.abs(lie_kernels.jl_inv(tau) - se3.left_jacobian_inv(tau)).max() <= 1e-9
 
 
 @pytest.mark.parametrize("iterations, reinit_after", [(1, 3), (3, -1)])
@@ -41,7 +47,7 @@ def test_forward_kernel_matches_the_numpy_filter(iterations, reinit_after):
     inputs = (  # the kernel is batch-major
         np.ascontiguousarray(np.swapaxes(a, 0, 1)) for a in (apr_pose, apr_var, valid, rpr_pose, rpr_var)
     )
-    X, P, nis, accepted, _, _, _ = kernels.ekf_forward(*inputs, threshold, reinit_after, iterations, False, 4)
+    X, P, nis, accepted, _, _, _ = ekf_kernels.ekf_forward(*inputs, threshold, reinit_after, iterations, False, 4)
     Z = se3.from_pose_vector(apr_pose)
     R = tangent_covariance(apr_pose, pose_vector_covariance(apr_log_var, (2.0, 0.5)))
     U, Q = se3.from_pose_vector(rpr_pose), tangent_covariance(rpr_pose, pose_vector_covariance(rpr_log_var, 3.0))
@@ -65,9 +71,9 @@ def test_forward_kernel_is_independent_of_the_batch_split():
     valid = rng.random((B, N)) > 0.3
     valid[:, :3] = False  # frames before the first APR
     valid[:, 3] = True
-    together = kernels.ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, 20.0, 3, 1, True, 8)
+    together = ekf_kernels.ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, 20.0, 3, 1, True, 8)
     for b in (0, 17, 36):
-        one = kernels.ekf_forward(
+        one = ekf_kernels.ekf_forward(
             apr_pose[b : b + 1], apr_var[b : b + 1], valid[b : b + 1], rpr_pose[b : b + 1],
             rpr_var[b : b + 1], 20.0, 3, 1, True, 8,
         )  # fmt: skip
@@ -82,17 +88,71 @@ def test_pose_inputs_match_numpy(angle):
     pose = np.array([[random_tangent(rng, angle, scale=2.0) for _ in range(B)] for _ in range(N)])
     for log_var, scale in ((rng.normal(size=(N, B, 6)), 1.0), (rng.normal(size=(N, B, 2)), (3.0, 0.5))):
         columns = [0, 3] if log_var.shape[-1] == 2 else slice(None)
-        T, C = kernels.pose_inputs(pose, np.exp(log_var) * variance_scale(scale)[columns])
+        T, C = lie_kernels.pose_inputs(pose, np.exp(log_var) * variance_scale(scale)[columns])
         assert np.abs(T - se3.from_pose_vector(pose)).max() <= 1e-13
         assert np.abs(C - tangent_covariance(pose, pose_vector_covariance(log_var, scale))).max() <= 1e-12
-    assert np.abs(kernels.adjoint_inverse(T) - se3.adjoint(se3.inverse(T))).max() <= 1e-12
+    assert np.abs(lie_kernels.adjoint_inverse(T) - se3.adjoint(se3.inverse(T))).max() <= 1e-12
 
 
 def test_unmanaged_views_share_the_data_and_need_contiguous_arrays():
     a = np.arange(24.0).reshape(2, 3, 4)
-    view = kernels._unmanaged(a)
+    view = memory.unmanaged(a)
     assert view.shape == a.shape and np.array_equal(view, a)
     view[1, 2, 3] = -1.0
     assert a[1, 2, 3] == -1.0  # the same memory, not a copy
     with pytest.raises(ValueError, match="C-contiguous"):
-        kernels._unmanaged(a[:, ::2])
+        memory.unmanaged(a[:, ::2])
+
+
+def _policy_inputs(rng, B, N):
+    """Batch-major pose vectors and variances with outliers, missing APRs and late starts."""
+    apr_pose = rng.normal(size=(B, N, 6)) * [1, 1, 1, 0.3, 0.3, 0.3]
+    apr_pose[:, ::6, 0] += 3.0  # outliers: rejections and re-initializations
+    rpr_pose = 0.05 * rng.normal(size=(B, N - 1, 6))
+    apr_var = np.exp(rng.normal(np.log(0.2), 0.5, size=(B, N, 6)))
+    rpr_var = np.exp(rng.normal(np.log(0.01), 0.5, size=(B, N - 1, 2)))
+    valid = rng.random((B, N)) > 0.25
+    valid[0, 0] = True
+    valid[1, :4] = False  # a sequence that starts late
+    valid[1, 4] = True
+    return apr_pose, apr_var, valid, rpr_pose, rpr_var
+
+
+@pytest.mark.parametrize("iterations, reinit_after", [(1, 2), (2, -1)])
+def test_forward_kernel_follows_the_sequence_policy_of_the_numpy_driver(iterations, reinit_after):
+    rng = np.random.default_rng(4)
+    apr_pose, apr_var, valid, rpr_pose, rpr_var = _policy_inputs(rng, 3, 50)
+    threshold = gate_threshold(0.99)
+    compiled = ekf_kernels.ekf_forward(
+        apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, True, 2
+    )
+    Z, R = lie_kernels.pose_inputs(apr_pose, apr_var)
+    U, Q = lie_kernels.pose_inputs(rpr_pose, rpr_var)
+
+    def make_filter():
+        return EKF(gate=0.99, reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
+
+    reference = forward_pass(make_filter, Z, R, valid, U, Q)
+    assert np.array_equal(compiled[6], reference.start) and reference.start[1] == 4
+    for a, b in zip(compiled[:6], reference[:6], strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.dtype == bool:
+            assert np.array_equal(a, b)
+        else:
+            assert np.allclose(a, b, rtol=0.0, atol=1e-10, equal_nan=True)
+    assert (~reference.accepted & valid).any()  # the gate rejected some updates
+
+
+def test_rts_kernel_matches_the_numpy_smoother():
+    rng = np.random.default_rng(5)
+    apr_pose, apr_var, valid, rpr_pose, rpr_var = _policy_inputs(rng, 2, 40)
+    valid[:] = True
+    forward = ekf_kernels.ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, np.inf, -1, 1, True, 2)
+    X, P, _, _, X_prior, P_prior, _ = forward
+    U, _ = lie_kernels.pose_inputs(rpr_pose, rpr_var)
+    F = np.concatenate((np.broadcast_to(np.eye(6), (2, 1, 6, 6)), lie_kernels.adjoint_inverse(U)), axis=1)
+    Xs, Ps = rts_smooth(X, P, X_prior, P_prior, F)
+    Xc, Pc = smoother_kernels.rts_smooth(X, P, X_prior, P_prior, F)
+    assert np.abs(Xc - Xs).max() <= 1e-10
+    assert np.abs(Pc - Ps).max() <= 1e-10
+    assert np.abs(Xs - X).max() > 1e-3  # smoothing moved the poses

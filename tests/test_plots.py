@@ -4,6 +4,7 @@ import pytest
 from matplotlib.patches import Ellipse
 
 from vkfpos_filter import InputError
+from vkfpos_filter.fusion import filter_sequence
 from vkfpos_filter.plots import (
     plot_calibration,
     plot_error_cdf,
@@ -12,7 +13,6 @@ from vkfpos_filter.plots import (
     position_covariances,
     report_figure,
 )
-from vkfpos_filter.sequence import filter_sequence
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 
 

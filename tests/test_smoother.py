@@ -5,9 +5,9 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
 from vkfpos_filter import se3
+from vkfpos_filter.fusion import filter_sequence, smooth_sequence
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
 from vkfpos_filter.metrics import translation_errors
-from vkfpos_filter.sequence import filter_sequence, smooth_sequence
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from . import _se3, _so3
 from .errors import InputError
 
 
@@ -57,3 +58,31 @@ def map_chunks(f, x, trailing_in, trailing_out):
     for start in range(0, n, CHUNK):
         out[start : start + CHUNK] = f(flat[start : start + CHUNK])
     return out.reshape(batch + tuple(trailing_out))
+
+
+def as_rotation(R, name="R", tol=None):
+    """``R`` as float64 rotation matrices (..., 3, 3), or an InputError naming ``name`` and the first bad index."""
+    tol = _so3.ROTATION_TOL if tol is None else tol
+    R = as_float_array(R, name, (3, 3))
+    valid = _so3.is_rotation(R, tol)
+    if not np.all(valid):
+        bad = tuple(int(i) for i in np.argwhere(~np.atleast_1d(valid))[0]) if R.ndim > 2 else ()
+        raise InputError(
+            f"`{name}` is not a rotation matrix (|R^T R - I| <= {tol:g} and det(R) = +1 expected)"
+            f"{' at index ' + str(bad) if bad else ''}; use so3.project to repair it"
+        )
+    return R
+
+
+def as_pose(T, name="T", tol=None):
+    """``T`` as float64 rigid transforms (..., 4, 4), or an InputError naming ``name`` and the first bad index."""
+    tol = _so3.ROTATION_TOL if tol is None else tol
+    T = as_float_array(T, name, (4, 4))
+    valid = _se3.is_pose(T, tol)
+    if not np.all(valid):
+        where = f" at index {tuple(int(i) for i in np.argwhere(~valid)[0])}" if T.ndim > 2 else ""
+        raise InputError(
+            f"`{name}` is not a rigid transform{where}: expected [[R, t], [0, 0, 0, 1]] with R a rotation "
+            f"(|R^T R - I| <= {tol:g}, det +1); use se3.from_rotation_translation(so3.project(R), t) to repair it"
+        )
+    return T

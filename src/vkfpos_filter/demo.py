@@ -14,12 +14,12 @@ from ._files import write_json
 from .datasets import Sequence
 from .datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory
 from .errors import InputError
-from .evaluation import evaluate, paper_table
+from .evaluation import paper_table
+from .methods import comparison, run_methods
 from .onnx_models import load_models
 from .pipeline import predict
 from .plots import report_figure
 from .predictions import save_predictions
-from .sequence import dead_reckoning, filter_sequence, single_shot, smooth_sequence
 from .trajectory import Trajectory
 from .trajectory_io import write_trajectory
 
@@ -27,12 +27,6 @@ __all__ = ["DEMO_MODELS", "run_demo", "demo_sequence"]
 
 #: The shipped demo models (in a checkout or an editable install).
 DEMO_MODELS = Path(__file__).resolve().parents[2] / "models" / "demo"
-METHODS = {
-    "single_shot": "single-shot (APR)",
-    "rpr_only": "RPR dead-reckoning",
-    "ekf": "temporal (EKF)",
-    "smoother": "smoother (RTS)",
-}
 
 
 def demo_sequence(frames=300, seed=2026, size=(128, 96)):
@@ -62,14 +56,10 @@ def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, progr
     sequence = demo_sequence(frames, seed, size)
     predictions = predict(sequence, model_set, progress=progress)
     save_predictions(out / "predictions.npz", predictions)
-    trajectories = {
-        "single_shot": single_shot(predictions),
-        "rpr_only": dead_reckoning(predictions),
-        "ekf": filter_sequence(predictions),
-        "smoother": smooth_sequence(predictions),
-    }
+    trajectories = run_methods(predictions)
     gt = Trajectory(sequence.timestamps, sequence.poses)
-    results = {name: evaluate(trajectory, gt, max_diff=1e-6) for name, trajectory in trajectories.items()}
+    labelled = comparison(trajectories, gt)
+    results = dict(zip(trajectories, labelled.values(), strict=True))
     for name, trajectory in trajectories.items():
         write_trajectory(out / f"{name}.tum", trajectory)
     trajectories["ekf"].save_npz(out / "ekf.npz")
@@ -81,7 +71,7 @@ def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, progr
         "frames": frames,
         "models": str(folder),
         "methods": results,
-        "table": paper_table({METHODS[k]: v for k, v in results.items()}),
+        "table": paper_table(labelled),
     }
     write_json(out / "report.json", report)
     return report

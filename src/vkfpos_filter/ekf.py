@@ -47,8 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import se3
-from ._arrays import as_float_array
+from . import _se3
+from ._arrays import as_float_array, as_pose
 from .errors import InputError
 
 __all__ = ["EKF", "UpdateInfo", "predict", "update", "gate_threshold", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER"]
@@ -59,6 +59,8 @@ DEFAULT_GATE = 0.999
 #: Default number of consecutive rejected APR updates after which the filter is
 #: re-initialized from the APR (a third of a second at 30 fps).
 DEFAULT_REINIT_AFTER = 10
+#: The iterated update stops when no component of the correction moves by more than this.
+ITERATION_TOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -94,50 +96,50 @@ def gate_threshold(probability):
     return float(chi2.ppf(probability, 6))
 
 
-def _T(A):
+def _transpose(A):
     return np.swapaxes(A, -1, -2)
 
 
 def _symmetric(P):
-    return 0.5 * (P + _T(P))
+    return 0.5 * (P + _transpose(P))
 
 
 def _predict(X, P, U, F, Q):
     X_prior = X @ U  # X^- = X U
-    P_prior = F @ P @ _T(F) + Q  # P^- = F P F^T + Q
+    P_prior = F @ P @ _transpose(F) + Q  # P^- = F P F^T + Q
     return X_prior, _symmetric(P_prior)
 
 
 def _gain(P, H, R):
-    S = H @ P @ _T(H) + R  # S = H P H^T + R
-    K = _T(np.linalg.solve(S, H @ P))  # K = P H^T S^-1  (S, P symmetric)
+    S = H @ P @ _transpose(H) + R  # S = H P H^T + R
+    K = _transpose(np.linalg.solve(S, H @ P))  # K = P H^T S^-1  (S, P symmetric)
     return S, K
 
 
 def _update(X, P, Z, R, threshold, iterations):
     """One correction on a batch; returns (X, P, accepted, nis, residual)."""
-    r = se3._log(se3._inverse(X) @ Z)  # r = Log((X^-)^-1 Z)
-    H = se3._jacobian_inv(r, 1.0)  # H = Jl^-1(r)
+    r = _se3.log(_se3.inverse(X) @ Z)  # r = Log((X^-)^-1 Z)
+    H = _se3.jl_inv(r)  # H = Jl^-1(r)
     S, K = _gain(P, H, R)
     nis = np.einsum("...i,...i->...", r, np.linalg.solve(S, r[..., None])[..., 0])  # r^T S^-1 r
     accepted = nis <= threshold
     delta = np.einsum("...ij,...j->...i", K, r)  # delta = K r
     for _ in range(iterations - 1):
-        X_i = X @ se3._exp(delta)
-        e = se3._log(se3._inverse(Z) @ X_i)  # e_i = Log(Z^-1 X^- Exp(delta_i))
-        H = se3._jacobian_inv(e, -1.0) @ se3._jacobian(delta, -1.0)  # H_i = Jr^-1(e_i) Jr(delta_i)
+        X_i = X @ _se3.exp(delta)
+        e = _se3.log(_se3.inverse(Z) @ X_i)  # e_i = Log(Z^-1 X^- Exp(delta_i))
+        H = _se3.jr_inv(e) @ _se3.jr(delta)  # H_i = Jr^-1(e_i) Jr(delta_i)
         S, K = _gain(P, H, R)
         step = np.einsum("...ij,...j->...i", H, delta) - e
         delta_next = np.einsum("...ij,...j->...i", K, step)  # delta_{i+1} = K_i (H_i delta_i - e_i)
-        converged = np.max(np.abs(delta_next - delta), initial=0.0) < 1e-12
+        converged = np.max(np.abs(delta_next - delta), initial=0.0) < ITERATION_TOL
         delta = delta_next
         if converged:
             break
     I_KH = np.eye(6) - K @ H
-    P_post = I_KH @ P @ _T(I_KH) + K @ R @ _T(K)  # Joseph form
-    J = se3._jacobian(delta, -1.0)  # Jr(delta)
-    P_post = _symmetric(J @ P_post @ _T(J))  # reset to the chart of X^- Exp(delta)
-    X_post = X @ se3._exp(delta)  # X = X^- Exp(delta)
+    P_post = I_KH @ P @ _transpose(I_KH) + K @ R @ _transpose(K)  # Joseph form
+    J = _se3.jr(delta)  # Jr(delta)
+    P_post = _symmetric(J @ P_post @ _transpose(J))  # reset to the chart of X^- Exp(delta)
+    X_post = X @ _se3.exp(delta)  # X = X^- Exp(delta)
     X_out = np.where(accepted[..., None, None], X_post, X)
     P_out = np.where(accepted[..., None, None], P_post, P)
     return X_out, P_out, accepted, nis, r
@@ -145,7 +147,7 @@ def _update(X, P, Z, R, threshold, iterations):
 
 def _as_covariance(C, name):
     C = as_float_array(C, name, (6, 6))
-    if np.abs(C - _T(C)).max(initial=0.0) > 1e-9 * max(1.0, np.abs(C).max(initial=0.0)):
+    if np.abs(C - _transpose(C)).max(initial=0.0) > 1e-9 * max(1.0, np.abs(C).max(initial=0.0)):
         raise InputError(f"`{name}` must be symmetric")
     try:
         np.linalg.cholesky(C)
@@ -175,8 +177,8 @@ def predict(X, P, U, Q):
     P_prior : ndarray of shape (..., 6, 6)
         ``Ad(U^-1) P Ad(U^-1)^T + Q``.
     """
-    X, U = se3._as_pose(X, "X"), se3._as_pose(U, "U")
-    return _predict(X, _as_covariance(P, "P"), U, se3._adjoint(se3._inverse(U)), _as_covariance(Q, "Q"))
+    X, U = as_pose(X, "X"), as_pose(U, "U")
+    return _predict(X, _as_covariance(P, "P"), U, _se3.adjoint(_se3.inverse(U)), _as_covariance(Q, "Q"))
 
 
 def update(X, P, Z, R, *, gate=DEFAULT_GATE, iterations=1):
@@ -205,7 +207,7 @@ def update(X, P, Z, R, *, gate=DEFAULT_GATE, iterations=1):
     """
     if int(iterations) < 1:
         raise InputError(f"`iterations` must be >= 1, got {iterations}")
-    X, Z = se3._as_pose(X, "X"), se3._as_pose(Z, "Z")
+    X, Z = as_pose(X, "X"), as_pose(Z, "Z")
     X, P, accepted, nis, r = _update(
         X, _as_covariance(P, "P"), Z, _as_covariance(R, "R"), gate_threshold(gate), int(iterations)
     )
@@ -256,7 +258,7 @@ class EKF:
 
     def initialize(self, Z, cov):
         """Start from a pose (..., 4, 4) with covariance (..., 6, 6); the leading axes set the batch."""
-        Z = se3._as_pose(Z, "Z")
+        Z = as_pose(Z, "Z")
         cov = _as_covariance(cov, "cov")
         shape = np.broadcast_shapes(Z.shape[:-2], cov.shape[:-2])
         self.pose = np.broadcast_to(Z, shape + (4, 4)).copy()
@@ -270,8 +272,8 @@ class EKF:
     def predict(self, U, cov):
         """Propagate with the relative pose U (..., 4, 4) of covariance cov (..., 6, 6)."""
         self._require_initialized()
-        U = se3._as_pose(U, "U")
-        self._predict(U, se3._adjoint(se3._inverse(U)), _as_covariance(cov, "cov"))
+        U = as_pose(U, "U")
+        self._predict(U, _se3.adjoint(_se3.inverse(U)), _as_covariance(cov, "cov"))
 
     def update(self, Z, cov, valid=None):
         """Correct with the absolute pose Z (..., 4, 4), covariance cov (..., 6, 6).
@@ -291,15 +293,19 @@ class EKF:
         valid = np.ones(batch, bool) if valid is None else np.broadcast_to(np.asarray(valid, bool), batch)
         Z = np.where(valid[..., None, None], np.asarray(Z, dtype=np.float64), self.pose)
         cov = np.where(valid[..., None, None], np.asarray(cov, dtype=np.float64), np.eye(6))
-        return self._update(se3._as_pose(Z, "Z"), _as_covariance(cov, "cov"), valid)
+        return self._update(as_pose(Z, "Z"), _as_covariance(cov, "cov"), valid)
 
     # Unchecked steps, for callers that validated whole sequences up front.
 
     def _predict(self, U, F, Q):
         self.pose, self.cov = _predict(self.pose, self.cov, U, F, Q)
 
+    def _correct(self, Z, R):
+        """The gated correction of the current state: (pose, cov, accepted, nis, residual)."""
+        return _update(self.pose, self.cov, Z, R, self._threshold, self.iterations)
+
     def _update(self, Z, R, valid):
-        pose, P, accepted, nis, r = _update(self.pose, self.cov, Z, R, self._threshold, self.iterations)
+        pose, P, accepted, nis, r = self._correct(Z, R)
         accepted &= valid
         self.pose = np.where(accepted[..., None, None], pose, self.pose)
         self.cov = np.where(accepted[..., None, None], P, self.cov)

@@ -16,7 +16,8 @@ Correspondence with evo (``evo_ape`` / ``evo_rpe``, same inputs, same numbers):
 import numpy as np
 from scipy.stats import chi2
 
-from . import se3, so3
+from . import _se3, se3, so3
+from ._arrays import as_pose
 from .errors import InputError
 
 __all__ = [
@@ -39,7 +40,7 @@ DEFAULT_THRESHOLDS = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 
 
 def _pairs(T_est, T_true):
-    T_est, T_true = se3._as_pose(T_est, "T_est", 1e-3), se3._as_pose(T_true, "T_true", 1e-3)
+    T_est, T_true = as_pose(T_est, "T_est", 1e-3), as_pose(T_true, "T_true", 1e-3)
     if T_est.shape != T_true.shape:
         raise InputError(f"estimate and reference must have the same shape, got {T_est.shape} and {T_true.shape}")
     return T_est, T_true
@@ -192,9 +193,9 @@ def rpe(T_est, T_true, delta=1, unit="frames"):
     """
     T_est, T_true = _pairs(T_est, T_true)
     i, j = rpe_pairs(T_true, delta, unit).T
-    relative_true = se3._inverse(T_true[i]) @ T_true[j]
-    relative_est = se3._inverse(T_est[i]) @ T_est[j]
-    E = se3._inverse(relative_true) @ relative_est
+    relative_true = _se3.inverse(T_true[i]) @ T_true[j]
+    relative_est = _se3.inverse(T_est[i]) @ T_est[j]
+    E = _se3.inverse(relative_true) @ relative_est
     return np.linalg.norm(E[:, :3, 3], axis=1), np.rad2deg(so3.angle(so3.project(E[:, :3, :3])))
 
 

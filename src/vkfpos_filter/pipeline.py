@@ -23,9 +23,9 @@ import numpy as np
 from . import se3
 from .datasets import ImageReadError, Sequence
 from .errors import InputError
+from .fusion import filter_sequence, single_shot, smooth_sequence
 from .onnx_models import decode_outputs, preprocess
 from .predictions import Predictions
-from .sequence import filter_sequence, single_shot, smooth_sequence
 
 __all__ = ["localize", "predict", "MODES"]
 
@@ -202,7 +202,9 @@ def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, pr
     )
 
 
-def localize(source, models, mode="filter", *, batch=16, workers=None, skip_unreadable=False, progress=True, **options):
+def localize(
+    source, models, mode="filter", options=None, *, batch=16, workers=None, skip_unreadable=False, progress=True
+):
     """Localize a sequence of images: (Trajectory, Predictions).
 
     Parameters
@@ -211,19 +213,13 @@ def localize(source, models, mode="filter", *, batch=16, workers=None, skip_unre
     models : Models
     mode : {"single", "filter", "smooth"}
         APR alone, the causal EKF, or the offline smoother.
-    **options
-        Passed to :func:`~vkfpos_filter.sequence.filter_sequence` (gate,
-        apr_scale, rpr_scale, estimator, ...).
+    options : FilterOptions, optional
+        How to filter (:class:`~vkfpos_filter.options.FilterOptions`; the defaults when omitted).
     """
     if mode not in MODES:
         raise InputError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     predictions = predict(
         source, models, batch=batch, workers=workers, skip_unreadable=skip_unreadable, progress=progress
     )
-    if mode == "single":
-        trajectory = single_shot(predictions, apr_scale=options.get("apr_scale", 1.0))
-    elif mode == "filter":
-        trajectory = filter_sequence(predictions, **options)
-    else:
-        trajectory = smooth_sequence(predictions, **options)
-    return trajectory, predictions
+    run = {"single": single_shot, "filter": filter_sequence, "smooth": smooth_sequence}[mode]
+    return run(predictions, options), predictions

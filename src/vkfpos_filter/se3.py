@@ -22,8 +22,8 @@ Conventions
 
 import numpy as np
 
-from . import so3
-from ._arrays import as_float_array, map_chunks
+from . import _se3, _so3, so3
+from ._arrays import as_float_array, as_pose, as_rotation, map_chunks
 from .errors import InputError
 
 __all__ = [
@@ -53,120 +53,6 @@ __all__ = [
 ]
 
 
-def _assemble(R, t):
-    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
-    T = np.zeros(shape + (4, 4))
-    T[..., :3, :3] = R
-    T[..., :3, 3] = t
-    T[..., 3, 3] = 1.0
-    return T
-
-
-def _exp(tau):
-    u, v, w, x, y, z = so3._components(tau)
-    t2 = x * x + y * y + z * z
-    A, B, C = so3._sin_terms(np.sqrt(t2))
-    T = np.zeros((4, 4) + tau.shape[:-1])
-    so3._rodrigues(x, y, z, A, B, T)
-    # translation Jl(theta) rho = (1 - C t^2) rho + B theta x rho + C theta (theta . rho)
-    a, c = 1.0 - C * t2, C * (x * u + y * v + z * w)
-    T[0, 3] = a * u + B * (y * w - z * v) + c * x
-    T[1, 3] = a * v + B * (z * u - x * w) + c * y
-    T[2, 3] = a * w + B * (x * v - y * u) + c * z
-    T[3, 3] = 1.0
-    return so3._from_components(T)
-
-
-def _log(T):
-    theta = so3._log(T[..., :3, :3])
-    t = T[..., :3, 3]
-    angle = so3._norm(theta)
-    D = so3._D(angle)
-    # rho = Jl(theta)^-1 t = t - 1/2 theta x t + D (theta (theta . t) - |theta|^2 t)
-    rho = (
-        t
-        - 0.5 * so3._cross(theta, t)
-        + D[..., None] * (so3._dot(theta, t)[..., None] * theta - (angle * angle)[..., None] * t)
-    )
-    return np.concatenate((rho, theta), axis=-1)
-
-
-def _inverse(T):
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    return _assemble(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
-
-
-def _adjoint(T):
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    shape = T.shape[:-2]
-    Ad = np.zeros(shape + (6, 6))
-    Ad[..., :3, :3] = R
-    Ad[..., :3, 3:] = so3._hat(t) @ R
-    Ad[..., 3:, 3:] = R
-    return Ad
-
-
-def _Q(rho, theta):
-    """The coupling block of the SE(3) left Jacobian (Sola 2018, Eq. (180))."""
-    t = so3._norm(theta)
-    _, _, C = so3._sin_terms(t)
-    c2 = so3._series(
-        t,
-        lambda t: (t * t + 2.0 * np.cos(t) - 2.0) / (2.0 * t**4),
-        lambda t: 1.0 / 24.0 - t * t / 720.0 + t**4 / 40320.0,
-    )
-    c3 = so3._series(
-        t,
-        lambda t: (2.0 * t - 3.0 * np.sin(t) + t * np.cos(t)) / (2.0 * t**5),
-        lambda t: 1.0 / 120.0 - t * t / 2520.0 + t**4 / 120960.0,
-    )
-    P, W = so3._hat(rho), so3._hat(theta)
-    WP, PW = W @ P, P @ W
-    WPW = WP @ W
-    W2 = W @ W
-    return (
-        0.5 * P
-        + C[..., None, None] * (WP + PW + WPW)
-        + c2[..., None, None] * (W2 @ P + P @ W2 - 3.0 * WPW)
-        + c3[..., None, None] * (WPW @ W + W2 @ PW)
-    )
-
-
-def _jacobian(tau, sign):
-    rho, theta = sign * tau[..., :3], sign * tau[..., 3:]
-    J = np.zeros(tau.shape[:-1] + (6, 6))
-    Jl = so3._jacobian(theta, 1.0)
-    J[..., :3, :3] = Jl
-    J[..., 3:, 3:] = Jl
-    J[..., :3, 3:] = _Q(rho, theta)
-    return J
-
-
-def _jacobian_inv(tau, sign):
-    rho, theta = sign * tau[..., :3], sign * tau[..., 3:]
-    J = np.zeros(tau.shape[:-1] + (6, 6))
-    Jl_inv = so3._jacobian_inv(theta, -1.0)
-    J[..., :3, :3] = Jl_inv
-    J[..., 3:, 3:] = Jl_inv
-    J[..., :3, 3:] = -Jl_inv @ _Q(rho, theta) @ Jl_inv
-    return J
-
-
-def _as_pose(T, name="T", tol=so3.ROTATION_TOL):
-    T = as_float_array(T, name, (4, 4))
-    bottom = np.abs(T[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1)
-    valid = so3.is_valid(T[..., :3, :3], tol) & (bottom == 0.0)
-    if not np.all(valid):
-        where = ""
-        if T.ndim > 2:
-            where = f" at index {tuple(int(i) for i in np.argwhere(~valid)[0])}"
-        raise InputError(
-            f"`{name}` is not a rigid transform{where}: expected [[R, t], [0, 0, 0, 1]] with R a rotation "
-            f"(|R^T R - I| <= {tol:g}, det +1); use se3.from_rotation_translation(so3.project(R), t) to repair it"
-        )
-    return T
-
-
 # -- public API --------------------------------------------------------------------------
 
 
@@ -188,7 +74,7 @@ def exp(tau):
     ndarray of shape (..., 4, 4)
         ``[[Exp(theta), Jl(theta) rho], [0, 1]]`` (Sola 2018, Eq. (172)).
     """
-    return map_chunks(_exp, as_float_array(tau, "tau", (6,)), (6,), (4, 4))
+    return map_chunks(_se3.exp, as_float_array(tau, "tau", (6,)), (6,), (4, 4))
 
 
 def log(T):
@@ -208,17 +94,17 @@ def log(T):
     InputError
         If ``T`` is not a rigid transform.
     """
-    return map_chunks(_log, _as_pose(T), (4, 4), (6,))
+    return map_chunks(_se3.log, as_pose(T), (4, 4), (6,))
 
 
 def inverse(T):
     """Inverse transform ``[[R^T, -R^T t], [0, 1]]``: (..., 4, 4) -> (..., 4, 4)."""
-    return _inverse(_as_pose(T))
+    return _se3.inverse(as_pose(T))
 
 
 def compose(X, Y):
     """Product ``X Y`` of transforms, broadcast over leading axes: (..., 4, 4)."""
-    return _as_pose(X, "X") @ _as_pose(Y, "Y")
+    return as_pose(X, "X") @ as_pose(Y, "Y")
 
 
 def act(T, points):
@@ -234,7 +120,7 @@ def act(T, points):
     -------
     ndarray of shape (..., 3)
     """
-    T = _as_pose(T)
+    T = as_pose(T)
     points = as_float_array(points, "points", (3,))
     return np.einsum("...ij,...j->...i", T[..., :3, :3], points) + T[..., :3, 3]
 
@@ -252,7 +138,7 @@ def adjoint(T):
     -------
     ndarray of shape (..., 6, 6)
     """
-    return _adjoint(_as_pose(T))
+    return _se3.adjoint(as_pose(T))
 
 
 def right_jacobian(tau):
@@ -268,37 +154,37 @@ def right_jacobian(tau):
         ``Jr(tau) = Jl(-tau) = [[Jr(theta), Q(-rho, -theta)], [0, Jr(theta)]]``
         (Sola 2018, Eqs. (179)-(180)).
     """
-    return _jacobian(as_float_array(tau, "tau", (6,)), -1.0)
+    return _se3.jr(as_float_array(tau, "tau", (6,)))
 
 
 def left_jacobian(tau):
     """Left Jacobian: ``Exp(tau + d) = Exp(Jl(tau) d) Exp(tau)``; (..., 6) -> (..., 6, 6)."""
-    return _jacobian(as_float_array(tau, "tau", (6,)), 1.0)
+    return _se3.jl(as_float_array(tau, "tau", (6,)))
 
 
 def right_jacobian_inv(tau):
     """Inverse right Jacobian: ``Log(Exp(tau) Exp(d)) = tau + Jr^-1 d``; (..., 6) -> (..., 6, 6)."""
-    return _jacobian_inv(as_float_array(tau, "tau", (6,)), -1.0)
+    return _se3.jr_inv(as_float_array(tau, "tau", (6,)))
 
 
 def left_jacobian_inv(tau):
     """Inverse left Jacobian: ``Log(Exp(d) Exp(tau)) = tau + Jl^-1 d``; (..., 6) -> (..., 6, 6)."""
-    return _jacobian_inv(as_float_array(tau, "tau", (6,)), 1.0)
+    return _se3.jl_inv(as_float_array(tau, "tau", (6,)))
 
 
 def plus(X, tau):
     """Right plus: ``X Exp(tau)``; X (..., 4, 4), tau (..., 6) -> (..., 4, 4)."""
-    return _as_pose(X, "X") @ exp(tau)
+    return as_pose(X, "X") @ exp(tau)
 
 
 def minus(Y, X):
     """Right minus: ``Log(X^-1 Y)``, the tangent at X that leads to Y; -> (..., 6)."""
-    return _log(_inverse(_as_pose(X, "X")) @ _as_pose(Y, "Y"))
+    return _se3.log(_se3.inverse(as_pose(X, "X")) @ as_pose(Y, "Y"))
 
 
 def from_rotation_translation(R, t):
     """Pose from a rotation (..., 3, 3) and a translation (..., 3) -> (..., 4, 4)."""
-    return _assemble(so3._as_rotation(R), as_float_array(t, "t", (3,)))
+    return _se3.assemble(as_rotation(R), as_float_array(t, "t", (3,)))
 
 
 def from_pose_vector(p):
@@ -315,13 +201,13 @@ def from_pose_vector(p):
         ``[[Exp(phi), t], [0, 1]]``.
     """
     p = as_float_array(p, "p", (6,))
-    return _assemble(so3._exp(p[..., 3:]), p[..., :3])
+    return _se3.from_pose_vector(p)
 
 
 def to_pose_vector(T):
     """The pose vector ``(t, Log(R))`` of poses: (..., 4, 4) -> (..., 6)."""
-    T = _as_pose(T)
-    return np.concatenate((T[..., :3, 3], so3._log(T[..., :3, :3])), axis=-1)
+    T = as_pose(T)
+    return np.concatenate((T[..., :3, 3], _so3.log(T[..., :3, :3])), axis=-1)
 
 
 def pose_vector_to_tangent_jacobian(p):
@@ -340,10 +226,7 @@ def pose_vector_to_tangent_jacobian(p):
     ndarray of shape (..., 6, 6)
     """
     p = as_float_array(p, "p", (6,))
-    G = np.zeros(p.shape[:-1] + (6, 6))
-    G[..., :3, :3] = np.swapaxes(so3._exp(p[..., 3:]), -1, -2)
-    G[..., 3:, 3:] = so3._jacobian(p[..., 3:], -1.0)
-    return G
+    return _se3.pose_vector_jacobian(p)
 
 
 def tangent_to_pose_vector_jacobian(p):
@@ -360,19 +243,19 @@ def tangent_to_pose_vector_jacobian(p):
     """
     p = as_float_array(p, "p", (6,))
     G_inv = np.zeros(p.shape[:-1] + (6, 6))
-    G_inv[..., :3, :3] = so3._exp(p[..., 3:])
-    G_inv[..., 3:, 3:] = so3._jacobian_inv(p[..., 3:], 1.0)
+    G_inv[..., :3, :3] = _so3.exp(p[..., 3:])
+    G_inv[..., 3:, 3:] = _so3.jr_inv(p[..., 3:])
     return G_inv
 
 
 def from_quaternion(t, q, *, order):
     """Pose from a translation (..., 3) and a unit quaternion (..., 4) in the named order."""
-    return _assemble(so3.from_quaternion(q, order=order), as_float_array(t, "t", (3,)))
+    return _se3.assemble(so3.from_quaternion(q, order=order), as_float_array(t, "t", (3,)))
 
 
 def to_quaternion(T, *, order):
     """Translation (..., 3) and canonical unit quaternion (..., 4) in the named order."""
-    T = _as_pose(T)
+    T = as_pose(T)
     return T[..., :3, 3].copy(), so3.to_quaternion(T[..., :3, :3], order=order)
 
 
@@ -388,9 +271,9 @@ def interpolate(X, Y, s):
     -------
     ndarray of shape (..., 4, 4)
     """
-    X = _as_pose(X, "X")
+    X = as_pose(X, "X")
     s = np.asarray(s, dtype=np.float64)
-    return X @ _exp(s[..., None] * minus(Y, X))
+    return X @ _se3.exp(s[..., None] * minus(Y, X))
 
 
 def mean(Xs, weights=None, *, max_iterations=50, tol=1e-12):
@@ -412,7 +295,7 @@ def mean(Xs, weights=None, *, max_iterations=50, tol=1e-12):
     -------
     ndarray of shape (..., 4, 4)
     """
-    Xs = _as_pose(Xs, "Xs")
+    Xs = as_pose(Xs, "Xs")
     if Xs.ndim < 3:
         raise InputError(f"expected `Xs` to have shape (K, ..., 4, 4), got {Xs.shape}")
     K = Xs.shape[0]
@@ -422,18 +305,16 @@ def mean(Xs, weights=None, *, max_iterations=50, tol=1e-12):
     w = w / w.sum()
     M = Xs[0].copy()
     for _ in range(max_iterations):
-        delta = np.einsum("k,k...i->...i", w, _log(_inverse(M)[None] @ Xs))
-        M = M @ _exp(delta)
+        delta = np.einsum("k,k...i->...i", w, _se3.log(_se3.inverse(M)[None] @ Xs))
+        M = M @ _se3.exp(delta)
         if np.max(np.abs(delta), initial=0.0) < tol:
             break
     return M
 
 
-def is_valid(T, tol=so3.ROTATION_TOL):
+def is_valid(T, tol=_so3.ROTATION_TOL):
     """Whether matrices (..., 4, 4) are rigid transforms (bool array of shape (...))."""
     T = np.asarray(T, dtype=np.float64)
     if T.shape[-2:] != (4, 4):
         raise InputError(f"expected `T` to have shape (..., 4, 4), got {T.shape}")
-    finite = np.all(np.isfinite(T), axis=(-2, -1))
-    bottom = np.all(np.where(finite[..., None], T[..., 3, :], 0.0) == np.array([0.0, 0.0, 0.0, 1.0]), axis=-1)
-    return so3.is_valid(T[..., :3, :3], tol) & bottom & finite
+    return _se3.is_pose(T, tol)

@@ -9,8 +9,8 @@ small variance.
 
 import numpy as np
 
-from . import se3, so3
-from ._arrays import as_float_array
+from . import _se3, se3, so3
+from ._arrays import as_float_array, as_pose
 from .errors import InputError
 from .predictions import Predictions
 
@@ -117,7 +117,7 @@ def simulate_predictions(
         With ``gt_pose`` set.
     """
     timestamps = as_float_array(timestamps, "timestamps", (len(np.atleast_1d(timestamps)),))
-    poses = se3._as_pose(poses, "poses")
+    poses = as_pose(poses, "poses")
     n = len(timestamps)
     if poses.shape != (n, 4, 4):
         raise InputError(f"expected `poses` of shape ({n}, 4, 4) to match the timestamps, got {poses.shape}")
@@ -134,7 +134,7 @@ def simulate_predictions(
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     distance = rng.uniform(*outlier_distance, size=n)
     apr_pose[outliers, :3] = gt_pose[outliers, :3] + (direction * distance[:, None])[outliers]
-    relative = se3.to_pose_vector(se3._inverse(poses[:-1]) @ poses[1:])
+    relative = se3.to_pose_vector(_se3.inverse(poses[:-1]) @ poses[1:])
     rpr_pose = relative + rpr_std * rng.standard_normal((n - 1, 6))
 
     def log_variances(sigma, rows):

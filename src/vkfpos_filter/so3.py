@@ -22,7 +22,9 @@ stays accurate up to and at ``pi``.
 
 import numpy as np
 
-from ._arrays import as_float_array, map_chunks
+from . import _so3
+from ._arrays import as_float_array, as_rotation, map_chunks
+from ._so3 import ROTATION_TOL, SMALL_ANGLE
 from .errors import InputError
 
 __all__ = [
@@ -40,196 +42,18 @@ __all__ = [
     "project",
     "is_valid",
     "ROTATION_TOL",
+    "SMALL_ANGLE",
 ]
 
-#: Below this angle (rad) the closed forms are replaced by Taylor series.
-SMALL_ANGLE = 2e-2
-#: Largest entry of |R^T R - I| accepted where a rotation matrix is required.
-ROTATION_TOL = 1e-6
 #: Largest deviation of a quaternion's norm from 1 that is accepted (then normalized).
 QUATERNION_NORM_TOL = 1e-3
 
 _ORDERS = ("wxyz", "xyzw")
 
 
-# -- small helpers on (..., 3) vectors ---------------------------------------------------
-
-
-def _cross(a, b):
-    """a x b for (..., 3) arrays (faster than np.cross on large batches)."""
-    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx), axis=-1)
-
-
-def _dot(a, b):
-    return np.einsum("...i,...i->...", a, b)
-
-
-def _norm(theta):
-    return np.sqrt(_dot(theta, theta))
-
-
-def _series(t, direct, taylor):
-    """``direct(t)`` with ``taylor(t)`` where t < SMALL_ANGLE (direct never sees those)."""
-    small = t < SMALL_ANGLE
-    if not np.any(small):
-        return direct(t)
-    return np.where(small, taylor(t), direct(np.where(small, 1.0, t)))
-
-
-def _D(t):
-    """(1 - (t/2) cot(t/2)) / t^2 = 1/t^2 - (1 + cos t) / (2 t sin t), smooth at pi."""
-    return _series(
-        t,
-        lambda t: (1.0 - 0.5 * t * np.cos(0.5 * t) / np.sin(0.5 * t)) / t**2,
-        lambda t: 1.0 / 12.0 + t * t / 720.0 + t**4 / 30240.0,
-    )
-
-
-def _outer(a):
-    return a[..., :, None] * a[..., None, :]
-
-
-def _identity_like(shape):
-    return np.broadcast_to(np.eye(3), tuple(shape) + (3, 3))
-
-
-def _jacobian(theta, sign):
-    """I + sign B [theta]x + C [theta]x^2, using [theta]x^2 = theta theta^T - |theta|^2 I."""
-    t = _norm(theta)
-    _, B, C = _sin_terms(t)
-    scale = (1.0 - C * t * t)[..., None, None]
-    return (
-        scale * _identity_like(t.shape) + sign * B[..., None, None] * _hat(theta) + C[..., None, None] * _outer(theta)
-    )
-
-
-def _jacobian_inv(theta, sign):
-    """I + sign 1/2 [theta]x + D [theta]x^2."""
-    t = _norm(theta)
-    D = _D(t)
-    scale = (1.0 - D * t * t)[..., None, None]
-    return scale * _identity_like(t.shape) + sign * 0.5 * _hat(theta) + D[..., None, None] * _outer(theta)
-
-
-def _hat(theta):
-    x, y, z = theta[..., 0], theta[..., 1], theta[..., 2]
-    W = np.zeros(theta.shape[:-1] + (3, 3))
-    W[..., 0, 1], W[..., 0, 2] = -z, y
-    W[..., 1, 0], W[..., 1, 2] = z, -x
-    W[..., 2, 0], W[..., 2, 1] = -y, x
-    return W
-
-
-def _sin_terms(t):
-    """A = sin t / t, B = (1 - cos t) / t^2, C = (t - sin t) / t^3 with two sines in all."""
-    small = t < SMALL_ANGLE
-    any_small = np.any(small)
-    ts = np.where(small, 1.0, t) if any_small else t
-    sin, sin_half = np.sin(ts), np.sin(0.5 * ts)
-    A = sin / ts
-    B = 2.0 * (sin_half / ts) ** 2
-    C = (ts - sin) / (ts * ts * ts)
-    if any_small:
-        t2 = t * t
-        A = np.where(small, 1.0 - t2 / 6.0 * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0)), A)
-        B = np.where(small, 0.5 - t2 / 24.0 * (1.0 - t2 / 30.0 * (1.0 - t2 / 56.0)), B)
-        C = np.where(small, 1.0 / 6.0 - t2 / 120.0 * (1.0 - t2 / 42.0 * (1.0 - t2 / 72.0)), C)
-    return A, B, C
-
-
-def _components(a):
-    """The last axis of ``a`` moved first, contiguous: elementwise maths on it runs ~5x faster."""
-    return np.ascontiguousarray(np.moveaxis(a, -1, 0))
-
-
-def _from_components(buffer):
-    """Inverse of the layout trick: (m, n, ...) -> (..., m, n), contiguous."""
-    return np.ascontiguousarray(np.moveaxis(buffer, (0, 1), (-2, -1)))
-
-
-def _rodrigues(x, y, z, A, B, out):
-    """Write Exp(theta) = cos t I + A [theta]x + B theta theta^T into ``out`` of shape
-    (3, 3, ...) or larger, theta = (x, y, z) by components, with cos t = 1 - B t^2."""
-    cos = 1.0 - B * (x * x + y * y + z * z)
-    Bx, By, Bz = B * x, B * y, B * z
-    Ax, Ay, Az = A * x, A * y, A * z
-    Bxy, Bxz, Byz = Bx * y, Bx * z, By * z
-    out[0, 0] = cos + Bx * x
-    out[1, 1] = cos + By * y
-    out[2, 2] = cos + Bz * z
-    out[0, 1] = Bxy - Az
-    out[1, 0] = Bxy + Az
-    out[0, 2] = Bxz + Ay
-    out[2, 0] = Bxz - Ay
-    out[1, 2] = Byz - Ax
-    out[2, 1] = Byz + Ax
-    return out
-
-
-def _exp(theta):
-    x, y, z = _components(theta)
-    A, B, _ = _sin_terms(np.sqrt(x * x + y * y + z * z))
-    return _from_components(_rodrigues(x, y, z, A, B, np.empty((3, 3) + theta.shape[:-1])))
-
-
-def _quaternion_xyzw(R):
-    """Unit quaternion (x, y, z, w) with w >= 0 of rotation matrices, by Shepperd's method."""
-    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    trace = r00 + r11 + r22
-    s01, d01 = R[..., 1, 0] + R[..., 0, 1], R[..., 1, 0] - R[..., 0, 1]
-    s02, d02 = R[..., 2, 0] + R[..., 0, 2], R[..., 0, 2] - R[..., 2, 0]
-    s12, d12 = R[..., 2, 1] + R[..., 1, 2], R[..., 2, 1] - R[..., 1, 2]
-    candidates = np.stack(
-        (
-            np.stack((1.0 + 2.0 * r00 - trace, s01, s02, d12), axis=-1),
-            np.stack((s01, 1.0 + 2.0 * r11 - trace, s12, d02), axis=-1),
-            np.stack((s02, s12, 1.0 + 2.0 * r22 - trace, d01), axis=-1),
-            np.stack((d12, d02, d01, 1.0 + trace), axis=-1),
-        ),
-        axis=-2,
-    )
-    choice = np.argmax(np.stack((r00, r11, r22, trace), axis=-1), axis=-1)
-    q = np.take_along_axis(candidates, choice[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.sqrt(_dot(q, q))[..., None]
-    return np.where(q[..., 3:4] < 0.0, -q, q)
-
-
-def _rotvec_from_xyzw(q):
-    """Rotation vector of unit quaternions (x, y, z, w) with w >= 0 (angle in [0, pi])."""
-    v, w = q[..., :3], q[..., 3]
-    n = np.sqrt(_dot(v, v))
-    small = n < 1e-3
-    ws = np.where(small, w, 1.0)
-    x2 = (n / ws) ** 2
-    scale = np.where(
-        small,
-        2.0 / ws * (1.0 - x2 / 3.0 + x2 * x2 / 5.0),
-        2.0 * np.arctan2(n, w) / np.where(small, 1.0, n),
-    )
-    return scale[..., None] * v
-
-
-def _log(R):
-    return _rotvec_from_xyzw(_quaternion_xyzw(R))
-
-
 def _check_order(order):
     if order not in _ORDERS:
         raise InputError(f"quaternion order must be 'wxyz' or 'xyzw', got {order!r}")
-
-
-def _as_rotation(R, name="R", tol=ROTATION_TOL):
-    R = as_float_array(R, name, (3, 3))
-    valid = is_valid(R, tol)
-    if not np.all(valid):
-        bad = tuple(int(i) for i in np.argwhere(~np.atleast_1d(valid))[0]) if R.ndim > 2 else ()
-        raise InputError(
-            f"`{name}` is not a rotation matrix (|R^T R - I| <= {tol:g} and det(R) = +1 expected)"
-            f"{' at index ' + str(bad) if bad else ''}; use so3.project to repair it"
-        )
-    return R
 
 
 # -- public API --------------------------------------------------------------------------
@@ -246,7 +70,7 @@ def hat(theta):
     -------
     ndarray of shape (..., 3, 3)
     """
-    return _hat(as_float_array(theta, "theta", (3,)))
+    return _so3.hat(as_float_array(theta, "theta", (3,)))
 
 
 def vee(Omega):
@@ -286,7 +110,7 @@ def exp(theta):
     -----
     Sola 2018, Eq. (77). Any angle is accepted; ``exp(2 pi u)`` is the identity.
     """
-    return map_chunks(_exp, as_float_array(theta, "theta", (3,)), (3,), (3, 3))
+    return map_chunks(_so3.exp, as_float_array(theta, "theta", (3,)), (3,), (3, 3))
 
 
 def log(R):
@@ -312,7 +136,7 @@ def log(R):
     ``2 atan2(|v|, w)``, accurate to machine precision at every angle including
     pi, where either of the two opposite rotation vectors of norm pi is returned.
     """
-    return map_chunks(_log, _as_rotation(R), (3, 3), (3,))
+    return map_chunks(_so3.log, as_rotation(R), (3, 3), (3,))
 
 
 def right_jacobian(theta):
@@ -330,7 +154,7 @@ def right_jacobian(theta):
     -----
     Sola 2018, Eq. (143): Jr = I - (1 - cos t)/t^2 [theta]x + (t - sin t)/t^3 [theta]x^2.
     """
-    return _jacobian(as_float_array(theta, "theta", (3,)), -1.0)
+    return _so3.jr(as_float_array(theta, "theta", (3,)))
 
 
 def left_jacobian(theta):
@@ -348,7 +172,7 @@ def left_jacobian(theta):
     -----
     Sola 2018, Eq. (145).
     """
-    return _jacobian(as_float_array(theta, "theta", (3,)), 1.0)
+    return _so3.jl(as_float_array(theta, "theta", (3,)))
 
 
 def right_jacobian_inv(theta):
@@ -368,7 +192,7 @@ def right_jacobian_inv(theta):
     Sola 2018, Eq. (144), with the coefficient written as
     (1 - (t/2) cot(t/2)) / t^2, which is smooth at t = pi.
     """
-    return _jacobian_inv(as_float_array(theta, "theta", (3,)), 1.0)
+    return _so3.jr_inv(as_float_array(theta, "theta", (3,)))
 
 
 def left_jacobian_inv(theta):
@@ -383,7 +207,7 @@ def left_jacobian_inv(theta):
     -------
     ndarray of shape (..., 3, 3)
     """
-    return _jacobian_inv(as_float_array(theta, "theta", (3,)), -1.0)
+    return _so3.jl_inv(as_float_array(theta, "theta", (3,)))
 
 
 def from_quaternion(q, *, order):
@@ -409,7 +233,7 @@ def from_quaternion(q, *, order):
     """
     _check_order(order)
     q = as_float_array(q, "q", (4,))
-    norm = np.sqrt(_dot(q, q))
+    norm = _so3.norm(q)
     off = np.abs(norm - 1.0) > QUATERNION_NORM_TOL
     if np.any(off):
         index = tuple(int(i) for i in np.argwhere(np.atleast_1d(off))[0]) if q.ndim > 1 else ()
@@ -446,7 +270,7 @@ def to_quaternion(R, *, order):
         At exactly pi (w = 0) the sign is the one Shepperd's method yields.
     """
     _check_order(order)
-    q = _quaternion_xyzw(_as_rotation(R))
+    q = _so3.quaternion_xyzw(as_rotation(R))
     return q if order == "xyzw" else np.concatenate((q[..., 3:], q[..., :3]), axis=-1)
 
 
@@ -464,8 +288,8 @@ def angle(R):
         is accurate for small angles too. The rotation error of an estimate is
         ``angle(R_est.T @ R_true)``.
     """
-    q = _quaternion_xyzw(_as_rotation(R))
-    return 2.0 * np.arctan2(np.sqrt(_dot(q[..., :3], q[..., :3])), q[..., 3])
+    q = _so3.quaternion_xyzw(as_rotation(R))
+    return 2.0 * np.arctan2(_so3.norm(q[..., :3]), q[..., 3])
 
 
 def project(M):
@@ -501,8 +325,4 @@ def is_valid(M, tol=ROTATION_TOL):
     M = np.asarray(M, dtype=np.float64)
     if M.shape[-2:] != (3, 3):
         raise InputError(f"expected `M` to have shape (..., 3, 3), got {M.shape}")
-    finite = np.all(np.isfinite(M), axis=(-2, -1))
-    M = np.where(finite[..., None, None], M, 0.0)
-    gram = np.swapaxes(M, -1, -2) @ M - np.eye(3)
-    orthonormal = np.abs(gram).max(axis=(-2, -1)) <= tol
-    return finite & orthonormal & (np.linalg.det(M) > 0.0)
+    return _so3.is_rotation(M, tol)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import se3, so3
+from . import _se3, se3, so3
 from ._files import atomic_open
 from .errors import FileFormatError, InputError
 from .trajectory import Trajectory
@@ -137,7 +137,7 @@ def _read_tum(path):
     rows, lines = _parse_rows(path, 8, "timestamp tx ty tz qx qy qz qw")
     _check_increasing(path, rows[:, 0], lines)
     R = _rotations_from_quaternions(path, rows[:, 4:8], lines, "xyzw")
-    return Trajectory(rows[:, 0], se3._assemble(R, rows[:, 1:4]))
+    return Trajectory(rows[:, 0], _se3.assemble(R, rows[:, 1:4]))
 
 
 def _read_kitti(path, times):
@@ -152,7 +152,7 @@ def _read_kitti(path, times):
         if len(timestamps) != len(rows):
             raise FileFormatError(f"{times}: {len(timestamps)} timestamps for the {len(rows)} poses of {path}")
         _check_increasing(times, timestamps, t_lines)
-    return Trajectory(timestamps, se3._assemble(R, M[:, :, 3]))
+    return Trajectory(timestamps, _se3.assemble(R, M[:, :, 3]))
 
 
 def _read_euroc(path):
@@ -160,7 +160,7 @@ def _read_euroc(path):
     timestamps = rows[:, 0] * 1e-9
     _check_increasing(path, timestamps, lines)
     R = _rotations_from_quaternions(path, rows[:, 4:8], lines, "wxyz")
-    return Trajectory(timestamps, se3._assemble(R, rows[:, 1:4]))
+    return Trajectory(timestamps, _se3.assemble(R, rows[:, 1:4]))
 
 
 _CSV_NAMES = {
@@ -210,7 +210,7 @@ def _read_csv(path):
         raise FileFormatError(f"{path}:{lines[k]}: NaN or inf")
     _check_increasing(path, rows[:, 0], lines)
     R = _rotations_from_quaternions(path, rows[:, 4:8], lines, "xyzw")
-    return Trajectory(rows[:, 0], se3._assemble(R, rows[:, 1:4]))
+    return Trajectory(rows[:, 0], _se3.assemble(R, rows[:, 1:4]))
 
 
 def _read_npz(path):

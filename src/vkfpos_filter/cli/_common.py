@@ -4,44 +4,59 @@ import math
 
 
 def add_filter_options(parser):
-    """Options of the filter itself, shared by `filter`, `run` and `demo`."""
+    """Options of the filter itself, shared by `filter`, `run` and `demo`; defaults from FilterOptions."""
+    from ..options import ESTIMATORS, FilterOptions
+
+    defaults = FilterOptions()
     group = parser.add_argument_group("filter")
     gate = group.add_mutually_exclusive_group()
     gate.add_argument(
         "--gate",
         type=float,
-        default=0.999,
+        default=defaults.gate,
         metavar="P",
-        help="chi-square gate probability for APR updates (default 0.999)",
+        help=f"chi-square gate probability for APR updates (default {defaults.gate})",
     )
     gate.add_argument("--no-gate", action="store_true", help="accept every APR update")
+    for name in ("apr", "rpr"):
+        group.add_argument(
+            f"--{name}-scale",
+            type=scale_value,
+            default=getattr(defaults, f"{name}_scale"),
+            metavar="S",
+            help=f"{name.upper()} variance factor: S or ST,SR (default {getattr(defaults, f'{name}_scale')})",
+        )
     group.add_argument(
-        "--apr-scale", type=scale_value, default=1.0, metavar="S", help="APR variance factor: S or ST,SR"
+        "--estimator", choices=ESTIMATORS, default=defaults.estimator, help="EKF (default) or filterpy UKF"
     )
     group.add_argument(
-        "--rpr-scale", type=scale_value, default=1.0, metavar="S", help="RPR variance factor: S or ST,SR"
+        "--iterations",
+        type=int,
+        default=defaults.iterations,
+        metavar="N",
+        help=f"update iterations (>1: iterated EKF; default {defaults.iterations})",
     )
-    group.add_argument("--estimator", choices=("ekf", "ukf"), default="ekf", help="EKF (default) or filterpy UKF")
-    group.add_argument("--iterations", type=int, default=1, metavar="N", help="update iterations (>1: iterated EKF)")
     group.add_argument(
         "--reinit-after",
         type=int,
-        default=10,
+        default=defaults.reinit_after,
         metavar="K",
-        help="re-initialize from the APR after K consecutive rejections (0: never; default 10)",
+        help=f"re-initialize from the APR after K consecutive rejections (0: never; default {defaults.reinit_after})",
     )
 
 
-def filter_kwargs(args):
-    """Keyword arguments of filter_sequence/smooth_sequence from the parsed options."""
-    return {
-        "gate": None if args.no_gate else args.gate,
-        "apr_scale": args.apr_scale,
-        "rpr_scale": args.rpr_scale,
-        "estimator": args.estimator,
-        "iterations": args.iterations,
-        "reinit_after": args.reinit_after or None,
-    }
+def filter_options(args):
+    """The FilterOptions of the parsed flags."""
+    from ..options import FilterOptions
+
+    return FilterOptions(
+        gate=None if args.no_gate else args.gate,
+        reinit_after=args.reinit_after or None,
+        iterations=args.iterations,
+        apr_scale=args.apr_scale,
+        rpr_scale=args.rpr_scale,
+        estimator=args.estimator,
+    )
 
 
 def scale_value(text):

@@ -22,8 +22,8 @@ def _scale_text(scale):
 def run(args):
     import json
 
+    from ..calibration import calibrate
     from ..predictions import load_predictions
-    from ..sequence import calibrate
     from ._common import table
 
     result = calibrate(load_predictions(args.predictions), per_block=args.per_block)

@@ -24,17 +24,18 @@ def add_parser(subparsers):
 def run(args):
     import numpy as np
 
-    from ..evaluation import evaluate
+    from ..evaluation import paper_table
+    from ..fusion import filter_sequence, smooth_sequence
+    from ..methods import comparison, run_methods
     from ..predictions import load_predictions
-    from ..sequence import dead_reckoning, filter_sequence, single_shot, smooth_sequence
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
-    from ._common import filter_kwargs, table
+    from ._common import filter_options
 
     predictions = load_predictions(args.predictions)
-    options = filter_kwargs(args)
-    filtered = filter_sequence(predictions, **options)
-    smoothed = smooth_sequence(predictions, **options) if args.smooth or predictions.gt_pose is not None else None
+    options = filter_options(args)
+    filtered = filter_sequence(predictions, options)
+    smoothed = smooth_sequence(predictions, options) if args.smooth or predictions.gt_pose is not None else None
     result = smoothed if args.smooth else filtered
     write_trajectory(args.output, result, "tum")
     if args.save_npz:
@@ -49,19 +50,9 @@ def run(args):
     print(f"wrote {args.output}" + (f" and {args.save_npz}" if args.save_npz else ""))
     if predictions.gt_pose is not None:
         gt = Trajectory(predictions.timestamps, predictions.gt_T)
-        methods = {
-            "APR alone (single-shot)": single_shot(predictions, apr_scale=args.apr_scale),
-            "RPR dead-reckoning": dead_reckoning(predictions, rpr_scale=args.rpr_scale),
-            f"{args.estimator.upper()} (temporal)": filtered,
-            "smoother": smoothed,
-        }
-        rows = []
-        for name, trajectory in methods.items():
-            r = evaluate(trajectory, gt, max_diff=1e-6)
-            t, q = r["translation_m"], r["rotation_deg"]
-            rows.append((name, f"{t['median']:.3f}", f"{q['median']:.2f}", f"{t['mean']:.3f}", f"{q['mean']:.2f}"))
-        headers = ("method", "median m", "median deg", "mean m", "mean deg")
+        trajectories = run_methods(predictions, options, ("single_shot", "rpr_only"))
+        trajectories.update(ekf=filtered, smoother=smoothed)
         print()
-        print(table(headers, rows))
+        print(paper_table(comparison(trajectories, gt, options)))
     sys.stdout.flush()
     return 0

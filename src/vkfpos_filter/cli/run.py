@@ -40,30 +40,27 @@ def output_paths(path, names):
 
 def run(args):
     from ..datasets import open_dataset
-    from ..evaluation import evaluate
+    from ..evaluation import paper_table
+    from ..methods import comparison, run_methods
     from ..onnx_models import load_models
     from ..pipeline import predict
     from ..predictions import save_predictions
-    from ..sequence import filter_sequence, single_shot, smooth_sequence
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
-    from ._common import filter_kwargs, table
+    from ._common import filter_options
 
     models = load_models(args.models, provider=args.provider)
     sequences = open_dataset(args.input, args.split, poses=args.poses)
     outputs = output_paths(args.output, [s.name for s in sequences])
     prediction_paths = output_paths(args.predictions, [s.name for s in sequences]) if args.predictions else None
-    options = filter_kwargs(args)
-    rows = []
+    options = filter_options(args)
+    tables = []
     for k, sequence in enumerate(sequences):
         p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable, progress=not args.quiet)
         skipped = int((~p.apr_valid).sum())
-        methods = {"single-shot (APR)": single_shot(p, apr_scale=args.apr_scale)}
-        if len(p) > 1:
-            methods["temporal (EKF)"] = filter_sequence(p, **options)
-            methods["smoother"] = smooth_sequence(p, **options)
-        chosen = {"single": "single-shot (APR)", "filter": "temporal (EKF)", "smooth": "smoother"}[args.mode]
-        result = methods.get(chosen, methods["single-shot (APR)"])
+        trajectories = run_methods(p, options, ("single_shot", "ekf", "smoother") if len(p) > 1 else ("single_shot",))
+        chosen = {"single": "single_shot", "filter": "ekf", "smooth": "smoother"}[args.mode]
+        result = trajectories.get(chosen, trajectories["single_shot"])
         write_trajectory(outputs[k], result, "tum")
         if prediction_paths:
             save_predictions(prediction_paths[k], p)
@@ -71,12 +68,7 @@ def run(args):
         print(f"{sequence.name}: {len(p)} frames{note}; wrote {outputs[k]}")
         if sequence.poses is not None:
             gt = Trajectory(p.timestamps, sequence.poses)
-            for name, trajectory in methods.items():
-                r = evaluate(trajectory, gt, max_diff=1e-6)
-                t, q = r["translation_m"], r["rotation_deg"]
-                cells = (f"{t['median']:.3f}", f"{q['median']:.2f}", f"{t['mean']:.3f}", f"{q['mean']:.2f}")
-                rows.append((sequence.name, name, *cells))
-    if rows:
-        print()
-        print(table(("sequence", "method", "median m", "median deg", "mean m", "mean deg"), rows))
+            tables.append((sequence.name, paper_table(comparison(trajectories, gt, options))))
+    for name, text in tables:
+        print(f"\n{name}:\n{text}")
     return 0

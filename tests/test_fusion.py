@@ -7,15 +7,10 @@ import pytest
 from scipy.stats import chi2
 
 from vkfpos_filter import InputError, se3
+from vkfpos_filter.calibration import calibrate
+from vkfpos_filter.fusion import dead_reckoning, filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
 from vkfpos_filter.predictions import Predictions
-from vkfpos_filter.sequence import (
-    calibrate,
-    dead_reckoning,
-    filter_sequence,
-    single_shot,
-    smooth_sequence,
-)
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 
 RUNS = 200

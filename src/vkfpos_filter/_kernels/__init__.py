@@ -1,0 +1,17 @@
+"""Compiled (numba) kernels for the sequential loops of the filter and the smoother.
+
+The filter and the RTS recursions are sequential in time, so numpy cannot vectorize them over frames,
+and on 4x4 / 6x6 arrays numpy's per-call overhead dominates (hundreds of microseconds a step). Each
+kernel mirrors a numpy reference, named in its docstring, and has a parity test against it
+(``tests/test_kernels.py``, to 1e-10). The layers:
+
+- :mod:`.memory`: views without reference counts (:func:`.memory.unmanaged`), plain copies;
+- :mod:`.linalg`: fixed-size products that skip the zero blocks of SE(3) Jacobians, a 6x6 Cholesky;
+- :mod:`.lie`: SE(3) maps of :mod:`vkfpos_filter._se3` and the pose-vector conversion of
+  :mod:`vkfpos_filter.gaussian`, in place;
+- :mod:`.ekf`: the forward pass of :mod:`vkfpos_filter.ekf` with the sequence policy of
+  :mod:`vkfpos_filter.forward`;
+- :mod:`.smoother`: the recursions of :mod:`vkfpos_filter.smoother`.
+
+``benchmarks/RESULTS.md`` tells what each of the EKF step's choices bought.
+"""

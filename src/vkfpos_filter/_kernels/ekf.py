@@ -1,0 +1,230 @@
+"""The EKF forward pass over whole sequences: the compiled mirror of :mod:`vkfpos_filter.ekf`.
+
+Each step runs the equations of :func:`vkfpos_filter.ekf.predict` and :func:`vkfpos_filter.ekf.update`
+and the sequence policy of :func:`vkfpos_filter.forward.forward_pass` (start at the first APR, gate,
+count rejections, re-initialize) inline; ``tests/test_kernels.py`` pins both to the numpy reference to
+1e-10.
+"""
+
+import numpy as np
+from numba import njit, prange
+
+from ..ekf import ITERATION_TOL
+from ..forward import ForwardPass
+from .lie import (
+    adjoint_inv_into,
+    compose_into,
+    exp_into,
+    inverse_into,
+    jl_inv_into,
+    jr_into,
+    jr_inv_into,
+    log_into,
+    measurement_into,
+)
+from .linalg import (
+    cholesky,
+    cholesky_solve_into,
+    dot,
+    matmul6,
+    matmul6_block,
+    matmul6_by_block,
+    matmul6_by_blockdiag,
+    sandwich_block,
+    symmetric_product_block,
+)
+from .memory import copy_into, copy_vector_into, unmanaged
+
+
+@njit(cache=True)
+def _joseph_into(IKH, IKHP, K, KR, out):
+    """out = (I - K H) P (I - K H)^T + K R K^T (exactly symmetric) from IKH = I - K H, IKHP = (I - K H) P
+    and KR = K R."""
+    for i in range(6):
+        for j in range(i, 6):
+            acc = 0.0
+            for k in range(6):
+                acc += IKHP[i, k] * IKH[j, k] + KR[i, k] * K[j, k]
+            out[i, j] = out[j, i] = acc
+
+
+@njit(cache=True)
+def _gain_into(P, Rm, H, HP, S, L, d, KT, K):
+    """S = H P H^T + R, its Cholesky factor L (1 / diag in d) and the gain K = P H^T S^-1 (K^T = S^-1 H P).
+
+    H is block upper triangular, as every SE(3) Jacobian and their products are.
+    """
+    matmul6_block(H, P, HP)
+    symmetric_product_block(HP, H, S)
+    for i in range(6):
+        for j in range(6):
+            S[i, j] += Rm[i, j]
+    cholesky(S, L, d)
+    copy_into(HP, KT)
+    cholesky_solve_into(L, d, KT)
+    for i in range(6):
+        for j in range(6):
+            K[i, j] = KT[j, i]
+
+
+@njit(cache=True)
+def _predict_into(x_prev, p_prev, U, Q, F, x, p, m6):
+    """X^- = X U, P^- = F P F^T + Q (vkfpos_filter.ekf.predict), from x_prev, p_prev into x, p; m6 is (2, 6, 6)
+    scratch."""
+    compose_into(x_prev, U, x)
+    sandwich_block(F, p_prev, m6[0], m6[1])
+    for i in range(6):
+        for j in range(6):
+            p[i, j] = m6[0, i, j] + Q[i, j]
+
+
+@njit(cache=True)
+def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
+    """One correction of x, p in place (vkfpos_filter.ekf.update); returns accepted, nis.
+
+    Scratch: m6 (10, 6, 6), v6 (5, 6), m4 (2, 4, 4), m3 (4, 3, 3), passed as
+    plain arrays (a tuple of arrays costs a reference count per member and call).
+    """
+    H, HP, S, L, KT, K, IKH, A, B, J = m6[0], m6[1], m6[2], m6[3], m6[4], m6[5], m6[6], m6[7], m6[8], m6[9]
+    r, delta, e, y, d = v6[0], v6[1], v6[2], v6[3], v6[4]
+    T, E = m4[0], m4[1]
+    inverse_into(x, T)
+    compose_into(T, Z, E)
+    log_into(E, r)  # r = Log((X^-)^-1 Z)
+    jl_inv_into(r, H, m3)  # H = Jl^-1(r)
+    _gain_into(p, Rm, H, HP, S, L, d, KT, K)
+    copy_vector_into(r, y)
+    cholesky_solve_into(L, d, y.reshape(6, 1))
+    nis = dot(r, y)  # r^T S^-1 r
+    if nis > threshold:
+        return False, nis
+    for i in range(6):
+        delta[i] = dot(K[i], r)  # delta = K r
+    if iterations > 1:
+        inverse_into(Z, T)
+        compose_into(T, x, E)  # Z^-1 X^-, the same in every iteration
+    for _ in range(iterations - 1):
+        exp_into(delta, A[:4, :4])
+        compose_into(E, A[:4, :4], T)
+        log_into(T, e)  # e_i = Log(Z^-1 X^- Exp(delta_i))
+        jr_inv_into(e, A, m3)
+        jr_into(delta, B, m3)
+        matmul6(A, B, H)  # H_i = Jr^-1(e_i) Jr(delta_i)
+        _gain_into(p, Rm, H, HP, S, L, d, KT, K)
+        for i in range(6):
+            y[i] = dot(H[i], delta) - e[i]  # H_i delta_i - e_i
+        converged = True
+        for i in range(6):
+            step = dot(K[i], y)  # delta_{i+1} = K_i (H_i delta_i - e_i)
+            converged = converged and abs(step - delta[i]) < ITERATION_TOL
+            e[i] = step
+        copy_vector_into(e, delta)
+        if converged:
+            break
+    # Joseph form, then the reset to the chart of X^- Exp(delta): P = Jr(delta) P^+ Jr(delta)^T
+    matmul6_by_block(K, H, IKH)
+    for i in range(6):
+        for j in range(6):
+            IKH[i, j] = (1.0 if i == j else 0.0) - IKH[i, j]
+    matmul6(IKH, p, A)  # (I - K H) P^-
+    matmul6_by_blockdiag(K, Rm, B)  # K R
+    _joseph_into(IKH, A, K, B, S)
+    jr_into(delta, J, m3)
+    sandwich_block(J, S, p, A)
+    exp_into(delta, E)
+    compose_into(x, E, T)  # X = X^- Exp(delta)
+    copy_into(T, x)
+    return True, nis
+
+
+@njit(cache=True, parallel=True)
+def ekf_forward(
+    apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, keep_priors, blocks
+):  # fmt: skip
+    """The EKF over pose vectors (B, N, 6) and their block or per-axis variances (B, N, 2 | 6) (N - 1 for
+    the RPR), and valid (B, N).
+
+    reinit_after < 0 means never. Returns X, P, nis, accepted, X_prior, P_prior (batch-major: (B, N, ...))
+    and start, the fields of vkfpos_filter.forward.ForwardPass. Each step converts its own APR and RPR into the tangent
+    space (Z, R, U, Q, F), so nothing of size (N, B, 6, 6) goes through memory but the results; the batch
+    is cut into ``blocks`` that run on all cores, time outside, batch inside (memory order); each step
+    works in place on scratch arrays (at 6x6, allocating temporaries costs more than the arithmetic) and
+    takes its views of unmanaged arrays (see memory.unmanaged).
+    """
+    B, N = valid.shape
+    out_X, out_P = np.empty((B, N, 4, 4)), np.empty((B, N, 6, 6))
+    prior_shape = (B, N) if keep_priors else (1, 1)
+    out_X_prior, out_P_prior = np.empty(prior_shape + (4, 4)), np.empty(prior_shape + (6, 6))
+    nis, accepted = np.full((B, N), np.nan), np.zeros((B, N), np.bool_)
+    start, rejections = np.zeros(B, np.int64), np.zeros(B, np.int64)
+    for b in range(B):
+        while not valid[b, start[b]]:
+            start[b] += 1
+    blocks = max(1, min(B, blocks))
+    scratch6, scratch4, scratch3 = (
+        np.empty((blocks, 13, 6, 6)),
+        np.empty((blocks, 3, 4, 4)),
+        np.empty((blocks, 4, 3, 3)),
+    )
+    scratch_vectors = np.empty((blocks, 6, 6))
+    # unmanaged views (see unmanaged) of the arrays the loop takes views of, all of which outlive it:
+    # arguments, results, and scratch the loop itself indexes
+    apr_pose, apr_var, rpr_pose, rpr_var = (
+        unmanaged(apr_pose),
+        unmanaged(apr_var),
+        unmanaged(rpr_pose),
+        unmanaged(rpr_var),
+    )
+    X, P, X_prior, P_prior = unmanaged(out_X), unmanaged(out_P), unmanaged(out_X_prior), unmanaged(out_P_prior)
+    for block in prange(blocks):
+        m6, m4, m3 = unmanaged(scratch6[block]), unmanaged(scratch4[block]), unmanaged(scratch3[block])
+        v6 = unmanaged(scratch_vectors[block])
+        Z, R, U, Q, F = m4[2], m6[10], m4[1], m6[11], m6[12]
+        var = v6[5]
+        for k in range(N):
+            for b in range(block * B // blocks, (block + 1) * B // blocks):
+                k0 = start[b]
+                x, p = X[b, k], P[b, k]
+                if k <= k0:  # frames up to the first APR wait at it
+                    measurement_into(apr_pose[b, k0], apr_var[b, k0], x, p, m3[0], var)
+                    accepted[b, k] = k == k0
+                else:
+                    measurement_into(rpr_pose[b, k - 1], rpr_var[b, k - 1], U, Q, m3[0], var)
+                    adjoint_inv_into(U, F)
+                    _predict_into(X[b, k - 1], P[b, k - 1], U, Q, F, x, p, m6)
+                if keep_priors:
+                    copy_into(x, X_prior[b, k])
+                    copy_into(p, P_prior[b, k])
+                if k > k0 and valid[b, k]:
+                    measurement_into(apr_pose[b, k], apr_var[b, k], Z, R, m3[0], var)
+                    ok, value = _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
+                    nis[b, k], accepted[b, k] = value, ok
+                    rejections[b] = 0 if ok else rejections[b] + 1
+                    if reinit_after > 0 and rejections[b] >= reinit_after:
+                        copy_into(Z, x)
+                        copy_into(R, p)
+                        rejections[b] = 0
+    return out_X, out_P, nis, accepted, out_X_prior, out_P_prior, start
+
+
+def compiled_forward_pass(apr, valid, rpr, options, keep_priors):
+    """:func:`ekf_forward` on the inputs of vkfpos_filter.fusion (pose vectors and scaled variances,
+    batch-major) under ``options`` (a FilterOptions): a vkfpos_filter.forward.ForwardPass."""
+    from numba import get_num_threads
+
+    reinit_after = -1 if options.reinit_after is None else int(options.reinit_after)
+    X, P, nis, accepted, X_prior, P_prior, start = ekf_forward(
+        apr.pose,
+        apr.var,
+        valid,
+        rpr.pose,
+        rpr.var,
+        options.threshold,
+        reinit_after,
+        int(options.iterations),
+        keep_priors,
+        8 * get_num_threads(),
+    )
+    if not keep_priors:
+        X_prior = P_prior = None
+    return ForwardPass(X, P, nis, accepted, X_prior, P_prior, start)

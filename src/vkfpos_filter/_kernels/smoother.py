@@ -1,0 +1,51 @@
+"""The RTS recursions compiled: the mirror of :func:`vkfpos_filter.smoother.rts_smooth`.
+
+The gains depend only on the forward pass and are computed for all frames at once in numpy
+(:func:`vkfpos_filter.smoother.gains`); the mean and covariance recursions run here, frame by frame.
+``tests/test_kernels.py`` checks the result against the numpy smoother to 1e-10.
+"""
+
+import numpy as np
+from numba import njit
+
+from .. import _se3
+from ..smoother import gains
+from .lie import exp, jr, jr_inv, log
+from .linalg import mm, mv
+
+
+def rts_smooth(X, P, X_prior, P_prior, F):
+    """:func:`vkfpos_filter.smoother.rts_smooth` (same arguments and results), compiled."""
+    N = X.shape[-3]
+    if N < 2:
+        return X.copy(), P.copy()
+    batch = X.shape[:-3]
+    flat = (int(np.prod(batch, dtype=int)), N)
+
+    def plain(a, n):
+        return np.ascontiguousarray(a.reshape((flat[0], n) + a.shape[-2:]))
+
+    X_prior_inv = _se3.inverse(X_prior[..., 1:, :, :])
+    G = gains(P, P_prior, F)
+    Xs, Ps = _rts_backward(plain(X, N), plain(P, N), plain(X_prior_inv, N - 1), plain(P_prior, N), plain(G, N - 1))
+    return Xs.reshape(X.shape), Ps.reshape(P.shape)
+
+
+@njit(cache=True)
+def _rts_backward(X, P, X_prior_inv, P_prior, G):
+    """The mean and covariance recursions over batch-major (B, N, ...) arrays; X_prior_inv[b, k] and
+    G[b, k] belong to the step k+1 -> k."""
+    B, N = X.shape[0], X.shape[1]
+    Xs, Ps = X.copy(), P.copy()
+    for b in range(B):
+        for k in range(N - 2, -1, -1):
+            Delta = log(mm(X_prior_inv[b, k], Xs[b, k + 1]))  # Log((X^-_{k+1})^-1 Xs_{k+1})
+            d = mv(G[b, k], Delta)  # d_k = G_k Delta
+            Xs[b, k] = mm(X[b, k], exp(d))  # Xs_k = X_k Exp(d_k)
+            Jr_d = jr(d)
+            A = mm(mm(Jr_d, G[b, k]), jr_inv(Delta))  # Jr(d_k) G_k Jr^-1(Delta)
+            GPG = mm(mm(G[b, k], P_prior[b, k + 1]), G[b, k].T)
+            Bk = mm(mm(Jr_d, P[b, k] - GPG), Jr_d.T)  # Jr(d_k) (P_k - G_k P^-_{k+1} G_k^T) Jr(d_k)^T
+            Ps_k = mm(mm(A, Ps[b, k + 1]), A.T) + Bk
+            Ps[b, k] = 0.5 * (Ps_k + Ps_k.T)
+    return Xs, Ps

@@ -1,0 +1,200 @@
+"""Filter, smooth or dead-reckon whole sequences of predictions.
+
+The functions here take :class:`~vkfpos_filter.predictions.Predictions` (one, or a list of equally long
+ones that then run as one batch) and :class:`~vkfpos_filter.options.FilterOptions`, run the forward pass
+(:mod:`vkfpos_filter.forward`: the compiled EKF, or the UKF) and, for smoothing, the RTS pass
+(:mod:`vkfpos_filter.smoother`) backward. The network covariances are converted into the tangent space
+inside the compiled step (:mod:`vkfpos_filter.gaussian` is the reference).
+
+Each sequence starts at its first frame with an absolute measurement; frames before it are
+dead-reckoned backwards from there through the RPR.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+
+from . import _se3
+from .errors import InputError
+from .forward import ForwardPass, forward_pass
+from .gaussian import pose_vector_covariance, tangent_covariance, variance_scale
+from .options import FilterOptions
+from .predictions import Predictions
+from .trajectory import Trajectory
+
+__all__ = ["filter_sequence", "smooth_sequence", "dead_reckoning", "single_shot"]
+
+
+def _as_batch(predictions):
+    if isinstance(predictions, Predictions):
+        return [predictions], False
+    batch = list(predictions)
+    if not batch or not all(isinstance(p, Predictions) for p in batch):
+        raise InputError("expected a Predictions or a non-empty list of Predictions")
+    lengths = {len(p) for p in batch}
+    if len(lengths) > 1:
+        raise InputError(f"a batch of sequences must have one length, got lengths {sorted(lengths)}")
+    return batch, True
+
+
+def _options(options, changes):
+    if options is None:
+        options = FilterOptions()
+    elif not isinstance(options, FilterOptions):
+        raise InputError(f"`options` must be a FilterOptions, got {type(options).__name__}")
+    return options.with_changes(**changes)
+
+
+class _Inputs(NamedTuple):
+    """Batch-major pose vectors (B, M, 6) and their scaled block or per-axis variances (B, M, 2 | 6): what
+    the kernels take for the APR (M = N) or the RPR (M = N - 1)."""
+
+    pose: np.ndarray
+    var: np.ndarray
+
+
+def _vector_inputs(batch, apr_scale, rpr_scale):
+    """The APR's and the RPR's _Inputs and valid (B, N); frames without an APR get placeholders (zero pose,
+    unit variances)."""
+    valid = np.array([p.apr_valid for p in batch])
+    apr = _Inputs(_stack(p.apr_pose for p in batch), _variances([p.apr_log_var for p in batch], apr_scale))
+    if not valid.all():
+        apr.pose[~valid] = 0.0
+        apr.var[~valid] = 1.0
+    rpr = _Inputs(_stack(p.rpr_pose for p in batch), _variances([p.rpr_log_var for p in batch], rpr_scale))
+    return apr, valid, rpr
+
+
+def _stack(arrays):
+    """One float64 array (B, ...) of equally shaped arrays."""
+    return np.array(list(arrays), dtype=np.float64)
+
+
+def _variances(log_vars, scale):
+    """Scaled variances (B, M, 2 | 6) of the sequences' block or per-axis log-variances (a batch that mixes
+    the two is expanded per axis); see gaussian.pose_vector_covariance."""
+    if len({v.shape[-1] for v in log_vars}) > 1:
+        log_vars = [np.repeat(v, 3, axis=-1) if v.shape[-1] == 2 else v for v in log_vars]
+    var = np.exp(_stack(log_vars))
+    per_axis = variance_scale(scale)
+    var *= per_axis[[0, 3]] if var.shape[-1] == 2 else per_axis
+    return var
+
+
+def _forward(apr, valid, rpr, options, keep_priors):
+    """The forward pass of ``options.estimator`` over batch-major inputs: a ForwardPass."""
+    if options.estimator == "ekf":
+        from ._kernels.ekf import compiled_forward_pass
+
+        return compiled_forward_pass(apr, valid, rpr, options, keep_priors)
+    from ._kernels.lie import pose_inputs
+    from .ukf import UnscentedSE3Filter
+
+    def make_filter():
+        return UnscentedSE3Filter(gate=options.gate, reinit_after=options.reinit_after)
+
+    return forward_pass(make_filter, *pose_inputs(*apr), valid, *pose_inputs(*rpr))
+
+
+def _smoothed(forward, rpr):
+    """The forward pass with X, P replaced by the RTS smoother's."""
+    from ._kernels.lie import adjoint_inverse, pose_inputs
+    from ._kernels.smoother import rts_smooth
+
+    U, _ = pose_inputs(*rpr)
+    F = adjoint_inverse(U)
+    F = np.concatenate((np.broadcast_to(np.eye(6), (F.shape[0], 1, 6, 6)), F), axis=1)  # F[:, 0] unused
+    Xs, Ps = rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F)
+    return forward._replace(X=Xs, P=Ps)
+
+
+def _backfill(forward, rpr):
+    """Dead-reckon frames before each sequence's first APR backwards: X_k = X_{k+1} U_k^-1, in place."""
+    from ._kernels.lie import pose_inputs
+
+    X, P, start = forward.X, forward.P, forward.start
+    for b in np.flatnonzero(start > 0):
+        U, Q = pose_inputs(rpr.pose[b : b + 1, : start[b]], rpr.var[b : b + 1, : start[b]])
+        for k in range(start[b] - 1, -1, -1):
+            Ad = _se3.adjoint(U[0, k])
+            X[b, k] = X[b, k + 1] @ _se3.inverse(U[0, k])
+            P[b, k] = Ad @ (P[b, k + 1] + Q[0, k]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
+
+
+def _trajectories(batch, is_batch, forward: ForwardPass):
+    """Trajectories of a batch-major pass, each a contiguous block of its own."""
+    X, P, nis, accepted = (np.ascontiguousarray(a) for a in forward[:4])
+    times = np.stack([p.timestamps for p in batch])
+    out = [Trajectory(times[b], X[b], P[b], nis[b], accepted[b]) for b in range(len(batch))]
+    return out if is_batch else out[0]
+
+
+def _run(predictions, options, *, smooth):
+    batch, is_batch = _as_batch(predictions)
+    apr, valid, rpr = _vector_inputs(batch, options.apr_scale, options.rpr_scale)
+    forward = _forward(apr, valid, rpr, options, keep_priors=smooth)
+    if smooth:
+        forward = _smoothed(forward, rpr)
+    _backfill(forward, rpr)
+    return _trajectories(batch, is_batch, forward)
+
+
+def filter_sequence(predictions, options=None, **changes):
+    """Causal filtering (the paper's "temporal" result) of one sequence or a batch.
+
+    Parameters
+    ----------
+    predictions : Predictions or list of Predictions
+        A list runs as one batch (all sequences of one length).
+    options : FilterOptions, optional
+        The defaults when omitted.
+    **changes
+        Fields of :class:`~vkfpos_filter.options.FilterOptions` to change (``gate=None``,
+        ``apr_scale=2.0``, ...).
+
+    Returns
+    -------
+    Trajectory or list of Trajectory
+    """
+    return _run(predictions, _options(options, changes), smooth=False)
+
+
+def smooth_sequence(predictions, options=None, **changes):
+    """Offline smoothing: the forward filter, then the SE(3) RTS pass backwards.
+
+    Same parameters and return type as :func:`filter_sequence`; ``nis`` and ``accepted`` are those of
+    the forward pass.
+    """
+    return _run(predictions, _options(options, changes), smooth=True)
+
+
+def dead_reckoning(predictions, options=None, **changes):
+    """RPR alone: chain the relative poses from the first APR pose, with covariances.
+
+    Only ``rpr_scale`` of the options matters.
+
+    Returns
+    -------
+    Trajectory or list of Trajectory
+    """
+    options = _options(options, changes)
+    batch, is_batch = _as_batch(predictions)
+    apr, valid, rpr = _vector_inputs(batch, 1.0, options.rpr_scale)
+    first_only = np.zeros_like(valid)
+    first_only[np.arange(valid.shape[0]), np.argmax(valid, axis=1)] = True
+    forward = _forward(apr, first_only, rpr, FilterOptions(gate=None, reinit_after=None), keep_priors=False)
+    _backfill(forward, rpr)
+    return _trajectories(batch, is_batch, forward)
+
+
+def single_shot(predictions, options=None, **changes):
+    """APR alone (the paper's "single-shot" result) on the frames that have one.
+
+    Only ``apr_scale`` of the options matters.
+    """
+    options = _options(options, changes)
+    p = predictions
+    keep = p.apr_valid
+    poses = _se3.from_pose_vector(p.apr_pose[keep])
+    covs = tangent_covariance(p.apr_pose[keep], pose_vector_covariance(p.apr_log_var[keep], options.apr_scale))
+    return Trajectory(p.timestamps[keep].copy(), poses, covs, np.full(keep.sum(), np.nan), np.ones(keep.sum(), bool))

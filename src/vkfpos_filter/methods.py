@@ -1,0 +1,49 @@
+"""The methods the project compares, under one vocabulary: ``filter``, ``run`` and ``demo`` print and
+write them with these keys and labels.
+
+====================  ============================  =========================================
+key                   label                         what
+====================  ============================  =========================================
+``single_shot``       single-shot (APR)             the APR alone (:func:`~.fusion.single_shot`)
+``rpr_only``          RPR dead-reckoning            the RPR chained (:func:`~.fusion.dead_reckoning`)
+``ekf``               temporal (EKF)                the causal filter (:func:`~.fusion.filter_sequence`)
+``smoother``          smoother (RTS)                the offline smoother (:func:`~.fusion.smooth_sequence`)
+====================  ============================  =========================================
+
+With ``estimator="ukf"`` the filter's label is "temporal (UKF)".
+"""
+
+from .fusion import dead_reckoning, filter_sequence, single_shot, smooth_sequence
+from .options import FilterOptions
+
+__all__ = ["METHODS", "label", "run_methods", "comparison"]
+
+METHODS = ("single_shot", "rpr_only", "ekf", "smoother")
+_LABELS = {
+    "single_shot": "single-shot (APR)",
+    "rpr_only": "RPR dead-reckoning",
+    "ekf": "temporal (EKF)",
+    "smoother": "smoother (RTS)",
+}
+_RUN = {"single_shot": single_shot, "rpr_only": dead_reckoning, "ekf": filter_sequence, "smoother": smooth_sequence}
+
+
+def label(method, options=None):
+    """The printed name of a method key (the filter's names its estimator)."""
+    if method == "ekf" and options is not None and options.estimator == "ukf":
+        return "temporal (UKF)"
+    return _LABELS[method]
+
+
+def run_methods(predictions, options=None, methods=METHODS):
+    """Trajectories of the named methods on one Predictions: dict key -> Trajectory (in ``methods`` order)."""
+    options = FilterOptions() if options is None else options
+    return {name: _RUN[name](predictions, options) for name in methods}
+
+
+def comparison(trajectories, gt, options=None):
+    """:func:`~vkfpos_filter.evaluation.evaluate` of each trajectory against ``gt`` (a Trajectory on the
+    same timestamps): dict label -> result, ready for :func:`~vkfpos_filter.evaluation.paper_table`."""
+    from .evaluation import evaluate
+
+    return {label(name, options): evaluate(t, gt, max_diff=1e-6) for name, t in trajectories.items()}

@@ -1,0 +1,64 @@
+"""The filter's options, owned by one frozen object that the sequence functions, ``localize`` and the
+command line all take (the command line derives its flags and their defaults from it)."""
+
+from dataclasses import dataclass, fields, replace
+
+from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, gate_threshold
+from .errors import InputError
+from .gaussian import variance_scale
+
+__all__ = ["FilterOptions", "ESTIMATORS"]
+
+#: The forward filters: the compiled EKF, or the unscented filter built on filterpy.
+ESTIMATORS = ("ekf", "ukf")
+
+
+@dataclass(frozen=True)
+class FilterOptions:
+    """How a sequence is filtered; every field is checked on construction.
+
+    Attributes
+    ----------
+    gate : float or None
+        Chi-square gate probability on the APR updates (6 dof); None disables it.
+    reinit_after : int or None
+        Re-initialize from the APR after this many consecutive rejections; None never does.
+    iterations : int
+        Update iterations (1: EKF, more: iterated EKF).
+    apr_scale, rpr_scale : float or (float, float)
+        Factors on the networks' variances (see :func:`vkfpos_filter.calibration.calibrate`); two
+        values scale the translation and rotation blocks separately.
+    estimator : {"ekf", "ukf"}
+        "ukf" runs the unscented filter of :mod:`vkfpos_filter.ukf` (slow; for comparison).
+    """
+
+    gate: float | None = DEFAULT_GATE
+    reinit_after: int | None = DEFAULT_REINIT_AFTER
+    iterations: int = 1
+    apr_scale: float | tuple = 1.0
+    rpr_scale: float | tuple = 1.0
+    estimator: str = "ekf"
+
+    def __post_init__(self):
+        gate_threshold(self.gate)
+        if self.reinit_after is not None and int(self.reinit_after) < 1:
+            raise InputError(f"`reinit_after` must be >= 1 or None, got {self.reinit_after}")
+        if int(self.iterations) < 1:
+            raise InputError(f"`iterations` must be >= 1, got {self.iterations}")
+        variance_scale(self.apr_scale)
+        variance_scale(self.rpr_scale)
+        if self.estimator not in ESTIMATORS:
+            raise InputError(f"unknown estimator {self.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+
+    @property
+    def threshold(self):
+        """The NIS threshold of the gate (inf without one)."""
+        return gate_threshold(self.gate)
+
+    def with_changes(self, **changes):
+        """A copy with some fields replaced; unknown names are an InputError."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise InputError(f"unknown filter option(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+        return replace(self, **changes) if changes else self
