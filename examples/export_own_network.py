@@ -1,7 +1,8 @@
 """Export your own torch network to the vkfpos contract and plug it in.
 
 A stand-in "network" (replace it with yours) is exported to ONNX as an APR and an
-RPR full model, its metadata is written with vkfpos_filter.onnx_models.write_metadata
+RPR full model, its metadata is built with ModelSpec.build and written with
+vkfpos_filter.onnx_models.write_metadata
 (the same as `vkfpos annotate`), and the pipeline runs it. Needs torch.
 Run: python examples/export_own_network.py [OUT_DIR]
 """
@@ -13,7 +14,7 @@ import torch
 from torch import nn
 
 from vkfpos_filter.demo import demo_sequence
-from vkfpos_filter.onnx_models import load_models, write_metadata
+from vkfpos_filter.onnx_models import ModelSpec, load_models, write_metadata
 from vkfpos_filter.pipeline import localize
 
 
@@ -62,16 +63,17 @@ def main(out_dir="vkfpos-example-export"):
     image = torch.randn(1, 3, 96, 128)
     export(MyAPR(), (image,), ["image"], out / "raw_apr.onnx")
     export(MyRPR(), (image, image), ["image_prev", "image_curr"], out / "raw_rpr.onnx")
-    preprocessing = {
-        "vkfpos.resize": "exact=96x128",
-        "vkfpos.crop": "none",
-        "vkfpos.pixel_mean": "0.485 0.456 0.406",
-        "vkfpos.pixel_std": "0.229 0.224 0.225",
-    }
-    outputs = {"vkfpos.rotation": "rotvec", "vkfpos.log_var": "block"}
     for role in ("apr", "rpr"):
-        metadata = {"vkfpos.role": role, "vkfpos.version": "1", **preprocessing, **outputs}
-        write_metadata(out / f"raw_{role}.onnx", out / "models" / f"{role}.onnx", metadata)
+        spec = ModelSpec.build(
+            role,
+            resize="exact=96x128",
+            crop="none",
+            pixel_mean=(0.485, 0.456, 0.406),
+            pixel_std=(0.229, 0.224, 0.225),
+            rotation="rotvec",
+            log_var="block",
+        )
+        write_metadata(out / f"raw_{role}.onnx", out / "models" / f"{role}.onnx", spec.to_metadata())
     models = load_models(out / "models")  # checks inputs, outputs and metadata
     trajectory, predictions = localize(demo_sequence(frames=20, seed=3), models, mode="smooth", progress=False)
     print(f"plugged in: {len(trajectory)} poses from an untrained network (errors are large, the plumbing works)")

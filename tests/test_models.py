@@ -305,9 +305,10 @@ def test_time_reversal_plays_motions_backwards(tmp_path):
 
 
 def test_chained_rpr_calibration_sees_a_bias():
-    from vkfpos_models.train import CHI2_3_MEDIAN, _chained_nees
+    from vkfpos_models.train import _chained_nees
 
     from vkfpos_filter import se3
+    from vkfpos_filter.calibration import CHI2_MEDIAN
     from vkfpos_filter.datasets.synthetic import Scene, scene_trajectory
 
     _, poses = scene_trajectory(Scene(3), 3000, 7)
@@ -319,7 +320,7 @@ def test_chained_rpr_calibration_sees_a_bias():
     biased = truth + [sigma_t, 0, 0, sigma_r, 0, 0]  # one sigma a frame, always the same way
     zero, one = np.zeros(3), np.ones(3)
     for horizon in (1, 20):
-        scales = [np.median(n) / CHI2_3_MEDIAN for n in _chained_nees(white, log_var, poses, zero, one, horizon)]
+        scales = [np.median(n) / CHI2_MEDIAN[3] for n in _chained_nees(white, log_var, poses, zero, one, horizon)]
         assert np.allclose(scales, 1.0, atol=0.25)  # white errors with the right variance stay consistent
-    bias_scales = [np.median(n) / CHI2_3_MEDIAN for n in _chained_nees(biased, log_var, poses, zero, one, 20)]
+    bias_scales = [np.median(n) / CHI2_MEDIAN[3] for n in _chained_nees(biased, log_var, poses, zero, one, 20)]
     assert min(bias_scales) > 5  # chained, a bias grows like K^2 against a variance growing like K

@@ -1,5 +1,7 @@
 """The ONNX contract, checked with small models built by onnx.helper (no torch)."""
 
+import dataclasses
+
 import _onnx_models as build
 import cv2
 import numpy as np
@@ -218,3 +220,40 @@ def test_model_sets(tmp_path):
     (tmp_path / "junk.onnx").write_bytes(b"junk")
     with pytest.raises(ModelError, match="junk.onnx: not a loadable ONNX model"):
         load_model(tmp_path / "junk.onnx")
+
+
+@pytest.mark.parametrize("role", ["apr", "rpr", "encoder", "apr_head", "rpr_head"])
+@pytest.mark.parametrize(
+    "values",
+    [
+        dict(resize="shorter_side=256", crop="center=224x224", rotation="logq", log_var="axis"),
+        dict(resize="exact=96x128", crop="none", rotation="rotvec", log_var="block"),
+    ],
+)
+def test_spec_metadata_round_trip(role, values):
+    spec = ModelSpec.build(
+        role,
+        pixel_mean=(0.485, 0.456, 0.406),
+        pixel_std=(0.229, 0.224, 0.225),
+        translation_mean=(1.5, -2.0, 0.25),
+        translation_std=(0.5, 0.75, 1.0),
+        **values,
+    )
+    metadata = spec.to_metadata()
+    again = ModelSpec.from_metadata(metadata, "round trip")
+    assert again.to_metadata() == metadata
+    for field in dataclasses.fields(ModelSpec):
+        a, b = getattr(spec, field.name), getattr(again, field.name)
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+    assert metadata["vkfpos.version"] == "1"
+    assert ("vkfpos.resize" in metadata) == (role in ("apr", "rpr", "encoder"))
+    assert ("vkfpos.rotation" in metadata) == (role != "encoder")
+
+
+def test_spec_build_checks_its_values():
+    with pytest.raises(ModelError, match="unknown metadata key"):
+        ModelSpec.build("apr_head", rotation="rotvec", log_var="block", rotations="logq")
+    with pytest.raises(ModelError, match="rotation must be rotvec or logq"):
+        ModelSpec.build("apr_head", rotation="euler", log_var="block")
+    with pytest.raises(ModelError, match="version"):
+        ModelSpec.from_metadata({"vkfpos.role": "encoder", "vkfpos.version": "2"}, "m.onnx")

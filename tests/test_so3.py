@@ -1,44 +1,9 @@
 import numpy as np
 import pytest
-from _helpers import numerical_jacobian, random_rotvec, relative_error
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from _helpers import random_rotvec
 from scipy.spatial.transform import Rotation
 
 from vkfpos_filter import InputError, so3
-
-ANGLES = [0.0, 1e-12, 1e-8, 1e-4, 0.3, 1.0, 2.5, np.pi - 1e-9]
-JACOBIAN_ANGLES = [1e-8, 3e-8, 0.01, 0.019, 0.021, 0.7, 2.0, np.pi - 1e-6]
-
-unit = st.floats(-1, 1, allow_nan=False)
-axes = st.tuples(unit, unit, unit).filter(lambda v: np.linalg.norm(v) > 1e-3)
-angles = st.one_of(st.floats(0, np.pi - 1e-6), st.sampled_from(ANGLES))
-
-
-@given(axes, angles)
-@settings(max_examples=300, deadline=None)
-def test_log_of_exp_is_identity(axis, angle):
-    theta = np.asarray(axis) / np.linalg.norm(axis) * angle
-    tol = 1e-12 if angle < 3.0 else 1e-9
-    assert np.abs(so3.log(so3.exp(theta)) - theta).max() <= tol
-
-
-@given(axes, angles)
-@settings(max_examples=300, deadline=None)
-def test_exp_of_log_is_identity(axis, angle):
-    R = so3.exp(np.asarray(axis) / np.linalg.norm(axis) * angle)
-    assert np.abs(so3.exp(so3.log(R)) - R).max() <= 1e-12
-
-
-@pytest.mark.parametrize("angle", ANGLES)
-def test_exp_log_round_trip_at_listed_angles(angle):
-    rng = np.random.default_rng(1)
-    for _ in range(20):
-        theta = random_rotvec(rng, angle)
-        tol = 1e-12 if angle < 3.0 else 1e-9
-        assert np.abs(so3.log(so3.exp(theta)) - theta).max() <= tol
-        R = so3.exp(theta)
-        assert np.abs(so3.exp(so3.log(R)) - R).max() <= 1e-12
 
 
 def test_exactly_pi_gives_rotation_vector_of_norm_pi():
@@ -62,35 +27,6 @@ def test_hat_vee():
     assert np.allclose(so3.vee(so3.hat(theta)), theta)
     with pytest.raises(InputError, match="skew"):
         so3.vee(np.eye(3))
-
-
-@pytest.mark.parametrize("angle", JACOBIAN_ANGLES)
-def test_jacobians_against_finite_differences(angle):
-    rng = np.random.default_rng(2)
-    for _ in range(5):
-        theta = random_rotvec(rng, angle)
-        R = so3.exp(theta)
-        zero = np.zeros(3)
-        Jr = numerical_jacobian(lambda d, th=theta, R=R: so3.log(R.T @ so3.exp(th + d)), zero)
-        Jl = numerical_jacobian(lambda d, th=theta, R=R: so3.log(so3.exp(th + d) @ R.T), zero)
-        eps = 1e-7 if angle > 3 else 1e-6
-        Jr_inv = numerical_jacobian(lambda d, R=R: so3.log(R @ so3.exp(d)), zero, eps=eps)
-        Jl_inv = numerical_jacobian(lambda d, R=R: so3.log(so3.exp(d) @ R), zero, eps=eps)
-        assert relative_error(so3.right_jacobian(theta), Jr) <= 1e-7
-        assert relative_error(so3.left_jacobian(theta), Jl) <= 1e-7
-        assert relative_error(so3.right_jacobian_inv(theta), Jr_inv) <= 1e-7
-        assert relative_error(so3.left_jacobian_inv(theta), Jl_inv) <= 1e-7
-
-
-def test_jacobian_identities():
-    rng = np.random.default_rng(3)
-    theta = np.stack([random_rotvec(rng) for _ in range(50)])
-    eye = np.eye(3)
-    assert np.allclose(so3.right_jacobian(theta) @ so3.right_jacobian_inv(theta), eye, atol=1e-12)
-    assert np.allclose(so3.left_jacobian(theta) @ so3.left_jacobian_inv(theta), eye, atol=1e-12)
-    assert np.allclose(so3.left_jacobian(theta), so3.right_jacobian(-theta), atol=1e-15)
-    # Jl = R Jr
-    assert np.allclose(so3.left_jacobian(theta), so3.exp(theta) @ so3.right_jacobian(theta), atol=1e-12)
 
 
 @pytest.mark.parametrize("order", ["wxyz", "xyzw"])

@@ -149,12 +149,12 @@ class SyntheticPairs(torch.utils.data.Dataset):
 
     def sample_pose(self, rng):
         from vkfpos_filter import so3
-        from vkfpos_filter.simulation import _R_LOOK_ALONG_X
+        from vkfpos_filter.simulation import R_LOOK_ALONG_X
 
         W, D, _ = self.scene.size
         position = rng.uniform([0.9, 0.9, 1.1], [W - 0.9, D - 0.9, 1.7])
         yaw = rng.uniform(-2.1, 2.1)
-        R = so3.exp([0.0, 0.0, yaw]) @ _R_LOOK_ALONG_X @ so3.exp([rng.normal(-0.3, 0.15), 0.0, rng.normal(0.0, 0.07)])
+        R = so3.exp([0.0, 0.0, yaw]) @ R_LOOK_ALONG_X @ so3.exp([rng.normal(-0.3, 0.15), 0.0, rng.normal(0.0, 0.07)])
         return se3.from_rotation_translation(R, position)
 
     @functools.cached_property

@@ -17,7 +17,7 @@ import onnxruntime as ort
 import torch
 from torch import nn
 
-from vkfpos_filter.onnx_models import write_metadata
+from vkfpos_filter.onnx_models import IMAGE_ROLES, POSE_ROLES, ModelSpec, write_metadata
 
 PARITY_TOL = 1e-4
 
@@ -40,25 +40,18 @@ class _FullRPR(nn.Module):
         return self.rpr_head(self.encoder(image_prev), self.encoder(image_curr))
 
 
-def _floats(values):
-    return " ".join(f"{float(v):.9g}" for v in values)
-
-
 def metadata_for(role, stats):
     """The vkfpos.* metadata of one exported model; ``stats`` holds the training statistics."""
-    meta = {"vkfpos.role": role, "vkfpos.version": "1"}
-    if role in ("apr", "rpr", "encoder"):
-        meta["vkfpos.resize"] = stats["resize"]
-        meta["vkfpos.crop"] = stats.get("crop", "none")
-        meta["vkfpos.pixel_mean"] = _floats(stats["pixel_mean"])
-        meta["vkfpos.pixel_std"] = _floats(stats["pixel_std"])
-    if role in ("apr", "rpr", "apr_head", "rpr_head"):
+    values = {}
+    if role in IMAGE_ROLES:
+        values.update(resize=stats["resize"], crop=stats.get("crop", "none"))
+        values.update(pixel_mean=stats["pixel_mean"], pixel_std=stats["pixel_std"])
+    if role in POSE_ROLES:
         which = "apr" if role.startswith("apr") else "rpr"
-        meta["vkfpos.rotation"] = "rotvec"
-        meta["vkfpos.log_var"] = "block"
-        meta["vkfpos.translation_mean"] = _floats(stats[f"{which}_translation_mean"])
-        meta["vkfpos.translation_std"] = _floats(stats[f"{which}_translation_std"])
-    return meta
+        values.update(rotation="rotvec", log_var="block")
+        values["translation_mean"] = stats[f"{which}_translation_mean"]
+        values["translation_std"] = stats[f"{which}_translation_std"]
+    return ModelSpec.build(role, source="the training statistics", **values).to_metadata()
 
 
 def _export(module, args, input_names, output_names, path):

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from vkfpos_filter.calibration import CHI2_MEDIAN
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.metrics import rotation_errors, translation_errors
 from vkfpos_filter.onnx_models import preprocess
@@ -169,18 +170,8 @@ def validate(net, sequences, spec, stats):
     }
 
 
-def train(args):
-    seed_everything(args.seed)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    train_sequences = _open(args.data, args.train_split)
-    val_sequences = [] if args.val_split == "none" else _open(args.data, args.val_split)
-    stats_seqs = train_sequences[0].stats
-    pixel_mean = stats_seqs.get("pixel_mean", IMAGENET_MEAN)
-    pixel_std = stats_seqs.get("pixel_std", IMAGENET_STD)
-    spec = image_spec(args.resize, pixel_mean, pixel_std)
+def _training_data(args, train_sequences, spec, pixel_mean, pixel_std):
+    """The pair dataset (rendered afresh with --synthetic-scene) and the statistics the export records."""
     synthetic = None
     if args.synthetic_scene:
         from vkfpos_filter.datasets.synthetic import Scene
@@ -197,9 +188,19 @@ def train(args):
             seed=args.seed,
         )
         (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = synthetic.statistics()
+        dataset = synthetic
     else:
         (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = translation_stats(
             train_sequences, args.max_skip, args.time_reversal
+        )
+        dataset = PairDataset(
+            train_sequences,
+            spec,
+            max_skip=args.max_skip,
+            jitter=args.color_jitter,
+            time_reversal=args.time_reversal,
+            seed=args.seed,
+            progress=not args.quiet,
         )
     stats = {
         "resize": resize_text(args.resize),
@@ -211,14 +212,18 @@ def train(args):
         "rpr_translation_std": rpr_std.tolist(),
         "rpr_rotation_scale": rpr_rotation,
     }
+    return dataset, synthetic, stats
+
+
+def _network_and_optimizer(args, stats, checkpoint_path):
+    """The network (pretrained backbone if asked), its optimizer, and the epoch and history to resume at."""
     net = networks.VKFPosNet(args.backbone, args.feature_dim, args.dropout, args.pooling, args.motion)
-    net.rpr_head.head.rotation_scale.fill_(rpr_rotation)
+    net.rpr_head.head.rotation_scale.fill_(stats["rpr_rotation_scale"])
     if args.pretrained:
         missing = networks.load_pretrained(net.encoder.backbone, args.pretrained)
         print(f"loaded {args.pretrained}" + (f"; missing keys: {missing}" if missing else ""))
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     start_epoch, history = 0, []
-    checkpoint_path = out / "checkpoint.pt"
     if args.resume:
         if not checkpoint_path.is_file():
             sys.exit(f"--resume: no checkpoint at {checkpoint_path}")
@@ -227,73 +232,81 @@ def train(args):
         optimizer.load_state_dict(checkpoint["optimizer"])
         start_epoch, history = int(checkpoint["epoch"]), json.loads(checkpoint["history"])
         torch.set_rng_state(checkpoint["torch_rng"])
-    if synthetic is not None:
-        dataset = synthetic
-    else:
-        dataset = PairDataset(
-            train_sequences,
-            spec,
-            max_skip=args.max_skip,
-            jitter=args.color_jitter,
-            time_reversal=args.time_reversal,
-            seed=args.seed,
-            progress=not args.quiet,
+    return net, optimizer, start_epoch, history
+
+
+def _train_epoch(net, optimizer, bar, stats, paper_loss):
+    """One pass over the loader with the APR and RPR Gaussian NLLs: mean (L_APR, L_RPR)."""
+
+    def tensor(key):
+        return torch.tensor(stats[key], dtype=torch.float32)
+
+    a_mean, a_std = tensor("apr_translation_mean"), tensor("apr_translation_std")
+    r_mean, r_std = tensor("rpr_translation_mean"), tensor("rpr_translation_std")
+    totals = np.zeros(2)
+    for image_i, image_j, pose_i, pose_j, relative in bar:
+        (p_i, s_i), (p_j, s_j), (p_r, s_r) = net(image_i, image_j)
+        loss_apr = 0.5 * (
+            pose_nll(p_i, s_i, _normalized(pose_i, a_mean, a_std), paper_form=paper_loss)
+            + pose_nll(p_j, s_j, _normalized(pose_j, a_mean, a_std), paper_form=paper_loss)
         )
+        loss_rpr = pose_nll(p_r, s_r, _normalized(relative, r_mean, r_std), paper_form=paper_loss)
+        loss = loss_apr + loss_rpr
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        totals += (loss_apr.item(), loss_rpr.item())
+        bar.set_postfix(L_APR=f"{loss_apr.item():.3f}", L_RPR=f"{loss_rpr.item():.3f}")
+    return totals / len(bar)
+
+
+def _export_all(net, args, out, stats, input_size):
+    parity = export_models(net, out, stats, input_size=input_size)
+    if args.full:
+        full = export_models(net, out / "full", stats, input_size=input_size, full=True)
+        parity.update({f"full/{k}": v for k, v in full.items()})
+    return parity
+
+
+def train(args):
+    seed_everything(args.seed)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    train_sequences = _open(args.data, args.train_split)
+    val_sequences = [] if args.val_split == "none" else _open(args.data, args.val_split)
+    stats_seqs = train_sequences[0].stats
+    pixel_mean = stats_seqs.get("pixel_mean", IMAGENET_MEAN)
+    pixel_std = stats_seqs.get("pixel_std", IMAGENET_STD)
+    spec = image_spec(args.resize, pixel_mean, pixel_std)
+    dataset, synthetic, stats = _training_data(args, train_sequences, spec, pixel_mean, pixel_std)
+    checkpoint_path = out / "checkpoint.pt"
+    net, optimizer, start_epoch, history = _network_and_optimizer(args, stats, checkpoint_path)
     generator = torch.Generator().manual_seed(args.seed + start_epoch)
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=args.batch, shuffle=True, generator=generator, drop_last=len(dataset) > args.batch
     )
-    a_mean, a_std = torch.tensor(apr_mean, dtype=torch.float32), torch.tensor(apr_std, dtype=torch.float32)
-    r_mean, r_std = torch.tensor(rpr_mean, dtype=torch.float32), torch.tensor(rpr_std, dtype=torch.float32)
     started = time.perf_counter()
     for epoch in range(start_epoch, args.epochs):
         net.train()
         if synthetic is not None:
             synthetic.epoch = epoch
-        totals = np.zeros(2)
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{args.epochs}", unit="batch", disable=args.quiet)
-        for image_i, image_j, pose_i, pose_j, relative in bar:
-            (p_i, s_i), (p_j, s_j), (p_r, s_r) = net(image_i, image_j)
-            loss_apr = 0.5 * (
-                pose_nll(p_i, s_i, _normalized(pose_i, a_mean, a_std), paper_form=args.paper_loss)
-                + pose_nll(p_j, s_j, _normalized(pose_j, a_mean, a_std), paper_form=args.paper_loss)
-            )
-            loss_rpr = pose_nll(p_r, s_r, _normalized(relative, r_mean, r_std), paper_form=args.paper_loss)
-            loss = loss_apr + loss_rpr
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            totals += (loss_apr.item(), loss_rpr.item())
-            bar.set_postfix(L_APR=f"{loss_apr.item():.3f}", L_RPR=f"{loss_rpr.item():.3f}")
-        entry = {"epoch": epoch + 1, "L_APR": totals[0] / len(loader), "L_RPR": totals[1] / len(loader)}
+        l_apr, l_rpr = _train_epoch(net, optimizer, bar, stats, args.paper_loss)
+        entry = {"epoch": epoch + 1, "L_APR": l_apr, "L_RPR": l_rpr}
         if val_sequences:
             entry.update(validate(net, val_sequences, spec, stats))
         history.append(entry)
         print(json.dumps(entry), flush=True)
-        torch.save(
-            {
-                "model": net.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "epoch": epoch + 1,
-                "history": json.dumps(history),
-                "torch_rng": torch.get_rng_state(),
-            },
-            checkpoint_path,
-        )
+        state = {"model": net.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch + 1}
+        torch.save({**state, "history": json.dumps(history), "torch_rng": torch.get_rng_state()}, checkpoint_path)
     elapsed = time.perf_counter() - started
     calibration = None
     if val_sequences and not args.no_calibrate:
         calibration = calibrate_heads(net, val_sequences, spec, stats, rpr_horizon=args.rpr_calibration_horizon)
         print(f"variance scales fitted on the validation split: {json.dumps(calibration)}")
-    input_size = _input_size(train_sequences[0], spec)
-    parity = export_models(net, out, stats, input_size=input_size)
-    if args.full:
-        parity.update(
-            {
-                f"full/{k}": v
-                for k, v in export_models(net, out / "full", stats, input_size=input_size, full=True).items()
-            }
-        )
+    parity = _export_all(net, args, out, stats, _input_size(train_sequences[0], spec))
     summary = {
         "config": net.config,
         "stats": stats,
@@ -308,15 +321,12 @@ def train(args):
     return summary
 
 
-CHI2_3_MEDIAN = 2.3659738843753377
-
-
 def _block_scales(pose, log_var, target):
     """Median-NEES variance scale per block (translation, rotation) of (N, 6) predictions."""
     scales = []
     for block, column in ((slice(0, 3), 0), (slice(3, 6), 1)):
         nees = ((pose[:, block] - target[:, block]) ** 2).sum(1) * np.exp(-log_var[:, column])
-        scales.append(float(np.median(nees) / CHI2_3_MEDIAN))
+        scales.append(float(np.median(nees) / CHI2_MEDIAN[3]))
     return scales
 
 
@@ -385,7 +395,7 @@ def calibrate_heads(net, sequences, spec, stats, *, rpr_horizon=1):
         pose, log_var, target = (np.concatenate(x) for x in zip(*data, strict=True))
         scales = _block_scales(pose, log_var, target)
         if name == "rpr" and chained:
-            scales = [float(np.median(np.concatenate(n)) / CHI2_3_MEDIAN) for n in zip(*chained, strict=True)]
+            scales = [float(np.median(np.concatenate(n)) / CHI2_MEDIAN[3]) for n in zip(*chained, strict=True)]
         with torch.no_grad():
             head.log_var_translation.bias += float(np.log(scales[0]))
             head.log_var_rotation.bias += float(np.log(scales[1]))

@@ -10,10 +10,10 @@ from .errors import InputError
 from .fusion import filter_sequence
 from .gaussian import pose_vector_covariance, tangent_covariance
 
-__all__ = ["calibrate", "Calibration"]
+__all__ = ["calibrate", "Calibration", "CHI2_MEDIAN"]
 
 #: Median of the chi-square distribution with 6 and 3 degrees of freedom.
-_CHI2_MEDIAN = {6: 5.348120627447122, 3: 2.3659738843753377}
+CHI2_MEDIAN = {6: 5.348120627447122, 3: 2.3659738843753377}
 
 
 @dataclass(frozen=True)
@@ -48,9 +48,9 @@ def _nees(errors, covs):
 def _fit_scale(errors, covs, per_block):
     """Median-based variance scale: robust to the gross errors learned regressors make."""
     if not per_block:
-        return float(np.median(_nees(errors, covs)) / _CHI2_MEDIAN[6])
+        return float(np.median(_nees(errors, covs)) / CHI2_MEDIAN[6])
     blocks = (slice(0, 3), slice(3, 6))
-    return tuple(float(np.median(_nees(errors[:, s], covs[:, s, s])) / _CHI2_MEDIAN[3]) for s in blocks)
+    return tuple(float(np.median(_nees(errors[:, s], covs[:, s, s])) / CHI2_MEDIAN[3]) for s in blocks)
 
 
 def _scaled(covs, scale):

@@ -43,6 +43,8 @@ __all__ = [
 
 ROLES = ("apr", "rpr", "encoder", "apr_head", "rpr_head")
 PREFIX = "vkfpos."
+#: The version of the metadata contract that this library writes and reads.
+CONTRACT_VERSION = "1"
 IMAGE_ROLES = ("apr", "rpr", "encoder")
 POSE_ROLES = ("apr", "rpr", "apr_head", "rpr_head")
 IO = {
@@ -88,11 +90,9 @@ class ModelSpec:
     rotation : {"rotvec", "logq"} or None
     log_var : {"block", "axis"} or None
     translation_mean, translation_std : ndarray of shape (3,)
-    version : str
     """
 
     role: str
-    version: str = "1"
     resize: tuple = None
     crop: tuple = None
     pixel_mean: np.ndarray = None
@@ -116,7 +116,12 @@ class ModelSpec:
                 raise ModelError(f"{source}: a {role} model needs metadata {PREFIX}{key}")
             return meta[key]
 
-        fields = {"role": role, "version": meta.get("version", "1")}
+        version = meta.get("version", CONTRACT_VERSION)
+        if version != CONTRACT_VERSION:
+            raise ModelError(
+                f"{source}: metadata {PREFIX}version={version!r}; this library reads version {CONTRACT_VERSION}"
+            )
+        fields = {"role": role}
         if role in IMAGE_ROLES:
             resize = need("resize").strip().lower()
             if resize.startswith("shorter_side="):
@@ -157,6 +162,45 @@ class ModelSpec:
             if np.any(fields["translation_std"] <= 0):
                 raise ModelError(f"{source}: metadata {PREFIX}translation_std must be positive")
         return cls(**fields)
+
+    @classmethod
+    def build(cls, role, *, source="the given values", **values):
+        """A checked spec from values as the metadata states them, e.g. ``resize="shorter_side=256"``,
+        ``pixel_mean=(0.485, 0.456, 0.406)``, ``rotation="logq"`` (None values are left out).
+
+        The values go through :meth:`from_metadata`, so they meet the same checks as a model file's.
+        """
+        unknown = sorted(set(values) - set(_KEYS))
+        if unknown:
+            raise ModelError(f"{source}: unknown metadata key(s) {', '.join(unknown)}; known: {', '.join(_KEYS)}")
+        metadata = {PREFIX + "role": role}
+        for key, value in values.items():
+            if value is not None:
+                metadata[PREFIX + key] = value if isinstance(value, str) else _format_floats(value)
+        return cls.from_metadata(metadata, source)
+
+    def to_metadata(self):
+        """The ``vkfpos.*`` metadata (dict of str) that :meth:`from_metadata` reads back as this spec."""
+        meta = {"role": self.role, "version": CONTRACT_VERSION}
+        if self.role in IMAGE_ROLES:
+            kind, value = self.resize
+            meta["resize"] = f"shorter_side={value}" if kind == "shorter_side" else f"exact={value[0]}x{value[1]}"
+            meta["crop"] = "none" if self.crop is None else f"center={self.crop[0]}x{self.crop[1]}"
+            meta["pixel_mean"] = _format_floats(self.pixel_mean)
+            meta["pixel_std"] = _format_floats(self.pixel_std)
+        if self.role in POSE_ROLES:
+            meta["rotation"], meta["log_var"] = self.rotation, self.log_var
+            meta["translation_mean"] = _format_floats(self.translation_mean)
+            meta["translation_std"] = _format_floats(self.translation_std)
+        return {PREFIX + key: value for key, value in meta.items()}
+
+
+_KEYS = ("resize", "crop", "pixel_mean", "pixel_std", "rotation", "log_var", "translation_mean", "translation_std")
+
+
+def _format_floats(values):
+    """Three numbers as metadata text, exact to float32."""
+    return " ".join(f"{float(v):.9g}" for v in values)
 
 
 def write_metadata(source, target, metadata):
@@ -277,6 +321,34 @@ class Models:
     @property
     def has_rpr(self):
         return (self.rpr_head if self.shared else self.rpr) is not None
+
+    @property
+    def apr_spec(self):
+        """The spec of the model whose outputs are the absolute poses."""
+        return (self.apr_head or self.apr).spec
+
+    @property
+    def rpr_spec(self):
+        """The spec of the model whose outputs are the relative poses."""
+        return (self.rpr_head or self.rpr).spec
+
+    def encode(self, images):
+        """What the APR and the RPR take of each frame: the encoder's features (N, D) of preprocessed
+        images (N, 3, H, W), or the images themselves for full models."""
+        return self.encoder(image=images)["feature"] if self.shared else images
+
+    def absolute(self, codes):
+        """Raw APR outputs (pose (N, 6), log_var (N, 2 | 6)) of the frames' codes (see :meth:`encode`)."""
+        out = self.apr_head(feature=codes) if self.shared else self.apr(image=codes)
+        return out["pose"], out["log_var"]
+
+    def relative(self, codes_prev, codes_curr):
+        """Raw RPR outputs (pose (N, 6), log_var (N, 2 | 6)) of frame pairs' codes (see :meth:`encode`)."""
+        if self.shared:
+            out = self.rpr_head(feature_prev=codes_prev, feature_curr=codes_curr)
+        else:
+            out = self.rpr(image_prev=codes_prev, image_curr=codes_curr)
+        return out["pose"], out["log_var"]
 
 
 def load_models(path, *, provider=None, threads=None):

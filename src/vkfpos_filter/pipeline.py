@@ -49,7 +49,6 @@ class _Frames:
     def __init__(self, sequence, spec, batch, workers, skip_unreadable):
         self.sequence, self.spec, self.batch, self.skip = sequence, spec, batch, skip_unreadable
         self.pool = ThreadPoolExecutor(max_workers=workers) if workers > 0 else None
-        self.unreadable = []
 
     def _load(self, i):
         try:
@@ -111,6 +110,36 @@ def _rpr_from_bridges(n, readable, run_pair, spec):
     return pose, log_var
 
 
+def _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress):
+    """Decode, preprocess, encode and run the APR on every frame, in batches: readable (N,), the frames'
+    codes (dict index -> code, kept for the RPR pairs), APR pose vectors (N, 6) and log-variances."""
+    from tqdm import tqdm
+
+    n = len(sequence)
+    frames = _Frames(sequence, models.image_spec, batch, workers, skip_unreadable)
+    readable = np.zeros(n, bool)
+    apr_pose, apr_log_var, codes = np.full((n, 6), np.nan), None, {}
+    bar = tqdm(total=n, desc=sequence.name, unit="frame", disable=not progress)
+    try:
+        for indices, batch_images in frames.batches():
+            ok = [i for i, image in zip(indices, batch_images, strict=True) if image is not None]
+            readable[ok] = True
+            if ok:
+                code = models.encode(_stack([image for image in batch_images if image is not None]))
+                codes.update(zip(ok, code, strict=True))
+                pose, log_var = decode_outputs(*models.absolute(code), models.apr_spec)
+                if apr_log_var is None:
+                    apr_log_var = np.full((n, log_var.shape[1]), np.nan)
+                apr_pose[ok], apr_log_var[ok] = pose, log_var
+            bar.update(len(indices))
+    finally:
+        frames.close()
+        bar.close()
+    if not readable.any():
+        raise ImageReadError(f"{sequence.name}: none of the {n} images could be read")
+    return readable, codes, apr_pose, apr_log_var
+
+
 def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, progress=True):
     """Run the networks over a sequence and return its :class:`Predictions`.
 
@@ -131,8 +160,6 @@ def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, pr
     progress : bool
         Show a tqdm progress bar with frames/s.
     """
-    from tqdm import tqdm
-
     sequence = _as_sequence(source)
     n = len(sequence)
     if batch < 1:
@@ -141,52 +168,17 @@ def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, pr
         raise InputError("these models have no RPR (rpr or rpr_head): only single frames can be localized")
     if workers is None:
         workers = 1 if (os.cpu_count() or 1) > 2 else 0
-    frames = _Frames(sequence, models.image_spec, batch, workers, skip_unreadable)
-    readable = np.zeros(n, bool)
-    apr_pose, apr_log_var = np.full((n, 6), np.nan), None
-    features, images = None, {}
-    bar = tqdm(total=n, desc=sequence.name, unit="frame", disable=not progress)
-    apr_spec = (models.apr_head or models.apr).spec
-    try:
-        for indices, batch_images in frames.batches():
-            ok = [i for i, image in zip(indices, batch_images, strict=True) if image is not None]
-            readable[ok] = True
-            if ok:
-                stacked = _stack([image for image in batch_images if image is not None])
-                if models.shared:
-                    feature = models.encoder(image=stacked)["feature"]
-                    if features is None:
-                        features = np.zeros((n, feature.shape[1]), np.float32)
-                    features[ok] = feature
-                    out = models.apr_head(feature=feature)
-                else:
-                    out = models.apr(image=stacked)
-                    images.update(zip(ok, stacked, strict=True))  # kept for the RPR pairs
-                pose, log_var = decode_outputs(out["pose"], out["log_var"], apr_spec)
-                if apr_log_var is None:
-                    apr_log_var = np.full((n, log_var.shape[1]), np.nan)
-                apr_pose[ok], apr_log_var[ok] = pose, log_var
-            bar.update(len(indices))
-    finally:
-        frames.close()
-        bar.close()
-    if not readable.any():
-        raise ImageReadError(f"{sequence.name}: none of the {n} images could be read")
+    readable, codes, apr_pose, apr_log_var = _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress)
 
     def run_pairs(pairs):
         outputs = []
         for start in range(0, len(pairs), batch):
             a, b = pairs[start : start + batch].T
-            if models.shared:
-                outputs.append(models.rpr_head(feature_prev=features[a], feature_curr=features[b]))
-            else:
-                prev, curr = _stack([images[i] for i in a]), _stack([images[i] for i in b])
-                outputs.append(models.rpr(image_prev=prev, image_curr=curr))
-        return np.concatenate([o["pose"] for o in outputs]), np.concatenate([o["log_var"] for o in outputs])
+            outputs.append(models.relative(_stack([codes[i] for i in a]), _stack([codes[i] for i in b])))
+        return np.concatenate([pose for pose, _ in outputs]), np.concatenate([log_var for _, log_var in outputs])
 
     if n > 1:
-        rpr_spec = (models.rpr_head or models.rpr).spec
-        rpr_pose, rpr_log_var = _rpr_from_bridges(n, readable, run_pairs, rpr_spec)
+        rpr_pose, rpr_log_var = _rpr_from_bridges(n, readable, run_pairs, models.rpr_spec)
     else:
         rpr_pose, rpr_log_var = np.zeros((0, 6)), np.zeros((0, 2))
     gt = None if sequence.poses is None else se3.to_pose_vector(sequence.poses)

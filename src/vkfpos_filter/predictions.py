@@ -58,11 +58,6 @@ class Predictions:
         return len(self.timestamps)
 
     @property
-    def apr_T(self):
-        """APR poses T_wc, (N, 4, 4); identity where ``apr_valid`` is False."""
-        return se3.from_pose_vector(np.where(self.apr_valid[:, None], self.apr_pose, 0.0))
-
-    @property
     def rpr_T(self):
         """RPR relative poses T_i^-1 T_{i+1}, (N-1, 4, 4)."""
         return se3.from_pose_vector(self.rpr_pose)

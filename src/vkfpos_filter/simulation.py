@@ -17,7 +17,7 @@ from .predictions import Predictions
 __all__ = ["handheld_trajectory", "simulate_predictions"]
 
 #: Camera looking along world +x with world z up (OpenCV axes: x right, y down, z forward).
-_R_LOOK_ALONG_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+R_LOOK_ALONG_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), centre=(0.0, 0.0, 1.4), tilt=0.0, seed=0):
@@ -63,7 +63,7 @@ def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), cent
     roll = 0.1 * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * t + rng.uniform(0, 2 * np.pi))
     R_yaw = so3.exp(yaw[:, None] * np.array([0.0, 0.0, 1.0]))
     R_cam = so3.exp(np.stack((pitch, np.zeros_like(t), roll), axis=1))
-    R_wc = R_yaw @ _R_LOOK_ALONG_X @ R_cam
+    R_wc = R_yaw @ R_LOOK_ALONG_X @ R_cam
     return t, se3.from_rotation_translation(R_wc, position)
 
 

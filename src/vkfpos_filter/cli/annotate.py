@@ -41,26 +41,23 @@ def _triple(text, name):
 def run(args):
     from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
     from ..errors import InputError, ModelError
-    from ..onnx_models import OnnxModel, write_metadata
+    from ..onnx_models import IMAGE_ROLES, POSE_ROLES, ModelSpec, OnnxModel, write_metadata
 
-    metadata = {"vkfpos.role": args.role, "vkfpos.version": "1"}
-    if args.role in ("apr", "rpr", "encoder"):
+    values = {}
+    if args.role in IMAGE_ROLES:
         mean, std = list(IMAGENET_MEAN), list(IMAGENET_STD)
         if args.pixel_stats:
             mean, std = (values.tolist() for values in read_pixel_stats(args.pixel_stats))
         mean = _triple(args.pixel_mean, "--pixel-mean") if args.pixel_mean else mean
         std = _triple(args.pixel_std, "--pixel-std") if args.pixel_std else std
-        metadata.update({"vkfpos.resize": args.resize, "vkfpos.crop": args.crop})
-        metadata["vkfpos.pixel_mean"] = " ".join(f"{v:.9g}" for v in mean)
-        metadata["vkfpos.pixel_std"] = " ".join(f"{v:.9g}" for v in std)
-    if args.role in ("apr", "rpr", "apr_head", "rpr_head"):
-        metadata.update({"vkfpos.rotation": args.rotation, "vkfpos.log_var": args.log_var})
+        values.update(resize=args.resize, crop=args.crop, pixel_mean=mean, pixel_std=std)
+    if args.role in POSE_ROLES:
+        values.update(rotation=args.rotation, log_var=args.log_var)
         if args.pose_stats:
-            translation_mean, translation_std = read_pose_stats(args.pose_stats)
-            metadata["vkfpos.translation_mean"] = " ".join(f"{v:.9g}" for v in translation_mean)
-            metadata["vkfpos.translation_std"] = " ".join(f"{v:.9g}" for v in translation_std)
+            values["translation_mean"], values["translation_std"] = read_pose_stats(args.pose_stats)
     elif args.pose_stats:
         raise InputError(f"--pose-stats applies to pose models, not to role {args.role!r}")
+    metadata = ModelSpec.build(args.role, source="the command line", **values).to_metadata()
     write_metadata(args.model, args.output, metadata)
     print(f"wrote {args.output} with {len(metadata)} vkfpos metadata keys")
     try:

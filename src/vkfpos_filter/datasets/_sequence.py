@@ -75,7 +75,3 @@ class Sequence:
         if self._reader is not None:
             return self._reader(i)
         return read_rgb(self.image_paths[i])
-
-    def describe(self, i):
-        """Where frame i comes from, for messages."""
-        return str(self.image_paths[i]) if self.image_paths is not None else f"{self.name} frame {i}"

@@ -25,7 +25,7 @@ import numpy as np
 
 from .. import se3
 from ..errors import InputError
-from ..simulation import _R_LOOK_ALONG_X, handheld_trajectory
+from ..simulation import R_LOOK_ALONG_X, handheld_trajectory
 
 __all__ = [
     "Scene",
@@ -42,7 +42,7 @@ DEMO_SCENE_SEED = 2025
 TEXTURE_SIZE = 256
 TEXELS_PER_METRE = 64.0
 #: Maps room (scene) coordinates, z up, to the dataset frame, y down: T_dataset = DATASET_FROM_SCENE @ T_scene.
-DATASET_FROM_SCENE = se3.from_rotation_translation(_R_LOOK_ALONG_X.T, np.zeros(3))
+DATASET_FROM_SCENE = se3.from_rotation_translation(R_LOOK_ALONG_X.T, np.zeros(3))
 #: Wall faces: (axis, side) for x=0, x=W, y=0, y=D, floor z=0, ceiling z=H.
 ROOM_FACES = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1))
 
