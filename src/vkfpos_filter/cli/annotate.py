@@ -39,9 +39,10 @@ def _triple(text, name):
 
 
 def run(args):
+    from ..contract import IMAGE_ROLES, POSE_ROLES, ModelSpec
     from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
     from ..errors import InputError, ModelError
-    from ..onnx_models import IMAGE_ROLES, POSE_ROLES, ModelSpec, OnnxModel, write_metadata
+    from ..onnx_models import OnnxModel, write_metadata
 
     values = {}
     if args.role in IMAGE_ROLES:
