@@ -12,6 +12,9 @@ from vkfpos_filter.trajectory import Trajectory
 from vkfpos_filter.trajectory_io import write_trajectory
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "7scenes_stats"
+needs_shared_data = pytest.mark.skipif(
+    not SHARED.is_dir(), reason=f"needs {SHARED}: the shared data beside the repository (CI has it)"
+)
 
 
 def _image(path, value=(10, 20, 30), size=(8, 6)):
@@ -52,6 +55,7 @@ def test_seven_scenes_splits_poses_timestamps(tmp_path):
     assert len(test.image_paths) == 4
 
 
+@needs_shared_data
 def test_seven_scenes_real_stats_files(tmp_path):
     _seven_scenes(tmp_path, split_names=("train_split.txt", "test_split.txt"))
     for name in ("pose_stats.txt", "stats.txt"):

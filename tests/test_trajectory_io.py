@@ -11,6 +11,9 @@ from vkfpos_filter.trajectory import Trajectory
 from vkfpos_filter.trajectory_io import associate, detect_format, read_trajectory, write_trajectory
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
+needs_shared_data = pytest.mark.skipif(
+    not DATA.is_dir(), reason=f"needs {DATA}: the shared data beside the repository (CI has it)"
+)
 
 
 @pytest.fixture
@@ -43,6 +46,7 @@ def test_kitti_round_trip_with_times(tmp_path, trajectory):
     assert np.array_equal(read_trajectory(tmp_path / "poses.txt").timestamps, np.arange(50))
 
 
+@needs_shared_data
 def test_real_tum_file():
     traj = read_trajectory(DATA / "freiburg1_xyz-groundtruth.txt")
     assert len(traj) == 3000
@@ -57,6 +61,7 @@ def test_real_tum_file():
     assert np.allclose(traj.poses[0, :3, 3], values[1:4])
 
 
+@needs_shared_data
 def test_real_kitti_file():
     traj = read_trajectory(DATA / "KITTI_00_gt.txt", times=DATA / "KITTI_00_gt_times.txt")
     assert len(traj) == 4541
@@ -65,6 +70,7 @@ def test_real_kitti_file():
     assert traj.timestamps[-1] > 400
 
 
+@needs_shared_data
 def test_real_euroc_file():
     traj = read_trajectory(DATA / "V102_groundtruth.csv")
     assert len(traj) == 16702
@@ -91,6 +97,7 @@ def test_association_with_offset_and_jitter():
     assert 10 not in j and len(j) == 49
 
 
+@needs_shared_data
 def test_association_real_tum_pair():
     gt = read_trajectory(DATA / "freiburg1_xyz-groundtruth.txt")
     est = read_trajectory(DATA / "freiburg1_xyz-rgbdslam.txt")
