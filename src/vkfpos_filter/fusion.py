@@ -22,7 +22,10 @@ from .options import FilterOptions
 from .predictions import Predictions
 from .trajectory import Trajectory
 
-__all__ = ["filter_sequence", "smooth_sequence", "dead_reckoning", "single_shot"]
+__all__ = ["filter_sequence", "smooth_sequence", "dead_reckoning", "single_shot", "learn_noise", "FIRST_REFIT"]
+
+#: The causal adaptive filter first learns its noise factors after this many frames (then at 2x, 4x, ...).
+FIRST_REFIT = 4
 
 
 def _as_batch(predictions):
@@ -81,6 +84,12 @@ def _variances(log_vars, scale):
     return var
 
 
+def _rescaled(inputs, scale):
+    """_Inputs with the variances multiplied by a number or (translation, rotation) factors."""
+    per_axis = variance_scale(scale)
+    return inputs._replace(var=inputs.var * (per_axis[[0, 3]] if inputs.var.shape[-1] == 2 else per_axis))
+
+
 def _forward(apr, valid, rpr, options, keep_priors):
     """The forward pass of ``options.estimator`` over batch-major inputs: a ForwardPass."""
     if options.estimator == "ekf":
@@ -96,14 +105,20 @@ def _forward(apr, valid, rpr, options, keep_priors):
     return forward_pass(make_filter, *pose_inputs(*apr), valid, *pose_inputs(*rpr))
 
 
-def _smoothed(forward, rpr):
-    """The forward pass with X, P replaced by the RTS smoother's."""
+def _prediction_jacobians(rpr):
+    """F_k = Ad(U_k^-1) (B, N, 6, 6) as the smoother indexes them (F[:, 0] unused)."""
     from ._kernels.lie import adjoint_inverse, pose_inputs
-    from ._kernels.smoother import rts_smooth
 
     U, _ = pose_inputs(*rpr)
     F = adjoint_inverse(U)
-    F = np.concatenate((np.broadcast_to(np.eye(6), (F.shape[0], 1, 6, 6)), F), axis=1)  # F[:, 0] unused
+    return np.concatenate((np.broadcast_to(np.eye(6), (F.shape[0], 1, 6, 6)), F), axis=1)
+
+
+def _smoothed(forward, rpr):
+    """The forward pass with X, P replaced by the RTS smoother's."""
+    from ._kernels.smoother import rts_smooth
+
+    F = _prediction_jacobians(rpr)
     Xs, Ps = rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F)
     return forward._replace(X=Xs, P=Ps)
 
@@ -121,22 +136,118 @@ def _backfill(forward, rpr):
             P[b, k] = Ad @ (P[b, k + 1] + Q[0, k]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
 
 
-def _trajectories(batch, is_batch, forward: ForwardPass):
+def _trajectories(batch, is_batch, forward: ForwardPass, noise=None):
     """Trajectories of a batch-major pass, each a contiguous block of its own."""
     X, P, nis, accepted = (np.ascontiguousarray(a) for a in forward[:4])
     times = np.stack([p.timestamps for p in batch])
-    out = [Trajectory(times[b], X[b], P[b], nis[b], accepted[b]) for b in range(len(batch))]
+    out = [Trajectory(times[b], X[b], P[b], nis[b], accepted[b], noise) for b in range(len(batch))]
     return out if is_batch else out[0]
+
+
+def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0)):
+    """EM (vkfpos_filter.noise.estimate_scales) on unscaled batch-major inputs, from options' factors."""
+    from ._kernels.lie import pose_inputs
+    from .noise import cross_covariances, learn_scales
+
+    F = _prediction_jacobians(rpr)
+
+    def run_smoother(apr_scale, rpr_scale, gated):
+        run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale)
+        if not gated:
+            run_options = run_options.with_changes(gate=None, reinit_after=None)
+        forward = _forward(_rescaled(apr, apr_scale), valid, _rescaled(rpr, rpr_scale), run_options, True)
+        smoothed = _smoothed(forward, _rescaled(rpr, rpr_scale))
+        C = cross_covariances(forward.X, smoothed.X, smoothed.P, forward.X_prior, forward.P, forward.P_prior, F)
+        return forward, smoothed.X, smoothed.P, C
+
+    Z, R = pose_inputs(*apr)
+    U, Q = pose_inputs(*rpr)
+    start = np.argmax(valid, axis=1)
+    inputs = (Z, R, valid, U, Q)
+    return learn_scales(
+        run_smoother, inputs, start, options.threshold, prior_ratio=prior_ratio, iterations=options.em_iterations
+    )
+
+
+def learn_noise(predictions, options=None, **changes):
+    """Learn the factors on the networks' covariances from the predictions alone (EM on the smoother).
+
+    Parameters
+    ----------
+    predictions : Predictions or list of Predictions
+        A list is one batch: the factors are shared by all its sequences (one network, one scene).
+    options, **changes
+        As :func:`filter_sequence`; the gate and the estimator are used, the scales ignored.
+
+    Returns
+    -------
+    vkfpos_filter.noise.NoiseScales
+        Factors (translation, rotation) to pass as ``apr_scale`` and ``rpr_scale``.
+    """
+    options = _options(options, changes)
+    batch, _ = _as_batch(predictions)
+    apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
+    return _learned_scales(apr, valid, rpr, options)
+
+
+def _refit_frames(N):
+    """The frames at which the causal adaptive filter learns its factors anew: 4, 8, 16, ... < N."""
+    frames = []
+    while (frames[-1] * 2 if frames else FIRST_REFIT) < N:
+        frames.append(frames[-1] * 2 if frames else FIRST_REFIT)
+    return frames
+
+
+def _prefix(inputs, n):
+    return _Inputs(inputs.pose[:, :n], inputs.var[:, :n])
+
+
+def _adaptive_forward(apr, valid, rpr, options):
+    """The causal adaptive filter on unscaled inputs: (ForwardPass, NoiseScales or None).
+
+    Frames before the first refit frame use ``options``' factors; frames from refit frame c on (to the
+    next) are filtered with the factors that :func:`learn_noise` finds on frames 0 .. c - 1 (keeping the
+    RPR-to-APR ratio of the factors before unless the data reject it), so every estimate depends on
+    earlier frames only. Refitting at doubling frame counts keeps the total work at
+    about twice one fit on the whole sequence. A refit is skipped while a sequence has no APR yet.
+    """
+    N = valid.shape[1]
+    apr_scale, rpr_scale, scales = options.apr_scale, options.rpr_scale, None
+    bounds = [0] + _refit_frames(N) + [N]
+    pieces = []
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=False):
+        if lo > 0 and valid[:, :lo].any(axis=1).all():
+            ratio = tuple(variance_scale(rpr_scale)[[0, 3]] / variance_scale(apr_scale)[[0, 3]])
+            scales = _learned_scales(_prefix(apr, lo), valid[:, :lo], _prefix(rpr, lo - 1), options, ratio)
+            apr_scale, rpr_scale = scales.apr, scales.rpr
+        run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale)
+        forward = _forward(
+            _rescaled(_prefix(apr, hi), apr_scale), valid[:, :hi], _rescaled(_prefix(rpr, hi - 1), rpr_scale),
+            run_options, False,
+        )  # fmt: skip
+        pieces.append([a[:, lo:hi] for a in forward[:4]])
+    X, P, nis, accepted = (np.concatenate(parts, axis=1) for parts in zip(*pieces, strict=True))
+    return ForwardPass(X, P, nis, accepted, None, None, np.argmax(valid, axis=1)), scales
 
 
 def _run(predictions, options, *, smooth):
     batch, is_batch = _as_batch(predictions)
-    apr, valid, rpr = _vector_inputs(batch, options.apr_scale, options.rpr_scale)
-    forward = _forward(apr, valid, rpr, options, keep_priors=smooth)
+    scales = None
+    if options.noise == "adaptive" and smooth:
+        apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
+        scales = _learned_scales(apr, valid, rpr, options)
+        options = options.with_changes(apr_scale=scales.apr, rpr_scale=scales.rpr)
+    if options.noise == "adaptive" and not smooth:
+        apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
+        forward, scales = _adaptive_forward(apr, valid, rpr, options)
+        rpr = _rescaled(rpr, (1.0, 1.0) if scales is None else scales.rpr)
+    else:
+        apr, valid, rpr = _vector_inputs(batch, options.apr_scale, options.rpr_scale)
+        forward = _forward(apr, valid, rpr, options, keep_priors=smooth)
     if smooth:
         forward = _smoothed(forward, rpr)
     _backfill(forward, rpr)
-    return _trajectories(batch, is_batch, forward)
+    return _trajectories(batch, is_batch, forward, scales)
 
 
 def filter_sequence(predictions, options=None, **changes):

@@ -6,11 +6,14 @@ from dataclasses import dataclass, fields, replace
 from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, gate_threshold
 from .errors import InputError
 from .gaussian import variance_scale
+from .noise import DEFAULT_EM_ITERATIONS
 
-__all__ = ["FilterOptions", "ESTIMATORS"]
+__all__ = ["FilterOptions", "ESTIMATORS", "NOISE_MODES"]
 
 #: The forward filters: the compiled EKF, or the unscented filter built on filterpy.
 ESTIMATORS = ("ekf", "ukf")
+#: Noise models: the networks' covariances as given, or with factors learned from the data.
+NOISE_MODES = ("fixed", "adaptive")
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,8 @@ class FilterOptions:
     apr_scale: float | tuple = 1.0
     rpr_scale: float | tuple = 1.0
     estimator: str = "ekf"
+    noise: str = "fixed"
+    em_iterations: int = DEFAULT_EM_ITERATIONS
 
     def __post_init__(self):
         gate_threshold(self.gate)
@@ -49,6 +54,10 @@ class FilterOptions:
         variance_scale(self.rpr_scale)
         if self.estimator not in ESTIMATORS:
             raise InputError(f"unknown estimator {self.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+        if self.noise not in NOISE_MODES:
+            raise InputError(f"unknown noise model {self.noise!r}; choose one of {', '.join(NOISE_MODES)}")
+        if int(self.em_iterations) < 1:
+            raise InputError(f"`em_iterations` must be >= 1, got {self.em_iterations}")
 
     @property
     def threshold(self):

@@ -76,6 +76,14 @@ def _sigmas(value, name):
     return value
 
 
+def _ar1(white, phi):
+    """Unit-variance AR(1) sequences along axis 0: n_k = phi n_{k-1} + sqrt(1 - phi^2) w_k."""
+    out = white.copy()
+    for k in range(1, len(out)):
+        out[k] = phi * out[k - 1] + np.sqrt(1.0 - phi**2) * white[k]
+    return out
+
+
 def simulate_predictions(
     timestamps,
     poses,
@@ -86,6 +94,8 @@ def simulate_predictions(
     outlier_distance=(2.0, 5.0),
     apr_every=1,
     log_var="block",
+    heteroscedastic=0.0,
+    apr_correlation=0.0,
     seed=0,
 ):
     """APR and RPR predictions along a ground-truth path, as a network would give them.
@@ -109,6 +119,13 @@ def simulate_predictions(
         Keep an APR on every k-th frame only (``apr_valid`` False elsewhere).
     log_var : {"block", "axis"}
         Layout of the reported log-variances.
+    heteroscedastic : float
+        Spread of the per-frame standard deviations: frame k draws ``sigma exp(h z_k)`` with
+        ``z_k ~ N(0, 1)`` for the APR and for the RPR, and reports that frame's variance (0: every frame
+        alike).
+    apr_correlation : float
+        AR(1) coefficient phi in [0, 1) of the APR noise over consecutive frames, with the marginal
+        variance kept at the reported one (consecutive images give nearly the same error); 0: white.
     seed : int
 
     Returns
@@ -124,11 +141,16 @@ def simulate_predictions(
     if log_var not in ("block", "axis"):
         raise InputError(f"`log_var` must be 'block' or 'axis', got {log_var!r}")
     apr_sigma, rpr_sigma = _sigmas(apr_sigma, "apr_sigma"), _sigmas(rpr_sigma, "rpr_sigma")
+    if not (np.isfinite(heteroscedastic) and heteroscedastic >= 0):
+        raise InputError(f"`heteroscedastic` must be a finite number >= 0, got {heteroscedastic}")
+    if not 0.0 <= apr_correlation < 1.0:
+        raise InputError(f"`apr_correlation` must lie in [0, 1), got {apr_correlation}")
     rng = np.random.default_rng(seed)
     gt_pose = se3.to_pose_vector(poses)
-    apr_std = np.repeat(apr_sigma, 3)
-    rpr_std = np.repeat(rpr_sigma, 3)
-    apr_pose = gt_pose + apr_std * rng.standard_normal((n, 6))
+    spread = np.random.default_rng([seed, 1])  # its own stream: the others stay as without spread
+    apr_std = np.repeat(apr_sigma, 3) * np.exp(heteroscedastic * spread.standard_normal((n, 1)))
+    rpr_std = np.repeat(rpr_sigma, 3) * np.exp(heteroscedastic * spread.standard_normal((n - 1, 1)))
+    apr_pose = gt_pose + apr_std * _ar1(rng.standard_normal((n, 6)), apr_correlation)
     outliers = rng.random(n) < outlier_rate
     direction = rng.standard_normal((n, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
@@ -137,18 +159,17 @@ def simulate_predictions(
     relative = se3.to_pose_vector(_se3.inverse(poses[:-1]) @ poses[1:])
     rpr_pose = relative + rpr_std * rng.standard_normal((n - 1, 6))
 
-    def log_variances(sigma, rows):
-        values = 2.0 * np.log(sigma if log_var == "block" else np.repeat(sigma, 3))
-        return np.tile(values, (rows, 1))
+    def log_variances(std):
+        return 2.0 * np.log(std[:, [0, 3]] if log_var == "block" else std)
 
     apr_valid = np.zeros(n, bool)
     apr_valid[:: int(apr_every)] = True
     return Predictions(
         timestamps=timestamps,
         apr_pose=apr_pose,
-        apr_log_var=log_variances(apr_sigma, n),
+        apr_log_var=log_variances(apr_std),
         rpr_pose=rpr_pose,
-        rpr_log_var=log_variances(rpr_sigma, n - 1),
+        rpr_log_var=log_variances(rpr_std),
         apr_valid=apr_valid,
         gt_pose=gt_pose,
         source="simulated predictions",

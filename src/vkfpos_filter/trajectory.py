@@ -25,6 +25,9 @@ class Trajectory:
         NIS of each frame's APR update (NaN where there was none).
     accepted : ndarray of bool, shape (N,)
         Whether each frame's APR update was applied.
+    noise : vkfpos_filter.noise.NoiseScales or None
+        The factors on the networks' covariances learned with ``noise="adaptive"`` (for a causal filter,
+        those learned last).
     """
 
     timestamps: np.ndarray
@@ -32,6 +35,7 @@ class Trajectory:
     covs: np.ndarray = None
     nis: np.ndarray = None
     accepted: np.ndarray = None
+    noise: object = None
 
     def __post_init__(self):
         n = len(self.timestamps)

@@ -1,0 +1,385 @@
+"""Noise scales learned from the predictions themselves: EM on the RTS smoother (offline).
+
+The networks' covariances keep their per-frame shape; what is learned is one factor per block::
+
+    R_k = a_b R_k^net        b in {translation, rotation}, on the APR's tangent blocks
+    Q_k = q_b Q_k^net        likewise on the RPR's
+
+(the pose-vector Jacobian is block diagonal, so each block of the tangent covariance scales alone).
+
+EM (Shumway & Stoffer 1982, on the tangent space): the E-step runs the filter and the smoother with the
+current factors and forms the expected squared residuals of the smoothed states, the M-step sets each
+factor to their mean normalized size. With ``Xs_k Exp(delta_k)``, ``delta_k ~ N(0, Ps_k)`` the smoothed
+posterior and ``C_k = cov(delta_{k+1}, delta_k) = Ps_{k+1} A_k^T`` (``A_k`` the smoother's chart-carried
+gain, :func:`cross_covariances`), to first order::
+
+    v_k    = Log(Z_k^-1 Xs_k Exp(delta_k)) = e_k + Jr^-1(e_k) delta_k            e_k = Log(Z_k^-1 Xs_k)
+    E[v v^T]  = e_k e_k^T + Jv Ps_k Jv^T                                         Jv = Jr^-1(e_k)
+    w_k    = Log(U_k^-1 (Xs_k Exp(delta_k))^-1 Xs_{k+1} Exp(delta_{k+1}))
+           = m_k + Jr^-1(m_k) (delta_{k+1} - Ad(M_k^-1) delta_k)                M_k = Xs_k^-1 Xs_{k+1},
+                                                                                  m_k = Log(U_k^-1 M_k)
+    E[w w^T]  = m_k m_k^T + Jw (Ps_{k+1} + D Ps_k D^T - C_k D^T - D C_k^T) Jw^T    Jw = Jr^-1(m_k), D = Ad(M_k^-1)
+    a_b = mean_k tr((R_k,bb^net)^-1 E[v v^T]_bb) / 3                              (M-step; frames the gate kept)
+    q_b = mean_k tr((Q_k,bb^net)^-1 E[w w^T]_bb) / 3
+
+The first E-step runs ungated with the networks' factors and its M-step takes medians (robust to gross
+APR errors while the factors are still far off); the later ones gate with the current factors.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+
+from . import _se3
+from .errors import InputError
+
+__all__ = [
+    "NoiseScales",
+    "estimate_scales",
+    "learn_scales",
+    "apr_correlation",
+    "variogram",
+    "cross_covariances",
+    "residual_ratios",
+    "log_likelihood",
+    "scale_blocks",
+    "DEFAULT_EM_ITERATIONS",
+    "EM_TOL",
+]
+
+#: At most this many EM iterations.
+DEFAULT_EM_ITERATIONS = 80
+#: EM stops when no factor changes by more than this fraction.
+EM_TOL = 1e-3
+#: Median of the chi-square distribution with 3 degrees of freedom, over its mean.
+_CHI2_3_MEDIAN_OVER_MEAN = 2.3659738843753377 / 3.0
+_BLOCKS = (slice(0, 3), slice(3, 6))
+#: Lags (frames) of the variogram that detects time-correlated APR errors.
+VARIOGRAM_LAGS = (1, 2, 3, 5, 8, 13, 21, 34, 55, 89)
+#: Fewest frame pairs a lag of the variogram needs.
+MIN_PAIRS = 30
+#: APR errors count as time-correlated above this AR(1) coefficient (white ones fit 0 to 0.05).
+CORRELATION_THRESHOLD = 0.2
+#: Spread (standard deviation) of the normal prior on the log factors: a factor of 10 is one sigma.
+PRIOR_SPREAD = float(np.log(10.0))
+_NEWTON_STEPS = 8
+#: RPR factors of the extra EM starts, relative to the APR's.
+_START_RATIOS = (1.0, 1e-2, 1e-4)
+#: EM steps each start runs before the best one is kept.
+_START_STEPS = 9
+#: Largest SQUAREM step length |alpha| (in EM steps).
+_MAX_EXTRAPOLATION = 20.0
+
+
+class NoiseScales(NamedTuple):
+    """Variance factors (translation, rotation) on the networks' covariances.
+
+    Attributes
+    ----------
+    apr, rpr : tuple of float
+        ``(a_t, a_r)`` and ``(q_t, q_r)``: the filter's R and Q are these times the networks' blocks.
+    iterations : int
+        EM steps run.
+    apr_correlation : tuple of float
+        The AR(1) coefficients (translation, rotation) found in the APR's errors (0: white).
+    """
+
+    apr: tuple
+    rpr: tuple
+    iterations: int = 0
+    apr_correlation: tuple = (0.0, 0.0)
+
+
+def _transpose(A):
+    return np.swapaxes(A, -1, -2)
+
+
+def cross_covariances(X, Xs, Ps, X_prior, P, P_prior, F):
+    """The smoother's lag-one covariances ``C_k = cov(delta_{k+1}, delta_k) = Ps_{k+1} A_k^T``.
+
+    ``A_k = Jr(d_k) G_k Jr^-1(Delta_k)`` carries the gain between the charts of the smoothed poses
+    (:mod:`vkfpos_filter.smoother`): ``d_k = Log(X_k^-1 Xs_k)``, ``Delta_k = Log((X^-_{k+1})^-1 Xs_{k+1})``.
+    Shapes as :func:`vkfpos_filter.smoother.rts_smooth` (..., N, ...); returns (..., N - 1, 6, 6).
+    """
+    from .smoother import gains
+
+    G = gains(P, P_prior, F)
+    d = _se3.log(_se3.inverse(X[..., :-1, :, :]) @ Xs[..., :-1, :, :])
+    Delta = _se3.log(_se3.inverse(X_prior[..., 1:, :, :]) @ Xs[..., 1:, :, :])
+    A = _se3.jr(d) @ G @ _se3.jr_inv(Delta)
+    return Ps[..., 1:, :, :] @ _transpose(A)
+
+
+def _block_ratios(E, C):
+    """tr(C_bb^-1 E_bb) / 3 per block: (..., 2) of (..., 6, 6)."""
+    return np.stack([np.einsum("...ii->...", np.linalg.solve(C[..., s, s], E[..., s, s])) / 3.0 for s in _BLOCKS], -1)
+
+
+def residual_ratios(Z, R, U, Q, Xs, Ps, C):
+    """Normalized expected squared residuals of the smoothed states (module equations).
+
+    Parameters
+    ----------
+    Z, R : ndarray of shape (B, N, 4, 4), (B, N, 6, 6)
+        APR poses and the networks' tangent covariances (unscaled).
+    U, Q : ndarray of shape (B, N - 1, 4, 4), (B, N - 1, 6, 6)
+        RPR motions and covariances (unscaled).
+    Xs, Ps : ndarray of shape (B, N, 4, 4), (B, N, 6, 6)
+        Smoothed states.
+    C : ndarray of shape (B, N - 1, 6, 6)
+        :func:`cross_covariances`.
+
+    Returns
+    -------
+    apr : ndarray of shape (B, N, 2)
+        ``tr(R_bb^-1 E[v v^T]_bb) / 3`` per frame and block (1 on average when R is right).
+    rpr : ndarray of shape (B, N - 1, 2)
+        The same for the RPR.
+    """
+    e = _se3.log(_se3.inverse(Z) @ Xs)
+    Jv = _se3.jr_inv(e)
+    Ev = e[..., :, None] * e[..., None, :] + Jv @ Ps @ _transpose(Jv)
+    M = _se3.inverse(Xs[..., :-1, :, :]) @ Xs[..., 1:, :, :]
+    m = _se3.log(_se3.inverse(U) @ M)
+    Jw = _se3.jr_inv(m)
+    D = _se3.adjoint(_se3.inverse(M))
+    CDt = C @ _transpose(D)
+    eta = Ps[..., 1:, :, :] + D @ Ps[..., :-1, :, :] @ _transpose(D) - CDt - _transpose(CDt)
+    Ew = m[..., :, None] * m[..., None, :] + Jw @ eta @ _transpose(Jw)
+    return _block_ratios(Ev, R), _block_ratios(Ew, Q)
+
+
+def log_likelihood(forward, Z, R, threshold):
+    """The forward pass's log-likelihood of the APR measurements, up to a constant, with the gate's
+    rejections counted at the gate (a Huber-like bound, so that passes that reject different frames
+    compare): ``-1/2 sum_k (min(NIS_k, threshold) + log det S_k)``, ``S_k = H P^- H^T + R``, ``H = Jl^-1(r)``.
+
+    Z, R are the APR's poses and the tangent covariances the pass used, (B, N, ...); frames without a
+    tried update (NaN NIS) do not count.
+    """
+    tried = np.isfinite(forward.nis)
+    r = _se3.log(_se3.inverse(forward.X_prior[tried]) @ Z[tried])
+    H = _se3.jl_inv(r)
+    S = H @ forward.P_prior[tried] @ _transpose(H) + R[tried]
+    _, log_det = np.linalg.slogdet(S)
+    return float(-0.5 * np.sum(np.minimum(forward.nis[tried], threshold) + log_det))
+
+
+def _chains(U):
+    """W_k = U_0 ... U_{k-1} (B, N, 4, 4) of motions (B, N - 1, 4, 4): the RPR chained from frame 0."""
+    B, M = U.shape[:2]
+    W = np.empty((B, M + 1, 4, 4))
+    W[:, 0] = np.eye(4)
+    for k in range(M):
+        W[:, k + 1] = W[:, k] @ U[:, k]
+    return W
+
+
+def variogram(Z, R, valid, U, start, lags=VARIOGRAM_LAGS):
+    """How the APR's error against the RPR chain grows with the lag, per block: (lags, 2), and the lags.
+
+    For frames k and k + L with an APR, ``D = Log((Z_k W_k^-1 W_{k+L})^-1 Z_{k+L})`` is the APR's error
+    difference plus the RPR's drift over L steps; normalized by the APRs' covariances
+    ``C = Ad R_k Ad^T + R_{k+L}`` (``Ad = Ad((W_k^-1 W_{k+L})^-1)``) its block ratio has mean
+    ``V(L) = a (1 - phi^L) + c L`` for an APR error of factor a and AR(1) coefficient phi (white: phi = 0)
+    and an RPR drift c per step. Medians over the pairs (over the chi-square(3) median/mean) resist gross
+    APR errors. Lags with fewer than ``MIN_PAIRS`` pairs are left out.
+    """
+    W = _chains(U)
+    rows, kept = [], []
+    for L in lags:
+        if L >= valid.shape[1]:
+            break
+        pairs = valid[:, :-L] & valid[:, L:] & (np.arange(valid.shape[1] - L)[None, :] >= start[:, None])
+        if pairs.sum() < MIN_PAIRS:
+            continue
+        chain = _se3.inverse(W[:, :-L][pairs]) @ W[:, L:][pairs]
+        D = _se3.log(_se3.inverse(Z[:, :-L][pairs] @ chain) @ Z[:, L:][pairs])
+        Ad = _se3.adjoint(_se3.inverse(chain))
+        C = Ad @ R[:, :-L][pairs] @ _transpose(Ad) + R[:, L:][pairs]
+        ratios = _block_ratios(D[..., :, None] * D[..., None, :], C)
+        rows.append(np.median(ratios, axis=0) / _CHI2_3_MEDIAN_OVER_MEAN)
+        kept.append(L)
+    return np.array(rows).reshape(-1, 2), np.array(kept, dtype=float)
+
+
+def apr_correlation(Z, R, valid, U, start):
+    """The AR(1) coefficient phi (2,) (translation, rotation) of the APR's errors and their factor a (2,),
+    fitted to :func:`variogram` (least squares on log V over the lags); phi = 0 and a = nan where too few
+    lags have pairs."""
+    from scipy.optimize import least_squares
+
+    V, lags = variogram(Z, R, valid, U, start)
+    phi, a = np.zeros(2), np.full(2, np.nan)
+    if len(lags) < 4:
+        return phi, a
+
+    def misfit(x, V_b):
+        a_b, phi_b, c_b = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1])), np.exp(x[2])
+        return np.log(a_b * (1.0 - phi_b**lags) + c_b * lags) - np.log(V_b)  # log V(L) = log(a (1 - phi^L) + c L)
+
+    for b in range(2):
+        x = least_squares(misfit, [np.log(V[0, b]), 0.0, np.log(V[0, b]) - 5.0], args=(V[:, b],)).x
+        a[b], phi[b] = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1]))
+    return phi, a
+
+
+def _robust_mean(ratios, mask):
+    """Per-block median of the ratios over the masked entries, over the chi-square(3) median/mean: (2,)."""
+    return np.array([np.median(ratios[..., b][mask]) / _CHI2_3_MEDIAN_OVER_MEAN for b in range(2)])
+
+
+def _map_log_factors(ratios, mask, mu):
+    """The M-step with the log-normal prior: log factors (2,) maximizing, per block, in u = log factor,
+    ``-(m/2) (u + rbar e^-u) - (u - mu)^2 / (2 SPREAD^2)`` (m = 3 residuals a frame, rbar their mean
+    ratio); concave, solved by Newton's method from ``log rbar``."""
+    out = np.empty(2)
+    for b in range(2):
+        x = ratios[..., b][mask]
+        m, rbar = 3.0 * x.size, max(float(np.mean(x)), 1e-300) if x.size else 1.0
+        u = np.log(rbar) if x.size else mu[b]
+        for _ in range(_NEWTON_STEPS):
+            slope = -0.5 * m * (1.0 - rbar * np.exp(-u)) - (u - mu[b]) / PRIOR_SPREAD**2
+            curvature = -0.5 * m * rbar * np.exp(-u) - 1.0 / PRIOR_SPREAD**2
+            u -= slope / curvature
+        out[b] = u
+    return out
+
+
+def _log_prior(log_theta, mu):
+    return float(-0.5 * np.sum((log_theta - mu) ** 2) / PRIOR_SPREAD**2)
+
+
+def scale_blocks(C, scale):
+    """Covariances (..., 6, 6) with their translation and rotation blocks times ``scale`` (t, r); the
+    pose-vector covariances are block diagonal, so this is how variance factors act on them."""
+    root = np.sqrt(np.repeat(np.asarray(scale, dtype=np.float64), 3))
+    return C * root[:, None] * root[None, :]
+
+
+def estimate_scales(
+    run_smoother, inputs, threshold, *, prior_ratio=(1.0, 1.0), apr_fixed=None,
+    iterations=DEFAULT_EM_ITERATIONS, tol=EM_TOL,
+):  # fmt: skip
+    """MAP-EM for the four block factors (module notes), from several starts, accelerated by SQUAREM.
+
+    The first, robust step (ungated, medians) gives the APR factors ``a0``; the log factors then get a
+    normal prior of spread ``PRIOR_SPREAD`` centred at ``log a0`` for the APR and ``log(a0 prior_ratio)``
+    for the RPR (the networks' own ratio of RPR to APR variances when ``prior_ratio`` is 1). Without it
+    short stretches give degenerate maxima of the likelihood: a factor at 0, one network believed
+    exactly, its covariance collapsing. On long ones the data outweigh it.
+
+    EM also moves the RPR factors slowly where the APR is much noisier than one RPR step (the
+    likelihood is flat along them) and can settle on the wrong side of that flat ridge; so it starts from
+    the robust step with the RPR factors as it found them and at 1, 1e-2 and 1e-4 times the APR factors,
+    runs each a few steps, keeps the start of highest posterior (:func:`log_likelihood` plus the prior)
+    and runs that one on. Steps are extrapolated in log space (Varadhan & Roland 2008, SQUAREM scheme S3:
+    ``theta' = theta_0 - 2 alpha r + alpha^2 v`` with ``r = M(theta_0) - theta_0``,
+    ``v = M(M(theta_0)) - 2 M(theta_0) + theta_0``, ``alpha = -|r| / |v|``), each extrapolation followed by
+    one plain EM step.
+
+    Parameters
+    ----------
+    run_smoother : callable
+        ``run_smoother(apr_scale, rpr_scale, gated)`` -> (forward pass with priors, Xs, Ps, C) for factors
+        (translation, rotation) of the APR and the RPR (see :func:`vkfpos_filter.fusion.learn_noise`).
+    inputs : tuple
+        ``(Z, R, valid, U, Q)``: the networks' tangent inputs, batch-major, unscaled.
+    threshold : float
+        The gate's NIS threshold (for the likelihood; inf without a gate).
+    prior_ratio : (float, float)
+        Prior RPR over APR factors (translation, rotation).
+    apr_fixed : (float, float), optional
+        Keep the APR factors at these and learn the RPR's only (see :func:`learn_scales`).
+    iterations : int
+        At most this many EM steps (E-step and M-step) in all.
+    tol : float
+        Stop when every factor changes by less than this fraction in one EM step.
+
+    Returns
+    -------
+    NoiseScales
+    """
+    if int(iterations) < 1:
+        raise InputError(f"`iterations` must be >= 1, got {iterations}")
+    Z, R, valid, U, Q = inputs
+    N = valid.shape[1]
+    steps = np.arange(N - 1)[None, :] >= np.argmax(valid, axis=1)[:, None]  # RPR steps inside the pass
+    calls, mu = 0, None
+
+    def em_step(log_theta, gated=True):
+        """(next log factors, log posterior at log_theta)."""
+        nonlocal calls
+        calls += 1
+        theta = np.exp(log_theta)
+        forward, Xs, Ps, C = run_smoother(tuple(theta[:2]), tuple(theta[2:]), gated)
+        apr, rpr = residual_ratios(Z, R, U, Q, Xs, Ps, C)
+        kept = valid & forward.accepted
+        if not gated:
+            return np.concatenate((_robust_mean(apr, kept), _robust_mean(rpr, steps) if N > 1 else theta[2:])), None
+        new_apr = _map_log_factors(apr, kept, mu[:2]) if apr_fixed is None else log_theta[:2]
+        new_rpr = _map_log_factors(rpr, steps, mu[2:]) if N > 1 else log_theta[2:]
+        posterior = log_likelihood(forward, Z, scale_blocks(R, theta[:2]), threshold) + _log_prior(log_theta, mu)
+        return np.concatenate((new_apr, new_rpr)), posterior
+
+    def squarem(log_theta, budget):
+        """Run from log_theta for about ``budget`` EM steps: (log factors, log posterior, converged)."""
+        used, posterior = 0, -np.inf
+        while used < budget:
+            theta_1, posterior = em_step(log_theta)
+            used += 1
+            if np.max(np.abs(np.expm1(theta_1 - log_theta))) < tol:
+                return theta_1, posterior, True
+            theta_2, _ = em_step(theta_1)
+            r, v = theta_1 - log_theta, theta_2 - 2.0 * theta_1 + log_theta
+            alpha = -np.linalg.norm(r) / max(np.linalg.norm(v), 1e-300)
+            alpha = min(-1.0, max(alpha, -_MAX_EXTRAPOLATION))
+            log_theta, _ = em_step(log_theta - 2.0 * alpha * r + alpha**2 * v)
+            used += 2
+        return log_theta, posterior, False
+
+    fixed = np.zeros(2) if apr_fixed is None else np.log(np.asarray(apr_fixed, dtype=np.float64))
+    first, _ = em_step(np.concatenate((fixed, fixed)), gated=False)
+    first = np.log(np.maximum(first, 1e-300))
+    if apr_fixed is not None:
+        first[:2] = fixed
+    mu = np.concatenate((first[:2], first[:2] + np.log(np.asarray(prior_ratio, dtype=np.float64))))
+    starts = [first] + [np.concatenate((first[:2], first[:2] + np.log(ratio))) for ratio in _START_RATIOS]
+    runs = [squarem(start, _START_STEPS) for start in starts]
+    log_theta, _, converged = max(runs, key=lambda run: run[1])
+    if not converged:
+        log_theta, _, _ = squarem(log_theta, max(0, int(iterations) - calls))
+    scales = np.exp(log_theta)
+    return NoiseScales(tuple(map(float, scales[:2])), tuple(map(float, scales[2:])), calls)
+
+
+def learn_scales(run_smoother, inputs, start, threshold, *, prior_ratio=(1.0, 1.0), iterations=DEFAULT_EM_ITERATIONS):
+    """The factors of the networks' covariances, learned from the predictions alone.
+
+    White APR errors: MAP-EM over all four factors (:func:`estimate_scales`). APR errors that persist
+    from frame to frame (:func:`apr_correlation` above ``CORRELATION_THRESHOLD`` in a block) carry less
+    information than their number says, and a white-noise EM would explain their slow part as RPR drift
+    (the filter then follows the APR's error); instead the APR factors are set to the effective-sample-size
+    inflation of the fitted ones, ``a (1 + phi) / (1 - phi)`` (the variance of the mean of an AR(1)
+    sequence, per sample, over that of white noise), and EM learns the RPR factors.
+
+    Parameters
+    ----------
+    run_smoother, inputs, threshold, prior_ratio, iterations
+        As :func:`estimate_scales`.
+    start : ndarray of int, shape (B,)
+        Each sequence's first frame with an APR.
+
+    Returns
+    -------
+    NoiseScales
+    """
+    Z, R, valid, U, _ = inputs
+    phi, a = apr_correlation(Z, R, valid, U, start)
+    apr_fixed = None
+    if np.max(phi) > CORRELATION_THRESHOLD:
+        apr_fixed = tuple(map(float, a * (1.0 + phi) / (1.0 - phi)))
+    scales = estimate_scales(
+        run_smoother, inputs, threshold, prior_ratio=prior_ratio, apr_fixed=apr_fixed, iterations=iterations
+    )
+    return scales._replace(apr_correlation=tuple(map(float, phi)))
