@@ -25,7 +25,7 @@ from .trajectory import Trajectory
 __all__ = ["filter_sequence", "smooth_sequence", "dead_reckoning", "single_shot", "learn_noise", "FIRST_REFIT"]
 
 #: The causal adaptive filter first learns its noise factors after this many frames (then at 2x, 4x, ...).
-FIRST_REFIT = 4
+FIRST_REFIT = 40
 
 
 def _as_batch(predictions):
@@ -164,9 +164,11 @@ def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0)):
     U, Q = pose_inputs(*rpr)
     start = np.argmax(valid, axis=1)
     inputs = (Z, R, valid, U, Q)
+    fallback = (options.apr_scale, options.rpr_scale)
     return learn_scales(
-        run_smoother, inputs, start, options.threshold, prior_ratio=prior_ratio, iterations=options.em_iterations
-    )
+        run_smoother, inputs, start, options.threshold, prior_ratio=prior_ratio, fallback=fallback,
+        iterations=options.em_iterations,
+    )  # fmt: skip
 
 
 def learn_noise(predictions, options=None, **changes):
@@ -191,7 +193,7 @@ def learn_noise(predictions, options=None, **changes):
 
 
 def _refit_frames(N):
-    """The frames at which the causal adaptive filter learns its factors anew: 4, 8, 16, ... < N."""
+    """The frames at which the causal adaptive filter learns its factors anew: 40, 80, 160, ... < N."""
     frames = []
     while (frames[-1] * 2 if frames else FIRST_REFIT) < N:
         frames.append(frames[-1] * 2 if frames else FIRST_REFIT)

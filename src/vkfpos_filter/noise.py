@@ -32,6 +32,7 @@ import numpy as np
 
 from . import _se3
 from .errors import InputError
+from .gaussian import variance_scale
 
 __all__ = [
     "NoiseScales",
@@ -39,6 +40,7 @@ __all__ = [
     "learn_scales",
     "apr_correlation",
     "variogram",
+    "Correlation",
     "cross_covariances",
     "residual_ratios",
     "log_likelihood",
@@ -63,6 +65,10 @@ CORRELATION_THRESHOLD = 0.2
 #: Spread (standard deviation) of the normal prior on the log factors: a factor of 10 is one sigma.
 PRIOR_SPREAD = float(np.log(10.0))
 _NEWTON_STEPS = 8
+#: Learned factors stay within [1e-6, 1e6] of the networks' variances.
+_LOG_BOUND = float(np.log(1e6))
+#: The AR(1) coefficient is capped here (an inflation of at most (1 + 0.9) / (1 - 0.9) = 19).
+MAX_CORRELATION = 0.9
 #: RPR factors of the extra EM starts, relative to the APR's.
 _START_RATIOS = (1.0, 1e-2, 1e-4)
 #: EM steps each start runs before the best one is kept.
@@ -82,12 +88,16 @@ class NoiseScales(NamedTuple):
         EM steps run.
     apr_correlation : tuple of float
         The AR(1) coefficients (translation, rotation) found in the APR's errors (0: white).
+    identified : bool
+        False where the errors persist beyond what the predictions resolve and the factors are the
+        fallback ones (:func:`learn_scales`).
     """
 
     apr: tuple
     rpr: tuple
     iterations: int = 0
     apr_correlation: tuple = (0.0, 0.0)
+    identified: bool = True
 
 
 def _transpose(A):
@@ -203,25 +213,50 @@ def variogram(Z, R, valid, U, start, lags=VARIOGRAM_LAGS):
     return np.array(rows).reshape(-1, 2), np.array(kept, dtype=float)
 
 
+class Correlation(NamedTuple):
+    """The variogram's fit (:func:`apr_correlation`), per block (translation, rotation).
+
+    Attributes
+    ----------
+    phi : ndarray of shape (2,)
+        AR(1) coefficient of the APR's errors from frame to frame (0: white).
+    a : ndarray of shape (2,)
+        Factor of the APR's variances (the variogram's plateau); NaN where too few lags have pairs.
+    drift : ndarray of shape (2,)
+        The RPR chain's drift per step, in units of the APR's variances.
+    resolved : bool
+        The plateau shows: phi < MAX_CORRELATION and the drift over the APR's correlation length
+        ``3 / (1 - phi)`` stays below the plateau, in both blocks. Otherwise the APR's persistence and
+        the RPR's drift cannot be told apart from the predictions alone.
+    """
+
+    phi: np.ndarray
+    a: np.ndarray
+    drift: np.ndarray
+    resolved: bool
+
+
 def apr_correlation(Z, R, valid, U, start):
-    """The AR(1) coefficient phi (2,) (translation, rotation) of the APR's errors and their factor a (2,),
-    fitted to :func:`variogram` (least squares on log V over the lags); phi = 0 and a = nan where too few
-    lags have pairs."""
+    """Fit ``V(L) = a (1 - phi^L) + c L`` to :func:`variogram` (least squares on log V over the lags):
+    a :class:`Correlation` (phi = 0, a = NaN and unresolved where fewer than 4 lags have pairs)."""
     from scipy.optimize import least_squares
 
     V, lags = variogram(Z, R, valid, U, start)
-    phi, a = np.zeros(2), np.full(2, np.nan)
+    phi, a, c = np.zeros(2), np.full(2, np.nan), np.zeros(2)
     if len(lags) < 4:
-        return phi, a
+        return Correlation(phi, a, c, False)
 
     def misfit(x, V_b):
         a_b, phi_b, c_b = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1])), np.exp(x[2])
         return np.log(a_b * (1.0 - phi_b**lags) + c_b * lags) - np.log(V_b)  # log V(L) = log(a (1 - phi^L) + c L)
 
+    V = np.maximum(V, 1e-300)
     for b in range(2):
         x = least_squares(misfit, [np.log(V[0, b]), 0.0, np.log(V[0, b]) - 5.0], args=(V[:, b],)).x
-        a[b], phi[b] = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1]))
-    return phi, a
+        a[b], phi[b], c[b] = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1])), np.exp(x[2])
+    length = 3.0 / (1.0 - np.minimum(phi, MAX_CORRELATION))
+    resolved = bool(np.all(phi < MAX_CORRELATION) and np.all(c * length < a))
+    return Correlation(phi, a, c, resolved)
 
 
 def _robust_mean(ratios, mask):
@@ -316,11 +351,12 @@ def estimate_scales(
         apr, rpr = residual_ratios(Z, R, U, Q, Xs, Ps, C)
         kept = valid & forward.accepted
         if not gated:
-            return np.concatenate((_robust_mean(apr, kept), _robust_mean(rpr, steps) if N > 1 else theta[2:])), None
+            robust = np.concatenate((_robust_mean(apr, kept), _robust_mean(rpr, steps) if N > 1 else theta[2:]))
+            return np.clip(robust, np.exp(-_LOG_BOUND), np.exp(_LOG_BOUND)), None
         new_apr = _map_log_factors(apr, kept, mu[:2]) if apr_fixed is None else log_theta[:2]
         new_rpr = _map_log_factors(rpr, steps, mu[2:]) if N > 1 else log_theta[2:]
         posterior = log_likelihood(forward, Z, scale_blocks(R, theta[:2]), threshold) + _log_prior(log_theta, mu)
-        return np.concatenate((new_apr, new_rpr)), posterior
+        return np.clip(np.concatenate((new_apr, new_rpr)), -_LOG_BOUND, _LOG_BOUND), posterior
 
     def squarem(log_theta, budget):
         """Run from log_theta for about ``budget`` EM steps: (log factors, log posterior, converged)."""
@@ -340,7 +376,7 @@ def estimate_scales(
 
     fixed = np.zeros(2) if apr_fixed is None else np.log(np.asarray(apr_fixed, dtype=np.float64))
     first, _ = em_step(np.concatenate((fixed, fixed)), gated=False)
-    first = np.log(np.maximum(first, 1e-300))
+    first = np.log(first)
     if apr_fixed is not None:
         first[:2] = fixed
     mu = np.concatenate((first[:2], first[:2] + np.log(np.asarray(prior_ratio, dtype=np.float64))))
@@ -353,15 +389,21 @@ def estimate_scales(
     return NoiseScales(tuple(map(float, scales[:2])), tuple(map(float, scales[2:])), calls)
 
 
-def learn_scales(run_smoother, inputs, start, threshold, *, prior_ratio=(1.0, 1.0), iterations=DEFAULT_EM_ITERATIONS):
+def learn_scales(
+    run_smoother, inputs, start, threshold, *, prior_ratio=(1.0, 1.0), fallback=((1.0, 1.0), (1.0, 1.0)),
+    iterations=DEFAULT_EM_ITERATIONS,
+):  # fmt: skip
     """The factors of the networks' covariances, learned from the predictions alone.
 
     White APR errors: MAP-EM over all four factors (:func:`estimate_scales`). APR errors that persist
     from frame to frame (:func:`apr_correlation` above ``CORRELATION_THRESHOLD`` in a block) carry less
     information than their number says, and a white-noise EM would explain their slow part as RPR drift
-    (the filter then follows the APR's error); instead the APR factors are set to the effective-sample-size
-    inflation of the fitted ones, ``a (1 + phi) / (1 - phi)`` (the variance of the mean of an AR(1)
-    sequence, per sample, over that of white noise), and EM learns the RPR factors.
+    (the filter then follows the APR's error); where the variogram resolves them, the APR factors are set
+    to the effective-sample-size inflation of the fitted ones, ``a (1 + phi) / (1 - phi)`` (the variance
+    of the mean of an AR(1) sequence, per sample, over that of white noise), and EM learns the RPR
+    factors. Where it does not (errors that persist over more frames than the RPR chain holds, as with
+    networks whose errors follow the scene rather than the image noise), nothing can be learned without
+    ground truth: ``fallback`` is returned, marked ``identified=False``.
 
     Parameters
     ----------
@@ -369,17 +411,23 @@ def learn_scales(run_smoother, inputs, start, threshold, *, prior_ratio=(1.0, 1.
         As :func:`estimate_scales`.
     start : ndarray of int, shape (B,)
         Each sequence's first frame with an APR.
+    fallback : ((float, float), (float, float))
+        The APR and RPR factors kept where the errors' persistence is not resolved.
 
     Returns
     -------
     NoiseScales
     """
     Z, R, valid, U, _ = inputs
-    phi, a = apr_correlation(Z, R, valid, U, start)
+    correlation = apr_correlation(Z, R, valid, U, start)
+    phi = tuple(map(float, correlation.phi))
     apr_fixed = None
-    if np.max(phi) > CORRELATION_THRESHOLD:
-        apr_fixed = tuple(map(float, a * (1.0 + phi) / (1.0 - phi)))
+    if max(phi) > CORRELATION_THRESHOLD:
+        if not correlation.resolved:
+            apr, rpr = (tuple(map(float, variance_scale(f)[[0, 3]])) for f in fallback)
+            return NoiseScales(apr, rpr, 0, phi, False)
+        apr_fixed = tuple(map(float, correlation.a * (1.0 + correlation.phi) / (1.0 - correlation.phi)))
     scales = estimate_scales(
         run_smoother, inputs, threshold, prior_ratio=prior_ratio, apr_fixed=apr_fixed, iterations=iterations
     )
-    return scales._replace(apr_correlation=tuple(map(float, phi)))
+    return scales._replace(apr_correlation=phi)
