@@ -1,5 +1,6 @@
 """Smoke and behaviour tests of the filter, calibrate, eval, plot and compare verbs."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -59,9 +60,31 @@ def test_filter_reports_bad_file_in_one_line(files, capsys):
 def test_calibrate(files, capsys):
     assert main(["calibrate", str(files / "pred.npz"), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert 0.7 < result["apr_scale"] < 1.4 and "filter_nees_after" in result
-    assert main(["calibrate", str(files / "pred.npz"), "--per-block"]) == 0
-    assert "--apr-scale" in capsys.readouterr().out
+    assert 0.7 < result["apr_scale"] < 1.4 and "filter_nees_after" in result and result["horizon"] == 30
+    t, T = handheld_trajectory(300, seed=0)
+    honest = simulate_predictions(t, T, seed=1)
+    overconfident = dataclasses.replace(honest, apr_log_var=honest.apr_log_var - np.log(4.0))
+    save_predictions(files / "over.npz", overconfident)
+    assert main(["calibrate", str(files / "over.npz"), "--per-block"]) == 0
+    out = capsys.readouterr().out
+    assert "--noise fixed --apr-scale" in out and "RPR (chained over 30)" in out
+
+
+def test_calibrate_never_suggests_scales_that_hurt(files, capsys):
+    """RPR errors that persist from frame to frame: fitted frame by frame (horizon 1) the RPR looks
+    honest and the fit makes the EKF worse, which is said instead of a command; over the default horizon
+    the fit is suggested and halves the EKF's error."""
+    t, T = handheld_trajectory(600, seed=0)
+    p = simulate_predictions(t, T, seed=1, rpr_correlation=0.95, rpr_sigma=(0.003, 0.002))
+    save_predictions(files / "persistent.npz", p)
+    assert main(["calibrate", str(files / "persistent.npz"), "--per-block", "--horizon", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "not suggested" in out and "--apr-scale" not in out
+    assert main(["calibrate", str(files / "persistent.npz"), "--per-block", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["helps"] and min(result["rpr_scale"]) > 5
+    assert result["filter_error_after"][0] < 0.8 * result["filter_error_before"][0]
+    assert abs(result["filter_nees_after"] - 6) < abs(result["filter_nees_before"] - 6)
 
 
 def test_eval_json_keys(files, capsys):

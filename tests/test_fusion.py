@@ -40,7 +40,7 @@ def _average_nees(trajectories, truths):
 @pytest.mark.parametrize("method", [filter_sequence, smooth_sequence])
 def test_monte_carlo_nees_is_consistent(monte_carlo, method):
     batch, truths = monte_carlo
-    values = _average_nees(method(batch, gate=None), truths)  # (RUNS, FRAMES)
+    values = _average_nees(method(batch, gate=None, noise="fixed"), truths)  # (RUNS, FRAMES)
     low, high = _band(RUNS, 6)
     per_frame = values.mean(axis=0)
     inside = np.mean((per_frame >= low) & (per_frame <= high))
@@ -144,9 +144,9 @@ def test_sparse_apr_and_late_first_measurement():
 
 def test_batched_sequences_equal_single_runs(monte_carlo):
     batch, _ = monte_carlo
-    together = smooth_sequence(batch[:6])
+    together = smooth_sequence(batch[:6], noise="fixed")
     for p, tr in zip(batch[:6], together, strict=True):
-        alone = smooth_sequence(p)
+        alone = smooth_sequence(p, noise="fixed")
         assert np.abs(alone.poses - tr.poses).max() <= 1e-12
         assert np.abs(alone.covs - tr.covs).max() <= 1e-12
     with pytest.raises(InputError, match="one length"):
@@ -156,12 +156,12 @@ def test_batched_sequences_equal_single_runs(monte_carlo):
 def test_a_batch_may_mix_block_and_per_axis_log_variances(monte_carlo):
     batch, _ = monte_carlo
     per_axis = dataclasses.replace(batch[1], apr_log_var=np.repeat(batch[1].apr_log_var, 3, axis=1) + [0, 0.5, 1] * 2)
-    mixed = filter_sequence([batch[0], per_axis], apr_scale=(2.0, 0.5))
+    mixed = filter_sequence([batch[0], per_axis], apr_scale=(2.0, 0.5), noise="fixed")
     for p, tr in zip([batch[0], per_axis], mixed, strict=True):
-        alone = filter_sequence(p, apr_scale=(2.0, 0.5))
+        alone = filter_sequence(p, apr_scale=(2.0, 0.5), noise="fixed")
         assert np.abs(alone.poses - tr.poses).max() <= 1e-12
         assert np.abs(alone.covs - tr.covs).max() <= 1e-12
-    assert np.abs(mixed[1].covs - filter_sequence(batch[1], apr_scale=(2.0, 0.5)).covs).max() > 1e-6
+    assert np.abs(mixed[1].covs - filter_sequence(batch[1], apr_scale=(2.0, 0.5), noise="fixed").covs).max() > 1e-6
 
 
 def single_cut(p):
@@ -187,8 +187,8 @@ def test_calibration_recovers_variance_scales():
     assert abs(result.filter_nees_after - 6) < abs(result.filter_nees_before - 6)
     blocks = calibrate(p, per_block=True)
     assert blocks.apr_scale == pytest.approx((4.0, 4.0), rel=0.2)
-    calibrated = filter_sequence(p, apr_scale=result.apr_scale, rpr_scale=result.rpr_scale)
-    raw = filter_sequence(p)
+    calibrated = filter_sequence(p, apr_scale=result.apr_scale, rpr_scale=result.rpr_scale, noise="fixed")
+    raw = filter_sequence(p, noise="fixed")
     assert np.median(translation_errors(calibrated.poses, T)) < np.median(translation_errors(raw.poses, T))
 
 

@@ -9,36 +9,56 @@ from .ekf import DEFAULT_GATE
 from .errors import InputError
 from .fusion import filter_sequence
 from .gaussian import pose_vector_covariance, tangent_covariance
+from .metrics import rotation_errors, translation_errors
 
-__all__ = ["calibrate", "Calibration", "CHI2_MEDIAN"]
+__all__ = ["calibrate", "chained_errors", "Calibration", "CHI2_MEDIAN", "DEFAULT_HORIZON"]
 
 #: Median of the chi-square distribution with 6 and 3 degrees of freedom.
 CHI2_MEDIAN = {6: 5.348120627447122, 3: 2.3659738843753377}
+#: Frames the RPR is chained over for its fit (about a second at 30 fps, the span between corrections
+#: that matters once APR errors persist).
+DEFAULT_HORIZON = 30
+#: Median errors may grow by this fraction (noise) for the fitted scales still to count as helping.
+ERROR_TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
 class Calibration:
-    """Variance scale factors fitted against ground truth, and the NEES they give.
+    """Variance scale factors fitted against ground truth, and what they do to the EKF.
 
-    ``*_scale`` multiply the predicted variances (one number, or (translation,
-    rotation) when fitted per block). NEES values are means over frames (6 is
-    ideal for a consistent 6-dof estimate).
+    ``*_scale`` multiply the predicted variances (one number, or (translation, rotation) when fitted per
+    block). NEES values are means over frames (6 is ideal for a consistent 6-dof estimate); errors are
+    the EKF's median translation (m) and rotation (deg) errors. ``horizon`` is the number of frames the RPR
+    was chained over for its fit.
     """
 
     apr_scale: object
     rpr_scale: object
+    horizon: int
     apr_nees_before: float
     apr_nees_after: float
     rpr_nees_before: float
     rpr_nees_after: float
     filter_nees_before: float
     filter_nees_after: float
+    filter_error_before: tuple
+    filter_error_after: tuple
+
+    @property
+    def helps(self):
+        """The fitted scales bring the EKF's mean NEES closer to 6 without a median error 1 % larger."""
+        closer = abs(np.log(self.filter_nees_after / 6.0)) <= abs(np.log(self.filter_nees_before / 6.0))
+        pairs = zip(self.filter_error_after, self.filter_error_before, strict=True)
+        no_worse = all(after <= before * (1.0 + ERROR_TOLERANCE) for after, before in pairs)
+        return bool(closer and no_worse)
 
     def as_dict(self):
         def plain(value):
             return np.asarray(value).tolist()
 
-        return {key: plain(value) for key, value in self.__dict__.items()}
+        values = {key: plain(value) for key, value in self.__dict__.items()}
+        values["helps"] = self.helps
+        return values
 
 
 def _nees(errors, covs):
@@ -61,22 +81,42 @@ def _scaled(covs, scale):
     return covs * root[:, None] * root[None, :]
 
 
-def calibrate(predictions, *, per_block=False, gate=DEFAULT_GATE):
-    """Fit APR and RPR variance scales against ``gt_pose`` and report NEES before and after.
+def chained_errors(U, Q, gt, horizon):
+    """Errors and covariances of the RPR chained over ``horizon`` frames, for every start frame k.
 
-    The APR error of frame k is ``Log(Z_k^-1 T_k)`` in the tangent at ``Z_k``
-    and the RPR error ``Log(U_k^-1 T_{k-1}^-1 T_k)``; each scale is the median
-    NEES over the frames divided by the chi-square median, which ignores the
-    gross errors that a mean would chase. ``filter_nees_*`` is the mean NEES of
-    the EKF trajectory against the ground truth with the original and the
-    fitted scales.
+    The chain ``C_k = U_k ... U_{k+H-1}`` has the covariance of a prediction from an exact start,
+    ``S <- Ad(U_j^-1) S Ad(U_j^-1)^T + Q_j`` over its steps, and its error is
+    ``Log(C_k^-1 T_k^-1 T_{k+H})``: (N - H, 6) and (N - H, 6, 6).
+    """
+    n = len(gt) - horizon
+    chain, S = np.broadcast_to(np.eye(4), (n, 4, 4)).copy(), np.zeros((n, 6, 6))
+    for j in range(horizon):
+        U_j = U[j : j + n]
+        F = _se3.adjoint(_se3.inverse(U_j))
+        S = F @ S @ np.swapaxes(F, -1, -2) + Q[j : j + n]
+        chain = chain @ U_j
+    truth = _se3.inverse(gt[:n]) @ gt[horizon:]
+    return _se3.log(_se3.inverse(chain) @ truth), S
+
+
+def calibrate(predictions, *, per_block=False, horizon=DEFAULT_HORIZON, gate=DEFAULT_GATE):
+    """Fit APR and RPR variance scales against ``gt_pose`` and report what they do to the EKF.
+
+    The APR error of frame k is ``Log(Z_k^-1 T_k)`` in the tangent at ``Z_k``; the RPR is fitted on its
+    chain over ``horizon`` frames (:func:`chained_errors`), as the filter uses it between APR corrections:
+    fitted frame by frame (``horizon=1``), an RPR whose errors persist from frame to frame comes out
+    overconfident once chained. Each scale is the median NEES over the frames divided by the chi-square
+    median, which ignores the gross errors that a mean would chase. The EKF (noise fixed) then runs with
+    the original and the fitted scales; :attr:`Calibration.helps` says whether the fit improved it.
 
     Parameters
     ----------
     predictions : Predictions
-        With ``gt_pose``.
+        With ``gt_pose`` and both log-variances.
     per_block : bool
         Fit (translation, rotation) scales separately.
+    horizon : int
+        Frames the RPR is chained over (shortened to the sequence).
 
     Returns
     -------
@@ -85,28 +125,45 @@ def calibrate(predictions, *, per_block=False, gate=DEFAULT_GATE):
     p = predictions
     if p.gt_pose is None:
         raise InputError(f"{p.source}: calibration needs `gt_pose`, which this predictions file lacks")
+    if not p.has_variances:
+        raise InputError(f"{p.source}: calibration fits factors on the networks' log-variances, which it lacks")
+    if int(horizon) < 1:
+        raise InputError(f"`horizon` must be >= 1, got {horizon}")
+    horizon = max(1, min(int(horizon), len(p) - 1))
     gt = p.gt_T
     valid = p.apr_valid
     Z = _se3.from_pose_vector(p.apr_pose[valid])
     R = tangent_covariance(p.apr_pose[valid], pose_vector_covariance(p.apr_log_var[valid]))
     apr_errors = _se3.log(_se3.inverse(Z) @ gt[valid])
-    U = p.rpr_T
-    Q = tangent_covariance(p.rpr_pose, pose_vector_covariance(p.rpr_log_var))
-    rpr_errors = _se3.log(_se3.inverse(U) @ _se3.inverse(gt[:-1]) @ gt[1:])
     apr_scale = _fit_scale(apr_errors, R, per_block)
-    rpr_scale = _fit_scale(rpr_errors, Q, per_block) if len(p) > 1 else 1.0
+    rpr_scale, rpr_before, rpr_after = 1.0, float("nan"), float("nan")
+    if len(p) > 1:
+        Q = tangent_covariance(p.rpr_pose, pose_vector_covariance(p.rpr_log_var))
+        rpr_errors, S = chained_errors(p.rpr_T, Q, gt, horizon)
+        rpr_scale = _fit_scale(rpr_errors, S, per_block)
+        rpr_before = float(np.mean(_nees(rpr_errors, S)))
+        rpr_after = float(np.mean(_nees(rpr_errors, _scaled(S, rpr_scale))))
 
-    def filter_nees(a, r):
-        trajectory = filter_sequence(p, gate=gate, apr_scale=a, rpr_scale=r)
-        return float(np.mean(_nees(_se3.log(_se3.inverse(trajectory.poses) @ gt), trajectory.covs)))
+    def filtered(a, r):
+        trajectory = filter_sequence(p, gate=gate, apr_scale=a, rpr_scale=r, noise="fixed")
+        nees = float(np.mean(_nees(_se3.log(_se3.inverse(trajectory.poses) @ gt), trajectory.covs)))
+        errors = (
+            float(np.median(translation_errors(trajectory.poses, gt))),
+            float(np.median(rotation_errors(trajectory.poses, gt))),
+        )
+        return nees, errors
 
+    (nees_before, error_before), (nees_after, error_after) = filtered(1.0, 1.0), filtered(apr_scale, rpr_scale)
     return Calibration(
         apr_scale=apr_scale,
         rpr_scale=rpr_scale,
+        horizon=horizon,
         apr_nees_before=float(np.mean(_nees(apr_errors, R))),
         apr_nees_after=float(np.mean(_nees(apr_errors, _scaled(R, apr_scale)))),
-        rpr_nees_before=float(np.mean(_nees(rpr_errors, Q))) if len(p) > 1 else float("nan"),
-        rpr_nees_after=float(np.mean(_nees(rpr_errors, _scaled(Q, rpr_scale)))) if len(p) > 1 else float("nan"),
-        filter_nees_before=filter_nees(1.0, 1.0),
-        filter_nees_after=filter_nees(apr_scale, rpr_scale),
+        rpr_nees_before=rpr_before,
+        rpr_nees_after=rpr_after,
+        filter_nees_before=nees_before,
+        filter_nees_after=nees_after,
+        filter_error_before=error_before,
+        filter_error_after=error_after,
     )

@@ -14,8 +14,9 @@ from ._files import write_json
 from .datasets import Sequence
 from .datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory
 from .errors import InputError
-from .evaluation import paper_table
+from .evaluation import consistency_lines, paper_table
 from .methods import comparison, run_methods
+from .metrics import nis_summary
 from .onnx_models import load_models
 from .pipeline import predict
 from .plots import report_figure
@@ -37,12 +38,14 @@ def demo_sequence(frames=300, seed=2026, size=(128, 96)):
     return Sequence(f"demo-seed{seed}", timestamps, DATASET_FROM_SCENE @ poses, None, _reader=lambda i: images[i])
 
 
-def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, progress=True):
+def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, options=None, progress=True):
     """Run the demo and write its files; returns the report (also written as report.json).
 
     Files in ``out_dir``: ``<method>.tum`` for the four methods, ``predictions.npz``,
     ``ekf.npz`` (with covariances), ``demo.png`` and ``report.json`` whose
-    ``methods`` hold, per method, the keys of ``vkfpos eval --json``.
+    ``methods`` hold, per method, the keys of ``vkfpos eval --json`` (with the NIS summary of the
+    filtered ones), and ``consistency`` the lines ``vkfpos demo`` prints about the uncertainty.
+    ``options`` (a FilterOptions) default to the library's.
     """
     folder = Path(models) if models is not None else DEMO_MODELS
     if not folder.is_dir():
@@ -56,10 +59,14 @@ def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, progr
     sequence = demo_sequence(frames, seed, size)
     predictions = predict(sequence, model_set, progress=progress)
     save_predictions(out / "predictions.npz", predictions)
-    trajectories = run_methods(predictions)
+    trajectories = run_methods(predictions, options)
     gt = Trajectory(sequence.timestamps, sequence.poses)
-    labelled = comparison(trajectories, gt)
+    labelled = comparison(trajectories, gt, options)
     results = dict(zip(trajectories, labelled.values(), strict=True))
+    for name in ("ekf", "smoother"):
+        results[name]["nis"] = nis_summary(trajectories[name].nis, trajectories[name].accepted)
+    consistency = consistency_lines("EKF", trajectories["ekf"], gt)
+    consistency += consistency_lines("smoother", trajectories["smoother"], gt, with_nis=False)
     for name, trajectory in trajectories.items():
         write_trajectory(out / f"{name}.tum", trajectory)
     trajectories["ekf"].save_npz(out / "ekf.npz")
@@ -71,6 +78,7 @@ def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, progr
         "frames": frames,
         "models": str(folder),
         "methods": results,
+        "consistency": consistency,
         "table": paper_table(labelled),
     }
     write_json(out / "report.json", report)

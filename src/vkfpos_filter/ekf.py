@@ -91,9 +91,9 @@ def gate_threshold(probability):
         return np.inf
     if not 0.0 < probability < 1.0:
         raise InputError(f"gate probability must lie in (0, 1), got {probability}")
-    from scipy.stats import chi2
+    from ._chi2 import ppf
 
-    return float(chi2.ppf(probability, 6))
+    return float(ppf(probability, 6))
 
 
 def _transpose(A):

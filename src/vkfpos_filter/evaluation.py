@@ -4,9 +4,10 @@ import numpy as np
 
 from . import metrics
 from .errors import InputError
+from .metrics import calibration_summary, nees, nis_summary
 from .trajectory_io import associate
 
-__all__ = ["evaluate", "paper_table"]
+__all__ = ["evaluate", "paper_table", "consistency_lines"]
 
 
 def evaluate(
@@ -94,3 +95,51 @@ def paper_table(results):
         t, q = r["translation_m"], r["rotation_deg"]
         lines.append(f"| {name} | {t['median']:.3f} | {q['median']:.2f} | {t['mean']:.3f} | {q['mean']:.2f} |")
     return "\n".join(lines)
+
+
+def _percent(x):
+    return f"{100 * x:.0f} %"
+
+
+def consistency_lines(label, trajectory, gt=None, *, with_nis=True):
+    """What a user should know about a filtered trajectory's uncertainty, as printed lines: the learned
+    noise factors (or why none could be learned), the mean NIS against its 95 % band and, with ground
+    truth (a Trajectory on the same timestamps), the mean NEES and the shares inside 1/2/3 sigma, with a
+    plain warning where a mean leaves its band (``with_nis=False`` for a smoother: its NIS are the
+    forward pass's)."""
+    lines = []
+    noise = trajectory.noise
+    if noise is not None and noise.identified:
+        a, q = noise.apr, noise.rpr
+        line = f"{label}: learned noise factors APR x({a[0]:.3g}, {a[1]:.3g}), RPR x({q[0]:.3g}, {q[1]:.3g})"
+        if max(noise.apr_correlation) > 0.2:
+            line += f"; APR errors persist from frame to frame (AR(1) {max(noise.apr_correlation):.2f}), allowed for"
+        lines.append(line + " (translation, rotation)")
+    elif noise is not None:
+        lines.append(
+            f"warning: {label}: the APR's errors persist over more frames than the RPR chain can resolve (AR(1) "
+            f"{max(noise.apr_correlation):.2f}); nothing could be learned without ground truth and the networks' "
+            "variances are kept: expect overconfident covariances, or fit them with `vkfpos calibrate`"
+        )
+    nis = nis_summary(trajectory.nis, trajectory.accepted)
+    if with_nis and nis["updates"]:
+        lo, hi = nis["band"]
+        lines.append(
+            f"{label}: mean NIS {nis['mean_nis']:.2f} over {nis['updates']} APR updates "
+            f"(consistent: 6, 95 % band {lo:.2f}-{hi:.2f})"
+        )
+        if not nis["consistent"]:
+            side = "smaller" if nis["mean_nis"] < lo else "larger"
+            lines.append(f"warning: {label}: the innovations are {side} than the covariances say")
+    if gt is not None and trajectory.covs is not None:
+        summary = calibration_summary(nees(trajectory.poses, trajectory.covs, gt.poses))
+        lo, hi = summary["band"]
+        inside = " / ".join(_percent(summary["regions"][f"{k}sigma"]["observed"]) for k in (1, 2, 3))
+        lines.append(
+            f"{label}: mean NEES {summary['mean_nees']:.2f} (consistent: 6, 95 % band {lo:.2f}-{hi:.2f}); "
+            f"inside 1/2/3 sigma {inside} (ideal 68 / 95 / 99.7 %)"
+        )
+        if not summary["consistent"]:
+            kind = "overconfident" if summary["mean_nees"] > hi else "underconfident"
+            lines.append(f"warning: {label}: the covariances are {kind} against the ground truth")
+    return lines

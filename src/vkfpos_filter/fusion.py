@@ -48,6 +48,19 @@ def _options(options, changes):
     return options.with_changes(**changes)
 
 
+def _require_variances(batch, options, networks=("apr", "rpr")):
+    """A fixed noise model needs the networks' variances: an InputError naming the first file without."""
+    if options.noise == "adaptive":
+        return
+    for p in batch:
+        for network in networks:
+            if getattr(p, f"{network}_log_var") is None:
+                raise InputError(
+                    f"{p.source}: no `{network}_log_var`; with the noise fixed the filter needs the networks' "
+                    "variances: learn them instead with noise='adaptive' (--noise adaptive)"
+                )
+
+
 class _Inputs(NamedTuple):
     """Batch-major pose vectors (B, M, 6) and their scaled block or per-axis variances (B, M, 2 | 6): what
     the kernels take for the APR (M = N) or the RPR (M = N - 1)."""
@@ -60,11 +73,11 @@ def _vector_inputs(batch, apr_scale, rpr_scale):
     """The APR's and the RPR's _Inputs and valid (B, N); frames without an APR get placeholders (zero pose,
     unit variances)."""
     valid = np.array([p.apr_valid for p in batch])
-    apr = _Inputs(_stack(p.apr_pose for p in batch), _variances([p.apr_log_var for p in batch], apr_scale))
+    apr = _Inputs(_stack(p.apr_pose for p in batch), _variances([p.log_var("apr") for p in batch], apr_scale))
     if not valid.all():
         apr.pose[~valid] = 0.0
         apr.var[~valid] = 1.0
-    rpr = _Inputs(_stack(p.rpr_pose for p in batch), _variances([p.rpr_log_var for p in batch], rpr_scale))
+    rpr = _Inputs(_stack(p.rpr_pose for p in batch), _variances([p.log_var("rpr") for p in batch], rpr_scale))
     return apr, valid, rpr
 
 
@@ -152,7 +165,7 @@ def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0)):
     F = _prediction_jacobians(rpr)
 
     def run_smoother(apr_scale, rpr_scale, gated):
-        run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale)
+        run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale, estimator="ekf")
         if not gated:
             run_options = run_options.with_changes(gate=None, reinit_after=None)
         forward = _forward(_rescaled(apr, apr_scale), valid, _rescaled(rpr, rpr_scale), run_options, True)
@@ -179,7 +192,9 @@ def learn_noise(predictions, options=None, **changes):
     predictions : Predictions or list of Predictions
         A list is one batch: the factors are shared by all its sequences (one network, one scene).
     options, **changes
-        As :func:`filter_sequence`; the gate and the estimator are used, the scales ignored.
+        As :func:`filter_sequence`; the gate is used and the scales are the fallback (see
+        :func:`vkfpos_filter.noise.learn_scales`). EM runs on the compiled EKF and RTS smoother whatever
+        the estimator.
 
     Returns
     -------
@@ -201,7 +216,8 @@ def _refit_frames(N):
 
 
 def _prefix(inputs, n):
-    return _Inputs(inputs.pose[:, :n], inputs.var[:, :n])
+    """The first n rows of each sequence's inputs, contiguous (as the kernels take them)."""
+    return _Inputs(np.ascontiguousarray(inputs.pose[:, :n]), np.ascontiguousarray(inputs.var[:, :n]))
 
 
 def _adaptive_forward(apr, valid, rpr, options):
@@ -234,6 +250,7 @@ def _adaptive_forward(apr, valid, rpr, options):
 
 def _run(predictions, options, *, smooth):
     batch, is_batch = _as_batch(predictions)
+    _require_variances(batch, options)
     scales = None
     if options.noise == "adaptive" and smooth:
         apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
@@ -282,7 +299,8 @@ def smooth_sequence(predictions, options=None, **changes):
 
 
 def dead_reckoning(predictions, options=None, **changes):
-    """RPR alone: chain the relative poses from the first APR pose, with covariances.
+    """RPR alone: chain the relative poses from the first APR pose, with covariances (None for a
+    sequence whose networks report no variances).
 
     Only ``rpr_scale`` of the options matters.
 
@@ -297,11 +315,16 @@ def dead_reckoning(predictions, options=None, **changes):
     first_only[np.arange(valid.shape[0]), np.argmax(valid, axis=1)] = True
     forward = _forward(apr, first_only, rpr, FilterOptions(gate=None, reinit_after=None), keep_priors=False)
     _backfill(forward, rpr)
-    return _trajectories(batch, is_batch, forward)
+    trajectories = _trajectories(batch, True, forward)
+    for p, trajectory in zip(batch, trajectories, strict=True):
+        if not p.has_variances:
+            trajectory.covs = None
+    return trajectories if is_batch else trajectories[0]
 
 
 def single_shot(predictions, options=None, **changes):
-    """APR alone (the paper's "single-shot" result) on the frames that have one.
+    """APR alone (the paper's "single-shot" result) on the frames that have one, with covariances (None
+    where the APR reports no variances).
 
     Only ``apr_scale`` of the options matters.
     """
@@ -309,5 +332,7 @@ def single_shot(predictions, options=None, **changes):
     p = predictions
     keep = p.apr_valid
     poses = _se3.from_pose_vector(p.apr_pose[keep])
-    covs = tangent_covariance(p.apr_pose[keep], pose_vector_covariance(p.apr_log_var[keep], options.apr_scale))
+    covs = None
+    if p.apr_log_var is not None:
+        covs = tangent_covariance(p.apr_pose[keep], pose_vector_covariance(p.apr_log_var[keep], options.apr_scale))
     return Trajectory(p.timestamps[keep].copy(), poses, covs, np.full(keep.sum(), np.nan), np.ones(keep.sum(), bool))

@@ -14,9 +14,8 @@ Correspondence with evo (``evo_ape`` / ``evo_rpe``, same inputs, same numbers):
 """
 
 import numpy as np
-from scipy.stats import chi2
 
-from . import _se3, se3, so3
+from . import _chi2, _se3, se3, so3
 from ._arrays import as_pose
 from .errors import InputError
 
@@ -33,6 +32,7 @@ __all__ = [
     "rpe",
     "nees",
     "calibration_summary",
+    "nis_summary",
 ]
 
 #: (metres, degrees) thresholds of the usual success rates.
@@ -219,19 +219,41 @@ def nees(T_est, covs, T_true):
 
 
 def calibration_summary(nees_values, dof=6):
-    """Share of frames inside the 1/2/3-sigma regions against the Gaussian ideal.
+    """Mean NEES with its 95 % band, and the share of frames inside the 1/2/3-sigma regions.
 
-    The k-sigma region of a dof-dimensional Gaussian holds the NEES values below
-    the chi-square quantile of probability P(|N(0,1)| <= k).
+    The k-sigma region of a dof-dimensional Gaussian holds the NEES values below the chi-square quantile
+    of probability P(|N(0,1)| <= k). The band is that of the mean of independent chi-square(dof) values;
+    a filter's errors are correlated from frame to frame, so it is a lower bound on the spread.
 
     Returns
     -------
     dict
-        ``{"mean_nees": ..., "dof": dof, "regions": {"1sigma": {"observed": .., "ideal": ..}, ...}}``
+        ``{"mean_nees": ..., "dof": dof, "band": [lo, hi], "consistent": lo <= mean <= hi,
+        "regions": {"1sigma": {"observed": .., "ideal": ..}, ...}}``
     """
     values = np.asarray(nees_values, dtype=np.float64).ravel()
     regions = {}
     for k in (1, 2, 3):
-        ideal = float(chi2.cdf(k * k, 1))  # P(|N(0,1)| <= k)
-        regions[f"{k}sigma"] = {"observed": float(np.mean(values <= chi2.ppf(ideal, dof))), "ideal": ideal}
-    return {"mean_nees": float(np.mean(values)), "dof": dof, "regions": regions}
+        ideal = _chi2.inside_k_sigma(k)
+        regions[f"{k}sigma"] = {"observed": float(np.mean(values <= _chi2.ppf(ideal, dof))), "ideal": ideal}
+    mean = float(np.mean(values))
+    lo, hi = _chi2.mean_band(len(values), dof)
+    return {"mean_nees": mean, "dof": dof, "band": [lo, hi], "consistent": bool(lo <= mean <= hi), "regions": regions}
+
+
+def nis_summary(nis, accepted, dof=6):
+    """Mean NIS of the accepted APR updates with its 95 % band (the filter's own consistency check,
+    without ground truth): ``{"mean_nis", "updates", "dof", "band", "consistent"}`` (NaN mean and no band
+    without updates)."""
+    values = np.asarray(nis, dtype=np.float64)[np.asarray(accepted, bool) & np.isfinite(nis)]
+    if not len(values):
+        return {"mean_nis": float("nan"), "updates": 0, "dof": dof, "band": None, "consistent": None}
+    mean = float(np.mean(values))
+    lo, hi = _chi2.mean_band(len(values), dof)
+    return {
+        "mean_nis": mean,
+        "updates": int(len(values)),
+        "dof": dof,
+        "band": [lo, hi],
+        "consistent": bool(lo <= mean <= hi),
+    }

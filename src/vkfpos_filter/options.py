@@ -41,7 +41,7 @@ class FilterOptions:
     apr_scale: float | tuple = 1.0
     rpr_scale: float | tuple = 1.0
     estimator: str = "ekf"
-    noise: str = "fixed"
+    noise: str = "adaptive"
     em_iterations: int = DEFAULT_EM_ITERATIONS
 
     def __post_init__(self):

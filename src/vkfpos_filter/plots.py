@@ -12,8 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
-from scipy.stats import chi2  # noqa: E402
 
+from . import _chi2  # noqa: E402
 from .errors import InputError  # noqa: E402
 
 __all__ = ["plot_top_view", "plot_errors_over_time", "plot_error_cdf", "plot_calibration", "report_figure", "PLANES"]
@@ -108,7 +108,7 @@ def plot_calibration(ax, nees_values, *, dof=6):
     diagonal, an overconfident one below it.
     """
     p = np.linspace(0.01, 0.99, 99)
-    observed = np.mean(np.asarray(nees_values)[:, None] <= chi2.ppf(p, dof)[None, :], axis=0)
+    observed = np.mean(np.asarray(nees_values)[:, None] <= _chi2.ppf(p, dof)[None, :], axis=0)
     ax.plot([0, 1], [0, 1], "k--", lw=1.0, label="ideal")
     ax.plot(p, observed, lw=1.5, label="observed")
     ax.set_xlabel("confidence level")

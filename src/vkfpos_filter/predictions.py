@@ -7,14 +7,16 @@ key                shape                 meaning
 =================  ====================  ===============================================
 ``timestamps``     (N,) float64          seconds, strictly increasing
 ``apr_pose``       (N, 6)                pose vector (t [m], phi [rad]) of T_wc
-``apr_log_var``    (N, 2) or (N, 6)      log-variance per block (t, phi) or per axis
+``apr_log_var``    (N, 2) or (N, 6)      log-variance per block (t, phi) or per axis; optional
 ``rpr_pose``       (N-1, 6)              pose vector of T_i^-1 T_{i+1}
-``rpr_log_var``    (N-1, 2) or (N-1, 6)  as above
+``rpr_log_var``    (N-1, 2) or (N-1, 6)  as above; optional
 ``apr_valid``      (N,) bool, optional   False where a frame has no absolute measurement
 ``gt_pose``        (N, 6), optional      ground-truth pose vectors, for evaluation
 =================  ====================  ===============================================
 
-Where ``apr_valid`` is False the APR rows are ignored and may be NaN.
+Where ``apr_valid`` is False the APR rows are ignored and may be NaN. A network without a variance
+output (PoseNet, MapNet, AtLoc as exported) leaves its log-variance out; the filter then learns the
+noise (``noise="adaptive"``) from :data:`PRIOR_LOG_VAR`.
 """
 
 from dataclasses import dataclass, field
@@ -26,12 +28,18 @@ from . import se3
 from ._files import atomic_savez
 from .errors import FileFormatError
 
-__all__ = ["Predictions", "load_predictions", "save_predictions", "LOG_VAR_RANGE"]
+__all__ = ["Predictions", "load_predictions", "save_predictions", "LOG_VAR_RANGE", "PRIOR_LOG_VAR"]
 
 #: Accepted range of log-variances: exp(-30) ~ 1e-13, exp(30) ~ 1e13.
 LOG_VAR_RANGE = (-30.0, 30.0)
-_REQUIRED = ("timestamps", "apr_pose", "apr_log_var", "rpr_pose", "rpr_log_var")
-_OPTIONAL = ("apr_valid", "gt_pose")
+#: Block log-variances (translation m^2, rotation rad^2) assumed where a prediction has none, a wide
+#: start for the learned noise: APR 0.5 m and 10 deg, RPR 2 cm and 1 deg a frame.
+PRIOR_LOG_VAR = {
+    "apr": (2 * np.log(0.5), 2 * np.log(np.deg2rad(10.0))),
+    "rpr": (2 * np.log(0.02), 2 * np.log(np.deg2rad(1.0))),
+}
+_REQUIRED = ("timestamps", "apr_pose", "rpr_pose")
+_OPTIONAL = ("apr_log_var", "rpr_log_var", "apr_valid", "gt_pose")
 
 
 @dataclass
@@ -44,9 +52,9 @@ class Predictions:
 
     timestamps: np.ndarray
     apr_pose: np.ndarray
-    apr_log_var: np.ndarray
+    apr_log_var: np.ndarray | None
     rpr_pose: np.ndarray
-    rpr_log_var: np.ndarray
+    rpr_log_var: np.ndarray | None
     apr_valid: np.ndarray = None
     gt_pose: np.ndarray = None
     source: str = field(default="predictions", compare=False)
@@ -56,6 +64,19 @@ class Predictions:
 
     def __len__(self):
         return len(self.timestamps)
+
+    @property
+    def has_variances(self):
+        """Whether both networks reported log-variances."""
+        return self.apr_log_var is not None and self.rpr_log_var is not None
+
+    def log_var(self, network):
+        """The log-variances of "apr" or "rpr", or :data:`PRIOR_LOG_VAR` on every row where it has none."""
+        value = getattr(self, f"{network}_log_var")
+        if value is not None:
+            return value
+        rows = len(self) if network == "apr" else len(self) - 1
+        return np.tile(PRIOR_LOG_VAR[network], (rows, 1))
 
     @property
     def rpr_T(self):
@@ -70,8 +91,9 @@ class Predictions:
     def to_dict(self):
         """The arrays under their file keys (optional keys only when present)."""
         arrays = {key: getattr(self, key) for key in _REQUIRED + ("apr_valid",)}
-        if self.gt_pose is not None:
-            arrays["gt_pose"] = self.gt_pose
+        for key in ("apr_log_var", "rpr_log_var", "gt_pose"):
+            if getattr(self, key) is not None:
+                arrays[key] = getattr(self, key)
         return arrays
 
 
@@ -127,6 +149,8 @@ def _validate(p, source):
     p.apr_pose = _check_array(source, "apr_pose", p.apr_pose, (n, 6), valid)
     p.rpr_pose = _check_array(source, "rpr_pose", p.rpr_pose, (n - 1, 6), np.ones(n - 1, bool))
     for key, rows, required in (("apr_log_var", n, valid), ("rpr_log_var", n - 1, np.ones(n - 1, bool))):
+        if getattr(p, key) is None:
+            continue
         value = np.asarray(getattr(p, key))
         width = value.shape[-1] if value.ndim == 2 else None
         if width not in (2, 6):
@@ -165,7 +189,7 @@ def load_predictions(path):
             raise FileFormatError(
                 f"{path}: missing key(s) {', '.join(missing)}; a predictions file needs {', '.join(_REQUIRED)}"
             )
-        arrays = {key: archive[key] for key in _REQUIRED + _OPTIONAL if key in archive.files}
+        arrays = {key: archive[key] if key in archive.files else None for key in _REQUIRED + _OPTIONAL}
     return Predictions(**arrays, source=str(path))
 
 

@@ -96,6 +96,7 @@ def simulate_predictions(
     log_var="block",
     heteroscedastic=0.0,
     apr_correlation=0.0,
+    rpr_correlation=0.0,
     seed=0,
 ):
     """APR and RPR predictions along a ground-truth path, as a network would give them.
@@ -126,6 +127,8 @@ def simulate_predictions(
     apr_correlation : float
         AR(1) coefficient phi in [0, 1) of the APR noise over consecutive frames, with the marginal
         variance kept at the reported one (consecutive images give nearly the same error); 0: white.
+    rpr_correlation : float
+        The same for the RPR noise (a bias that persists over frames drifts faster once chained).
     seed : int
 
     Returns
@@ -143,8 +146,9 @@ def simulate_predictions(
     apr_sigma, rpr_sigma = _sigmas(apr_sigma, "apr_sigma"), _sigmas(rpr_sigma, "rpr_sigma")
     if not (np.isfinite(heteroscedastic) and heteroscedastic >= 0):
         raise InputError(f"`heteroscedastic` must be a finite number >= 0, got {heteroscedastic}")
-    if not 0.0 <= apr_correlation < 1.0:
-        raise InputError(f"`apr_correlation` must lie in [0, 1), got {apr_correlation}")
+    for name, phi in (("apr_correlation", apr_correlation), ("rpr_correlation", rpr_correlation)):
+        if not 0.0 <= phi < 1.0:
+            raise InputError(f"`{name}` must lie in [0, 1), got {phi}")
     rng = np.random.default_rng(seed)
     gt_pose = se3.to_pose_vector(poses)
     spread = np.random.default_rng([seed, 1])  # its own stream: the others stay as without spread
@@ -157,7 +161,7 @@ def simulate_predictions(
     distance = rng.uniform(*outlier_distance, size=n)
     apr_pose[outliers, :3] = gt_pose[outliers, :3] + (direction * distance[:, None])[outliers]
     relative = se3.to_pose_vector(_se3.inverse(poses[:-1]) @ poses[1:])
-    rpr_pose = relative + rpr_std * rng.standard_normal((n - 1, 6))
+    rpr_pose = relative + rpr_std * _ar1(rng.standard_normal((n - 1, 6)), rpr_correlation)
 
     def log_variances(std):
         return 2.0 * np.log(std[:, [0, 3]] if log_var == "block" else std)

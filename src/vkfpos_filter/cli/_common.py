@@ -5,7 +5,7 @@ import math
 
 def add_filter_options(parser):
     """Options of the filter itself, shared by `filter`, `run` and `demo`; defaults from FilterOptions."""
-    from ..options import ESTIMATORS, FilterOptions
+    from ..options import ESTIMATORS, NOISE_MODES, FilterOptions
 
     defaults = FilterOptions()
     group = parser.add_argument_group("filter")
@@ -26,6 +26,14 @@ def add_filter_options(parser):
             metavar="S",
             help=f"{name.upper()} variance factor: S or ST,SR (default {getattr(defaults, f'{name}_scale')})",
         )
+    group.add_argument(
+        "--noise",
+        choices=NOISE_MODES,
+        default=defaults.noise,
+        help="adaptive: learn factors on the networks' covariances from the predictions (EM on the smoother; "
+        "causal refits for the filter); fixed: take them as given, the paper's filter "
+        f"(default {defaults.noise})",
+    )
     group.add_argument(
         "--estimator", choices=ESTIMATORS, default=defaults.estimator, help="EKF (default) or filterpy UKF"
     )
@@ -56,6 +64,7 @@ def filter_options(args):
         apr_scale=args.apr_scale,
         rpr_scale=args.rpr_scale,
         estimator=args.estimator,
+        noise=args.noise,
     )
 
 

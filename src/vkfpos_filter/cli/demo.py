@@ -2,6 +2,8 @@
 
 
 def add_parser(subparsers):
+    from ._common import add_filter_options
+
     parser = subparsers.add_parser(
         "demo",
         help="run the shipped demo models on a held-out synthetic sequence",
@@ -14,13 +16,20 @@ def add_parser(subparsers):
     parser.add_argument("--seed", type=int, default=2026, metavar="S", help="trajectory seed (default 2026)")
     parser.add_argument("--models", metavar="DIR", help="models to use instead of the shipped ones")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_filter_options(parser)
     parser.set_defaults(run=run)
 
 
 def run(args):
     from ..demo import run_demo
+    from ._common import filter_options
 
-    report = run_demo(args.out, models=args.models, frames=args.frames, seed=args.seed, progress=not args.quiet)
+    report = run_demo(
+        args.out, models=args.models, frames=args.frames, seed=args.seed, options=filter_options(args),
+        progress=not args.quiet,
+    )  # fmt: skip
+    print("\n".join(report["consistency"]))
+    print()
     print(report["table"])
     print(
         f"\nwrote {args.out}/: single_shot.tum rpr_only.tum ekf.tum smoother.tum predictions.npz demo.png report.json"

@@ -22,9 +22,8 @@ def add_parser(subparsers):
 
 
 def run(args):
-    import numpy as np
 
-    from ..evaluation import paper_table
+    from ..evaluation import consistency_lines, paper_table
     from ..fusion import filter_sequence, smooth_sequence
     from ..methods import comparison, run_methods
     from ..predictions import load_predictions
@@ -43,13 +42,14 @@ def run(args):
     valid = predictions.apr_valid
     updates = int(valid.sum()) - 1
     rejected = int((valid & ~filtered.accepted).sum())
-    nis = filtered.nis[valid & filtered.accepted & np.isfinite(filtered.nis)]
+    gt = Trajectory(predictions.timestamps, predictions.gt_T) if predictions.gt_pose is not None else None
     print(f"{args.predictions}: {len(predictions)} frames, {updates + 1} with an APR")
     print(f"APR updates rejected by the gate: {rejected} of {updates}")
-    print(f"mean NIS of accepted updates: {nis.mean() if len(nis) else float('nan'):.2f} (6 when consistent)")
+    for name, trajectory in (("EKF", filtered), ("smoother", smoothed)):
+        if trajectory is not None and (name == "EKF" or gt is not None):
+            print("\n".join(consistency_lines(name, trajectory, gt, with_nis=name == "EKF")))
     print(f"wrote {args.output}" + (f" and {args.save_npz}" if args.save_npz else ""))
-    if predictions.gt_pose is not None:
-        gt = Trajectory(predictions.timestamps, predictions.gt_T)
+    if gt is not None:
         trajectories = run_methods(predictions, options, ("single_shot", "rpr_only"))
         trajectories.update(ekf=filtered, smoother=smoothed)
         print()

@@ -40,7 +40,7 @@ def output_paths(path, names):
 
 def run(args):
     from ..datasets import open_dataset
-    from ..evaluation import paper_table
+    from ..evaluation import consistency_lines, paper_table
     from ..methods import comparison, run_methods
     from ..onnx_models import load_models
     from ..pipeline import predict
@@ -66,8 +66,12 @@ def run(args):
             save_predictions(prediction_paths[k], p)
         note = f", {skipped} unreadable image(s) skipped" if skipped else ""
         print(f"{sequence.name}: {len(p)} frames{note}; wrote {outputs[k]}")
-        if sequence.poses is not None:
-            gt = Trajectory(p.timestamps, sequence.poses)
+        gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
+        for key, label in (("ekf", "EKF"), ("smoother", "smoother")):
+            if key in trajectories and (key == "ekf" or gt is not None):
+                lines = consistency_lines(f"{sequence.name} {label}", trajectories[key], gt, with_nis=key == "ekf")
+                print("\n".join(lines))
+        if gt is not None:
             tables.append((sequence.name, paper_table(comparison(trajectories, gt, options))))
     for name, text in tables:
         print(f"\n{name}:\n{text}")
