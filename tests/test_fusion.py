@@ -100,9 +100,9 @@ def test_gating_protects_against_gross_outliers():
 
 def test_iekf_and_ukf_agree_with_ekf_on_small_residuals(long_sequence):
     p, T = long_sequence
-    ekf = filter_sequence(p)
-    iekf = filter_sequence(p, iterations=3)
-    ukf = filter_sequence(p, estimator="ukf")
+    ekf = filter_sequence(p, noise="fixed")
+    iekf = filter_sequence(p, iterations=3, noise="fixed")
+    ukf = filter_sequence(p, estimator="ukf", noise="fixed")
     assert np.abs(translation_errors(iekf.poses, ekf.poses)).max() < 1e-3
     assert np.abs(translation_errors(ukf.poses, ekf.poses)).max() < 1e-2
     assert np.median(rotation_errors(ukf.poses, ekf.poses)) < 0.05
@@ -111,8 +111,8 @@ def test_iekf_and_ukf_agree_with_ekf_on_small_residuals(long_sequence):
 
 def test_ukf_smoother_runs_and_improves(long_sequence):
     p, T = long_sequence
-    filtered = _median_errors(filter_sequence(p, estimator="ukf"), T)
-    smoothed = _median_errors(smooth_sequence(p, estimator="ukf"), T)
+    filtered = _median_errors(filter_sequence(p, estimator="ukf", noise="fixed"), T)
+    smoothed = _median_errors(smooth_sequence(p, estimator="ukf", noise="fixed"), T)
     assert smoothed[0] < filtered[0] and smoothed[1] < filtered[1]
 
 

@@ -44,11 +44,11 @@ def batch_map(p, start):
 def test_smoother_comes_close_to_batch_map():
     t, T = handheld_trajectory(300, seed=21)
     p = simulate_predictions(t, T, seed=22)
-    smoothed = smooth_sequence(p, gate=None)
-    optimum = batch_map(p, filter_sequence(p, gate=None).poses)
+    smoothed = smooth_sequence(p, gate=None, noise="fixed")
+    optimum = batch_map(p, filter_sequence(p, gate=None, noise="fixed").poses)
     smoother_error = translation_errors(smoothed.poses, T).mean()
     map_error = translation_errors(optimum, T).mean()
-    ekf_error = translation_errors(filter_sequence(p, gate=None).poses, T).mean()
+    ekf_error = translation_errors(filter_sequence(p, gate=None, noise="fixed").poses, T).mean()
     # measured: the smoother is within 0.1 % of the MAP optimum in mean translation error
     assert abs(smoother_error - map_error) <= 0.02 * map_error
     assert ekf_error > 1.1 * map_error

@@ -67,8 +67,14 @@ PRIOR_SPREAD = float(np.log(10.0))
 _NEWTON_STEPS = 8
 #: Learned factors stay within [1e-6, 1e6] of the networks' variances.
 _LOG_BOUND = float(np.log(1e6))
-#: The AR(1) coefficient is capped here (an inflation of at most (1 + 0.9) / (1 - 0.9) = 19).
-MAX_CORRELATION = 0.9
+#: Persistence up to this AR(1) coefficient can be resolved by the variogram's lags (an inflation of at
+#: most (1 + 0.97) / (1 - 0.97) = 66); beyond it the networks' factors are kept.
+MAX_CORRELATION = 0.97
+#: Half the 95 % quantile of chi-square with 2 dof: the log-likelihood gain that learned RPR factors need
+#: over the prior ones (learn_scales).
+_LR_THRESHOLD = 0.5 * 5.991464547107979
+#: Correlation lengths the frames must span for persistence to count as resolved.
+MIN_WINDOWS = 10
 #: RPR factors of the extra EM starts, relative to the APR's.
 _START_RATIOS = (1.0, 1e-2, 1e-4)
 #: EM steps each start runs before the best one is kept.
@@ -186,7 +192,8 @@ def _chains(U):
 
 
 def variogram(Z, R, valid, U, start, lags=VARIOGRAM_LAGS):
-    """How the APR's error against the RPR chain grows with the lag, per block: (lags, 2), and the lags.
+    """How the APR's error against the RPR chain grows with the lag, per block: V (lags, 2), the lags and
+    the number of frame pairs of each.
 
     For frames k and k + L with an APR, ``D = Log((Z_k W_k^-1 W_{k+L})^-1 Z_{k+L})`` is the APR's error
     difference plus the RPR's drift over L steps; normalized by the APRs' covariances
@@ -209,8 +216,9 @@ def variogram(Z, R, valid, U, start, lags=VARIOGRAM_LAGS):
         C = Ad @ R[:, :-L][pairs] @ _transpose(Ad) + R[:, L:][pairs]
         ratios = _block_ratios(D[..., :, None] * D[..., None, :], C)
         rows.append(np.median(ratios, axis=0) / _CHI2_3_MEDIAN_OVER_MEAN)
-        kept.append(L)
-    return np.array(rows).reshape(-1, 2), np.array(kept, dtype=float)
+        kept.append((L, pairs.sum()))
+    kept = np.array(kept, dtype=float).reshape(-1, 2)
+    return np.array(rows).reshape(-1, 2), kept[:, 0], kept[:, 1]
 
 
 class Correlation(NamedTuple):
@@ -225,15 +233,20 @@ class Correlation(NamedTuple):
     drift : ndarray of shape (2,)
         The RPR chain's drift per step, in units of the APR's variances.
     resolved : bool
-        The plateau shows: phi < MAX_CORRELATION and the drift over the APR's correlation length
-        ``3 / (1 - phi)`` stays below the plateau, in both blocks. Otherwise the APR's persistence and
-        the RPR's drift cannot be told apart from the predictions alone.
+        The plateau shows, in both blocks: phi < MAX_CORRELATION, the lags reach the APR's correlation
+        length ``3 / (1 - phi)`` (where ``phi^L`` is 0.05) and the RPR's drift over it stays below the
+        plateau. Otherwise the APR's persistence and the RPR's drift cannot be told apart from the
+        predictions alone.
+    windows : float
+        How many correlation lengths the frames span (the plateau's height ``a`` is trusted from
+        ``MIN_WINDOWS`` on).
     """
 
     phi: np.ndarray
     a: np.ndarray
     drift: np.ndarray
     resolved: bool
+    windows: float = 0.0
 
 
 def apr_correlation(Z, R, valid, U, start):
@@ -241,10 +254,10 @@ def apr_correlation(Z, R, valid, U, start):
     a :class:`Correlation` (phi = 0, a = NaN and unresolved where fewer than 4 lags have pairs)."""
     from scipy.optimize import least_squares
 
-    V, lags = variogram(Z, R, valid, U, start)
+    V, lags, pairs = variogram(Z, R, valid, U, start)
     phi, a, c = np.zeros(2), np.full(2, np.nan), np.zeros(2)
     if len(lags) < 4:
-        return Correlation(phi, a, c, False)
+        return Correlation(phi, a, c, False, 0.0)
 
     def misfit(x, V_b):
         a_b, phi_b, c_b = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1])), np.exp(x[2])
@@ -254,9 +267,10 @@ def apr_correlation(Z, R, valid, U, start):
     for b in range(2):
         x = least_squares(misfit, [np.log(V[0, b]), 0.0, np.log(V[0, b]) - 5.0], args=(V[:, b],)).x
         a[b], phi[b], c[b] = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1])), np.exp(x[2])
-    length = 3.0 / (1.0 - np.minimum(phi, MAX_CORRELATION))
-    resolved = bool(np.all(phi < MAX_CORRELATION) and np.all(c * length < a))
-    return Correlation(phi, a, c, resolved)
+    length = 3.0 / (1.0 - np.minimum(phi, MAX_CORRELATION))  # lags to 95 % of the plateau (phi^L = 0.05)
+    resolved = bool(np.all(phi < MAX_CORRELATION) and np.all(length <= lags[-1]) and np.all(c * length < a))
+    windows = float(pairs[0] / np.max(length))  # independent stretches the plateau is measured on
+    return Correlation(phi, a, c, resolved, windows)
 
 
 def _robust_mean(ratios, mask):
@@ -399,9 +413,14 @@ def learn_scales(
     from frame to frame (:func:`apr_correlation` above ``CORRELATION_THRESHOLD`` in a block) carry less
     information than their number says, and a white-noise EM would explain their slow part as RPR drift
     (the filter then follows the APR's error); where the variogram resolves them, the APR factors are set
-    to the effective-sample-size inflation of the fitted ones, ``a (1 + phi) / (1 - phi)`` (the variance
-    of the mean of an AR(1) sequence, per sample, over that of white noise), and EM learns the RPR
-    factors. Where it does not (errors that persist over more frames than the RPR chain holds, as with
+    to the effective-sample-size inflation ``a (1 + phi) / (1 - phi)`` (the variance of the mean of an
+    AR(1) sequence, per sample, over that of white noise) of the fitted factors ``a`` (of the fallback
+    ones while the frames span fewer than ``MIN_WINDOWS`` correlation lengths), and EM learns the RPR
+    factors. The learned RPR factors replace the prior ones (``prior_ratio`` times the APR factors: the
+    networks' own RPR-to-APR ratio by default) only where they raise the log-likelihood by more than
+    half the 95 % quantile of chi-square with 2 dof (a likelihood-ratio test): on calibrated inputs the
+    ratio stays as the networks give it, where EM alone would move it by its noise. Where the variogram
+    does not resolve the persistence (errors that persist over more frames than the RPR chain holds, as with
     networks whose errors follow the scene rather than the image noise), nothing can be learned without
     ground truth: ``fallback`` is returned, marked ``identified=False``.
 
@@ -422,12 +441,21 @@ def learn_scales(
     correlation = apr_correlation(Z, R, valid, U, start)
     phi = tuple(map(float, correlation.phi))
     apr_fixed = None
+    apr_fallback, rpr_fallback = (variance_scale(f)[[0, 3]] for f in fallback)
     if max(phi) > CORRELATION_THRESHOLD:
         if not correlation.resolved:
-            apr, rpr = (tuple(map(float, variance_scale(f)[[0, 3]])) for f in fallback)
-            return NoiseScales(apr, rpr, 0, phi, False)
-        apr_fixed = tuple(map(float, correlation.a * (1.0 + correlation.phi) / (1.0 - correlation.phi)))
+            return NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)), 0, phi, False)
+        a = correlation.a if correlation.windows >= MIN_WINDOWS else apr_fallback
+        apr_fixed = tuple(map(float, a * (1.0 + correlation.phi) / (1.0 - correlation.phi)))
     scales = estimate_scales(
         run_smoother, inputs, threshold, prior_ratio=prior_ratio, apr_fixed=apr_fixed, iterations=iterations
     )
+    prior = tuple(float(a_b * r_b) for a_b, r_b in zip(scales.apr, prior_ratio, strict=True))
+
+    def likelihood(rpr):
+        forward = run_smoother(scales.apr, rpr, True)[0]
+        return log_likelihood(forward, Z, scale_blocks(R, scales.apr), threshold)
+
+    if likelihood(scales.rpr) - likelihood(prior) < _LR_THRESHOLD:
+        scales = scales._replace(rpr=prior)
     return scales._replace(apr_correlation=phi)

@@ -1,0 +1,200 @@
+"""Noise factors learned from the predictions alone (noise="adaptive"): EM on the smoother, persistent APR
+errors, predictions without variances, the causal filter's refits."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from vkfpos_filter import InputError, se3
+from vkfpos_filter._chi2 import mean_band
+from vkfpos_filter.cli import main
+from vkfpos_filter.fusion import _prediction_jacobians, _vector_inputs, filter_sequence, learn_noise, smooth_sequence
+from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
+from vkfpos_filter.metrics import nees, translation_errors
+from vkfpos_filter.noise import _map_log_factors, cross_covariances
+from vkfpos_filter.predictions import save_predictions
+from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+
+
+def _misreported(p, apr_factor, rpr_factor):
+    """The same predictions with variances reported ``factor`` times the true ones (per block)."""
+    return dataclasses.replace(
+        p,
+        apr_log_var=p.apr_log_var + np.log(apr_factor),
+        rpr_log_var=p.rpr_log_var + np.log(rpr_factor),
+    )
+
+
+def _median_error(trajectory, T):
+    return float(np.median(translation_errors(trajectory.poses, T)))
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    t, T = handheld_trajectory(800, seed=31)
+    return simulate_predictions(t, T, seed=32, heteroscedastic=0.4, outlier_rate=0.02), T
+
+
+def test_em_recovers_block_factors(sequence):
+    p, _ = sequence
+    reported = _misreported(p, np.array([0.1, 10.0]), np.array([10.0, 0.1]))
+    scales = learn_noise(reported)
+    assert scales.identified and max(scales.apr_correlation) < 0.1
+    assert scales.apr == pytest.approx((10.0, 0.1), rel=0.1)
+    assert scales.rpr == pytest.approx((0.1, 10.0), rel=0.5)  # the RPR's factors are the less identified
+
+
+@pytest.mark.parametrize("factor", [0.1, 1.0, 10.0])
+def test_adaptive_smoother_and_filter_match_the_oracle(sequence, factor):
+    """The oracle is the fixed filter given the true variances; measured: within 1 % (smoother) and 2 %
+    (filter) on this sequence for every factor."""
+    p, T = sequence
+    reported = _misreported(p, factor, factor)
+    for method, tolerance in ((smooth_sequence, 0.03), (filter_sequence, 0.05)):
+        oracle = _median_error(method(p, noise="fixed"), T)
+        adaptive = method(reported, noise="adaptive")
+        assert _median_error(adaptive, T) <= (1 + tolerance) * oracle
+        assert 3.0 < np.mean(nees(adaptive.poses, adaptive.covs, T)) < 12.0
+
+
+def test_adaptive_costs_nothing_on_calibrated_inputs():
+    for seed in (41, 42, 43):
+        t, T = handheld_trajectory(500, seed=seed)
+        p = simulate_predictions(t, T, seed=seed + 100)
+        for method in (filter_sequence, smooth_sequence):
+            fixed, adaptive = _median_error(method(p, noise="fixed"), T), _median_error(method(p), T)
+            assert adaptive <= 1.02 * fixed
+
+
+@pytest.mark.parametrize("factor", [0.1, 10.0])
+def test_monte_carlo_nees_of_the_adaptive_filter_enters_the_band_and_stays(factor):
+    """40 runs of a network whose variances are off by ``factor``, filtered as one batch (one network):
+    the per-frame mean NEES over the runs lies in its 95 % band from frame 80 on (the second refit), on
+    at least 85 % of the frames (measured: 98 % and 95 %), and its mean over those frames does too."""
+    runs, frames = 40, 240
+    batch, truths = [], []
+    for run in range(runs):
+        t, T = handheld_trajectory(frames, seed=500 + run)
+        batch.append(_misreported(simulate_predictions(t, T, seed=900 + run), factor, factor))
+        truths.append(T)
+    per_frame = np.mean([nees(tr.poses, tr.covs, T) for tr, T in zip(filter_sequence(batch), truths, strict=True)], 0)
+    low, high = mean_band(runs, 6)
+    settled = per_frame[80:]
+    assert np.mean((settled >= low) & (settled <= high)) >= 0.85
+    assert low <= settled.mean() <= high
+    fixed = np.mean([nees(tr.poses, tr.covs, T) for tr, T in zip(filter_sequence(batch, noise="fixed"), truths)], 0)
+    assert not low <= fixed[80:].mean() <= high  # the networks' own variances are far out
+
+
+def test_adaptive_filter_is_causal(sequence):
+    """The estimate of frame k depends on frames up to k only, refits included."""
+    p, _ = sequence
+    k = 300
+    changed = dataclasses.replace(p, apr_pose=p.apr_pose.copy(), rpr_pose=p.rpr_pose.copy())
+    changed.apr_pose[k + 1 :] += 0.5
+    changed.rpr_pose[k:] *= 1.5
+    a, b = filter_sequence(p), filter_sequence(changed)
+    assert np.abs(a.poses[: k + 1] - b.poses[: k + 1]).max() <= 1e-12
+    assert np.abs(a.covs[: k + 1] - b.covs[: k + 1]).max() <= 1e-12
+    assert np.abs(a.poses[k + 1 :] - b.poses[k + 1 :]).max() > 0.1
+
+
+def test_persistent_apr_errors_are_found_and_allowed_for():
+    """AR(1) APR errors (phi = 0.9) with honest marginal variances: the white-noise filter given them is
+    overconfident; the adaptive one finds the persistence, is consistent (the causal filter less so: its
+    first refits see too few frames to resolve it) and no less accurate."""
+    t, T = handheld_trajectory(900, seed=51)
+    p = simulate_predictions(t, T, seed=52, apr_correlation=0.9)
+    white = simulate_predictions(t, T, seed=52)
+    assert min(learn_noise(p).apr_correlation) > 0.5 and max(learn_noise(white).apr_correlation) < 0.1
+    for method, bound in ((filter_sequence, 15.0), (smooth_sequence, 9.0)):
+        fixed, adaptive = method(p, noise="fixed"), method(p)
+        assert np.mean(nees(fixed.poses, fixed.covs, T)) > 20
+        assert np.mean(nees(adaptive.poses, adaptive.covs, T)) < bound
+        assert _median_error(adaptive, T) <= _median_error(fixed, T)
+
+
+def test_persistence_beyond_what_the_rpr_resolves_keeps_the_networks_factors():
+    """APR errors nearly constant over the sequence (phi = 0.999): nothing can be learned without ground
+    truth, so the factors given stay and the result says it."""
+    t, T = handheld_trajectory(400, seed=61)
+    p = simulate_predictions(t, T, seed=62, apr_correlation=0.999)
+    scales = learn_noise(p, apr_scale=2.0, rpr_scale=(3.0, 4.0))
+    assert not scales.identified
+    assert scales.apr == (2.0, 2.0) and scales.rpr == (3.0, 4.0)
+    fixed = smooth_sequence(p, noise="fixed", apr_scale=2.0, rpr_scale=(3.0, 4.0))
+    assert np.array_equal(smooth_sequence(p, apr_scale=2.0, rpr_scale=(3.0, 4.0)).poses, fixed.poses)
+
+
+def test_predictions_without_variances(sequence, tmp_path, capsys):
+    p, T = sequence
+    bare = dataclasses.replace(p, apr_log_var=None, rpr_log_var=None)
+    with pytest.raises(InputError, match="no `apr_log_var`.*noise='adaptive'"):
+        filter_sequence(bare, noise="fixed")
+    oracle = _median_error(smooth_sequence(p, noise="fixed"), T)
+    learned = smooth_sequence(bare)
+    assert _median_error(learned, T) <= 1.25 * oracle  # no per-frame shape to learn from: a constant one
+    assert 3.0 < np.mean(nees(learned.poses, learned.covs, T)) < 12.0
+    save_predictions(tmp_path / "bare.npz", bare)
+    assert main(["filter", str(tmp_path / "bare.npz"), "-o", str(tmp_path / "x.tum"), "--noise", "fixed"]) == 1
+    err = capsys.readouterr().err
+    assert "bare.npz: no `apr_log_var`" in err and "--noise adaptive" in err and "Traceback" not in err
+    assert not (tmp_path / "x.tum").exists()
+    assert main(["filter", str(tmp_path / "bare.npz"), "-o", str(tmp_path / "x.tum")]) == 0
+    out = capsys.readouterr().out
+    assert "learned noise factors" in out and "mean NIS" in out and "mean NEES" in out
+
+
+def test_cross_covariances_match_the_joint_posterior():
+    """C_k = cov(delta_{k+1}, delta_k) of the smoother against the inverse Gauss-Newton Hessian of the
+    batch problem at the smoothed poses (the same posterior to first order)."""
+    t, T = handheld_trajectory(25, seed=71)
+    p = simulate_predictions(t, T, seed=72)
+    n = len(p)
+    apr, valid, rpr = _vector_inputs([p], 1.0, 1.0)
+    from vkfpos_filter.fusion import _forward, _smoothed
+    from vkfpos_filter.options import FilterOptions
+
+    forward = _forward(apr, valid, rpr, FilterOptions(gate=None, noise="fixed"), True)
+    smoothed = _smoothed(forward, rpr)
+    C = cross_covariances(
+        forward.X, smoothed.X, smoothed.P, forward.X_prior, forward.P, forward.P_prior, _prediction_jacobians(rpr)
+    )[0]
+    Xs = smoothed.X[0]
+    Z_inv = se3.inverse(se3.from_pose_vector(p.apr_pose))
+    U_inv = se3.inverse(se3.from_pose_vector(p.rpr_pose))
+    W_z = np.linalg.inv(np.linalg.cholesky(tangent_covariance(p.apr_pose, pose_vector_covariance(p.apr_log_var))))
+    W_u = np.linalg.inv(np.linalg.cholesky(tangent_covariance(p.rpr_pose, pose_vector_covariance(p.rpr_log_var))))
+
+    def residuals(x):
+        X = Xs @ se3.exp(x.reshape(n, 6))
+        prior = np.einsum("kij,kj->ki", W_z, se3.log(Z_inv @ X))
+        between = np.einsum("kij,kj->ki", W_u, se3.log(U_inv @ se3.inverse(X[:-1]) @ X[1:]))
+        return np.concatenate((prior.ravel(), between.ravel()))
+
+    h = 1e-6
+    J = np.stack([(residuals(h * e) - residuals(-h * e)) / (2 * h) for e in np.eye(6 * n)], axis=1)
+    joint = np.linalg.inv(J.T @ J)
+    for k in range(n - 1):
+        block = joint[6 * (k + 1) : 6 * (k + 2), 6 * k : 6 * (k + 1)]
+        assert np.linalg.norm(C[k] - block) <= 0.02 * np.linalg.norm(block)
+        marginal = joint[6 * k : 6 * (k + 1), 6 * k : 6 * (k + 1)]
+        assert np.linalg.norm(smoothed.P[0, k] - marginal) <= 0.02 * np.linalg.norm(marginal)
+
+
+def test_map_m_step_solves_its_stationarity_condition():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        ratios = rng.gamma(1.5, rng.uniform(0.01, 100.0), size=(int(rng.integers(1, 50)), 2))
+        mu = rng.normal(0.0, 3.0, size=2)
+        u = _map_log_factors(ratios, np.ones(len(ratios), bool), mu)
+        m, rbar = 3.0 * len(ratios), ratios.mean(axis=0)
+        spread = np.log(10.0)
+        slope = -0.5 * m * (1.0 - rbar * np.exp(-u)) - (u - mu) / spread**2
+        assert np.abs(slope).max() <= 1e-8 * (1.0 + m)
+
+
+def test_unknown_noise_model(sequence):
+    with pytest.raises(InputError, match="noise model"):
+        filter_sequence(sequence[0], noise="vb")
