@@ -83,7 +83,8 @@ def test_monte_carlo_nees_of_the_adaptive_filter_enters_the_band_and_stays(facto
     settled = per_frame[80:]
     assert np.mean((settled >= low) & (settled <= high)) >= 0.85
     assert low <= settled.mean() <= high
-    fixed = np.mean([nees(tr.poses, tr.covs, T) for tr, T in zip(filter_sequence(batch, noise="fixed"), truths)], 0)
+    fixed_runs = filter_sequence(batch, noise="fixed")
+    fixed = np.mean([nees(tr.poses, tr.covs, T) for tr, T in zip(fixed_runs, truths, strict=True)], 0)
     assert not low <= fixed[80:].mean() <= high  # the networks' own variances are far out
 
 

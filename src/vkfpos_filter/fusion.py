@@ -157,7 +157,7 @@ def _trajectories(batch, is_batch, forward: ForwardPass, noise=None):
     return out if is_batch else out[0]
 
 
-def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0)):
+def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0), previous=None):
     """EM (vkfpos_filter.noise.estimate_scales) on unscaled batch-major inputs, from options' factors."""
     from ._kernels.lie import pose_inputs
     from .noise import cross_covariances, learn_scales
@@ -180,7 +180,7 @@ def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0)):
     fallback = (options.apr_scale, options.rpr_scale)
     return learn_scales(
         run_smoother, inputs, start, options.threshold, prior_ratio=prior_ratio, fallback=fallback,
-        iterations=options.em_iterations,
+        previous=previous, iterations=options.em_iterations,
     )  # fmt: skip
 
 
@@ -236,7 +236,8 @@ def _adaptive_forward(apr, valid, rpr, options):
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=False):
         if lo > 0 and valid[:, :lo].any(axis=1).all():
             ratio = tuple(variance_scale(rpr_scale)[[0, 3]] / variance_scale(apr_scale)[[0, 3]])
-            scales = _learned_scales(_prefix(apr, lo), valid[:, :lo], _prefix(rpr, lo - 1), options, ratio)
+            previous = scales if scales is not None and scales.identified else None
+            scales = _learned_scales(_prefix(apr, lo), valid[:, :lo], _prefix(rpr, lo - 1), options, ratio, previous)
             apr_scale, rpr_scale = scales.apr, scales.rpr
         run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale)
         forward = _forward(

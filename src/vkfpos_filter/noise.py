@@ -307,7 +307,7 @@ def scale_blocks(C, scale):
 
 
 def estimate_scales(
-    run_smoother, inputs, threshold, *, prior_ratio=(1.0, 1.0), apr_fixed=None,
+    run_smoother, inputs, threshold, *, prior_ratio=(1.0, 1.0), apr_fixed=None, start=None,
     iterations=DEFAULT_EM_ITERATIONS, tol=EM_TOL,
 ):  # fmt: skip
     """MAP-EM for the four block factors (module notes), from several starts, accelerated by SQUAREM.
@@ -340,6 +340,9 @@ def estimate_scales(
         Prior RPR over APR factors (translation, rotation).
     apr_fixed : (float, float), optional
         Keep the APR factors at these and learn the RPR's only (see :func:`learn_scales`).
+    start : NoiseScales, optional
+        Factors found before on part of these data (a causal refit): the second start, in place of the
+        fixed ratios.
     iterations : int
         At most this many EM steps (E-step and M-step) in all.
     tol : float
@@ -394,7 +397,12 @@ def estimate_scales(
     if apr_fixed is not None:
         first[:2] = fixed
     mu = np.concatenate((first[:2], first[:2] + np.log(np.asarray(prior_ratio, dtype=np.float64))))
-    starts = [first] + [np.concatenate((first[:2], first[:2] + np.log(ratio))) for ratio in _START_RATIOS]
+    if start is None:
+        starts = [first] + [np.concatenate((first[:2], first[:2] + np.log(ratio))) for ratio in _START_RATIOS]
+    else:
+        starts = [first, np.log(np.array(tuple(start.apr) + tuple(start.rpr)))]
+        if apr_fixed is not None:
+            starts[1][:2] = fixed
     runs = [squarem(start, _START_STEPS) for start in starts]
     log_theta, _, converged = max(runs, key=lambda run: run[1])
     if not converged:
@@ -405,7 +413,7 @@ def estimate_scales(
 
 def learn_scales(
     run_smoother, inputs, start, threshold, *, prior_ratio=(1.0, 1.0), fallback=((1.0, 1.0), (1.0, 1.0)),
-    iterations=DEFAULT_EM_ITERATIONS,
+    previous=None, iterations=DEFAULT_EM_ITERATIONS,
 ):  # fmt: skip
     """The factors of the networks' covariances, learned from the predictions alone.
 
@@ -432,6 +440,8 @@ def learn_scales(
         Each sequence's first frame with an APR.
     fallback : ((float, float), (float, float))
         The APR and RPR factors kept where the errors' persistence is not resolved.
+    previous : NoiseScales, optional
+        Factors learned before on part of these data, EM's second start (:func:`estimate_scales`).
 
     Returns
     -------
@@ -448,8 +458,9 @@ def learn_scales(
         a = correlation.a if correlation.windows >= MIN_WINDOWS else apr_fallback
         apr_fixed = tuple(map(float, a * (1.0 + correlation.phi) / (1.0 - correlation.phi)))
     scales = estimate_scales(
-        run_smoother, inputs, threshold, prior_ratio=prior_ratio, apr_fixed=apr_fixed, iterations=iterations
-    )
+        run_smoother, inputs, threshold, prior_ratio=prior_ratio, apr_fixed=apr_fixed, start=previous,
+        iterations=iterations,
+    )  # fmt: skip
     prior = tuple(float(a_b * r_b) for a_b, r_b in zip(scales.apr, prior_ratio, strict=True))
 
     def likelihood(rpr):

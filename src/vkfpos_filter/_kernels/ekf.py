@@ -96,7 +96,7 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
     copy_vector_into(r, y)
     cholesky_solve_into(L, d, y.reshape(6, 1))
     nis = dot(r, y)  # r^T S^-1 r
-    if nis > threshold:
+    if not nis <= threshold:  # a NaN NIS (S not positive definite) is rejected too
         return False, nis
     for i in range(6):
         delta[i] = dot(K[i], r)  # delta = K r

@@ -1,0 +1,198 @@
+"""Learned noise (noise="adaptive") against the oracle, on real paths and on the demo scene.
+
+Run: python benchmarks/adaptive.py [--data ../shared/data/trajectories] [--quick]
+
+Accuracy, on real ground-truth paths (TUM fr1/xyz handheld, EuRoC V1_02 drone) with simulated networks
+whose per-frame variances vary (heteroscedastic: sigma exp(0.3 z), 2 % gross APR errors) and are
+reported wrong as a learned head would (a constant guess or no variances lose the per-frame shape,
+which no method can recover; two rows show them on a truth without one): median translation error of
+the APR alone, of the oracle (the fixed filter given the true variances), of the fixed filter given
+the reported ones, and of noise="adaptive", for the causal filter and the smoother, with their mean
+NEES (for the causal filter also from its first refit on: the frames before it use the reported
+variances). The seeds here were never used to choose anything in the method.
+
+Cost: the adaptive filter and smoother against the fixed ones on the same sequence (same run).
+
+Demo scene: the shipped models on fresh trajectories of the demo room (seeds never used for a choice):
+the default filter and smoother against the APR alone.
+"""
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vkfpos_filter.fusion import FIRST_REFIT, filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
+from vkfpos_filter.simulation import simulate_predictions
+from vkfpos_filter.trajectory_io import read_trajectory
+
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
+SEEDS = (101, 102, 103)
+DEMO_SEEDS = tuple(range(7001, 7011))
+
+
+def _reported(p, case):
+    """The predictions as a network whose variances are off in the way ``case`` names would give them."""
+    if case in ("calibrated", "AR(1) 0.9, honest marginals"):
+        return p
+    if case.startswith("absent"):
+        return dataclasses.replace(p, apr_log_var=None, rpr_log_var=None)
+    if case.startswith("constant guess"):
+        return dataclasses.replace(
+            p, apr_log_var=np.zeros_like(p.apr_log_var), rpr_log_var=np.zeros_like(p.rpr_log_var)
+        )
+    apr, rpr = {"overconfident x0.1": (0.1, 0.1), "underconfident x10": (10.0, 10.0), "APR x0.1, RPR x10": (0.1, 10.0)}[
+        case
+    ]
+    return dataclasses.replace(p, apr_log_var=p.apr_log_var + np.log(apr), rpr_log_var=p.rpr_log_var + np.log(rpr))
+
+
+#: (reported variances, spread of the true per-frame sigmas, AR(1) of the APR errors)
+CASES = (
+    ("calibrated", 0.3, 0.0),
+    ("overconfident x0.1", 0.3, 0.0),
+    ("underconfident x10", 0.3, 0.0),
+    ("APR x0.1, RPR x10", 0.3, 0.0),
+    ("constant guess", 0.3, 0.0),
+    ("absent", 0.3, 0.0),
+    ("constant guess, true sigmas constant", 0.0, 0.0),
+    ("absent, true sigmas constant", 0.0, 0.0),
+    ("AR(1) 0.9, honest marginals", 0.3, 0.9),
+)
+
+
+def real_paths(data, quick):
+    paths = [
+        ("TUM fr1/xyz", read_trajectory(data / "freiburg1_xyz-groundtruth.txt"), 3, (0.15, 0.05), (0.005, 0.004)),
+        ("EuRoC V1_02", read_trajectory(data / "V102_groundtruth.csv"), 7, (0.2, 0.05), (0.01, 0.005)),
+    ]
+    for name, trajectory, step, apr, rpr in paths:
+        keep = slice(0, 600 * step if quick else None, step)
+        yield name, trajectory.timestamps[keep], trajectory.poses[keep], apr, rpr
+
+
+def _median(trajectory, T):
+    return float(np.median(translation_errors(trajectory.poses, T)))
+
+
+def _nees(trajectory, T, start=0):
+    return float(np.mean(nees(trajectory.poses[start:], trajectory.covs[start:], T[start:])))
+
+
+def accuracy(data, quick):
+    print("\n## Accuracy against the oracle (real paths, simulated networks)\n")
+    print(
+        "Median translation error (m), over seeds "
+        + ", ".join(map(str, SEEDS[:1] if quick else SEEDS))
+        + "; in brackets the ratio to the oracle; NEES is the mean over frames and seeds (6 is consistent).\n"
+    )
+    print(
+        "| path | reported variances | APR alone | oracle EKF | fixed EKF | adaptive EKF | NEES fixed / adaptive "
+        f"/ adaptive from frame {FIRST_REFIT} | oracle smoother | adaptive smoother | NEES adaptive smoother |"
+    )
+    print("|---|---|---:|---:|---:|---:|---|---:|---:|---:|")
+    for name, t, T, apr, rpr in real_paths(data, quick):
+        for case, spread, phi in CASES:
+            rows = []
+            for seed in SEEDS[:1] if quick else SEEDS:
+                truth = simulate_predictions(
+                    t, T, apr_sigma=apr, rpr_sigma=rpr, outlier_rate=0.02, outlier_distance=(10 * apr[0], 25 * apr[0]),
+                    heteroscedastic=spread, apr_correlation=phi, seed=seed,
+                )  # fmt: skip
+                p = _reported(truth, case)
+                oracle_f, oracle_s = filter_sequence(truth, noise="fixed"), smooth_sequence(truth, noise="fixed")
+                fixed = filter_sequence(p, noise="fixed") if p.has_variances else None
+                adaptive_f, adaptive_s = filter_sequence(p), smooth_sequence(p)
+                rows.append(
+                    (
+                        _median(single_shot(truth), T[truth.apr_valid]),
+                        _median(oracle_f, T),
+                        _median(fixed, T) if fixed else np.nan,
+                        _median(adaptive_f, T),
+                        _nees(fixed, T) if fixed else np.nan,
+                        _nees(adaptive_f, T),
+                        _nees(adaptive_f, T, FIRST_REFIT),
+                        _median(oracle_s, T),
+                        _median(adaptive_s, T),
+                        _nees(adaptive_s, T),
+                    )
+                )
+            a, of, ff, af, nf, na, na_settled, os_, as_, ns = np.mean(rows, axis=0)
+            fixed_cell = "n/a (no variances)" if np.isnan(ff) else f"{ff:.3f} ({ff / of:.2f})"
+            print(
+                f"| {name} ({len(t)}) | {case} | {a:.3f} | {of:.3f} | {fixed_cell} | {af:.3f} ({af / of:.2f}) "
+                f"| {nf:.1f} / {na:.1f} / {na_settled:.1f} | {os_:.3f} | {as_:.3f} ({as_ / os_:.2f}) | {ns:.1f} |"
+            )
+
+
+def cost(data):
+    print("\n## Cost (same run)\n")
+    name, t, T, apr, rpr = next(real_paths(data, False))
+    p = simulate_predictions(t, T, apr_sigma=apr, rpr_sigma=rpr, seed=1)
+    filter_sequence(p), smooth_sequence(p), filter_sequence(p, noise="fixed")  # compile and warm up
+
+    def best(f, repeat=3):
+        times = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            f()
+            times.append(time.perf_counter() - start)
+        return min(times)
+
+    fixed_f, fixed_s = best(lambda: filter_sequence(p, noise="fixed")), best(lambda: smooth_sequence(p, noise="fixed"))
+    adaptive_f, adaptive_s = best(lambda: filter_sequence(p)), best(lambda: smooth_sequence(p))
+    print(f"{name}, {len(t)} frames:\n")
+    print("| pass | fixed (ms) | adaptive (ms) | ratio | per frame, adaptive (us) |")
+    print("|---|---:|---:|---:|---:|")
+    for label, a, b in (("filter", fixed_f, adaptive_f), ("smoother", fixed_s, adaptive_s)):
+        print(f"| {label} | {1e3 * a:.1f} | {1e3 * b:.0f} | {b / a:.0f}x | {1e6 * b / len(t):.0f} |")
+
+
+def demo(quick):
+    from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
+    from vkfpos_filter.onnx_models import load_models
+    from vkfpos_filter.pipeline import predict
+
+    print("\n## Demo scene, shipped models, fresh trajectories\n")
+    models = load_models(DEMO_MODELS)
+    size = models.image_spec.resize[1][::-1] if models.image_spec.resize[0] == "exact" else (128, 96)
+    print("Median translation (m) / rotation (deg); `*` where both beat the APR alone.\n")
+    print("| seed | APR alone | EKF (default) | smoother (default) | EKF NEES | learned |")
+    print("|---|---|---|---|---:|---|")
+    wins = {"ekf": 0, "smoother": 0}
+    seeds = DEMO_SEEDS[:3] if quick else DEMO_SEEDS
+    for seed in seeds:
+        sequence = demo_sequence(300, seed, size)
+        p = predict(sequence, models, progress=False)
+        T = p.gt_T
+        results = {"apr": single_shot(p), "ekf": filter_sequence(p), "smoother": smooth_sequence(p)}
+        errors = {k: (_median(v, T), float(np.median(rotation_errors(v.poses, T)))) for k, v in results.items()}
+        cells = []
+        for key in ("ekf", "smoother"):
+            better = errors[key][0] < errors["apr"][0] and errors[key][1] < errors["apr"][1]
+            wins[key] += better
+            cells.append(f"{errors[key][0]:.3f} / {errors[key][1]:.2f}" + (" *" if better else ""))
+        noise = results["ekf"].noise
+        learned = "yes" if noise is not None and noise.identified else "no (persistence unresolved)"
+        print(
+            f"| {seed} | {errors['apr'][0]:.3f} / {errors['apr'][1]:.2f} | {cells[0]} | {cells[1]} "
+            f"| {_nees(results['ekf'], T):.1f} | {learned} |"
+        )
+    print(f"\nBoth medians better than the APR alone: EKF {wins['ekf']} of {len(seeds)}, smoother {wins['smoother']}.")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder with the shared trajectories")
+    parser.add_argument("--quick", action="store_true", help="one seed, shorter paths, three demo seeds")
+    args = parser.parse_args()
+    accuracy(args.data, args.quick)
+    cost(args.data)
+    demo(args.quick)
+
+
+if __name__ == "__main__":
+    main()
