@@ -14,6 +14,9 @@ Speed, measured in one run so that the ratios are meaningful on a noisy machine:
 Accuracy, on real ground-truth paths with simulated networks (APR and RPR noise
 with honest variances, plus a share of gross APR outliers): median translation
 and rotation errors of APR alone, RPR dead-reckoning, EKF and smoother.
+
+Everything here runs the paper's filter (noise="fixed"); benchmarks/adaptive.py measures the learned
+noise.
 """
 
 import argparse
@@ -24,10 +27,22 @@ import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from vkfpos_filter.fusion import dead_reckoning, filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.fusion import dead_reckoning, single_shot
+from vkfpos_filter.fusion import filter_sequence as _filter_sequence
+from vkfpos_filter.fusion import smooth_sequence as _smooth_sequence
 from vkfpos_filter.metrics import rotation_errors, translation_errors
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.trajectory_io import read_trajectory
+
+
+def filter_sequence(p, **changes):
+    """The paper's filter (the networks' variances as given): what this benchmark measures."""
+    return _filter_sequence(p, noise="fixed", **changes)
+
+
+def smooth_sequence(p, **changes):
+    return _smooth_sequence(p, noise="fixed", **changes)
+
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
 

@@ -66,7 +66,7 @@ def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, optio
     for name in ("ekf", "smoother"):
         results[name]["nis"] = nis_summary(trajectories[name].nis, trajectories[name].accepted)
     consistency = consistency_lines("EKF", trajectories["ekf"], gt)
-    consistency += consistency_lines("smoother", trajectories["smoother"], gt, with_nis=False)
+    consistency += consistency_lines("smoother", trajectories["smoother"], gt, smoother=True)
     for name, trajectory in trajectories.items():
         write_trajectory(out / f"{name}.tum", trajectory)
     trajectories["ekf"].save_npz(out / "ekf.npz")

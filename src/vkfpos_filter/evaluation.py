@@ -101,12 +101,12 @@ def _percent(x):
     return f"{100 * x:.0f} %"
 
 
-def consistency_lines(label, trajectory, gt=None, *, with_nis=True):
+def consistency_lines(label, trajectory, gt=None, *, smoother=False):
     """What a user should know about a filtered trajectory's uncertainty, as printed lines: the learned
     noise factors (or why none could be learned), the mean NIS against its 95 % band and, with ground
     truth (a Trajectory on the same timestamps), the mean NEES and the shares inside 1/2/3 sigma, with a
-    plain warning where a mean leaves its band (``with_nis=False`` for a smoother: its NIS are the
-    forward pass's)."""
+    plain warning where a mean leaves its band (``smoother=True``: no NIS, they are the forward pass's,
+    and no second warning about unresolved persistence)."""
     lines = []
     noise = trajectory.noise
     if noise is not None and noise.identified:
@@ -115,14 +115,14 @@ def consistency_lines(label, trajectory, gt=None, *, with_nis=True):
         if max(noise.apr_correlation) > 0.2:
             line += f"; APR errors persist from frame to frame (AR(1) {max(noise.apr_correlation):.2f}), allowed for"
         lines.append(line + " (translation, rotation)")
-    elif noise is not None:
+    elif noise is not None and not smoother:
         lines.append(
             f"warning: {label}: the APR's errors persist over more frames than the RPR chain can resolve (AR(1) "
             f"{max(noise.apr_correlation):.2f}); nothing could be learned without ground truth and the networks' "
             "variances are kept: expect overconfident covariances, or fit them with `vkfpos calibrate`"
         )
     nis = nis_summary(trajectory.nis, trajectory.accepted)
-    if with_nis and nis["updates"]:
+    if not smoother and nis["updates"]:
         lo, hi = nis["band"]
         lines.append(
             f"{label}: mean NIS {nis['mean_nis']:.2f} over {nis['updates']} APR updates "
@@ -130,7 +130,10 @@ def consistency_lines(label, trajectory, gt=None, *, with_nis=True):
         )
         if not nis["consistent"]:
             side = "smaller" if nis["mean_nis"] < lo else "larger"
-            lines.append(f"warning: {label}: the innovations are {side} than the covariances say")
+            why = ""
+            if noise is not None and not noise.identified and side == "smaller":
+                why = " (as errors that persist from frame to frame give: the innovations miss their slow part)"
+            lines.append(f"warning: {label}: the innovations are {side} than the covariances say{why}")
     if gt is not None and trajectory.covs is not None:
         summary = calibration_summary(nees(trajectory.poses, trajectory.covs, gt.poses))
         lo, hi = summary["band"]

@@ -47,7 +47,7 @@ def run(args):
     print(f"APR updates rejected by the gate: {rejected} of {updates}")
     for name, trajectory in (("EKF", filtered), ("smoother", smoothed)):
         if trajectory is not None and (name == "EKF" or gt is not None):
-            print("\n".join(consistency_lines(name, trajectory, gt, with_nis=name == "EKF")))
+            print("\n".join(consistency_lines(name, trajectory, gt, smoother=name == "smoother")))
     print(f"wrote {args.output}" + (f" and {args.save_npz}" if args.save_npz else ""))
     if gt is not None:
         trajectories = run_methods(predictions, options, ("single_shot", "rpr_only"))

@@ -69,7 +69,7 @@ def run(args):
         gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
         for key, label in (("ekf", "EKF"), ("smoother", "smoother")):
             if key in trajectories and (key == "ekf" or gt is not None):
-                lines = consistency_lines(f"{sequence.name} {label}", trajectories[key], gt, with_nis=key == "ekf")
+                lines = consistency_lines(f"{sequence.name} {label}", trajectories[key], gt, smoother=key == "smoother")
                 print("\n".join(lines))
         if gt is not None:
             tables.append((sequence.name, paper_table(comparison(trajectories, gt, options))))
