@@ -1,6 +1,6 @@
 """Learned noise (noise="adaptive") against the oracle, on real paths and on the demo scene.
 
-Run: python benchmarks/adaptive.py [--data ../shared/data/trajectories] [--quick]
+Run: python benchmarks/adaptive.py [--data ../shared/data/trajectories] [--quick] [--part accuracy|cost|demo]
 
 Accuracy, on real ground-truth paths (TUM fr1/xyz handheld, EuRoC V1_02 drone) with simulated networks
 whose per-frame variances vary (heteroscedastic: sigma exp(0.3 z), 2 % gross APR errors) and are
@@ -199,10 +199,15 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder with the shared trajectories")
     parser.add_argument("--quick", action="store_true", help="one seed, shorter paths, three demo seeds")
+    parser.add_argument("--part", choices=("accuracy", "cost", "demo"), action="append", help="only these parts")
     args = parser.parse_args()
-    accuracy(args.data, args.quick)
-    cost(args.data)
-    demo(args.quick)
+    parts = args.part or ("accuracy", "cost", "demo")
+    if "accuracy" in parts:
+        accuracy(args.data, args.quick)
+    if "cost" in parts:
+        cost(args.data)
+    if "demo" in parts:
+        demo(args.quick)
 
 
 if __name__ == "__main__":
