@@ -136,3 +136,11 @@ def test_annotate_reads_atloc_stats_files(tmp_path, capsys):
     # the wrong role for the graph is reported
     assert main(["annotate", str(plain), "-o", str(tmp_path / "bad.onnx"), "--role", "apr"]) == 1
     assert "does not fit the contract" in capsys.readouterr().out
+
+
+def test_annotate_refuses_to_write_over_its_model(tmp_path, capsys):
+    plain = build._save(tmp_path / "plain.onnx", *_plain_encoder(), {})
+    before = plain.read_bytes()
+    assert main(["annotate", str(plain), "-o", str(plain), "--role", "encoder"]) == 1
+    assert "would overwrite the input" in capsys.readouterr().err
+    assert plain.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["plain.onnx"]

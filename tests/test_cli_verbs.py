@@ -135,3 +135,23 @@ def test_plot_and_compare(files, capsys):
     out = capsys.readouterr().out
     assert "| EKF |" in out and "| RTS |" in out and "median translation (m)" in out
     assert main(["compare", str(files / "gt.tum"), str(files / "ekf.tum"), "--names", "a", "b"]) == 1
+
+
+@pytest.mark.parametrize(
+    "argv, victim",
+    [
+        (["filter", "{d}/pred.npz", "-o", "{d}/pred.npz"], "pred.npz"),
+        (["filter", "{d}/pred.npz", "-o", "{d}/out.tum", "--save-npz", "{d}/pred.npz"], "pred.npz"),
+        (["filter", "{d}/pred.npz", "-o", "{d}/same", "--save-npz", "{d}/./same"], None),
+        (["eval", "{d}/gt.tum", "{d}/gt.tum", "--json", "{d}/gt.tum"], "gt.tum"),
+        (["plot", "{d}/gt.tum", "{d}/gt.tum", "-o", "{d}/gt.tum"], "gt.tum"),
+    ],
+)
+def test_no_verb_writes_over_its_inputs(files, capsys, argv, victim):
+    before = {path.name: path.read_bytes() for path in files.iterdir()}
+    assert main([a.format(d=files) for a in argv]) == 1
+    err = capsys.readouterr().err
+    assert "would overwrite the" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert {path.name: path.read_bytes() for path in files.iterdir()} == before  # nothing written or changed
+    if victim:
+        assert victim in err

@@ -91,3 +91,29 @@ def table(headers, rows):
 
     separator = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
     return "\n".join([line(cells[0]), separator] + [line(row) for row in cells[1:]])
+
+
+def refuse_overwrites(inputs, outputs):
+    """Refuse, before any work, an output that is one of the inputs or another output.
+
+    ``inputs`` and ``outputs`` are (flag, path) pairs (path None where not given); paths are compared
+    after resolving links, so ``./a`` and ``a`` are one file. Raises InputError naming both.
+    """
+    import os
+
+    from ..errors import InputError
+
+    seen = {}
+    for flag, path in inputs:
+        if path is not None:
+            seen.setdefault(os.path.realpath(path), (flag, path, "input"))
+    for flag, path in outputs:
+        if path is None:
+            continue
+        key = os.path.realpath(path)
+        if key in seen:
+            other_flag, other_path, kind = seen[key]
+            raise InputError(
+                f"{path} ({flag}) would overwrite the {kind} {other_path} ({other_flag}); give the output another path"
+            )
+        seen[key] = (flag, path, "output")

@@ -43,7 +43,9 @@ def run(args):
     from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
     from ..errors import InputError, ModelError
     from ..onnx_models import OnnxModel, write_metadata
+    from ._common import refuse_overwrites
 
+    refuse_overwrites([("MODEL.onnx", args.model)], [("-o", args.output)])
     values = {}
     if args.role in IMAGE_ROLES:
         mean, std = list(IMAGENET_MEAN), list(IMAGENET_STD)

@@ -24,9 +24,12 @@ def add_parser(subparsers):
 def run(args):
     from .._files import write_json
     from ..evaluation import evaluate
-    from ._common import table
+    from ._common import refuse_overwrites, table
     from ._io_options import read_inputs
 
+    inputs = [("EST", args.estimate), ("GT", args.ground_truth)]
+    inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
+    refuse_overwrites(inputs, [("--json", args.json)])
     (estimate,), gt = read_inputs(args, [args.estimate], args.ground_truth)
     delta = int(args.rpe_delta) if args.rpe_unit == "frames" else args.rpe_delta
     result = evaluate(

@@ -29,8 +29,9 @@ def run(args):
     from ..predictions import load_predictions
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
-    from ._common import filter_options
+    from ._common import filter_options, refuse_overwrites
 
+    refuse_overwrites([("PRED.npz", args.predictions)], [("-o", args.output), ("--save-npz", args.save_npz)])
     predictions = load_predictions(args.predictions)
     options = filter_options(args)
     filtered = filter_sequence(predictions, options)

@@ -23,8 +23,12 @@ def run(args):
     from ..errors import InputError
     from ..plots import report_figure
     from ..trajectory_io import associate, read_trajectory
+    from ._common import refuse_overwrites
     from ._io_options import read_inputs
 
+    inputs = [("EST", args.estimate), ("GT", args.ground_truth), ("--cov", args.cov)]
+    inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
+    refuse_overwrites(inputs, [("-o", args.output)])
     (estimate,), gt = read_inputs(args, [args.estimate], args.ground_truth)
     covs = None
     if args.cov:

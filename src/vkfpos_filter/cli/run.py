@@ -47,12 +47,14 @@ def run(args):
     from ..predictions import save_predictions
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
-    from ._common import filter_options
+    from ._common import filter_options, refuse_overwrites
 
     models = load_models(args.models, provider=args.provider)
     sequences = open_dataset(args.input, args.split, poses=args.poses)
     outputs = output_paths(args.output, [s.name for s in sequences])
     prediction_paths = output_paths(args.predictions, [s.name for s in sequences]) if args.predictions else None
+    written = [("-o", path) for path in outputs] + [("--predictions", path) for path in prediction_paths or ()]
+    refuse_overwrites([("INPUT", args.input), ("--poses", args.poses)], written)
     options = filter_options(args)
     tables = []
     for k, sequence in enumerate(sequences):
