@@ -138,3 +138,36 @@ def test_malformed_csv_and_npz(tmp_path):
         read_trajectory(tmp_path / "missing.tum")
     with pytest.raises(InputError, match="unknown trajectory format"):
         read_trajectory(path, "bag")
+
+
+def _npz(path, **arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda a: a.update(timestamps=a["timestamps"][::-1].copy()), "not strictly increasing at frame 1"),
+        (lambda a: a["timestamps"].__setitem__(3, a["timestamps"][2]), "not strictly increasing at frame 3"),
+        (lambda a: a["timestamps"].__setitem__(4, float("nan")), "`timestamps` is NaN or inf at frame 4"),
+        (lambda a: a["cov"].__setitem__((2, 0, 0), float("nan")), "`cov` frame 2 is not a finite symmetric"),
+        (lambda a: a["cov"].__setitem__((5, 0, 0), -1.0), "`cov` frame 5 is not a finite symmetric"),
+        (lambda a: a.update(nis=a["nis"][:-1]), "`nis` has shape (9,), expected (10,)"),
+        (lambda a: a.update(accepted=a["accepted"][:-2]), "`accepted` has shape (8,), expected (10,)"),
+        (lambda a: a.update(cov=a["cov"].astype(str)), "`cov` must hold real numbers"),
+    ],
+)
+def test_npz_trajectories_are_checked_as_text_ones(tmp_path, change, message):
+    arrays = {
+        "timestamps": np.arange(10.0),
+        "pose": se3.exp(np.tile([0.1, 0.0, 0.0, 0.0, 0.0, 0.05], (10, 1)) * np.arange(10)[:, None]),
+        "cov": np.tile(np.eye(6) * 0.01, (10, 1, 1)),
+        "nis": np.ones(10),
+        "accepted": np.ones(10, bool),
+    }
+    read_trajectory(_npz(tmp_path / "good.npz", **arrays))
+    change(arrays)
+    with pytest.raises(FileFormatError) as error:
+        read_trajectory(_npz(tmp_path / "bad.npz", **arrays))
+    assert "bad.npz" in str(error.value) and message in str(error.value)

@@ -213,6 +213,29 @@ def _read_csv(path):
     return Trajectory(rows[:, 0], _se3.assemble(R, rows[:, 1:4]))
 
 
+def _npz_array(archive, key, path, dtype=np.float64):
+    """One key of an open archive, as real numbers (``dtype``; None keeps it), or a FileFormatError."""
+    import zipfile
+
+    try:
+        value = archive[key]
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
+        raise FileFormatError(f"{path}: `{key}` cannot be read ({error})") from error
+    if value.dtype.kind not in "biuf":
+        raise FileFormatError(f"{path}: `{key}` must hold real numbers, got dtype {value.dtype}")
+    return value if dtype is None else value.astype(dtype)
+
+
+def _not_covariance(covs):
+    """Which of (N, 6, 6) matrices are not finite, symmetric and positive definite: bool (N,)."""
+    finite = np.isfinite(covs).all(axis=(1, 2))
+    safe = np.where(finite[:, None, None], covs, np.eye(6))
+    scale = np.maximum(np.abs(safe).max(axis=(1, 2)), 1e-300)
+    symmetric = np.abs(safe - np.swapaxes(safe, 1, 2)).max(axis=(1, 2)) <= 1e-9 * scale
+    positive = np.linalg.eigvalsh(0.5 * (safe + np.swapaxes(safe, 1, 2)))[:, 0] > 0
+    return ~(finite & symmetric & positive)
+
+
 def _read_npz(path):
     try:
         archive = np.load(path, allow_pickle=False)
@@ -224,20 +247,41 @@ def _read_npz(path):
         for key in ("timestamps", "pose"):
             if key not in archive.files:
                 raise FileFormatError(f"{path}: missing key `{key}`; expected timestamps (N,) and pose (N, 4, 4)")
-        t, poses = archive["timestamps"].astype(np.float64), archive["pose"].astype(np.float64)
+        t, poses = _npz_array(archive, "timestamps", path), _npz_array(archive, "pose", path)
         n = len(t)
         if t.ndim != 1 or poses.shape != (n, 4, 4):
             raise FileFormatError(
                 f"{path}: expected timestamps (N,) and pose (N, 4, 4), got {t.shape} and {poses.shape}"
             )
-        covs = archive["cov"].astype(np.float64) if "cov" in archive.files else None
+        covs = _npz_array(archive, "cov", path) if "cov" in archive.files else None
         if covs is not None and covs.shape != (n, 6, 6):
             raise FileFormatError(f"{path}: `cov` has shape {covs.shape}, expected ({n}, 6, 6)")
-        nis = archive["nis"].astype(np.float64) if "nis" in archive.files else None
-        accepted = archive["accepted"].astype(bool) if "accepted" in archive.files else None
+        nis = _npz_array(archive, "nis", path) if "nis" in archive.files else None
+        accepted = _npz_array(archive, "accepted", path, None) if "accepted" in archive.files else None
+    for key, value in (("nis", nis), ("accepted", accepted)):
+        if value is not None and value.shape != (n,):
+            raise FileFormatError(f"{path}: `{key}` has shape {value.shape}, expected ({n},) like `timestamps`")
+    if accepted is not None:
+        if accepted.dtype != bool and not np.isin(accepted, (0, 1)).all():
+            raise FileFormatError(f"{path}: `accepted` must be boolean, got dtype {accepted.dtype}")
+        accepted = accepted.astype(bool)
+    if not np.isfinite(t).all():
+        raise FileFormatError(f"{path}: `timestamps` is NaN or inf at frame {int(np.flatnonzero(~np.isfinite(t))[0])}")
+    steps = np.diff(t)
+    if (steps <= 0).any():
+        k = int(np.flatnonzero(steps <= 0)[0]) + 1
+        raise FileFormatError(
+            f"{path}: `timestamps` is not strictly increasing at frame {k} ({t[k - 1]!r} then {t[k]!r})"
+        )
     valid = se3.is_valid(poses, TEXT_TOL)
     if not valid.all():
         raise FileFormatError(f"{path}: `pose` frame {int(np.flatnonzero(~valid)[0])} is not a rigid transform")
+    if covs is not None:
+        bad = _not_covariance(covs)
+        if bad.any():
+            raise FileFormatError(
+                f"{path}: `cov` frame {int(np.flatnonzero(bad)[0])} is not a finite symmetric positive definite matrix"
+            )
     return Trajectory(t, poses, covs, nis, accepted)
 
 
