@@ -31,9 +31,7 @@ from vkfpos_filter.trajectory_io import read_trajectory
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
 SEEDS = (101, 102, 103)
-#: Fresh demo-room trajectories from this seed on, ten of them (seeds whose handheld path leaves the
-#: room, about 1 in 20, are skipped and named).
-FIRST_DEMO_SEED = 7001
+DEMO_SEEDS = tuple(range(7001, 7011))
 
 
 def _reported(p, case):
@@ -164,18 +162,10 @@ def demo(quick):
     print("Median translation (m) / rotation (deg); `*` where both beat the APR alone.\n")
     print("| seed | APR alone | EKF (default) | smoother (default) | EKF NEES | learned |")
     print("|---|---|---|---|---:|---|")
-    from vkfpos_filter.errors import InputError
-
     wins = {"ekf": 0, "smoother": 0}
-    wanted, seed, done, skipped = 3 if quick else 10, FIRST_DEMO_SEED - 1, 0, []
-    while done < wanted:
-        seed += 1
-        try:
-            sequence = demo_sequence(300, seed, size)
-        except InputError:  # the generated path leaves the room
-            skipped.append(seed)
-            continue
-        done += 1
+    seeds = DEMO_SEEDS[:3] if quick else DEMO_SEEDS
+    for seed in seeds:
+        sequence = demo_sequence(300, seed, size)
         p = predict(sequence, models, progress=False)
         T = p.gt_T
         results = {"apr": single_shot(p), "ekf": filter_sequence(p), "smoother": smooth_sequence(p)}
@@ -191,8 +181,7 @@ def demo(quick):
             f"| {seed} | {errors['apr'][0]:.3f} / {errors['apr'][1]:.2f} | {cells[0]} | {cells[1]} "
             f"| {_nees(results['ekf'], T):.1f} | {learned} |"
         )
-    note = f" (seeds {', '.join(map(str, skipped))} skipped: the path leaves the room)" if skipped else ""
-    print(f"\nBoth medians better than the APR alone: EKF {wins['ekf']} of {done}, smoother {wins['smoother']}{note}.")
+    print(f"\nBoth medians better than the APR alone: EKF {wins['ekf']} of {len(seeds)}, smoother {wins['smoother']}.")
 
 
 def main():

@@ -4,11 +4,20 @@ import hashlib
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vkfpos_filter import se3
 from vkfpos_filter.cli import main
 from vkfpos_filter.datasets import open_dataset
-from vkfpos_filter.datasets.synthetic import ROOM_FACES, Augmentation, Scene, render_sequence, scene_trajectory
+from vkfpos_filter.datasets.synthetic import (
+    ROOM_FACES,
+    WALL_MARGIN,
+    Augmentation,
+    Scene,
+    render_sequence,
+    scene_trajectory,
+)
 
 LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera z along world +x, y down
 
@@ -135,3 +144,21 @@ def test_synth_command_writes_a_readable_dataset(tmp_path, capsys):
     )
     assert main(["synth", str(tmp_path / "d"), "--frames", "3", "--scene", "nope"]) == 1
     capsys.readouterr()
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), frames=st.integers(2, 1500))
+def test_handheld_trajectories_stay_inside_the_room(seed, frames):
+    """Every seed and length (seed 606 at 300 frames used to leave the demo room)."""
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, frames, seed)
+    centres = poses[:, :3, 3]
+    assert (centres >= WALL_MARGIN - 1e-9).all() and (centres <= np.asarray(scene.size) - WALL_MARGIN + 1e-9).all()
+
+
+def test_a_demo_trajectory_that_left_the_room_renders():
+    """demo_sequence(300, 7005) stopped with "camera centre ... is outside the room"."""
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 300, int(np.random.default_rng([7005, 0]).integers(2**31)))
+    for T in poses[::30]:
+        scene.render(T, 16, 12)

@@ -20,7 +20,9 @@ __all__ = ["handheld_trajectory", "simulate_predictions"]
 R_LOOK_ALONG_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
-def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), centre=(0.0, 0.0, 1.4), tilt=0.0, seed=0):
+def handheld_trajectory(
+    n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), centre=(0.0, 0.0, 1.4), tilt=0.0, bounds=None, seed=0
+):
     """A smooth handheld-like camera path: wandering position, turning gaze.
 
     Parameters
@@ -30,9 +32,11 @@ def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), cent
     fps : float
         Frame rate (Hz); timestamps are k / fps.
     speed : float
-        Mean speed (m/s) the path is scaled to.
+        Mean speed (m/s) the path is scaled to (slower where that speed would take it beyond ``bounds``).
     extent : (float, float, float)
-        Amplitudes (m) of the motion along world x, y, z (z up).
+        Amplitudes (m) of the motion along world x, y, z (z up), before the scaling to ``speed``.
+    bounds : (float, float, float), optional
+        The path stays within ``centre +- bounds`` whatever the speed (a room's walls).
     centre : (float, float, float)
         Centre of the motion (m).
     tilt : float
@@ -56,7 +60,12 @@ def handheld_trajectory(n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), cent
     path = np.einsum("ac,act->ta", weights / weights.sum(1, keepdims=True), shape) * np.asarray(extent)
     if n > 1:
         mean_speed = np.linalg.norm(np.diff(path, axis=0), axis=1).mean() * fps
-        path = path * (speed / mean_speed) if mean_speed > 0 else path
+        gain = speed / mean_speed if mean_speed > 0 else 1.0
+        if bounds is not None:
+            reach = np.abs(path).max(axis=0)
+            fits = np.asarray(bounds, dtype=np.float64)[reach > 0] / reach[reach > 0]
+            gain = min(gain, fits.min(initial=np.inf))  # the speed asked for, unless it leaves the bounds
+        path = path * gain
     position = path + np.asarray(centre)
     yaw = 2.0 * np.sin(2 * np.pi * rng.uniform(0.02, 0.05) * t + rng.uniform(0, 2 * np.pi))
     pitch = tilt + 0.25 * np.sin(2 * np.pi * rng.uniform(0.05, 0.15) * t + rng.uniform(0, 2 * np.pi))

@@ -251,10 +251,15 @@ class Scene:
         return np.clip(image, 0.0, 1.0).reshape(height, width, 3)
 
 
+#: The handheld trajectories keep the camera this far (m) from the walls, floor and ceiling.
+WALL_MARGIN = 0.2
+
+
 def scene_trajectory(scene, frames, seed, fps=30.0):
-    """A handheld-like trajectory inside the scene: (timestamps (N,), poses (N, 4, 4))."""
+    """A handheld-like trajectory inside the scene, for every seed and length: (timestamps (N,), poses
+    (N, 4, 4))."""
     rng = np.random.default_rng(seed)
-    W, D, _ = scene.size
+    W, D, H = scene.size
     return handheld_trajectory(
         frames,
         fps=fps,
@@ -262,6 +267,7 @@ def scene_trajectory(scene, frames, seed, fps=30.0):
         extent=(W / 2 - 0.8, D / 2 - 0.8, 0.25),
         centre=(W / 2, D / 2, 1.4),
         tilt=-0.3,
+        bounds=(W / 2 - WALL_MARGIN, D / 2 - WALL_MARGIN, min(1.4, H - 1.4) - WALL_MARGIN),
         seed=int(rng.integers(2**31)),
     )
 
