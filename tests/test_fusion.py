@@ -210,15 +210,3 @@ def test_single_frame_sequence():
         tr = method(p)
         assert tr.poses.shape == (1, 4, 4)
         assert np.allclose(tr.poses[0], se3.from_pose_vector(p.apr_pose[0]))
-
-
-def test_a_nan_nis_is_rejected_not_applied():
-    """Log-variances at the ends of the accepted range make S numerically indefinite: its NIS is NaN, and
-    the gate must reject the update rather than let NaN into the state (it used to, on 298 of 300 frames)."""
-    t, T = handheld_trajectory(300, seed=13)
-    p = simulate_predictions(t, T, seed=14)
-    extreme = dataclasses.replace(p, apr_log_var=np.tile([-30.0, 30.0], (300, 1)))
-    for method in (filter_sequence, smooth_sequence):
-        trajectory = method(extreme, noise="fixed")
-        assert np.isfinite(trajectory.poses).all() and np.isfinite(trajectory.covs).all()
-        assert not trajectory.accepted[1:][np.isnan(trajectory.nis[1:])].any()  # frame 0 starts the filter

@@ -13,6 +13,7 @@ from vkfpos_filter._kernels import smoother as smoother_kernels
 from vkfpos_filter.ekf import EKF, gate_threshold
 from vkfpos_filter.forward import forward_pass
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance, variance_scale
+from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.smoother import rts_smooth
 
 
@@ -149,10 +150,30 @@ def test_rts_kernel_matches_the_numpy_smoother():
     valid[:] = True
     forward = ekf_kernels.ekf_forward(apr_pose, apr_var, valid, rpr_pose, rpr_var, np.inf, -1, 1, True, 2)
     X, P, _, _, X_prior, P_prior, _ = forward
-    U, _ = lie_kernels.pose_inputs(rpr_pose, rpr_var)
-    F = np.concatenate((np.broadcast_to(np.eye(6), (2, 1, 6, 6)), lie_kernels.adjoint_inverse(U)), axis=1)
-    Xs, Ps = rts_smooth(X, P, X_prior, P_prior, F)
-    Xc, Pc = smoother_kernels.rts_smooth(X, P, X_prior, P_prior, F)
+    U, Q = lie_kernels.pose_inputs(rpr_pose, rpr_var)
+    first = np.broadcast_to(np.eye(6), (2, 1, 6, 6))
+    F = np.concatenate((first, lie_kernels.adjoint_inverse(U)), axis=1)
+    Q = np.concatenate((first, Q), axis=1)
+    Xs, Ps = rts_smooth(X, P, X_prior, P_prior, F, Q)
+    Xc, Pc = smoother_kernels.rts_smooth(X, P, X_prior, P_prior, F, Q)
     assert np.abs(Xc - Xs).max() <= 1e-10
     assert np.abs(Pc - Ps).max() <= 1e-10
     assert np.abs(Xs - X).max() > 1e-3  # smoothing moved the poses
+
+
+def test_a_nan_nis_is_rejected_not_applied():
+    """Variances of 1e-13 and 1e13 in one covariance make S numerically indefinite and its NIS NaN; the
+    gate must reject such an update rather than let NaN into the state (it used to, on 298 of 300
+    frames; the predictions file now bounds log-variances well inside such values)."""
+    t, T = handheld_trajectory(300, seed=13)
+    p = simulate_predictions(t, T, seed=14)
+    apr_var = np.tile(np.exp([-30.0, 30.0]), (1, 300, 1))
+    rpr_var = np.ascontiguousarray(np.exp(p.rpr_log_var)[None])
+    apr_pose, rpr_pose = np.ascontiguousarray(p.apr_pose[None]), np.ascontiguousarray(p.rpr_pose[None])
+    valid = np.ones((1, 300), bool)
+    X, P, nis, accepted, *_ = ekf_kernels.ekf_forward(
+        apr_pose, apr_var, valid, rpr_pose, rpr_var, 22.46, 10, 1, False, 2
+    )  # fmt: skip
+    assert np.isnan(nis[0, 1:]).sum() > 10  # the case arises
+    assert np.isfinite(X).all() and np.isfinite(P).all()
+    assert not accepted[0, 1:][np.isnan(nis[0, 1:])].any()

@@ -120,19 +120,25 @@ def _forward(apr, valid, rpr, options, keep_priors):
 
 def _prediction_jacobians(rpr):
     """F_k = Ad(U_k^-1) (B, N, 6, 6) as the smoother indexes them (F[:, 0] unused)."""
+    return _motion_terms(rpr)[0]
+
+
+def _motion_terms(rpr):
+    """F_k = Ad(U_k^-1) and the motions' covariances Q_k, (B, N, 6, 6) each, as the smoother indexes them
+    (index 0 unused)."""
     from ._kernels.lie import adjoint_inverse, pose_inputs
 
-    U, _ = pose_inputs(*rpr)
-    F = adjoint_inverse(U)
-    return np.concatenate((np.broadcast_to(np.eye(6), (F.shape[0], 1, 6, 6)), F), axis=1)
+    U, Q = pose_inputs(*rpr)
+    first = np.broadcast_to(np.eye(6), (U.shape[0], 1, 6, 6))
+    return np.concatenate((first, adjoint_inverse(U)), axis=1), np.concatenate((first, Q), axis=1)
 
 
 def _smoothed(forward, rpr):
     """The forward pass with X, P replaced by the RTS smoother's."""
     from ._kernels.smoother import rts_smooth
 
-    F = _prediction_jacobians(rpr)
-    Xs, Ps = rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F)
+    F, Q = _motion_terms(rpr)
+    Xs, Ps = rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
     return forward._replace(X=Xs, P=Ps)
 
 

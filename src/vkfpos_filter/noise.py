@@ -369,11 +369,15 @@ def estimate_scales(
         kept = valid & forward.accepted
         if not gated:
             robust = np.concatenate((_robust_mean(apr, kept), _robust_mean(rpr, steps) if N > 1 else theta[2:]))
+            robust = np.where(np.isfinite(robust), robust, theta)
             return np.clip(robust, np.exp(-_LOG_BOUND), np.exp(_LOG_BOUND)), None
         new_apr = _map_log_factors(apr, kept, mu[:2]) if apr_fixed is None else log_theta[:2]
         new_rpr = _map_log_factors(rpr, steps, mu[2:]) if N > 1 else log_theta[2:]
         posterior = log_likelihood(forward, Z, scale_blocks(R, theta[:2]), threshold) + _log_prior(log_theta, mu)
-        return np.clip(np.concatenate((new_apr, new_rpr)), -_LOG_BOUND, _LOG_BOUND), posterior
+        fitted = np.clip(np.concatenate((new_apr, new_rpr)), -_LOG_BOUND, _LOG_BOUND)
+        if not (np.isfinite(fitted).all() and np.isfinite(posterior)):  # a pass that broke down: stay
+            return log_theta, -np.inf
+        return fitted, posterior
 
     def squarem(log_theta, budget):
         """Run from log_theta for about ``budget`` EM steps: (log factors, log posterior, converged)."""

@@ -25,13 +25,11 @@ from .datasets import ImageReadError, Sequence
 from .errors import InputError
 from .fusion import filter_sequence, single_shot, smooth_sequence
 from .onnx_models import decode_outputs, preprocess
-from .predictions import Predictions
+from .predictions import Predictions, log_var_bounds
 
 __all__ = ["localize", "predict", "MODES"]
 
 MODES = ("single", "filter", "smooth")
-#: Log-variance given to RPR steps that no readable pair covers.
-UNKNOWN_LOG_VAR = 20.0
 
 
 def _as_sequence(source):
@@ -96,7 +94,7 @@ def _rpr_from_bridges(n, readable, run_pair, spec):
         p, lv = run_pair(np.array(pairs))
         p, lv = decode_outputs(p, lv, spec)
         width = lv.shape[1]
-        log_var = np.full((n - 1, width), UNKNOWN_LOG_VAR)
+        log_var = np.tile(log_var_bounds(width)[1], (n - 1, 1))  # steps no readable pair covers: the widest
         for (a, b), pv, v in zip(pairs, p, lv, strict=True):
             steps = b - a
             if steps == 1:
@@ -104,9 +102,9 @@ def _rpr_from_bridges(n, readable, run_pair, spec):
             else:
                 step = se3.to_pose_vector(se3.exp(se3.log(se3.from_pose_vector(pv)) / steps))
                 pose[a:b] = step
-                log_var[a:b] = v - np.log(steps)
+                log_var[a:b] = np.maximum(v - np.log(steps), log_var_bounds(width)[0])  # its share, in range
     if log_var is None:
-        log_var = np.full((n - 1, 2), UNKNOWN_LOG_VAR)
+        log_var = np.tile(log_var_bounds(2)[1], (n - 1, 1))
     return pose, log_var
 
 

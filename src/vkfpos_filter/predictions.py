@@ -28,10 +28,12 @@ from . import se3
 from ._files import atomic_savez
 from .errors import FileFormatError
 
-__all__ = ["Predictions", "load_predictions", "save_predictions", "LOG_VAR_RANGE", "PRIOR_LOG_VAR"]
+__all__ = ["Predictions", "load_predictions", "save_predictions", "log_var_bounds", "LOG_VAR_RANGE", "PRIOR_LOG_VAR"]
 
-#: Accepted range of log-variances: exp(-30) ~ 1e-13, exp(30) ~ 1e13.
-LOG_VAR_RANGE = (-30.0, 30.0)
+#: Accepted log-variances per block, (low, high): translation std 45 um to 400 m, rotation std 45 urad
+#: to pi (a wider rotation variance means nothing). Within these every input gives finite, symmetric
+#: positive definite covariances in double precision (tests/test_fusion.py tries the corners).
+LOG_VAR_RANGE = {"translation": (-20.0, 12.0), "rotation": (-20.0, float(2.0 * np.log(np.pi)))}
 #: Block log-variances (translation m^2, rotation rad^2) assumed where a prediction has none, a wide
 #: start for the learned noise: APR 0.5 m and 10 deg, RPR 2 cm and 1 deg a frame.
 PRIOR_LOG_VAR = {
@@ -156,14 +158,28 @@ def _validate(p, source):
         if width not in (2, 6):
             _fail(source, key, f"has shape {value.shape}, expected ({rows}, 2) per block or ({rows}, 6) per axis")
         array = _check_array(source, key, value, (rows, width), required)
-        low, high = LOG_VAR_RANGE
+        low, high = log_var_bounds(width)
         outside = ((array < low) | (array > high)) & required[:, None]
         if outside.any():
             k = _first_bad_row(outside)
-            _fail(source, key, f"is {array[k][outside[k]][0]:.4g} at frame {k}, outside the sane range [{low}, {high}]")
+            i = int(np.flatnonzero(outside[k])[0])
+            block = "translation" if i < width // 2 else "rotation"
+            _fail(
+                source,
+                key,
+                f"is {array[k, i]:.4g} at frame {k}, outside the range [{low[i]:.4g}, {high[i]:.4g}] of a {block} "
+                "log-variance",
+            )
         setattr(p, key, array)
     if p.gt_pose is not None:
         p.gt_pose = _check_array(source, "gt_pose", p.gt_pose, (n, 6), np.ones(n, bool))
+
+
+def log_var_bounds(width):
+    """The (low, high) bounds (width,) each of block (2) or per-axis (6) log-variances (LOG_VAR_RANGE)."""
+    per_block = np.array([LOG_VAR_RANGE["translation"], LOG_VAR_RANGE["rotation"]])
+    bounds = np.repeat(per_block, width // 2, axis=0)
+    return bounds[:, 0], bounds[:, 1]
 
 
 def load_predictions(path):

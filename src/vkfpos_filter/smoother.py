@@ -2,8 +2,9 @@
 
 Index convention (shared with :mod:`vkfpos_filter.ekf`): ``X[k], P[k]`` are the
 filtered pose and covariance at frame k, ``X_prior[k], P_prior[k]`` the
-prediction of frame k from frame k-1, and ``F[k] = Ad(U_k^-1)`` the Jacobian of
-that prediction (index 0 of ``X_prior``, ``P_prior`` and ``F`` is unused).
+prediction of frame k from frame k-1, ``F[k] = Ad(U_k^-1)`` the Jacobian of
+that prediction and ``Q[k]`` the covariance of its motion (index 0 of ``X_prior``,
+``P_prior``, ``F`` and ``Q`` is unused).
 
 Backwards from the last frame, with ``Xs, Ps`` the smoothed estimate::
 
@@ -12,6 +13,12 @@ Backwards from the last frame, with ``Xs, Ps`` the smoothed estimate::
     d_k   = G_k Delta
     Xs_k  = X_k Exp(d_k)
     Ps_k  = Jr(d_k) [P_k + G_k (Jr^-1(Delta) Ps_{k+1} Jr^-1(Delta)^T - P^-_{k+1}) G_k^T] Jr(d_k)^T
+
+computed as ``A Ps_{k+1} A^T + Jr(d_k) B_k Jr(d_k)^T`` with ``A = Jr(d_k) G_k Jr^-1(Delta)`` and
+``B_k = P_k - G_k P^-_{k+1} G_k^T`` (the covariance of frame k given frame k+1) in Joseph form,
+``B_k = (I - G_k F_{k+1}) P_k (I - G_k F_{k+1})^T + G_k Q_{k+1} G_k^T``: equal in exact arithmetic
+(``P^- = F P F^T + Q``), a sum of positive semidefinite terms in floating point, where the
+difference loses definiteness once the variances span many orders of magnitude.
 
 The Jacobians carry each covariance into the chart where it is used:
 ``Jr^-1(Delta)`` takes ``Ps_{k+1}`` (tangent at ``Xs_{k+1}``) to the tangent at
@@ -41,7 +48,13 @@ def gains(P, P_prior, F):
     return _transpose(np.linalg.solve(P_prior[..., 1:, :, :], F[..., 1:, :, :] @ P[..., :-1, :, :]))
 
 
-def rts_smooth(X, P, X_prior, P_prior, F):
+def _backward_conditional(P, G, F, Q):
+    """B = (I - G F) P (I - G F)^T + G Q G^T = P - G P^- G^T (Joseph form)."""
+    I_GF = np.eye(6) - G @ F
+    return I_GF @ P @ _transpose(I_GF) + G @ Q @ _transpose(G)
+
+
+def rts_smooth(X, P, X_prior, P_prior, F, Q):
     """Smooth a forward pass (numpy; the sequence functions run its compiled twin).
 
     Parameters
@@ -56,6 +69,8 @@ def rts_smooth(X, P, X_prior, P_prior, F):
         Predicted covariances (index 0 unused).
     F : ndarray of shape (..., N, 6, 6)
         ``F[k] = Ad(U_k^-1)`` (index 0 unused).
+    Q : ndarray of shape (..., N, 6, 6)
+        Covariance of the motion into frame k (index 0 unused).
 
     Returns
     -------
@@ -74,8 +89,8 @@ def rts_smooth(X, P, X_prior, P_prior, F):
         Xs[..., k, :, :] = X[..., k, :, :] @ _se3.exp(d)  # Xs_k = X_k Exp(d_k)
         Jr_d = _se3.jr(d)
         A = Jr_d @ G[..., k, :, :] @ _se3.jr_inv(Delta)  # Jr(d_k) G_k Jr^-1(Delta)
-        GPG = G[..., k, :, :] @ P_prior[..., k + 1, :, :] @ _transpose(G[..., k, :, :])
-        B = Jr_d @ (P[..., k, :, :] - GPG) @ _transpose(Jr_d)  # Jr(d_k) (P_k - G_k P^-_{k+1} G_k^T) Jr(d_k)^T
+        B = Jr_d @ _backward_conditional(P[..., k, :, :], G[..., k, :, :], F[..., k + 1, :, :], Q[..., k + 1, :, :])
+        B = B @ _transpose(Jr_d)  # Jr(d_k) B_k Jr(d_k)^T
         Ps_k = A @ Ps[..., k + 1, :, :] @ _transpose(A) + B
         Ps[..., k, :, :] = 0.5 * (Ps_k + _transpose(Ps_k))
     return Xs, Ps

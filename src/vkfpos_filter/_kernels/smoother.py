@@ -14,7 +14,7 @@ from .lie import exp, jr, jr_inv, log
 from .linalg import mm, mv
 
 
-def rts_smooth(X, P, X_prior, P_prior, F):
+def rts_smooth(X, P, X_prior, P_prior, F, Q):
     """:func:`vkfpos_filter.smoother.rts_smooth` (same arguments and results), compiled."""
     N = X.shape[-3]
     if N < 2:
@@ -27,14 +27,16 @@ def rts_smooth(X, P, X_prior, P_prior, F):
 
     X_prior_inv = _se3.inverse(X_prior[..., 1:, :, :])
     G = gains(P, P_prior, F)
-    Xs, Ps = _rts_backward(plain(X, N), plain(P, N), plain(X_prior_inv, N - 1), plain(P_prior, N), plain(G, N - 1))
+    Xs, Ps = _rts_backward(
+        plain(X, N), plain(P, N), plain(X_prior_inv, N - 1), plain(G, N - 1), plain(F, N), plain(Q, N)
+    )
     return Xs.reshape(X.shape), Ps.reshape(P.shape)
 
 
 @njit(cache=True)
-def _rts_backward(X, P, X_prior_inv, P_prior, G):
+def _rts_backward(X, P, X_prior_inv, G, F, Q):
     """The mean and covariance recursions over batch-major (B, N, ...) arrays; X_prior_inv[b, k] and
-    G[b, k] belong to the step k+1 -> k."""
+    G[b, k] belong to the step k+1 -> k, F[b, k] and Q[b, k] to the motion into frame k."""
     B, N = X.shape[0], X.shape[1]
     Xs, Ps = X.copy(), P.copy()
     for b in range(B):
@@ -44,8 +46,9 @@ def _rts_backward(X, P, X_prior_inv, P_prior, G):
             Xs[b, k] = mm(X[b, k], exp(d))  # Xs_k = X_k Exp(d_k)
             Jr_d = jr(d)
             A = mm(mm(Jr_d, G[b, k]), jr_inv(Delta))  # Jr(d_k) G_k Jr^-1(Delta)
-            GPG = mm(mm(G[b, k], P_prior[b, k + 1]), G[b, k].T)
-            Bk = mm(mm(Jr_d, P[b, k] - GPG), Jr_d.T)  # Jr(d_k) (P_k - G_k P^-_{k+1} G_k^T) Jr(d_k)^T
+            I_GF = np.eye(6) - mm(G[b, k], F[b, k + 1])
+            conditional = mm(mm(I_GF, P[b, k]), I_GF.T) + mm(mm(G[b, k], Q[b, k + 1]), G[b, k].T)  # B_k, Joseph
+            Bk = mm(mm(Jr_d, conditional), Jr_d.T)  # Jr(d_k) B_k Jr(d_k)^T
             Ps_k = mm(mm(A, Ps[b, k + 1]), A.T) + Bk
             Ps[b, k] = 0.5 * (Ps_k + Ps_k.T)
     return Xs, Ps
