@@ -46,6 +46,29 @@ def test_kitti_round_trip_with_times(tmp_path, trajectory):
     assert np.array_equal(read_trajectory(tmp_path / "poses.txt").timestamps, np.arange(50))
 
 
+EXCERPTS = Path(__file__).resolve().parent / "data"
+
+
+def test_real_tum_excerpt():
+    """The first 400 poses of TUM fr1/xyz, kept in tests/data (CC BY 4.0): read on any clone."""
+    path = EXCERPTS / "freiburg1_xyz-groundtruth-first400.txt"
+    traj = read_trajectory(path)
+    assert len(traj) == 400 and detect_format(path) == "tum"
+    lines = [l for l in path.read_text().splitlines() if not l.startswith("#")]
+    for k in (0, 199, 399):
+        values = [float(x) for x in lines[k].split()]
+        q = np.array(values[4:])
+        R = se3.from_quaternion(np.zeros(3), q / np.linalg.norm(q), order="xyzw")[:3, :3]
+        assert traj.timestamps[k] == values[0]
+        assert np.allclose(traj.poses[k, :3, :3], R, atol=1e-6) and np.allclose(traj.poses[k, :3, 3], values[1:4])
+    # a subsampled, jittered copy associates back onto its own frames
+    rng = np.random.default_rng(2)
+    keep = np.arange(0, 400, 3)
+    est = Trajectory(traj.timestamps[keep] + rng.uniform(-0.002, 0.002, len(keep)), traj.poses[keep])
+    i, j = associate(traj, est, max_diff=0.005)
+    assert np.array_equal(i, keep) and np.array_equal(j, np.arange(len(keep)))
+
+
 @needs_shared_data
 def test_real_tum_file():
     traj = read_trajectory(DATA / "freiburg1_xyz-groundtruth.txt")
