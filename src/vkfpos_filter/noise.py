@@ -24,6 +24,15 @@ gain, :func:`cross_covariances`), to first order::
 
 The first E-step runs ungated with the networks' factors and its M-step takes medians (robust to gross
 APR errors while the factors are still far off); the later ones gate with the current factors.
+
+Why the smoother and not a per-step variational update (Sarkka & Nummenmaa's for R, Huang et al.'s for
+R and P^-): those match the innovations' covariance at lag 0, ``E[r r^T] = H P^- H^T + R``, and their
+fixed points satisfy only that sum. Where the APR is much noisier than one RPR step (the usual case),
+the ratio of the two, which sets the filter's gain and most of its error, shows only in how the
+innovations correlate over the filter's averaging window, and the one-step posterior of the RPR noise
+barely moves from its prior (its update is of order ``(qQ / S)^2``). EM on the smoother sees that
+window, at the cost of whole passes: :func:`vkfpos_filter.fusion.filter_sequence` refits causally on
+the frames before, at doubling frame counts.
 """
 
 from typing import NamedTuple
