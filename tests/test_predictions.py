@@ -99,3 +99,24 @@ def test_failed_write_leaves_no_partial_file(tmp_path, arrays, monkeypatch):
         save_predictions(target, p)
     assert target.read_bytes() == before
     assert sorted(os.listdir(tmp_path)) == ["out.npz"]
+
+
+def test_rotation_vectors_beyond_pi_are_read_as_the_same_rotation(tmp_path):
+    """A rotation vector of norm 2 pi (the identity) made Jr singular and the ground-truth table crash."""
+    from vkfpos_filter import se3
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.predictions import wrap_rotation
+
+    t, T = handheld_trajectory(60, seed=3)
+    p = simulate_predictions(t, T, seed=4)
+    axis = np.array([0.0, 0.6, 0.8])
+    raw = p.apr_pose.copy()
+    raw[10, 3:] = 2 * np.pi * axis
+    raw[20, 3:] = 1.5 * np.pi * axis
+    wrapped = wrap_rotation(raw)
+    assert np.allclose(se3.from_pose_vector(wrapped), se3.from_pose_vector(raw), atol=1e-12)
+    assert np.linalg.norm(wrapped[:, 3:], axis=1).max() <= np.pi + 1e-12
+    assert np.array_equal(wrapped[:10], raw[:10]) and raw[10, 3] == 0.0 and raw[10, 5] == 2 * np.pi * 0.8
+    q = Predictions(p.timestamps, raw, p.apr_log_var, p.rpr_pose, p.rpr_log_var, gt_pose=p.gt_pose)
+    save_predictions(tmp_path / "p.npz", q)
+    assert main(["filter", str(tmp_path / "p.npz"), "-o", str(tmp_path / "o.tum")]) == 0

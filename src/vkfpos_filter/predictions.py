@@ -14,7 +14,9 @@ key                shape                 meaning
 ``gt_pose``        (N, 6), optional      ground-truth pose vectors, for evaluation
 =================  ====================  ===============================================
 
-Where ``apr_valid`` is False the APR rows are ignored and may be NaN. A network without a variance
+Where ``apr_valid`` is False the APR rows are ignored and may be NaN. Rotation vectors are charts of
+rotations: one of angle above pi is read as the equal rotation's of angle at most pi
+(:func:`wrap_rotation`), as the chart's Jacobian is singular at 2 pi. A network without a variance
 output (PoseNet, MapNet, AtLoc as exported) leaves its log-variance out; the filter then learns the
 noise (``noise="adaptive"``) from :data:`PRIOR_LOG_VAR`.
 """
@@ -28,7 +30,15 @@ from . import se3
 from ._files import atomic_savez
 from .errors import FileFormatError
 
-__all__ = ["Predictions", "load_predictions", "save_predictions", "log_var_bounds", "LOG_VAR_RANGE", "PRIOR_LOG_VAR"]
+__all__ = [
+    "Predictions",
+    "load_predictions",
+    "save_predictions",
+    "wrap_rotation",
+    "log_var_bounds",
+    "LOG_VAR_RANGE",
+    "PRIOR_LOG_VAR",
+]
 
 #: Accepted log-variances per block, (low, high): translation std 45 um to 400 m, rotation std 45 urad
 #: to pi (a wider rotation variance means nothing). Within these every input gives finite, symmetric
@@ -125,6 +135,20 @@ def _check_array(source, key, value, shape, rows_required=None):
     return array
 
 
+def wrap_rotation(pose):
+    """Pose vectors (..., 6) with rotation vectors of angle above pi replaced by the equal rotation's of
+    angle in [0, pi] (``phi (1 - 2 pi k / |phi|)``; the chart's Jacobian is singular at 2 pi); a copy
+    where anything changes, the array itself otherwise."""
+    phi = pose[..., 3:]
+    angle = np.linalg.norm(phi, axis=-1, keepdims=True)
+    if not np.any(angle > np.pi):
+        return pose
+    wrapped = np.remainder(angle + np.pi, 2.0 * np.pi) - np.pi  # in [-pi, pi)
+    out = pose.copy()
+    out[..., 3:] = np.where(angle > np.pi, phi * (wrapped / np.where(angle > 0, angle, 1.0)), phi)
+    return out
+
+
 def _validate(p, source):
     t = _check_array(source, "timestamps", p.timestamps, (None,))
     n = len(t)
@@ -148,8 +172,8 @@ def _validate(p, source):
         _fail(source, "apr_valid", "is False on every frame: at least one absolute measurement is needed")
     p.timestamps = t
     p.apr_valid = valid
-    p.apr_pose = _check_array(source, "apr_pose", p.apr_pose, (n, 6), valid)
-    p.rpr_pose = _check_array(source, "rpr_pose", p.rpr_pose, (n - 1, 6), np.ones(n - 1, bool))
+    p.apr_pose = wrap_rotation(_check_array(source, "apr_pose", p.apr_pose, (n, 6), valid))
+    p.rpr_pose = wrap_rotation(_check_array(source, "rpr_pose", p.rpr_pose, (n - 1, 6), np.ones(n - 1, bool)))
     for key, rows, required in (("apr_log_var", n, valid), ("rpr_log_var", n - 1, np.ones(n - 1, bool))):
         if getattr(p, key) is None:
             continue
@@ -172,7 +196,7 @@ def _validate(p, source):
             )
         setattr(p, key, array)
     if p.gt_pose is not None:
-        p.gt_pose = _check_array(source, "gt_pose", p.gt_pose, (n, 6), np.ones(n, bool))
+        p.gt_pose = wrap_rotation(_check_array(source, "gt_pose", p.gt_pose, (n, 6), np.ones(n, bool)))
 
 
 def log_var_bounds(width):
