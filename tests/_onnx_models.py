@@ -13,7 +13,7 @@ OPSET = 17
 A_APR = np.array([[1.0, 0.0, 0.0, 0.1, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0, 0.2, 0.0], [0.0, 0.0, 3.0, 0.0, 0.0, 0.3]])
 B_APR = np.array([0.5, -0.5, 1.0, 0.01, 0.02, 0.03])
 A_RPR = 0.5 * A_APR
-LOG_VAR = {"block": np.array([-2.0, -6.0]), "axis": np.array([-2.0, -2.5, -3.0, -6.0, -6.5, -7.0])}
+LOG_VAR = {"block": np.array([-2.0, -6.0]), "axis": np.array([-2.0, -2.5, -3.0, -6.0, -6.5, -7.0]), "none": None}
 
 PREPROCESSING = {
     "vkfpos.resize": "exact=12x16",
@@ -56,19 +56,22 @@ def _feature(name):
     return helper.make_tensor_value_info(name, TensorProto.FLOAT, ["N", 3])
 
 
-def _pose_outputs(width):
-    return [
-        helper.make_tensor_value_info("pose", TensorProto.FLOAT, ["N", 6]),
-        helper.make_tensor_value_info("log_var", TensorProto.FLOAT, ["N", width]),
-    ]
+def _pose_outputs(log_var):
+    """pose, and log_var unless the layout is "none" (a pose-only network)."""
+    outputs = [helper.make_tensor_value_info("pose", TensorProto.FLOAT, ["N", 6])]
+    if LOG_VAR[log_var] is not None:
+        outputs.append(helper.make_tensor_value_info("log_var", TensorProto.FLOAT, ["N", len(LOG_VAR[log_var])]))
+    return outputs
 
 
 def _head_nodes(source, A, log_var):
-    """pose = source @ A + b; log_var = source @ 0 + c."""
-    return [
-        helper.make_node("Gemm", [source, "A", "b"], ["pose"]),
-        helper.make_node("Gemm", [source, "Z", "c"], ["log_var"]),
-    ], [_const("A", A), _const("b", B_APR), _const("Z", np.zeros((3, len(log_var)))), _const("c", log_var)]
+    """pose = source @ A + b; log_var = source @ 0 + c (none for a pose-only network)."""
+    nodes, inits = [helper.make_node("Gemm", [source, "A", "b"], ["pose"])], [_const("A", A), _const("b", B_APR)]
+    values = LOG_VAR[log_var]
+    if values is not None:
+        nodes.append(helper.make_node("Gemm", [source, "Z", "c"], ["log_var"]))
+        inits += [_const("Z", np.zeros((3, len(values)))), _const("c", values)]
+    return nodes, inits
 
 
 def encoder(path, metadata=None):
@@ -78,28 +81,28 @@ def encoder(path, metadata=None):
 
 
 def apr_head(path, log_var="block", **meta):
-    nodes, inits = _head_nodes("feature", A_APR, LOG_VAR[log_var])
+    nodes, inits = _head_nodes("feature", A_APR, log_var)
     metadata = {"vkfpos.role": "apr_head", **output_meta(log_var=log_var, **meta)}
-    return _save(path, nodes, [_feature("feature")], _pose_outputs(len(LOG_VAR[log_var])), inits, metadata)
+    return _save(path, nodes, [_feature("feature")], _pose_outputs(log_var), inits, metadata)
 
 
 def rpr_head(path, log_var="block", **meta):
-    nodes, inits = _head_nodes("delta", A_RPR, LOG_VAR[log_var])
+    nodes, inits = _head_nodes("delta", A_RPR, log_var)
     nodes.insert(0, helper.make_node("Sub", ["feature_curr", "feature_prev"], ["delta"]))
     metadata = {"vkfpos.role": "rpr_head", **output_meta(log_var=log_var, **meta)}
     inputs = [_feature("feature_prev"), _feature("feature_curr")]
-    return _save(path, nodes, inputs, _pose_outputs(len(LOG_VAR[log_var])), inits, metadata)
+    return _save(path, nodes, inputs, _pose_outputs(log_var), inits, metadata)
 
 
 def apr_full(path, log_var="block", **meta):
-    nodes, inits = _head_nodes("feature", A_APR, LOG_VAR[log_var])
+    nodes, inits = _head_nodes("feature", A_APR, log_var)
     nodes.insert(0, helper.make_node("ReduceMean", ["image"], ["feature"], axes=[2, 3], keepdims=0))
     metadata = {"vkfpos.role": "apr", **PREPROCESSING, **output_meta(log_var=log_var, **meta)}
-    return _save(path, nodes, [_image_input("image")], _pose_outputs(len(LOG_VAR[log_var])), inits, metadata)
+    return _save(path, nodes, [_image_input("image")], _pose_outputs(log_var), inits, metadata)
 
 
 def rpr_full(path, log_var="block", **meta):
-    nodes, inits = _head_nodes("delta", A_RPR, LOG_VAR[log_var])
+    nodes, inits = _head_nodes("delta", A_RPR, log_var)
     nodes[:0] = [
         helper.make_node("ReduceMean", ["image_prev"], ["f_prev"], axes=[2, 3], keepdims=0),
         helper.make_node("ReduceMean", ["image_curr"], ["f_curr"], axes=[2, 3], keepdims=0),
@@ -107,7 +110,7 @@ def rpr_full(path, log_var="block", **meta):
     ]
     metadata = {"vkfpos.role": "rpr", **PREPROCESSING, **output_meta(log_var=log_var, **meta)}
     inputs = [_image_input("image_prev"), _image_input("image_curr")]
-    return _save(path, nodes, inputs, _pose_outputs(len(LOG_VAR[log_var])), inits, metadata)
+    return _save(path, nodes, inputs, _pose_outputs(log_var), inits, metadata)
 
 
 def shared_set(folder, **meta):

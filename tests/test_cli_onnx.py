@@ -144,3 +144,15 @@ def test_annotate_refuses_to_write_over_its_model(tmp_path, capsys):
     assert main(["annotate", str(plain), "-o", str(plain), "--role", "encoder"]) == 1
     assert "would overwrite the input" in capsys.readouterr().err
     assert plain.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["plain.onnx"]
+
+
+def test_annotate_reads_the_log_variance_layout_from_the_outputs(tmp_path, capsys):
+    """A pose-only head (no log_var output, as PoseNet, MapNet and AtLoc are exported) is annotated
+    log_var=none without being told, and then loads; one with a [N, 6] output is annotated axis."""
+    for layout in ("none", "axis"):
+        head = build.apr_head(tmp_path / f"{layout}.onnx", log_var=layout)
+        out = tmp_path / f"{layout}-annotated.onnx"
+        assert main(["annotate", str(head), "-o", str(out), "--role", "apr_head"]) == 0
+        meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+        assert meta["vkfpos.log_var"] == layout
+        assert main(["inspect", str(out)]) == 0

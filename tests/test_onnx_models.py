@@ -7,10 +7,11 @@ import cv2
 import numpy as np
 import pytest
 
-from vkfpos_filter import ModelError, se3
+from vkfpos_filter import InputError, ModelError, se3
 from vkfpos_filter.datasets import ImageReadError, open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
 from vkfpos_filter.onnx_models import ModelSpec, decode_outputs, load_model, load_models, preprocess
+from vkfpos_filter.options import FilterOptions
 from vkfpos_filter.pipeline import localize, predict
 
 
@@ -184,11 +185,11 @@ def test_missing_metadata_output_and_rank(tmp_path):
         path,
         nodes,
         [build._image_input("image")],
-        build._pose_outputs(2)[:1],
+        build._pose_outputs("none"),
         [build._const("A", build.A_APR), build._const("b", build.B_APR)],
         meta,
     )
-    with pytest.raises(ModelError, match="needs output 'log_var'"):
+    with pytest.raises(ModelError, match="an apr model needs output 'log_var'; it has pose .*log_var=none"):
         load_model(path)
     # an encoder whose image input has rank 3
     path = tmp_path / "rank.onnx"
@@ -257,3 +258,21 @@ def test_spec_build_checks_its_values():
         ModelSpec.build("apr_head", rotation="euler", log_var="block")
     with pytest.raises(ModelError, match="version"):
         ModelSpec.from_metadata({"vkfpos.role": "encoder", "vkfpos.version": "2"}, "m.onnx")
+
+
+@pytest.mark.parametrize("form", ["shared", "full"])
+def test_pose_only_networks_plug_in(tmp_path, dataset, form):
+    """A network without a log-variance output (vkfpos.log_var = none), as PoseNet, MapNet and AtLoc are
+    exported: its predictions carry no log-variances, the fixed filter says to learn them, the default
+    (adaptive) filter runs."""
+    folder = (build.shared_set if form == "shared" else build.full_set)(tmp_path / "m", log_var="none")
+    models = load_models(folder)
+    assert models.apr_spec.log_var == "none" and models.apr_spec.outputs == ("pose",)
+    reference = load_models((build.shared_set if form == "shared" else build.full_set)(tmp_path / "r"))
+    p, q = predict(dataset, models, progress=False), predict(dataset, reference, progress=False)
+    assert p.apr_log_var is None and p.rpr_log_var is None
+    assert np.allclose(p.apr_pose, q.apr_pose) and np.allclose(p.rpr_pose, q.rpr_pose)
+    with pytest.raises(InputError, match="no `apr_log_var`.*noise='adaptive'"):
+        localize(dataset, models, "filter", FilterOptions(noise="fixed"), progress=False)
+    trajectory, _ = localize(dataset, models, "smooth", progress=False)
+    assert np.isfinite(trajectory.poses).all() and np.isfinite(trajectory.covs).all()

@@ -44,7 +44,14 @@ IO = {
     "apr_head": (("feature",), ("pose", "log_var")),
     "rpr_head": (("feature_prev", "feature_curr"), ("pose", "log_var")),
 }
+#: Layouts of a pose model's log-variance output: per block (N, 2), per axis (N, 6), or no such output.
+LOG_VAR_LAYOUTS = ("block", "axis", "none")
 INPUT_RANKS = {"image": 4, "image_prev": 4, "image_curr": 4, "feature": 2, "feature_prev": 2, "feature_curr": 2}
+
+
+def _article(role):
+    """'an apr', 'a rpr_head': the role with its article."""
+    return f"{'an' if role[0] in 'aeiou' else 'a'} {role}"
 
 
 def _floats(text, key, source):
@@ -78,7 +85,8 @@ class ModelSpec:
     crop : (H, W) or None
     pixel_mean, pixel_std : ndarray of shape (3,) or None
     rotation : {"rotvec", "logq"} or None
-    log_var : {"block", "axis"} or None
+    log_var : {"block", "axis", "none"} or None
+        "none": a pose-only network (no ``log_var`` output; the filter learns its noise).
     translation_mean, translation_std : ndarray of shape (3,)
     """
 
@@ -103,7 +111,7 @@ class ModelSpec:
 
         def need(key):
             if key not in meta:
-                raise ModelError(f"{source}: a {role} model needs metadata {PREFIX}{key}")
+                raise ModelError(f"{source}: {_article(role)} model needs metadata {PREFIX}{key}")
             return meta[key]
 
         version = meta.get("version", CONTRACT_VERSION)
@@ -143,8 +151,11 @@ class ModelSpec:
                     f"{source}: metadata {PREFIX}rotation must be rotvec or logq, got {fields['rotation']!r}"
                 )
             fields["log_var"] = need("log_var")
-            if fields["log_var"] not in ("block", "axis"):
-                raise ModelError(f"{source}: metadata {PREFIX}log_var must be block or axis, got {fields['log_var']!r}")
+            if fields["log_var"] not in LOG_VAR_LAYOUTS:
+                raise ModelError(
+                    f"{source}: metadata {PREFIX}log_var must be one of {', '.join(LOG_VAR_LAYOUTS)}, "
+                    f"got {fields['log_var']!r}"
+                )
             mean = meta.get("translation_mean", "0 0 0")
             std = meta.get("translation_std", "1 1 1")
             fields["translation_mean"] = _floats(mean, "translation_mean", source)
@@ -168,6 +179,12 @@ class ModelSpec:
             if value is not None:
                 metadata[PREFIX + key] = value if isinstance(value, str) else _format_floats(value)
         return cls.from_metadata(metadata, source)
+
+    @property
+    def outputs(self):
+        """The output names this model must have: its role's, less ``log_var`` for a pose-only one."""
+        names = IO[self.role][1]
+        return tuple(name for name in names if not (name == "log_var" and self.log_var == "none"))
 
     def to_metadata(self):
         """The ``vkfpos.*`` metadata (dict of str) that :meth:`from_metadata` reads back as this spec."""

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .contract import INPUT_RANKS, IO, PREFIX, ROLES, ModelSpec
+from .contract import INPUT_RANKS, IO, PREFIX, ROLES, ModelSpec, _article
 from .errors import ModelError
 
 __all__ = [
@@ -76,13 +76,14 @@ class OnnxModel:
         self._check_io()
 
     def _check_io(self):
-        inputs, outputs = IO[self.spec.role]
+        inputs, outputs = IO[self.spec.role][0], self.spec.outputs
         have_in = {i.name: i for i in self.session.get_inputs()}
         have_out = {o.name: o for o in self.session.get_outputs()}
         for name in inputs:
             if name not in have_in:
                 raise ModelError(
-                    f"{self.path}: a {self.spec.role} model needs input {name!r}; it has {', '.join(have_in) or 'none'}"
+                    f"{self.path}: {_article(self.spec.role)} model needs input {name!r}; "
+                    f"it has {', '.join(have_in) or 'none'}"
                 )
             rank = len(have_in[name].shape)
             if rank != INPUT_RANKS[name]:
@@ -92,7 +93,12 @@ class OnnxModel:
         for name in outputs:
             if name not in have_out:
                 found = ", ".join(have_out) or "none"
-                raise ModelError(f"{self.path}: a {self.spec.role} model needs output {name!r}; it has {found}")
+                hint = ""
+                if name == "log_var":
+                    hint = f" (a pose-only network declares {PREFIX}log_var=none: vkfpos annotate --log-var none)"
+                raise ModelError(
+                    f"{self.path}: {_article(self.spec.role)} model needs output {name!r}; it has {found}{hint}"
+                )
             if len(have_out[name].shape) != 2:
                 raise ModelError(f"{self.path}: output {name!r} must have rank 2 [N, K], got {have_out[name].shape}")
         if "pose" in outputs and isinstance(have_out["pose"].shape[1], int) and have_out["pose"].shape[1] != 6:
@@ -107,7 +113,7 @@ class OnnxModel:
                 )
 
     def __call__(self, **inputs):
-        names = IO[self.spec.role][1]
+        names = self.spec.outputs
         outputs = self.session.run(list(names), {k: np.ascontiguousarray(v, np.float32) for k, v in inputs.items()})
         return dict(zip(names, outputs, strict=True))
 
@@ -159,17 +165,19 @@ class Models:
         return self.encoder(image=images)["feature"] if self.shared else images
 
     def absolute(self, codes):
-        """Raw APR outputs (pose (N, 6), log_var (N, 2 | 6)) of the frames' codes (see :meth:`encode`)."""
+        """Raw APR outputs (pose (N, 6), log_var (N, 2 | 6) or None for a pose-only APR) of the frames'
+        codes (see :meth:`encode`)."""
         out = self.apr_head(feature=codes) if self.shared else self.apr(image=codes)
-        return out["pose"], out["log_var"]
+        return out["pose"], out.get("log_var")
 
     def relative(self, codes_prev, codes_curr):
-        """Raw RPR outputs (pose (N, 6), log_var (N, 2 | 6)) of frame pairs' codes (see :meth:`encode`)."""
+        """Raw RPR outputs (pose (N, 6), log_var (N, 2 | 6) or None for a pose-only RPR) of frame pairs'
+        codes (see :meth:`encode`)."""
         if self.shared:
             out = self.rpr_head(feature_prev=codes_prev, feature_curr=codes_curr)
         else:
             out = self.rpr(image_prev=codes_prev, image_curr=codes_curr)
-        return out["pose"], out["log_var"]
+        return out["pose"], out.get("log_var")
 
 
 def load_models(path, *, provider=None, threads=None):
@@ -253,14 +261,16 @@ def decode_outputs(pose, log_var, spec):
     Returns
     -------
     pose : ndarray of shape (N, 6)
-    log_var : ndarray of shape (N, 2) or (N, 6)
+    log_var : ndarray of shape (N, 2) or (N, 6), or None (a pose-only model's, given as None)
     """
     pose = np.asarray(pose, dtype=np.float64).copy()
-    log_var = np.asarray(log_var, dtype=np.float64).copy()
     mean, std = spec.translation_mean, spec.translation_std
     pose[:, :3] = mean + std * pose[:, :3]
     rotation_scale = 2.0 if spec.rotation == "logq" else 1.0
     pose[:, 3:] *= rotation_scale
+    if log_var is None:
+        return pose, None
+    log_var = np.asarray(log_var, dtype=np.float64).copy()
     log_std2 = 2.0 * np.log(std)
     log_rot = 2.0 * np.log(rotation_scale)
     if log_var.shape[1] == 2 and not np.allclose(std, std[0]):

@@ -25,7 +25,7 @@ from .datasets import ImageReadError, Sequence
 from .errors import InputError
 from .fusion import filter_sequence, single_shot, smooth_sequence
 from .onnx_models import decode_outputs, preprocess
-from .predictions import Predictions, log_var_bounds
+from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
 
 __all__ = ["localize", "predict", "MODES"]
 
@@ -84,7 +84,11 @@ def _stack(images):
 
 
 def _rpr_from_bridges(n, readable, run_pair, spec):
-    """RPR pose vectors and log-variances for all n-1 steps, bridging unreadable frames."""
+    """RPR pose vectors and log-variances for all n-1 steps, bridging unreadable frames.
+
+    A pose-only RPR gives no log-variances (None), unless some steps are covered by no readable pair:
+    then the covered ones get PRIOR_LOG_VAR and the others the widest, so that the filter ignores them.
+    """
     good = np.flatnonzero(readable)
     pose = np.zeros((n - 1, 6))
     width = None
@@ -93,6 +97,10 @@ def _rpr_from_bridges(n, readable, run_pair, spec):
     if pairs:
         p, lv = run_pair(np.array(pairs))
         p, lv = decode_outputs(p, lv, spec)
+        if lv is None and len(pairs) == n - 1:
+            return p, None
+        if lv is None:
+            lv = np.tile(PRIOR_LOG_VAR["rpr"], (len(pairs), 1))
         width = lv.shape[1]
         log_var = np.tile(log_var_bounds(width)[1], (n - 1, 1))  # steps no readable pair covers: the widest
         for (a, b), pv, v in zip(pairs, p, lv, strict=True):
@@ -126,9 +134,11 @@ def _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress):
                 code = models.encode(_stack([image for image in batch_images if image is not None]))
                 codes.update(zip(ok, code, strict=True))
                 pose, log_var = decode_outputs(*models.absolute(code), models.apr_spec)
-                if apr_log_var is None:
-                    apr_log_var = np.full((n, log_var.shape[1]), np.nan)
-                apr_pose[ok], apr_log_var[ok] = pose, log_var
+                apr_pose[ok] = pose
+                if log_var is not None:  # a pose-only APR leaves apr_log_var None
+                    if apr_log_var is None:
+                        apr_log_var = np.full((n, log_var.shape[1]), np.nan)
+                    apr_log_var[ok] = log_var
             bar.update(len(indices))
     finally:
         frames.close()
@@ -173,7 +183,8 @@ def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, pr
         for start in range(0, len(pairs), batch):
             a, b = pairs[start : start + batch].T
             outputs.append(models.relative(_stack([codes[i] for i in a]), _stack([codes[i] for i in b])))
-        return np.concatenate([pose for pose, _ in outputs]), np.concatenate([log_var for _, log_var in outputs])
+        log_vars = [log_var for _, log_var in outputs]
+        return np.concatenate([pose for pose, _ in outputs]), None if log_vars[0] is None else np.concatenate(log_vars)
 
     if n > 1:
         rpr_pose, rpr_log_var = _rpr_from_bridges(n, readable, run_pairs, models.rpr_spec)

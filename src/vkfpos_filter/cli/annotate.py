@@ -13,7 +13,12 @@ def add_parser(subparsers):
     parser.add_argument("-o", "--output", required=True, metavar="OUT.onnx", help="annotated copy to write")
     parser.add_argument("--role", required=True, choices=("apr", "rpr", "encoder", "apr_head", "rpr_head"))
     parser.add_argument("--rotation", choices=("rotvec", "logq"), default="rotvec", help="rotation output (rotvec)")
-    parser.add_argument("--log-var", choices=("block", "axis"), default="block", help="log-variance layout (block)")
+    parser.add_argument(
+        "--log-var",
+        choices=("block", "axis", "none"),
+        help="log-variance layout: block [N, 2], axis [N, 6], none (a pose-only network: the filter learns its "
+        "noise); default: read from the model's outputs",
+    )
     parser.add_argument("--resize", default="shorter_side=256", help="shorter_side=N or exact=HxW (shorter_side=256)")
     parser.add_argument("--crop", default="none", help="none or center=HxW (none)")
     parser.add_argument("--pixel-stats", metavar="stats.txt", help="pixel mean (row 1) and variance (row 2)")
@@ -24,6 +29,24 @@ def add_parser(subparsers):
 
 
 IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
+
+
+def _log_var_layout(path):
+    """The log-variance layout a model's outputs show: "none" without a ``log_var`` output, "axis" for a
+    width of 6, "block" otherwise."""
+    import onnxruntime as ort
+
+    from ..errors import ModelError
+
+    try:
+        outputs = {
+            o.name: o.shape for o in ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).get_outputs()
+        }
+    except Exception as error:  # onnxruntime raises its own exception types
+        raise ModelError(f"{path}: not a loadable ONNX model ({error})") from error
+    if "log_var" not in outputs:
+        return "none"
+    return "axis" if len(outputs["log_var"]) == 2 and outputs["log_var"][1] == 6 else "block"
 
 
 def _triple(text, name):
@@ -55,7 +78,7 @@ def run(args):
         std = _triple(args.pixel_std, "--pixel-std") if args.pixel_std else std
         values.update(resize=args.resize, crop=args.crop, pixel_mean=mean, pixel_std=std)
     if args.role in POSE_ROLES:
-        values.update(rotation=args.rotation, log_var=args.log_var)
+        values.update(rotation=args.rotation, log_var=args.log_var or _log_var_layout(args.model))
         if args.pose_stats:
             values["translation_mean"], values["translation_std"] = read_pose_stats(args.pose_stats)
     elif args.pose_stats:
