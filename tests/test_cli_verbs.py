@@ -155,3 +155,14 @@ def test_no_verb_writes_over_its_inputs(files, capsys, argv, victim):
     assert {path.name: path.read_bytes() for path in files.iterdir()} == before  # nothing written or changed
     if victim:
         assert victim in err
+
+
+def test_a_first_run_says_it_compiles(files, capsys, monkeypatch):
+    import vkfpos_filter._kernels as kernels
+
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "warm.tum"), "--noise", "fixed"])
+    assert kernels.cold() is False  # compiled and cached by now
+    assert "compiling the filter kernels" not in capsys.readouterr().err
+    monkeypatch.setattr(kernels, "cold", lambda: True)
+    assert main(["filter", str(files / "pred.npz"), "-o", str(files / "cold.tum"), "--noise", "fixed"]) == 0
+    assert "compiling the filter kernels once" in capsys.readouterr().err

@@ -117,3 +117,13 @@ def refuse_overwrites(inputs, outputs):
                 f"{path} ({flag}) would overwrite the {kind} {other_path} ({other_flag}); give the output another path"
             )
         seen[key] = (flag, path, "output")
+
+
+def announce_compilation():
+    """One line on stderr before the first run compiles the filter kernels (then cached)."""
+    import sys
+
+    from .._kernels import cold
+
+    if cold():
+        print("compiling the filter kernels once (about half a minute; later runs load them)", file=sys.stderr)

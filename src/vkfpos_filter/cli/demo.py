@@ -22,8 +22,9 @@ def add_parser(subparsers):
 
 def run(args):
     from ..demo import run_demo
-    from ._common import filter_options
+    from ._common import announce_compilation, filter_options
 
+    announce_compilation()
     report = run_demo(
         args.out, models=args.models, frames=args.frames, seed=args.seed, options=filter_options(args),
         progress=not args.quiet,

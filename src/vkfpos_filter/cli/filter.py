@@ -29,10 +29,11 @@ def run(args):
     from ..predictions import load_predictions
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
-    from ._common import filter_options, refuse_overwrites
+    from ._common import announce_compilation, filter_options, refuse_overwrites
 
     refuse_overwrites([("PRED.npz", args.predictions)], [("-o", args.output), ("--save-npz", args.save_npz)])
     predictions = load_predictions(args.predictions)
+    announce_compilation()
     options = filter_options(args)
     filtered = filter_sequence(predictions, options)
     smoothed = smooth_sequence(predictions, options) if args.smooth or predictions.gt_pose is not None else None

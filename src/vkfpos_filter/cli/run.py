@@ -47,7 +47,7 @@ def run(args):
     from ..predictions import save_predictions
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
-    from ._common import filter_options, refuse_overwrites
+    from ._common import announce_compilation, filter_options, refuse_overwrites
 
     models = load_models(args.models, provider=args.provider)
     sequences = open_dataset(args.input, args.split, poses=args.poses)
@@ -56,6 +56,7 @@ def run(args):
     written = [("-o", path) for path in outputs] + [("--predictions", path) for path in prediction_paths or ()]
     refuse_overwrites([("INPUT", args.input), ("--poses", args.poses)], written)
     options = filter_options(args)
+    announce_compilation()
     tables = []
     for k, sequence in enumerate(sequences):
         p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable, progress=not args.quiet)
