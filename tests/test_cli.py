@@ -24,3 +24,26 @@ def test_console_entry_point_runs():
 def test_library_imports_without_torch():
     code = "import sys, vkfpos_filter; assert 'torch' not in sys.modules"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path, capsys, monkeypatch):
+    """`vkfpos ... | head -1`: once the reader has gone, the verb stops with 141 (as a Unix tool killed by
+    SIGPIPE) and no "Broken pipe" error."""
+    from vkfpos_filter.predictions import save_predictions
+    from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+
+    t, T = handheld_trajectory(100, seed=0)
+    save_predictions(tmp_path / "p.npz", simulate_predictions(t, T, seed=1))
+
+    class ClosedPipe:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    status = main(["filter", str(tmp_path / "p.npz"), "-o", str(tmp_path / "o.tum"), "--noise", "fixed"])
+    monkeypatch.undo()
+    assert status == 141
+    assert capsys.readouterr().err == ""

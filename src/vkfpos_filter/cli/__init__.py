@@ -6,6 +6,7 @@ imports happen inside ``run`` so that ``vkfpos --help`` stays fast.
 
 import argparse
 import importlib
+import os
 import sys
 
 from .. import __version__
@@ -37,7 +38,15 @@ def main(argv=None):
         parser.print_help()
         return 0
     try:
-        return args.run(args)
+        status = args.run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
+        return status
+    except BrokenPipeError:  # the reader (head, less) closed the pipe: stop quietly, as the Unix tools do
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        except (OSError, ValueError, AttributeError):  # stdout is not a file descriptor
+            pass
+        return 141
     except (VkfposError, OSError) as error:
         if args.debug:
             raise
