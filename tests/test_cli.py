@@ -46,4 +46,5 @@ def test_a_closed_pipe_ends_quietly(tmp_path, capsys, monkeypatch):
     status = main(["filter", str(tmp_path / "p.npz"), "-o", str(tmp_path / "o.tum"), "--noise", "fixed"])
     monkeypatch.undo()
     assert status == 141
-    assert capsys.readouterr().err == ""
+    err = capsys.readouterr().err  # (a first run on a fresh clone also says that it compiles)
+    assert "error" not in err and "Broken pipe" not in err and "Traceback" not in err

@@ -161,7 +161,9 @@ def test_a_first_run_says_it_compiles(files, capsys, monkeypatch):
     import vkfpos_filter._kernels as kernels
 
     main(["filter", str(files / "pred.npz"), "-o", str(files / "warm.tum"), "--noise", "fixed"])
+    capsys.readouterr()
     assert kernels.cold() is False  # compiled and cached by now
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "warm2.tum"), "--noise", "fixed"])
     assert "compiling the filter kernels" not in capsys.readouterr().err
     monkeypatch.setattr(kernels, "cold", lambda: True)
     assert main(["filter", str(files / "pred.npz"), "-o", str(files / "cold.tum"), "--noise", "fixed"]) == 0
