@@ -30,9 +30,16 @@ class FilterOptions:
         Update iterations (1: EKF, more: iterated EKF).
     apr_scale, rpr_scale : float or (float, float)
         Factors on the networks' variances (see :func:`vkfpos_filter.calibration.calibrate`); two
-        values scale the translation and rotation blocks separately.
+        values scale the translation and rotation blocks separately. With ``noise="adaptive"`` they set
+        only the frames before the causal filter's first refit and the fallback where the noise cannot
+        be learned.
     estimator : {"ekf", "ukf"}
         "ukf" runs the unscented filter of :mod:`vkfpos_filter.ukf` (slow; for comparison).
+    noise : {"adaptive", "fixed"}
+        "adaptive" learns factors on the networks' covariances from the predictions
+        (:mod:`vkfpos_filter.noise`); "fixed" takes them as given (the paper's filter).
+    em_iterations : int
+        At most this many EM steps per fit of the learned noise.
     """
 
     gate: float | None = DEFAULT_GATE
