@@ -137,6 +137,14 @@ def test_plot_and_compare(files, capsys):
     assert main(["compare", str(files / "gt.tum"), str(files / "ekf.tum"), "--names", "a", "b"]) == 1
 
 
+def test_outputs_into_a_missing_folder_are_refused_before_any_work(files, capsys):
+    before = sorted(p.name for p in files.iterdir())
+    assert main(["filter", str(files / "pred.npz"), "-o", str(files / "no" / "such" / "out.tum")]) == 1
+    err = capsys.readouterr().err
+    assert "out.tum (-o): the folder" in err and "does not exist" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in files.iterdir()) == before
+
+
 @pytest.mark.parametrize(
     "argv, victim",
     [

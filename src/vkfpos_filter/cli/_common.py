@@ -94,7 +94,8 @@ def table(headers, rows):
 
 
 def refuse_overwrites(inputs, outputs):
-    """Refuse, before any work, an output that is one of the inputs or another output.
+    """Refuse, before any work, an output that is one of the inputs or another output, or that cannot be
+    written (its folder missing or read-only).
 
     ``inputs`` and ``outputs`` are (flag, path) pairs (path None where not given); paths are compared
     after resolving links, so ``./a`` and ``a`` are one file. Raises InputError naming both.
@@ -110,6 +111,11 @@ def refuse_overwrites(inputs, outputs):
     for flag, path in outputs:
         if path is None:
             continue
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise InputError(f"{path} ({flag}): the folder {folder} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise InputError(f"{path} ({flag}): the folder {folder} is not writable")
         key = os.path.realpath(path)
         if key in seen:
             other_flag, other_path, kind = seen[key]
