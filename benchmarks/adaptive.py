@@ -19,10 +19,10 @@ the default filter and smoother against the APR alone.
 
 import argparse
 import dataclasses
-import time
 from pathlib import Path
 
 import numpy as np
+from filter import best  # benchmarks/filter.py: the best of a few timed runs
 
 from vkfpos_filter.fusion import FIRST_REFIT, filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
@@ -133,14 +133,6 @@ def cost(data):
     name, t, T, apr, rpr = next(real_paths(data, False))
     p = simulate_predictions(t, T, apr_sigma=apr, rpr_sigma=rpr, seed=1)
     filter_sequence(p), smooth_sequence(p), filter_sequence(p, noise="fixed")  # compile and warm up
-
-    def best(f, repeat=3):
-        times = []
-        for _ in range(repeat):
-            start = time.perf_counter()
-            f()
-            times.append(time.perf_counter() - start)
-        return min(times)
 
     fixed_f, fixed_s = best(lambda: filter_sequence(p, noise="fixed")), best(lambda: smooth_sequence(p, noise="fixed"))
     adaptive_f, adaptive_s = best(lambda: filter_sequence(p)), best(lambda: smooth_sequence(p))

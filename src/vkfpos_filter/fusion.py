@@ -259,17 +259,19 @@ def _run(predictions, options, *, smooth):
     batch, is_batch = _as_batch(predictions)
     _require_variances(batch, options)
     scales = None
-    if options.noise == "adaptive" and smooth:
-        apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
-        scales = _learned_scales(apr, valid, rpr, options)
-        options = options.with_changes(apr_scale=scales.apr, rpr_scale=scales.rpr)
-    if options.noise == "adaptive" and not smooth:
-        apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
-        forward, scales = _adaptive_forward(apr, valid, rpr, options)
-        rpr = _rescaled(rpr, (1.0, 1.0) if scales is None else scales.rpr)
-    else:
+    if options.noise == "fixed":
         apr, valid, rpr = _vector_inputs(batch, options.apr_scale, options.rpr_scale)
         forward = _forward(apr, valid, rpr, options, keep_priors=smooth)
+    else:
+        apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
+        if smooth:
+            scales = _learned_scales(apr, valid, rpr, options)
+            apr, rpr = _rescaled(apr, scales.apr), _rescaled(rpr, scales.rpr)
+            learned = options.with_changes(apr_scale=scales.apr, rpr_scale=scales.rpr)
+            forward = _forward(apr, valid, rpr, learned, keep_priors=True)
+        else:
+            forward, scales = _adaptive_forward(apr, valid, rpr, options)
+            rpr = _rescaled(rpr, options.rpr_scale if scales is None else scales.rpr)  # for the back-fill
     if smooth:
         forward = _smoothed(forward, rpr)
     _backfill(forward, rpr)
