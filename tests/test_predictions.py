@@ -63,7 +63,7 @@ def test_invalid_frames_may_hold_nan(tmp_path, arrays):
         (lambda a: a.update(apr_valid=np.ones(19, bool)), r"`apr_valid` has shape \(19,\)"),
         (lambda a: a.update(gt_pose=a["gt_pose"][:, :3]), r"`gt_pose` has shape"),
         (lambda a: a.update(timestamps=np.array([], float)), "`timestamps`"),
-        (lambda a: a.update(apr_pose=np.array(["a"] * 120).reshape(20, 6)), "must be numeric"),
+        (lambda a: a.update(apr_pose=np.array(["a"] * 120).reshape(20, 6)), "must hold real numbers"),
     ],
 )
 def test_malformed_file_names_key_frame_and_expectation(tmp_path, arrays, change, message):

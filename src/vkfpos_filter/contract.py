@@ -46,6 +46,8 @@ IO = {
 }
 #: Layouts of a pose model's log-variance output: per block (N, 2), per axis (N, 6), or no such output.
 LOG_VAR_LAYOUTS = ("block", "axis", "none")
+#: The largest image side (pixels) a resize or crop may ask for.
+MAX_SIDE = 8192
 INPUT_RANKS = {"image": 4, "image_prev": 4, "image_curr": 4, "feature": 2, "feature_prev": 2, "feature_curr": 2}
 
 
@@ -69,8 +71,8 @@ def _size(text, key, source):
         height, width = (int(x) for x in text.lower().split("x"))
     except ValueError as error:
         raise ModelError(f"{source}: metadata {PREFIX}{key} expects HxW, got {text!r}") from error
-    if height < 1 or width < 1:
-        raise ModelError(f"{source}: metadata {PREFIX}{key} must be positive, got {text!r}")
+    if not (1 <= height <= MAX_SIDE and 1 <= width <= MAX_SIDE):
+        raise ModelError(f"{source}: metadata {PREFIX}{key}={text!r}: each side must be in [1, {MAX_SIDE}] pixels")
     return height, width
 
 
@@ -124,11 +126,16 @@ class ModelSpec:
             resize = need("resize").strip().lower()
             if resize.startswith("shorter_side="):
                 try:
-                    fields["resize"] = ("shorter_side", int(resize.split("=", 1)[1]))
+                    side = int(resize.split("=", 1)[1])
                 except ValueError as error:
                     raise ModelError(
                         f"{source}: metadata {PREFIX}resize={resize!r}: expected shorter_side=N"
                     ) from error
+                if not 1 <= side <= MAX_SIDE:
+                    raise ModelError(
+                        f"{source}: metadata {PREFIX}resize={resize!r}: the side must be in [1, {MAX_SIDE}] pixels"
+                    )
+                fields["resize"] = ("shorter_side", side)
             elif resize.startswith("exact="):
                 fields["resize"] = ("exact", _size(resize.split("=", 1)[1], "resize", source))
             else:
@@ -179,6 +186,14 @@ class ModelSpec:
             if value is not None:
                 metadata[PREFIX + key] = value if isinstance(value, str) else _format_floats(value)
         return cls.from_metadata(metadata, source)
+
+    @property
+    def input_size(self):
+        """The (H, W) every preprocessed image has (crop, else exact resize), or None where it depends on
+        the images (shorter_side without crop)."""
+        if self.crop is not None:
+            return self.crop
+        return self.resize[1] if self.resize is not None and self.resize[0] == "exact" else None
 
     @property
     def outputs(self):

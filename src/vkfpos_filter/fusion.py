@@ -8,6 +8,12 @@ inside the compiled step (:mod:`vkfpos_filter.gaussian` is the reference).
 
 Each sequence starts at its first frame with an absolute measurement; frames before it are
 dead-reckoned backwards from there through the RPR.
+
+Memory, measured per sequence-step (``tracemalloc``, 200-frame sequences): the results take about
+440 B (pose, covariance, NIS); the fixed-noise filter peaks at about 0.6 KB and the smoother at
+about 2.7 KB, and a fixed-noise batch is run in chunks of sequences that keep the working arrays
+under WORKING_MEMORY. The adaptive filter and smoother peak at about 5.6 KB: their factors are
+shared by the whole batch, so it runs at once.
 """
 
 from typing import NamedTuple
@@ -23,6 +29,10 @@ from .predictions import Predictions
 from .trajectory import Trajectory
 
 __all__ = ["filter_sequence", "smooth_sequence", "dead_reckoning", "single_shot", "learn_noise", "FIRST_REFIT"]
+
+#: Bytes of working arrays a fixed-noise batch may take at once (about 2.7 KB a sequence-step smoothed).
+WORKING_MEMORY = 512 * 2**20
+_WORKING_BYTES_PER_STEP = {False: 600, True: 2700}
 
 #: The causal adaptive filter first learns its noise factors after this many frames (then at 2x, 4x, ...).
 FIRST_REFIT = 40
@@ -258,6 +268,9 @@ def _adaptive_forward(apr, valid, rpr, options):
 def _run(predictions, options, *, smooth):
     batch, is_batch = _as_batch(predictions)
     _require_variances(batch, options)
+    chunk = max(1, WORKING_MEMORY // (_WORKING_BYTES_PER_STEP[smooth] * len(batch[0])))
+    if options.noise == "fixed" and len(batch) > chunk:  # independent sequences: in chunks
+        return [tr for i in range(0, len(batch), chunk) for tr in _run(batch[i : i + chunk], options, smooth=smooth)]
     scales = None
     if options.noise == "fixed":
         apr, valid, rpr = _vector_inputs(batch, options.apr_scale, options.rpr_scale)

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .contract import INPUT_RANKS, IO, PREFIX, ROLES, ModelSpec, _article
+from .contract import INPUT_RANKS, IO, MAX_SIDE, PREFIX, ROLES, ModelSpec, _article
 from .errors import ModelError
 
 __all__ = [
@@ -85,11 +85,17 @@ class OnnxModel:
                     f"{self.path}: {_article(self.spec.role)} model needs input {name!r}; "
                     f"it has {', '.join(have_in) or 'none'}"
                 )
-            rank = len(have_in[name].shape)
-            if rank != INPUT_RANKS[name]:
+            shape = have_in[name].shape
+            if len(shape) != INPUT_RANKS[name]:
                 raise ModelError(
-                    f"{self.path}: input {name!r} has rank {rank} ({have_in[name].shape}), expected {INPUT_RANKS[name]}"
+                    f"{self.path}: input {name!r} has rank {len(shape)} ({shape}), expected {INPUT_RANKS[name]}"
                 )
+            if name.startswith("image"):
+                self._check_image_size(name, shape)
+        batches = {i.shape[0] for i in have_in.values() if isinstance(i.shape[0], int)}
+        if len(batches) > 1:
+            raise ModelError(f"{self.path}: its inputs have different static batch sizes {sorted(batches)}")
+        self.static_batch = batches.pop() if batches else None
         for name in outputs:
             if name not in have_out:
                 found = ", ".join(have_out) or "none"
@@ -112,10 +118,68 @@ class OnnxModel:
                     f"{self.spec.log_var} means [N, {expected}]"
                 )
 
+    def _check_image_size(self, name, shape):
+        """A static H x W of an image input must be the size the preprocessing gives every image."""
+        static = tuple(d for d in shape[2:] if isinstance(d, int))
+        if len(static) != 2:
+            return
+        size = self.spec.input_size
+        if size is None:
+            raise ModelError(
+                f"{self.path}: input {name!r} is static {static[0]}x{static[1]} but resize "
+                f"shorter_side={self.spec.resize[1]} without a crop gives sizes that depend on the images; "
+                f"declare crop center={static[0]}x{static[1]} or resize exact={static[0]}x{static[1]}"
+            )
+        if tuple(size) != static:
+            raise ModelError(
+                f"{self.path}: input {name!r} is static {static[0]}x{static[1]} but the preprocessing gives "
+                f"{size[0]}x{size[1]}"
+            )
+
+    def _run(self, inputs):
+        names = list(self.spec.outputs)
+        try:
+            return self.session.run(names, inputs)
+        except Exception as error:  # onnxruntime raises its own exception types
+            shapes = ", ".join(f"{k} {tuple(v.shape)}" for k, v in inputs.items())
+            raise ModelError(f"{self.path}: inference failed on {shapes} ({error})") from error
+
     def __call__(self, **inputs):
-        names = self.spec.outputs
-        outputs = self.session.run(list(names), {k: np.ascontiguousarray(v, np.float32) for k, v in inputs.items()})
-        return dict(zip(names, outputs, strict=True))
+        """The outputs (dict name -> (N, K) array) of N rows of inputs, in chunks of the model's static
+        batch size where it has one (the last chunk padded by repeating its last row)."""
+        inputs = {k: np.ascontiguousarray(v, np.float32) for k, v in inputs.items()}
+        n = len(next(iter(inputs.values())))
+        chunk = self.static_batch or n
+        parts = []
+        for start in range(0, n, chunk):
+            rows = {k: v[start : start + chunk] for k, v in inputs.items()}
+            short = chunk - len(next(iter(rows.values())))
+            if short:
+                rows = {k: np.concatenate([v, np.repeat(v[-1:], short, axis=0)]) for k, v in rows.items()}
+            parts.append([out[: chunk - short] for out in self._check_outputs(self._run(rows), chunk)])
+        outputs = [np.concatenate(column) for column in zip(*parts, strict=True)]
+        return dict(zip(self.spec.outputs, outputs, strict=True))
+
+    def _check_outputs(self, outputs, n):
+        """Each output must have one finite row per input row (and 6 pose columns)."""
+        for name, out in zip(self.spec.outputs, outputs, strict=True):
+            if out.ndim != 2 or out.shape[0] != n:
+                raise ModelError(
+                    f"{self.path}: output {name!r} has shape {out.shape} for {n} inputs, expected ({n}, K)"
+                )
+            if name == "pose" and out.shape[1] != 6:
+                raise ModelError(f"{self.path}: output 'pose' has {out.shape[1]} columns, expected 6")
+            if name == "log_var" and out.shape[1] != (2 if self.spec.log_var == "block" else 6):
+                raise ModelError(
+                    f"{self.path}: output 'log_var' has {out.shape[1]} columns but metadata "
+                    f"{PREFIX}log_var={self.spec.log_var}"
+                )
+            bad = ~np.isfinite(out).all(axis=1)
+            if bad.any():
+                raise ModelError(
+                    f"{self.path}: output {name!r} is NaN or inf on input row {int(np.flatnonzero(bad)[0])}"
+                )
+        return outputs
 
 
 def load_model(path, *, provider=None, threads=None):
@@ -223,7 +287,13 @@ def _resize_shape(height, width, resize):
     if kind == "exact":
         return value
     scale = value / min(height, width)
-    return max(1, round(height * scale)), max(1, round(width * scale))
+    size = max(1, round(height * scale)), max(1, round(width * scale))
+    if max(size) > MAX_SIDE:
+        raise ModelError(
+            f"resizing a {height}x{width} image to shorter side {value} gives {size[0]}x{size[1]}, "
+            f"beyond {MAX_SIDE} pixels a side"
+        )
+    return size
 
 
 def preprocess(image, spec):

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import se3
 from .datasets import ImageReadError, Sequence
-from .errors import InputError
+from .errors import InputError, ModelError
 from .fusion import filter_sequence, single_shot, smooth_sequence
 from .onnx_models import decode_outputs, preprocess
 from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
@@ -50,11 +50,15 @@ class _Frames:
 
     def _load(self, i):
         try:
-            return preprocess(self.sequence.read_image(i), self.spec)
+            image = self.sequence.read_image(i)
         except ImageReadError:
             if not self.skip:
                 raise
             return None
+        try:
+            return preprocess(image, self.spec)
+        except ModelError as error:
+            raise ModelError(f"{self.sequence.name} frame {i}: {error}") from error
 
     def batches(self):
         """Yield (indices, images) with None for an unreadable image."""

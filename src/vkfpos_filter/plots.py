@@ -5,6 +5,8 @@ Every plotting function takes the matplotlib ``Axes`` first and returns it;
 imported with the Agg backend, so no display is needed.
 """
 
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -14,11 +16,23 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 
 from . import _chi2  # noqa: E402
+from ._files import atomic_savefig  # noqa: E402
 from .errors import InputError  # noqa: E402
 
 __all__ = ["plot_top_view", "plot_errors_over_time", "plot_error_cdf", "plot_calibration", "report_figure", "PLANES"]
 
 PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+
+
+#: The figure formats (file extensions) matplotlib's Agg canvas writes.
+FIGURE_FORMATS = ("png", "pdf", "svg", "svgz", "eps", "ps", "jpg", "jpeg", "tif", "tiff", "webp")
+
+
+def check_figure_path(path):
+    """Raise InputError unless ``path`` names a figure file in one of FIGURE_FORMATS."""
+    suffix = Path(path).suffix.lstrip(".").lower()
+    if suffix not in FIGURE_FORMATS:
+        raise InputError(f"{path}: a figure needs one of the extensions {', '.join('.' + f for f in FIGURE_FORMATS)}")
 
 
 def _plane(plane):
@@ -136,6 +150,7 @@ def report_figure(path, timestamps, estimate, reference, *, covs=None, plane="xy
     -------
     matplotlib Figure
     """
+    check_figure_path(path)
     from .metrics import nees, rotation_errors, translation_errors
 
     t_err = translation_errors(estimate, reference)
@@ -155,6 +170,6 @@ def report_figure(path, timestamps, estimate, reference, *, covs=None, plane="xy
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
     return fig

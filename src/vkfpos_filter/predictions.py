@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import se3
-from ._files import atomic_savez
+from ._files import atomic_savez, npz_array, open_npz
 from .errors import FileFormatError
 
 __all__ = [
@@ -120,10 +120,10 @@ def _first_bad_row(mask):
 
 def _check_array(source, key, value, shape, rows_required=None):
     """Convert to float64 and check the shape; NaN/inf is checked on ``rows_required``."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        _fail(source, key, f"must be numeric, got dtype {np.asarray(value).dtype}")
+    kind = np.asarray(value).dtype.kind
+    if kind not in "biuf":
+        _fail(source, key, f"must hold real numbers, got dtype {np.asarray(value).dtype}")
+    array = np.asarray(value, dtype=np.float64)
     if array.ndim != len(shape) or any(s is not None and a != s for a, s in zip(array.shape, shape, strict=True)):
         expected = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
         _fail(source, key, f"has shape {array.shape}, expected {expected}")
@@ -215,21 +215,13 @@ def load_predictions(path):
         Naming the file, the key, the frame and what was expected.
     """
     path = Path(path)
-    try:
-        archive = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise
-    except (OSError, ValueError, EOFError) as error:
-        raise FileFormatError(f"{path}: not a readable .npz archive ({error})") from error
-    if not hasattr(archive, "files"):
-        raise FileFormatError(f"{path}: expected an .npz archive of named arrays, got a single array")
-    with archive:
+    with open_npz(path, f"the predictions keys {', '.join(_REQUIRED)}") as archive:
         missing = [key for key in _REQUIRED if key not in archive.files]
         if missing:
             raise FileFormatError(
                 f"{path}: missing key(s) {', '.join(missing)}; a predictions file needs {', '.join(_REQUIRED)}"
             )
-        arrays = {key: archive[key] if key in archive.files else None for key in _REQUIRED + _OPTIONAL}
+        arrays = {key: npz_array(archive, key, path) if key in archive.files else None for key in _REQUIRED + _OPTIONAL}
     return Predictions(**arrays, source=str(path))
 
 

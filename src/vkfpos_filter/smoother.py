@@ -23,7 +23,15 @@ difference loses definiteness once the variances span many orders of magnitude.
 The Jacobians carry each covariance into the chart where it is used:
 ``Jr^-1(Delta)`` takes ``Ps_{k+1}`` (tangent at ``Xs_{k+1}``) to the tangent at
 ``X^-_{k+1}``, and ``Jr(d_k)`` takes the result from the tangent at ``X_k`` to
-the tangent at ``Xs_k``. The gains depend only on the forward pass, so they
+the tangent at ``Xs_k``.
+
+Where these first-order transports fail (rotation errors near pi, or a forward pass that
+rejected most measurements, so that ``Delta`` and ``d_k`` are large), the recursion can grow
+without bound, although in exact Gaussian smoothing ``Ps_k <= Jr(d_k) P_k Jr(d_k)^T``. So
+``Ps_k`` is kept only while it and ``GROWTH_BOUND Jr(d_k) P_k Jr(d_k)^T - Ps_k`` are positive
+definite; otherwise frame k takes the filtered covariance carried to ``Xs_k`` (or ``P_k`` itself
+where ``Jr(d_k)`` is singular, at ``|d_k|`` = 2 pi), which bounds the recursion. The healthy runs
+of the test suite never reach the bound. The gains depend only on the forward pass, so they
 are computed for every frame at once; only the mean and the covariance
 recursions run frame by frame; :mod:`vkfpos_filter._kernels.smoother` is the compiled twin of
 :func:`rts_smooth` that the sequence functions use.
@@ -33,11 +41,18 @@ import numpy as np
 
 from . import _se3
 
-__all__ = ["rts_smooth", "gains"]
+__all__ = ["rts_smooth", "gains", "GROWTH_BOUND"]
+
+#: How far (a factor on the filtered covariance) the smoothed covariance may exceed the filtered one.
+GROWTH_BOUND = 2.0
 
 
 def _transpose(A):
     return np.swapaxes(A, -1, -2)
+
+
+def _smallest_eigenvalue(S):
+    return np.linalg.eigvalsh(S)[..., 0]
 
 
 def gains(P, P_prior, F):
@@ -92,5 +107,10 @@ def rts_smooth(X, P, X_prior, P_prior, F, Q):
         B = Jr_d @ _backward_conditional(P[..., k, :, :], G[..., k, :, :], F[..., k + 1, :, :], Q[..., k + 1, :, :])
         B = B @ _transpose(Jr_d)  # Jr(d_k) B_k Jr(d_k)^T
         Ps_k = A @ Ps[..., k + 1, :, :] @ _transpose(A) + B
-        Ps[..., k, :, :] = 0.5 * (Ps_k + _transpose(Ps_k))
+        Ps_k = 0.5 * (Ps_k + _transpose(Ps_k))
+        U = Jr_d @ P[..., k, :, :] @ _transpose(Jr_d)  # the filtered covariance at Xs_k
+        U = 0.5 * (U + _transpose(U))
+        kept = (_smallest_eigenvalue(Ps_k) > 0) & (_smallest_eigenvalue(GROWTH_BOUND * U - Ps_k) > 0)
+        fallback = np.where((_smallest_eigenvalue(U) > 0)[..., None, None], U, P[..., k, :, :])
+        Ps[..., k, :, :] = np.where(kept[..., None, None], Ps_k, fallback)
     return Xs, Ps

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _se3, se3, so3
-from ._files import atomic_open
+from ._files import atomic_open, npz_array, open_npz, read_lines
 from .errors import FileFormatError, InputError
 from .trajectory import Trajectory
 
@@ -42,11 +42,7 @@ TEXT_TOL = 1e-3
 
 def _data_lines(path):
     """(line number, text) of the lines that are neither empty nor comments."""
-    try:
-        text = Path(path).read_text()
-    except UnicodeDecodeError as error:
-        raise FileFormatError(f"{path}: not a text file ({error.reason})") from error
-    for number, line in enumerate(text.splitlines(), start=1):
+    for number, line in enumerate(read_lines(path), start=1):
         stripped = line.strip()
         if stripped and not stripped.startswith(("#", "%", "//")):
             yield number, stripped
@@ -66,10 +62,9 @@ def detect_format(path):
         head = file.read(4096)
     if head.startswith(b"PK"):
         return "npz"
-    try:
-        text = head.decode()
-    except UnicodeDecodeError as error:
-        raise FileFormatError(f"{path}: cannot detect the trajectory format of a binary file") from error
+    if b"\0" in head:
+        raise FileFormatError(f"{path}: cannot detect the trajectory format of a binary file")
+    text = head.decode("utf-8-sig", errors="replace")  # the first 4096 bytes may end inside a character
     first = text.lstrip().splitlines()[0] if text.strip() else ""
     if first.startswith("#timestamp") or "p_RS_R" in first or "[ns]" in first:
         return "euroc"
@@ -176,8 +171,8 @@ _CSV_NAMES = {
 
 
 def _read_csv(path):
-    with open(path) as file:
-        header_line = file.readline()
+    text_lines = read_lines(path)
+    header_line = text_lines[0] if text_lines else ""
     header = [name.strip().lstrip("#").strip().lower() for name in header_line.split(",")]
     index = {}
     for key, aliases in _CSV_NAMES.items():
@@ -189,7 +184,7 @@ def _read_csv(path):
             )
         index[key] = found[0]
     rows, lines = [], []
-    for number, line in enumerate(Path(path).read_text().splitlines()[1:], start=2):
+    for number, line in enumerate(text_lines[1:], start=2):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         fields = line.split(",")
@@ -213,19 +208,6 @@ def _read_csv(path):
     return Trajectory(rows[:, 0], _se3.assemble(R, rows[:, 1:4]))
 
 
-def _npz_array(archive, key, path, dtype=np.float64):
-    """One key of an open archive, as real numbers (``dtype``; None keeps it), or a FileFormatError."""
-    import zipfile
-
-    try:
-        value = archive[key]
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
-        raise FileFormatError(f"{path}: `{key}` cannot be read ({error})") from error
-    if value.dtype.kind not in "biuf":
-        raise FileFormatError(f"{path}: `{key}` must hold real numbers, got dtype {value.dtype}")
-    return value if dtype is None else value.astype(dtype)
-
-
 def _not_covariance(covs):
     """Which of (N, 6, 6) matrices are not finite, symmetric and positive definite: bool (N,)."""
     finite = np.isfinite(covs).all(axis=(1, 2))
@@ -237,27 +219,21 @@ def _not_covariance(covs):
 
 
 def _read_npz(path):
-    try:
-        archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as error:
-        raise FileFormatError(f"{path}: not a readable .npz archive ({error})") from error
-    if not hasattr(archive, "files"):
-        raise FileFormatError(f"{path}: expected an .npz archive with keys timestamps and pose")
-    with archive:
+    with open_npz(path, "the trajectory keys timestamps and pose") as archive:
         for key in ("timestamps", "pose"):
             if key not in archive.files:
                 raise FileFormatError(f"{path}: missing key `{key}`; expected timestamps (N,) and pose (N, 4, 4)")
-        t, poses = _npz_array(archive, "timestamps", path), _npz_array(archive, "pose", path)
+        t, poses = (npz_array(archive, k, path, "iuf").astype(np.float64) for k in ("timestamps", "pose"))
         n = len(t)
         if t.ndim != 1 or poses.shape != (n, 4, 4):
             raise FileFormatError(
                 f"{path}: expected timestamps (N,) and pose (N, 4, 4), got {t.shape} and {poses.shape}"
             )
-        covs = _npz_array(archive, "cov", path) if "cov" in archive.files else None
+        covs = npz_array(archive, "cov", path, "iuf").astype(np.float64) if "cov" in archive.files else None
         if covs is not None and covs.shape != (n, 6, 6):
             raise FileFormatError(f"{path}: `cov` has shape {covs.shape}, expected ({n}, 6, 6)")
-        nis = _npz_array(archive, "nis", path) if "nis" in archive.files else None
-        accepted = _npz_array(archive, "accepted", path, None) if "accepted" in archive.files else None
+        nis = npz_array(archive, "nis", path, "iuf").astype(np.float64) if "nis" in archive.files else None
+        accepted = npz_array(archive, "accepted", path) if "accepted" in archive.files else None
     for key, value in (("nis", nis), ("accepted", accepted)):
         if value is not None and value.shape != (n,):
             raise FileFormatError(f"{path}: `{key}` has shape {value.shape}, expected ({n},) like `timestamps`")

@@ -137,6 +137,24 @@ def cholesky(S, L, inv_diag):
 
 
 @njit(cache=True)
+def is_positive_definite(S):
+    """Whether the symmetric 6x6 S is positive definite (its Cholesky factorization succeeds)."""
+    L = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(i + 1):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                if not acc > 0.0:
+                    return False
+                L[i, i] = np.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    return True
+
+
+@njit(cache=True)
 def cholesky_solve_into(L, inv_diag, B):
     """B <- (L L^T)^-1 B in place, L (6, 6), B (6, m); the columns are solved together (innermost loop)."""
     m = B.shape[1]

@@ -9,9 +9,9 @@ import numpy as np
 from numba import njit
 
 from .. import _se3
-from ..smoother import gains
+from ..smoother import GROWTH_BOUND, gains
 from .lie import exp, jr, jr_inv, log
-from .linalg import mm, mv
+from .linalg import is_positive_definite, mm, mv
 
 
 def rts_smooth(X, P, X_prior, P_prior, F, Q):
@@ -50,5 +50,11 @@ def _rts_backward(X, P, X_prior_inv, G, F, Q):
             conditional = mm(mm(I_GF, P[b, k]), I_GF.T) + mm(mm(G[b, k], Q[b, k + 1]), G[b, k].T)  # B_k, Joseph
             Bk = mm(mm(Jr_d, conditional), Jr_d.T)  # Jr(d_k) B_k Jr(d_k)^T
             Ps_k = mm(mm(A, Ps[b, k + 1]), A.T) + Bk
-            Ps[b, k] = 0.5 * (Ps_k + Ps_k.T)
+            Ps_k = 0.5 * (Ps_k + Ps_k.T)
+            U = mm(mm(Jr_d, P[b, k]), Jr_d.T)  # the filtered covariance at Xs_k
+            U = 0.5 * (U + U.T)
+            if is_positive_definite(Ps_k) and is_positive_definite(GROWTH_BOUND * U - Ps_k):
+                Ps[b, k] = Ps_k
+            else:  # the transports failed (see vkfpos_filter.smoother): the filtered covariance
+                Ps[b, k] = U if is_positive_definite(U) else P[b, k]
     return Xs, Ps

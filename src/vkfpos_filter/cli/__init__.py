@@ -47,11 +47,28 @@ def main(argv=None):
         except (OSError, ValueError, AttributeError):  # stdout is not a file descriptor
             pass
         return 141
+    except KeyboardInterrupt:
+        print(f"vkfpos {args.verb}: interrupted", file=sys.stderr)
+        return 130
     except (VkfposError, OSError) as error:
         if args.debug:
             raise
         print(f"vkfpos {args.verb}: error: {error}", file=sys.stderr)
         return 1
+    except MemoryError:
+        if args.debug:
+            raise
+        print(f"vkfpos {args.verb}: error: out of memory; try a smaller input or batch", file=sys.stderr)
+        return 1
+    except Exception as error:  # a bug, not bad input: still one line, the traceback with --debug
+        if args.debug:
+            raise
+        print(
+            f"vkfpos {args.verb}: internal error: {type(error).__name__}: {error} "
+            "(run with --debug for the traceback, and please report it)",
+            file=sys.stderr,
+        )
+        return 2
 
 
 if __name__ == "__main__":

@@ -111,6 +111,8 @@ def refuse_overwrites(inputs, outputs):
     for flag, path in outputs:
         if path is None:
             continue
+        if os.path.isdir(path) or str(path).endswith(os.sep):
+            raise InputError(f"{path} ({flag}) is a folder; expected a file name")
         folder = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(folder):
             raise InputError(f"{path} ({flag}): the folder {folder} does not exist")

@@ -12,7 +12,9 @@ def add_parser(subparsers):
     )
     parser.add_argument("estimate", metavar="EST", help="estimated trajectory")
     parser.add_argument("ground_truth", metavar="GT", help="ground-truth trajectory")
-    parser.add_argument("-o", "--output", required=True, metavar="FIG.png", help="PNG to write")
+    parser.add_argument(
+        "-o", "--output", required=True, metavar="FIG.png", help="figure to write (.png, .pdf, .svg, ...)"
+    )
     parser.add_argument("--plane", choices=("xy", "xz", "yz"), default="xy", help="plane of the top view")
     parser.add_argument("--cov", metavar="EST.npz", help="covariances (from `vkfpos filter --save-npz`)")
     add_association_options(parser)
@@ -21,7 +23,7 @@ def add_parser(subparsers):
 
 def run(args):
     from ..errors import InputError
-    from ..plots import report_figure
+    from ..plots import check_figure_path, report_figure
     from ..trajectory_io import associate, read_trajectory
     from ._common import refuse_overwrites
     from ._io_options import read_inputs
@@ -29,6 +31,7 @@ def run(args):
     inputs = [("EST", args.estimate), ("GT", args.ground_truth), ("--cov", args.cov)]
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
     refuse_overwrites(inputs, [("-o", args.output)])
+    check_figure_path(args.output)
     (estimate,), gt = read_inputs(args, [args.estimate], args.ground_truth)
     covs = None
     if args.cov:

@@ -31,9 +31,18 @@ def add_parser(subparsers):
         help="'seed' (default: the scene follows --seed), 'demo' (the demo models' scene; --seed then picks "
         "only the trajectories) or an integer scene seed",
     )
-    parser.add_argument("--lighting", type=float, default=0.0, metavar="A", help="lighting change amplitude")
-    parser.add_argument("--motion-blur", type=int, default=0, metavar="K", help="sub-frames averaged for blur")
-    parser.add_argument("--noise", type=float, default=0.0, metavar="SIGMA", help="pixel noise std in [0, 1] units")
+    parser.add_argument(
+        "--lighting", type=float, default=0.0, metavar="A", help="lighting change amplitude in [0, 1) (default 0)"
+    )
+    parser.add_argument(
+        "--motion-blur", type=int, default=0, metavar="K", help="sub-frames averaged for blur (default 0: none)"
+    )
+    parser.add_argument(
+        "--noise", type=float, default=0.0, metavar="SIGMA", help="pixel noise std in [0, 1] units (default 0)"
+    )
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace an earlier synthetic dataset in OUT_DIR (nothing else)"
+    )
     parser.set_defaults(run=run)
 
 
@@ -59,6 +68,7 @@ def run(args):
         size=args.size,
         scene=scene,
         augmentation=augmentation,
+        overwrite=args.overwrite,
     )
     print(f"wrote {args.sequences} sequences of {args.frames} frames ({args.size[0]}x{args.size[1]}) to {out}")
     return 0

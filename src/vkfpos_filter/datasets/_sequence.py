@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .._files import read_lines
 from ..errors import FileFormatError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
@@ -19,6 +20,31 @@ class ImageReadError(FileFormatError):
 def natural_key(path):
     """Sort key that orders frame2 before frame10."""
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", Path(path).name)]
+
+
+def listed_file(root, name, listing, number):
+    """The file ``name`` of line ``number`` of the list ``listing``, inside the dataset folder ``root``;
+    an absolute name or one that leaves ``root`` (``..``) is a FileFormatError naming the line."""
+    relative = Path(name)
+    if relative.is_absolute() or ".." in relative.parts:
+        raise FileFormatError(f"{listing}:{number}: {name!r} leaves the dataset folder; expected a path inside {root}")
+    return Path(root) / relative
+
+
+def number_rows(path):
+    """The rows of numbers of a whitespace-separated text file (``#`` lines skipped): (rows, columns)
+    float64, or a FileFormatError naming the line."""
+    rows = []
+    for number, line in enumerate(read_lines(path), start=1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        try:
+            rows.append([float(x) for x in line.replace(",", " ").split()])
+        except ValueError as error:
+            raise FileFormatError(f"{path}:{number}: not a number ({error})") from error
+        if len(rows[-1]) != len(rows[0]):
+            raise FileFormatError(f"{path}:{number}: {len(rows[-1])} numbers, the first row has {len(rows[0])}")
+    return np.array(rows).reshape(len(rows), -1)
 
 
 def read_rgb(path):

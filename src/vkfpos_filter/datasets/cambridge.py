@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import se3, so3
+from .._files import read_lines
 from ..errors import FileFormatError
-from ._sequence import Sequence, natural_key
+from ._sequence import Sequence, listed_file, natural_key
 
 FPS = 30.0
 _FILES = {"train": ("dataset_train.txt",), "test": ("dataset_test.txt",)}
@@ -25,8 +26,9 @@ def is_cambridge(root):
 
 
 def _read_list(path):
+    path = Path(path)
     rows = []
-    lines = Path(path).read_text().splitlines()
+    lines = read_lines(path)
     for number, line in enumerate(lines[3:], start=4):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -39,6 +41,9 @@ def _read_list(path):
             values = [float(x) for x in fields[1:]]
         except ValueError as error:
             raise FileFormatError(f"{path}:{number}: not a number ({error})") from error
+        if not np.all(np.isfinite(values)):
+            raise FileFormatError(f"{path}:{number}: NaN or inf in the pose 'X Y Z W P Q R'")
+        listed_file(path.parent, fields[0], path, number)
         rows.append((fields[0], np.array(values), number))
     return rows
 

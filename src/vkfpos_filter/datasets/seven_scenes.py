@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import so3
+from .._files import read_lines
 from ..errors import FileFormatError
-from ._sequence import Sequence, natural_key
+from ._sequence import Sequence, natural_key, number_rows
 
 FPS = 30.0
 _SPLIT_FILES = {"train": ("TrainSplit.txt", "train_split.txt"), "test": ("TestSplit.txt", "test_split.txt")}
@@ -30,7 +31,7 @@ def is_seven_scenes(root):
 def read_split(path):
     """Sequence numbers listed in a split file (``sequence1`` lines; ``#`` lines ignored)."""
     numbers = []
-    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
+    for number, line in enumerate(read_lines(path), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
@@ -42,10 +43,7 @@ def read_split(path):
 
 
 def _two_rows(path):
-    try:
-        values = np.loadtxt(path, comments="#", ndmin=2)
-    except ValueError as error:
-        raise FileFormatError(f"{path}: expected two rows of three numbers ({error})") from error
+    values = number_rows(path)
     if values.shape != (2, 3) or not np.all(np.isfinite(values)):
         raise FileFormatError(f"{path}: expected two rows of three finite numbers, got shape {values.shape}")
     return values[0], values[1]
@@ -81,10 +79,7 @@ def read_stats(root):
 def _read_pose(path):
     if not path.is_file():
         raise FileFormatError(f"{path}: pose file missing for this frame")
-    try:
-        T = np.loadtxt(path, ndmin=2)
-    except ValueError as error:
-        raise FileFormatError(f"{path}: expected a 4x4 matrix ({error})") from error
+    T = number_rows(path)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise FileFormatError(f"{path}: expected a finite 4x4 matrix, got shape {T.shape}")
     R = T[:3, :3]

@@ -17,6 +17,8 @@ orientations stay far from the rotation-vector wrap at pi.
 """
 
 import json
+import re
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -99,6 +101,13 @@ def make_texture(rng, size=TEXTURE_SIZE):
     return np.clip(image + grain, 0.0, 1.0).astype(np.float32)
 
 
+#: Limits of the synthetic data: sub-frames of motion blur, and image side (pixels).
+MAX_BLUR = 64
+MIN_SIDE, MAX_SIDE = 8, 4096
+#: What :func:`write_dataset` writes at the top of its folder (besides the seq-XX folders).
+DATASET_FILES = ("TrainSplit.txt", "TestSplit.txt", "pose_stats.txt", "scene.json")
+
+
 @dataclass(frozen=True)
 class Augmentation:
     """Rendering effects for training data; all off by default.
@@ -116,6 +125,14 @@ class Augmentation:
     lighting: float = 0.0
     motion_blur: int = 0
     noise: float = 0.0
+
+    def __post_init__(self):
+        if not 0.0 <= self.lighting < 1.0:  # the light's factor 1 + lighting * sin(.) stays positive
+            raise InputError(f"lighting must be in [0, 1), got {self.lighting!r}")
+        if not (float(self.motion_blur).is_integer() and 0 <= self.motion_blur <= MAX_BLUR):
+            raise InputError(f"motion_blur must be an integer in [0, {MAX_BLUR}] sub-frames, got {self.motion_blur!r}")
+        if not 0.0 <= self.noise <= 1.0:
+            raise InputError(f"noise must be a standard deviation in [0, 1], got {self.noise!r}")
 
 
 class Scene:
@@ -309,6 +326,7 @@ def write_dataset(
     scene=None,
     augmentation=Augmentation(),
     progress=True,
+    overwrite=False,
 ):
     """Render sequences into the 7-Scenes layout (``seq-XX/frame-XXXXXX.color.png`` and ``.pose.txt``).
 
@@ -338,23 +356,20 @@ def write_dataset(
     if frames < 1 or sequences < 1:
         raise InputError(f"need at least one frame and one sequence, got frames={frames}, sequences={sequences}")
     width, height = (int(s) for s in size)
-    if width < 8 or height < 8:
-        raise InputError(f"image size must be at least 8x8, got {width}x{height}")
+    if not (MIN_SIDE <= width <= MAX_SIDE and MIN_SIDE <= height <= MAX_SIDE):
+        raise InputError(f"image size must be {MIN_SIDE} to {MAX_SIDE} pixels a side, got {width}x{height}")
     scene = Scene(seed) if scene is None else scene
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    train, test = _split_numbers(sequences)
-    (out / "TrainSplit.txt").write_text("".join(f"sequence{n}\n" for n in train))
-    (out / "TestSplit.txt").write_text("".join(f"sequence{n}\n" for n in test))
-    (out / "pose_stats.txt").write_text("0.0 0.0 0.0\n1.0 1.0 1.0\n")
+    _prepare_folder(out, overwrite)
     info = {"scene_seed": scene.seed, "trajectory_seed": seed, "size": [width, height], "fps": 30.0}
     info["dataset_from_scene"] = DATASET_FROM_SCENE.tolist()
     info["intrinsics"] = Scene.intrinsics(width, height).tolist()
     (out / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
     bar = tqdm(total=frames * sequences, desc="rendering", unit="frame", disable=not progress)
     for n in range(1, sequences + 1):
-        folder = out / f"seq-{n:02d}"
-        folder.mkdir(exist_ok=True)
+        folder = out / f".seq-{n:02d}.partial"  # renamed when complete: a killed run leaves no seq-XX half-written
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir()
         trajectory_seed = int(np.random.default_rng([seed, n]).integers(2**31))
         _, poses = scene_trajectory(scene, frames, trajectory_seed)
         images = render_sequence(scene, poses, width, height, augmentation=augmentation, seed=trajectory_seed)
@@ -362,5 +377,32 @@ def write_dataset(
             cv2.imwrite(str(folder / f"frame-{k:06d}.color.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
             np.savetxt(folder / f"frame-{k:06d}.pose.txt", DATASET_FROM_SCENE @ T, fmt="%.10f")
             bar.update()
+        folder.rename(out / f"seq-{n:02d}")
     bar.close()
+    train, test = _split_numbers(sequences)  # the split files last: they mark the dataset complete
+    (out / "pose_stats.txt").write_text("0.0 0.0 0.0\n1.0 1.0 1.0\n")
+    (out / "TrainSplit.txt").write_text("".join(f"sequence{n}\n" for n in train))
+    (out / "TestSplit.txt").write_text("".join(f"sequence{n}\n" for n in test))
     return out
+
+
+def _prepare_folder(out, overwrite):
+    """Create ``out``, or check that it is empty; with ``overwrite``, remove an earlier synthetic dataset
+    there (its seq-XX folders and DATASET_FILES), and refuse anything else."""
+    out.mkdir(parents=True, exist_ok=True)
+    entries = sorted(out.iterdir())
+    if not entries:
+        return
+    ours = [e for e in entries if e.name in DATASET_FILES or re.fullmatch(r"\.?seq-\d+(\.partial)?", e.name)]
+    if not overwrite:
+        raise InputError(
+            f"{out} is not empty ({entries[0].name}, ...); choose an empty folder or overwrite it (--overwrite)"
+        )
+    others = [e.name for e in entries if e not in ours]
+    if others:
+        raise InputError(f"{out} holds files that are not a synthetic dataset ({', '.join(others[:3])}); not touched")
+    for entry in ours:
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()

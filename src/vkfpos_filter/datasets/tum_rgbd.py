@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import read_lines
 from ..errors import FileFormatError
 from ..trajectory import Trajectory
 from ..trajectory_io import associate, read_trajectory
-from ._sequence import Sequence
+from ._sequence import Sequence, listed_file
 
 MAX_DIFF = 0.02
 
@@ -27,16 +28,19 @@ def open_tum_rgbd(root, split=None):
         raise FileFormatError(f"{root}: TUM RGB-D sequences have no train/test split; omit it")
     rows = []
     path = root / "rgb.txt"
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(read_lines(path), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         fields = line.split()
         if len(fields) != 2:
             raise FileFormatError(f"{path}:{number}: expected 'timestamp filename', got {line!r}")
         try:
-            rows.append((float(fields[0]), root / fields[1]))
+            timestamp = float(fields[0])
         except ValueError as error:
             raise FileFormatError(f"{path}:{number}: not a timestamp ({error})") from error
+        if not np.isfinite(timestamp):
+            raise FileFormatError(f"{path}:{number}: timestamp {fields[0]!r} is not finite")
+        rows.append((timestamp, listed_file(root, fields[1], path, number)))
     if not rows:
         raise FileFormatError(f"{path}: no images listed")
     rows.sort(key=lambda row: row[0])
