@@ -6,7 +6,6 @@ import json
 import math
 import os
 import tempfile
-import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -103,7 +102,7 @@ def open_npz(path, expected):
         archive = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+    except Exception as error:  # zipfile and numpy raise many types on a corrupt archive
         raise FileFormatError(f"{path}: not a readable .npz archive ({error}); expected {expected}") from error
     if not hasattr(archive, "files"):
         raise FileFormatError(f"{path}: a single array, expected an .npz archive of {expected}")
@@ -115,7 +114,7 @@ def npz_array(archive, key, path, kinds="biuf"):
     booleans), or a FileFormatError naming the file and the key."""
     try:
         value = archive[key]
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
+    except Exception as error:  # zipfile and numpy raise many types on a corrupt entry
         raise FileFormatError(f"{path}: `{key}` cannot be read ({error})") from error
     if value.dtype.kind not in kinds:
         raise FileFormatError(f"{path}: `{key}` must hold real numbers, got dtype {value.dtype}")

@@ -203,6 +203,7 @@ def is_rotation(M, tol=ROTATION_TOL):
     """Whether (..., 3, 3) matrices are finite, orthonormal to ``tol`` entrywise and of det > 0: bool (...)."""
     finite = np.all(np.isfinite(M), axis=(-2, -1))
     M = np.where(finite[..., None, None], M, 0.0)
-    gram = np.swapaxes(M, -1, -2) @ M - np.eye(3)
-    orthonormal = np.abs(gram).max(axis=(-2, -1)) <= tol
-    return finite & orthonormal & (np.linalg.det(M) > 0.0)
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries: not a rotation, without a warning
+        gram = np.swapaxes(M, -1, -2) @ M - np.eye(3)
+        orthonormal = np.abs(gram).max(axis=(-2, -1)) <= tol
+        return finite & orthonormal & (np.linalg.det(M) > 0.0)

@@ -71,9 +71,14 @@ class OnnxModel:
     def __init__(self, path, *, provider=None, threads=None):
         self.path = Path(path)
         self.session = _session(self.path, provider, threads)
-        metadata = dict(self.session.get_modelmeta().custom_metadata_map)
-        self.spec = ModelSpec.from_metadata(metadata, self.path)
-        self._check_io()
+        try:
+            metadata = dict(self.session.get_modelmeta().custom_metadata_map)
+            self.spec = ModelSpec.from_metadata(metadata, self.path)
+            self._check_io()
+        except UnicodeDecodeError as error:  # a corrupt file's metadata or tensor names
+            raise ModelError(
+                f"{self.path}: its metadata or tensor names are not UTF-8 text ({error.reason})"
+            ) from error
 
     def _check_io(self):
         inputs, outputs = IO[self.spec.role][0], self.spec.outputs

@@ -16,9 +16,11 @@ key                shape                 meaning
 
 Where ``apr_valid`` is False the APR rows are ignored and may be NaN. Rotation vectors are charts of
 rotations: one of angle above pi is read as the equal rotation's of angle at most pi
-(:func:`wrap_rotation`), as the chart's Jacobian is singular at 2 pi. A network without a variance
-output (PoseNet, MapNet, AtLoc as exported) leaves its log-variance out; the filter then learns the
-noise (``noise="adaptive"``) from :data:`PRIOR_LOG_VAR`.
+(:func:`wrap_rotation`), as the chart's Jacobian is singular at 2 pi. Translations must lie within
+:data:`MAX_TRANSLATION` of the origin on each axis, rotation angles within :data:`MAX_ANGLE`, and
+log-variances within :data:`LOG_VAR_RANGE`. A network without a variance output (PoseNet, MapNet,
+AtLoc as exported) leaves its log-variance out; the filter then learns the noise
+(``noise="adaptive"``) from :data:`PRIOR_LOG_VAR`.
 """
 
 from dataclasses import dataclass, field
@@ -37,12 +39,18 @@ __all__ = [
     "wrap_rotation",
     "log_var_bounds",
     "LOG_VAR_RANGE",
+    "MAX_TRANSLATION",
+    "MAX_ANGLE",
     "PRIOR_LOG_VAR",
 ]
 
 #: Accepted log-variances per block, (low, high): translation std 45 um to 400 m, rotation std 45 urad
 #: to pi (a wider rotation variance means nothing). Within these every input gives finite, symmetric
 #: positive definite covariances in double precision (tests/test_fusion.py tries the corners).
+#: The largest translation component (m) a pose vector may hold: beyond any map, far from float64's limits.
+MAX_TRANSLATION = 1e8
+#: The largest rotation-vector norm (rad) read (and wrapped into [0, pi]): beyond it the wrap loses precision.
+MAX_ANGLE = 1e4
 LOG_VAR_RANGE = {"translation": (-20.0, 12.0), "rotation": (-20.0, float(2.0 * np.log(np.pi)))}
 #: Block log-variances (translation m^2, rotation rad^2) assumed where a prediction has none, a wide
 #: start for the learned noise: APR 0.5 m and 10 deg, RPR 2 cm and 1 deg a frame.
@@ -135,6 +143,20 @@ def _check_array(source, key, value, shape, rows_required=None):
     return array
 
 
+def _check_magnitudes(source, key, pose, rows_required):
+    far = (np.abs(pose[:, :3]) > MAX_TRANSLATION) & rows_required[:, None]
+    if far.any():
+        k = _first_bad_row(far)
+        _fail(source, key, f"has translation {pose[k, :3]} m at frame {k}, beyond {MAX_TRANSLATION:g} m on an axis")
+    with np.errstate(over="ignore"):  # a norm of huge entries is inf: refused below
+        wound = (np.linalg.norm(pose[:, 3:], axis=1) > MAX_ANGLE) & rows_required
+    if wound.any():
+        k = _first_bad_row(wound)
+        _fail(source, key, f"has a rotation vector of norm {np.linalg.norm(pose[k, 3:]):.4g} rad at frame {k}, "
+              f"beyond {MAX_ANGLE:g} rad")  # fmt: skip
+    return pose
+
+
 def wrap_rotation(pose):
     """Pose vectors (..., 6) with rotation vectors of angle above pi replaced by the equal rotation's of
     angle in [0, pi] (``phi (1 - 2 pi k / |phi|)``; the chart's Jacobian is singular at 2 pi); a copy
@@ -172,8 +194,12 @@ def _validate(p, source):
         _fail(source, "apr_valid", "is False on every frame: at least one absolute measurement is needed")
     p.timestamps = t
     p.apr_valid = valid
-    p.apr_pose = wrap_rotation(_check_array(source, "apr_pose", p.apr_pose, (n, 6), valid))
-    p.rpr_pose = wrap_rotation(_check_array(source, "rpr_pose", p.rpr_pose, (n - 1, 6), np.ones(n - 1, bool)))
+    every = np.ones(n, bool)
+    for key, rows, required in (("apr_pose", n, valid), ("rpr_pose", n - 1, every[1:]), ("gt_pose", n, every)):
+        if getattr(p, key) is not None:
+            pose = _check_array(source, key, getattr(p, key), (rows, 6), required)
+            pose = _check_magnitudes(source, key, pose, required)
+            setattr(p, key, wrap_rotation(pose))
     for key, rows, required in (("apr_log_var", n, valid), ("rpr_log_var", n - 1, np.ones(n - 1, bool))):
         if getattr(p, key) is None:
             continue
@@ -195,8 +221,6 @@ def _validate(p, source):
                 "log-variance",
             )
         setattr(p, key, array)
-    if p.gt_pose is not None:
-        p.gt_pose = wrap_rotation(_check_array(source, "gt_pose", p.gt_pose, (n, 6), np.ones(n, bool)))
 
 
 def log_var_bounds(width):
