@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 
 from vkfpos_filter import FileFormatError, InputError, se3
+from vkfpos_filter.evaluation import evaluate
 from vkfpos_filter.simulation import handheld_trajectory
 from vkfpos_filter.trajectory import Trajectory
 from vkfpos_filter.trajectory_io import associate, detect_format, read_trajectory, write_trajectory
 
+EXCERPT = Path(__file__).parent / "data" / "freiburg1_xyz-groundtruth-first400.txt"
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
 needs_shared_data = pytest.mark.skipif(
     not DATA.is_dir(), reason=f"needs {DATA}: the shared data beside the repository (CI has it)"
@@ -135,7 +137,7 @@ def test_association_real_tum_pair():
         ("0 1 2 3 0 0 0 1\n1 1 2 3 0 0 0\n", "tum", r"bad.txt:2: expected 8 columns"),
         ("# c\n0 1 2 3 0 0 0 1\n1 1 x 3 0 0 0 1\n", "tum", r"bad.txt:3: not a number"),
         ("0 1 2 3 0 0 0 2\n", "tum", r"bad.txt:1: quaternion norm 2"),
-        ("0 1 2 3 0 0 0 1\n0 1 2 3 0 0 0 1\n", "tum", r"bad.txt:2: timestamp 0.0 does not increase"),
+        ("1 1 2 3 0 0 0 1\n0 1 2 3 0 0 0 1\n", "tum", r"bad.txt:2: timestamp 0.0 is before the previous 1.0"),
         ("1 0 0 0 0 1 0 0 0 0 2 0\n", "kitti", r"bad.txt:1: the 3x3 block is not a rotation"),
         ("0 1 2 3 nan 0 0 1\n", "tum", r"bad.txt:1: NaN or inf"),
         ("1 2 3\n", None, r"bad.txt:1: cannot detect the format from 3 columns"),
@@ -171,8 +173,10 @@ def _npz(path, **arrays):
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda a: a.update(timestamps=a["timestamps"][::-1].copy()), "not strictly increasing at frame 1"),
-        (lambda a: a["timestamps"].__setitem__(3, a["timestamps"][2]), "not strictly increasing at frame 3"),
+        (
+            lambda a: a.update(timestamps=a["timestamps"][::-1].copy()),
+            "frame 1: timestamp 8.0 is before the previous 9.0",
+        ),
         (lambda a: a["timestamps"].__setitem__(4, float("nan")), "`timestamps` is NaN or inf at frame 4"),
         (lambda a: a["cov"].__setitem__((2, 0, 0), float("nan")), "`cov` frame 2 is not a finite symmetric"),
         (lambda a: a["cov"].__setitem__((5, 0, 0), -1.0), "`cov` frame 5 is not a finite symmetric"),
@@ -194,3 +198,65 @@ def test_npz_trajectories_are_checked_as_text_ones(tmp_path, change, message):
     with pytest.raises(FileFormatError) as error:
         read_trajectory(_npz(tmp_path / "bad.npz", **arrays))
     assert "bad.npz" in str(error.value) and message in str(error.value)
+
+
+def _evo_matching_time_indices(stamps_1, stamps_2, max_diff, offset_2=0.0):
+    """evo's sync.matching_time_indices written out: each stamp of the first, the argmin of the second."""
+    first, second = [], []
+    for i, stamp in enumerate(stamps_1):
+        diffs = np.abs(np.asarray(stamps_2) + offset_2 - stamp)
+        j = int(np.argmin(diffs))
+        if diffs[j] <= max_diff:
+            first.append(i)
+            second.append(j)
+    return first, second
+
+
+def _evo_associate(reference, estimate, max_diff, offset):
+    """evo's sync.associate_trajectories(ref, est, max_diff, offset) as indices (ref, est)."""
+    if len(estimate) > len(reference):  # the second is longer: iterate over the first
+        return _evo_matching_time_indices(reference.timestamps, estimate.timestamps, max_diff, offset)
+    j, i = _evo_matching_time_indices(estimate.timestamps, reference.timestamps, max_diff, -offset)
+    return i, j
+
+
+def _with_repeats(trajectory, rows, rng):
+    """Each listed row doubled with a slightly different pose (as real files repeat timestamps)."""
+    keep = np.sort(np.concatenate([np.arange(len(trajectory)), rows]))
+    poses = trajectory.poses[keep].copy()
+    doubled = np.flatnonzero(np.diff(keep) == 0) + 1
+    poses[doubled, :3, 3] += rng.normal(0.0, 0.01, (len(doubled), 3))
+    return Trajectory(trajectory.timestamps[keep], poses)
+
+
+def test_repeated_timestamps_are_read_as_evo_with_one_warning(tmp_path, caplog):
+    path = tmp_path / "repeated.tum"
+    path.write_text(
+        "# t x y z qx qy qz qw\n1.0 0 0 0 0 0 0 1\n1.0 0.1 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 1\n2.0 0 1 0 0 0 0 1\n"
+    )
+    with caplog.at_level("WARNING", logger="vkfpos_filter"):
+        trajectory = read_trajectory(path)
+    assert len(trajectory) == 4 and trajectory.poses[1, 0, 3] == 0.1  # every row kept, in file order
+    (record,) = caplog.records
+    assert "repeated.tum:3: 2 repeated timestamps" in record.getMessage()
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.004])
+def test_association_and_ate_equal_evo_on_repeated_timestamps(tmp_path, offset):
+    rng = np.random.default_rng(5)
+    gt = read_trajectory(EXCERPT)
+    gt = _with_repeats(gt, rng.choice(len(gt), 25, replace=False), rng)
+    est = Trajectory(gt.timestamps[::3] + rng.uniform(-0.004, 0.004, len(gt.timestamps[::3])), gt.poses[::3].copy())
+    est.poses[:, :3, 3] += rng.normal(0.0, 0.02, (len(est), 3))
+    est = _with_repeats(est, rng.choice(len(est), 10, replace=False), rng)
+    write_trajectory(tmp_path / "gt.tum", gt)
+    write_trajectory(tmp_path / "est.tum", est)
+    gt, est = read_trajectory(tmp_path / "gt.tum"), read_trajectory(tmp_path / "est.tum")
+    for reference, estimate in ((gt, est), (est, gt)):  # either one the longer
+        ours = associate(reference, estimate, max_diff=0.01, offset=offset)
+        theirs = _evo_associate(reference, estimate, 0.01, offset)
+        assert np.array_equal(ours[0], theirs[0]) and np.array_equal(ours[1], theirs[1])
+    i, j = _evo_associate(gt, est, 0.01, offset)
+    evo_ate = np.sqrt(np.mean(np.sum((gt.poses[i, :3, 3] - est.poses[j, :3, 3]) ** 2, axis=1)))
+    ours = evaluate(est, gt, max_diff=0.01, offset=offset)
+    assert ours["frames"] == len(i) and abs(ours["ate_rmse_m"] - evo_ate) <= 1e-9

@@ -44,7 +44,9 @@ def evaluate(
         max), ``ate_rmse_m``, ``rpe_translation_m`` and ``rpe_rotation_deg``
         (rmse, median), ``success_rates`` and ``alignment``.
     """
-    i_ref, i_est = associate(reference, estimate, max_diff=max_diff, offset=offset)
+    i_ref, i_est = associate(
+        reference, estimate, max_diff=max_diff, offset=offset, names=("the ground truth", "the estimate")
+    )
     T_true = reference.poses[i_ref]
     T_est = metrics.align(estimate.poses[i_est], T_true, align, n_align=n_align)
     t_err = metrics.translation_errors(T_est, T_true)
@@ -74,13 +76,15 @@ def evaluate(
     return result
 
 
-def paper_table(results):
+def paper_table(results, written=None):
     """Rows (method, median m, median deg, mean m, mean deg) of named :func:`evaluate` results.
 
     Parameters
     ----------
     results : dict of str -> dict
         Method name to its :func:`evaluate` result.
+    written : str, optional
+        The method whose trajectory was written: its row is marked "(written)".
 
     Returns
     -------
@@ -93,7 +97,8 @@ def paper_table(results):
     ]
     for name, r in results.items():
         t, q = r["translation_m"], r["rotation_deg"]
-        lines.append(f"| {name} | {t['median']:.3f} | {q['median']:.2f} | {t['mean']:.3f} | {q['mean']:.2f} |")
+        shown = f"{name} (written)" if name == written else name
+        lines.append(f"| {shown} | {t['median']:.3f} | {q['median']:.2f} | {t['mean']:.3f} | {q['mean']:.2f} |")
     return "\n".join(lines)
 
 

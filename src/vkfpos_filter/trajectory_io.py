@@ -21,6 +21,8 @@ projected to the nearest rotation; anything further off is an error naming the
 file and line.
 """
 
+import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +32,9 @@ from ._files import atomic_open, npz_array, open_npz, read_lines
 from .errors import FileFormatError, InputError
 from .trajectory import Trajectory
 
-__all__ = ["read_trajectory", "write_trajectory", "detect_format", "associate", "FORMATS"]
+__all__ = ["read_trajectory", "read_reference", "write_trajectory", "detect_format", "associate", "FORMATS"]
+
+log = logging.getLogger(__name__)
 
 FORMATS = ("tum", "kitti", "euroc", "csv", "npz")
 _EUROC_HEADER = (
@@ -121,11 +125,26 @@ def _checked_rotations(path, R, lines):
     return so3.project(R)
 
 
-def _check_increasing(path, timestamps, lines):
+def _check_increasing(path, timestamps, lines=None):
+    """Timestamps must not decrease; repeated ones are kept (as evo reads them) with one warning.
+    ``lines``: the file line of each row (text files), else rows are named as frames."""
+
+    def where(k):
+        return f"{path}:{lines[k]}:" if lines is not None else f"{path}: `timestamps` frame {k}:"
+
     steps = np.diff(timestamps)
-    if np.any(steps <= 0):
-        k = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise FileFormatError(f"{path}:{lines[k]}: timestamp {float(timestamps[k])!r} does not increase")
+    if np.any(steps < 0):
+        k = int(np.flatnonzero(steps < 0)[0]) + 1
+        raise FileFormatError(
+            f"{where(k)} timestamp {float(timestamps[k])!r} is before the previous {float(timestamps[k - 1])!r}"
+        )
+    repeated = np.flatnonzero(steps == 0)
+    if len(repeated):
+        k = int(repeated[0]) + 1
+        log.warning(
+            "%s %d repeated timestamps (the first: %r); all rows kept, as evo reads them",
+            where(k), len(repeated), float(timestamps[k]),
+        )  # fmt: skip
 
 
 def _read_tum(path):
@@ -243,12 +262,7 @@ def _read_npz(path):
         accepted = accepted.astype(bool)
     if not np.isfinite(t).all():
         raise FileFormatError(f"{path}: `timestamps` is NaN or inf at frame {int(np.flatnonzero(~np.isfinite(t))[0])}")
-    steps = np.diff(t)
-    if (steps <= 0).any():
-        k = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise FileFormatError(
-            f"{path}: `timestamps` is not strictly increasing at frame {k} ({t[k - 1]!r} then {t[k]!r})"
-        )
+    _check_increasing(path, t)
     valid = se3.is_valid(poses, TEXT_TOL)
     if not valid.all():
         raise FileFormatError(f"{path}: `pose` frame {int(np.flatnonzero(~valid)[0])} is not a rigid transform")
@@ -290,8 +304,58 @@ def read_trajectory(path, format=None, *, times=None):
     if times is not None and format != "kitti":
         raise InputError("`times` applies to KITTI files only")
     if format == "kitti":
-        return _read_kitti(path, times)
-    return {"tum": _read_tum, "euroc": _read_euroc, "csv": _read_csv, "npz": _read_npz}[format](path)
+        trajectory = _read_kitti(path, times)
+    else:
+        trajectory = {"tum": _read_tum, "euroc": _read_euroc, "csv": _read_csv, "npz": _read_npz}[format](path)
+    log.info("read %d poses from %s (%s)", len(trajectory), path, format)
+    return trajectory
+
+
+def _is_predictions_file(path):
+    if path.suffix.lower() != ".npz" and detect_format(path) != "npz":
+        return False
+    with open_npz(path, "a trajectory or predictions archive") as archive:
+        return "apr_pose" in archive.files and "pose" not in archive.files
+
+
+def read_reference(path, format=None, *, times=None):
+    """A ground truth from a trajectory file, a predictions file (its ``gt_pose``) or a dataset
+    sequence (a folder :func:`vkfpos_filter.datasets.open_dataset` reads, or one ``seq-XX`` folder of a
+    7-Scenes scene): a Trajectory.
+
+    Raises
+    ------
+    FileFormatError
+        If the source holds no poses, or a dataset holds several sequences (naming them).
+    """
+    path = Path(path)
+    if path.is_dir():
+        return _dataset_reference(path)
+    if path.is_file() and format in (None, "npz") and _is_predictions_file(path):
+        from .predictions import load_predictions
+
+        predictions = load_predictions(path)
+        if predictions.gt_pose is None:
+            raise FileFormatError(f"{path}: a predictions file without `gt_pose` holds no ground truth")
+        return Trajectory(predictions.timestamps, se3.from_pose_vector(predictions.gt_pose))
+    return read_trajectory(path, format, times=times)
+
+
+def _dataset_reference(path):
+    from .datasets import open_dataset
+    from .datasets.seven_scenes import is_seven_scenes
+
+    if re.fullmatch(r"seq-\d+", path.name) and is_seven_scenes(path.parent):
+        sequences = [s for s in open_dataset(path.parent) if s.name.endswith("/" + path.name)]
+    else:
+        sequences = open_dataset(path)
+    if len(sequences) > 1:
+        names = ", ".join(s.name for s in sequences[:4]) + (", ..." if len(sequences) > 4 else "")
+        raise FileFormatError(f"{path}: holds {len(sequences)} sequences ({names}); give the folder of one")
+    (sequence,) = sequences
+    if sequence.poses is None:
+        raise FileFormatError(f"{path}: the sequence {sequence.name} has no poses to serve as ground truth")
+    return Trajectory(np.asarray(sequence.timestamps, float), sequence.poses)
 
 
 def _format_rows(rows, fmt):
@@ -331,12 +395,13 @@ def write_trajectory(path, trajectory, format=None):
             file.write(_format_rows(np.column_stack((t, position, q_xyzw)), "%.9f").replace(" ", ","))
 
 
-def associate(first, second, *, max_diff=0.01, offset=0.0):
+def associate(first, second, *, max_diff=0.01, offset=0.0, names=("first", "second")):
     """Match the frames of two trajectories by timestamp, as evo's ``associate_trajectories``.
 
     Each frame of the shorter trajectory is paired with the nearest frame of the
     longer one if their times differ by at most ``max_diff`` seconds, after
-    adding ``offset`` to the timestamps of ``second``.
+    adding ``offset`` to the timestamps of ``second``; of equally near frames
+    (repeated timestamps) the first, as evo's ``np.argmin``.
 
     Parameters
     ----------
@@ -345,6 +410,8 @@ def associate(first, second, *, max_diff=0.01, offset=0.0):
         Seconds.
     offset : float
         Seconds added to ``second``'s timestamps.
+    names : (str, str)
+        What the error calls the two (e.g. the files).
 
     Returns
     -------
@@ -362,11 +429,13 @@ def associate(first, second, *, max_diff=0.01, offset=0.0):
     right = np.clip(np.searchsorted(long, short), 1, len(long) - 1) if len(long) > 1 else np.zeros(len(short), int)
     left = np.maximum(right - 1, 0)
     nearest = np.where(np.abs(long[left] - short) <= np.abs(long[right] - short), left, right)
+    nearest = np.searchsorted(long, long[nearest])  # of repeated timestamps the first, as evo's argmin
     keep = np.abs(long[nearest] - short) <= max_diff
     i_short, i_long = np.flatnonzero(keep), nearest[keep]
     if len(i_short) == 0:
         raise InputError(
-            f"no matching timestamps within {max_diff} s (offset {offset} s): first spans "
-            f"[{t1[0]:.3f}, {t1[-1]:.3f}] s, second [{t2[0]:.3f}, {t2[-1]:.3f}] s"
+            f"no matching timestamps within {max_diff} s (offset {offset} s): {names[0]} spans "
+            f"[{t1[0]:.3f}, {t1[-1]:.3f}] s, {names[1]} [{t2[0]:.3f}, {t2[-1]:.3f}] s"
         )
+    log.info("matched %d frames of %s (%d) and %s (%d)", len(i_short), names[0], len(t1), names[1], len(t2))
     return (i_long, i_short) if swap else (i_short, i_long)

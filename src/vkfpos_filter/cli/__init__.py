@@ -6,6 +6,7 @@ imports happen inside ``run`` so that ``vkfpos --help`` stays fast.
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 
@@ -24,6 +25,13 @@ def build_parser():
     )
     parser.add_argument("--version", action="version", version=f"vkfpos {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        default=0,
+        help="more messages on stderr (-v: what is read and matched; -vv: debug)",
+    )
     subparsers = parser.add_subparsers(dest="verb", metavar="VERB")
     for verb in VERBS:
         importlib.import_module(f".{verb}", __name__).add_parser(subparsers)
@@ -37,6 +45,7 @@ def main(argv=None):
     if args.verb is None:
         parser.print_help()
         return 0
+    restore_logging = _log_to_stderr(args.verb, args.verbose)
     try:
         status = args.run(args)
         sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
@@ -69,6 +78,36 @@ def main(argv=None):
             file=sys.stderr,
         )
         return 2
+    finally:
+        restore_logging()
+
+
+class _Formatter(logging.Formatter):
+    def __init__(self, verb):
+        super().__init__()
+        self.verb = verb
+
+    def format(self, record):
+        return f"vkfpos {self.verb}: {record.levelname.lower()}: {record.getMessage()}"
+
+
+def _log_to_stderr(verb, verbose):
+    """The library's log records on stderr as ``vkfpos VERB: warning: ...``: warnings always, info with
+    -v, debug with -vv. Returns the function that puts the logger back as it was."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter(verb))
+    logger = logging.getLogger("vkfpos_filter")
+    level, propagate = logger.level, logger.propagate
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING if verbose == 0 else logging.INFO if verbose == 1 else logging.DEBUG)
+    logger.propagate = False
+
+    def restore():
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+        logger.propagate = propagate
+
+    return restore
 
 
 if __name__ == "__main__":

@@ -2,11 +2,17 @@
 
 from ..trajectory_io import FORMATS
 
+GT_HELP = "ground truth: a trajectory file, a predictions file (its gt_pose) or a dataset sequence folder"
+
 
 def add_association_options(parser):
     group = parser.add_argument_group("association")
-    group.add_argument("--t-max-diff", type=float, default=0.01, metavar="S", help="max time difference (0.01 s)")
-    group.add_argument("--t-offset", type=float, default=0.0, metavar="S", help="offset added to the estimate's times")
+    group.add_argument(
+        "--t-max-diff", type=float, default=0.01, metavar="S", help="max time difference in s (default 0.01)"
+    )
+    group.add_argument(
+        "--t-offset", type=float, default=0.0, metavar="S", help="s added to the estimate's times (default 0)"
+    )
     group.add_argument("--format", choices=FORMATS, help="format of the estimate(s) (default: detected)")
     group.add_argument("--gt-format", choices=FORMATS, help="format of the ground truth (default: detected)")
     group.add_argument("--gt-times", metavar="FILE", help="timestamps file of a KITTI ground truth")
@@ -14,8 +20,10 @@ def add_association_options(parser):
 
 
 def read_inputs(args, estimate_paths, gt_path):
-    from ..trajectory_io import read_trajectory
+    """The estimates (trajectory files) and the ground truth (a trajectory file, a predictions file's
+    ``gt_pose`` or a dataset sequence folder)."""
+    from ..trajectory_io import read_reference, read_trajectory
 
-    gt = read_trajectory(gt_path, args.gt_format, times=args.gt_times)
+    gt = read_reference(gt_path, args.gt_format, times=args.gt_times)
     estimates = [read_trajectory(path, args.format, times=args.est_times) for path in estimate_paths]
     return estimates, gt

@@ -4,7 +4,7 @@ from pathlib import Path
 
 
 def add_parser(subparsers):
-    from ._io_options import add_association_options
+    from ._io_options import GT_HELP, add_association_options
 
     parser = subparsers.add_parser(
         "compare",
@@ -12,7 +12,7 @@ def add_parser(subparsers):
         description="Median and mean translation (m) and rotation (deg) errors of each estimate against the "
         "ground truth, as a Markdown table.",
     )
-    parser.add_argument("ground_truth", metavar="GT", help="ground-truth trajectory")
+    parser.add_argument("ground_truth", metavar="GT", help=GT_HELP)
     parser.add_argument("estimates", metavar="EST", nargs="+", help="estimated trajectories")
     parser.add_argument("--names", nargs="+", metavar="NAME", help="method names (default: file names)")
     parser.add_argument("--align", choices=("none", "se3", "sim3"), default="none", help="alignment (default none)")

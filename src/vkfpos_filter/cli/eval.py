@@ -2,7 +2,7 @@
 
 
 def add_parser(subparsers):
-    from ._io_options import add_association_options
+    from ._io_options import GT_HELP, add_association_options
 
     parser = subparsers.add_parser(
         "eval",
@@ -11,7 +11,7 @@ def add_parser(subparsers):
         "them, ATE, RPE and success rates, with the definitions of evo's APE (trans_part, angle_deg) and RPE.",
     )
     parser.add_argument("estimate", metavar="EST", help="estimated trajectory (TUM, KITTI, EuRoC, CSV or .npz)")
-    parser.add_argument("ground_truth", metavar="GT", help="ground-truth trajectory")
+    parser.add_argument("ground_truth", metavar="GT", help=GT_HELP)
     parser.add_argument("--align", choices=("none", "se3", "sim3"), default="none", help="alignment (default none)")
     parser.add_argument("--n-align", type=int, metavar="N", help="align on the first N matched poses only")
     parser.add_argument("--rpe-delta", type=float, default=1, metavar="N", help="RPE pair spacing (default 1)")

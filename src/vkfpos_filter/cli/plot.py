@@ -2,7 +2,7 @@
 
 
 def add_parser(subparsers):
-    from ._io_options import add_association_options
+    from ._io_options import GT_HELP, add_association_options
 
     parser = subparsers.add_parser(
         "plot",
@@ -11,7 +11,7 @@ def add_parser(subparsers):
         "translation and rotation errors over time with the predicted sigma, and the calibration curve.",
     )
     parser.add_argument("estimate", metavar="EST", help="estimated trajectory")
-    parser.add_argument("ground_truth", metavar="GT", help="ground-truth trajectory")
+    parser.add_argument("ground_truth", metavar="GT", help=GT_HELP)
     parser.add_argument(
         "-o", "--output", required=True, metavar="FIG.png", help="figure to write (.png, .pdf, .svg, ...)"
     )
@@ -45,7 +45,7 @@ def run(args):
             covs = with_cov.covs[j]
         else:
             covs = with_cov.covs
-    i_gt, i_est = associate(gt, estimate, max_diff=args.t_max_diff, offset=args.t_offset)
+    i_gt, i_est = associate(gt, estimate, max_diff=args.t_max_diff, offset=args.t_offset, names=("GT", "EST"))
     report_figure(
         args.output,
         gt.timestamps[i_gt],

@@ -12,12 +12,15 @@ def add_parser(subparsers):
         help="localize images with ONNX models (APR + RPR) and filter",
         description="Run the networks over every sequence of INPUT (anything `open_dataset` reads: 7-Scenes, "
         "Cambridge, TUM RGB-D, a folder of images or a video), filter or smooth, and write one TUM trajectory "
-        "per sequence. With ground truth it prints single-shot, EKF and smoother errors.",
+        "per sequence. With ground truth it also writes it beside each trajectory (OUT_gt.tum) and prints single-shot, "
+        "EKF and smoother errors.",
     )
     parser.add_argument("input", metavar="INPUT", help="dataset folder, image folder or video")
     parser.add_argument("--models", required=True, metavar="DIR", help="a folder of .onnx models (or one model)")
     parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write")
-    parser.add_argument("--mode", choices=("single", "filter", "smooth"), default="filter", help="default filter")
+    parser.add_argument(
+        "--mode", choices=("single", "filter", "smooth"), default="filter", help="what -o gets (default filter)"
+    )
     parser.add_argument("--predictions", metavar="PRED.npz", help="also write the predictions file")
     parser.add_argument("--batch", type=int, default=16, metavar="N", help="frames per inference call (16)")
     parser.add_argument("--provider", metavar="P", help="onnxruntime execution provider (default CUDA if available)")
@@ -38,10 +41,15 @@ def output_paths(path, names):
     return [path.with_name(f"{path.stem}_{name}{path.suffix}") for name in clean]
 
 
+def ground_truth_path(path):
+    """Where `run` writes the ground truth of the trajectory it writes to ``path``: PATH_STEM_gt<suffix>."""
+    return path.with_name(f"{path.stem}_gt{path.suffix}")
+
+
 def run(args):
     from ..datasets import open_dataset
     from ..evaluation import consistency_lines, paper_table
-    from ..methods import comparison, run_methods
+    from ..methods import comparison, label, run_methods
     from ..onnx_models import load_models
     from ..pipeline import predict
     from ..predictions import save_predictions
@@ -53,7 +61,11 @@ def run(args):
     sequences = open_dataset(args.input, args.split, poses=args.poses)
     outputs = output_paths(args.output, [s.name for s in sequences])
     prediction_paths = output_paths(args.predictions, [s.name for s in sequences]) if args.predictions else None
+    gt_paths = [
+        ground_truth_path(out) if s.poses is not None else None for out, s in zip(outputs, sequences, strict=True)
+    ]
     written = [("-o", path) for path in outputs] + [("--predictions", path) for path in prediction_paths or ()]
+    written += [("ground truth", path) for path in gt_paths if path is not None]
     refuse_overwrites([("INPUT", args.input), ("--poses", args.poses)], written)
     options = filter_options(args)
     announce_compilation()
@@ -68,14 +80,20 @@ def run(args):
         if prediction_paths:
             save_predictions(prediction_paths[k], p)
         note = f", {skipped} unreadable image(s) skipped" if skipped else ""
-        print(f"{sequence.name}: {len(p)} frames{note}; wrote {outputs[k]}")
         gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
-        for key, label in (("ekf", "EKF"), ("smoother", "smoother")):
+        also = ""
+        if gt is not None:
+            write_trajectory(gt_paths[k], gt, "tum")
+            also = f" and its ground truth {gt_paths[k]}"
+        print(f"{sequence.name}: {len(p)} frames{note}; wrote {outputs[k]} ({label(chosen, options)}){also}")
+        for key in ("ekf", "smoother"):
             if key in trajectories and (key == "ekf" or gt is not None):
-                lines = consistency_lines(f"{sequence.name} {label}", trajectories[key], gt, smoother=key == "smoother")
+                name = f"{sequence.name} {label(key, options)}"
+                lines = consistency_lines(name, trajectories[key], gt, smoother=key == "smoother")
                 print("\n".join(lines))
         if gt is not None:
-            tables.append((sequence.name, paper_table(comparison(trajectories, gt, options))))
+            results = comparison(trajectories, gt, options)
+            tables.append((sequence.name, paper_table(results, written=label(chosen, options))))
     for name, text in tables:
         print(f"\n{name}:\n{text}")
     return 0

@@ -59,7 +59,10 @@ def read_rgb(path):
     if not path.is_file():
         raise ImageReadError(f"{path}: image file not found")
     data = np.fromfile(path, dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    except (cv2.error, MemoryError) as error:  # e.g. a header claiming a gigantic image
+        raise ImageReadError(f"{path}: the image does not decode ({str(error).strip().splitlines()[-1]})") from error
     if image is None:
         raise ImageReadError(f"{path}: the image does not decode (corrupt or not an image)")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
