@@ -133,8 +133,47 @@ def test_plot_and_compare(files, capsys):
         == 0
     )
     out = capsys.readouterr().out
-    assert "| EKF |" in out and "| RTS |" in out and "median translation (m)" in out
+    assert "| EKF | 300 | none |" in out and "| RTS | 300 | none |" in out and "ATE (m)" in out
+    assert "0.05m,5deg" in out  # the success rates
     assert main(["compare", str(files / "gt.tum"), str(files / "ekf.tum"), "--names", "a", "b"]) == 1
+
+
+def test_saved_results_round_trip_into_compare(files, capsys):
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "ekf.tum"), "--save-npz", str(files / "ekf.npz")])
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "rts.tum"), "--smooth"])
+    for name, suffix in (("ekf", ".json"), ("rts", ".npz")):
+        source = files / ("ekf.npz" if name == "ekf" else "rts.tum")
+        assert main(["eval", str(source), str(files / "gt.tum"), "--align", "se3", "--save-results",
+                     str(files / f"{name}_res{suffix}")]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "calibration: mean NEES" in out  # kept under a rigid alignment
+    saved = json.loads((files / "ekf_res.json").read_text())
+    assert saved["settings"]["align"] == "se3" and saved["version"] and len(saved["per_frame"]["translation_m"]) == 300
+    assert np.asarray(saved["aligned_estimate"]["pose"]).shape == (300, 4, 4)
+    R = np.asarray(saved["alignment_transform"]["rotation"])
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
+    # the saved results compare without the ground truth, and equal a fresh comparison of the trajectories
+    assert main(["compare", str(files / "ekf_res.json"), str(files / "rts_res.npz"), "--names", "EKF", "RTS",
+                 "--json", str(files / "cmp.json"), "--plot", str(files / "cmp.png")]) == 0  # fmt: skip
+    from_saved = json.loads((files / "cmp.json").read_text())
+    assert main(["compare", str(files / "ekf.npz"), str(files / "rts.tum"), "--gt", str(files / "gt.tum"),
+                 "--align", "se3", "--names", "EKF", "RTS", "--json", str(files / "fresh.json")]) == 0  # fmt: skip
+    assert json.loads((files / "fresh.json").read_text()) == from_saved
+    assert (files / "cmp.png").read_bytes()[:4] == b"\x89PNG"
+    capsys.readouterr()
+    assert main(["compare", str(files / "ekf_res.json"), str(files / "rts.tum")]) == 1
+    assert "needs the ground truth" in capsys.readouterr().err
+
+
+def test_plot_overlays_several_estimates_and_takes_a_predictions_file_as_ground_truth(files, capsys):
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "ekf.tum"), "--save-npz", str(files / "ekf.npz")])
+    main(["filter", str(files / "pred.npz"), "-o", str(files / "rts.tum"), "--smooth"])
+    figure = files / "all.png"
+    assert main(["plot", str(files / "ekf.npz"), str(files / "rts.tum"), "--gt", str(files / "pred.npz"),
+                 "--names", "EKF", "RTS", "--align", "se3", "--color-error", "-o", str(figure)]) == 0  # fmt: skip
+    assert "EKF 300, RTS 300" in capsys.readouterr().out and figure.read_bytes()[:4] == b"\x89PNG"
+    assert main(["eval", str(files / "rts.tum"), str(files / "pred.npz")]) == 0  # its gt_pose
+    assert "300 matched frames" in capsys.readouterr().out
 
 
 def test_outputs_into_a_missing_folder_are_refused_before_any_work(files, capsys):

@@ -6,6 +6,8 @@ from matplotlib.patches import Ellipse
 from vkfpos_filter import InputError
 from vkfpos_filter.fusion import filter_sequence
 from vkfpos_filter.plots import (
+    Matched,
+    auto_plane,
     plot_calibration,
     plot_error_cdf,
     plot_errors_over_time,
@@ -26,7 +28,7 @@ def test_top_view_draws_paths_and_ellipses(filtered):
     tr, T = filtered
     fig, ax = plt.subplots()
     plot_top_view(ax, tr.poses, T, covs=tr.covs, every=10, plane="xz")
-    assert len(ax.lines) == 2
+    assert len([line for line in ax.lines if len(line.get_xdata()) == len(T)]) == 2  # and the start/end marks
     ellipses = [p for p in ax.patches if isinstance(p, Ellipse)]
     assert len(ellipses) == 20
     # the ellipse size follows the covariance: 2-sigma diameter = 4 sqrt(largest eigenvalue) in the plane
@@ -55,8 +57,42 @@ def test_error_plots_have_bands_and_curves(filtered):
 def test_report_figure_writes_png(tmp_path, filtered):
     tr, T = filtered
     path = tmp_path / "fig.png"
-    report_figure(path, tr.timestamps, tr.poses, T, covs=tr.covs, title="test")
+    fig = report_figure(path, T, [Matched("EKF", tr.timestamps, tr.poses, T, tr.covs)], title="test")
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
-    report_figure(tmp_path / "nocov.png", tr.timestamps, tr.poses, T)
+    assert fig.axes[0].get_title().startswith("trajectory, plane xy")  # handheld_trajectory's z is vertical
+    report_figure(tmp_path / "nocov.png", T, [Matched("EKF", tr.timestamps, tr.poses, T)])
     assert (tmp_path / "nocov.png").stat().st_size > 10_000
+
+
+def test_several_estimates_one_line_each_ellipses_where_covariances(tmp_path, filtered):
+    tr, T = filtered
+    shifted = tr.poses.copy()
+    shifted[:, 0, 3] += 0.05
+    estimates = [Matched("EKF", tr.timestamps, tr.poses, T, tr.covs), Matched("APR", tr.timestamps, shifted, T)]
+    fig = report_figure(tmp_path / "two.svg", T, estimates, plane="xz")
+    top, over_time = fig.axes[0], fig.axes[1]
+    paths = [line for line in top.lines if len(line.get_xdata()) == len(T)]
+    assert [line.get_label() for line in paths] == ["ground truth", "EKF", "APR"]
+    ellipse_colors = {tuple(p.get_edgecolor()[:3]) for p in top.patches if isinstance(p, Ellipse)}
+    assert len(ellipse_colors) == 1  # only the estimate with covariances has ellipses
+    assert sum(1 for line in over_time.lines if line.get_label() in ("EKF", "APR")) == 2
+    assert {line.get_label() for line in top.lines} >= {"start", "end"}
+    assert (tmp_path / "two.svg").read_bytes().lstrip().startswith(b"<?xml")
+
+
+def test_auto_plane_is_orthogonal_to_the_least_spread():
+    rng = np.random.default_rng(0)
+    flat = rng.normal(size=(200, 3)) * [2.0, 0.1, 1.5]  # y barely moves: the top view is xz
+    assert auto_plane(flat) == "xz"
+    assert auto_plane(flat[:, [1, 0, 2]]) == "yz" and auto_plane(flat[:, [0, 2, 1]]) == "xy"
+
+
+def test_early_ellipses_wider_than_the_path_are_left_out(filtered):
+    tr, T = filtered
+    covs = tr.covs.copy()
+    covs[:20, :3, :3] *= 1e6  # a vague start
+    fig, ax = plt.subplots()
+    plot_top_view(ax, tr.poses, T, covs=covs, every=10, plane="xz")
+    assert len([p for p in ax.patches if isinstance(p, Ellipse)]) == 18
+    plt.close(fig)

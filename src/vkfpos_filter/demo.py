@@ -15,11 +15,11 @@ from .datasets import Sequence
 from .datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory
 from .errors import InputError
 from .evaluation import consistency_lines, paper_table
-from .methods import comparison, run_methods
+from .methods import comparison, label, run_methods
 from .metrics import nis_summary
 from .onnx_models import load_models
 from .pipeline import predict
-from .plots import report_figure
+from .plots import Matched, report_figure
 from .predictions import save_predictions
 from .trajectory import Trajectory
 from .trajectory_io import write_trajectory
@@ -71,8 +71,11 @@ def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, optio
         write_trajectory(out / f"{name}.tum", trajectory)
     trajectories["ekf"].save_npz(out / "ekf.npz")
     write_trajectory(out / "ground_truth.tum", gt)
-    ekf = trajectories["ekf"]
-    report_figure(out / "demo.png", ekf.timestamps, ekf.poses, gt.poses, covs=ekf.covs, title="demo: EKF")
+    matched = [
+        Matched(label(name, options), t.timestamps, t.poses, gt.poses, t.covs if name in ("ekf", "smoother") else None)
+        for name, t in trajectories.items()
+    ]
+    report_figure(out / "demo.png", gt.poses, matched, title=f"demo: {sequence.name}")
     report = {
         "sequence": sequence.name,
         "frames": frames,

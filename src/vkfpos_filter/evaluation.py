@@ -3,11 +3,19 @@
 import numpy as np
 
 from . import metrics
-from .errors import InputError
+from .errors import FileFormatError, InputError, VkfposError
 from .metrics import calibration_summary, nees, nis_summary
 from .trajectory_io import associate
 
-__all__ = ["evaluate", "paper_table", "consistency_lines"]
+__all__ = [
+    "evaluate",
+    "paper_table",
+    "consistency_lines",
+    "save_results",
+    "load_results",
+    "is_results_file",
+    "comparison_table",
+]
 
 
 def evaluate(
@@ -21,6 +29,7 @@ def evaluate(
     rpe_unit="frames",
     n_align=None,
     thresholds=metrics.DEFAULT_THRESHOLDS,
+    per_frame=False,
 ):
     """Errors of ``estimate`` against ``reference`` after timestamp association.
 
@@ -36,19 +45,26 @@ def evaluate(
         RPE pair spacing, in frames or metres travelled.
     n_align : int, optional
         Estimate the alignment on the first n matched poses only.
+    per_frame : bool
+        Also return what each frame gave (see below), for saved results.
 
     Returns
     -------
     dict
         ``frames``, ``translation_m`` and ``rotation_deg`` (median, mean, rmse,
         max), ``ate_rmse_m``, ``rpe_translation_m`` and ``rpe_rotation_deg``
-        (rmse, median), ``success_rates`` and ``alignment``.
+        (rmse, median), ``success_rates``, ``alignment`` and, where the estimate has covariances
+        and the alignment is rigid, ``calibration``. With ``per_frame``: ``per_frame``
+        (``timestamps`` of the ground truth, ``translation_m``, ``rotation_deg``, lists),
+        ``alignment_transform`` (``rotation`` 3x3, ``translation``, ``scale``: p -> s R p + t) and
+        ``aligned_estimate`` (``pose`` (N, 4, 4) as nested lists).
     """
     i_ref, i_est = associate(
         reference, estimate, max_diff=max_diff, offset=offset, names=("the ground truth", "the estimate")
     )
     T_true = reference.poses[i_ref]
-    T_est = metrics.align(estimate.poses[i_est], T_true, align, n_align=n_align)
+    R, t, s = metrics.alignment(estimate.poses[i_est], T_true, align, n_align=n_align)
+    T_est = metrics.apply_alignment(estimate.poses[i_est], R, t, s)
     t_err = metrics.translation_errors(T_est, T_true)
     r_err = metrics.rotation_errors(T_est, T_true)
 
@@ -70,9 +86,17 @@ def evaluate(
     except InputError:  # too few frames for one pair at this delta
         result["rpe_translation_m"] = {"rmse": float("nan"), "median": float("nan")}
         result["rpe_rotation_deg"] = {"rmse": float("nan"), "median": float("nan")}
-    if estimate.covs is not None and align == "none":  # covariances hold in the estimate's own frame
-        nees = metrics.nees(estimate.poses[i_est], estimate.covs[i_est], T_true)
+    if estimate.covs is not None and align != "sim3":  # right-tangent covariances survive a rigid alignment
+        nees = metrics.nees(T_est, estimate.covs[i_est], T_true)
         result["calibration"] = metrics.calibration_summary(nees)
+    if per_frame:
+        result["per_frame"] = {
+            "timestamps": reference.timestamps[i_ref].tolist(),
+            "translation_m": t_err.tolist(),
+            "rotation_deg": r_err.tolist(),
+        }
+        result["alignment_transform"] = {"rotation": R.tolist(), "translation": t.tolist(), "scale": s}
+        result["aligned_estimate"] = {"pose": T_est.tolist()}
     return result
 
 
@@ -151,3 +175,115 @@ def consistency_lines(label, trajectory, gt=None, *, smoother=False):
             kind = "overconfident" if summary["mean_nees"] > hi else "underconfident"
             lines.append(f"warning: {label}: the covariances are {kind} against the ground truth")
     return lines
+
+
+#: Saved results (:func:`save_results`) say what they are with this key.
+RESULTS_KIND = "vkfpos evaluation results"
+
+
+def save_results(path, result, settings):
+    """Write an :func:`evaluate` result made with ``per_frame=True``, with the settings (dict) and the
+    library version, to a ``.json`` file or an ``.npz`` archive (per-frame arrays, ``aligned_pose``
+    (N, 4, 4) and ``results_json``, the rest as JSON text), atomically."""
+    from pathlib import Path
+
+    from . import __version__
+    from ._files import atomic_savez, write_json
+
+    if "per_frame" not in result:
+        raise InputError("save_results needs an evaluate(..., per_frame=True) result")
+    document = {"kind": RESULTS_KIND, "version": __version__, "settings": settings, **result}
+    suffix = Path(path).suffix.lower()
+    if suffix == ".json":
+        write_json(path, document)
+    elif suffix == ".npz":
+        import json
+
+        frames = document["per_frame"]
+        atomic_savez(
+            path,
+            {
+                "timestamps": np.asarray(frames["timestamps"]),
+                "translation_m": np.asarray(frames["translation_m"]),
+                "rotation_deg": np.asarray(frames["rotation_deg"]),
+                "aligned_pose": np.asarray(document["aligned_estimate"]["pose"]),
+                "results_json": np.array(json.dumps(document)),
+            },
+        )
+    else:
+        raise InputError(f"{path}: saved results are .json or .npz")
+
+
+def is_results_file(path):
+    """Whether ``path`` is a file written by :func:`save_results` (checked by its content)."""
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file() or path.suffix.lower() not in (".json", ".npz"):
+        return False
+    try:
+        return load_results(path)["kind"] == RESULTS_KIND
+    except VkfposError:
+        return False
+
+
+def load_results(path):
+    """Read results written by :func:`save_results`: the dict (per-frame lists included)."""
+    import json
+    from pathlib import Path
+
+    from ._files import npz_array, open_npz
+
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".npz":
+            with open_npz(path, "saved results (results_json)") as archive:
+                if "results_json" not in archive.files:
+                    raise FileFormatError(f"{path}: no `results_json`: not saved results")
+                text = str(npz_array(archive, "results_json", path, "U"))
+        else:
+            text = path.read_bytes().decode("utf-8-sig")
+        document = json.loads(text)
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise FileFormatError(f"{path}: not saved results ({error})") from error
+    if not isinstance(document, dict) or document.get("kind") != RESULTS_KIND or "per_frame" not in document:
+        raise FileFormatError(f"{path}: not saved results of `vkfpos eval --save-results`")
+    return document
+
+
+def comparison_table(results):
+    """Tables of named :func:`evaluate` results (or loaded saved results), side by side.
+
+    Returns
+    -------
+    errors : str
+        Markdown: frames, alignment, translation and rotation median / mean / RMSE / max, ATE, RPE.
+    rates : str
+        Markdown: the success rates.
+    summary : dict
+        Method name -> the numbers of both tables (for ``--json``).
+    """
+    headers = ["method", "frames", "align"]
+    headers += [f"{stat} (m)" for stat in ("median", "mean", "rmse", "max")]
+    headers += [f"{stat} (deg)" for stat in ("median", "mean", "rmse", "max")]
+    headers += ["ATE (m)", "RPE t rmse (m)", "RPE r rmse (deg)"]
+    rows, rate_rows, summary = [], [], {}
+    thresholds = None
+    for name, r in results.items():
+        t, q = r["translation_m"], r["rotation_deg"]
+        row = [name, str(r["frames"]), r["alignment"]]
+        row += [f"{t[k]:.4f}" for k in ("median", "mean", "rmse", "max")]
+        row += [f"{q[k]:.3f}" for k in ("median", "mean", "rmse", "max")]
+        row += [f"{r['ate_rmse_m']:.4f}", f"{r['rpe_translation_m']['rmse']:.4f}"]
+        row += [f"{r['rpe_rotation_deg']['rmse']:.3f}"]
+        rows.append(row)
+        thresholds = thresholds or list(r["success_rates"])
+        rate_rows.append([name] + [f"{100 * r['success_rates'].get(k, float('nan')):.1f} %" for k in thresholds])
+        keep = ("frames", "alignment", "translation_m", "rotation_deg", "ate_rmse_m", "rpe_translation_m")
+        summary[name] = {k: r[k] for k in keep + ("rpe_rotation_deg", "success_rates")}
+    return _markdown(headers, rows), _markdown(["method"] + (thresholds or []), rate_rows), summary
+
+
+def _markdown(headers, rows):
+    lines = ["| " + " | ".join(headers) + " |", "|---|" + "---:|" * (len(headers) - 1)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])

@@ -27,6 +27,8 @@ __all__ = [
     "DEFAULT_THRESHOLDS",
     "umeyama",
     "align",
+    "alignment",
+    "apply_alignment",
     "ate",
     "rpe_pairs",
     "rpe",
@@ -119,6 +121,25 @@ def umeyama(source, target, *, with_scale=False):
     return R, t, s
 
 
+def alignment(T_est, T_true, method="se3", *, n_align=None):
+    """The similarity (R (3, 3), t (3,), s) that :func:`align` applies: p -> s R p + t (identity for "none")."""
+    if method not in ("none", "se3", "sim3"):
+        raise InputError(f"alignment must be 'none', 'se3' or 'sim3', got {method!r}")
+    T_est, T_true = _pairs(T_est, T_true)
+    if method == "none":
+        return np.eye(3), np.zeros(3), 1.0
+    n = len(T_est) if n_align is None else int(n_align)
+    return umeyama(T_est[:n, :3, 3], T_true[:n, :3, 3], with_scale=(method == "sim3"))
+
+
+def apply_alignment(T_est, R, t, s):
+    """Poses (N, 4, 4) moved by the similarity p -> s R p + t (rotations by R)."""
+    aligned = np.array(T_est, dtype=float, copy=True)
+    aligned[:, :3, :3] = R @ aligned[:, :3, :3]
+    aligned[:, :3, 3] = s * aligned[:, :3, 3] @ R.T + t
+    return aligned
+
+
 def align(T_est, T_true, method="se3", *, n_align=None):
     """Align an estimated trajectory onto the reference: (N, 4, 4) -> (N, 4, 4).
 
@@ -128,17 +149,7 @@ def align(T_est, T_true, method="se3", *, n_align=None):
     n_align : int, optional
         Use only the first n poses to estimate the alignment (evo's ``--n_to_align``).
     """
-    if method not in ("none", "se3", "sim3"):
-        raise InputError(f"alignment must be 'none', 'se3' or 'sim3', got {method!r}")
-    T_est, T_true = _pairs(T_est, T_true)
-    if method == "none":
-        return T_est.copy()
-    n = len(T_est) if n_align is None else int(n_align)
-    R, t, s = umeyama(T_est[:n, :3, 3], T_true[:n, :3, 3], with_scale=(method == "sim3"))
-    aligned = T_est.copy()
-    aligned[:, :3, :3] = R @ T_est[:, :3, :3]
-    aligned[:, :3, 3] = s * T_est[:, :3, 3] @ R.T + t
-    return aligned
+    return apply_alignment(T_est, *alignment(T_est, T_true, method, n_align=n_align))
 
 
 def ate(T_est, T_true, align_method="none", *, n_align=None):

@@ -1,11 +1,12 @@
 """Figures: top view with covariance ellipses, errors over time, error CDF, calibration.
 
 Every plotting function takes the matplotlib ``Axes`` first and returns it;
-:func:`report_figure` lays the four out and writes a PNG. matplotlib is
+:func:`report_figure` lays the four out for one or several estimates and writes the figure. matplotlib is
 imported with the Agg backend, so no display is needed.
 """
 
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 
@@ -19,7 +20,17 @@ from . import _chi2  # noqa: E402
 from ._files import atomic_savefig  # noqa: E402
 from .errors import InputError  # noqa: E402
 
-__all__ = ["plot_top_view", "plot_errors_over_time", "plot_error_cdf", "plot_calibration", "report_figure", "PLANES"]
+__all__ = [
+    "plot_top_view",
+    "plot_errors_over_time",
+    "plot_error_cdf",
+    "plot_calibration",
+    "report_figure",
+    "auto_plane",
+    "Matched",
+    "error_distributions_figure",
+    "PLANES",
+]
 
 PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 
@@ -47,53 +58,100 @@ def position_covariances(poses, covs):
     return R @ covs[:, :3, :3] @ np.swapaxes(R, -1, -2)
 
 
-def plot_top_view(ax, estimate, reference=None, *, plane="xy", covs=None, every=None, label="estimate"):
-    """Path of the estimate (and the reference) projected on a plane.
+def auto_plane(positions):
+    """The axis-aligned plane ("xy", "xz" or "yz") that shows a path best: the one orthogonal to the
+    axis nearest the direction of least spread of ``positions`` (N, 3) (the vertical, for handheld
+    and ground-vehicle motion)."""
+    positions = np.asarray(positions, float)
+    if len(positions) < 3:
+        return "xy"
+    _, vectors = np.linalg.eigh(np.cov(positions.T))
+    normal = int(np.argmax(np.abs(vectors[:, 0])))
+    return {0: "yz", 1: "xz", 2: "xy"}[normal]
+
+
+def _ellipses(ax, poses, covs, a, b, every, extent, color):
+    """2-sigma ellipses of the position every ``every`` frames; those wider than the path's extent
+    (the first frames, before the filter settles) are left out so that they do not swamp the view."""
+    C = position_covariances(poses, covs)[:, [a, b]][:, :, [a, b]]
+    drawn = 0
+    for k in range(0, len(poses), every):
+        values, vectors = np.linalg.eigh(C[k])
+        minor, major = 2 * 2 * np.sqrt(np.maximum(values, 0.0))  # diameters at Mahalanobis distance 2
+        if extent > 0 and major > extent:
+            continue
+        angle = np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))  # of the major axis
+        centre = (poses[k, a, 3], poses[k, b, 3])
+        ax.add_patch(Ellipse(centre, major, minor, angle=angle, fill=False, lw=0.8, alpha=0.7, color=color))
+        drawn += 1
+    return drawn
+
+
+def plot_top_view(
+    ax, estimate, reference=None, *, plane="xy", covs=None, every=None, label="estimate", color=None, errors=None
+):
+    """Path of the estimate (and the reference) projected on a plane, with start (o) and end (s) markers.
 
     Parameters
     ----------
     ax : matplotlib Axes
     estimate : ndarray of shape (N, 4, 4)
     reference : ndarray of shape (M, 4, 4), optional
-    plane : {"xy", "xz", "yz"}
+        Drawn dashed, once (pass it with the first of several estimates).
+    plane : {"xy", "xz", "yz", "auto"}
+        "auto": :func:`auto_plane` of the reference (else the estimate).
     covs : ndarray of shape (N, 6, 6), optional
         Tangent covariances of the estimate; 2-sigma ellipses (Mahalanobis
         distance 2 in the plane) of the position are drawn every ``every``
-        frames (default: about 20 ellipses).
+        frames (default: about 20 ellipses), except those wider than the path.
+    errors : ndarray of shape (N,), optional
+        Colour the path by these (e.g. translation errors, m), with a colour bar.
     """
+    if plane == "auto":
+        plane = auto_plane((estimate if reference is None else reference)[:, :3, 3])
     a, b = _plane(plane)
     if reference is not None:
         ax.plot(reference[:, a, 3], reference[:, b, 3], "k--", lw=1.0, label="ground truth")
-    ax.plot(estimate[:, a, 3], estimate[:, b, 3], lw=1.2, label=label)
+        ax.plot(reference[0, a, 3], reference[0, b, 3], "ko", ms=6, mfc="none", label="start")
+        ax.plot(reference[-1, a, 3], reference[-1, b, 3], "ks", ms=6, mfc="none", label="end")
+    x, y = estimate[:, a, 3], estimate[:, b, 3]
+    if errors is not None:
+        from matplotlib.collections import LineCollection
+
+        segments = np.stack([np.column_stack((x[:-1], y[:-1])), np.column_stack((x[1:], y[1:]))], axis=1)
+        lines = LineCollection(segments, array=np.asarray(errors)[:-1], cmap="viridis", lw=2.0, label=label)
+        ax.add_collection(lines)
+        ax.figure.colorbar(lines, ax=ax, label=f"{label}: translation error (m)")
+        ax.autoscale_view()
+        color = color or "C0"
+    else:
+        (line,) = ax.plot(x, y, lw=1.2, label=label, color=color)
+        color = line.get_color()
+    ax.plot(x[0], y[0], "o", ms=4, color=color)
+    ax.plot(x[-1], y[-1], "s", ms=4, color=color)
     if covs is not None:
-        every = every or max(1, len(estimate) // 20)
-        C = position_covariances(estimate, covs)[:, [a, b]][:, :, [a, b]]
-        for k in range(0, len(estimate), every):
-            values, vectors = np.linalg.eigh(C[k])
-            minor, major = 2 * 2 * np.sqrt(np.maximum(values, 0.0))  # diameters at Mahalanobis distance 2
-            angle = np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))  # of the major axis
-            centre = (estimate[k, a, 3], estimate[k, b, 3])
-            ellipse = Ellipse(centre, major, minor, angle=angle, fill=False, lw=0.8, alpha=0.7)
-            ax.add_patch(ellipse)
+        path = reference if reference is not None else estimate
+        extent = float(np.ptp(path[:, [a, b], 3], axis=0).max())
+        _ellipses(ax, estimate, covs, a, b, every or max(1, len(estimate) // 20), extent, color)
     ax.set_xlabel(f"{plane[0]} (m)")
     ax.set_ylabel(f"{plane[1]} (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="best", fontsize="small")
-    ax.set_title("trajectory" + (" with 2-sigma ellipses" if covs is not None else ""))
+    ax.set_title(f"trajectory, plane {plane}" + (" with 2-sigma ellipses" if covs is not None else ""))
     return ax
 
 
-def plot_errors_over_time(ax, timestamps, errors, *, sigma=None, ylabel="error", label="error"):
+def plot_errors_over_time(ax, timestamps, errors, *, sigma=None, ylabel="error", label="error", color="C0", start=None):
     """An error over time, with the predicted standard error as a shaded band.
 
     ``sigma`` (N,) is drawn from 0 to sigma and 2 sigma, e.g. sqrt(trace) of
-    the translation block of the covariance.
+    the translation block of the covariance. Time counts from ``start`` (default the first timestamp).
     """
-    t = np.asarray(timestamps) - timestamps[0]
+    t = np.asarray(timestamps) - (timestamps[0] if start is None else start)
     if sigma is not None:
-        ax.fill_between(t, 0, 2 * sigma, alpha=0.15, color="C1", lw=0, label="predicted 2 sigma")
-        ax.fill_between(t, 0, sigma, alpha=0.3, color="C1", lw=0, label="predicted 1 sigma")
-    ax.plot(t, errors, lw=1.0, color="C0", label=label)
+        ax.fill_between(t, 0, 2 * sigma, alpha=0.12, color=color, lw=0, label=f"{label}: predicted 2 sigma")
+        ax.fill_between(t, 0, sigma, alpha=0.25, color=color, lw=0, label=f"{label}: predicted 1 sigma")
+    ax.plot(t, errors, lw=1.0, color=color, label=label)
     ax.set_xlabel("time (s)")
     ax.set_ylabel(ylabel)
     ax.set_ylim(bottom=0)
@@ -114,7 +172,7 @@ def plot_error_cdf(ax, errors, *, xlabel="error"):
     return ax
 
 
-def plot_calibration(ax, nees_values, *, dof=6):
+def plot_calibration(ax, nees_values, *, dof=6, label="observed"):
     """Observed share of frames inside each confidence region against the ideal.
 
     For each probability p the observed share is the fraction of NEES values
@@ -123,28 +181,44 @@ def plot_calibration(ax, nees_values, *, dof=6):
     """
     p = np.linspace(0.01, 0.99, 99)
     observed = np.mean(np.asarray(nees_values)[:, None] <= _chi2.ppf(p, dof)[None, :], axis=0)
-    ax.plot([0, 1], [0, 1], "k--", lw=1.0, label="ideal")
-    ax.plot(p, observed, lw=1.5, label="observed")
+    if not any(line.get_label() == "ideal" for line in ax.lines):
+        ax.plot([0, 1], [0, 1], "k--", lw=1.0, label="ideal")
+    ax.plot(p, observed, lw=1.5, label=f"{label} (mean NEES {np.mean(nees_values):.2f})")
     ax.set_xlabel("confidence level")
     ax.set_ylabel("share of frames inside")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_aspect("equal")
     ax.legend(loc="upper left", fontsize="small")
-    ax.set_title(f"calibration (mean NEES {np.mean(nees_values):.2f}, ideal {dof})")
+    ax.set_title(f"calibration (ideal mean NEES {dof})")
     return ax
 
 
-def report_figure(path, timestamps, estimate, reference, *, covs=None, plane="xy", title=None):
-    """Write a 2x2 PNG: top view, translation and rotation errors over time, and calibration or CDF.
+class Matched(NamedTuple):
+    """One estimate for :func:`report_figure`, associated with the ground truth frame by frame."""
+
+    name: str
+    timestamps: np.ndarray  # (N,) s
+    poses: np.ndarray  # (N, 4, 4) T_wc, aligned as wanted
+    reference: np.ndarray  # (N, 4, 4) the matched ground-truth poses
+    covs: np.ndarray = None  # (N, 6, 6) right-tangent covariances, or None
+
+
+def report_figure(path, reference, estimates, *, plane="auto", color_error=False, title=None):
+    """Write a 2x2 figure of one or several estimates against the ground truth: top view (start and end
+    marked, 2-sigma ellipses where an estimate has covariances), translation and rotation errors over
+    time for each, and the calibration curves of those with covariances (else the error CDFs).
 
     Parameters
     ----------
     path : str or Path
-    timestamps : ndarray of shape (N,)
-    estimate, reference : ndarray of shape (N, 4, 4)
-        Associated frame by frame.
-    covs : ndarray of shape (N, 6, 6), optional
+        A file in one of FIGURE_FORMATS.
+    reference : ndarray of shape (M, 4, 4)
+        The ground-truth path.
+    estimates : list of Matched
+    plane : {"auto", "xy", "xz", "yz"}
+    color_error : bool
+        Colour the first estimate's path by its translation error.
 
     Returns
     -------
@@ -153,22 +227,55 @@ def report_figure(path, timestamps, estimate, reference, *, covs=None, plane="xy
     check_figure_path(path)
     from .metrics import nees, rotation_errors, translation_errors
 
-    t_err = translation_errors(estimate, reference)
-    r_err = rotation_errors(estimate, reference)
+    if plane == "auto":
+        plane = auto_plane(reference[:, :3, 3])
+    start = min(e.timestamps[0] for e in estimates)
     fig, axes = plt.subplots(2, 2, figsize=(12, 9))
-    plot_top_view(axes[0, 0], estimate, reference, plane=plane, covs=covs)
-    sigma_t = sigma_r = None
-    if covs is not None:
-        sigma_t = np.sqrt(np.trace(position_covariances(estimate, covs), axis1=1, axis2=2))
-        sigma_r = np.degrees(np.sqrt(np.trace(covs[:, 3:, 3:], axis1=1, axis2=2)))
-    plot_errors_over_time(axes[0, 1], timestamps, t_err, sigma=sigma_t, ylabel="translation error (m)")
-    plot_errors_over_time(axes[1, 0], timestamps, r_err, sigma=sigma_r, ylabel="rotation error (deg)")
-    if covs is not None:
-        plot_calibration(axes[1, 1], nees(estimate, covs, reference))
+    calibrated = {}
+    for k, e in enumerate(estimates):
+        color = f"C{k % 10}"
+        t_err = translation_errors(e.poses, e.reference)
+        r_err = rotation_errors(e.poses, e.reference)
+        plot_top_view(
+            axes[0, 0], e.poses, reference if k == 0 else None, plane=plane, covs=e.covs, label=e.name,
+            color=color, errors=t_err if color_error and k == 0 else None,
+        )  # fmt: skip
+        sigma_t = sigma_r = None
+        if e.covs is not None:
+            sigma_t = np.sqrt(np.trace(position_covariances(e.poses, e.covs), axis1=1, axis2=2))
+            sigma_r = np.degrees(np.sqrt(np.trace(e.covs[:, 3:, 3:], axis1=1, axis2=2)))
+            calibrated[e.name] = nees(e.poses, e.covs, e.reference)
+        common = {"label": e.name, "color": color, "start": start}
+        plot_errors_over_time(axes[0, 1], e.timestamps, t_err, sigma=sigma_t, ylabel="translation error (m)", **common)
+        plot_errors_over_time(axes[1, 0], e.timestamps, r_err, sigma=sigma_r, ylabel="rotation error (deg)", **common)
+    if calibrated:
+        for name, values in calibrated.items():
+            plot_calibration(axes[1, 1], values, label=name)
     else:
-        plot_error_cdf(axes[1, 1], {"translation": t_err}, xlabel="translation error (m)")
+        cdf = {e.name: translation_errors(e.poses, e.reference) for e in estimates}
+        plot_error_cdf(axes[1, 1], cdf, xlabel="translation error (m)")
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+    return fig
+
+
+def error_distributions_figure(path, results):
+    """Box plots of the translation and rotation errors of named results side by side (as evo_res), from
+    :func:`~vkfpos_filter.evaluation.evaluate` results with ``per_frame`` (or loaded saved results)."""
+    check_figure_path(path)
+    names = list(results)
+    fig, axes = plt.subplots(1, 2, figsize=(max(8, 1.6 * len(names) + 4), 4.5))
+    for ax, key, unit in (
+        (axes[0], "translation_m", "translation error (m)"),
+        (axes[1], "rotation_deg", "rotation error (deg)"),
+    ):
+        ax.boxplot([results[n]["per_frame"][key] for n in names], showfliers=False)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=20)
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=110)
     plt.close(fig)

@@ -1,4 +1,4 @@
-"""`vkfpos compare`: a paper-style table of several estimates against one ground truth."""
+"""`vkfpos compare`: several estimates (or saved results) against one ground truth, side by side."""
 
 from pathlib import Path
 
@@ -8,30 +8,75 @@ def add_parser(subparsers):
 
     parser = subparsers.add_parser(
         "compare",
-        help="paper-style Markdown table of several estimates",
-        description="Median and mean translation (m) and rotation (deg) errors of each estimate against the "
-        "ground truth, as a Markdown table.",
+        help="tables (and a figure) of several estimates or saved results",
+        description="Translation (m) and rotation (deg) errors of each estimate against the ground truth — "
+        "median, mean, RMSE, max — with ATE, RPE and success rates, as Markdown tables. Each EST is a "
+        "trajectory or results saved by `vkfpos eval --save-results` (which need no GT). "
+        "`vkfpos compare GT EST [EST ...]` and `vkfpos compare EST [EST ...] --gt GT` both work.",
     )
-    parser.add_argument("ground_truth", metavar="GT", help=GT_HELP)
-    parser.add_argument("estimates", metavar="EST", nargs="+", help="estimated trajectories")
+    parser.add_argument("paths", metavar="EST", nargs="+", help="[GT] then estimates or saved results")
+    parser.add_argument("--gt", metavar="GT", help=GT_HELP)
     parser.add_argument("--names", nargs="+", metavar="NAME", help="method names (default: file names)")
-    parser.add_argument("--align", choices=("none", "se3", "sim3"), default="none", help="alignment (default none)")
+    parser.add_argument(
+        "--align", choices=("none", "se3", "sim3"), default="none", help="alignment of trajectories (default none)"
+    )
+    parser.add_argument("--json", metavar="OUT.json", help="also write the table's numbers as JSON")
+    parser.add_argument("--plot", metavar="FIG", help="also draw the error distributions side by side")
     add_association_options(parser)
     parser.set_defaults(run=run)
 
 
-def run(args):
+def _split_paths(args):
+    """(ground truth path or None, estimate paths) of the two command forms."""
     from ..errors import InputError
-    from ..evaluation import evaluate, paper_table
-    from ._io_options import read_inputs
+    from ..evaluation import is_results_file
 
-    names = args.names or [Path(p).stem for p in args.estimates]
-    if len(names) != len(args.estimates):
-        raise InputError(f"--names gives {len(names)} names for {len(args.estimates)} estimates")
-    estimates, gt = read_inputs(args, args.estimates, args.ground_truth)
-    results = {
-        name: evaluate(est, gt, align=args.align, max_diff=args.t_max_diff, offset=args.t_offset)
-        for name, est in zip(names, estimates, strict=True)
-    }
-    print(paper_table(results))
+    if args.gt:
+        return args.gt, args.paths
+    if is_results_file(args.paths[0]):  # saved results first: no ground truth given
+        return None, args.paths
+    if len(args.paths) < 2:
+        raise InputError("give the ground truth and at least one estimate (GT EST ..., or EST ... --gt GT)")
+    return args.paths[0], args.paths[1:]
+
+
+def run(args):
+    from .._files import write_json
+    from ..errors import InputError
+    from ..evaluation import comparison_table, evaluate, is_results_file, load_results
+    from ..trajectory_io import read_reference, read_trajectory
+    from ._common import refuse_overwrites
+
+    gt_path, paths = _split_paths(args)
+    names = args.names or [Path(p).stem for p in paths]
+    if len(names) != len(paths):
+        raise InputError(f"--names gives {len(names)} names for {len(paths)} estimates")
+    inputs = [("GT", gt_path)] + [("EST", p) for p in paths] + [("--gt-times", args.gt_times)]
+    refuse_overwrites(inputs + [("--est-times", args.est_times)], [("--json", args.json), ("--plot", args.plot)])
+    if args.plot:
+        from ..plots import check_figure_path
+
+        check_figure_path(args.plot)
+    gt = None if gt_path is None else read_reference(gt_path, args.gt_format, times=args.gt_times)
+    results = {}
+    for name, path in zip(names, paths, strict=True):
+        if is_results_file(path):
+            results[name] = load_results(path)
+            continue
+        if gt is None:
+            raise InputError(f"{path} is a trajectory: comparing it needs the ground truth (--gt GT)")
+        estimate = read_trajectory(path, args.format, times=args.est_times)
+        results[name] = evaluate(
+            estimate, gt, align=args.align, max_diff=args.t_max_diff, offset=args.t_offset, per_frame=True
+        )
+    errors_table, rates_table, summary = comparison_table(results)
+    print(errors_table + "\n\n" + rates_table)
+    if args.json:
+        write_json(args.json, summary)
+        print(f"wrote {args.json}")
+    if args.plot:
+        from ..plots import error_distributions_figure
+
+        error_distributions_figure(args.plot, results)
+        print(f"wrote {args.plot}")
     return 0

@@ -15,21 +15,34 @@ def add_parser(subparsers):
     parser.add_argument("--align", choices=("none", "se3", "sim3"), default="none", help="alignment (default none)")
     parser.add_argument("--n-align", type=int, metavar="N", help="align on the first N matched poses only")
     parser.add_argument("--rpe-delta", type=float, default=1, metavar="N", help="RPE pair spacing (default 1)")
-    parser.add_argument("--rpe-unit", choices=("frames", "m"), default="frames", help="unit of --rpe-delta")
-    parser.add_argument("--json", metavar="OUT.json", help="also write the results as JSON")
+    parser.add_argument(
+        "--rpe-unit", choices=("frames", "m"), default="frames", help="unit of --rpe-delta (default frames)"
+    )
+    parser.add_argument("--json", metavar="OUT.json", help="also write the summary as JSON")
+    parser.add_argument(
+        "--save-results",
+        metavar="RES.json|RES.npz",
+        help="write everything for `vkfpos compare`: per-frame errors, the aligned estimate, the alignment, "
+        "the settings and the version",
+    )
     add_association_options(parser)
     parser.set_defaults(run=run)
 
 
 def run(args):
+    from pathlib import Path
+
     from .._files import write_json
-    from ..evaluation import evaluate
+    from ..errors import InputError
+    from ..evaluation import evaluate, save_results
     from ._common import refuse_overwrites, table
     from ._io_options import read_inputs
 
     inputs = [("EST", args.estimate), ("GT", args.ground_truth)]
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
-    refuse_overwrites(inputs, [("--json", args.json)])
+    refuse_overwrites(inputs, [("--json", args.json), ("--save-results", args.save_results)])
+    if args.save_results and Path(args.save_results).suffix.lower() not in (".json", ".npz"):
+        raise InputError(f"{args.save_results} (--save-results): saved results are .json or .npz")
     (estimate,), gt = read_inputs(args, [args.estimate], args.ground_truth)
     delta = int(args.rpe_delta) if args.rpe_unit == "frames" else args.rpe_delta
     result = evaluate(
@@ -41,6 +54,7 @@ def run(args):
         rpe_delta=delta,
         rpe_unit=args.rpe_unit,
         n_align=args.n_align,
+        per_frame=bool(args.save_results),
     )
     t, r = result["translation_m"], result["rotation_deg"]
     print(
@@ -64,7 +78,15 @@ def run(args):
             f"{k} {100 * v['observed']:.1f} % (ideal {100 * v['ideal']:.1f} %)" for k, v in c["regions"].items()
         )
         print(f"calibration: mean NEES {c['mean_nees']:.2f} (ideal 6); inside {regions}")
+    elif args.align == "sim3" and estimate.covs is not None:
+        print("calibration: not computed, the covariances do not carry over a scale alignment (use se3)")
+    summary = {k: v for k, v in result.items() if k not in ("per_frame", "alignment_transform", "aligned_estimate")}
     if args.json:
-        write_json(args.json, result)
+        write_json(args.json, summary)
         print(f"wrote {args.json}")
+    if args.save_results:
+        settings = {k: getattr(args, k) for k in ("estimate", "ground_truth", "align", "n_align", "rpe_delta")}
+        settings.update(rpe_unit=args.rpe_unit, t_max_diff=args.t_max_diff, t_offset=args.t_offset)
+        save_results(args.save_results, result, settings)
+        print(f"wrote {args.save_results}")
     return 0
