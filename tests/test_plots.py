@@ -81,11 +81,16 @@ def test_several_estimates_one_line_each_ellipses_where_covariances(tmp_path, fi
     assert (tmp_path / "two.svg").read_bytes().lstrip().startswith(b"<?xml")
 
 
-def test_auto_plane_is_orthogonal_to_the_least_spread():
+def test_auto_plane_looks_down_the_cameras_vertical_or_the_least_spread():
+    from vkfpos_filter import se3
+    from vkfpos_filter.datasets.synthetic import DATASET_FROM_SCENE, Scene, scene_trajectory
+
+    _, T = scene_trajectory(Scene.demo(), 300, seed=3)
+    assert auto_plane(DATASET_FROM_SCENE @ T) == "xz"  # the demo's dataset frame: y down
+    assert auto_plane(T) == "xy"  # the scene frame: z up
     rng = np.random.default_rng(0)
-    flat = rng.normal(size=(200, 3)) * [2.0, 0.1, 1.5]  # y barely moves: the top view is xz
-    assert auto_plane(flat) == "xz"
-    assert auto_plane(flat[:, [1, 0, 2]]) == "yz" and auto_plane(flat[:, [0, 2, 1]]) == "xy"
+    tumbling = se3.exp(np.column_stack((rng.normal(size=(200, 3)) * [2.0, 1.5, 0.1], rng.normal(size=(200, 3)) * 3)))
+    assert auto_plane(tumbling) == "xy"  # no agreed vertical: orthogonal to the least spread (z)
 
 
 def test_early_ellipses_wider_than_the_path_are_left_out(filtered):

@@ -56,8 +56,10 @@ def build_parser():
     parser.add_argument("--out", required=True, help="output folder: checkpoint, ONNX models, training log")
     parser.add_argument("--backbone", choices=networks.BACKBONES, default="resnet34")
     parser.add_argument("--pretrained", help="torchvision ImageNet checkpoint for the ResNet backbone")
-    parser.add_argument("--feature-dim", type=int, default=2048, help="feature size (AtLoc: 2048)")
-    parser.add_argument("--pooling", choices=networks.POOLINGS, default="average", help="global pooling (average)")
+    parser.add_argument("--feature-dim", type=int, default=2048, help="feature size (default 2048, as AtLoc)")
+    parser.add_argument(
+        "--pooling", choices=networks.POOLINGS, default="average", help="global pooling (default average)"
+    )
     parser.add_argument(
         "--motion",
         action="store_true",
@@ -73,7 +75,7 @@ def build_parser():
         type=int,
         default=1,
         metavar="K",
-        help="fit the RPR variance scales on the RPR chained over K validation frames (1: each frame)",
+        help="fit the RPR variance scales on the RPR chained over K validation frames (default 1: each frame)",
     )
     parser.add_argument("--epochs", type=int, default=100)
     parser.add_argument("--batch", type=int, default=64)
@@ -81,24 +83,33 @@ def build_parser():
     parser.add_argument("--weight-decay", type=float, default=5e-4)
     parser.add_argument("--dropout", type=float, default=0.5)
     parser.add_argument(
-        "--resize", type=parse_resize, default=("shorter_side", 256), help="shorter_side=N or exact=HxW"
+        "--resize",
+        type=parse_resize,
+        default=("shorter_side", 256),
+        help="shorter_side=N or exact=HxW (default shorter_side=256)",
     )
-    parser.add_argument("--max-skip", type=int, default=3, help="RPR pairs are i, i+s with s in 1..K (3)")
+    parser.add_argument("--max-skip", type=int, default=3, help="RPR pairs are i, i+s with s in 1..K (default 3)")
     parser.add_argument(
         "--time-reversal", action="store_true", help="also train the RPR on pairs played backwards (inverse motion)"
     )
     parser.add_argument("--color-jitter", action="store_true", help="ColorJitter(0.7, 0.7, 0.7, 0.5), for outdoors")
-    parser.add_argument("--train-split", default="train", help="split to train on ('all' for every sequence)")
-    parser.add_argument("--val-split", default="test", help="split to validate on each epoch ('none' to skip)")
+    parser.add_argument(
+        "--train-split", default="train", help="split to train on ('all' for every sequence; default train)"
+    )
+    parser.add_argument(
+        "--val-split", default="test", help="split to validate on each epoch ('none' to skip; default test)"
+    )
     parser.add_argument(
         "--synthetic-scene",
         metavar="SCENE",
         help="train on views of this synthetic scene ('demo' or a seed) rendered afresh each epoch; "
         "--data then serves for validation",
     )
-    parser.add_argument("--synthetic-pairs", type=int, default=4000, metavar="N", help="rendered pairs per epoch")
+    parser.add_argument(
+        "--synthetic-pairs", type=int, default=4000, metavar="N", help="rendered pairs per epoch (default 4000)"
+    )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (default 0: all cores)")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     parser.add_argument("--paper-loss", action="store_true", help="the paper's 1/2 log sigma^2 term (see losses)")
     parser.add_argument("--full", action="store_true", help="also export the full apr/rpr models to OUT/full")

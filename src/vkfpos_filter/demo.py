@@ -84,5 +84,7 @@ def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, optio
         "consistency": consistency,
         "table": paper_table(labelled),
     }
+    written = ["predictions.npz"] + [f"{name}.tum" for name in trajectories] + ["ekf.npz", "ground_truth.tum"]
+    report["files"] = written + ["demo.png", "report.json"]
     write_json(out / "report.json", report)
     return report

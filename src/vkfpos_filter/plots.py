@@ -58,27 +58,31 @@ def position_covariances(poses, covs):
     return R @ covs[:, :3, :3] @ np.swapaxes(R, -1, -2)
 
 
-def auto_plane(positions):
-    """The axis-aligned plane ("xy", "xz" or "yz") that shows a path best: the one orthogonal to the
-    axis nearest the direction of least spread of ``positions`` (N, 3) (the vertical, for handheld
-    and ground-vehicle motion)."""
-    positions = np.asarray(positions, float)
-    if len(positions) < 3:
-        return "xy"
-    _, vectors = np.linalg.eigh(np.cov(positions.T))
-    normal = int(np.argmax(np.abs(vectors[:, 0])))
+def auto_plane(poses):
+    """The axis-aligned plane ("xy", "xz" or "yz") seen from above for camera poses T_wc (N, 4, 4).
+
+    "Down" is the cameras' mean image y axis (second column of R_wc: x right, y down, as 7-Scenes,
+    TUM, Cambridge and KITTI cameras) where the cameras agree on it (mean length above 0.5, the camera
+    held upright), else the direction of least spread of the positions; the plane is the one
+    orthogonal to the world axis nearest to it.
+    """
+    poses = np.asarray(poses, float)
+    down = poses[:, :3, 1].mean(axis=0)
+    if np.linalg.norm(down) < 0.5 and len(poses) >= 3:
+        down = np.linalg.eigh(np.cov(poses[:, :3, 3].T))[1][:, 0]
+    normal = int(np.argmax(np.abs(down)))
     return {0: "yz", 1: "xz", 2: "xy"}[normal]
 
 
 def _ellipses(ax, poses, covs, a, b, every, extent, color):
-    """2-sigma ellipses of the position every ``every`` frames; those wider than the path's extent
+    """2-sigma ellipses of the position every ``every`` frames; those wider than half the path's extent
     (the first frames, before the filter settles) are left out so that they do not swamp the view."""
     C = position_covariances(poses, covs)[:, [a, b]][:, :, [a, b]]
     drawn = 0
     for k in range(0, len(poses), every):
         values, vectors = np.linalg.eigh(C[k])
         minor, major = 2 * 2 * np.sqrt(np.maximum(values, 0.0))  # diameters at Mahalanobis distance 2
-        if extent > 0 and major > extent:
+        if extent > 0 and major > 0.5 * extent:
             continue
         angle = np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))  # of the major axis
         centre = (poses[k, a, 3], poses[k, b, 3])
@@ -103,12 +107,12 @@ def plot_top_view(
     covs : ndarray of shape (N, 6, 6), optional
         Tangent covariances of the estimate; 2-sigma ellipses (Mahalanobis
         distance 2 in the plane) of the position are drawn every ``every``
-        frames (default: about 20 ellipses), except those wider than the path.
+        frames (default: about 20 ellipses), except those wider than half the path.
     errors : ndarray of shape (N,), optional
         Colour the path by these (e.g. translation errors, m), with a colour bar.
     """
     if plane == "auto":
-        plane = auto_plane((estimate if reference is None else reference)[:, :3, 3])
+        plane = auto_plane(estimate if reference is None else reference)
     a, b = _plane(plane)
     if reference is not None:
         ax.plot(reference[:, a, 3], reference[:, b, 3], "k--", lw=1.0, label="ground truth")
@@ -228,7 +232,7 @@ def report_figure(path, reference, estimates, *, plane="auto", color_error=False
     from .metrics import nees, rotation_errors, translation_errors
 
     if plane == "auto":
-        plane = auto_plane(reference[:, :3, 3])
+        plane = auto_plane(reference)
     start = min(e.timestamps[0] for e in estimates)
     fig, axes = plt.subplots(2, 2, figsize=(12, 9))
     calibrated = {}

@@ -38,10 +38,19 @@ def build_parser():
     return parser
 
 
+def _verb_parsers(parser):
+    """verb -> its sub-parser."""
+    (subparsers,) = (a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return subparsers.choices
+
+
 def main(argv=None):
     """Entry point of the ``vkfpos`` console script; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # the verb's own usage, not the top-level one
+        verb_parser = _verb_parsers(parser).get(args.verb, parser)
+        verb_parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     if args.verb is None:
         parser.print_help()
         return 0

@@ -12,15 +12,19 @@ def add_parser(subparsers):
     parser.add_argument("model", metavar="MODEL.onnx", help="the exported model")
     parser.add_argument("-o", "--output", required=True, metavar="OUT.onnx", help="annotated copy to write")
     parser.add_argument("--role", required=True, choices=("apr", "rpr", "encoder", "apr_head", "rpr_head"))
-    parser.add_argument("--rotation", choices=("rotvec", "logq"), default="rotvec", help="rotation output (rotvec)")
+    parser.add_argument(
+        "--rotation", choices=("rotvec", "logq"), default="rotvec", help="rotation output (default rotvec)"
+    )
     parser.add_argument(
         "--log-var",
         choices=("block", "axis", "none"),
         help="log-variance layout: block [N, 2], axis [N, 6], none (a pose-only network: the filter learns its "
         "noise); default: read from the model's outputs",
     )
-    parser.add_argument("--resize", default="shorter_side=256", help="shorter_side=N or exact=HxW (shorter_side=256)")
-    parser.add_argument("--crop", default="none", help="none or center=HxW (none)")
+    parser.add_argument(
+        "--resize", default="shorter_side=256", help="shorter_side=N or exact=HxW (default shorter_side=256)"
+    )
+    parser.add_argument("--crop", default="none", help="none or center=HxW (default none)")
     parser.add_argument("--pixel-stats", metavar="stats.txt", help="pixel mean (row 1) and variance (row 2)")
     parser.add_argument("--pixel-mean", metavar="R,G,B", help="pixel mean in [0, 1] (default ImageNet's)")
     parser.add_argument("--pixel-std", metavar="R,G,B", help="pixel std in [0, 1] (default ImageNet's)")

@@ -32,7 +32,5 @@ def run(args):
     print("\n".join(report["consistency"]))
     print()
     print(report["table"])
-    print(
-        f"\nwrote {args.out}/: single_shot.tum rpr_only.tum ekf.tum smoother.tum predictions.npz demo.png report.json"
-    )
+    print(f"\nwrote {args.out}/: {' '.join(report['files'])}")
     return 0

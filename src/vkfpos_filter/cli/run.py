@@ -22,7 +22,7 @@ def add_parser(subparsers):
         "--mode", choices=("single", "filter", "smooth"), default="filter", help="what -o gets (default filter)"
     )
     parser.add_argument("--predictions", metavar="PRED.npz", help="also write the predictions file")
-    parser.add_argument("--batch", type=int, default=16, metavar="N", help="frames per inference call (16)")
+    parser.add_argument("--batch", type=int, default=16, metavar="N", help="frames per inference call (default 16)")
     parser.add_argument("--provider", metavar="P", help="onnxruntime execution provider (default CUDA if available)")
     parser.add_argument("--skip-unreadable", action="store_true", help="skip images that do not decode (counted)")
     parser.add_argument("--split", choices=("train", "test"), help="only this split of the dataset")

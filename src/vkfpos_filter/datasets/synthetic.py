@@ -310,8 +310,9 @@ def render_sequence(scene, poses, width, height, *, augmentation=Augmentation(),
 
 
 def _split_numbers(sequences):
-    """Sequence numbers (1-based) for training and testing: the last quarter (at least one) is held out."""
-    held_out = max(1, sequences // 4) if sequences > 1 else 0
+    """Sequence numbers (1-based) for training and testing: the last quarter (at least one) is held out;
+    a single sequence is a test sequence (nothing is left to train on)."""
+    held_out = max(1, sequences // 4)
     numbers = list(range(1, sequences + 1))
     return numbers[: sequences - held_out], numbers[sequences - held_out :]
 
@@ -336,8 +337,8 @@ def write_dataset(
     frames : int
         Frames per sequence (30 fps).
     sequences : int
-        Number of sequences; the last quarter (at least one when there are two
-        or more) goes to TestSplit.txt, the others to TrainSplit.txt.
+        Number of sequences; the last quarter (at least one) goes to TestSplit.txt, the
+        others to TrainSplit.txt (empty for a single sequence).
     seed : int
         Picks the trajectories (and the scene when ``scene`` is None).
     size : (int, int)
