@@ -65,3 +65,29 @@ def test_the_readme_command_summary_lists_every_verb_and_option():
             assert on_line, f"the README's `vkfpos {verb}` line lacks {action.option_strings[-1]}"
         for flag in re.findall(r"(?<![\w-])(--?[a-z][a-z-]*)", lines[verb]):
             assert any(flag in a.option_strings for a in _options(parser)), f"README: vkfpos {verb} has no {flag}"
+
+
+def test_verbose_logs_what_is_read_and_matched_and_warnings_show_without_it(tmp_path, capsys):
+    rows = "1.0 0 0 0 0 0 0 1\n1.0 0.1 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 1\n3.0 0 0 0 0 0 0 1\n"
+    (tmp_path / "est.tum").write_text(rows)
+    (tmp_path / "gt.tum").write_text(rows.replace("0.1", "0"))
+    assert main(["eval", str(tmp_path / "est.tum"), str(tmp_path / "gt.tum")]) == 0
+    err = capsys.readouterr().err
+    assert "vkfpos eval: warning: " in err and "1 repeated timestamps" in err and "info" not in err
+    assert main(["-v", "eval", str(tmp_path / "est.tum"), str(tmp_path / "gt.tum")]) == 0
+    err = capsys.readouterr().err
+    assert "vkfpos eval: info: read 4 poses from" in err and "info: matched 4 frames" in err
+
+
+def test_an_association_failure_names_ground_truth_and_estimate_in_order(tmp_path, capsys):
+    (tmp_path / "est.tum").write_text("100.0 0 0 0 0 0 0 1\n101.0 0 0 0 0 0 0 1\n")
+    (tmp_path / "gt.tum").write_text("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 1\n")
+    assert main(["eval", str(tmp_path / "est.tum"), str(tmp_path / "gt.tum")]) == 1
+    err = capsys.readouterr().err
+    assert "the ground truth spans [1.000, 2.000] s, the estimate [100.000, 101.000] s" in err
+
+
+def test_a_single_synthetic_sequence_is_a_test_sequence(tmp_path, capsys):
+    assert main(["synth", str(tmp_path / "d"), "--frames", "2", "--sequences", "1", "--size", "16x12"]) == 0
+    assert (tmp_path / "d" / "TestSplit.txt").read_text() == "sequence1\n"
+    assert (tmp_path / "d" / "TrainSplit.txt").read_text() == ""

@@ -54,6 +54,16 @@ def test_run_writes_one_trajectory_per_sequence(tmp_path, capsys):
         == 0
     )
     assert len(read_trajectory(tmp_path / "test.tum")) == 6
+    out = capsys.readouterr().out
+    assert "wrote " + str(tmp_path / "test.tum") + " (smoother (RTS)) and its ground truth" in out
+    assert "| smoother (RTS) (written) |" in out and "| temporal (EKF) |" in out
+    # the ground truth written beside it takes the trajectory straight into eval
+    gt = tmp_path / "test_gt.tum"
+    assert len(read_trajectory(gt)) == 6
+    assert main(["eval", str(tmp_path / "test.tum"), str(gt)]) == 0
+    assert main(["eval", str(tmp_path / "test.tum"), str(data / "seq-03")]) == 0  # a dataset sequence as GT
+    evaluated = capsys.readouterr().out
+    assert evaluated.count("6 matched frames") == 2
 
 
 def test_run_skip_unreadable(tmp_path, capsys):

@@ -37,6 +37,8 @@ def test_demo_writes_report_and_files(tmp_path, capsys):
     for name in ("single_shot", "rpr_only", "ekf", "smoother"):
         assert len(read_trajectory(out / f"{name}.tum")) in (60,)
     assert (out / "demo.png").read_bytes()[:4] == b"\x89PNG" and (out / "predictions.npz").is_file()
+    assert sorted(p.name for p in out.iterdir()) == sorted(report["files"])  # the printed list is complete
+    assert "wrote " + str(out) + "/: " + " ".join(report["files"]) in printed
 
 
 def test_demo_fusion_and_drift(tmp_path, capsys):
