@@ -136,8 +136,18 @@ def consistency_lines(label, trajectory, gt=None, *, smoother=False):
     truth (a Trajectory on the same timestamps), the mean NEES and the shares inside 1/2/3 sigma, with a
     plain warning where a mean leaves its band (``smoother=True``: no NIS, they are the forward pass's,
     and no second warning about unresolved persistence)."""
+    from .constant_velocity import MotionNoise
+
     lines = []
     noise = trajectory.noise
+    if isinstance(noise, MotionNoise):  # an APR alone
+        q, a = noise.acceleration, noise.apr
+        how = "learned" if noise.learned else "given"
+        lines.append(
+            f"{label}: constant-velocity prior (no RPR), {how} acceleration densities ({q[0]:.3g} m^2/s^3, "
+            f"{q[1]:.3g} rad^2/s^3), APR x({a[0]:.3g}, {a[1]:.3g}) (translation, rotation)"
+        )
+        noise = None
     if noise is not None and noise.identified:
         a, q = noise.apr, noise.rpr
         line = f"{label}: learned noise factors APR x({a[0]:.3g}, {a[1]:.3g}), RPR x({q[0]:.3g}, {q[1]:.3g})"

@@ -81,12 +81,14 @@ class _Inputs(NamedTuple):
 
 def _vector_inputs(batch, apr_scale, rpr_scale):
     """The APR's and the RPR's _Inputs and valid (B, N); frames without an APR get placeholders (zero pose,
-    unit variances)."""
+    unit variances). ``rpr_scale`` None: no RPR inputs (None)."""
     valid = np.array([p.apr_valid for p in batch])
     apr = _Inputs(_stack(p.apr_pose for p in batch), _variances([p.log_var("apr") for p in batch], apr_scale))
     if not valid.all():
         apr.pose[~valid] = 0.0
         apr.var[~valid] = 1.0
+    if rpr_scale is None:  # an APR alone
+        return apr, valid, None
     rpr = _Inputs(_stack(p.rpr_pose for p in batch), _variances([p.log_var("rpr") for p in batch], rpr_scale))
     return apr, valid, rpr
 
@@ -267,6 +269,8 @@ def _adaptive_forward(apr, valid, rpr, options):
 
 def _run(predictions, options, *, smooth):
     batch, is_batch = _as_batch(predictions)
+    if not all(p.has_rpr for p in batch):
+        return _run_motion_prior(batch, is_batch, options, smooth=smooth)
     _require_variances(batch, options)
     chunk = max(1, WORKING_MEMORY // (_WORKING_BYTES_PER_STEP[smooth] * len(batch[0])))
     if options.noise == "fixed" and len(batch) > chunk:  # independent sequences: in chunks
@@ -289,6 +293,70 @@ def _run(predictions, options, *, smooth):
         forward = _smoothed(forward, rpr)
     _backfill(forward, rpr)
     return _trajectories(batch, is_batch, forward, scales)
+
+
+def _run_motion_prior(batch, is_batch, options, *, smooth):
+    """An APR alone: the constant-velocity prior of :mod:`vkfpos_filter.constant_velocity` for the RPR."""
+    from ._kernels.constant_velocity import cv_forward
+    from ._kernels.lie import pose_inputs
+    from .constant_velocity import MotionNoise, cv_smooth, learn_motion_noise
+
+    if any(p.has_rpr for p in batch):
+        raise InputError("a batch mixes sequences with and without RPR predictions; run them apart")
+    if options.estimator != "ekf" or options.iterations != 1:
+        raise InputError("without an RPR the constant-velocity prior runs the EKF: estimator='ekf', iterations=1")
+    _require_variances(batch, options, networks=("apr",))
+    apr, valid, _ = _vector_inputs(batch, options.apr_scale, None)
+    Z, R = pose_inputs(*apr)
+    dt = np.diff(np.stack([p.timestamps for p in batch]), axis=1)
+    run = {"threshold": options.threshold, "reinit_after": options.reinit_after}
+
+    def learned(n):
+        fit = learn_motion_noise(Z[:, :n], R[:, :n], valid[:, :n], dt[:, : n - 1], options.acceleration,
+                                 threshold=options.threshold)  # fmt: skip
+        return fit, _scaled_blocks(R, fit.apr)
+
+    noise = MotionNoise(tuple(options.acceleration), (1.0, 1.0), False)
+    if options.noise == "fixed":
+        forward = cv_forward(Z, R, valid, dt, noise.acceleration, **run)
+    elif smooth:
+        noise, R_learned = learned(valid.shape[1])
+        forward = cv_forward(Z, R_learned, valid, dt, noise.acceleration, **run)
+    else:  # causal: frames from each refit frame on use what the frames before it gave
+        N = valid.shape[1]
+        bounds = [0] + _refit_frames(N) + [N]
+        pieces, R_now = [], R
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=False):
+            if lo > 0 and valid[:, :lo].any(axis=1).all():
+                noise, R_now = learned(lo)
+            pieces.append(
+                cv_forward(Z[:, :hi], R_now[:, :hi], valid[:, :hi], dt[:, : hi - 1], noise.acceleration, **run)
+            )
+        forward = _joined(pieces, bounds)
+    if smooth:
+        X, _, P = cv_smooth(forward)
+    else:
+        X, P = forward.X, forward.P
+    times = np.stack([p.timestamps for p in batch])
+    out = [
+        Trajectory(times[b], np.ascontiguousarray(X[b]), np.ascontiguousarray(P[b, :, :6, :6]), forward.nis[b],
+                   forward.accepted[b], noise)
+        for b in range(len(batch))
+    ]  # fmt: skip
+    return out if is_batch else out[0]
+
+
+def _joined(pieces, bounds):
+    """One pass of the causal pieces: frames bounds[i] .. bounds[i+1] - 1 from pieces[i]."""
+    spans = list(zip(pieces, bounds[:-1], bounds[1:], strict=True))
+    keys = ("X", "P", "nis", "accepted")
+    return pieces[-1]._replace(**{k: np.concatenate([getattr(p, k)[:, lo:hi] for p, lo, hi in spans], 1) for k in keys})
+
+
+def _scaled_blocks(R, factors):
+    """Tangent covariances (..., 6, 6) with the translation and rotation blocks scaled by (a_t, a_r)."""
+    d = np.sqrt(np.repeat(np.asarray(factors, float), 3))
+    return R * d[:, None] * d[None, :]
 
 
 def filter_sequence(predictions, options=None, **changes):
@@ -332,6 +400,9 @@ def dead_reckoning(predictions, options=None, **changes):
     """
     options = _options(options, changes)
     batch, is_batch = _as_batch(predictions)
+    without = next((p for p in batch if not p.has_rpr), None)
+    if without is not None:
+        raise InputError(f"{without.source}: no `rpr_pose`: RPR dead-reckoning needs relative poses")
     apr, valid, rpr = _vector_inputs(batch, 1.0, options.rpr_scale)
     first_only = np.zeros_like(valid)
     first_only[np.arange(valid.shape[0]), np.argmax(valid, axis=1)] = True

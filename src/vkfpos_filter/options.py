@@ -3,6 +3,7 @@ command line all take (the command line derives its flags and their defaults fro
 
 from dataclasses import dataclass, fields, replace
 
+from .constant_velocity import DEFAULT_ACCELERATION
 from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, gate_threshold
 from .errors import InputError
 from .gaussian import variance_scale
@@ -40,6 +41,10 @@ class FilterOptions:
         (:mod:`vkfpos_filter.noise`); "fixed" takes them as given (the paper's filter).
     em_iterations : int
         At most this many EM steps per fit of the learned noise.
+    acceleration : (float, float)
+        Without an RPR (an APR alone): the constant-velocity prior's acceleration densities (q_t m^2/s^3,
+        q_r rad^2/s^3, see :mod:`vkfpos_filter.constant_velocity`); with ``noise="adaptive"`` where the
+        search for them starts.
     """
 
     gate: float | None = DEFAULT_GATE
@@ -50,6 +55,7 @@ class FilterOptions:
     estimator: str = "ekf"
     noise: str = "adaptive"
     em_iterations: int = DEFAULT_EM_ITERATIONS
+    acceleration: tuple = DEFAULT_ACCELERATION
 
     def __post_init__(self):
         gate_threshold(self.gate)
@@ -65,6 +71,9 @@ class FilterOptions:
             raise InputError(f"unknown noise model {self.noise!r}; choose one of {', '.join(NOISE_MODES)}")
         if int(self.em_iterations) < 1:
             raise InputError(f"`em_iterations` must be >= 1, got {self.em_iterations}")
+        q = tuple(self.acceleration) if isinstance(self.acceleration, tuple | list) else ()
+        if len(q) != 2 or not all(isinstance(x, int | float) and 0 < x < float("inf") for x in q):
+            raise InputError(f"`acceleration` must be two positive numbers (q_t, q_r), got {self.acceleration!r}")
 
     @property
     def threshold(self):

@@ -176,8 +176,6 @@ def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, pr
     n = len(sequence)
     if batch < 1:
         raise InputError(f"batch must be >= 1, got {batch}")
-    if n > 1 and not models.has_rpr:
-        raise InputError("these models have no RPR (rpr or rpr_head): only single frames can be localized")
     if workers is None:
         workers = 1 if (os.cpu_count() or 1) > 2 else 0
     readable, codes, apr_pose, apr_log_var = _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress)
@@ -190,7 +188,9 @@ def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, pr
         log_vars = [log_var for _, log_var in outputs]
         return np.concatenate([pose for pose, _ in outputs]), None if log_vars[0] is None else np.concatenate(log_vars)
 
-    if n > 1:
+    if not models.has_rpr:  # an APR alone: the filter uses a constant-velocity prior
+        rpr_pose, rpr_log_var = None, None
+    elif n > 1:
         rpr_pose, rpr_log_var = _rpr_from_bridges(n, readable, run_pairs, models.rpr_spec)
     else:
         rpr_pose, rpr_log_var = np.zeros((0, 6)), np.zeros((0, 2))

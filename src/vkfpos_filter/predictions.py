@@ -8,7 +8,8 @@ key                shape                 meaning
 ``timestamps``     (N,) float64          seconds, strictly increasing
 ``apr_pose``       (N, 6)                pose vector (t [m], phi [rad]) of T_wc
 ``apr_log_var``    (N, 2) or (N, 6)      log-variance per block (t, phi) or per axis; optional
-``rpr_pose``       (N-1, 6)              pose vector of T_i^-1 T_{i+1}
+``rpr_pose``       (N-1, 6), optional    pose vector of T_i^-1 T_{i+1}; without it (an APR alone)
+                                         the filter uses a constant-velocity motion prior
 ``rpr_log_var``    (N-1, 2) or (N-1, 6)  as above; optional
 ``apr_valid``      (N,) bool, optional   False where a frame has no absolute measurement
 ``gt_pose``        (N, 6), optional      ground-truth pose vectors, for evaluation
@@ -58,8 +59,8 @@ PRIOR_LOG_VAR = {
     "apr": (2 * np.log(0.5), 2 * np.log(np.deg2rad(10.0))),
     "rpr": (2 * np.log(0.02), 2 * np.log(np.deg2rad(1.0))),
 }
-_REQUIRED = ("timestamps", "apr_pose", "rpr_pose")
-_OPTIONAL = ("apr_log_var", "rpr_log_var", "apr_valid", "gt_pose")
+_REQUIRED = ("timestamps", "apr_pose")
+_OPTIONAL = ("rpr_pose", "apr_log_var", "rpr_log_var", "apr_valid", "gt_pose")
 
 
 @dataclass
@@ -73,7 +74,7 @@ class Predictions:
     timestamps: np.ndarray
     apr_pose: np.ndarray
     apr_log_var: np.ndarray | None
-    rpr_pose: np.ndarray
+    rpr_pose: np.ndarray | None
     rpr_log_var: np.ndarray | None
     apr_valid: np.ndarray = None
     gt_pose: np.ndarray = None
@@ -86,9 +87,14 @@ class Predictions:
         return len(self.timestamps)
 
     @property
+    def has_rpr(self):
+        """Whether the predictions hold relative poses (else: an APR alone)."""
+        return self.rpr_pose is not None
+
+    @property
     def has_variances(self):
-        """Whether both networks reported log-variances."""
-        return self.apr_log_var is not None and self.rpr_log_var is not None
+        """Whether the networks there are reported log-variances."""
+        return self.apr_log_var is not None and (self.rpr_log_var is not None or not self.has_rpr)
 
     def log_var(self, network):
         """The log-variances of "apr" or "rpr", or :data:`PRIOR_LOG_VAR` on every row where it has none."""
@@ -100,8 +106,8 @@ class Predictions:
 
     @property
     def rpr_T(self):
-        """RPR relative poses T_i^-1 T_{i+1}, (N-1, 4, 4)."""
-        return se3.from_pose_vector(self.rpr_pose)
+        """RPR relative poses T_i^-1 T_{i+1}, (N-1, 4, 4), or None (an APR alone)."""
+        return None if self.rpr_pose is None else se3.from_pose_vector(self.rpr_pose)
 
     @property
     def gt_T(self):
@@ -111,7 +117,7 @@ class Predictions:
     def to_dict(self):
         """The arrays under their file keys (optional keys only when present)."""
         arrays = {key: getattr(self, key) for key in _REQUIRED + ("apr_valid",)}
-        for key in ("apr_log_var", "rpr_log_var", "gt_pose"):
+        for key in ("rpr_pose", "apr_log_var", "rpr_log_var", "gt_pose"):
             if getattr(self, key) is not None:
                 arrays[key] = getattr(self, key)
         return arrays
@@ -194,6 +200,8 @@ def _validate(p, source):
         _fail(source, "apr_valid", "is False on every frame: at least one absolute measurement is needed")
     p.timestamps = t
     p.apr_valid = valid
+    if p.rpr_pose is None and p.rpr_log_var is not None:
+        _fail(source, "rpr_log_var", "is given without `rpr_pose`")
     every = np.ones(n, bool)
     for key, rows, required in (("apr_pose", n, valid), ("rpr_pose", n - 1, every[1:]), ("gt_pose", n, every)):
         if getattr(p, key) is not None:

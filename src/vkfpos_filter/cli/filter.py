@@ -52,7 +52,9 @@ def run(args):
             print("\n".join(consistency_lines(name, trajectory, gt, smoother=name == "smoother")))
     print(f"wrote {args.output}" + (f" and {args.save_npz}" if args.save_npz else ""))
     if gt is not None:
-        trajectories = run_methods(predictions, options, ("single_shot", "rpr_only"))
+        trajectories = run_methods(
+            predictions, options, ("single_shot", "rpr_only") if predictions.has_rpr else ("single_shot",)
+        )
         trajectories.update(ekf=filtered, smoother=smoothed)
         print()
         print(paper_table(comparison(trajectories, gt, options)))

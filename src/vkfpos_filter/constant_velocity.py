@@ -1,0 +1,273 @@
+"""An APR alone: a constant-velocity motion prior on SE(3) in place of the RPR.
+
+The state is the pose ``X = T_wc`` and the body velocity ``v = (rho', theta')`` (m/s, rad/s: the
+right tangent per second), with the error ``X_true = X Exp(dx)``, ``v_true = v + dv`` and the
+covariance ``P`` (12 x 12) of ``(dx, dv)``.
+
+Motion over ``dt`` (white-noise acceleration, spectral density ``q`` per block: ``q_t`` (m^2/s^3)
+on rho, ``q_r`` (rad^2/s^3) on theta)::
+
+    X' = X Exp(v dt + a),   v' = v + b,   (a, b) ~ N(0, Qc)
+    Qc = [[q dt^3/3, q dt^2/2], [q dt^2/2, q dt]]          # per axis
+
+With ``U = Exp(v dt)`` and ``xi = v dt``,
+``X Exp(dx) Exp(xi + dv dt + a) = X U Exp(Ad(U^-1) dx + Jr(xi) (dv dt + a))`` to first order, so::
+
+    X^- = X U,   v^- = v
+    F   = [[Ad(U^-1), Jr(xi) dt], [0, I]]
+    Q   = M Qc M^T,   M = blockdiag(Jr(xi), I)
+    P^- = F P F^T + Q
+
+The correction is the APR's, as in :mod:`vkfpos_filter.ekf` (``r = Log((X^-)^-1 Z)``,
+``H = [Jl^-1(r), 0]``, Joseph form, the reset ``blockdiag(Jr(delta_x), I)``), with the same gate
+and re-initialization. The smoother is the SE(3) RTS of :mod:`vkfpos_filter.smoother` on the
+12-dimensional state (the velocity block is Euclidean: its transports are the identity).
+
+The filter starts at frame 0 from the first APR pose with a vague prior (:data:`INITIAL_STD`), so
+frames before the first measurement carry wide covariances in the filter and are recovered by the
+smoother. With ``noise="adaptive"`` the densities ``q`` and factors on the APR covariances are those
+that maximize the likelihood of the innovations (the prediction-error decomposition, each NIS cut at
+the gate so that outliers do not pass for noise), under the same log-normal prior as
+:mod:`vkfpos_filter.noise`; the causal filter refits them on the frames seen so far, at the same
+frames as the RPR filter.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+
+from . import _se3
+
+__all__ = ["cv_forward", "cv_smooth", "learn_motion_noise", "DEFAULT_ACCELERATION", "INITIAL_STD", "MotionNoise"]
+
+#: Default acceleration spectral densities (q_t m^2/s^3, q_r rad^2/s^3): handheld motion.
+DEFAULT_ACCELERATION = (1.0, 1.0)
+#: Standard deviations of the vague start: position (m), rotation (rad), velocity (m/s), angular rate (rad/s).
+INITIAL_STD = (10.0, np.pi, 2.0, 2.0)
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+class MotionNoise(NamedTuple):
+    """The noise of a constant-velocity run: acceleration densities (q_t, q_r) and factors on the APR's
+    covariances (translation, rotation); ``learned`` False where they are the given ones."""
+
+    acceleration: tuple
+    apr: tuple
+    learned: bool
+
+
+class CVPass(NamedTuple):
+    """A forward pass: filtered X (B, N, 4, 4), v (B, N, 6), P (B, N, 12, 12), NIS and accepted (B, N),
+    the log-likelihood of the innovations (B,), and for the smoother the priors X^-, v^-, P^-, F and Q
+    (index 0 unused)."""
+
+    X: np.ndarray
+    v: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+    accepted: np.ndarray
+    loglik: np.ndarray
+    X_prior: np.ndarray
+    v_prior: np.ndarray
+    P_prior: np.ndarray
+    F: np.ndarray
+    Q: np.ndarray
+
+
+def _transpose(A):
+    return np.swapaxes(A, -1, -2)
+
+
+def _symmetric(P):
+    return 0.5 * (P + _transpose(P))
+
+
+def _blockdiag(A, B):
+    out = np.zeros(A.shape[:-2] + (12, 12))
+    out[..., :6, :6], out[..., 6:, 6:] = A, B
+    return out
+
+
+def _white_acceleration(q, dt):
+    """Qc (B, 12, 12) of densities q (B, 2) over dt (B,): [[q dt^3/3, q dt^2/2], [q dt^2/2, q dt]] per axis."""
+    per_axis = np.repeat(q, 3, axis=-1)  # (B, 6)
+    d = dt[:, None]
+    Qc = np.zeros(dt.shape + (12, 12))
+    i = np.arange(6)
+    Qc[:, i, i] = per_axis * d**3 / 3.0
+    Qc[:, i, i + 6] = Qc[:, i + 6, i] = per_axis * d**2 / 2.0
+    Qc[:, i + 6, i + 6] = per_axis * d
+    return Qc
+
+
+def _initial_covariance(batch):
+    pos, rot, vel, rate = INITIAL_STD
+    return np.tile(np.diag(np.repeat(np.square([pos, rot, vel, rate]), 3)), (batch, 1, 1))
+
+
+def cv_forward(Z, R, valid, dt, acceleration, *, threshold=np.inf, reinit_after=None):
+    """The constant-velocity EKF over a batch of sequences.
+
+    Parameters
+    ----------
+    Z : ndarray of shape (B, N, 4, 4)
+        APR poses (any value where ``valid`` is False).
+    R : ndarray of shape (B, N, 6, 6)
+        Their covariances in the right tangent at Z.
+    valid : ndarray of bool, shape (B, N)
+    dt : ndarray of shape (B, N - 1)
+        Seconds between frames (> 0).
+    acceleration : array_like of shape (2,) or (B, 2)
+        (q_t, q_r), see the module notes.
+    threshold : float
+        Chi-square gate on the NIS (inf: none).
+    reinit_after : int or None
+        Re-initialize the pose from the APR after this many consecutive rejections.
+
+    Returns
+    -------
+    CVPass
+        ``loglik`` sums ``-1/2 (log det S + min(NIS, threshold) + 6 log 2 pi)`` over the measurements.
+    """
+    B, N = valid.shape
+    q = np.broadcast_to(np.asarray(acceleration, float), (B, 2))
+    first = np.argmax(valid, axis=1)
+    X = np.empty((B, N, 4, 4))
+    v = np.zeros((B, N, 6))
+    P = np.empty((B, N, 12, 12))
+    X_prior, v_prior, P_prior = np.empty_like(X), np.zeros_like(v), np.empty_like(P)
+    F_all, Q_all = np.tile(np.eye(12), (B, N, 1, 1)), np.zeros((B, N, 12, 12))
+    nis, accepted, loglik = np.full((B, N), np.nan), np.zeros((B, N), bool), np.zeros(B)
+    rejected = np.zeros(B, int)
+    x, vel, cov = Z[np.arange(B), first], np.zeros((B, 6)), _initial_covariance(B)
+    for k in range(N):
+        if k > 0:
+            xi = vel * dt[:, k - 1, None]  # xi = v dt
+            U = _se3.exp(xi)
+            J = _se3.jr(xi)
+            F = np.tile(np.eye(12), (B, 1, 1))
+            F[:, :6, :6] = _se3.adjoint(_se3.inverse(U))  # Ad(U^-1)
+            F[:, :6, 6:] = J * dt[:, k - 1, None, None]  # Jr(xi) dt
+            M = _blockdiag(J, np.tile(np.eye(6), (B, 1, 1)))
+            Q = M @ _white_acceleration(q, dt[:, k - 1]) @ _transpose(M)  # Q = M Qc M^T
+            x = x @ U  # X^- = X U
+            cov = _symmetric(F @ cov @ _transpose(F) + Q)  # P^- = F P F^T + Q
+            F_all[:, k], Q_all[:, k] = F, Q
+        X_prior[:, k], v_prior[:, k], P_prior[:, k] = x, vel, cov
+        measured = valid[:, k]
+        if measured.any():
+            x, vel, cov, nis_k, ok, ll = _update(x, vel, cov, Z[:, k], R[:, k], measured, threshold)
+            nis[:, k] = np.where(measured, nis_k, np.nan)
+            accepted[:, k] = ok
+            loglik += np.where(measured, ll, 0.0)
+            rejected = np.where(ok, 0, rejected + (measured & ~ok))
+            if reinit_after is not None:
+                restart = rejected >= reinit_after
+                if restart.any():
+                    x = np.where(restart[:, None, None], Z[:, k], x)
+                    fresh = _initial_covariance(B)
+                    fresh[:, :6, :6] = R[:, k]
+                    cov = np.where(restart[:, None, None], fresh, cov)
+                    vel = np.where(restart[:, None], 0.0, vel)
+                    rejected = np.where(restart, 0, rejected)
+        X[:, k], v[:, k], P[:, k] = x, vel, cov
+    return CVPass(X, v, P, nis, accepted, loglik, X_prior, v_prior, P_prior, F_all, Q_all)
+
+
+def _update(x, vel, cov, Z, R, measured, threshold):
+    """The APR correction of a batch (rows where ``measured`` is False are left as they are)."""
+    B = len(x)
+    safe_Z = np.where(measured[:, None, None], Z, x)
+    safe_R = np.where(measured[:, None, None], R, np.eye(6))
+    r = _se3.log(_se3.inverse(x) @ safe_Z)  # r = Log((X^-)^-1 Z)
+    H = np.zeros((B, 6, 12))
+    H[:, :, :6] = _se3.jl_inv(r)  # H = [Jl^-1(r), 0]
+    S = _symmetric(H @ cov @ _transpose(H) + safe_R)  # S = H P^- H^T + R
+    K = _transpose(np.linalg.solve(S, H @ cov))  # K = P^- H^T S^-1
+    Sr = np.linalg.solve(S, r[..., None])[..., 0]
+    nis = np.einsum("bi,bi->b", r, Sr)  # r^T S^-1 r
+    _, logdet = np.linalg.slogdet(S)
+    loglik = -0.5 * (logdet + np.minimum(nis, threshold) + 6 * _LOG_2PI)  # a rejected one: at the gate
+    ok = measured & (nis <= threshold)
+    delta = np.einsum("bij,bj->bi", K, r)  # delta = K r
+    I_KH = np.eye(12) - K @ H
+    posterior = I_KH @ cov @ _transpose(I_KH) + K @ safe_R @ _transpose(K)  # Joseph form
+    reset = _blockdiag(_se3.jr(delta[:, :6]), np.tile(np.eye(6), (B, 1, 1)))
+    posterior = _symmetric(reset @ posterior @ _transpose(reset))  # to the chart of the corrected pose
+    x = np.where(ok[:, None, None], x @ _se3.exp(delta[:, :6]), x)  # X = X^- Exp(delta_x)
+    vel = np.where(ok[:, None], vel + delta[:, 6:], vel)  # v = v^- + delta_v
+    cov = np.where(ok[:, None, None], posterior, cov)
+    return x, vel, cov, nis, ok, loglik
+
+
+def cv_smooth(forward: CVPass, growth_bound=2.0):
+    """The RTS smoother over a constant-velocity forward pass: smoothed X (B, N, 4, 4), v (B, N, 6) and
+    P (B, N, 12, 12). As :func:`vkfpos_filter.smoother.rts_smooth` (Joseph-form conditional, chart
+    transports on the pose block, the same growth bound)."""
+    X, v, P = forward.X.copy(), forward.v.copy(), forward.P.copy()
+    B, N = X.shape[:2]
+    eye6 = np.tile(np.eye(6), (B, 1, 1))
+    for k in range(N - 2, -1, -1):
+        F, Q, P_prior = forward.F[:, k + 1], forward.Q[:, k + 1], forward.P_prior[:, k + 1]
+        Pk = forward.P[:, k]
+        G = _transpose(np.linalg.solve(P_prior, F @ Pk))  # G = P F^T (P^-)^-1
+        Delta = np.concatenate(
+            (_se3.log(_se3.inverse(forward.X_prior[:, k + 1]) @ X[:, k + 1]), v[:, k + 1] - forward.v_prior[:, k + 1]),
+            axis=-1,
+        )  # the smoothed correction at k+1
+        d = np.einsum("bij,bj->bi", G, Delta)
+        X[:, k] = forward.X[:, k] @ _se3.exp(d[:, :6])  # Xs_k = X_k Exp(d_x)
+        v[:, k] = forward.v[:, k] + d[:, 6:]  # vs_k = v_k + d_v
+        Jd = _blockdiag(_se3.jr(d[:, :6]), eye6)
+        A = Jd @ G @ _blockdiag(_se3.jr_inv(Delta[:, :6]), eye6)
+        I_GF = np.eye(12) - G @ F
+        conditional = I_GF @ Pk @ _transpose(I_GF) + G @ Q @ _transpose(G)  # Joseph form
+        Ps = _symmetric(A @ P[:, k + 1] @ _transpose(A) + Jd @ conditional @ _transpose(Jd))
+        U = _symmetric(Jd @ Pk @ _transpose(Jd))  # the filtered covariance at Xs_k
+        kept = (np.linalg.eigvalsh(Ps)[:, 0] > 0) & (np.linalg.eigvalsh(growth_bound * U - Ps)[:, 0] > 0)
+        P[:, k] = np.where(kept[:, None, None], Ps, U)
+    return X, v, P
+
+
+def learn_motion_noise(
+    Z, R, valid, dt, start=DEFAULT_ACCELERATION, apr_start=(1.0, 1.0), *, threshold=np.inf, max_evaluations=200
+):
+    """The acceleration densities and APR factors that maximize the innovations' likelihood.
+
+    Parameters
+    ----------
+    Z, R, valid, dt
+        As :func:`cv_forward` (R unscaled).
+    start, apr_start : (float, float)
+        Where the search starts, and the centre of the log-normal prior on the factors.
+    threshold : float
+        The gate: a rejected measurement counts with its NIS cut at the gate (a trimmed likelihood, so
+        that gross outliers do not pass for noise).
+
+    Returns
+    -------
+    MotionNoise
+    """
+    from scipy.optimize import minimize
+
+    from ._kernels.constant_velocity import cv_forward as compiled_forward
+    from .noise import PRIOR_SPREAD
+
+    centre = np.log(np.concatenate((start, apr_start)))
+    if valid.sum() < 10:
+        return MotionNoise(tuple(start), tuple(apr_start), False)
+
+    def cost(log_theta):
+        log_theta = np.clip(log_theta, -20.0, 20.0)
+        q, a = np.exp(log_theta[:2]), np.exp(log_theta[2:])
+        scale = np.repeat(a, 3)
+        R_scaled = R * np.sqrt(scale[:, None] * scale[None, :])
+        loglik = compiled_forward(Z, R_scaled, valid, dt, q, threshold=threshold).loglik.sum()
+        prior = 0.5 * np.sum(((log_theta - centre) / PRIOR_SPREAD) ** 2)
+        return -loglik + prior
+
+    result = minimize(
+        cost, centre, method="Nelder-Mead", options={"maxfev": max_evaluations, "xatol": 0.02, "fatol": 1e-3}
+    )
+    theta = np.exp(np.clip(result.x, -20.0, 20.0))
+    return MotionNoise(tuple(theta[:2]), tuple(theta[2:]), True)
