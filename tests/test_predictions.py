@@ -50,7 +50,7 @@ def test_invalid_frames_may_hold_nan(tmp_path, arrays):
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda a: a.pop("rpr_pose"), r"missing key\(s\) rpr_pose"),
+        (lambda a: a.pop("apr_pose"), r"missing key\(s\) apr_pose"),
         (lambda a: a.update(apr_pose=a["apr_pose"][:, :5]), r"`apr_pose` has shape \(20, 5\), expected \(20, 6\)"),
         (lambda a: a.update(rpr_pose=a["rpr_pose"][:-1]), r"`rpr_pose` has shape \(18, 6\), expected \(19, 6\)"),
         (lambda a: a["apr_pose"].__setitem__((7, 2), np.nan), "`apr_pose` is NaN or inf at frame 7"),
