@@ -33,8 +33,8 @@ def test_run_writes_one_trajectory_per_sequence(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "single-shot (APR)" in text and "temporal (EKF)" in text and "smoother" in text
     for n in (1, 2, 3):
-        assert len(read_trajectory(tmp_path / f"out_data_seq-0{n}.tum")) == 6
-        assert load_predictions(tmp_path / f"pred_data_seq-0{n}.npz").gt_pose is not None
+        assert len(read_trajectory(tmp_path / f"out_seq-0{n}.tum")) == 6  # not out_data_seq-01.tum
+        assert load_predictions(tmp_path / f"pred_seq-0{n}.npz").gt_pose is not None
     assert (
         main(
             [
@@ -145,7 +145,9 @@ def test_annotate_reads_atloc_stats_files(tmp_path, capsys):
     assert meta["vkfpos.rotation"] == "logq" and meta["vkfpos.translation_mean"] == "1 2 3"
     # the wrong role for the graph is reported
     assert main(["annotate", str(plain), "-o", str(tmp_path / "bad.onnx"), "--role", "apr"]) == 1
-    assert "does not fit the contract" in capsys.readouterr().out
+    err = capsys.readouterr().err
+    assert "bad.onnx not written: output 'pose' must be [N, 6], got ['N', 3]" in err
+    assert not (tmp_path / "bad.onnx").exists()
 
 
 def test_annotate_refuses_to_write_over_its_model(tmp_path, capsys):

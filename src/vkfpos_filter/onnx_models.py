@@ -20,6 +20,7 @@ __all__ = [
     "preprocess",
     "decode_outputs",
     "write_metadata",
+    "contract_problems",
     "ROLES",
 ]
 
@@ -81,65 +82,11 @@ class OnnxModel:
             ) from error
 
     def _check_io(self):
-        inputs, outputs = IO[self.spec.role][0], self.spec.outputs
-        have_in = {i.name: i for i in self.session.get_inputs()}
-        have_out = {o.name: o for o in self.session.get_outputs()}
-        for name in inputs:
-            if name not in have_in:
-                raise ModelError(
-                    f"{self.path}: {_article(self.spec.role)} model needs input {name!r}; "
-                    f"it has {', '.join(have_in) or 'none'}"
-                )
-            shape = have_in[name].shape
-            if len(shape) != INPUT_RANKS[name]:
-                raise ModelError(
-                    f"{self.path}: input {name!r} has rank {len(shape)} ({shape}), expected {INPUT_RANKS[name]}"
-                )
-            if name.startswith("image"):
-                self._check_image_size(name, shape)
-        batches = {i.shape[0] for i in have_in.values() if isinstance(i.shape[0], int)}
-        if len(batches) > 1:
-            raise ModelError(f"{self.path}: its inputs have different static batch sizes {sorted(batches)}")
+        problems = contract_problems(self.spec, self.session.get_inputs(), self.session.get_outputs())
+        if problems:
+            raise ModelError(f"{self.path}: " + "; ".join(problems))
+        batches = {i.shape[0] for i in self.session.get_inputs() if isinstance(i.shape[0], int)}
         self.static_batch = batches.pop() if batches else None
-        for name in outputs:
-            if name not in have_out:
-                found = ", ".join(have_out) or "none"
-                hint = ""
-                if name == "log_var":
-                    hint = f" (a pose-only network declares {PREFIX}log_var=none: vkfpos annotate --log-var none)"
-                raise ModelError(
-                    f"{self.path}: {_article(self.spec.role)} model needs output {name!r}; it has {found}{hint}"
-                )
-            if len(have_out[name].shape) != 2:
-                raise ModelError(f"{self.path}: output {name!r} must have rank 2 [N, K], got {have_out[name].shape}")
-        if "pose" in outputs and isinstance(have_out["pose"].shape[1], int) and have_out["pose"].shape[1] != 6:
-            raise ModelError(f"{self.path}: output 'pose' must be [N, 6], got {have_out['pose'].shape}")
-        if "log_var" in outputs:
-            width = have_out["log_var"].shape[1]
-            expected = 2 if self.spec.log_var == "block" else 6
-            if isinstance(width, int) and width != expected:
-                raise ModelError(
-                    f"{self.path}: output 'log_var' is [N, {width}] but metadata {PREFIX}log_var="
-                    f"{self.spec.log_var} means [N, {expected}]"
-                )
-
-    def _check_image_size(self, name, shape):
-        """A static H x W of an image input must be the size the preprocessing gives every image."""
-        static = tuple(d for d in shape[2:] if isinstance(d, int))
-        if len(static) != 2:
-            return
-        size = self.spec.input_size
-        if size is None:
-            raise ModelError(
-                f"{self.path}: input {name!r} is static {static[0]}x{static[1]} but resize "
-                f"shorter_side={self.spec.resize[1]} without a crop gives sizes that depend on the images; "
-                f"declare crop center={static[0]}x{static[1]} or resize exact={static[0]}x{static[1]}"
-            )
-        if tuple(size) != static:
-            raise ModelError(
-                f"{self.path}: input {name!r} is static {static[0]}x{static[1]} but the preprocessing gives "
-                f"{size[0]}x{size[1]}"
-            )
 
     def _run(self, inputs):
         names = list(self.spec.outputs)
@@ -185,6 +132,64 @@ class OnnxModel:
                     f"{self.path}: output {name!r} is NaN or inf on input row {int(np.flatnonzero(bad)[0])}"
                 )
         return outputs
+
+
+def contract_problems(spec, inputs, outputs):
+    """Everything about a model's inputs and outputs (onnxruntime NodeArg lists: name, shape) that does not
+    fit the contract for ``spec``: a list of sentences, empty when it fits."""
+    problems = []
+    have_in, have_out = {i.name: i.shape for i in inputs}, {o.name: o.shape for o in outputs}
+    article = _article(spec.role)
+    for name in IO[spec.role][0]:
+        if name not in have_in:
+            problems.append(f"{article} model needs input {name!r}; it has {', '.join(have_in) or 'none'}")
+            continue
+        shape = have_in[name]
+        if len(shape) != INPUT_RANKS[name]:
+            problems.append(f"input {name!r} has rank {len(shape)} ({shape}), expected {INPUT_RANKS[name]}")
+        elif name.startswith("image"):
+            problems += _image_size_problems(spec, name, shape)
+    batches = {shape[0] for shape in have_in.values() if shape and isinstance(shape[0], int)}
+    if len(batches) > 1:
+        problems.append(f"its inputs have different static batch sizes {sorted(batches)}")
+    for name in spec.outputs:
+        if name not in have_out:
+            hint = ""
+            if name == "log_var":
+                hint = f" (a pose-only network declares {PREFIX}log_var=none: vkfpos annotate --log-var none)"
+            problems.append(f"{article} model needs output {name!r}; it has {', '.join(have_out) or 'none'}{hint}")
+        elif len(have_out[name]) != 2:
+            problems.append(f"output {name!r} must have rank 2 [N, K], got {have_out[name]}")
+        elif name == "pose" and isinstance(have_out[name][1], int) and have_out[name][1] != 6:
+            problems.append(f"output 'pose' must be [N, 6], got {have_out[name]}")
+        elif name == "log_var":
+            width, expected = have_out[name][1], 2 if spec.log_var == "block" else 6
+            if isinstance(width, int) and width != expected:
+                problems.append(
+                    f"output 'log_var' is [N, {width}] but metadata {PREFIX}log_var={spec.log_var} means "
+                    f"[N, {expected}]"
+                )
+    return problems
+
+
+def _image_size_problems(spec, name, shape):
+    """A static H x W of an image input must be the size the preprocessing gives every image."""
+    static = tuple(d for d in shape[2:] if isinstance(d, int))
+    if len(static) != 2:
+        return []
+    size = spec.input_size
+    if size is None:
+        return [
+            f"input {name!r} is static {static[0]}x{static[1]} but resize shorter_side={spec.resize[1]} without a "
+            f"crop gives sizes that depend on the images; declare crop center={static[0]}x{static[1]} or resize "
+            f"exact={static[0]}x{static[1]}"
+        ]
+    if tuple(size) != static:
+        return [
+            f"input {name!r} is static {static[0]}x{static[1]} but the preprocessing gives {size[0]}x{size[1]}; "
+            f"declare resize exact={static[0]}x{static[1]} (or a crop of that size)"
+        ]
+    return []
 
 
 def load_model(path, *, provider=None, threads=None):

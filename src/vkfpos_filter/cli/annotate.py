@@ -7,7 +7,9 @@ def add_parser(subparsers):
         help="add vkfpos metadata to an ONNX model exported elsewhere (AtLoc, MapNet, PoseNet)",
         description="Copy MODEL.onnx to OUT.onnx with the vkfpos.* metadata set, reading AtLoc/MapNet stats "
         "files as they are (stats.txt: pixel mean, then pixel variance; pose_stats.txt: translation mean, then "
-        "std). The result is checked against the contract.",
+        "std), and the inputs and outputs renamed to the contract's (a plain export's `input.1` or `x` becomes "
+        "`image`, its (N, 6) output `pose`). The result is checked first: a model that would not fit is not "
+        "written, and every problem is listed.",
     )
     parser.add_argument("model", metavar="MODEL.onnx", help="the exported model")
     parser.add_argument("-o", "--output", required=True, metavar="OUT.onnx", help="annotated copy to write")
@@ -29,28 +31,36 @@ def add_parser(subparsers):
     parser.add_argument("--pixel-mean", metavar="R,G,B", help="pixel mean in [0, 1] (default ImageNet's)")
     parser.add_argument("--pixel-std", metavar="R,G,B", help="pixel std in [0, 1] (default ImageNet's)")
     parser.add_argument("--pose-stats", metavar="pose_stats.txt", help="translation mean (row 1) and std (row 2)")
+    parser.add_argument(
+        "--inputs",
+        metavar="A[,B]",
+        help="the model's input(s) that are the contract's, in its order (default: by count)",
+    )
+    parser.add_argument(
+        "--outputs",
+        metavar="POSE[,LOG_VAR]",
+        help="the model's output(s) that are the pose and the log-variance (default: by count and width)",
+    )
     parser.set_defaults(run=run)
 
 
 IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
 
-def _log_var_layout(path):
-    """The log-variance layout a model's outputs show: "none" without a ``log_var`` output, "axis" for a
-    width of 6, "block" otherwise."""
-    import onnxruntime as ort
-
-    from ..errors import ModelError
-
-    try:
-        outputs = {
-            o.name: o.shape for o in ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).get_outputs()
-        }
-    except Exception as error:  # onnxruntime raises its own exception types
-        raise ModelError(f"{path}: not a loadable ONNX model ({error})") from error
-    if "log_var" not in outputs:
+def _log_var_layout(outputs, given):
+    """The log-variance layout the outputs show: "none" with one output, else the width (2: block, 6: axis)
+    of the one that is not the pose (``given``: the --outputs names)."""
+    shapes = dict(outputs)
+    if len(outputs) == 1:
         return "none"
-    return "axis" if len(outputs["log_var"]) == 2 and outputs["log_var"][1] == 6 else "block"
+    if given is not None and len(given) == 2 and given[1] in shapes:
+        width = (shapes[given[1]] or [None])[-1]
+    elif "log_var" in shapes:
+        width = (shapes["log_var"] or [None])[-1]
+    else:
+        widths = [(shape or [None])[-1] for _, shape in outputs]
+        width = 2 if 2 in widths else 6
+    return "axis" if width == 6 else "block"
 
 
 def _triple(text, name):
@@ -66,13 +76,27 @@ def _triple(text, name):
 
 
 def run(args):
-    from ..contract import IMAGE_ROLES, POSE_ROLES, ModelSpec
+    import onnx
+    import onnxruntime as ort
+
+    from .._files import atomic_open
+    from ..contract import IMAGE_ROLES, IO, POSE_ROLES, ModelSpec
     from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
     from ..errors import InputError, ModelError
-    from ..onnx_models import OnnxModel, write_metadata
+    from ..onnx_graph import graph_io, map_names, random_nodes, rename_tensors
+    from ..onnx_models import contract_problems
     from ._common import refuse_overwrites
 
     refuse_overwrites([("MODEL.onnx", args.model)], [("-o", args.output)])
+    try:
+        model = onnx.load(args.model)
+    except FileNotFoundError:
+        raise
+    except Exception as error:  # onnx raises several types for corrupt files
+        raise ModelError(f"{args.model}: not a readable ONNX model ({error})") from error
+    inputs, outputs = graph_io(model)
+    given_inputs = args.inputs.split(",") if args.inputs else None
+    given_outputs = args.outputs.split(",") if args.outputs else None
     values = {}
     if args.role in IMAGE_ROLES:
         mean, std = list(IMAGENET_MEAN), list(IMAGENET_STD)
@@ -82,17 +106,37 @@ def run(args):
         std = _triple(args.pixel_std, "--pixel-std") if args.pixel_std else std
         values.update(resize=args.resize, crop=args.crop, pixel_mean=mean, pixel_std=std)
     if args.role in POSE_ROLES:
-        values.update(rotation=args.rotation, log_var=args.log_var or _log_var_layout(args.model))
+        values.update(rotation=args.rotation, log_var=args.log_var or _log_var_layout(outputs, given_outputs))
         if args.pose_stats:
             values["translation_mean"], values["translation_std"] = read_pose_stats(args.pose_stats)
     elif args.pose_stats:
         raise InputError(f"--pose-stats applies to pose models, not to role {args.role!r}")
-    metadata = ModelSpec.build(args.role, source="the command line", **values).to_metadata()
-    write_metadata(args.model, args.output, metadata)
-    print(f"wrote {args.output} with {len(metadata)} vkfpos metadata keys")
-    try:
-        OnnxModel(args.output, provider="CPUExecutionProvider")
-    except ModelError as error:
-        print(f"warning: the annotated model does not fit the contract yet: {error}")
-        return 1
+    spec = ModelSpec.build(args.role, source="the command line", **values)
+    renamed_inputs, problems = map_names(inputs, IO[args.role][0], given_inputs, "input")
+    renamed_outputs, output_problems = map_names(outputs, spec.outputs, given_outputs, "output")
+    problems += output_problems
+    renames = {**renamed_inputs, **renamed_outputs}
+    if not problems:
+        try:
+            rename_tensors(model, renames)
+        except ModelError as error:
+            problems.append(str(error))
+    for key, value in spec.to_metadata().items():
+        entry = next((p for p in model.metadata_props if p.key == key), None) or model.metadata_props.add()
+        entry.key, entry.value = key, value
+    data = model.SerializeToString()
+    if not problems:
+        try:
+            session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+            problems += contract_problems(spec, session.get_inputs(), session.get_outputs())
+        except Exception as error:  # onnxruntime raises its own exception types
+            problems.append(f"onnxruntime cannot load the result ({error})")
+    problems += random_nodes(model)
+    if problems:
+        raise ModelError(f"{args.model}: {args.output} not written: " + "; ".join(problems))
+    with atomic_open(args.output, "wb") as file:
+        file.write(data)
+    for old, new in renames.items():
+        print(f"renamed {old} -> {new}")
+    print(f"wrote {args.output} with {len(spec.to_metadata())} vkfpos metadata keys")
     return 0

@@ -7,17 +7,22 @@ def add_parser(subparsers):
     parser = subparsers.add_parser(
         "inspect",
         help="show the roles, inputs, outputs and metadata of ONNX models",
-        description="Print each model's role, inputs, outputs and vkfpos metadata, and any problem with the contract.",
+        description="Print each model's role, inputs, outputs and vkfpos metadata, and every problem with the "
+        "contract (all of them at once), including nodes that make the outputs random (a Dropout left in training "
+        "mode).",
     )
     parser.add_argument("path", metavar="MODEL.onnx|DIR", help="a model file or a folder of models")
     parser.set_defaults(run=run)
 
 
 def run(args):
+    import onnx
     import onnxruntime as ort
 
+    from ..contract import ModelSpec
     from ..errors import ModelError
-    from ..onnx_models import OnnxModel, load_models
+    from ..onnx_graph import random_nodes
+    from ..onnx_models import contract_problems, load_models
 
     path = Path(args.path)
     files = sorted(path.glob("*.onnx")) if path.is_dir() else [path]
@@ -37,12 +42,18 @@ def run(args):
                 print(f"  {kind:6s} {value.name}: {value.type} {value.shape}")
         for key, value in sorted(session.get_modelmeta().custom_metadata_map.items()):
             print(f"  meta   {key} = {value}")
+        found = []
         try:
-            OnnxModel(file, provider="CPUExecutionProvider")
-            print("  ok: fits the vkfpos contract")
+            spec = ModelSpec.from_metadata(dict(session.get_modelmeta().custom_metadata_map), file)
+            found += contract_problems(spec, session.get_inputs(), session.get_outputs())
         except ModelError as error:
-            print(f"  problem: {error}")
-            problems += 1
+            found.append(str(error))
+        found += random_nodes(onnx.load(str(file)))
+        for problem in found:
+            print(f"  problem: {problem}")
+        if not found:
+            print("  ok: fits the vkfpos contract")
+        problems += len(found)
     if path.is_dir() and not problems:
         try:
             models = load_models(path, provider="CPUExecutionProvider")

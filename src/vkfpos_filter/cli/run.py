@@ -33,10 +33,14 @@ def add_parser(subparsers):
 
 
 def output_paths(path, names):
-    """One output path per sequence: the path itself, or PATH_STEM_<name><suffix> when there are several."""
+    """One output path per sequence: the path itself, or PATH_STEM_<name><suffix> when there are several
+    (the dataset folder that every name starts with is left out: out_seq-01.tum, not out_chess_seq-01.tum)."""
     path = Path(path)
     if len(names) == 1:
         return [path]
+    parts = [name.split("/") for name in names]
+    if all(len(p) > 1 for p in parts) and len({p[0] for p in parts}) == 1:
+        names = ["/".join(p[1:]) for p in parts]
     clean = [re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") for name in names]
     return [path.with_name(f"{path.stem}_{name}{path.suffix}") for name in clean]
 
