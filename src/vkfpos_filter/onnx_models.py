@@ -21,6 +21,7 @@ __all__ = [
     "decode_outputs",
     "write_metadata",
     "contract_problems",
+    "same_preprocessing",
     "ROLES",
 ]
 
@@ -290,6 +291,13 @@ def load_models(path, *, provider=None, threads=None):
     elif models.apr is None:
         raise ModelError(f"{path}: no APR model: expected an apr model or an encoder with an apr_head")
     return models
+
+
+def same_preprocessing(a, b):
+    """Whether two image models' specs preprocess alike (resize, crop, pixel mean and std)."""
+    keys = ("vkfpos.resize", "vkfpos.crop", "vkfpos.pixel_mean", "vkfpos.pixel_std")
+    ma, mb = a.to_metadata(), b.to_metadata()
+    return all(ma[k] == mb[k] for k in keys)
 
 
 def _resize_shape(height, width, resize):

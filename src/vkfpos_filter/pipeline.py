@@ -24,7 +24,7 @@ from . import se3
 from .datasets import ImageReadError, Sequence
 from .errors import InputError, ModelError
 from .fusion import filter_sequence, single_shot, smooth_sequence
-from .onnx_models import decode_outputs, preprocess
+from .onnx_models import decode_outputs, preprocess, same_preprocessing
 from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
 
 __all__ = ["localize", "predict", "MODES"]
@@ -42,10 +42,11 @@ def _as_sequence(source):
 
 
 class _Frames:
-    """Preprocessed frames in order, decoded by a thread pool a few batches ahead."""
+    """Frames in order, decoded by a thread pool a few batches ahead and preprocessed for each of ``specs``
+    (a list per frame, None for an unreadable one)."""
 
-    def __init__(self, sequence, spec, batch, workers, skip_unreadable):
-        self.sequence, self.spec, self.batch, self.skip = sequence, spec, batch, skip_unreadable
+    def __init__(self, sequence, specs, batch, workers, skip_unreadable):
+        self.sequence, self.specs, self.batch, self.skip = sequence, specs, batch, skip_unreadable
         self.pool = ThreadPoolExecutor(max_workers=workers) if workers > 0 else None
 
     def _load(self, i):
@@ -56,7 +57,7 @@ class _Frames:
                 raise
             return None
         try:
-            return preprocess(image, self.spec)
+            return [preprocess(image, spec) for spec in self.specs]  # decoded once, preprocessed per model
         except ModelError as error:
             raise ModelError(f"{self.sequence.name} frame {i}: {error}") from error
 
@@ -122,11 +123,14 @@ def _rpr_from_bridges(n, readable, run_pair, spec):
 
 def _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress):
     """Decode, preprocess, encode and run the APR on every frame, in batches: readable (N,), the frames'
-    codes (dict index -> code, kept for the RPR pairs), APR pose vectors (N, 6) and log-variances."""
+    codes for the RPR (dict index -> code: the encoder's feature, or the image preprocessed as the RPR
+    model declares), APR pose vectors (N, 6) and log-variances."""
     from tqdm import tqdm
 
     n = len(sequence)
-    frames = _Frames(sequence, models.image_spec, batch, workers, skip_unreadable)
+    own_rpr = models.has_rpr and not models.shared and not same_preprocessing(models.image_spec, models.rpr.spec)
+    specs = [models.image_spec] + ([models.rpr.spec] if own_rpr else [])
+    frames = _Frames(sequence, specs, batch, workers, skip_unreadable)
     readable = np.zeros(n, bool)
     apr_pose, apr_log_var, codes = np.full((n, 6), np.nan), None, {}
     bar = tqdm(total=n, desc=sequence.name, unit="frame", disable=not progress)
@@ -135,8 +139,9 @@ def _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress):
             ok = [i for i, image in zip(indices, batch_images, strict=True) if image is not None]
             readable[ok] = True
             if ok:
-                code = models.encode(_stack([image for image in batch_images if image is not None]))
-                codes.update(zip(ok, code, strict=True))
+                code = models.encode(_stack([images[0] for images in batch_images if images is not None]))
+                rpr_code = [images[-1] for images in batch_images if images is not None] if own_rpr else code
+                codes.update(zip(ok, rpr_code, strict=True))
                 pose, log_var = decode_outputs(*models.absolute(code), models.apr_spec)
                 apr_pose[ok] = pose
                 if log_var is not None:  # a pose-only APR leaves apr_log_var None
