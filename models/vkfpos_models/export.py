@@ -56,6 +56,9 @@ def metadata_for(role, stats):
 
 
 def _export(module, args, input_names, output_names, path):
+    """torch.onnx.export with the TorchScript exporter (``dynamo=False``): it handles every layer here, its
+    graphs are the ones the parity tests check, and it needs no onnxscript (the `[train]` extra installs
+    onnxscript anyway, for the default exporter of a user's own plain export)."""
     dynamic = {name: {0: "N"} for name in input_names + output_names}
     with warnings.catch_warnings():  # the exporter's note on the thumbnails' strided slices, harmless
         warnings.filterwarnings("ignore", message="Constant folding - Only steps=1", category=UserWarning)

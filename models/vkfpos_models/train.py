@@ -110,6 +110,9 @@ def build_parser():
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (default 0: all cores)")
+    parser.add_argument(
+        "--device", default="cpu", help="torch device to train on, e.g. cuda or cuda:1 (default cpu; export on the CPU)"
+    )
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     parser.add_argument("--paper-loss", action="store_true", help="the paper's 1/2 log sigma^2 term (see losses)")
     parser.add_argument("--full", action="store_true", help="also export the full apr/rpr models to OUT/full")
@@ -136,8 +139,13 @@ def _encode(net, sequence, spec, batch=64):
     features = []
     for start in range(0, len(sequence), batch):
         images = [preprocess(sequence.read_image(i), spec) for i in range(start, min(len(sequence), start + batch))]
-        features.append(net.encoder(torch.from_numpy(np.stack(images))))
+        features.append(net.encoder(torch.from_numpy(np.stack(images)).to(_device(net))))
     return torch.cat(features)
+
+
+def _device(net):
+    """The device the network's weights are on."""
+    return next(net.parameters()).device
 
 
 def validate(net, sequences, spec, stats):
@@ -160,13 +168,13 @@ def validate(net, sequences, spec, stats):
         for s in sequences:
             features = _encode(net, s, spec)
             pose, _ = net.apr_head(features)
-            pose = pose.numpy().astype(np.float64)
+            pose = pose.cpu().numpy().astype(np.float64)
             pose[:, :3] = mean + std * pose[:, :3]
             T = se3.from_pose_vector(pose)
             t_errors.append(translation_errors(T, s.poses))
             r_errors.append(rotation_errors(T, s.poses))
             relative, _ = net.rpr_head(features[:-1], features[1:])
-            relative = relative.numpy().astype(np.float64)
+            relative = relative.cpu().numpy().astype(np.float64)
             relative[:, :3] = r_mean + r_std * relative[:, :3]
             motion = se3.to_pose_vector(se3.inverse(s.poses[:-1]) @ s.poses[1:])
             rpr_errors.append(relative - motion)
@@ -226,6 +234,17 @@ def _training_data(args, train_sequences, spec, pixel_mean, pixel_std):
     return dataset, synthetic, stats
 
 
+def _training_device(name):
+    """torch.device of --device, or exit saying why it cannot be used."""
+    try:
+        device = torch.device(name)
+    except RuntimeError as error:
+        sys.exit(f"--device {name!r}: {error}")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        sys.exit(f"--device {name}: this torch has no usable CUDA device (torch {torch.__version__})")
+    return device
+
+
 def _network_and_optimizer(args, stats, checkpoint_path):
     """The network (pretrained backbone if asked), its optimizer, and the epoch and history to resume at."""
     net = networks.VKFPosNet(args.backbone, args.feature_dim, args.dropout, args.pooling, args.motion)
@@ -233,6 +252,7 @@ def _network_and_optimizer(args, stats, checkpoint_path):
     if args.pretrained:
         missing = networks.load_pretrained(net.encoder.backbone, args.pretrained)
         print(f"loaded {args.pretrained}" + (f"; missing keys: {missing}" if missing else ""))
+    net.to(_training_device(args.device))
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     start_epoch, history = 0, []
     if args.resume:
@@ -249,13 +269,16 @@ def _network_and_optimizer(args, stats, checkpoint_path):
 def _train_epoch(net, optimizer, bar, stats, paper_loss):
     """One pass over the loader with the APR and RPR Gaussian NLLs: mean (L_APR, L_RPR)."""
 
+    device = _device(net)
+
     def tensor(key):
-        return torch.tensor(stats[key], dtype=torch.float32)
+        return torch.tensor(stats[key], dtype=torch.float32, device=device)
 
     a_mean, a_std = tensor("apr_translation_mean"), tensor("apr_translation_std")
     r_mean, r_std = tensor("rpr_translation_mean"), tensor("rpr_translation_std")
     totals = np.zeros(2)
-    for image_i, image_j, pose_i, pose_j, relative in bar:
+    for batch in bar:
+        image_i, image_j, pose_i, pose_j, relative = (x.to(device) for x in batch)
         (p_i, s_i), (p_j, s_j), (p_r, s_r) = net(image_i, image_j)
         loss_apr = 0.5 * (
             pose_nll(p_i, s_i, _normalized(pose_i, a_mean, a_std), paper_form=paper_loss)
@@ -317,7 +340,7 @@ def train(args):
     if val_sequences and not args.no_calibrate:
         calibration = calibrate_heads(net, val_sequences, spec, stats, rpr_horizon=args.rpr_calibration_horizon)
         print(f"variance scales fitted on the validation split: {json.dumps(calibration)}")
-    parity = _export_all(net, args, out, stats, _input_size(train_sequences[0], spec))
+    parity = _export_all(net.to("cpu"), args, out, stats, _input_size(train_sequences[0], spec))
     summary = {
         "config": net.config,
         "stats": stats,
@@ -394,13 +417,13 @@ def calibrate_heads(net, sequences, spec, stats, *, rpr_horizon=1):
             pose, log_var = net.apr_head(features)
             target = se3.to_pose_vector(s.poses)
             target[:, :3] = (target[:, :3] - a_mean) / a_std
-            apr.append((pose.numpy(), log_var.numpy(), target))
+            apr.append((pose.cpu().numpy(), log_var.cpu().numpy(), target))
             pose, log_var = net.rpr_head(features[:-1], features[1:])
             target = se3.to_pose_vector(se3.inverse(s.poses[:-1]) @ s.poses[1:])
             target[:, :3] = (target[:, :3] - r_mean) / r_std
-            rpr.append((pose.numpy(), log_var.numpy(), target))
+            rpr.append((pose.cpu().numpy(), log_var.cpu().numpy(), target))
             if rpr_horizon > 1 and len(s) > rpr_horizon:
-                chained.append(_chained_nees(pose.numpy(), log_var.numpy(), s.poses, r_mean, r_std, rpr_horizon))
+                chained.append(_chained_nees(*rpr[-1][:2], s.poses, r_mean, r_std, rpr_horizon))
     result = {}
     for name, head, data in (("apr", net.apr_head.head, apr), ("rpr", net.rpr_head.head, rpr)):
         pose, log_var, target = (np.concatenate(x) for x in zip(*data, strict=True))

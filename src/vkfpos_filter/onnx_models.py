@@ -58,7 +58,10 @@ def _session(path, provider=None, threads=None):
     if provider is None:
         providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in available]
     elif provider not in available:
-        raise ModelError(f"execution provider {provider!r} is not available; available: {', '.join(available)}")
+        hint = (
+            " (the GPU build: pip install 'vkfpos_filter[gpu]' in place of onnxruntime)" if "CUDA" in provider else ""
+        )
+        raise ModelError(f"execution provider {provider!r} is not available; available: {', '.join(available)}{hint}")
     else:
         providers = [provider] + (["CPUExecutionProvider"] if provider != "CPUExecutionProvider" else [])
     try:

@@ -23,7 +23,12 @@ def add_parser(subparsers):
     )
     parser.add_argument("--predictions", metavar="PRED.npz", help="also write the predictions file")
     parser.add_argument("--batch", type=int, default=16, metavar="N", help="frames per inference call (default 16)")
-    parser.add_argument("--provider", metavar="P", help="onnxruntime execution provider (default CUDA if available)")
+    parser.add_argument(
+        "--provider",
+        metavar="P",
+        help="onnxruntime execution provider, e.g. CUDAExecutionProvider (default: CUDA where the installed "
+        "onnxruntime has it, else CPU; the default install is the CPU build, see the README's GPU paragraph)",
+    )
     parser.add_argument("--skip-unreadable", action="store_true", help="skip images that do not decode (counted)")
     parser.add_argument("--split", choices=("train", "test"), help="only this split of the dataset")
     parser.add_argument("--poses", metavar="FILE", help="poses file of an image folder or video (ground truth)")
