@@ -260,3 +260,8 @@ def test_association_and_ate_equal_evo_on_repeated_timestamps(tmp_path, offset):
     evo_ate = np.sqrt(np.mean(np.sum((gt.poses[i, :3, 3] - est.poses[j, :3, 3]) ** 2, axis=1)))
     ours = evaluate(est, gt, max_diff=0.01, offset=offset)
     assert ours["frames"] == len(i) and abs(ours["ate_rmse_m"] - evo_ate) <= 1e-9
+    # evo's RPE (delta 1 frame) on the synced pair: E = inv(inv(Q_i) Q_j) inv(P_i) P_j, j = i + 1
+    Q, P = gt.poses[i], est.poses[j]
+    E = [np.linalg.inv(np.linalg.inv(Q[k]) @ Q[k + 1]) @ np.linalg.inv(P[k]) @ P[k + 1] for k in range(len(Q) - 1)]
+    evo_rpe = np.sqrt(np.mean([np.sum(e[:3, 3] ** 2) for e in E]))
+    assert abs(ours["rpe_translation_m"]["rmse"] - evo_rpe) <= 1e-9
