@@ -7,7 +7,7 @@ count rejections, re-initialize) inline; ``tests/test_kernels.py`` pins both to 
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..ekf import ITERATION_TOL
 from ..forward import ForwardPass
@@ -25,6 +25,7 @@ from .lie import (
 from .linalg import (
     cholesky,
     cholesky_solve_into,
+    cholesky_solve_vector_into,
     dot,
     matmul6,
     matmul6_block,
@@ -94,7 +95,7 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
     jl_inv_into(r, H, m3)  # H = Jl^-1(r)
     _gain_into(p, Rm, H, HP, S, L, d, KT, K)
     copy_vector_into(r, y)
-    cholesky_solve_into(L, d, y.reshape(6, 1))
+    cholesky_solve_vector_into(L, d, y)
     nis = dot(r, y)  # r^T S^-1 r
     if not nis <= threshold:  # a NaN NIS (S not positive definite) is rejected too
         return False, nis
@@ -137,73 +138,96 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
     return True, nis
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def _forward_into(
+    apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, keep_priors,
+    out_X, out_P, out_X_prior, out_P_prior, nis, accepted, start,
+):  # fmt: skip
+    """The EKF over sequences (B, ...) of :func:`ekf_forward`, into its result arrays; time outside, batch
+    inside (memory order), on scratch arrays of its own. Releases the GIL, so that blocks of a batch run
+    on threads (a numba parallel loop would cost seconds of compiling on the first call)."""
+    B, N = valid.shape
+    rejections = np.zeros(B, np.int64)
+    for b in range(B):
+        start[b] = 0
+        while not valid[b, start[b]]:
+            start[b] += 1
+    m6, m4, m3, v6 = np.empty((13, 6, 6)), np.empty((3, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
+    # unmanaged views (see unmanaged) of the arrays the loop takes views of, all of which outlive it:
+    # arguments, results, and scratch the loop itself indexes
+    apr_pose, apr_var = unmanaged(apr_pose), unmanaged(apr_var)
+    rpr_pose, rpr_var = unmanaged(rpr_pose), unmanaged(rpr_var)
+    X, P, X_prior, P_prior = unmanaged(out_X), unmanaged(out_P), unmanaged(out_X_prior), unmanaged(out_P_prior)
+    m6, m4, m3, v6 = unmanaged(m6), unmanaged(m4), unmanaged(m3), unmanaged(v6)
+    Z, R, U, Q, F = m4[2], m6[10], m4[1], m6[11], m6[12]
+    var = v6[5]
+    for k in range(N):
+        for b in range(B):
+            k0 = start[b]
+            x, p = X[b, k], P[b, k]
+            if k <= k0:  # frames up to the first APR wait at it
+                measurement_into(apr_pose[b, k0], apr_var[b, k0], x, p, m3[0], var)
+                accepted[b, k] = k == k0
+            else:
+                measurement_into(rpr_pose[b, k - 1], rpr_var[b, k - 1], U, Q, m3[0], var)
+                adjoint_inv_into(U, F)
+                _predict_into(X[b, k - 1], P[b, k - 1], U, Q, F, x, p, m6)
+            if keep_priors:
+                copy_into(x, X_prior[b, k])
+                copy_into(p, P_prior[b, k])
+            if k > k0 and valid[b, k]:
+                measurement_into(apr_pose[b, k], apr_var[b, k], Z, R, m3[0], var)
+                ok, value = _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
+                nis[b, k], accepted[b, k] = value, ok
+                rejections[b] = 0 if ok else rejections[b] + 1
+                if reinit_after > 0 and rejections[b] >= reinit_after:
+                    copy_into(Z, x)
+                    copy_into(R, p)
+                    rejections[b] = 0
+
+
 def ekf_forward(
     apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, keep_priors, blocks
 ):  # fmt: skip
     """The EKF over pose vectors (B, N, 6) and their block or per-axis variances (B, N, 2 | 6) (N - 1 for
-    the RPR), and valid (B, N).
+    the RPR), and valid (B, N), all C-contiguous.
 
     reinit_after < 0 means never. Returns X, P, nis, accepted, X_prior, P_prior (batch-major: (B, N, ...))
-    and start, the fields of vkfpos_filter.forward.ForwardPass. Each step converts its own APR and RPR into the tangent
-    space (Z, R, U, Q, F), so nothing of size (N, B, 6, 6) goes through memory but the results; the batch
-    is cut into ``blocks`` that run on all cores, time outside, batch inside (memory order); each step
-    works in place on scratch arrays (at 6x6, allocating temporaries costs more than the arithmetic) and
-    takes its views of unmanaged arrays (see memory.unmanaged).
+    and start, the fields of vkfpos_filter.forward.ForwardPass. Each step converts its own APR and RPR into
+    the tangent space (Z, R, U, Q, F), so nothing of size (N, B, 6, 6) goes through memory but the
+    results; the batch is cut into ``blocks`` that run on numba's thread count, each in place on scratch
+    arrays (at 6x6, allocating temporaries costs more than the arithmetic) through views of unmanaged
+    arrays (see memory.unmanaged).
     """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from numba import get_num_threads
+
     B, N = valid.shape
     out_X, out_P = np.empty((B, N, 4, 4)), np.empty((B, N, 6, 6))
-    prior_shape = (B, N) if keep_priors else (1, 1)
+    prior_shape = (B, N) if keep_priors else (B, 1)
     out_X_prior, out_P_prior = np.empty(prior_shape + (4, 4)), np.empty(prior_shape + (6, 6))
     nis, accepted = np.full((B, N), np.nan), np.zeros((B, N), np.bool_)
-    start, rejections = np.zeros(B, np.int64), np.zeros(B, np.int64)
-    for b in range(B):
-        while not valid[b, start[b]]:
-            start[b] += 1
-    blocks = max(1, min(B, blocks))
-    scratch6, scratch4, scratch3 = (
-        np.empty((blocks, 13, 6, 6)),
-        np.empty((blocks, 3, 4, 4)),
-        np.empty((blocks, 4, 3, 3)),
-    )
-    scratch_vectors = np.empty((blocks, 6, 6))
-    # unmanaged views (see unmanaged) of the arrays the loop takes views of, all of which outlive it:
-    # arguments, results, and scratch the loop itself indexes
-    apr_pose, apr_var, rpr_pose, rpr_var = (
-        unmanaged(apr_pose),
-        unmanaged(apr_var),
-        unmanaged(rpr_pose),
-        unmanaged(rpr_var),
-    )
-    X, P, X_prior, P_prior = unmanaged(out_X), unmanaged(out_P), unmanaged(out_X_prior), unmanaged(out_P_prior)
-    for block in prange(blocks):
-        m6, m4, m3 = unmanaged(scratch6[block]), unmanaged(scratch4[block]), unmanaged(scratch3[block])
-        v6 = unmanaged(scratch_vectors[block])
-        Z, R, U, Q, F = m4[2], m6[10], m4[1], m6[11], m6[12]
-        var = v6[5]
-        for k in range(N):
-            for b in range(block * B // blocks, (block + 1) * B // blocks):
-                k0 = start[b]
-                x, p = X[b, k], P[b, k]
-                if k <= k0:  # frames up to the first APR wait at it
-                    measurement_into(apr_pose[b, k0], apr_var[b, k0], x, p, m3[0], var)
-                    accepted[b, k] = k == k0
-                else:
-                    measurement_into(rpr_pose[b, k - 1], rpr_var[b, k - 1], U, Q, m3[0], var)
-                    adjoint_inv_into(U, F)
-                    _predict_into(X[b, k - 1], P[b, k - 1], U, Q, F, x, p, m6)
-                if keep_priors:
-                    copy_into(x, X_prior[b, k])
-                    copy_into(p, P_prior[b, k])
-                if k > k0 and valid[b, k]:
-                    measurement_into(apr_pose[b, k], apr_var[b, k], Z, R, m3[0], var)
-                    ok, value = _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
-                    nis[b, k], accepted[b, k] = value, ok
-                    rejections[b] = 0 if ok else rejections[b] + 1
-                    if reinit_after > 0 and rejections[b] >= reinit_after:
-                        copy_into(Z, x)
-                        copy_into(R, p)
-                        rejections[b] = 0
+    start = np.zeros(B, np.int64)
+    inputs = (apr_pose, apr_var, valid, rpr_pose, rpr_var)
+    outputs = (out_X, out_P, out_X_prior, out_P_prior, nis, accepted, start)
+
+    def run(span):
+        a, b = span
+        _forward_into(*(x[a:b] for x in inputs), threshold, reinit_after, iterations, keep_priors,
+                      *(y[a:b] for y in outputs))  # fmt: skip
+
+    edges = np.linspace(0, B, max(1, min(B, blocks)) + 1).astype(int)
+    spans = [(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+    threads = min(get_num_threads(), len(spans))
+    if threads <= 1:
+        for span in spans:
+            run(span)
+    else:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(run, spans))
+    if not keep_priors:
+        out_X_prior, out_P_prior = out_X_prior[:1, :1], out_P_prior[:1, :1]
     return out_X, out_P, nis, accepted, out_X_prior, out_P_prior, start
 
 
@@ -223,7 +247,7 @@ def compiled_forward_pass(apr, valid, rpr, options, keep_priors):
         reinit_after,
         int(options.iterations),
         keep_priors,
-        8 * get_num_threads(),
+        get_num_threads(),
     )
     if not keep_priors:
         X_prior = P_prior = None

@@ -155,6 +155,21 @@ def is_positive_definite(S):
 
 
 @njit(cache=True)
+def cholesky_solve_vector_into(L, inv_diag, y):
+    """y <- (L L^T)^-1 y in place, L (6, 6), y (6,) (no reshape: its error path costs seconds to compile)."""
+    for i in range(6):  # L z = y
+        acc = y[i]
+        for k in range(i):
+            acc -= L[i, k] * y[k]
+        y[i] = acc * inv_diag[i]
+    for i in range(5, -1, -1):  # L^T x = z
+        acc = y[i]
+        for k in range(i + 1, 6):
+            acc -= L[k, i] * y[k]
+        y[i] = acc * inv_diag[i]
+
+
+@njit(cache=True)
 def cholesky_solve_into(L, inv_diag, B):
     """B <- (L L^T)^-1 B in place, L (6, 6), B (6, m); the columns are solved together (innermost loop)."""
     m = B.shape[1]

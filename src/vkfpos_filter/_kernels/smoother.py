@@ -12,6 +12,7 @@ from .. import _se3
 from ..smoother import GROWTH_BOUND, gains
 from .lie import exp, jr, jr_inv, log
 from .linalg import is_positive_definite, mm, mv
+from .memory import copy_into
 
 
 def rts_smooth(X, P, X_prior, P_prior, F, Q):
@@ -43,7 +44,7 @@ def _rts_backward(X, P, X_prior_inv, G, F, Q):
         for k in range(N - 2, -1, -1):
             Delta = log(mm(X_prior_inv[b, k], Xs[b, k + 1]))  # Log((X^-_{k+1})^-1 Xs_{k+1})
             d = mv(G[b, k], Delta)  # d_k = G_k Delta
-            Xs[b, k] = mm(X[b, k], exp(d))  # Xs_k = X_k Exp(d_k)
+            copy_into(mm(X[b, k], exp(d)), Xs[b, k])  # Xs_k = X_k Exp(d_k)
             Jr_d = jr(d)
             A = mm(mm(Jr_d, G[b, k]), jr_inv(Delta))  # Jr(d_k) G_k Jr^-1(Delta)
             I_GF = np.eye(6) - mm(G[b, k], F[b, k + 1])
@@ -54,7 +55,9 @@ def _rts_backward(X, P, X_prior_inv, G, F, Q):
             U = mm(mm(Jr_d, P[b, k]), Jr_d.T)  # the filtered covariance at Xs_k
             U = 0.5 * (U + U.T)
             if is_positive_definite(Ps_k) and is_positive_definite(GROWTH_BOUND * U - Ps_k):
-                Ps[b, k] = Ps_k
-            else:  # the transports failed (see vkfpos_filter.smoother): the filtered covariance
-                Ps[b, k] = U if is_positive_definite(U) else P[b, k]
+                copy_into(Ps_k, Ps[b, k])
+            elif is_positive_definite(U):  # the transports failed (see vkfpos_filter.smoother): the filtered
+                copy_into(U, Ps[b, k])  # covariance, carried to Xs_k
+            else:
+                copy_into(P[b, k], Ps[b, k])
     return Xs, Ps
