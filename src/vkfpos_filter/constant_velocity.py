@@ -38,7 +38,16 @@ import numpy as np
 
 from . import _se3
 
-__all__ = ["cv_forward", "cv_smooth", "learn_motion_noise", "DEFAULT_ACCELERATION", "INITIAL_STD", "MotionNoise"]
+__all__ = [
+    "cv_forward",
+    "cv_predict",
+    "cv_update",
+    "cv_smooth",
+    "learn_motion_noise",
+    "DEFAULT_ACCELERATION",
+    "INITIAL_STD",
+    "MotionNoise",
+]
 
 #: Default acceleration spectral densities (q_t m^2/s^3, q_r rad^2/s^3): handheld motion.
 DEFAULT_ACCELERATION = (1.0, 1.0)
@@ -142,21 +151,12 @@ def cv_forward(Z, R, valid, dt, acceleration, *, threshold=np.inf, reinit_after=
     x, vel, cov = Z[np.arange(B), first], np.zeros((B, 6)), _initial_covariance(B)
     for k in range(N):
         if k > 0:
-            xi = vel * dt[:, k - 1, None]  # xi = v dt
-            U = _se3.exp(xi)
-            J = _se3.jr(xi)
-            F = np.tile(np.eye(12), (B, 1, 1))
-            F[:, :6, :6] = _se3.adjoint(_se3.inverse(U))  # Ad(U^-1)
-            F[:, :6, 6:] = J * dt[:, k - 1, None, None]  # Jr(xi) dt
-            M = _blockdiag(J, np.tile(np.eye(6), (B, 1, 1)))
-            Q = M @ _white_acceleration(q, dt[:, k - 1]) @ _transpose(M)  # Q = M Qc M^T
-            x = x @ U  # X^- = X U
-            cov = _symmetric(F @ cov @ _transpose(F) + Q)  # P^- = F P F^T + Q
+            x, cov, F, Q = cv_predict(x, vel, cov, dt[:, k - 1], q)
             F_all[:, k], Q_all[:, k] = F, Q
         X_prior[:, k], v_prior[:, k], P_prior[:, k] = x, vel, cov
         measured = valid[:, k]
         if measured.any():
-            x, vel, cov, nis_k, ok, ll = _update(x, vel, cov, Z[:, k], R[:, k], measured, threshold)
+            x, vel, cov, nis_k, ok, ll = cv_update(x, vel, cov, Z[:, k], R[:, k], measured, threshold)
             nis[:, k] = np.where(measured, nis_k, np.nan)
             accepted[:, k] = ok
             loglik += np.where(measured, ll, 0.0)
@@ -174,8 +174,24 @@ def cv_forward(Z, R, valid, dt, acceleration, *, threshold=np.inf, reinit_after=
     return CVPass(X, v, P, nis, accepted, loglik, X_prior, v_prior, P_prior, F_all, Q_all)
 
 
-def _update(x, vel, cov, Z, R, measured, threshold):
-    """The APR correction of a batch (rows where ``measured`` is False are left as they are)."""
+def cv_predict(x, vel, cov, dt, q):
+    """The motion step of a batch: (X^-, P^-, F, Q) of poses x (B, 4, 4), velocities vel (B, 6), covariances
+    cov (B, 12, 12) over dt (B,) with densities q (B, 2); the velocity's prediction is itself."""
+    B = len(x)
+    xi = vel * dt[:, None]  # xi = v dt
+    U = _se3.exp(xi)
+    J = _se3.jr(xi)
+    F = np.tile(np.eye(12), (B, 1, 1))
+    F[:, :6, :6] = _se3.adjoint(_se3.inverse(U))  # Ad(U^-1)
+    F[:, :6, 6:] = J * dt[:, None, None]  # Jr(xi) dt
+    M = _blockdiag(J, np.tile(np.eye(6), (B, 1, 1)))
+    Q = M @ _white_acceleration(q, dt) @ _transpose(M)  # Q = M Qc M^T
+    return x @ U, _symmetric(F @ cov @ _transpose(F) + Q), F, Q  # X^- = X U, P^- = F P F^T + Q
+
+
+def cv_update(x, vel, cov, Z, R, measured, threshold):
+    """The APR correction of a batch: (x, vel, cov, nis, accepted, loglik); rows where ``measured`` is False
+    are left as they are."""
     B = len(x)
     safe_Z = np.where(measured[:, None, None], Z, x)
     safe_R = np.where(measured[:, None, None], R, np.eye(6))

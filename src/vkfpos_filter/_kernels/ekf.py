@@ -231,6 +231,39 @@ def ekf_forward(
     return out_X, out_P, nis, accepted, out_X_prior, out_P_prior, start
 
 
+@njit(cache=True)
+def ekf_step_into(
+    x_prev, p_prev, rpr_pose, rpr_var, apr_pose, apr_var, threshold, iterations, x, p, x_prior, p_prior, F, Q,
+    m6, m4, m3, v6,
+):  # fmt: skip
+    """One step of :func:`_forward_into` for one sequence (its exact operations): predict frame k from
+    x_prev, p_prev with the RPR pose vector and variances, keep the prior (x_prior, p_prior) and the
+    motion's F = Ad(U^-1) and Q, then correct with the APR (``apr_var[0] < 0``: no APR on this frame).
+    Writes x, p; returns (accepted, nis). Scratch: m6 (13, 6, 6), m4 (3, 4, 4), m3 (4, 3, 3), v6 (6, 6)."""
+    var = v6[5]
+    U, Z, R = m4[1], m4[2], m6[10]
+    measurement_into(rpr_pose, rpr_var, U, Q, m3[0], var)
+    adjoint_inv_into(U, F)
+    _predict_into(x_prev, p_prev, U, Q, F, x, p, m6)
+    copy_into(x, x_prior)
+    copy_into(p, p_prior)
+    if apr_var[0] < 0.0:
+        return False, np.nan
+    measurement_into(apr_pose, apr_var, Z, R, m3[0], var)
+    return _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
+
+
+@njit(cache=True)
+def ekf_start_into(apr_pose, apr_var, x, p, m3, v6):
+    """The first frame of :func:`_forward_into`: x, p = the APR's pose and tangent covariance."""
+    measurement_into(apr_pose, apr_var, x, p, m3[0], v6[5])
+
+
+def step_scratch():
+    """The scratch arrays (m6, m4, m3, v6) of :func:`ekf_step_into`."""
+    return np.empty((13, 6, 6)), np.empty((3, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
+
+
 def compiled_forward_pass(apr, valid, rpr, options, keep_priors):
     """:func:`ekf_forward` on the inputs of vkfpos_filter.fusion (pose vectors and scaled variances,
     batch-major) under ``options`` (a FilterOptions): a vkfpos_filter.forward.ForwardPass."""

@@ -15,7 +15,21 @@ def add_parser(subparsers):
         "per sequence. With ground truth it also writes it beside each trajectory (OUT_gt.tum) and prints single-shot, "
         "EKF and smoother errors.",
     )
-    parser.add_argument("input", metavar="INPUT", help="dataset folder, image folder or video")
+    parser.add_argument("input", metavar="INPUT", nargs="?", help="dataset folder, image folder or video")
+    parser.add_argument(
+        "--camera",
+        metavar="SOURCE",
+        help="localize live, frame by frame, instead of INPUT: a device index (0), a device path, a video file "
+        "or a stream URL (OpenCV); each pose is written and flushed as it is estimated",
+    )
+    parser.add_argument("--max-frames", type=int, metavar="N", help="with --camera: stop after N frames")
+    parser.add_argument(
+        "--lag",
+        type=int,
+        default=0,
+        metavar="L",
+        help="with --camera: write each frame smoothed over L more (default 0)",
+    )
     parser.add_argument("--models", required=True, metavar="DIR", help="a folder of .onnx models (or one model)")
     parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write")
     parser.add_argument(
@@ -56,6 +70,21 @@ def ground_truth_path(path):
 
 
 def run(args):
+    from ..errors import InputError
+    from ._common import filter_options
+
+    if (args.input is None) == (args.camera is None):
+        raise InputError("give INPUT (a dataset, image folder or video) or --camera SOURCE, one of them")
+    if args.camera is not None:
+        from ._camera import run_camera
+        from ._common import refuse_overwrites
+
+        refuse_overwrites([("--camera", args.camera)], [("-o", args.output)])
+        return run_camera(args, filter_options(args))
+    return _run_offline(args)
+
+
+def _run_offline(args):
     from ..datasets import open_dataset
     from ..evaluation import consistency_lines, paper_table
     from ..methods import comparison, label, run_methods

@@ -1,0 +1,135 @@
+"""`vkfpos run --camera SOURCE`: localize a live camera (or a video, a stream) frame by frame."""
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+class _Newest:
+    """Reads a live source on a thread and keeps only its newest frame (the ones never taken are counted)."""
+
+    def __init__(self, capture):
+        self.capture, self.lock, self.frame, self.skipped, self.done = capture, threading.Lock(), None, 0, False
+        self.fresh = threading.Condition(self.lock)
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self):
+        while True:
+            ok, image = self.capture.read()
+            stamp = time.monotonic()
+            with self.lock:
+                if not ok:
+                    self.done = True
+                    self.fresh.notify()
+                    return
+                if self.frame is not None:
+                    self.skipped += 1
+                self.frame = (image, stamp)
+                self.fresh.notify()
+
+    def take(self):
+        """(BGR image, capture time) of the newest frame, waiting for one; None when the source has ended."""
+        with self.lock:
+            while self.frame is None and not self.done:
+                self.fresh.wait()
+            frame, self.frame = self.frame, None
+            return frame
+
+
+class _Sequential:
+    """Every frame of a video file, in order, with the file's timestamps."""
+
+    def __init__(self, capture):
+        import cv2
+
+        self.capture, self.skipped, self.cv2, self.count = capture, 0, cv2, 0
+        self.fps = capture.get(cv2.CAP_PROP_FPS) or 30.0
+        self.last = -np.inf
+
+    def take(self):
+        ok, image = self.capture.read()
+        if not ok:
+            return None
+        stamp = self.capture.get(self.cv2.CAP_PROP_POS_MSEC) / 1000.0
+        if not stamp > self.last:  # a container without usable times: frame number / fps
+            stamp = max(self.last + 1e-6, self.count / self.fps)
+        self.last, self.count = stamp, self.count + 1
+        return image, stamp
+
+
+def open_source(source):
+    """A frame reader for a device index, a device path, a stream URL (newest frame) or a video file (every
+    frame), and whether it is live."""
+    import cv2
+
+    from ..errors import InputError
+
+    live = not Path(source).is_file()
+    capture = cv2.VideoCapture(int(source) if source.isdigit() else source)
+    if not capture.isOpened():
+        raise InputError(f"--camera {source}: OpenCV cannot open it (a device index, a device path, a video or a URL)")
+    return (_Newest(capture) if live else _Sequential(capture)), live
+
+
+def run_camera(args, options):
+    """Localize until the source ends, --max-frames, or Ctrl-C; one flushed TUM line per estimate."""
+    import cv2
+
+    from .. import se3
+    from ..localizer import Localizer
+    from ..onnx_models import load_models
+
+    models = load_models(args.models, provider=args.provider)
+    reader, live = open_source(args.camera)
+    localizer = Localizer(models, options, lag=args.lag)
+    latencies, frames, interrupted = [], 0, False
+    start = None
+
+    def line(estimate):
+        t, q = se3.to_quaternion(estimate.pose, order="xyzw")
+        return f"{estimate.timestamp:.9f} " + " ".join(f"{v:.9f}" for v in (*t, *q)) + "\n"
+
+    with open(args.output, "w") as out:
+        out.write("# timestamp tx ty tz qx qy qz qw\n")
+        out.flush()
+        try:
+            while args.max_frames is None or frames < args.max_frames:
+                frame = reader.take()
+                if frame is None:
+                    break
+                image, stamp = frame
+                start = stamp if start is None else start
+                began = time.perf_counter()
+                estimate = localizer.step(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), stamp - start if live else stamp)
+                written = estimate.lagged if args.lag else estimate
+                if written is not None:
+                    out.write(line(written))
+                    out.flush()
+                latencies.append(time.perf_counter() - began)  # networks, filter and the written line
+                frames += 1
+        except KeyboardInterrupt:
+            interrupted = True
+        if args.lag and frames:  # the last frames, smoothed to the end
+            tail = localizer.finish()
+            for k in range(max(0, frames - args.lag), frames):
+                pose = tail.poses[k]
+                t, q = se3.to_quaternion(pose, order="xyzw")
+                out.write(f"{tail.timestamps[k]:.9f} " + " ".join(f"{v:.9f}" for v in (*t, *q)) + "\n")
+            out.flush()
+    ms = np.asarray(latencies) * 1e3
+    how = (
+        "stopped by Ctrl-C"
+        if interrupted
+        else "the source ended"
+        if args.max_frames is None or frames < args.max_frames
+        else "--max-frames reached"
+    )
+    print(f"{args.camera}: {frames} frames localized ({how}); wrote {args.output}")
+    if reader.skipped:
+        print(f"{reader.skipped} frames arrived while one was being localized and were skipped (the newest was taken)")
+    if len(ms):
+        print(f"latency per frame: median {np.median(ms):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms")
+    return 0

@@ -1,0 +1,309 @@
+"""Online localization: one frame at a time, as a robot or a phone sees them.
+
+:class:`Localizer` runs the networks on each new image (the encoder once; the previous frame's code is
+kept for the RPR) and advances the same filter as :func:`vkfpos_filter.fusion.filter_sequence`: the
+compiled EKF step, or the constant-velocity prior for an APR alone, with the same options and noise
+modes (``noise="adaptive"`` refits at the same frames, on the frames seen so far). Given the same
+network outputs, ``step`` over a sequence gives the offline filter's poses (to 1e-9).
+
+With ``lag=L`` each step also returns the smoothed estimate of the frame L back (``Estimate.lagged``):
+the RTS smoother run backwards over the last L + 1 frames only, which is exactly what the smoother over
+every frame seen so far gives for that frame (the backward pass from frame k reaches frame k - L
+through frames k - L .. k alone), at a cost bounded by L per step. ``finish()`` smooths the whole
+sequence as :func:`vkfpos_filter.fusion.smooth_sequence` does.
+
+A frame whose image is late (timestamp not after the last) is refused; skipped frames need nothing: the
+RPR runs on the pair (previous frame seen, new frame) and spans the gap.
+"""
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import fusion
+from .errors import InputError
+from .onnx_models import decode_outputs, preprocess, same_preprocessing
+from .predictions import PRIOR_LOG_VAR, Predictions
+
+__all__ = ["Localizer", "Estimate"]
+
+
+@dataclass(frozen=True, repr=False)
+class Estimate:
+    """The estimate of one frame.
+
+    Attributes
+    ----------
+    index : int
+        Frame number, from 0 (since the last ``reset``).
+    timestamp : float
+        Seconds, as given to ``step``.
+    pose : ndarray of shape (4, 4)
+        T_wc.
+    cov : ndarray of shape (6, 6)
+        Covariance in the right tangent (rho, theta).
+    accepted : bool
+        Whether this frame's APR update passed the gate.
+    nis : float
+        Its NIS (NaN without an update).
+    lagged : Estimate or None
+        With ``lag=L``: the smoothed estimate of frame ``index - L`` (None for the first L frames).
+    """
+
+    index: int
+    timestamp: float
+    pose: np.ndarray
+    cov: np.ndarray
+    accepted: bool
+    nis: float
+    lagged: "Estimate | None" = None
+
+    def __repr__(self):
+        t = self.pose[:3, 3]
+        lagged = "" if self.lagged is None else f", lagged=frame {self.lagged.index}"
+        return (
+            f"Estimate(index={self.index}, timestamp={self.timestamp:.6f}, position=[{t[0]:.4f}, {t[1]:.4f}, "
+            f"{t[2]:.4f}], sigma_t={np.sqrt(np.trace(self.cov[:3, :3])):.4f} m, accepted={self.accepted}{lagged})"
+        )
+
+
+class Localizer:
+    """Frame-by-frame localization with ONNX models (see the module notes).
+
+    Parameters
+    ----------
+    models : Models
+        From :func:`vkfpos_filter.onnx_models.load_models` (shared-encoder or full; an APR alone runs the
+        constant-velocity prior).
+    options : FilterOptions, optional
+        As for :func:`vkfpos_filter.fusion.filter_sequence`; ``**changes`` change fields of it.
+    lag : int
+        Also return the smoothed estimate of the frame this many frames back (0: none).
+    """
+
+    def __init__(self, models, options=None, *, lag=0, **changes):
+        self.models = models
+        self.options = fusion._options(options, changes)
+        if int(lag) != lag or lag < 0:
+            raise InputError(f"`lag` must be a whole number >= 0, got {lag!r}")
+        self.lag = int(lag)
+        if self.options.estimator != "ekf":
+            raise InputError("Localizer runs the compiled EKF: estimator='ekf'")
+        self._own_rpr = (
+            models.has_rpr and not models.shared and not same_preprocessing(models.image_spec, models.rpr.spec)
+        )
+        self.reset()
+
+    def reset(self):
+        """Forget every frame: the next ``step`` starts a new sequence."""
+        self._frames = {"timestamps": [], "apr_pose": [], "apr_log_var": [], "rpr_pose": [], "rpr_log_var": []}
+        self._previous_code = None
+        self._state = None
+        self._window = deque(maxlen=self.lag + 1)
+        self._rejections = 0
+        self._scales = (self.options.apr_scale, self.options.rpr_scale)
+        self._noise = None
+        self._acceleration = tuple(self.options.acceleration)
+        self._refits = fusion._refit_frames(2**62)
+
+    def __len__(self):
+        return len(self._frames["timestamps"])
+
+    def step(self, image, timestamp):
+        """Localize one RGB uint8 image (H, W, 3) taken at ``timestamp`` (s): the frame's :class:`Estimate`."""
+        t = float(timestamp)
+        times = self._frames["timestamps"]
+        if not np.isfinite(t) or (times and t <= times[-1]):
+            raise InputError(f"timestamp {timestamp!r} must be finite and after the previous frame's {times[-1]!r}"
+                             if times else f"timestamp {timestamp!r} must be finite")  # fmt: skip
+        self._observe(image, t)
+        k = len(self) - 1
+        if k in self._refits[:1] and self.options.noise == "adaptive":
+            self._refit(k)
+        if self.models.has_rpr:
+            estimate = self._ekf_step(k)
+        else:
+            estimate = self._cv_step(k)
+        return estimate
+
+    def predictions(self):
+        """The frames seen so far as :class:`~vkfpos_filter.predictions.Predictions`."""
+        f = self._frames
+        n = len(self)
+        if n == 0:
+            raise InputError("no frames yet")
+        rpr = f["rpr_pose"] if self.models.has_rpr else None
+        return Predictions(
+            timestamps=np.array(f["timestamps"]),
+            apr_pose=np.array(f["apr_pose"]),
+            apr_log_var=None if f["apr_log_var"][0] is None else np.array(f["apr_log_var"]),
+            rpr_pose=None if rpr is None else np.array(rpr).reshape(n - 1, 6),
+            rpr_log_var=None if rpr is None or n < 2 or f["rpr_log_var"][0] is None else np.array(f["rpr_log_var"]),
+            source="Localizer",
+        )
+
+    def finish(self):
+        """The whole sequence so far, smoothed (:func:`~vkfpos_filter.fusion.smooth_sequence`): a Trajectory."""
+        return fusion.smooth_sequence(self.predictions(), self.options)
+
+    # the networks
+
+    def _observe(self, image, t):
+        models = self.models
+        x = preprocess(image, models.image_spec)[None]
+        code = models.encode(x)
+        pose, log_var = decode_outputs(*models.absolute(code), models.apr_spec)
+        f = self._frames
+        f["timestamps"].append(t)
+        f["apr_pose"].append(pose[0])
+        f["apr_log_var"].append(None if log_var is None else log_var[0])
+        if models.has_rpr:
+            rpr_code = preprocess(image, models.rpr.spec)[None] if self._own_rpr else code
+            if self._previous_code is not None:
+                rpose, rlog = decode_outputs(*models.relative(self._previous_code, rpr_code), models.rpr_spec)
+                f["rpr_pose"].append(rpose[0])
+                f["rpr_log_var"].append(None if rlog is None else rlog[0])
+            self._previous_code = rpr_code
+
+    def _variances(self, network, k, scale):
+        """Scaled variances of frame k's APR or step k's RPR, as fusion._variances computes them."""
+        log_var = self._frames[f"{network}_log_var"][k]
+        if log_var is None:
+            log_var = np.asarray(PRIOR_LOG_VAR[network], float)
+        return fusion._variances([np.asarray(log_var)[None]], scale)[0, 0]
+
+    # the EKF with an RPR
+
+    def _ekf_step(self, k):
+        from ._kernels.ekf import ekf_start_into, ekf_step_into, step_scratch
+
+        if self._state is None:
+            self._scratch = step_scratch()
+        apr_scale, rpr_scale = self._scales
+        f = self._frames
+        apr_pose = np.ascontiguousarray(f["apr_pose"][k], float)
+        apr_var = np.ascontiguousarray(self._variances("apr", k, apr_scale))
+        x, p = np.empty((4, 4)), np.empty((6, 6))
+        if k == 0:
+            ekf_start_into(apr_pose, apr_var, x, p, self._scratch[2], self._scratch[3])
+            ok, nis = True, np.nan
+            x_prior, p_prior, F, Q = x.copy(), p.copy(), np.eye(6), np.zeros((6, 6))
+        else:
+            x_prev, p_prev = self._state
+            x_prior, p_prior, F, Q = np.empty((4, 4)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+            rpr_pose = np.ascontiguousarray(f["rpr_pose"][k - 1], float)
+            rpr_var = np.ascontiguousarray(self._variances("rpr", k - 1, rpr_scale))
+            ok, nis = ekf_step_into(
+                x_prev, p_prev, rpr_pose, rpr_var, apr_pose, apr_var, self.options.threshold,
+                int(self.options.iterations), x, p, x_prior, p_prior, F, Q, *self._scratch,
+            )  # fmt: skip
+            self._rejections = 0 if ok else self._rejections + 1
+            reinit = self.options.reinit_after
+            if reinit is not None and self._rejections >= reinit:
+                ekf_start_into(apr_pose, apr_var, x, p, self._scratch[2], self._scratch[3])
+                self._rejections = 0
+        self._state = (x, p)
+        self._window.append((x, p, x_prior, p_prior, F, Q))
+        estimate = Estimate(k, f["timestamps"][k], x.copy(), p.copy(), bool(ok), float(nis))
+        return self._with_lagged(estimate, k)
+
+    def _with_lagged(self, estimate, k):
+        if self.lag == 0 or k < self.lag:
+            return estimate
+        if self.models.has_rpr:
+            from ._kernels.smoother import rts_smooth
+
+            X, P, X_prior, P_prior, F, Q = (np.stack(a)[None] for a in zip(*self._window, strict=True))
+            Xs, Ps = rts_smooth(X, P, X_prior, P_prior, F, Q)
+            pose, cov = Xs[0, 0], Ps[0, 0]
+        else:
+            from .constant_velocity import CVPass, cv_smooth
+
+            X, v, P, X_prior, v_prior, P_prior, F, Q = (np.stack(a)[None] for a in zip(*self._window, strict=True))
+            nothing = np.zeros((1, len(self._window)))
+            window = CVPass(X, v, P, nothing, nothing.astype(bool), np.zeros(1), X_prior, v_prior, P_prior, F, Q)
+            Xs, _, Ps = cv_smooth(window)
+            pose, cov = Xs[0, 0], Ps[0, 0, :6, :6]
+        i = k - self.lag
+        lagged = Estimate(i, self._frames["timestamps"][i], pose, cov, bool(estimate.accepted), float("nan"))
+        return Estimate(**{**estimate.__dict__, "lagged": lagged})
+
+    # the constant-velocity prior for an APR alone
+
+    def _cv_step(self, k):
+        from ._kernels.lie import pose_inputs
+        from .constant_velocity import _initial_covariance, cv_predict, cv_update
+
+        f = self._frames
+        apr_scale = self._scales[0]
+        Z, R = pose_inputs(np.asarray(f["apr_pose"][k], float)[None, None],
+                           self._variances("apr", k, apr_scale)[None, None])  # fmt: skip
+        Z, R = Z[:, 0], R[:, 0]
+        if k == 0:
+            x, vel, cov = Z.copy(), np.zeros((1, 6)), _initial_covariance(1)
+            F, Q = np.eye(12)[None], np.zeros((1, 12, 12))
+        else:
+            x, vel, cov = self._state
+            dt = np.array([f["timestamps"][k] - f["timestamps"][k - 1]])
+            x, cov, F, Q = cv_predict(x, vel, cov, dt, np.asarray(self._acceleration, float)[None])
+        x_prior, v_prior, p_prior = x.copy(), vel.copy(), cov.copy()
+        x, vel, cov, nis, ok, _ = cv_update(x, vel, cov, Z, R, np.ones(1, bool), self.options.threshold)
+        self._rejections = 0 if ok[0] else self._rejections + 1
+        reinit = self.options.reinit_after
+        if reinit is not None and self._rejections >= reinit:
+            x, vel = Z.copy(), np.zeros((1, 6))
+            cov = _initial_covariance(1)
+            cov[:, :6, :6] = R
+            self._rejections = 0
+        self._state = (x, vel, cov)
+        self._window.append((x[0], vel[0], cov[0], x_prior[0], v_prior[0], p_prior[0], F[0], Q[0]))
+        estimate = Estimate(k, f["timestamps"][k], x[0].copy(), cov[0, :6, :6].copy(), bool(ok[0]), float(nis[0]))
+        return self._with_lagged(estimate, k)
+
+    # adaptive noise: the offline filter's causal refits
+
+    def _refit(self, k):
+        """At refit frame k: learn on frames 0 .. k - 1 as the offline causal filter does, then re-filter them
+        with what was learned, so that frame k continues from the same state as offline."""
+        self._refits.pop(0)
+        p = self.predictions()
+        prefix = Predictions(
+            p.timestamps[:k], p.apr_pose[:k], None if p.apr_log_var is None else p.apr_log_var[:k],
+            None if p.rpr_pose is None else p.rpr_pose[: k - 1],
+            None if p.rpr_log_var is None else p.rpr_log_var[: k - 1], source="Localizer",
+        )  # fmt: skip
+        from .gaussian import variance_scale
+
+        if self.models.has_rpr:
+            apr, valid, rpr = fusion._vector_inputs([prefix], 1.0, 1.0)
+            apr_scale, rpr_scale = self._scales
+            ratio = tuple(variance_scale(rpr_scale)[[0, 3]] / variance_scale(apr_scale)[[0, 3]])
+            previous = self._noise if self._noise is not None and self._noise.identified else None
+            self._noise = fusion._learned_scales(apr, valid, rpr, self.options, ratio, previous)
+            self._scales = (self._noise.apr, self._noise.rpr)
+            run = self.options.with_changes(apr_scale=self._noise.apr, rpr_scale=self._noise.rpr)
+            forward = fusion._forward(fusion._rescaled(apr, self._noise.apr), valid,
+                                      fusion._rescaled(rpr, self._noise.rpr), run, False)  # fmt: skip
+            self._state = (np.ascontiguousarray(forward.X[0, -1]), np.ascontiguousarray(forward.P[0, -1]))
+            accepted = forward.accepted[0]
+        else:
+            from ._kernels.constant_velocity import cv_forward
+            from ._kernels.lie import pose_inputs
+            from .constant_velocity import learn_motion_noise
+
+            apr, valid, _ = fusion._vector_inputs([prefix], self.options.apr_scale, None)
+            Z, R = pose_inputs(*apr)
+            dt = np.diff(prefix.timestamps)[None]
+            noise = learn_motion_noise(Z, R, valid, dt, self.options.acceleration, threshold=self.options.threshold)
+            given = variance_scale(self.options.apr_scale)[[0, 3]]
+            self._acceleration = noise.acceleration
+            self._scales = (tuple(given * np.asarray(noise.apr)), self._scales[1])  # on top of the options'
+            R = fusion._scaled_blocks(R, noise.apr)
+            run = {"threshold": self.options.threshold, "reinit_after": self.options.reinit_after}
+            forward = cv_forward(Z, R, valid, dt, noise.acceleration, **run)
+            self._state = (forward.X[:, -1], forward.v[:, -1], forward.P[:, -1])
+            accepted = forward.accepted[0]
+        trailing = len(accepted) - 1 - int(np.flatnonzero(accepted)[-1])  # rejected updates since the last one
+        reinit = self.options.reinit_after
+        self._rejections = trailing % reinit if reinit else trailing

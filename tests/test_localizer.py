@@ -1,0 +1,139 @@
+"""Online localization: `Localizer.step` against the offline filter and smoother, an APR alone, gaps, and
+`vkfpos run --camera` on a video file (flushed lines, Ctrl-C)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import _onnx_models as build
+import cv2
+import numpy as np
+import pytest
+
+from vkfpos_filter import InputError
+from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.fusion import filter_sequence, smooth_sequence
+from vkfpos_filter.localizer import Localizer
+from vkfpos_filter.onnx_models import load_models
+from vkfpos_filter.pipeline import predict
+from vkfpos_filter.predictions import Predictions
+
+
+@pytest.fixture(scope="module")
+def demo():
+    return load_models(DEMO_MODELS), demo_sequence(100, 11, (128, 96))
+
+
+def _steps(localizer, sequence, frames=None):
+    frames = range(len(sequence)) if frames is None else frames
+    return [localizer.step(sequence.read_image(i), sequence.timestamps[i]) for i in frames]
+
+
+@pytest.mark.parametrize("noise", ["fixed", "adaptive"])
+def test_step_by_step_equals_the_offline_filter(demo, noise):
+    models, sequence = demo
+    offline = filter_sequence(predict(sequence, models, batch=1, progress=False), noise=noise)  # refits at 40, 80
+    estimates = _steps(Localizer(models, noise=noise), sequence)
+    assert [e.index for e in estimates] == list(range(100))
+    assert np.abs(np.stack([e.pose for e in estimates]) - offline.poses).max() <= 1e-9
+    assert np.abs(np.stack([e.cov for e in estimates]) - offline.covs).max() <= 1e-9
+    assert [e.accepted for e in estimates] == list(offline.accepted)
+
+
+def test_fixed_lag_equals_the_smoother_over_the_frames_seen_so_far(demo):
+    models, sequence = demo
+    localizer = Localizer(models, noise="fixed", lag=12)
+    estimates = _steps(localizer, sequence, range(60))
+    assert all(e.lagged is None for e in estimates[:12]) and len(localizer._window) == 13  # a bounded window
+    p = localizer.predictions()
+    for k in (12, 35, 59):
+        seen = Predictions(p.timestamps[: k + 1], p.apr_pose[: k + 1], p.apr_log_var[: k + 1], p.rpr_pose[:k],
+                           p.rpr_log_var[:k])  # fmt: skip
+        smoothed = smooth_sequence(seen, noise="fixed")
+        lagged = estimates[k].lagged
+        assert lagged.index == k - 12 and lagged.timestamp == p.timestamps[k - 12]
+        assert np.abs(lagged.pose - smoothed.poses[k - 12]).max() <= 1e-9
+        assert np.abs(lagged.cov - smoothed.covs[k - 12]).max() <= 1e-9
+    whole = localizer.finish()
+    assert np.abs(whole.poses - smooth_sequence(p, noise="fixed").poses).max() == 0.0
+
+
+def test_skipped_frames_are_bridged_by_the_rpr_and_late_ones_refused(demo):
+    models, sequence = demo
+    kept = list(range(0, 100, 2)) + [99]
+    localizer = Localizer(models, noise="fixed")
+    estimates = _steps(localizer, sequence, kept)
+    p = localizer.predictions()
+    assert len(p) == len(kept) and p.rpr_pose.shape == (len(kept) - 1, 6)
+    errors = [np.linalg.norm(e.pose[:3, 3] - sequence.poses[i][:3, 3]) for e, i in zip(estimates, kept, strict=True)]
+    assert np.isfinite(errors).all() and np.median(errors) < 1.0
+    with pytest.raises(InputError, match="after the previous frame"):
+        localizer.step(sequence.read_image(0), sequence.timestamps[50])
+    localizer.reset()
+    assert len(localizer) == 0 and localizer.step(sequence.read_image(0), 0.0).index == 0
+
+
+@pytest.mark.parametrize("noise", ["fixed", "adaptive"])
+def test_an_apr_alone_runs_the_constant_velocity_prior_online(tmp_path, demo, noise):
+    _, sequence = demo
+    folder = tmp_path / "models"
+    folder.mkdir()
+    build.encoder(folder / "encoder.onnx")
+    build.apr_head(folder / "apr_head.onnx")
+    models = load_models(folder)
+    offline = filter_sequence(predict(sequence, models, batch=1, progress=False), noise=noise)
+    estimates = _steps(Localizer(models, noise=noise, lag=5), sequence)
+    assert np.abs(np.stack([e.pose for e in estimates]) - offline.poses).max() <= 1e-9
+    assert estimates[-1].lagged.index == 94
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    """A 1200-frame video of the demo room (100 frames played 12 times)."""
+    path = tmp_path_factory.mktemp("video") / "room.avi"
+    sequence = demo_sequence(100, 12, (128, 96))
+    frames = [cv2.cvtColor(sequence.read_image(i), cv2.COLOR_RGB2BGR) for i in range(100)]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, (128, 96))
+    for _ in range(12):
+        for frame in frames:
+            writer.write(frame)
+    writer.release()
+    return path
+
+
+def test_camera_writes_one_flushed_line_per_frame_and_a_complete_file_on_ctrl_c(video, tmp_path):
+    out = tmp_path / "live.tum"
+    command = [sys.executable, "-m", "vkfpos_filter", "run", "--models", str(DEMO_MODELS), "--camera", str(video),
+               "-o", str(out), "--noise", "fixed"]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        if out.is_file() and len(out.read_text().splitlines()) > 30:  # lines arrive while it runs
+            break
+        time.sleep(0.005)
+    assert process.poll() is None, process.communicate()
+    os.kill(process.pid, signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=60)
+    assert process.returncode == 0, stderr
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("#") and 30 < len(lines) - 1 < 1200
+    assert all(len(line.split()) == 8 for line in lines[1:])  # complete lines only
+    assert "stopped by Ctrl-C" in stdout and "latency per frame: median" in stdout
+
+
+def test_camera_with_max_frames_and_lag(video, tmp_path, capsys):
+    from vkfpos_filter.cli import main
+
+    out = tmp_path / "lagged.tum"
+    assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(video), "-o", str(out), "--max-frames",
+                 "50", "--lag", "8", "--noise", "fixed"]) == 0  # fmt: skip
+    lines = out.read_text().splitlines()[1:]
+    assert len(lines) == 50 and "--max-frames reached" in capsys.readouterr().out
+    times = [float(line.split()[0]) for line in lines]
+    assert times == sorted(times) and len(set(times)) == 50
+    assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(Path(video).with_name("none.avi")),
+                 "-o", str(out)]) == 1  # fmt: skip
+    assert "OpenCV cannot open it" in capsys.readouterr().err
