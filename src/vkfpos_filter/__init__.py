@@ -11,11 +11,53 @@ Conventions (used everywhere in the library)
 - The networks' pose vector is ``(t, phi)``: translation and rotation vector of
   ``T_wc``; it is not the SE(3) logarithm.
 - Quaternion order is always named (``order="wxyz"`` or ``order="xyzw"``).
+
+
+The main entry points import from here (``from vkfpos_filter import Localizer, filter_sequence``); they
+load their modules on first use, so that ``import vkfpos_filter`` stays light.
 """
+
+import importlib
 
 from . import se3, so3
 from .errors import FileFormatError, InputError, ModelError, VkfposError
 
 __version__ = "0.1.0"
 
-__all__ = ["so3", "se3", "VkfposError", "InputError", "FileFormatError", "ModelError", "__version__"]
+#: Public name -> the module that defines it (imported on first access).
+_ENTRY_POINTS = {
+    "Localizer": "localizer",
+    "Estimate": "localizer",
+    "EKF": "ekf",
+    "FilterOptions": "options",
+    "filter_sequence": "fusion",
+    "smooth_sequence": "fusion",
+    "learn_noise": "fusion",
+    "single_shot": "fusion",
+    "dead_reckoning": "fusion",
+    "localize": "pipeline",
+    "predict": "pipeline",
+    "load_models": "onnx_models",
+    "Predictions": "predictions",
+    "load_predictions": "predictions",
+    "save_predictions": "predictions",
+    "open_dataset": "datasets",
+    "evaluate": "evaluation",
+    "Trajectory": "trajectory",
+    "read_trajectory": "trajectory_io",
+    "write_trajectory": "trajectory_io",
+}
+
+__all__ = ["so3", "se3", "VkfposError", "InputError", "FileFormatError", "ModelError", "__version__", *_ENTRY_POINTS]
+
+
+def __getattr__(name):
+    if name in _ENTRY_POINTS:
+        value = getattr(importlib.import_module(f".{_ENTRY_POINTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'vkfpos_filter' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import fusion
 from .errors import InputError
+from .gaussian import variance_scale
 from .onnx_models import decode_outputs, preprocess, same_preprocessing
 from .predictions import PRIOR_LOG_VAR, Predictions
 
@@ -106,6 +107,7 @@ class Localizer:
         self._noise = None
         self._acceleration = tuple(self.options.acceleration)
         self._refits = fusion._refit_frames(2**62)
+        self._factors = {}
 
     def __len__(self):
         return len(self._frames["timestamps"])
@@ -167,11 +169,16 @@ class Localizer:
             self._previous_code = rpr_code
 
     def _variances(self, network, k, scale):
-        """Scaled variances of frame k's APR or step k's RPR, as fusion._variances computes them."""
+        """Scaled variances of frame k's APR or step k's RPR, as fusion._variances computes them (exp, then
+        the per-axis factors of ``scale``)."""
         log_var = self._frames[f"{network}_log_var"][k]
         if log_var is None:
             log_var = np.asarray(PRIOR_LOG_VAR[network], float)
-        return fusion._variances([np.asarray(log_var)[None]], scale)[0, 0]
+        if self._factors.get(network, (None,))[0] != scale:
+            per_axis = variance_scale(scale)
+            self._factors[network] = (scale, per_axis[[0, 3]], np.ascontiguousarray(per_axis))
+        _, per_block, per_axis = self._factors[network]
+        return np.exp(log_var) * (per_block if len(log_var) == 2 else per_axis)
 
     # the EKF with an RPR
 
@@ -273,8 +280,6 @@ class Localizer:
             None if p.rpr_pose is None else p.rpr_pose[: k - 1],
             None if p.rpr_log_var is None else p.rpr_log_var[: k - 1], source="Localizer",
         )  # fmt: skip
-        from .gaussian import variance_scale
-
         if self.models.has_rpr:
             apr, valid, rpr = fusion._vector_inputs([prefix], 1.0, 1.0)
             apr_scale, rpr_scale = self._scales

@@ -54,6 +54,7 @@ def _session(path, provider=None, threads=None):
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.intra_op_num_threads = threads or os.cpu_count() or 1
     options.inter_op_num_threads = 1
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # idle threads sleep, not spin
     available = ort.get_available_providers()
     if provider is None:
         providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in available]
@@ -79,6 +80,7 @@ class OnnxModel:
         try:
             metadata = dict(self.session.get_modelmeta().custom_metadata_map)
             self.spec = ModelSpec.from_metadata(metadata, self.path)
+            self.outputs = self.spec.outputs  # the names, in order (computed once: read on every call)
             self._check_io()
         except UnicodeDecodeError as error:  # a corrupt file's metadata or tensor names
             raise ModelError(
@@ -93,7 +95,7 @@ class OnnxModel:
         self.static_batch = batches.pop() if batches else None
 
     def _run(self, inputs):
-        names = list(self.spec.outputs)
+        names = list(self.outputs)
         try:
             return self.session.run(names, inputs)
         except Exception as error:  # onnxruntime raises its own exception types
@@ -106,6 +108,8 @@ class OnnxModel:
         inputs = {k: np.ascontiguousarray(v, np.float32) for k, v in inputs.items()}
         n = len(next(iter(inputs.values())))
         chunk = self.static_batch or n
+        if chunk == n:  # one call: no chunks to join
+            return dict(zip(self.outputs, self._check_outputs(self._run(inputs), n), strict=True))
         parts = []
         for start in range(0, n, chunk):
             rows = {k: v[start : start + chunk] for k, v in inputs.items()}
@@ -114,11 +118,11 @@ class OnnxModel:
                 rows = {k: np.concatenate([v, np.repeat(v[-1:], short, axis=0)]) for k, v in rows.items()}
             parts.append([out[: chunk - short] for out in self._check_outputs(self._run(rows), chunk)])
         outputs = [np.concatenate(column) for column in zip(*parts, strict=True)]
-        return dict(zip(self.spec.outputs, outputs, strict=True))
+        return dict(zip(self.outputs, outputs, strict=True))
 
     def _check_outputs(self, outputs, n):
         """Each output must have one finite row per input row (and 6 pose columns)."""
-        for name, out in zip(self.spec.outputs, outputs, strict=True):
+        for name, out in zip(self.outputs, outputs, strict=True):
             if out.ndim != 2 or out.shape[0] != n:
                 raise ModelError(
                     f"{self.path}: output {name!r} has shape {out.shape} for {n} inputs, expected ({n}, K)"
@@ -130,8 +134,8 @@ class OnnxModel:
                     f"{self.path}: output 'log_var' has {out.shape[1]} columns but metadata "
                     f"{PREFIX}log_var={self.spec.log_var}"
                 )
-            bad = ~np.isfinite(out).all(axis=1)
-            if bad.any():
+            if not np.isfinite(out).all():
+                bad = ~np.isfinite(out).all(axis=1)
                 raise ModelError(
                     f"{self.path}: output {name!r} is NaN or inf on input row {int(np.flatnonzero(bad)[0])}"
                 )
@@ -364,7 +368,7 @@ def decode_outputs(pose, log_var, spec):
     log_var = np.asarray(log_var, dtype=np.float64).copy()
     log_std2 = 2.0 * np.log(std)
     log_rot = 2.0 * np.log(rotation_scale)
-    if log_var.shape[1] == 2 and not np.allclose(std, std[0]):
+    if log_var.shape[1] == 2 and np.any(np.abs(std - std[0]) > 1e-8 + 1e-5 * abs(std[0])):  # as np.allclose
         log_var = np.repeat(log_var, 3, axis=1)
     if log_var.shape[1] == 2:
         log_var[:, 0] += log_std2[0]

@@ -63,7 +63,7 @@ _REQUIRED = ("timestamps", "apr_pose")
 _OPTIONAL = ("rpr_pose", "apr_log_var", "rpr_log_var", "apr_valid", "gt_pose")
 
 
-@dataclass
+@dataclass(repr=False)
 class Predictions:
     """Absolute and relative pose predictions of one sequence (see the module table).
 
@@ -85,6 +85,16 @@ class Predictions:
 
     def __len__(self):
         return len(self.timestamps)
+
+    def __repr__(self):
+        from .trajectory import time_span
+
+        keys = [k for k in ("rpr_pose", "apr_log_var", "rpr_log_var", "gt_pose") if getattr(self, k) is not None]
+        valid = int(np.sum(self.apr_valid))
+        return (
+            f"Predictions({self.source!r}: {time_span(self.timestamps)}, {valid} with an APR; "
+            f"{', '.join(keys) or 'APR poses only'})"
+        )
 
     @property
     def has_rpr(self):

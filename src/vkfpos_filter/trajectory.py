@@ -9,7 +9,13 @@ from ._files import atomic_savez
 __all__ = ["Trajectory"]
 
 
-@dataclass
+def time_span(timestamps):
+    """'N frames, t0-t1 s' of timestamps (N,), for the short reprs."""
+    n = len(timestamps)
+    return f"{n} frames" + (f", {timestamps[0]:.3f}-{timestamps[-1]:.3f} s" if n else "")
+
+
+@dataclass(repr=False)
 class Trajectory:
     """Poses with covariances over time.
 
@@ -46,6 +52,14 @@ class Trajectory:
 
     def __len__(self):
         return len(self.timestamps)
+
+    def __repr__(self):
+        parts = [time_span(self.timestamps), "with covariances" if self.covs is not None else "no covariances"]
+        if self.nis is not None and np.isfinite(self.nis).any():
+            parts.append(f"{int(np.sum(self.accepted))} APR updates accepted")
+        if self.noise is not None:
+            parts.append(f"noise {type(self.noise).__name__}")
+        return f"Trajectory({', '.join(parts)})"
 
     def save_npz(self, path):
         """Write keys timestamps (N,), pose (N,4,4), cov (N,6,6), nis (N,), accepted (N,), atomically."""

@@ -68,7 +68,7 @@ def read_rgb(path):
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-@dataclass
+@dataclass(repr=False)
 class Sequence:
     """One sequence of frames.
 
@@ -93,6 +93,12 @@ class Sequence:
     image_paths: list = None
     stats: dict = field(default_factory=dict)
     _reader: object = field(default=None, repr=False)
+
+    def __repr__(self):
+        from ..trajectory import time_span
+
+        poses = "with poses" if self.poses is not None else "no poses"
+        return f"Sequence({self.name!r}: {time_span(np.asarray(self.timestamps))}, {poses})"
 
     def __len__(self):
         return len(self.timestamps)

@@ -1,0 +1,64 @@
+"""The public API: one flat import for the entry points, a light `import vkfpos_filter`, short reprs, and verbs
+that import only what they use."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+import vkfpos_filter
+from vkfpos_filter.predictions import save_predictions
+from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+
+
+def test_the_entry_points_import_from_the_top_level():
+    from vkfpos_filter import (  # noqa: F401
+        EKF,
+        FilterOptions,
+        Localizer,
+        Trajectory,
+        evaluate,
+        filter_sequence,
+        load_models,
+        load_predictions,
+        localize,
+        open_dataset,
+        smooth_sequence,
+    )
+
+    for name in vkfpos_filter.__all__:
+        assert getattr(vkfpos_filter, name) is not None, name
+    assert set(vkfpos_filter.__all__) <= set(dir(vkfpos_filter))
+
+
+def _modules_after(code):
+    result = subprocess.run([sys.executable, "-c", code + "\nimport sys; print(sorted(sys.modules))"],
+                            capture_output=True, text=True, check=True)  # fmt: skip
+    return set(eval(result.stdout.strip().splitlines()[-1]))
+
+
+def test_importing_the_package_loads_no_heavy_module():
+    loaded = _modules_after("import vkfpos_filter")
+    assert not {"vkfpos_filter.fusion", "numba", "onnxruntime", "matplotlib", "scipy.stats", "cv2"} & loaded
+
+
+def test_the_filter_verb_imports_neither_scipy_stats_nor_matplotlib(tmp_path):
+    t, T = handheld_trajectory(30, seed=1)
+    save_predictions(tmp_path / "p.npz", simulate_predictions(t, T, seed=2))
+    loaded = _modules_after(
+        f"from vkfpos_filter.cli import main; main(['filter', {str(tmp_path / 'p.npz')!r}, '-o', "
+        f"{str(tmp_path / 'o.tum')!r}, '--noise', 'fixed'])"
+    )
+    assert "vkfpos_filter.fusion" in loaded  # it did run
+    assert not {"scipy.stats", "matplotlib", "torch"} & loaded
+
+
+def test_reprs_are_short():
+    t, T = handheld_trajectory(400, seed=1)
+    p = simulate_predictions(t, T, seed=2)
+    trajectory = vkfpos_filter.filter_sequence(p, noise="fixed")
+    for value in (p, trajectory):
+        text = repr(value)
+        assert len(text) < 200 and "400 frames" in text, text
+    estimate = vkfpos_filter.Estimate(3, 0.1, np.eye(4), np.eye(6), True, 2.0)
+    assert len(repr(estimate)) < 200 and "index=3" in repr(estimate)
