@@ -45,8 +45,8 @@ def _summary():
     lines = {}
     for line in re.sub(r"\\\n\s*", " ", block).splitlines():
         match = re.match(r"vkfpos (\w+)", line)
-        if match:
-            lines[match.group(1)] = line
+        if match:  # a verb may have several lines (run INPUT, run --camera)
+            lines[match.group(1)] = lines.get(match.group(1), "") + " " + line
     return lines, text
 
 
