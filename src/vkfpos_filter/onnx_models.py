@@ -1,6 +1,7 @@
 """The ONNX plug-in: sessions that check the contract (:mod:`vkfpos_filter.contract`), model sets, OpenCV
 preprocessing and the decoding of the networks' outputs."""
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,6 +11,8 @@ import numpy as np
 
 from .contract import INPUT_RANKS, IO, MAX_SIDE, PREFIX, ROLES, ModelSpec, _article
 from .errors import ModelError
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "ModelSpec",
@@ -376,4 +379,25 @@ def decode_outputs(pose, log_var, spec):
     else:
         log_var[:, :3] += log_std2
         log_var[:, 3:] += log_rot
-    return pose, log_var
+    return pose, _within_range(log_var, spec)
+
+
+_clipped_roles = set()
+
+
+def _within_range(log_var, spec):
+    """Log-variances clipped into the accepted range (predictions.LOG_VAR_RANGE), with one warning per role:
+    an untrained or unusual head can leave it, and the filter treats the bounds as 'no information'."""
+    from .predictions import log_var_bounds
+
+    low, high = log_var_bounds(log_var.shape[1])
+    outside = (log_var < low) | (log_var > high)
+    if outside.any():
+        if spec.role not in _clipped_roles:
+            _clipped_roles.add(spec.role)
+            log.warning(
+                "the %s's log-variances leave the accepted range (%d of %d values here): clipped to it; "
+                "later clips are not reported", spec.role, int(outside.sum()), outside.size,
+            )  # fmt: skip
+        log_var = np.clip(log_var, low, high)
+    return log_var

@@ -1,0 +1,52 @@
+"""`vkfpos quantize`: static int8 quantization of a model set's image networks."""
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "quantize",
+        help="int8 copy of a model set (encoder or full models), with a report of speed and change",
+        description="Quantize the image models of MODELS (the encoder, or the full APR and RPR) to int8 with "
+        "onnxruntime's static QDQ quantization, calibrated on frames of DATASET preprocessed as each model "
+        "declares; heads are copied. Writes OUT (a new folder) with the metadata kept, and reports the speed "
+        "per frame, the feature cosine and the change in the APR's poses (and its error, with ground truth).",
+    )
+    parser.add_argument("models", metavar="MODELS", help="a folder of .onnx models")
+    parser.add_argument("-o", "--output", required=True, metavar="OUT", help="folder to write (new or empty)")
+    parser.add_argument(
+        "--calibration", required=True, metavar="DATASET", help="frames to calibrate on: anything open_dataset reads"
+    )
+    parser.add_argument("--frames", type=int, default=64, metavar="N", help="calibration frames (default 64)")
+    granularity = parser.add_mutually_exclusive_group()
+    granularity.add_argument(
+        "--per-channel", dest="per_channel", action="store_true", default=True, help="per-channel weights (default)"
+    )
+    granularity.add_argument(
+        "--per-tensor", dest="per_channel", action="store_false", help="per-tensor weights (default: per channel)"
+    )
+    parser.add_argument("--json", metavar="REPORT.json", help="also write the report as JSON")
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    from .._files import write_json
+    from ..datasets import open_dataset
+    from ..quantization import quantize_models
+    from ._common import refuse_overwrites
+
+    refuse_overwrites([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
+    sequence = open_dataset(args.calibration)[0]
+    report = quantize_models(args.models, args.output, sequence, frames=args.frames, per_channel=args.per_channel)
+    for name, entry in report["models"].items():
+        cosine = f", feature cosine {entry['feature_cosine']:.5f}" if "feature_cosine" in entry else ""
+        print(
+            f"{name}: {entry['fp32_ms_per_frame']:.2f} -> {entry['int8_ms_per_frame']:.2f} ms a frame "
+            f"({entry['speedup']:.2f}x){cosine}"
+        )
+    print(f"APR poses change by {report['apr_change_m']:.4f} m / {report['apr_change_deg']:.3f} deg (medians)")
+    if "apr_median_error_m" in report:
+        e = report["apr_median_error_m"]
+        print(f"APR median error: {e['fp32']:.4f} m (fp32), {e['int8']:.4f} m (int8)")
+    if args.json:
+        write_json(args.json, report)
+    print(f"wrote {args.output}")
+    return 0

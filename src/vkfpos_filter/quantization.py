@@ -1,0 +1,143 @@
+"""Static int8 quantization of a model set's image networks (``vkfpos quantize``), with onnxruntime's own
+tools, and what it changes.
+
+The encoder (or the full APR and RPR models) is quantized in QDQ form, u8 activations and s8 weights
+(per channel by default), calibrated on frames preprocessed exactly as each model declares; the heads
+stay float (their cost is a few small matrix products). The metadata is kept and ``vkfpos.quantized``
+says how the model was made, so ``vkfpos run --models OUT`` takes the result as it is.
+"""
+
+import dataclasses
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .contract import IMAGE_ROLES, PREFIX
+from .errors import InputError
+from .onnx_models import load_models, preprocess
+
+__all__ = ["quantize_models"]
+
+
+class _Frames:
+    """onnxruntime's CalibrationDataReader protocol over preprocessed frames: ``get_next`` -> feed dict."""
+
+    def __init__(self, feeds):
+        self.feeds = iter(feeds)
+
+    def get_next(self):
+        return next(self.feeds, None)
+
+
+def _feeds(model, images):
+    """Calibration feeds of an image model: one frame (or one consecutive pair) at a time, as it declares."""
+    x = [preprocess(image, model.spec)[None] for image in images]
+    if model.spec.role == "rpr":
+        return [{"image_prev": a, "image_curr": b} for a, b in zip(x[:-1], x[1:], strict=True)]
+    return [{"image": a} for a in x]
+
+
+def _quantize(model, images, target, per_channel):
+    import onnx
+    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    with tempfile.TemporaryDirectory() as scratch:
+        prepared = Path(scratch) / "prepared.onnx"
+        quant_pre_process(str(model.path), str(prepared))
+        quantized = Path(scratch) / "quantized.onnx"
+        quantize_static(
+            str(prepared), str(quantized), _Frames(_feeds(model, images)), quant_format=QuantFormat.QDQ,
+            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
+        )  # fmt: skip
+        result = onnx.load(str(quantized))
+    source = {p.key: p.value for p in onnx.load(str(model.path)).metadata_props}
+    source[PREFIX + "quantized"] = (
+        f"int8 static QDQ: u8 activations, s8 {'per-channel' if per_channel else 'per-tensor'} weights, "
+        f"calibrated on {len(images)} frames"
+    )
+    del result.metadata_props[:]
+    for key, value in source.items():
+        entry = result.metadata_props.add()
+        entry.key, entry.value = key, value
+    from ._files import atomic_open
+
+    with atomic_open(target, "wb") as file:
+        file.write(result.SerializeToString())
+
+
+def _per_frame_ms(model, feeds, repeat=3):
+    """Best-of-``repeat`` milliseconds per frame of a model over the feeds, one call a frame."""
+    best = np.inf
+    for _ in range(repeat):
+        began = time.perf_counter()
+        for feed in feeds:
+            model(**feed)
+        best = min(best, (time.perf_counter() - began) / len(feeds))
+    return 1e3 * best
+
+
+def quantize_models(source, target, sequence, *, frames=64, per_channel=True, progress=False):
+    """Quantize the image models of the set at ``source`` into the folder ``target``, calibrated on the
+    first ``frames`` frames of ``sequence`` (a dataset Sequence); heads are copied as they are.
+
+    Returns
+    -------
+    dict
+        Per quantized model: ``ms_per_frame`` (float, int8), ``speedup``; for an encoder the mean feature
+        cosine; for the set, on the calibration frames, the median change of the APR poses (m, deg) and,
+        where the sequence has poses, the median APR error of both sets.
+    """
+    from . import se3
+    from .metrics import rotation_errors, translation_errors
+    from .pipeline import predict
+
+    source, target = Path(source), Path(target)
+    if target.exists() and any(target.iterdir()):
+        raise InputError(f"{target} is not empty: quantized models go into an empty or new folder")
+    models = load_models(source, provider="CPUExecutionProvider")
+    count = min(frames, len(sequence))
+    if count < 8:
+        raise InputError(f"{sequence.name}: {len(sequence)} frames; calibration needs at least 8")
+    images = [sequence.read_image(i) for i in range(count)]
+    target.mkdir(parents=True, exist_ok=True)
+    files = [m for m in (models.encoder, models.apr_head, models.rpr_head, models.apr, models.rpr) if m is not None]
+    for model in files:
+        if model.spec.role in IMAGE_ROLES:
+            _quantize(model, images, target / model.path.name, per_channel)
+        else:
+            shutil.copyfile(model.path, target / model.path.name)
+    quantized = load_models(target, provider="CPUExecutionProvider")
+    report = {"frames": count, "per_channel": per_channel, "models": {}}
+    for model in files:
+        if model.spec.role not in IMAGE_ROLES:
+            continue
+        twin = getattr(quantized, model.spec.role)
+        feeds = _feeds(model, images)
+        fp32, int8 = _per_frame_ms(model, feeds), _per_frame_ms(twin, feeds)
+        entry = {"fp32_ms_per_frame": fp32, "int8_ms_per_frame": int8, "speedup": fp32 / int8}
+        if model.spec.role == "encoder":
+            a = np.concatenate([model(**f)["feature"] for f in feeds])
+            b = np.concatenate([twin(**f)["feature"] for f in feeds])
+            cosine = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-30)
+            entry["feature_cosine"] = float(np.mean(cosine))
+        report["models"][model.path.name] = entry
+    calibration = dataclasses.replace(
+        sequence,
+        timestamps=sequence.timestamps[:count],
+        poses=None if sequence.poses is None else sequence.poses[:count],
+        image_paths=None if sequence.image_paths is None else sequence.image_paths[:count],
+    )
+    p32, p8 = (predict(calibration, m, progress=progress) for m in (models, quantized))
+    T32, T8 = se3.from_pose_vector(p32.apr_pose), se3.from_pose_vector(p8.apr_pose)
+    report["apr_change_m"] = float(np.median(translation_errors(T8, T32)))
+    report["apr_change_deg"] = float(np.median(rotation_errors(T8, T32)))
+    if calibration.poses is not None:
+        report["apr_median_error_m"] = {
+            "fp32": float(np.median(translation_errors(T32, calibration.poses))),
+            "int8": float(np.median(translation_errors(T8, calibration.poses))),
+        }
+    return report

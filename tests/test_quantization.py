@@ -1,0 +1,100 @@
+"""`vkfpos quantize` on a small convolutional model set built with onnx.helper: the result keeps its metadata,
+runs through `vkfpos run`, and its predictions stay close to the float model's."""
+
+import _onnx_models as build
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper
+
+from vkfpos_filter.cli import main
+from vkfpos_filter.datasets import open_dataset
+from vkfpos_filter.datasets.synthetic import write_dataset
+from vkfpos_filter.onnx_models import load_models
+from vkfpos_filter.pipeline import predict
+from vkfpos_filter.trajectory_io import read_trajectory
+
+
+def _conv_encoder(path):
+    """image -> Conv 3x3 (8 channels) -> Relu -> Conv 3x3 (8) -> Relu -> mean over pixels: feature (N, 8)."""
+    rng = np.random.default_rng(0)
+    inits = [
+        build._const("w1", rng.normal(0, 0.5, (8, 3, 3, 3))),
+        build._const("b1", rng.normal(0, 0.1, 8)),
+        build._const("w2", rng.normal(0, 0.3, (8, 8, 3, 3))),
+        build._const("b2", rng.normal(0, 0.1, 8)),
+    ]
+    nodes = [
+        helper.make_node("Conv", ["image", "w1", "b1"], ["c1"], pads=[1, 1, 1, 1]),
+        helper.make_node("Relu", ["c1"], ["r1"]),
+        helper.make_node("Conv", ["r1", "w2", "b2"], ["c2"], pads=[1, 1, 1, 1]),
+        helper.make_node("Relu", ["c2"], ["r2"]),
+        helper.make_node("ReduceMean", ["r2"], ["feature"], axes=[2, 3], keepdims=0),
+    ]
+    meta = {"vkfpos.role": "encoder", "vkfpos.version": "1", **build.PREPROCESSING}
+    feature = helper.make_tensor_value_info("feature", TensorProto.FLOAT, ["N", 8])
+    return build._save(path, nodes, [build._image_input("image")], [feature], inits, meta)
+
+
+def _head(path, role, inputs):
+    rng = np.random.default_rng(1)
+    A, b = rng.normal(0, 0.5, (8, 6)), rng.normal(0, 0.1, 6)
+    nodes, inits = [], [build._const("A", A), build._const("b", b), build._const("Z", np.zeros((8, 2))),
+                        build._const("c", [-2.0, -5.0])]  # fmt: skip
+    source = inputs[0]
+    if len(inputs) == 2:
+        nodes.append(helper.make_node("Sub", [inputs[1], inputs[0]], ["d"]))
+        source = "d"
+    nodes += [
+        helper.make_node("Gemm", [source, "A", "b"], ["pose"]),
+        helper.make_node("Gemm", [source, "Z", "c"], ["log_var"]),
+    ]
+    ins = [helper.make_tensor_value_info(n, TensorProto.FLOAT, ["N", 8]) for n in inputs]
+    outs = [helper.make_tensor_value_info("pose", TensorProto.FLOAT, ["N", 6]),
+            helper.make_tensor_value_info("log_var", TensorProto.FLOAT, ["N", 2])]  # fmt: skip
+    return build._save(path, nodes, ins, outs, inits, {"vkfpos.role": role, **build.output_meta()})
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("q")
+    models = root / "fp32"
+    models.mkdir()
+    _conv_encoder(models / "encoder.onnx")
+    _head(models / "apr_head.onnx", "apr_head", ["feature"])
+    _head(models / "rpr_head.onnx", "rpr_head", ["feature_prev", "feature_curr"])
+    data = write_dataset(root / "data", frames=24, sequences=1, seed=3, size=(32, 24), progress=False)
+    return root, models, data
+
+
+def test_quantize_keeps_the_metadata_runs_and_stays_close(setup, capsys):
+    root, models, data = setup
+    out = root / "int8"
+    assert main(["quantize", str(models), "-o", str(out), "--calibration", str(data), "--frames", "16",
+                 "--json", str(root / "report.json")]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "encoder.onnx:" in printed and "feature cosine" in printed and "APR poses change by" in printed
+    encoder = onnx.load(str(out / "encoder.onnx"))
+    meta = {p.key: p.value for p in encoder.metadata_props}
+    assert meta["vkfpos.role"] == "encoder" and meta["vkfpos.resize"] == "exact=12x16"
+    assert "int8 static QDQ" in meta["vkfpos.quantized"]
+    assert any(node.op_type == "QuantizeLinear" for node in encoder.graph.node)
+    assert (out / "apr_head.onnx").read_bytes() == (models / "apr_head.onnx").read_bytes()  # heads copied
+    sequence = open_dataset(data)[0]
+    fp32, int8 = (predict(sequence, load_models(m), progress=False) for m in (models, out))
+    scale = np.abs(fp32.apr_pose).max()
+    assert np.abs(int8.apr_pose - fp32.apr_pose).max() < 0.05 * scale  # int8 rounding, nothing worse
+    assert np.abs(int8.rpr_pose - fp32.rpr_pose).max() < 0.05 * max(np.abs(fp32.rpr_pose).max(), 1e-3)
+    assert main(["run", "--models", str(out), str(data), "-o", str(root / "q.tum"), "--quiet"]) == 0
+    assert len(read_trajectory(root / "q.tum")) == 24
+
+
+def test_quantize_refuses_a_non_empty_target_and_too_few_frames(setup, capsys):
+    root, models, data = setup
+    (root / "full").mkdir(exist_ok=True)
+    (root / "full" / "x.onnx").write_bytes(b"")
+    assert main(["quantize", str(models), "-o", str(root / "full"), "--calibration", str(data)]) == 1
+    assert "is not empty" in capsys.readouterr().err
+    few = write_dataset(root / "few", frames=4, sequences=1, seed=3, size=(32, 24), progress=False)
+    assert main(["quantize", str(models), "-o", str(root / "new"), "--calibration", str(few)]) == 1
+    assert "calibration needs at least 8" in capsys.readouterr().err
