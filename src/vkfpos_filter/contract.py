@@ -93,14 +93,14 @@ class ModelSpec:
     """
 
     role: str
-    resize: tuple = None
-    crop: tuple = None
-    pixel_mean: np.ndarray = None
-    pixel_std: np.ndarray = None
-    rotation: str = None
-    log_var: str = None
-    translation_mean: np.ndarray = None
-    translation_std: np.ndarray = None
+    resize: tuple | None = None
+    crop: tuple | None = None
+    pixel_mean: np.ndarray | None = None
+    pixel_std: np.ndarray | None = None
+    rotation: str | None = None
+    log_var: str | None = None
+    translation_mean: np.ndarray | None = None
+    translation_std: np.ndarray | None = None
 
     @classmethod
     def from_metadata(cls, metadata, source):

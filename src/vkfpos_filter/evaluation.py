@@ -1,11 +1,18 @@
 """Evaluate an estimated trajectory against ground truth, the way `vkfpos eval` reports it."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import metrics
 from .errors import FileFormatError, InputError, VkfposError
 from .metrics import calibration_summary, nees, nis_summary
 from .trajectory_io import associate
+
+if TYPE_CHECKING:
+    from .trajectory import Trajectory
 
 __all__ = [
     "evaluate",
@@ -19,18 +26,18 @@ __all__ = [
 
 
 def evaluate(
-    estimate,
-    reference,
+    estimate: Trajectory,
+    reference: Trajectory,
     *,
-    align="none",
-    max_diff=0.01,
-    offset=0.0,
-    rpe_delta=1,
-    rpe_unit="frames",
-    n_align=None,
-    thresholds=metrics.DEFAULT_THRESHOLDS,
-    per_frame=False,
-):
+    align: str = "none",
+    max_diff: float = 0.01,
+    offset: float = 0.0,
+    rpe_delta: float = 1,
+    rpe_unit: str = "frames",
+    n_align: int | None = None,
+    thresholds: tuple = metrics.DEFAULT_THRESHOLDS,
+    per_frame: bool = False,
+) -> dict:
     """Errors of ``estimate`` against ``reference`` after timestamp association.
 
     Parameters

@@ -16,7 +16,10 @@ under WORKING_MEMORY. The adaptive filter and smoother peak at about 5.6 KB: the
 shared by the whole batch, so it runs at once.
 """
 
-from typing import NamedTuple
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple, overload
 
 import numpy as np
 
@@ -27,6 +30,10 @@ from .gaussian import pose_vector_covariance, tangent_covariance, variance_scale
 from .options import FilterOptions
 from .predictions import Predictions
 from .trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from ._typing import PredictionsBatch
+    from .noise import NoiseScales
 
 __all__ = ["filter_sequence", "smooth_sequence", "dead_reckoning", "single_shot", "learn_noise", "FIRST_REFIT"]
 
@@ -202,7 +209,7 @@ def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0), previous=N
     )  # fmt: skip
 
 
-def learn_noise(predictions, options=None, **changes):
+def learn_noise(predictions: PredictionsBatch, options: FilterOptions | None = None, **changes) -> NoiseScales:
     """Learn the factors on the networks' covariances from the predictions alone (EM on the smoother).
 
     Parameters
@@ -359,7 +366,15 @@ def _scaled_blocks(R, factors):
     return R * d[:, None] * d[None, :]
 
 
-def filter_sequence(predictions, options=None, **changes):
+@overload
+def filter_sequence(predictions: Predictions, options: FilterOptions | None = None, **changes) -> Trajectory: ...
+@overload
+def filter_sequence(
+    predictions: Sequence[Predictions], options: FilterOptions | None = None, **changes
+) -> list[Trajectory]: ...
+def filter_sequence(
+    predictions: PredictionsBatch, options: FilterOptions | None = None, **changes
+) -> Trajectory | list[Trajectory]:
     """Causal filtering (the paper's "temporal" result) of one sequence or a batch.
 
     Parameters
@@ -379,7 +394,15 @@ def filter_sequence(predictions, options=None, **changes):
     return _run(predictions, _options(options, changes), smooth=False)
 
 
-def smooth_sequence(predictions, options=None, **changes):
+@overload
+def smooth_sequence(predictions: Predictions, options: FilterOptions | None = None, **changes) -> Trajectory: ...
+@overload
+def smooth_sequence(
+    predictions: Sequence[Predictions], options: FilterOptions | None = None, **changes
+) -> list[Trajectory]: ...
+def smooth_sequence(
+    predictions: PredictionsBatch, options: FilterOptions | None = None, **changes
+) -> Trajectory | list[Trajectory]:
     """Offline smoothing: the forward filter, then the SE(3) RTS pass backwards.
 
     Same parameters and return type as :func:`filter_sequence`; ``nis`` and ``accepted`` are those of
@@ -388,7 +411,15 @@ def smooth_sequence(predictions, options=None, **changes):
     return _run(predictions, _options(options, changes), smooth=True)
 
 
-def dead_reckoning(predictions, options=None, **changes):
+@overload
+def dead_reckoning(predictions: Predictions, options: FilterOptions | None = None, **changes) -> Trajectory: ...
+@overload
+def dead_reckoning(
+    predictions: Sequence[Predictions], options: FilterOptions | None = None, **changes
+) -> list[Trajectory]: ...
+def dead_reckoning(
+    predictions: PredictionsBatch, options: FilterOptions | None = None, **changes
+) -> Trajectory | list[Trajectory]:
     """RPR alone: chain the relative poses from the first APR pose, with covariances (None for a
     sequence whose networks report no variances).
 
@@ -415,7 +446,7 @@ def dead_reckoning(predictions, options=None, **changes):
     return trajectories if is_batch else trajectories[0]
 
 
-def single_shot(predictions, options=None, **changes):
+def single_shot(predictions: Predictions, options: FilterOptions | None = None, **changes) -> Trajectory:
     """APR alone (the paper's "single-shot" result) on the frames that have one, with covariances (None
     where the APR reports no variances).
 
@@ -423,7 +454,7 @@ def single_shot(predictions, options=None, **changes):
     """
     options = _options(options, changes)
     p = predictions
-    keep = p.apr_valid
+    keep = np.asarray(p.apr_valid)
     poses = _se3.from_pose_vector(p.apr_pose[keep])
     covs = None
     if p.apr_log_var is not None:

@@ -16,8 +16,11 @@ A frame whose image is late (timestamp not after the last) is refused; skipped f
 RPR runs on the pair (previous frame seen, new frame) and spans the gap.
 """
 
+from __future__ import annotations
+
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +29,11 @@ from .errors import InputError
 from .gaussian import variance_scale
 from .onnx_models import decode_outputs, preprocess, same_preprocessing
 from .predictions import PRIOR_LOG_VAR, Predictions
+
+if TYPE_CHECKING:
+    from .onnx_models import Models
+    from .options import FilterOptions
+    from .trajectory import Trajectory
 
 __all__ = ["Localizer", "Estimate"]
 
@@ -58,7 +66,7 @@ class Estimate:
     cov: np.ndarray
     accepted: bool
     nis: float
-    lagged: "Estimate | None" = None
+    lagged: Estimate | None = None
 
     def __repr__(self):
         t = self.pose[:3, 3]
@@ -83,7 +91,7 @@ class Localizer:
         Also return the smoothed estimate of the frame this many frames back (0: none).
     """
 
-    def __init__(self, models, options=None, *, lag=0, **changes):
+    def __init__(self, models: Models, options: FilterOptions | None = None, *, lag: int = 0, **changes) -> None:
         self.models = models
         self.options = fusion._options(options, changes)
         if int(lag) != lag or lag < 0:
@@ -92,27 +100,28 @@ class Localizer:
         if self.options.estimator != "ekf":
             raise InputError("Localizer runs the compiled EKF: estimator='ekf'")
         self._own_rpr = (
-            models.has_rpr and not models.shared and not same_preprocessing(models.image_spec, models.rpr.spec)
+            models.rpr is not None and not models.shared and not same_preprocessing(models.image_spec, models.rpr.spec)
         )
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         """Forget every frame: the next ``step`` starts a new sequence."""
-        self._frames = {"timestamps": [], "apr_pose": [], "apr_log_var": [], "rpr_pose": [], "rpr_log_var": []}
+        self._frames: dict[str, list] = {key: [] for key in ("timestamps", "apr_pose", "apr_log_var", "rpr_pose",
+                                                              "rpr_log_var")}  # fmt: skip
         self._previous_code = None
         self._state = None
-        self._window = deque(maxlen=self.lag + 1)
+        self._window: deque[tuple] = deque(maxlen=self.lag + 1)
         self._rejections = 0
         self._scales = (self.options.apr_scale, self.options.rpr_scale)
         self._noise = None
         self._acceleration = tuple(self.options.acceleration)
         self._refits = fusion._refit_frames(2**62)
-        self._factors = {}
+        self._factors: dict[str, tuple] = {}
 
     def __len__(self):
         return len(self._frames["timestamps"])
 
-    def step(self, image, timestamp):
+    def step(self, image: np.ndarray, timestamp: float) -> Estimate:
         """Localize one RGB uint8 image (H, W, 3) taken at ``timestamp`` (s): the frame's :class:`Estimate`."""
         t = float(timestamp)
         times = self._frames["timestamps"]
@@ -129,7 +138,7 @@ class Localizer:
             estimate = self._cv_step(k)
         return estimate
 
-    def predictions(self):
+    def predictions(self) -> Predictions:
         """The frames seen so far as :class:`~vkfpos_filter.predictions.Predictions`."""
         f = self._frames
         n = len(self)
@@ -145,7 +154,7 @@ class Localizer:
             source="Localizer",
         )
 
-    def finish(self):
+    def finish(self) -> Trajectory:
         """The whole sequence so far, smoothed (:func:`~vkfpos_filter.fusion.smooth_sequence`): a Trajectory."""
         return fusion.smooth_sequence(self.predictions(), self.options)
 

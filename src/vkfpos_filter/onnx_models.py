@@ -1,16 +1,22 @@
 """The ONNX plug-in: sessions that check the contract (:mod:`vkfpos_filter.contract`), model sets, OpenCV
 preprocessing and the decoding of the networks' outputs."""
 
+from __future__ import annotations
+
 import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from .contract import INPUT_RANKS, IO, MAX_SIDE, PREFIX, ROLES, ModelSpec, _article
 from .errors import ModelError
+
+if TYPE_CHECKING:
+    from ._typing import ArrayLike, FloatArray, PathLike
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +209,7 @@ def _image_size_problems(spec, name, shape):
     return []
 
 
-def load_model(path, *, provider=None, threads=None):
+def load_model(path: PathLike, *, provider: str | None = None, threads: int | None = None) -> OnnxModel:
     """Load and check one ONNX model of the contract."""
     path = Path(path)
     if not path.is_file():
@@ -215,11 +221,11 @@ def load_model(path, *, provider=None, threads=None):
 class Models:
     """A complete set: shared-encoder (encoder, apr_head, rpr_head) or full (apr, rpr) models."""
 
-    encoder: OnnxModel = None
-    apr_head: OnnxModel = None
-    rpr_head: OnnxModel = None
-    apr: OnnxModel = None
-    rpr: OnnxModel = None
+    encoder: OnnxModel | None = None
+    apr_head: OnnxModel | None = None
+    rpr_head: OnnxModel | None = None
+    apr: OnnxModel | None = None
+    rpr: OnnxModel | None = None
 
     @property
     def shared(self):
@@ -265,7 +271,7 @@ class Models:
         return out["pose"], out.get("log_var")
 
 
-def load_models(path, *, provider=None, threads=None):
+def load_models(path: PathLike, *, provider: str | None = None, threads: int | None = None) -> Models:
     """Load a model file or a folder of them and check that they form a usable set.
 
     A folder must hold either ``encoder`` and ``apr_head`` models (and an
@@ -324,7 +330,7 @@ def _resize_shape(height, width, resize):
     return size
 
 
-def preprocess(image, spec):
+def preprocess(image: np.ndarray, spec: ModelSpec) -> np.ndarray:
     """One RGB uint8 image (H, W, 3) to the network input (3, h, w) float32, as ``spec`` says.
 
     Resize (INTER_AREA when shrinking, INTER_LINEAR when enlarging), centre crop,
@@ -343,46 +349,47 @@ def preprocess(image, spec):
             )
         top, left = (image.shape[0] - crop_h) // 2, (image.shape[1] - crop_w) // 2
         image = image[top : top + crop_h, left : left + crop_w]
-    x = image.astype(np.float32) / 255.0
-    x = (x - spec.pixel_mean.astype(np.float32)) / spec.pixel_std.astype(np.float32)
+    mean: np.ndarray = np.asarray(spec.pixel_mean, dtype=np.float32)  # an image model's: set
+    std: np.ndarray = np.asarray(spec.pixel_std, dtype=np.float32)
+    x = (image.astype(np.float32) / 255.0 - mean) / std
     return np.ascontiguousarray(x.transpose(2, 0, 1))
 
 
-def decode_outputs(pose, log_var, spec):
-    """Network outputs to pose vectors (t [m], phi [rad]) and log-variances of that vector.
+def decode_outputs(pose: ArrayLike, log_var: ArrayLike | None, spec: ModelSpec) -> tuple[FloatArray, FloatArray | None]:
+    """Network outputs to pose vectors (t [m], phi [rad]) and log-logvar_outs of that vector.
 
-    Undoes the translation normalization (t = mean + std * t_net, variances times
-    std^2, so a block log-variance becomes per-axis when std differs between
+    Undoes the translation normalization (t = mean + std * t_net, logvar_outs times
+    std^2, so a block log-logvar_out becomes per-axis when std differs between
     axes) and converts ``logq`` (u, with q = (cos|u|, sin|u| u/|u|)) to the
-    rotation vector phi = 2 u (variances times 4).
+    rotation vector phi = 2 u (logvar_outs times 4).
 
     Returns
     -------
     pose : ndarray of shape (N, 6)
     log_var : ndarray of shape (N, 2) or (N, 6), or None (a pose-only model's, given as None)
     """
-    pose = np.asarray(pose, dtype=np.float64).copy()
-    mean, std = spec.translation_mean, spec.translation_std
-    pose[:, :3] = mean + std * pose[:, :3]
+    vector: FloatArray = np.array(pose, dtype=np.float64)
+    mean, std = np.asarray(spec.translation_mean), np.asarray(spec.translation_std)  # a pose model's: set
+    vector[:, :3] = mean + std * vector[:, :3]
     rotation_scale = 2.0 if spec.rotation == "logq" else 1.0
-    pose[:, 3:] *= rotation_scale
+    vector[:, 3:] *= rotation_scale
     if log_var is None:
-        return pose, None
-    log_var = np.asarray(log_var, dtype=np.float64).copy()
+        return vector, None
+    logvar_out: FloatArray = np.array(log_var, dtype=np.float64)
     log_std2 = 2.0 * np.log(std)
     log_rot = 2.0 * np.log(rotation_scale)
-    if log_var.shape[1] == 2 and np.any(np.abs(std - std[0]) > 1e-8 + 1e-5 * abs(std[0])):  # as np.allclose
-        log_var = np.repeat(log_var, 3, axis=1)
-    if log_var.shape[1] == 2:
-        log_var[:, 0] += log_std2[0]
-        log_var[:, 1] += log_rot
+    if logvar_out.shape[1] == 2 and np.any(np.abs(std - std[0]) > 1e-8 + 1e-5 * abs(std[0])):  # as np.allclose
+        logvar_out = np.repeat(logvar_out, 3, axis=1)
+    if logvar_out.shape[1] == 2:
+        logvar_out[:, 0] += log_std2[0]
+        logvar_out[:, 1] += log_rot
     else:
-        log_var[:, :3] += log_std2
-        log_var[:, 3:] += log_rot
-    return pose, _within_range(log_var, spec)
+        logvar_out[:, :3] += log_std2
+        logvar_out[:, 3:] += log_rot
+    return vector, _within_range(logvar_out, spec)
 
 
-_clipped_roles = set()
+_clipped_roles: set[str] = set()
 
 
 def _within_range(log_var, spec):

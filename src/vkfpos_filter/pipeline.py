@@ -13,10 +13,13 @@ readable frame on one side the steps get an identity motion with a variance of
 exp(20) (no information).
 """
 
+from __future__ import annotations
+
 import os
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +29,12 @@ from .errors import InputError, ModelError
 from .fusion import filter_sequence, single_shot, smooth_sequence
 from .onnx_models import decode_outputs, preprocess, same_preprocessing
 from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
+
+if TYPE_CHECKING:
+    from ._typing import PathLike
+    from .onnx_models import Models
+    from .options import FilterOptions
+    from .trajectory import Trajectory
 
 __all__ = ["localize", "predict", "MODES"]
 
@@ -157,7 +166,10 @@ def _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress):
     return readable, codes, apr_pose, apr_log_var
 
 
-def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, progress=True):
+def predict(
+    source: Sequence | list[PathLike], models: Models, *, batch: int = 16, workers: int | None = None,
+    skip_unreadable: bool = False, progress: bool = True,
+) -> Predictions:  # fmt: skip
     """Run the networks over a sequence and return its :class:`Predictions`.
 
     Parameters
@@ -213,8 +225,9 @@ def predict(source, models, *, batch=16, workers=None, skip_unreadable=False, pr
 
 
 def localize(
-    source, models, mode="filter", options=None, *, batch=16, workers=None, skip_unreadable=False, progress=True
-):
+    source: Sequence | list[PathLike], models: Models, mode: str = "filter", options: FilterOptions | None = None,
+    *, batch: int = 16, workers: int | None = None, skip_unreadable: bool = False, progress: bool = True,
+) -> tuple[Trajectory, Predictions]:  # fmt: skip
     """Localize a sequence of images: (Trajectory, Predictions).
 
     Parameters

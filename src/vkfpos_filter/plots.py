@@ -205,7 +205,7 @@ class Matched(NamedTuple):
     timestamps: np.ndarray  # (N,) s
     poses: np.ndarray  # (N, 4, 4) T_wc, aligned as wanted
     reference: np.ndarray  # (N, 4, 4) the matched ground-truth poses
-    covs: np.ndarray = None  # (N, 6, 6) right-tangent covariances, or None
+    covs: np.ndarray | None = None  # (N, 6, 6) right-tangent covariances, or None
 
 
 def report_figure(path, reference, estimates, *, plane="auto", color_error=False, title=None):

@@ -24,14 +24,20 @@ AtLoc as exported) leaves its log-variance out; the filter then learns the noise
 (``noise="adaptive"``) from :data:`PRIOR_LOG_VAR`.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import se3
 from ._files import atomic_savez, npz_array, open_npz
 from .errors import FileFormatError
+
+if TYPE_CHECKING:
+    from ._typing import PathLike
 
 __all__ = [
     "Predictions",
@@ -76,8 +82,8 @@ class Predictions:
     apr_log_var: np.ndarray | None
     rpr_pose: np.ndarray | None
     rpr_log_var: np.ndarray | None
-    apr_valid: np.ndarray = None
-    gt_pose: np.ndarray = None
+    apr_valid: np.ndarray | None = None
+    gt_pose: np.ndarray | None = None
     source: str = field(default="predictions", compare=False)
 
     def __post_init__(self):
@@ -248,7 +254,7 @@ def log_var_bounds(width):
     return bounds[:, 0], bounds[:, 1]
 
 
-def load_predictions(path):
+def load_predictions(path: PathLike) -> Predictions:
     """Read and validate a predictions ``.npz`` file.
 
     Raises
@@ -264,9 +270,9 @@ def load_predictions(path):
                 f"{path}: missing key(s) {', '.join(missing)}; a predictions file needs {', '.join(_REQUIRED)}"
             )
         arrays = {key: npz_array(archive, key, path) if key in archive.files else None for key in _REQUIRED + _OPTIONAL}
-    return Predictions(**arrays, source=str(path))
+    return Predictions(**arrays, source=str(path))  # type: ignore[arg-type]  # None where absent: checked there
 
 
-def save_predictions(path, predictions):
+def save_predictions(path: PathLike, predictions: Predictions) -> None:
     """Write a :class:`Predictions` atomically (temporary file, then rename)."""
     atomic_savez(path, predictions.to_dict())

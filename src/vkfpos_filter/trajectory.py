@@ -1,10 +1,16 @@
 """A trajectory: timestamped poses, optionally with covariances and filter diagnostics."""
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._files import atomic_savez
+
+if TYPE_CHECKING:
+    from ._typing import PathLike
 
 __all__ = ["Trajectory"]
 
@@ -38,9 +44,9 @@ class Trajectory:
 
     timestamps: np.ndarray
     poses: np.ndarray
-    covs: np.ndarray = None
-    nis: np.ndarray = None
-    accepted: np.ndarray = None
+    covs: np.ndarray | None = None
+    nis: np.ndarray | None = None
+    accepted: np.ndarray | None = None
     noise: object = None
 
     def __post_init__(self):
@@ -61,7 +67,7 @@ class Trajectory:
             parts.append(f"noise {type(self.noise).__name__}")
         return f"Trajectory({', '.join(parts)})"
 
-    def save_npz(self, path):
+    def save_npz(self, path: PathLike) -> None:
         """Write keys timestamps (N,), pose (N,4,4), cov (N,6,6), nis (N,), accepted (N,), atomically."""
         arrays = {"timestamps": self.timestamps, "pose": self.poses, "nis": self.nis, "accepted": self.accepted}
         if self.covs is not None:

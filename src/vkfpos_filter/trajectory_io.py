@@ -21,9 +21,12 @@ projected to the nearest rotation; anything further off is an error naming the
 file and line.
 """
 
+from __future__ import annotations
+
 import logging
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +34,9 @@ from . import _se3, se3, so3
 from ._files import atomic_open, npz_array, open_npz, read_lines
 from .errors import FileFormatError, InputError
 from .trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from ._typing import PathLike
 
 __all__ = ["read_trajectory", "read_reference", "write_trajectory", "detect_format", "associate", "FORMATS"]
 
@@ -275,7 +281,7 @@ def _read_npz(path):
     return Trajectory(t, poses, covs, nis, accepted)
 
 
-def read_trajectory(path, format=None, *, times=None):
+def read_trajectory(path: PathLike, format: str | None = None, *, times: PathLike | None = None) -> Trajectory:
     """Read a trajectory file.
 
     Parameters
@@ -318,7 +324,7 @@ def _is_predictions_file(path):
         return "apr_pose" in archive.files and "pose" not in archive.files
 
 
-def read_reference(path, format=None, *, times=None):
+def read_reference(path: PathLike, format: str | None = None, *, times: PathLike | None = None) -> Trajectory:
     """A ground truth from a trajectory file, a predictions file (its ``gt_pose``) or a dataset
     sequence (a folder :func:`vkfpos_filter.datasets.open_dataset` reads, or one ``seq-XX`` folder of a
     7-Scenes scene): a Trajectory.
@@ -362,7 +368,7 @@ def _format_rows(rows, fmt):
     return "".join(" ".join(fmt % x for x in row) + "\n" for row in rows)
 
 
-def write_trajectory(path, trajectory, format=None):
+def write_trajectory(path: PathLike, trajectory: Trajectory, format: str | None = None) -> None:
     """Write a trajectory atomically; format from the extension (.tum, .txt -> TUM) unless given.
 
     KITTI files hold no timestamps; EuRoC files are written with ns timestamps
@@ -395,7 +401,10 @@ def write_trajectory(path, trajectory, format=None):
             file.write(_format_rows(np.column_stack((t, position, q_xyzw)), "%.9f").replace(" ", ","))
 
 
-def associate(first, second, *, max_diff=0.01, offset=0.0, names=("first", "second")):
+def associate(
+    first: Trajectory, second: Trajectory, *, max_diff: float = 0.01, offset: float = 0.0,
+    names: tuple[str, str] = ("first", "second"),
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Match the frames of two trajectories by timestamp, as evo's ``associate_trajectories``.
 
     Each frame of the shorter trajectory is paired with the nearest frame of the

@@ -5,7 +5,10 @@ each :class:`Sequence` has ``name``, ``timestamps`` (s), ``poses`` (N, 4, 4)
 T_wc in metres or None, ``image_paths`` and ``read_image(i)`` (RGB uint8).
 """
 
+from __future__ import annotations
+
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import FileFormatError, InputError
 from ._sequence import ImageReadError, Sequence, read_rgb
@@ -13,6 +16,9 @@ from .cambridge import is_cambridge, open_cambridge
 from .generic import VIDEO_SUFFIXES, is_image_folder, open_image_folder, open_video
 from .seven_scenes import is_seven_scenes, open_seven_scenes
 from .tum_rgbd import is_tum_rgbd, open_tum_rgbd
+
+if TYPE_CHECKING:
+    from .._typing import PathLike
 
 __all__ = ["open_dataset", "Sequence", "ImageReadError", "read_rgb", "LAYOUTS"]
 
@@ -39,7 +45,9 @@ def detect_layout(path):
     )
 
 
-def open_dataset(path, split=None, *, layout=None, poses=None):
+def open_dataset(
+    path: PathLike, split: str | None = None, *, layout: str | None = None, poses: PathLike | None = None
+) -> list[Sequence]:
     """Open a dataset and return its sequences.
 
     Parameters

@@ -89,8 +89,8 @@ class Sequence:
 
     name: str
     timestamps: np.ndarray
-    poses: np.ndarray = None
-    image_paths: list = None
+    poses: np.ndarray | None = None
+    image_paths: list | None = None
     stats: dict = field(default_factory=dict)
     _reader: object = field(default=None, repr=False)
 
