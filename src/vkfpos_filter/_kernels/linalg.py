@@ -138,19 +138,13 @@ def cholesky(S, L, inv_diag):
 
 @njit(cache=True)
 def is_positive_definite(S):
-    """Whether the symmetric 6x6 S is positive definite (its Cholesky factorization succeeds)."""
-    L = np.zeros((6, 6))
+    """Whether the symmetric 6x6 S is positive definite: its Cholesky factor has a positive diagonal (a
+    non-positive pivot gives 0 or NaN there)."""
+    L, inv_diag = np.empty((6, 6)), np.empty(6)
+    cholesky(S, L, inv_diag)
     for i in range(6):
-        for j in range(i + 1):
-            acc = S[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            if i == j:
-                if not acc > 0.0:
-                    return False
-                L[i, i] = np.sqrt(acc)
-            else:
-                L[i, j] = acc / L[j, j]
+        if not (L[i, i] > 0.0 and np.isfinite(inv_diag[i])):
+            return False
     return True
 
 
