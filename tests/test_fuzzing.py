@@ -24,6 +24,10 @@ from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.trajectory import Trajectory
 from vkfpos_filter.trajectory_io import read_trajectory, write_trajectory
 
+#: A numpy warning (overflow, invalid value) on corrupted input is a failure too: it means arithmetic ran
+#: on values that should have been refused.
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
+
 #: Examples per property (more with VKFPOS_FUZZ_EXAMPLES=1000 for a longer search).
 EXAMPLES = int(os.environ.get("VKFPOS_FUZZ_EXAMPLES", "100"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -171,11 +171,11 @@ def _check_magnitudes(source, key, pose, rows_required):
         k = _first_bad_row(far)
         _fail(source, key, f"has translation {pose[k, :3]} m at frame {k}, beyond {MAX_TRANSLATION:g} m on an axis")
     with np.errstate(over="ignore"):  # a norm of huge entries is inf: refused below
-        wound = (np.linalg.norm(pose[:, 3:], axis=1) > MAX_ANGLE) & rows_required
+        angles = np.linalg.norm(pose[:, 3:], axis=1)
+    wound = (angles > MAX_ANGLE) & rows_required
     if wound.any():
         k = _first_bad_row(wound)
-        _fail(source, key, f"has a rotation vector of norm {np.linalg.norm(pose[k, 3:]):.4g} rad at frame {k}, "
-              f"beyond {MAX_ANGLE:g} rad")  # fmt: skip
+        _fail(source, key, f"has a rotation vector of norm {angles[k]:.4g} rad at frame {k}, beyond {MAX_ANGLE:g} rad")
     return pose
 
 
@@ -184,7 +184,8 @@ def wrap_rotation(pose):
     angle in [0, pi] (``phi (1 - 2 pi k / |phi|)``; the chart's Jacobian is singular at 2 pi); a copy
     where anything changes, the array itself otherwise."""
     phi = pose[..., 3:]
-    angle = np.linalg.norm(phi, axis=-1, keepdims=True)
+    with np.errstate(over="ignore", invalid="ignore"):  # rows without an APR may hold anything
+        angle = np.linalg.norm(phi, axis=-1, keepdims=True)
     if not np.any(angle > np.pi):
         return pose
     wrapped = np.remainder(angle + np.pi, 2.0 * np.pi) - np.pi  # in [-pi, pi)
