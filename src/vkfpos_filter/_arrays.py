@@ -1,12 +1,15 @@
 """Input checks shared by the numeric modules."""
 
+from __future__ import annotations
+
 import numpy as np
 
 from . import _se3, _so3
+from ._typing import ArrayLike, FloatArray
 from .errors import InputError
 
 
-def as_float_array(x, name, trailing):
+def as_float_array(x: ArrayLike, name: str, trailing: tuple[int, ...]) -> FloatArray:
     """Return ``x`` as a float64 array after checking its trailing shape and values.
 
     Parameters
@@ -42,16 +45,16 @@ def as_float_array(x, name, trailing):
 CHUNK = 4096
 
 
-def map_chunks(f, x, trailing_in, trailing_out):
+def map_chunks(f, x: FloatArray, trailing_in: tuple[int, ...], trailing_out: tuple[int, ...]) -> FloatArray:
     """Apply an elementwise-over-batch function ``f`` to ``x`` chunk by chunk.
 
     ``f`` maps (n, *trailing_in) to (n, *trailing_out). Large batches are cut into
     chunks of ``CHUNK`` elements, which keeps numpy's temporaries in cache and
     makes the closed-form Lie maps several times faster on 10^5 elements.
     """
-    batch = x.shape[: x.ndim - len(trailing_in)]
+    batch: tuple[int, ...] = tuple(x.shape[: x.ndim - len(trailing_in)])
     flat = x.reshape((-1,) + tuple(trailing_in))
-    n = flat.shape[0]
+    n = len(flat)
     if n <= CHUNK:
         return f(flat).reshape(batch + tuple(trailing_out))
     out = np.empty((n,) + tuple(trailing_out))
@@ -60,7 +63,7 @@ def map_chunks(f, x, trailing_in, trailing_out):
     return out.reshape(batch + tuple(trailing_out))
 
 
-def as_rotation(R, name="R", tol=None):
+def as_rotation(R: ArrayLike, name: str = "R", tol: float | None = None) -> FloatArray:
     """``R`` as float64 rotation matrices (..., 3, 3), or an InputError naming ``name`` and the first bad index."""
     tol = _so3.ROTATION_TOL if tol is None else tol
     R = as_float_array(R, name, (3, 3))
@@ -74,7 +77,7 @@ def as_rotation(R, name="R", tol=None):
     return R
 
 
-def as_pose(T, name="T", tol=None):
+def as_pose(T: ArrayLike, name: str = "T", tol: float | None = None) -> FloatArray:
     """``T`` as float64 rigid transforms (..., 4, 4), or an InputError naming ``name`` and the first bad index."""
     tol = _so3.ROTATION_TOL if tol is None else tol
     T = as_float_array(T, name, (4, 4))

@@ -20,10 +20,13 @@ Conventions
   ``Exp(tau + d) = Exp(tau) Exp(Jr(tau) d)`` to first order.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from . import _se3, _so3, so3
 from ._arrays import as_float_array, as_pose, as_rotation, map_chunks
+from ._typing import ArrayLike, FloatArray
 from .errors import InputError
 
 __all__ = [
@@ -56,12 +59,12 @@ __all__ = [
 # -- public API --------------------------------------------------------------------------
 
 
-def identity(shape=()):
+def identity(shape: tuple[int, ...] = ()) -> FloatArray:
     """Identity poses of batch shape ``shape``: ndarray of shape (*shape, 4, 4)."""
     return np.broadcast_to(np.eye(4), tuple(shape) + (4, 4)).copy()
 
 
-def exp(tau):
+def exp(tau: ArrayLike) -> FloatArray:
     """Exponential map from the tangent (rho, theta) to SE(3).
 
     Parameters
@@ -77,7 +80,7 @@ def exp(tau):
     return map_chunks(_se3.exp, as_float_array(tau, "tau", (6,)), (6,), (4, 4))
 
 
-def log(T):
+def log(T: ArrayLike) -> FloatArray:
     """Logarithmic map from SE(3) to the tangent (rho, theta), |theta| in [0, pi].
 
     Parameters
@@ -97,17 +100,17 @@ def log(T):
     return map_chunks(_se3.log, as_pose(T), (4, 4), (6,))
 
 
-def inverse(T):
+def inverse(T: ArrayLike) -> FloatArray:
     """Inverse transform ``[[R^T, -R^T t], [0, 1]]``: (..., 4, 4) -> (..., 4, 4)."""
     return _se3.inverse(as_pose(T))
 
 
-def compose(X, Y):
+def compose(X: ArrayLike, Y: ArrayLike) -> FloatArray:
     """Product ``X Y`` of transforms, broadcast over leading axes: (..., 4, 4)."""
     return as_pose(X, "X") @ as_pose(Y, "Y")
 
 
-def act(T, points):
+def act(T: ArrayLike, points: ArrayLike) -> FloatArray:
     """Transform points: ``R p + t``.
 
     Parameters
@@ -125,7 +128,7 @@ def act(T, points):
     return np.einsum("...ij,...j->...i", T[..., :3, :3], points) + T[..., :3, 3]
 
 
-def adjoint(T):
+def adjoint(T: ArrayLike) -> FloatArray:
     """Adjoint matrix ``Ad(T) = [[R, [t]x R], [0, R]]`` in (rho, theta) order.
 
     ``T Exp(tau) T^-1 = Exp(Ad(T) tau)`` (Sola 2018, Eq. (174)).
@@ -141,7 +144,7 @@ def adjoint(T):
     return _se3.adjoint(as_pose(T))
 
 
-def right_jacobian(tau):
+def right_jacobian(tau: ArrayLike) -> FloatArray:
     """Right Jacobian: ``Exp(tau + d) = Exp(tau) Exp(Jr(tau) d)`` to first order.
 
     Parameters
@@ -157,37 +160,37 @@ def right_jacobian(tau):
     return _se3.jr(as_float_array(tau, "tau", (6,)))
 
 
-def left_jacobian(tau):
+def left_jacobian(tau: ArrayLike) -> FloatArray:
     """Left Jacobian: ``Exp(tau + d) = Exp(Jl(tau) d) Exp(tau)``; (..., 6) -> (..., 6, 6)."""
     return _se3.jl(as_float_array(tau, "tau", (6,)))
 
 
-def right_jacobian_inv(tau):
+def right_jacobian_inv(tau: ArrayLike) -> FloatArray:
     """Inverse right Jacobian: ``Log(Exp(tau) Exp(d)) = tau + Jr^-1 d``; (..., 6) -> (..., 6, 6)."""
     return _se3.jr_inv(as_float_array(tau, "tau", (6,)))
 
 
-def left_jacobian_inv(tau):
+def left_jacobian_inv(tau: ArrayLike) -> FloatArray:
     """Inverse left Jacobian: ``Log(Exp(d) Exp(tau)) = tau + Jl^-1 d``; (..., 6) -> (..., 6, 6)."""
     return _se3.jl_inv(as_float_array(tau, "tau", (6,)))
 
 
-def plus(X, tau):
+def plus(X: ArrayLike, tau: ArrayLike) -> FloatArray:
     """Right plus: ``X Exp(tau)``; X (..., 4, 4), tau (..., 6) -> (..., 4, 4)."""
     return as_pose(X, "X") @ exp(tau)
 
 
-def minus(Y, X):
+def minus(Y: ArrayLike, X: ArrayLike) -> FloatArray:
     """Right minus: ``Log(X^-1 Y)``, the tangent at X that leads to Y; -> (..., 6)."""
     return _se3.log(_se3.inverse(as_pose(X, "X")) @ as_pose(Y, "Y"))
 
 
-def from_rotation_translation(R, t):
+def from_rotation_translation(R: ArrayLike, t: ArrayLike) -> FloatArray:
     """Pose from a rotation (..., 3, 3) and a translation (..., 3) -> (..., 4, 4)."""
     return _se3.assemble(as_rotation(R), as_float_array(t, "t", (3,)))
 
 
-def from_pose_vector(p):
+def from_pose_vector(p: ArrayLike) -> FloatArray:
     """Pose from the networks' pose vector ``p = (t, phi)``.
 
     Parameters
@@ -204,13 +207,13 @@ def from_pose_vector(p):
     return _se3.from_pose_vector(p)
 
 
-def to_pose_vector(T):
+def to_pose_vector(T: ArrayLike) -> FloatArray:
     """The pose vector ``(t, Log(R))`` of poses: (..., 4, 4) -> (..., 6)."""
     T = as_pose(T)
     return np.concatenate((T[..., :3, 3], _so3.log(T[..., :3, :3])), axis=-1)
 
 
-def pose_vector_to_tangent_jacobian(p):
+def pose_vector_to_tangent_jacobian(p: ArrayLike) -> FloatArray:
     """Jacobian G of the right tangent of ``T(p)`` with respect to the pose vector p.
 
     To first order ``T(p)^-1 T(p + n) = Exp(G n)`` with
@@ -229,7 +232,7 @@ def pose_vector_to_tangent_jacobian(p):
     return _se3.pose_vector_jacobian(p)
 
 
-def tangent_to_pose_vector_jacobian(p):
+def tangent_to_pose_vector_jacobian(p: ArrayLike) -> FloatArray:
     """Inverse of :func:`pose_vector_to_tangent_jacobian`: ``blockdiag(R, Jr_SO3(phi)^-1)``.
 
     Parameters
@@ -248,18 +251,18 @@ def tangent_to_pose_vector_jacobian(p):
     return G_inv
 
 
-def from_quaternion(t, q, *, order):
+def from_quaternion(t: ArrayLike, q: ArrayLike, *, order: str) -> FloatArray:
     """Pose from a translation (..., 3) and a unit quaternion (..., 4) in the named order."""
     return _se3.assemble(so3.from_quaternion(q, order=order), as_float_array(t, "t", (3,)))
 
 
-def to_quaternion(T, *, order):
+def to_quaternion(T: ArrayLike, *, order: str) -> tuple[FloatArray, FloatArray]:
     """Translation (..., 3) and canonical unit quaternion (..., 4) in the named order."""
     T = as_pose(T)
     return T[..., :3, 3].copy(), so3.to_quaternion(T[..., :3, :3], order=order)
 
 
-def interpolate(X, Y, s):
+def interpolate(X: ArrayLike, Y: ArrayLike, s: ArrayLike) -> FloatArray:
     """Geodesic interpolation ``X Exp(s Log(X^-1 Y))``: s = 0 gives X, s = 1 gives Y.
 
     Parameters
@@ -276,7 +279,9 @@ def interpolate(X, Y, s):
     return X @ _se3.exp(s[..., None] * minus(Y, X))
 
 
-def mean(Xs, weights=None, *, max_iterations=50, tol=1e-12):
+def mean(
+    Xs: ArrayLike, weights: ArrayLike | None = None, *, max_iterations: int = 50, tol: float = 1e-12
+) -> FloatArray:
     """Weighted Frechet mean on SE(3) by Gauss-Newton in the right tangent.
 
     Iterates ``M <- M Exp(sum_i w_i Log(M^-1 X_i))`` from the first pose.
@@ -312,7 +317,7 @@ def mean(Xs, weights=None, *, max_iterations=50, tol=1e-12):
     return M
 
 
-def is_valid(T, tol=_so3.ROTATION_TOL):
+def is_valid(T: ArrayLike, tol: float = _so3.ROTATION_TOL) -> np.ndarray:
     """Whether matrices (..., 4, 4) are rigid transforms (bool array of shape (...))."""
     T = np.asarray(T, dtype=np.float64)
     if T.shape[-2:] != (4, 4):

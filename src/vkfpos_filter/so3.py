@@ -20,11 +20,14 @@ logarithm goes through the quaternion (Shepperd's method and ``atan2``), which
 stays accurate up to and at ``pi``.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from . import _so3
 from ._arrays import as_float_array, as_rotation, map_chunks
 from ._so3 import ROTATION_TOL, SMALL_ANGLE
+from ._typing import ArrayLike, FloatArray
 from .errors import InputError
 
 __all__ = [
@@ -59,7 +62,7 @@ def _check_order(order):
 # -- public API --------------------------------------------------------------------------
 
 
-def hat(theta):
+def hat(theta: ArrayLike) -> FloatArray:
     """Skew-symmetric matrix [theta]x with [theta]x v = theta x v.
 
     Parameters
@@ -73,7 +76,7 @@ def hat(theta):
     return _so3.hat(as_float_array(theta, "theta", (3,)))
 
 
-def vee(Omega):
+def vee(Omega: ArrayLike) -> FloatArray:
     """Inverse of :func:`hat`: the vector of a skew-symmetric matrix.
 
     Parameters
@@ -95,7 +98,7 @@ def vee(Omega):
     )
 
 
-def exp(theta):
+def exp(theta: ArrayLike) -> FloatArray:
     """Exponential map: rotation vector (rad) to rotation matrix (Rodrigues).
 
     Parameters
@@ -113,7 +116,7 @@ def exp(theta):
     return map_chunks(_so3.exp, as_float_array(theta, "theta", (3,)), (3,), (3, 3))
 
 
-def log(R):
+def log(R: ArrayLike) -> FloatArray:
     """Logarithmic map: rotation matrix to rotation vector of norm in [0, pi].
 
     Parameters
@@ -139,7 +142,7 @@ def log(R):
     return map_chunks(_so3.log, as_rotation(R), (3, 3), (3,))
 
 
-def right_jacobian(theta):
+def right_jacobian(theta: ArrayLike) -> FloatArray:
     """Right Jacobian Jr(theta): Exp(theta + d) = Exp(theta) Exp(Jr d) to first order.
 
     Parameters
@@ -157,7 +160,7 @@ def right_jacobian(theta):
     return _so3.jr(as_float_array(theta, "theta", (3,)))
 
 
-def left_jacobian(theta):
+def left_jacobian(theta: ArrayLike) -> FloatArray:
     """Left Jacobian Jl(theta) = Jr(-theta): Exp(theta + d) = Exp(Jl d) Exp(theta).
 
     Parameters
@@ -175,7 +178,7 @@ def left_jacobian(theta):
     return _so3.jl(as_float_array(theta, "theta", (3,)))
 
 
-def right_jacobian_inv(theta):
+def right_jacobian_inv(theta: ArrayLike) -> FloatArray:
     """Inverse of the right Jacobian: Log(Exp(theta) Exp(d)) = theta + Jr^-1 d.
 
     Parameters
@@ -195,7 +198,7 @@ def right_jacobian_inv(theta):
     return _so3.jr_inv(as_float_array(theta, "theta", (3,)))
 
 
-def left_jacobian_inv(theta):
+def left_jacobian_inv(theta: ArrayLike) -> FloatArray:
     """Inverse of the left Jacobian (Sola 2018, Eq. (146)).
 
     Parameters
@@ -210,7 +213,7 @@ def left_jacobian_inv(theta):
     return _so3.jl_inv(as_float_array(theta, "theta", (3,)))
 
 
-def from_quaternion(q, *, order):
+def from_quaternion(q: ArrayLike, *, order: str) -> FloatArray:
     """Rotation matrices from unit quaternions.
 
     Parameters
@@ -241,11 +244,11 @@ def from_quaternion(q, *, order):
             f"quaternion `q`{' at index ' + str(index) if index else ''} has norm "
             f"{np.atleast_1d(norm)[np.atleast_1d(off)][0]:.6g}, expected 1 (within {QUATERNION_NORM_TOL:g})"
         )
-    q = q / norm[..., None]
+    unit = q / norm[..., None]
     if order == "wxyz":
-        w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+        w, x, y, z = unit[..., 0], unit[..., 1], unit[..., 2], unit[..., 3]
     else:
-        x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+        x, y, z, w = unit[..., 0], unit[..., 1], unit[..., 2], unit[..., 3]
     return np.stack(
         (
             np.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), axis=-1),
@@ -256,7 +259,7 @@ def from_quaternion(q, *, order):
     )
 
 
-def to_quaternion(R, *, order):
+def to_quaternion(R: ArrayLike, *, order: str) -> FloatArray:
     """Unit quaternions (canonical, w >= 0) of rotation matrices.
 
     Parameters
@@ -274,7 +277,7 @@ def to_quaternion(R, *, order):
     return q if order == "xyzw" else np.concatenate((q[..., 3:], q[..., :3]), axis=-1)
 
 
-def angle(R):
+def angle(R: ArrayLike) -> FloatArray:
     """Geodesic angle of rotations, in radians in [0, pi] (|log(R)|).
 
     Parameters
@@ -292,7 +295,7 @@ def angle(R):
     return 2.0 * np.arctan2(_so3.norm(q[..., :3]), q[..., 3])
 
 
-def project(M):
+def project(M: ArrayLike) -> FloatArray:
     """Nearest rotation matrix in the Frobenius norm (SVD), to repair a matrix.
 
     Parameters
@@ -310,7 +313,7 @@ def project(M):
     return (U * np.stack((np.ones_like(d), np.ones_like(d), d), axis=-1)[..., None, :]) @ Vt
 
 
-def is_valid(M, tol=ROTATION_TOL):
+def is_valid(M: ArrayLike, tol: float = ROTATION_TOL) -> np.ndarray:
     """Whether matrices are rotations: finite, |M^T M - I| <= tol entrywise, det > 0.
 
     Parameters
