@@ -13,10 +13,13 @@ Correspondence with evo (``evo_ape`` / ``evo_rpe``, same inputs, same numbers):
   (no ``--all_pairs``), relation ``trans_part`` and ``angle_deg``.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from . import _chi2, _se3, se3, so3
 from ._arrays import as_pose
+from ._typing import ArrayLike, FloatArray
 from .errors import InputError
 
 __all__ = [
@@ -41,27 +44,27 @@ __all__ = [
 DEFAULT_THRESHOLDS = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 
 
-def _pairs(T_est, T_true):
+def _pairs(T_est: ArrayLike, T_true: ArrayLike) -> tuple[FloatArray, FloatArray]:
     T_est, T_true = as_pose(T_est, "T_est", 1e-3), as_pose(T_true, "T_true", 1e-3)
     if T_est.shape != T_true.shape:
         raise InputError(f"estimate and reference must have the same shape, got {T_est.shape} and {T_true.shape}")
     return T_est, T_true
 
 
-def translation_errors(T_est, T_true):
+def translation_errors(T_est: ArrayLike, T_true: ArrayLike) -> FloatArray:
     """||t_est - t_true|| in metres; (..., 4, 4) pairs -> (...)."""
     T_est, T_true = _pairs(T_est, T_true)
     return np.linalg.norm(T_est[..., :3, 3] - T_true[..., :3, 3], axis=-1)
 
 
-def rotation_errors(T_est, T_true):
+def rotation_errors(T_est: ArrayLike, T_true: ArrayLike) -> FloatArray:
     """Angle of R_est^T R_true in degrees (= 2 arccos|<q_est, q_true>|); (..., 4, 4) pairs -> (...)."""
     T_est, T_true = _pairs(T_est, T_true)
     R = np.swapaxes(T_est[..., :3, :3], -1, -2) @ T_true[..., :3, :3]
     return np.rad2deg(so3.angle(so3.project(R)))
 
 
-def summarize(errors, percentiles=(50, 90, 95, 99)):
+def summarize(errors: ArrayLike, percentiles: tuple[float, ...] = (50, 90, 95, 99)) -> dict[str, float]:
     """Median, mean, RMSE, max, min, std and percentiles of a 1-D error array."""
     e = np.asarray(errors, dtype=np.float64).ravel()
     if e.size == 0:
@@ -78,7 +81,9 @@ def summarize(errors, percentiles=(50, 90, 95, 99)):
     return summary
 
 
-def success_rates(translation_m, rotation_deg, thresholds=DEFAULT_THRESHOLDS):
+def success_rates(
+    translation_m: ArrayLike, rotation_deg: ArrayLike, thresholds: tuple = DEFAULT_THRESHOLDS
+) -> dict[str, float]:
     """Share of frames with both errors within each (metres, degrees) threshold.
 
     Returns
@@ -121,7 +126,9 @@ def umeyama(source, target, *, with_scale=False):
     return R, t, s
 
 
-def alignment(T_est, T_true, method="se3", *, n_align=None):
+def alignment(
+    T_est: ArrayLike, T_true: ArrayLike, method: str = "se3", *, n_align: int | None = None
+) -> tuple[FloatArray, FloatArray, float]:
     """The similarity (R (3, 3), t (3,), s) that :func:`align` applies: p -> s R p + t (identity for "none")."""
     if method not in ("none", "se3", "sim3"):
         raise InputError(f"alignment must be 'none', 'se3' or 'sim3', got {method!r}")
@@ -140,7 +147,7 @@ def apply_alignment(T_est, R, t, s):
     return aligned
 
 
-def align(T_est, T_true, method="se3", *, n_align=None):
+def align(T_est: ArrayLike, T_true: ArrayLike, method: str = "se3", *, n_align: int | None = None) -> FloatArray:
     """Align an estimated trajectory onto the reference: (N, 4, 4) -> (N, 4, 4).
 
     Parameters
@@ -152,7 +159,7 @@ def align(T_est, T_true, method="se3", *, n_align=None):
     return apply_alignment(T_est, *alignment(T_est, T_true, method, n_align=n_align))
 
 
-def ate(T_est, T_true, align_method="none", *, n_align=None):
+def ate(T_est: ArrayLike, T_true: ArrayLike, align_method: str = "none", *, n_align: int | None = None) -> float:
     """Absolute trajectory error: RMSE (m) of the translation errors after alignment."""
     aligned = align(T_est, T_true, align_method, n_align=n_align)
     e = translation_errors(aligned, T_true)
@@ -192,7 +199,7 @@ def rpe_pairs(T_true, delta, unit="frames"):
     return pairs
 
 
-def rpe(T_est, T_true, delta=1, unit="frames"):
+def rpe(T_est: ArrayLike, T_true: ArrayLike, delta: float = 1, unit: str = "frames") -> tuple[FloatArray, FloatArray]:
     """Relative pose errors of pairs: E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j), P estimate, Q reference.
 
     Returns
@@ -210,7 +217,7 @@ def rpe(T_est, T_true, delta=1, unit="frames"):
     return np.linalg.norm(E[:, :3, 3], axis=1), np.rad2deg(so3.angle(so3.project(E[:, :3, :3])))
 
 
-def nees(T_est, covs, T_true):
+def nees(T_est: ArrayLike, covs: ArrayLike, T_true: ArrayLike) -> FloatArray:
     """Normalized estimation error squared e^T P^-1 e with e = Log(T_est^-1 T_true).
 
     Parameters
@@ -226,7 +233,9 @@ def nees(T_est, covs, T_true):
         Chi-square with 6 dof for a consistent estimator.
     """
     e = se3.minus(T_true, T_est)
-    return np.einsum("...i,...i->...", e, np.linalg.solve(covs, e[..., None])[..., 0])
+    C: FloatArray = np.asarray(covs, dtype=np.float64)
+    weighted: np.ndarray = np.linalg.solve(C, e[..., None])[..., 0]
+    return np.sum(e * weighted, axis=-1)  # e^T C^-1 e
 
 
 def calibration_summary(nees_values, dof=6):
