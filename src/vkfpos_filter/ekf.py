@@ -43,12 +43,15 @@ from frame k-1 with ``U_k`` and ``F_k = Ad(U_k^-1)``, then corrects with
 ``Z_k``.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import _se3
 from ._arrays import as_float_array, as_pose
+from ._typing import ArrayLike, FloatArray
 from .errors import InputError
 
 __all__ = ["EKF", "UpdateInfo", "predict", "update", "gate_threshold", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER"]
@@ -85,7 +88,7 @@ class UpdateInfo:
     reinitialized: np.ndarray
 
 
-def gate_threshold(probability):
+def gate_threshold(probability: float | None) -> float:
     """NIS threshold of a chi-square gate with 6 dof (inf when ``probability`` is None)."""
     if probability is None:
         return np.inf
@@ -145,7 +148,7 @@ def _update(X, P, Z, R, threshold, iterations):
     return X_out, P_out, accepted, nis, r
 
 
-def _as_covariance(C, name):
+def _as_covariance(C: ArrayLike, name: str) -> FloatArray:
     C = as_float_array(C, name, (6, 6))
     if np.abs(C - _transpose(C)).max(initial=0.0) > 1e-9 * max(1.0, np.abs(C).max(initial=0.0)):
         raise InputError(f"`{name}` must be symmetric")
@@ -156,7 +159,7 @@ def _as_covariance(C, name):
     return C
 
 
-def predict(X, P, U, Q):
+def predict(X: ArrayLike, P: ArrayLike, U: ArrayLike, Q: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Prediction step with the relative pose ``U`` as control.
 
     Parameters
@@ -181,7 +184,9 @@ def predict(X, P, U, Q):
     return _predict(X, _as_covariance(P, "P"), U, _se3.adjoint(_se3.inverse(U)), _as_covariance(Q, "Q"))
 
 
-def update(X, P, Z, R, *, gate=DEFAULT_GATE, iterations=1):
+def update(
+    X: ArrayLike, P: ArrayLike, Z: ArrayLike, R: ArrayLike, *, gate: float | None = DEFAULT_GATE, iterations: int = 1
+) -> tuple[FloatArray, FloatArray, UpdateInfo]:
     """Correction step with the absolute pose ``Z`` as measurement (h = identity).
 
     Parameters
@@ -208,10 +213,10 @@ def update(X, P, Z, R, *, gate=DEFAULT_GATE, iterations=1):
     if int(iterations) < 1:
         raise InputError(f"`iterations` must be >= 1, got {iterations}")
     X, Z = as_pose(X, "X"), as_pose(Z, "Z")
-    X, P, accepted, nis, r = _update(
+    X_post, P_post, accepted, nis, r = _update(
         X, _as_covariance(P, "P"), Z, _as_covariance(R, "R"), gate_threshold(gate), int(iterations)
     )
-    return X, P, UpdateInfo(accepted, nis, r, np.zeros_like(accepted))
+    return X_post, P_post, UpdateInfo(accepted, nis, r, np.zeros_like(accepted))
 
 
 class EKF:
@@ -243,7 +248,9 @@ class EKF:
     >>> info = ekf.update(Z1, R1)
     """
 
-    def __init__(self, *, gate=DEFAULT_GATE, reinit_after=DEFAULT_REINIT_AFTER, iterations=1):
+    def __init__(
+        self, *, gate: float | None = DEFAULT_GATE, reinit_after: int | None = DEFAULT_REINIT_AFTER, iterations: int = 1
+    ) -> None:
         if reinit_after is not None and int(reinit_after) < 1:
             raise InputError(f"`reinit_after` must be >= 1 or None, got {reinit_after}")
         if int(iterations) < 1:
@@ -252,11 +259,11 @@ class EKF:
         self.reinit_after = reinit_after
         self.iterations = int(iterations)
         self._threshold = gate_threshold(gate)
-        self.pose = None
-        self.cov = None
-        self._rejections = None
+        self.pose: FloatArray | None = None
+        self.cov: FloatArray | None = None
+        self._rejections: np.ndarray | None = None
 
-    def initialize(self, Z, cov):
+    def initialize(self, Z: ArrayLike, cov: ArrayLike) -> None:
         """Start from a pose (..., 4, 4) with covariance (..., 6, 6); the leading axes set the batch."""
         Z = as_pose(Z, "Z")
         cov = _as_covariance(cov, "cov")
@@ -265,17 +272,19 @@ class EKF:
         self.cov = np.broadcast_to(cov, shape + (6, 6)).copy()
         self._rejections = np.zeros(shape, dtype=int)
 
-    def _require_initialized(self):
+    def _require_initialized(self) -> FloatArray:
+        """The current pose; an InputError before ``initialize``."""
         if self.pose is None:
             raise InputError("the filter is not initialized: call initialize(Z, cov) first")
+        return self.pose
 
-    def predict(self, U, cov):
+    def predict(self, U: ArrayLike, cov: ArrayLike) -> None:
         """Propagate with the relative pose U (..., 4, 4) of covariance cov (..., 6, 6)."""
         self._require_initialized()
         U = as_pose(U, "U")
         self._predict(U, _se3.adjoint(_se3.inverse(U)), _as_covariance(cov, "cov"))
 
-    def update(self, Z, cov, valid=None):
+    def update(self, Z: ArrayLike, cov: ArrayLike, valid: ArrayLike | None = None) -> UpdateInfo:
         """Correct with the absolute pose Z (..., 4, 4), covariance cov (..., 6, 6).
 
         Parameters
@@ -288,12 +297,12 @@ class EKF:
         -------
         UpdateInfo
         """
-        self._require_initialized()
-        batch = self.pose.shape[:-2]
-        valid = np.ones(batch, bool) if valid is None else np.broadcast_to(np.asarray(valid, bool), batch)
-        Z = np.where(valid[..., None, None], np.asarray(Z, dtype=np.float64), self.pose)
-        cov = np.where(valid[..., None, None], np.asarray(cov, dtype=np.float64), np.eye(6))
-        return self._update(as_pose(Z, "Z"), _as_covariance(cov, "cov"), valid)
+        pose = self._require_initialized()
+        batch = pose.shape[:-2]
+        has = np.ones(batch, bool) if valid is None else np.broadcast_to(np.asarray(valid, bool), batch)
+        Z_used = np.where(has[..., None, None], np.asarray(Z, dtype=np.float64), pose)
+        cov_used = np.where(has[..., None, None], np.asarray(cov, dtype=np.float64), np.eye(6))
+        return self._update(as_pose(Z_used, "Z"), _as_covariance(cov_used, "cov"), has)
 
     # Unchecked steps, for callers that validated whole sequences up front.
 
