@@ -119,7 +119,7 @@ def test_camera_writes_one_flushed_line_per_frame_and_a_complete_file_on_ctrl_c(
     stdout, stderr = process.communicate(timeout=60)
     assert process.returncode == 0, stderr
     lines = out.read_text().splitlines()
-    assert lines[0].startswith("#") and 30 < len(lines) - 1 < 1200
+    assert lines[0].startswith("#") and 30 <= len(lines) - 1 < 1200  # at least the lines seen before Ctrl-C
     assert all(len(line.split()) == 8 for line in lines[1:])  # complete lines only
     assert "stopped by Ctrl-C" in stdout and "latency per frame: median" in stdout
 
