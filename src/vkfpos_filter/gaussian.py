@@ -10,10 +10,13 @@ translation block ``R^T sigma^2 I R = sigma^2 I``, but the rotation block is not
 unchanged unless phi is small.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from . import se3
 from ._arrays import as_float_array
+from ._typing import ArrayLike, FloatArray
 from .errors import InputError
 
 __all__ = [
@@ -24,7 +27,7 @@ __all__ = [
 ]
 
 
-def variances_from_log_var(log_var):
+def variances_from_log_var(log_var: ArrayLike) -> FloatArray:
     """Per-axis variances (..., 6) from block (..., 2) or per-axis (..., 6) log-variances.
 
     Parameters
@@ -45,7 +48,7 @@ def variances_from_log_var(log_var):
     return np.exp(log_var)
 
 
-def pose_vector_covariance(log_var, scale=1.0):
+def pose_vector_covariance(log_var: ArrayLike, scale: float | tuple[float, float] = 1.0) -> FloatArray:
     """Diagonal covariance (..., 6, 6) of the pose vector from log-variances.
 
     Parameters
@@ -58,7 +61,7 @@ def pose_vector_covariance(log_var, scale=1.0):
     return (variances_from_log_var(log_var) * variance_scale(scale))[..., :, None] * np.eye(6)
 
 
-def variance_scale(scale):
+def variance_scale(scale: float | tuple[float, float] | ArrayLike) -> FloatArray:
     """Per-axis factors (6,) from a number or (translation, rotation) factors; checked positive and finite."""
     scale = np.asarray(scale, dtype=np.float64)
     if scale.shape == (2,):
@@ -70,7 +73,7 @@ def variance_scale(scale):
     return np.broadcast_to(scale, (6,))
 
 
-def tangent_covariance(p, Sigma_p):
+def tangent_covariance(p: ArrayLike, Sigma_p: ArrayLike) -> FloatArray:
     """Covariance in the right tangent at ``T(p)`` of a covariance on the pose vector.
 
     Parameters
@@ -91,7 +94,7 @@ def tangent_covariance(p, Sigma_p):
     return G @ Sigma_p @ np.swapaxes(G, -1, -2)
 
 
-def pose_vector_covariance_from_tangent(p, C):
+def pose_vector_covariance_from_tangent(p: ArrayLike, C: ArrayLike) -> FloatArray:
     """Inverse of :func:`tangent_covariance`: ``G^-1 C G^-T``; shapes (..., 6) and (..., 6, 6)."""
     G_inv = se3.tangent_to_pose_vector_jacobian(p)
     C = as_float_array(C, "C", (6, 6))

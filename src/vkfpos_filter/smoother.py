@@ -37,9 +37,12 @@ recursions run frame by frame; :mod:`vkfpos_filter._kernels.smoother` is the com
 :func:`rts_smooth` that the sequence functions use.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from . import _se3
+from ._typing import FloatArray
 
 __all__ = ["rts_smooth", "gains", "GROWTH_BOUND"]
 
@@ -55,7 +58,7 @@ def _smallest_eigenvalue(S):
     return np.linalg.eigvalsh(S)[..., 0]
 
 
-def gains(P, P_prior, F):
+def gains(P: FloatArray, P_prior: FloatArray, F: FloatArray) -> FloatArray:
     """G_k = P_k F_{k+1}^T (P^-_{k+1})^-1 for k = 0..N-2: (..., N - 1, 6, 6) of (..., N, 6, 6) inputs.
 
     Solved as ((P^-_{k+1})^-1 F_{k+1} P_k)^T (P and P^- are symmetric).
@@ -69,7 +72,9 @@ def _backward_conditional(P, G, F, Q):
     return I_GF @ P @ _transpose(I_GF) + G @ Q @ _transpose(G)
 
 
-def rts_smooth(X, P, X_prior, P_prior, F, Q):
+def rts_smooth(
+    X: FloatArray, P: FloatArray, X_prior: FloatArray, P_prior: FloatArray, F: FloatArray, Q: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Smooth a forward pass (numpy; the sequence functions run its compiled twin).
 
     Parameters
