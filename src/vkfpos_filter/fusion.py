@@ -245,6 +245,25 @@ def _prefix(inputs, n):
     return _Inputs(np.ascontiguousarray(inputs.pose[:, :n]), np.ascontiguousarray(inputs.var[:, :n]))
 
 
+def _refit_scales(apr, valid, rpr, options, current, scales):
+    """One refit of the causal adaptive filter on the frames before it (unscaled inputs): the factors
+    learned keeping the RPR-to-APR ratio of the ``current`` (apr_scale, rpr_scale) unless the data reject
+    it, from the last fit ``scales`` where it was identified."""
+    apr_scale, rpr_scale = current
+    ratio = tuple(variance_scale(rpr_scale)[[0, 3]] / variance_scale(apr_scale)[[0, 3]])
+    previous = scales if scales is not None and scales.identified else None
+    return _learned_scales(apr, valid, rpr, options, ratio, previous)
+
+
+def _learned_motion(Z, R, valid, dt, options):
+    """The constant-velocity prior's noise learned on these frames (MotionNoise) and R (..., 6, 6) with its
+    blocks scaled by the learned APR factors."""
+    from .constant_velocity import learn_motion_noise
+
+    fit = learn_motion_noise(Z, R, valid, dt, options.acceleration, threshold=options.threshold)
+    return fit, _scaled_blocks(R, fit.apr)
+
+
 def _adaptive_forward(apr, valid, rpr, options):
     """The causal adaptive filter on unscaled inputs: (ForwardPass, NoiseScales or None).
 
@@ -260,9 +279,8 @@ def _adaptive_forward(apr, valid, rpr, options):
     pieces = []
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=False):
         if lo > 0 and valid[:, :lo].any(axis=1).all():
-            ratio = tuple(variance_scale(rpr_scale)[[0, 3]] / variance_scale(apr_scale)[[0, 3]])
-            previous = scales if scales is not None and scales.identified else None
-            scales = _learned_scales(_prefix(apr, lo), valid[:, :lo], _prefix(rpr, lo - 1), options, ratio, previous)
+            scales = _refit_scales(_prefix(apr, lo), valid[:, :lo], _prefix(rpr, lo - 1), options,
+                                   (apr_scale, rpr_scale), scales)  # fmt: skip
             apr_scale, rpr_scale = scales.apr, scales.rpr
         run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale)
         forward = _forward(
@@ -306,7 +324,7 @@ def _run_motion_prior(batch, is_batch, options, *, smooth):
     """An APR alone: the constant-velocity prior of :mod:`vkfpos_filter.constant_velocity` for the RPR."""
     from ._kernels.constant_velocity import cv_forward
     from ._kernels.lie import pose_inputs
-    from .constant_velocity import MotionNoise, cv_smooth, learn_motion_noise
+    from .constant_velocity import MotionNoise, cv_smooth
 
     if any(p.has_rpr for p in batch):
         raise InputError("a batch mixes sequences with and without RPR predictions; run them apart")
@@ -318,9 +336,8 @@ def _run_motion_prior(batch, is_batch, options, *, smooth):
     dt = np.diff(np.stack([p.timestamps for p in batch]), axis=1)
     run = {"threshold": options.threshold, "reinit_after": options.reinit_after}
 
-    def learned(n):
-        fit = learn_motion_noise(Z[:, :n], R[:, :n], valid[:, :n], dt[:, : n - 1], options.acceleration,
-                                 threshold=options.threshold)  # fmt: skip
+    def learned(n):  # on frames 0 .. n - 1; the factors then apply to every frame
+        fit, _ = _learned_motion(Z[:, :n], R[:, :n], valid[:, :n], dt[:, : n - 1], options)
         return fit, _scaled_blocks(R, fit.apr)
 
     noise = MotionNoise(tuple(options.acceleration), (1.0, 1.0), False)

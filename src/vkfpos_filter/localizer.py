@@ -291,10 +291,7 @@ class Localizer:
         )  # fmt: skip
         if self.models.has_rpr:
             apr, valid, rpr = fusion._vector_inputs([prefix], 1.0, 1.0)
-            apr_scale, rpr_scale = self._scales
-            ratio = tuple(variance_scale(rpr_scale)[[0, 3]] / variance_scale(apr_scale)[[0, 3]])
-            previous = self._noise if self._noise is not None and self._noise.identified else None
-            self._noise = fusion._learned_scales(apr, valid, rpr, self.options, ratio, previous)
+            self._noise = fusion._refit_scales(apr, valid, rpr, self.options, self._scales, self._noise)
             self._scales = (self._noise.apr, self._noise.rpr)
             run = self.options.with_changes(apr_scale=self._noise.apr, rpr_scale=self._noise.rpr)
             forward = fusion._forward(fusion._rescaled(apr, self._noise.apr), valid,
@@ -304,16 +301,14 @@ class Localizer:
         else:
             from ._kernels.constant_velocity import cv_forward
             from ._kernels.lie import pose_inputs
-            from .constant_velocity import learn_motion_noise
 
             apr, valid, _ = fusion._vector_inputs([prefix], self.options.apr_scale, None)
             Z, R = pose_inputs(*apr)
             dt = np.diff(prefix.timestamps)[None]
-            noise = learn_motion_noise(Z, R, valid, dt, self.options.acceleration, threshold=self.options.threshold)
+            noise, R = fusion._learned_motion(Z, R, valid, dt, self.options)
             given = variance_scale(self.options.apr_scale)[[0, 3]]
             self._acceleration = noise.acceleration
             self._scales = (tuple(given * np.asarray(noise.apr)), self._scales[1])  # on top of the options'
-            R = fusion._scaled_blocks(R, noise.apr)
             run = {"threshold": self.options.threshold, "reinit_after": self.options.reinit_after}
             forward = cv_forward(Z, R, valid, dt, noise.acceleration, **run)
             self._state = (forward.X[:, -1], forward.v[:, -1], forward.P[:, -1])
