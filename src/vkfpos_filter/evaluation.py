@@ -20,7 +20,7 @@ __all__ = [
     "consistency_lines",
     "save_results",
     "load_results",
-    "is_results_file",
+    "saved_results",
     "comparison_table",
 ]
 
@@ -231,17 +231,18 @@ def save_results(path, result, settings):
         raise InputError(f"{path}: saved results are .json or .npz")
 
 
-def is_results_file(path):
-    """Whether ``path`` is a file written by :func:`save_results` (checked by its content)."""
+def saved_results(path):
+    """The results in ``path`` if it is a file written by :func:`save_results` (checked by its content),
+    else None."""
     from pathlib import Path
 
     path = Path(path)
     if not path.is_file() or path.suffix.lower() not in (".json", ".npz"):
-        return False
+        return None
     try:
-        return load_results(path)["kind"] == RESULTS_KIND
+        return load_results(path)
     except VkfposError:
-        return False
+        return None
 
 
 def load_results(path):

@@ -29,11 +29,11 @@ def add_parser(subparsers):
 def _split_paths(args):
     """(ground truth path or None, estimate paths) of the two command forms."""
     from ..errors import InputError
-    from ..evaluation import is_results_file
+    from ..evaluation import saved_results
 
     if args.gt:
         return args.gt, args.paths
-    if is_results_file(args.paths[0]):  # saved results first: no ground truth given
+    if saved_results(args.paths[0]) is not None:  # saved results first: no ground truth given
         return None, args.paths
     if len(args.paths) < 2:
         raise InputError("give the ground truth and at least one estimate (GT EST ..., or EST ... --gt GT)")
@@ -43,7 +43,7 @@ def _split_paths(args):
 def run(args):
     from .._files import write_json
     from ..errors import InputError
-    from ..evaluation import comparison_table, evaluate, is_results_file, load_results
+    from ..evaluation import comparison_table, evaluate, saved_results
     from ..trajectory_io import read_reference, read_trajectory
     from ._common import refuse_overwrites
 
@@ -60,8 +60,9 @@ def run(args):
     gt = None if gt_path is None else read_reference(gt_path, args.gt_format, times=args.gt_times)
     results = {}
     for name, path in zip(names, paths, strict=True):
-        if is_results_file(path):
-            results[name] = load_results(path)
+        saved = saved_results(path)
+        if saved is not None:
+            results[name] = saved
             continue
         if gt is None:
             raise InputError(f"{path} is a trajectory: comparing it needs the ground truth (--gt GT)")
