@@ -4,7 +4,8 @@ Run: python benchmarks/online.py [--frames N]
 
 Per frame with the shipped demo models (128x96): the whole step, and inside the same step the time spent
 in onnxruntime and in preprocessing (timed around those calls); the overhead is the step less that time
-(the filter, the decoding, the checks, the bookkeeping), median and p99, for lag 0 and lag 30
+(the filter, the output decoding, the checks, the bookkeeping), median and p99, for lag 0 and lag 30,
+also without the output decoding (timed apart)
 (fixed noise: the adaptive refits at frames 40, 80, 160, ... are reported apart). End to end: frames
 per second of `vkfpos run --camera VIDEO` on a rendered video, whole process included, against the
 offline `vkfpos run` on the same frames as a folder of images.
@@ -30,13 +31,13 @@ def overheads(models, images, times, lag):
 
     inside = [0.0]
 
-    def timed(function):
+    def timed(function, total=inside):
         def wrapper(*args, **kwargs):
             began = time.perf_counter()
             try:
                 return function(*args, **kwargs)
             finally:
-                inside[0] += time.perf_counter() - began
+                total[0] += time.perf_counter() - began
 
         return wrapper
 
@@ -46,21 +47,28 @@ def overheads(models, images, times, lag):
     real_preprocess = module.preprocess
     module.preprocess = timed(real_preprocess)
     localizer = Localizer(models, noise="fixed", lag=lag)
-    step, pieces = [], []
+    decoding = [0.0]
+    for name in ("_decode_apr", "_decode_rpr"):  # the output decoding, timed apart
+        decode = getattr(localizer, name)
+        setattr(localizer, name, timed(decode, decoding))
+    step, pieces, decoded = [], [], []
     try:
         for image, t in zip(images, times, strict=True):
-            inside[0] = 0.0
+            inside[0] = decoding[0] = 0.0
             began = time.perf_counter()
             localizer.step(image, t)
             step.append(time.perf_counter() - began)
             pieces.append(inside[0])
+            decoded.append(decoding[0])
     finally:
         module.preprocess = real_preprocess
         for model in (models.encoder, models.apr_head, models.rpr_head, models.apr, models.rpr):
             if model is not None:
                 del model._run
-    extra = (np.asarray(step) - np.asarray(pieces))[5:] * 1e6  # the first frames load the kernels
-    return np.median(step[5:]) * 1e3, np.median(pieces[5:]) * 1e3, np.median(extra), np.percentile(extra, 99)
+    step, pieces, decoded = (np.asarray(a)[5:] for a in (step, pieces, decoded))  # the first frames load kernels
+    extra, beyond = (step - pieces) * 1e6, (step - pieces - decoded) * 1e6
+    return (np.median(step) * 1e3, np.median(pieces) * 1e3, np.median(extra), np.percentile(extra, 99),
+            np.median(decoded) * 1e6, np.median(beyond), np.percentile(beyond, 99))  # fmt: skip
 
 
 def frames_per_second(command, frames):
@@ -76,11 +84,12 @@ def main():
     models = load_models(DEMO_MODELS)
     sequence = demo_sequence(args.frames, seed=31, size=(128, 96))
     images = [sequence.read_image(i) for i in range(len(sequence))]
-    print("| lag | step median (ms) | networks + preprocessing (ms) | overhead median (us) | overhead p99 (us) |")
-    print("|---:|---:|---:|---:|---:|")
+    print("| lag | step median (ms) | networks + preprocessing (ms) | overhead median (us) | overhead p99 (us) "
+          "| of which output decoding (us) | overhead less decoding, median (us) | p99 (us) |")  # fmt: skip
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for lag in (0, 30):
-        step, pieces, median, p99 = overheads(models, images, sequence.timestamps, lag)
-        print(f"| {lag} | {step:.2f} | {pieces:.2f} | {median:.0f} | {p99:.0f} |")
+        row = overheads(models, images, sequence.timestamps, lag)
+        print(f"| {lag} | {row[0]:.2f} | {row[1]:.2f} | " + " | ".join(f"{v:.0f}" for v in row[2:]) + " |")
     adaptive = Localizer(models, noise="adaptive")
     refits = []
     for i, image in enumerate(images):

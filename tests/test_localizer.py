@@ -47,7 +47,7 @@ def test_fixed_lag_equals_the_smoother_over_the_frames_seen_so_far(demo):
     models, sequence = demo
     localizer = Localizer(models, noise="fixed", lag=12)
     estimates = _steps(localizer, sequence, range(60))
-    assert all(e.lagged is None for e in estimates[:12]) and len(localizer._window) == 13  # a bounded window
+    assert all(e.lagged is None for e in estimates[:12]) and localizer._ring["X"].shape[0] == 2 * 13  # a bounded window
     p = localizer.predictions()
     for k in (12, 35, 59):
         seen = Predictions(p.timestamps[: k + 1], p.apr_pose[: k + 1], p.apr_log_var[: k + 1], p.rpr_pose[:k],

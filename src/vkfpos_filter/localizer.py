@@ -27,7 +27,7 @@ import numpy as np
 from . import fusion
 from .errors import InputError
 from .gaussian import variance_scale
-from .onnx_models import decode_outputs, preprocess, same_preprocessing
+from .onnx_models import Decoder, preprocess, same_preprocessing
 from .predictions import PRIOR_LOG_VAR, Predictions
 
 if TYPE_CHECKING:
@@ -99,6 +99,8 @@ class Localizer:
         self.lag = int(lag)
         if self.options.estimator != "ekf":
             raise InputError("Localizer runs the compiled EKF: estimator='ekf'")
+        self._decode_apr = Decoder(models.apr_spec)
+        self._decode_rpr = Decoder(models.rpr_spec) if models.has_rpr else None
         self._own_rpr = (
             models.rpr is not None and not models.shared and not same_preprocessing(models.image_spec, models.rpr.spec)
         )
@@ -110,7 +112,15 @@ class Localizer:
                                                               "rpr_log_var")}  # fmt: skip
         self._previous_code = None
         self._state = None
-        self._window: deque[tuple] = deque(maxlen=self.lag + 1)
+        self._window: deque[tuple] = deque(maxlen=self.lag + 1)  # the constant-velocity prior's
+        if self.models.has_rpr:
+            from ._kernels.ekf import step_scratch
+
+            self._capacity = C = max(self.lag + 1, 2)  # frames kept, each twice (a mirrored ring)
+            shapes = {"X": 4, "P": 6, "X_prior": 4, "P_prior": 6, "F": 6, "Q": 6, "X_prior_inv": 4, "G": 6}
+            self._ring = {name: np.zeros((2 * C, n, n)) for name, n in shapes.items()}
+            self._smoothed = np.empty((self.lag + 1, 4, 4)), np.empty((self.lag + 1, 6, 6))
+            self._scratch = step_scratch()
         self._rejections = 0
         self._scales = (self.options.apr_scale, self.options.rpr_scale)
         self._noise = None
@@ -164,7 +174,7 @@ class Localizer:
         models = self.models
         x = preprocess(image, models.image_spec)[None]
         code = models.encode(x)
-        pose, log_var = decode_outputs(*models.absolute(code), models.apr_spec)
+        pose, log_var = self._decode_apr(*models.absolute(code))
         f = self._frames
         f["timestamps"].append(t)
         f["apr_pose"].append(pose[0])
@@ -172,7 +182,7 @@ class Localizer:
         if models.has_rpr:
             rpr_code = preprocess(image, models.rpr.spec)[None] if self._own_rpr else code
             if self._previous_code is not None:
-                rpose, rlog = decode_outputs(*models.relative(self._previous_code, rpr_code), models.rpr_spec)
+                rpose, rlog = self._decode_rpr(*models.relative(self._previous_code, rpr_code))
                 f["rpr_pose"].append(rpose[0])
                 f["rpr_log_var"].append(None if rlog is None else rlog[0])
             self._previous_code = rpr_code
@@ -192,27 +202,22 @@ class Localizer:
     # the EKF with an RPR
 
     def _ekf_step(self, k):
-        from ._kernels.ekf import ekf_start_into, ekf_step_into, step_scratch
+        from ._kernels.ekf import ekf_start_into, ekf_step_into
 
-        if self._state is None:
-            self._scratch = step_scratch()
-        apr_scale, rpr_scale = self._scales
+        ring, j = self._ring, k % self._capacity
+        x, p, x_prior, p_prior, F, Q = (ring[name][j] for name in ("X", "P", "X_prior", "P_prior", "F", "Q"))
         f = self._frames
-        apr_pose = np.ascontiguousarray(f["apr_pose"][k], float)
-        apr_var = np.ascontiguousarray(self._variances("apr", k, apr_scale))
-        x, p = np.empty((4, 4)), np.empty((6, 6))
+        apr_pose = f["apr_pose"][k]
+        apr_var = self._variances("apr", k, self._scales[0])
         if k == 0:
             ekf_start_into(apr_pose, apr_var, x, p, self._scratch[2], self._scratch[3])
             ok, nis = True, np.nan
-            x_prior, p_prior, F, Q = x.copy(), p.copy(), np.eye(6), np.zeros((6, 6))
         else:
             x_prev, p_prev = self._state
-            x_prior, p_prior, F, Q = np.empty((4, 4)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
-            rpr_pose = np.ascontiguousarray(f["rpr_pose"][k - 1], float)
-            rpr_var = np.ascontiguousarray(self._variances("rpr", k - 1, rpr_scale))
+            rpr_var = self._variances("rpr", k - 1, self._scales[1])
             ok, nis = ekf_step_into(
-                x_prev, p_prev, rpr_pose, rpr_var, apr_pose, apr_var, self.options.threshold,
-                int(self.options.iterations), x, p, x_prior, p_prior, F, Q, *self._scratch,
+                x_prev, p_prev, f["rpr_pose"][k - 1], rpr_var, apr_pose, apr_var, self.options.threshold,
+                self.options.iterations, x, p, x_prior, p_prior, F, Q, *self._scratch,
             )  # fmt: skip
             self._rejections = 0 if ok else self._rejections + 1
             reinit = self.options.reinit_after
@@ -220,29 +225,48 @@ class Localizer:
                 ekf_start_into(apr_pose, apr_var, x, p, self._scratch[2], self._scratch[3])
                 self._rejections = 0
         self._state = (x, p)
-        self._window.append((x, p, x_prior, p_prior, F, Q))
         estimate = Estimate(k, f["timestamps"][k], x.copy(), p.copy(), bool(ok), float(nis))
-        return self._with_lagged(estimate, k)
+        if self.lag == 0:
+            return estimate
+        return self._with_smoothed(estimate, k, j)
+
+    def _with_smoothed(self, estimate, k, j):
+        """The estimate with the smoothed one of frame k - lag: the RTS recursions over the ring's last
+        lag + 1 frames (each frame's gain and inverse prior are computed once, when it arrives)."""
+        from ._kernels.smoother import backward_into
+        from ._se3 import inverse
+        from .smoother import gains
+
+        ring, C = self._ring, self._capacity
+        for name in ("X", "P", "X_prior", "P_prior", "F", "Q"):
+            ring[name][j + C] = ring[name][j]  # the mirror: any C consecutive slots hold C consecutive frames
+        if k > 0:
+            pair = slice(j + C - 1, j + C + 1)  # frames k - 1 and k
+            ring["G"][j] = ring["G"][j + C] = gains(ring["P"][pair], ring["P_prior"][pair], ring["F"][pair])[0]
+            ring["X_prior_inv"][j] = ring["X_prior_inv"][j + C] = inverse(ring["X_prior"][j])
+        if k < self.lag:
+            return estimate
+        window = slice((k - self.lag) % C, (k - self.lag) % C + self.lag + 1)
+        steps = slice(window.start + 1, window.stop)  # G, X_prior_inv of the steps into frames k - lag + 1 .. k
+        Xs, Ps = self._smoothed
+        backward_into(ring["X"][window], ring["P"][window], ring["X_prior_inv"][steps], ring["G"][steps],
+                      ring["F"][window], ring["Q"][window], Xs, Ps)  # fmt: skip
+        i = k - self.lag
+        lagged = Estimate(i, self._frames["timestamps"][i], Xs[0].copy(), Ps[0].copy(), estimate.accepted, np.nan)
+        return Estimate(**{**estimate.__dict__, "lagged": lagged})
 
     def _with_lagged(self, estimate, k):
+        """The constant-velocity estimate with the smoothed one of frame k - lag (the window stacked)."""
         if self.lag == 0 or k < self.lag:
             return estimate
-        if self.models.has_rpr:
-            from ._kernels.smoother import rts_smooth
+        from .constant_velocity import CVPass, cv_smooth
 
-            X, P, X_prior, P_prior, F, Q = (np.stack(a)[None] for a in zip(*self._window, strict=True))
-            Xs, Ps = rts_smooth(X, P, X_prior, P_prior, F, Q)
-            pose, cov = Xs[0, 0], Ps[0, 0]
-        else:
-            from .constant_velocity import CVPass, cv_smooth
-
-            X, v, P, X_prior, v_prior, P_prior, F, Q = (np.stack(a)[None] for a in zip(*self._window, strict=True))
-            nothing = np.zeros((1, len(self._window)))
-            window = CVPass(X, v, P, nothing, nothing.astype(bool), np.zeros(1), X_prior, v_prior, P_prior, F, Q)
-            Xs, _, Ps = cv_smooth(window)
-            pose, cov = Xs[0, 0], Ps[0, 0, :6, :6]
+        X, v, P, X_prior, v_prior, P_prior, F, Q = (np.stack(a)[None] for a in zip(*self._window, strict=True))
+        nothing = np.zeros((1, len(self._window)))
+        window = CVPass(X, v, P, nothing, nothing.astype(bool), np.zeros(1), X_prior, v_prior, P_prior, F, Q)
+        Xs, _, Ps = cv_smooth(window)
         i = k - self.lag
-        lagged = Estimate(i, self._frames["timestamps"][i], pose, cov, bool(estimate.accepted), float("nan"))
+        lagged = Estimate(i, self._frames["timestamps"][i], Xs[0, 0], Ps[0, 0, :6, :6], estimate.accepted, np.nan)
         return Estimate(**{**estimate.__dict__, "lagged": lagged})
 
     # the constant-velocity prior for an APR alone

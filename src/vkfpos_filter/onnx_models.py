@@ -4,6 +4,7 @@ preprocessing and the decoding of the networks' outputs."""
 from __future__ import annotations
 
 import logging
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ __all__ = [
     "load_models",
     "preprocess",
     "decode_outputs",
+    "Decoder",
     "write_metadata",
     "contract_problems",
     "same_preprocessing",
@@ -102,11 +104,14 @@ class OnnxModel:
             raise ModelError(f"{self.path}: " + "; ".join(problems))
         batches = {i.shape[0] for i in self.session.get_inputs() if isinstance(i.shape[0], int)}
         self.static_batch = batches.pop() if batches else None
+        self._output_names = list(self.outputs)
+        self._widths = [
+            {"pose": 6, "log_var": 2 if self.spec.log_var == "block" else 6}.get(name) for name in self.outputs
+        ]
 
     def _run(self, inputs):
-        names = list(self.outputs)
         try:
-            return self.session.run(names, inputs)
+            return self.session.run(self._output_names, inputs)
         except Exception as error:  # onnxruntime raises its own exception types
             shapes = ", ".join(f"{k} {tuple(v.shape)}" for k, v in inputs.items())
             raise ModelError(f"{self.path}: inference failed on {shapes} ({error})") from error
@@ -118,32 +123,29 @@ class OnnxModel:
         n = len(next(iter(inputs.values())))
         chunk = self.static_batch or n
         if chunk == n:  # one call: no chunks to join
-            return dict(zip(self.outputs, self._check_outputs(self._run(inputs), n), strict=True))
+            return dict(zip(self.outputs, self._checked(self._run(inputs), n), strict=True))
         parts = []
         for start in range(0, n, chunk):
             rows = {k: v[start : start + chunk] for k, v in inputs.items()}
             short = chunk - len(next(iter(rows.values())))
             if short:
                 rows = {k: np.concatenate([v, np.repeat(v[-1:], short, axis=0)]) for k, v in rows.items()}
-            parts.append([out[: chunk - short] for out in self._check_outputs(self._run(rows), chunk)])
+            parts.append([out[: chunk - short] for out in self._checked(self._run(rows), chunk)])
         outputs = [np.concatenate(column) for column in zip(*parts, strict=True)]
         return dict(zip(self.outputs, outputs, strict=True))
 
-    def _check_outputs(self, outputs, n):
-        """Each output must have one finite row per input row (and 6 pose columns)."""
-        for name, out in zip(self.outputs, outputs, strict=True):
+    def _checked(self, outputs, n):
+        """The outputs, each of which must have the shape (n, K) the contract gives (K = 6 for 'pose', 2 or
+        6 for 'log_var' as the metadata says) and be finite."""
+        for name, out, width in zip(self.outputs, outputs, self._widths, strict=True):
             if out.ndim != 2 or out.shape[0] != n:
                 raise ModelError(
                     f"{self.path}: output {name!r} has shape {out.shape} for {n} inputs, expected ({n}, K)"
                 )
-            if name == "pose" and out.shape[1] != 6:
-                raise ModelError(f"{self.path}: output 'pose' has {out.shape[1]} columns, expected 6")
-            if name == "log_var" and out.shape[1] != (2 if self.spec.log_var == "block" else 6):
-                raise ModelError(
-                    f"{self.path}: output 'log_var' has {out.shape[1]} columns but metadata "
-                    f"{PREFIX}log_var={self.spec.log_var}"
-                )
-            if not np.isfinite(out).all():
+            if width is not None and out.shape[1] != width:
+                expected = "6" if name == "pose" else f"{width} (metadata {PREFIX}log_var={self.spec.log_var})"
+                raise ModelError(f"{self.path}: output {name!r} has {out.shape[1]} columns, expected {expected}")
+            if not math.isfinite(out.sum()) and not np.isfinite(out).all():  # the sum first: one call
                 bad = ~np.isfinite(out).all(axis=1)
                 raise ModelError(
                     f"{self.path}: output {name!r} is NaN or inf on input row {int(np.flatnonzero(bad)[0])}"
@@ -356,55 +358,63 @@ def preprocess(image: np.ndarray, spec: ModelSpec) -> np.ndarray:
 
 
 def decode_outputs(pose: ArrayLike, log_var: ArrayLike | None, spec: ModelSpec) -> tuple[FloatArray, FloatArray | None]:
-    """Network outputs to pose vectors (t [m], phi [rad]) and log-logvar_outs of that vector.
+    """Network outputs to pose vectors (t [m], phi [rad]) and the log-variances of that vector.
 
-    Undoes the translation normalization (t = mean + std * t_net, logvar_outs times
-    std^2, so a block log-logvar_out becomes per-axis when std differs between
-    axes) and converts ``logq`` (u, with q = (cos|u|, sin|u| u/|u|)) to the
-    rotation vector phi = 2 u (logvar_outs times 4).
+    Undoes the translation normalization (t = mean + std * t_net, variances times std^2, so a block
+    log-variance becomes per-axis when std differs between axes) and converts ``logq`` (u, with
+    q = (cos|u|, sin|u| u/|u|)) to the rotation vector phi = 2 u (variances times 4). Log-variances outside
+    the accepted range (:data:`vkfpos_filter.predictions.LOG_VAR_RANGE`) are clipped into it, with one
+    warning per role.
 
     Returns
     -------
     pose : ndarray of shape (N, 6)
     log_var : ndarray of shape (N, 2) or (N, 6), or None (a pose-only model's, given as None)
     """
-    vector: FloatArray = np.array(pose, dtype=np.float64)
-    mean, std = np.asarray(spec.translation_mean), np.asarray(spec.translation_std)  # a pose model's: set
-    vector[:, :3] = mean + std * vector[:, :3]
-    rotation_scale = 2.0 if spec.rotation == "logq" else 1.0
-    vector[:, 3:] *= rotation_scale
-    if log_var is None:
-        return vector, None
-    logvar_out: FloatArray = np.array(log_var, dtype=np.float64)
-    log_std2 = 2.0 * np.log(std)
-    log_rot = 2.0 * np.log(rotation_scale)
-    if logvar_out.shape[1] == 2 and np.any(np.abs(std - std[0]) > 1e-8 + 1e-5 * abs(std[0])):  # as np.allclose
-        logvar_out = np.repeat(logvar_out, 3, axis=1)
-    if logvar_out.shape[1] == 2:
-        logvar_out[:, 0] += log_std2[0]
-        logvar_out[:, 1] += log_rot
-    else:
-        logvar_out[:, :3] += log_std2
-        logvar_out[:, 3:] += log_rot
-    return vector, _within_range(logvar_out, spec)
+    return Decoder(spec)(pose, log_var)
 
 
 _clipped_roles: set[str] = set()
 
 
-def _within_range(log_var, spec):
-    """Log-variances clipped into the accepted range (predictions.LOG_VAR_RANGE), with one warning per role:
-    an untrained or unusual head can leave it, and the filter treats the bounds as 'no information'."""
-    from .predictions import log_var_bounds
+class Decoder:
+    """:func:`decode_outputs` for one spec, its constants computed once (for loops over single frames).
 
-    low, high = log_var_bounds(log_var.shape[1])
-    outside = (log_var < low) | (log_var > high)
-    if outside.any():
-        if spec.role not in _clipped_roles:
-            _clipped_roles.add(spec.role)
+    pose = scale * pose_net + offset and log_var = log_var_net + shift (made per axis first where the
+    translation std differs between axes), then clipped into range.
+    """
+
+    def __init__(self, spec: ModelSpec) -> None:
+        from .predictions import log_var_bounds
+
+        self.role = spec.role
+        mean, std = np.asarray(spec.translation_mean, float), np.asarray(spec.translation_std, float)  # set
+        rotation = 2.0 if spec.rotation == "logq" else 1.0  # phi = 2 u
+        self.scale = np.concatenate([std, np.full(3, rotation)])
+        self.offset = np.concatenate([mean, np.zeros(3)])
+        shift = np.concatenate([2.0 * np.log(std), np.full(3, 2.0 * np.log(rotation))])
+        self.anisotropic = not np.all(np.abs(std - std[0]) <= 1e-8 + 1e-5 * abs(std[0]))  # as np.allclose
+        self.shifts = {6: shift, 2: shift[[0, 3]]}  # per axis, per block
+        self.bounds = {6: log_var_bounds(6), 2: log_var_bounds(2)}
+
+    def __call__(self, pose: ArrayLike, log_var: ArrayLike | None) -> tuple[FloatArray, FloatArray | None]:
+        vector: FloatArray = self.scale * np.asarray(pose) + self.offset  # float64
+        if log_var is None:
+            return vector, None
+        raw = np.asarray(log_var)
+        if raw.shape[1] == 2 and self.anisotropic:
+            raw = np.repeat(raw, 3, axis=1)
+        if raw.shape[1] not in self.shifts:
+            raise ModelError(f"the {self.role}'s log_var has {raw.shape[1]} columns, expected 2 or 6")
+        shifted: FloatArray = raw + self.shifts[raw.shape[1]]
+        low, high = self.bounds[raw.shape[1]]
+        outside = (shifted < low) | (shifted > high)
+        if not outside.any():
+            return vector, shifted
+        if self.role not in _clipped_roles:
+            _clipped_roles.add(self.role)
             log.warning(
                 "the %s's log-variances leave the accepted range (%d of %d values here): clipped to it; "
-                "later clips are not reported", spec.role, int(outside.sum()), outside.size,
+                "later clips are not reported", self.role, int(outside.sum()), outside.size,
             )  # fmt: skip
-        log_var = np.clip(log_var, low, high)
-    return log_var
+        return vector, np.clip(shifted, low, high)

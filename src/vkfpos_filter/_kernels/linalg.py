@@ -59,6 +59,17 @@ def matmul6(A, B, out):
 
 
 @njit(cache=True)
+def matmul6_transposed(A, B, out):
+    """out = A @ B^T for 6x6 matrices."""
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += A[i, k] * B[j, k]
+            out[i, j] = acc
+
+
+@njit(cache=True)
 def matmul3(A, B, out):
     """out = A @ B for 3x3 matrices."""
     for i in range(3):

@@ -10,8 +10,8 @@ from numba import njit
 
 from .. import _se3
 from ..smoother import GROWTH_BOUND, gains
-from .lie import exp, jr, jr_inv, log
-from .linalg import is_positive_definite, mm, mv
+from .lie import compose_into, exp_into, jr_into, jr_inv_into, log_into
+from .linalg import dot, is_positive_definite, matmul6, matmul6_transposed
 from .memory import copy_into
 
 
@@ -36,28 +36,64 @@ def rts_smooth(X, P, X_prior, P_prior, F, Q):
 
 @njit(cache=True)
 def _rts_backward(X, P, X_prior_inv, G, F, Q):
-    """The mean and covariance recursions over batch-major (B, N, ...) arrays; X_prior_inv[b, k] and
-    G[b, k] belong to the step k+1 -> k, F[b, k] and Q[b, k] to the motion into frame k."""
-    B, N = X.shape[0], X.shape[1]
-    Xs, Ps = X.copy(), P.copy()
-    for b in range(B):
-        for k in range(N - 2, -1, -1):
-            Delta = log(mm(X_prior_inv[b, k], Xs[b, k + 1]))  # Log((X^-_{k+1})^-1 Xs_{k+1})
-            d = mv(G[b, k], Delta)  # d_k = G_k Delta
-            copy_into(mm(X[b, k], exp(d)), Xs[b, k])  # Xs_k = X_k Exp(d_k)
-            Jr_d = jr(d)
-            A = mm(mm(Jr_d, G[b, k]), jr_inv(Delta))  # Jr(d_k) G_k Jr^-1(Delta)
-            I_GF = np.eye(6) - mm(G[b, k], F[b, k + 1])
-            conditional = mm(mm(I_GF, P[b, k]), I_GF.T) + mm(mm(G[b, k], Q[b, k + 1]), G[b, k].T)  # B_k, Joseph
-            Bk = mm(mm(Jr_d, conditional), Jr_d.T)  # Jr(d_k) B_k Jr(d_k)^T
-            Ps_k = mm(mm(A, Ps[b, k + 1]), A.T) + Bk
-            Ps_k = 0.5 * (Ps_k + Ps_k.T)
-            U = mm(mm(Jr_d, P[b, k]), Jr_d.T)  # the filtered covariance at Xs_k
-            U = 0.5 * (U + U.T)
-            if is_positive_definite(Ps_k) and is_positive_definite(GROWTH_BOUND * U - Ps_k):
-                copy_into(Ps_k, Ps[b, k])
-            elif is_positive_definite(U):  # the transports failed (see vkfpos_filter.smoother): the filtered
-                copy_into(U, Ps[b, k])  # covariance, carried to Xs_k
-            else:
-                copy_into(P[b, k], Ps[b, k])
+    """:func:`backward_into` over batch-major (B, N, ...) arrays: the smoothed (Xs, Ps)."""
+    Xs, Ps = np.empty_like(X), np.empty_like(P)
+    for b in range(X.shape[0]):
+        backward_into(X[b], P[b], X_prior_inv[b], G[b], F[b], Q[b], Xs[b], Ps[b])
     return Xs, Ps
+
+
+@njit(cache=True)
+def backward_into(X, P, X_prior_inv, G, F, Q, Xs, Ps):
+    """The mean and covariance recursions over one sequence (N, ...), into Xs, Ps; X_prior_inv[k] and G[k]
+    belong to the step k+1 -> k, F[k] and Q[k] to the motion into frame k."""
+    N = X.shape[0]
+    m6, v6, m4, m3 = np.empty((11, 6, 6)), np.empty((2, 6)), np.empty((2, 4, 4)), np.empty((4, 3, 3))
+    I_GF, A, C, Bk, Ps_k, U, Jr_d, Jr_inv, T1, T2, W = (m6[0], m6[1], m6[2], m6[3], m6[4], m6[5], m6[6], m6[7],
+                                                       m6[8], m6[9], m6[10])  # fmt: skip
+    Delta, d = v6[0], v6[1]
+    E, Exp_d = m4[0], m4[1]
+    copy_into(X[N - 1], Xs[N - 1])
+    copy_into(P[N - 1], Ps[N - 1])
+    for k in range(N - 2, -1, -1):
+        Gk = G[k]
+        compose_into(X_prior_inv[k], Xs[k + 1], E)
+        log_into(E, Delta)  # Delta = Log((X^-_{k+1})^-1 Xs_{k+1})
+        for i in range(6):
+            d[i] = dot(Gk[i], Delta)  # d_k = G_k Delta
+        exp_into(d, Exp_d)
+        compose_into(X[k], Exp_d, Xs[k])  # Xs_k = X_k Exp(d_k)
+        jr_into(d, Jr_d, m3)
+        jr_inv_into(Delta, Jr_inv, m3)
+        matmul6(Jr_d, Gk, T1)
+        matmul6(T1, Jr_inv, A)  # A = Jr(d_k) G_k Jr^-1(Delta)
+        matmul6(Gk, F[k + 1], T1)
+        for i in range(6):
+            for j in range(6):
+                I_GF[i, j] = (1.0 if i == j else 0.0) - T1[i, j]
+        matmul6(I_GF, P[k], T1)
+        matmul6_transposed(T1, I_GF, C)
+        matmul6(Gk, Q[k + 1], T1)
+        matmul6_transposed(T1, Gk, T2)
+        for i in range(6):
+            for j in range(6):
+                C[i, j] += T2[i, j]  # B_k = (I - G F) P (I - G F)^T + G Q G^T (Joseph form)
+        matmul6(Jr_d, C, T1)
+        matmul6_transposed(T1, Jr_d, Bk)  # Jr(d_k) B_k Jr(d_k)^T
+        matmul6(A, Ps[k + 1], T1)
+        matmul6_transposed(T1, A, T2)
+        matmul6(Jr_d, P[k], T1)
+        matmul6_transposed(T1, Jr_d, W)  # the filtered covariance at Xs_k
+        for i in range(6):
+            for j in range(6):
+                Ps_k[i, j] = 0.5 * ((T2[i, j] + Bk[i, j]) + (T2[j, i] + Bk[j, i]))  # A Ps_{k+1} A^T + B_k
+                U[i, j] = 0.5 * (W[i, j] + W[j, i])
+        for i in range(6):
+            for j in range(6):
+                T1[i, j] = GROWTH_BOUND * U[i, j] - Ps_k[i, j]
+        if is_positive_definite(Ps_k) and is_positive_definite(T1):
+            copy_into(Ps_k, Ps[k])
+        elif is_positive_definite(U):  # the transports failed (see vkfpos_filter.smoother): the filtered
+            copy_into(U, Ps[k])  # covariance, carried to Xs_k
+        else:
+            copy_into(P[k], Ps[k])
