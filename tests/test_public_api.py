@@ -62,3 +62,44 @@ def test_reprs_are_short():
         assert len(text) < 200 and "400 frames" in text, text
     estimate = vkfpos_filter.Estimate(3, 0.1, np.eye(4), np.eye(6), True, 2.0)
     assert len(repr(estimate)) < 200 and "index=3" in repr(estimate)
+
+
+def _public_callables():
+    """(label, function) of every function in a public module's ``__all__`` and every public method (and
+    ``__init__``) of its classes, less what NamedTuple generates."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    for info in pkgutil.walk_packages(vkfpos_filter.__path__, "vkfpos_filter."):
+        if any(part.startswith("_") or part == "cli" for part in info.name.split(".")[1:]):
+            continue
+        module = importlib.import_module(info.name)
+        for name in getattr(module, "__all__", []):
+            obj = getattr(module, name)
+            if getattr(obj, "__module__", None) != module.__name__:
+                continue
+            if inspect.isfunction(obj):
+                yield f"{module.__name__}.{name}", obj
+            elif inspect.isclass(obj):
+                generated = {"__new__", "_make", "_replace", "_asdict"} if issubclass(obj, tuple) else set()
+                for attribute, member in vars(obj).items():
+                    member = getattr(member, "__func__", member)  # classmethod, staticmethod
+                    public = not attribute.startswith("_") or attribute == "__init__"
+                    if inspect.isfunction(member) and public and attribute not in generated:
+                        yield f"{module.__name__}.{name}.{attribute}", member
+
+
+def test_every_public_signature_has_type_hints():
+    import inspect
+
+    missing = []
+    for label, function in _public_callables():
+        signature = inspect.signature(function)
+        plain = (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)
+        parameters = [p for p in signature.parameters.values() if p.name not in ("self", "cls") and p.kind not in plain]
+        if any(p.annotation is inspect.Parameter.empty for p in parameters) or (
+            signature.return_annotation is inspect.Signature.empty
+        ):
+            missing.append(label)
+    assert len(list(_public_callables())) > 150 and not missing, missing

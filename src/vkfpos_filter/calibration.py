@@ -1,6 +1,9 @@
 """Variance scale factors fitted against ground truth (``vkfpos calibrate``)."""
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -10,6 +13,10 @@ from .errors import InputError
 from .fusion import filter_sequence
 from .gaussian import pose_vector_covariance, tangent_covariance
 from .metrics import rotation_errors, translation_errors
+
+if TYPE_CHECKING:
+    from ._typing import FloatArray
+    from .predictions import Predictions
 
 __all__ = ["calibrate", "chained_errors", "Calibration", "CHI2_MEDIAN", "DEFAULT_HORIZON"]
 
@@ -52,7 +59,7 @@ class Calibration:
         no_worse = all(after <= before * (1.0 + ERROR_TOLERANCE) for after, before in pairs)
         return bool(closer and no_worse)
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
         def plain(value):
             return np.asarray(value).tolist()
 
@@ -81,7 +88,7 @@ def _scaled(covs, scale):
     return covs * root[:, None] * root[None, :]
 
 
-def chained_errors(U, Q, gt, horizon):
+def chained_errors(U: FloatArray, Q: FloatArray, gt: FloatArray, horizon: int) -> tuple[FloatArray, FloatArray]:
     """Errors and covariances of the RPR chained over ``horizon`` frames, for every start frame k.
 
     The chain ``C_k = U_k ... U_{k+H-1}`` has the covariance of a prediction from an exact start,
@@ -99,7 +106,9 @@ def chained_errors(U, Q, gt, horizon):
     return _se3.log(_se3.inverse(chain) @ truth), S
 
 
-def calibrate(predictions, *, per_block=False, horizon=DEFAULT_HORIZON, gate=DEFAULT_GATE):
+def calibrate(
+    predictions: Predictions, *, per_block: bool = False, horizon: int = DEFAULT_HORIZON, gate: float = DEFAULT_GATE
+) -> Calibration:
     """Fit APR and RPR variance scales against ``gt_pose`` and report what they do to the EKF.
 
     The APR error of frame k is ``Log(Z_k^-1 T_k)`` in the tangent at ``Z_k``; the RPR is fitted on its
@@ -125,7 +134,10 @@ def calibrate(predictions, *, per_block=False, horizon=DEFAULT_HORIZON, gate=DEF
     p = predictions
     if p.gt_pose is None:
         raise InputError(f"{p.source}: calibration needs `gt_pose`, which this predictions file lacks")
-    if not p.has_variances:
+    rpr_pose, apr_log_var, rpr_log_var = p.rpr_pose, p.apr_log_var, p.rpr_log_var
+    if rpr_pose is None:
+        raise InputError(f"{p.source}: calibration fits the APR and the RPR; this file has no `rpr_pose`")
+    if apr_log_var is None or rpr_log_var is None:
         raise InputError(f"{p.source}: calibration fits factors on the networks' log-variances, which it lacks")
     if int(horizon) < 1:
         raise InputError(f"`horizon` must be >= 1, got {horizon}")
@@ -133,12 +145,12 @@ def calibrate(predictions, *, per_block=False, horizon=DEFAULT_HORIZON, gate=DEF
     gt = p.gt_T
     valid = p.apr_valid
     Z = _se3.from_pose_vector(p.apr_pose[valid])
-    R = tangent_covariance(p.apr_pose[valid], pose_vector_covariance(p.apr_log_var[valid]))
+    R = tangent_covariance(p.apr_pose[valid], pose_vector_covariance(apr_log_var[valid]))
     apr_errors = _se3.log(_se3.inverse(Z) @ gt[valid])
     apr_scale = _fit_scale(apr_errors, R, per_block)
     rpr_scale, rpr_before, rpr_after = 1.0, float("nan"), float("nan")
     if len(p) > 1:
-        Q = tangent_covariance(p.rpr_pose, pose_vector_covariance(p.rpr_log_var))
+        Q = tangent_covariance(rpr_pose, pose_vector_covariance(rpr_log_var))
         rpr_errors, S = chained_errors(p.rpr_T, Q, gt, horizon)
         rpr_scale = _fit_scale(rpr_errors, S, per_block)
         rpr_before = float(np.mean(_nees(rpr_errors, S)))

@@ -32,11 +32,16 @@ the gate so that outliers do not pass for noise), under the same log-normal prio
 frames as the RPR filter.
 """
 
-from typing import NamedTuple
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from . import _se3
+
+if TYPE_CHECKING:
+    from ._typing import ArrayLike, FloatArray
 
 __all__ = [
     "cv_forward",
@@ -114,7 +119,10 @@ def _initial_covariance(batch):
     return np.tile(np.diag(np.repeat(np.square([pos, rot, vel, rate]), 3)), (batch, 1, 1))
 
 
-def cv_forward(Z, R, valid, dt, acceleration, *, threshold=np.inf, reinit_after=None):
+def cv_forward(
+    Z: FloatArray, R: FloatArray, valid: np.ndarray, dt: FloatArray, acceleration: ArrayLike, *,
+    threshold: float = np.inf, reinit_after: int | None = None,
+) -> CVPass:  # fmt: skip
     """The constant-velocity EKF over a batch of sequences.
 
     Parameters
@@ -174,7 +182,9 @@ def cv_forward(Z, R, valid, dt, acceleration, *, threshold=np.inf, reinit_after=
     return CVPass(X, v, P, nis, accepted, loglik, X_prior, v_prior, P_prior, F_all, Q_all)
 
 
-def cv_predict(x, vel, cov, dt, q):
+def cv_predict(
+    x: FloatArray, vel: FloatArray, cov: FloatArray, dt: FloatArray, q: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """The motion step of a batch: (X^-, P^-, F, Q) of poses x (B, 4, 4), velocities vel (B, 6), covariances
     cov (B, 12, 12) over dt (B,) with densities q (B, 2); the velocity's prediction is itself."""
     B = len(x)
@@ -189,7 +199,10 @@ def cv_predict(x, vel, cov, dt, q):
     return x @ U, _symmetric(F @ cov @ _transpose(F) + Q), F, Q  # X^- = X U, P^- = F P F^T + Q
 
 
-def cv_update(x, vel, cov, Z, R, measured, threshold):
+def cv_update(
+    x: FloatArray, vel: FloatArray, cov: FloatArray, Z: FloatArray, R: FloatArray, measured: np.ndarray,
+    threshold: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, np.ndarray, FloatArray]:  # fmt: skip
     """The APR correction of a batch: (x, vel, cov, nis, accepted, loglik); rows where ``measured`` is False
     are left as they are."""
     B = len(x)
@@ -216,7 +229,7 @@ def cv_update(x, vel, cov, Z, R, measured, threshold):
     return x, vel, cov, nis, ok, loglik
 
 
-def cv_smooth(forward: CVPass, growth_bound=2.0):
+def cv_smooth(forward: CVPass, growth_bound: float = 2.0) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The RTS smoother over a constant-velocity forward pass: smoothed X (B, N, 4, 4), v (B, N, 6) and
     P (B, N, 12, 12). As :func:`vkfpos_filter.smoother.rts_smooth` (Joseph-form conditional, chart
     transports on the pose block, the same growth bound)."""
@@ -246,8 +259,9 @@ def cv_smooth(forward: CVPass, growth_bound=2.0):
 
 
 def learn_motion_noise(
-    Z, R, valid, dt, start=DEFAULT_ACCELERATION, apr_start=(1.0, 1.0), *, threshold=np.inf, max_evaluations=200
-):
+    Z: FloatArray, R: FloatArray, valid: np.ndarray, dt: FloatArray, start: tuple = DEFAULT_ACCELERATION,
+    apr_start: tuple = (1.0, 1.0), *, threshold: float = np.inf, max_evaluations: int = 200,
+) -> MotionNoise:  # fmt: skip
     """The acceleration densities and APR factors that maximize the innovations' likelihood.
 
     Parameters

@@ -23,7 +23,10 @@ Image models (apr, rpr, encoder) carry the preprocessing keys; pose models
 :meth:`ModelSpec.to_metadata` writes it back, and :meth:`ModelSpec.build` makes one from values.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
@@ -103,9 +106,9 @@ class ModelSpec:
     translation_std: np.ndarray | None = None
 
     @classmethod
-    def from_metadata(cls, metadata, source):
+    def from_metadata(cls, metadata: dict[str, str], source: object) -> ModelSpec:
         """Parse and check ``vkfpos.*`` metadata (a dict of strings)."""
-        meta = {k[len(PREFIX) :]: v for k, v in metadata.items() if k.startswith(PREFIX)}
+        meta: dict[str, Any] = {k[len(PREFIX) :]: v for k, v in metadata.items() if k.startswith(PREFIX)}
         role = meta.get("role")
         if role not in ROLES:
             found = f"{role!r}" if role is not None else "none"
@@ -172,7 +175,7 @@ class ModelSpec:
         return cls(**fields)
 
     @classmethod
-    def build(cls, role, *, source="the given values", **values):
+    def build(cls, role: str, *, source: object = "the given values", **values: object) -> ModelSpec:
         """A checked spec from values as the metadata states them, e.g. ``resize="shorter_side=256"``,
         ``pixel_mean=(0.485, 0.456, 0.406)``, ``rotation="logq"`` (None values are left out).
 
@@ -188,7 +191,7 @@ class ModelSpec:
         return cls.from_metadata(metadata, source)
 
     @property
-    def input_size(self):
+    def input_size(self) -> tuple[int, int] | None:
         """The (H, W) every preprocessed image has (crop, else exact resize), or None where it depends on
         the images (shorter_side without crop)."""
         if self.crop is not None:
@@ -196,16 +199,16 @@ class ModelSpec:
         return self.resize[1] if self.resize is not None and self.resize[0] == "exact" else None
 
     @property
-    def outputs(self):
+    def outputs(self) -> tuple[str, ...]:
         """The output names this model must have: its role's, less ``log_var`` for a pose-only one."""
         names = IO[self.role][1]
         return tuple(name for name in names if not (name == "log_var" and self.log_var == "none"))
 
-    def to_metadata(self):
+    def to_metadata(self) -> dict[str, str]:
         """The ``vkfpos.*`` metadata (dict of str) that :meth:`from_metadata` reads back as this spec."""
-        meta = {"role": self.role, "version": CONTRACT_VERSION}
+        meta: dict[str, Any] = {"role": self.role, "version": CONTRACT_VERSION}
         if self.role in IMAGE_ROLES:
-            kind, value = self.resize
+            kind, value = cast(tuple, self.resize)  # an image model's: set
             meta["resize"] = f"shorter_side={value}" if kind == "shorter_side" else f"exact={value[0]}x{value[1]}"
             meta["crop"] = "none" if self.crop is None else f"center={self.crop[0]}x{self.crop[1]}"
             meta["pixel_mean"] = _format_floats(self.pixel_mean)

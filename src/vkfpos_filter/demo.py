@@ -6,7 +6,10 @@ compares single-shot APR, RPR dead-reckoning, the EKF and the smoother against
 the ground truth. The models live in the repository's ``models/demo`` folder.
 """
 
+from __future__ import annotations
+
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -24,13 +27,17 @@ from .predictions import save_predictions
 from .trajectory import Trajectory
 from .trajectory_io import write_trajectory
 
+if TYPE_CHECKING:
+    from ._typing import PathLike
+    from .options import FilterOptions
+
 __all__ = ["DEMO_MODELS", "run_demo", "demo_sequence"]
 
 #: The shipped demo models (in a checkout or an editable install).
 DEMO_MODELS = Path(__file__).resolve().parents[2] / "models" / "demo"
 
 
-def demo_sequence(frames=300, seed=2026, size=(128, 96)):
+def demo_sequence(frames: int = 300, seed: int = 2026, size: tuple[int, int] = (128, 96)) -> Sequence:
     """A held-out sequence of the demo scene, rendered in memory; poses in the dataset frame."""
     scene = Scene.demo()
     timestamps, poses = scene_trajectory(scene, frames, int(np.random.default_rng([seed, 0]).integers(2**31)))
@@ -38,7 +45,10 @@ def demo_sequence(frames=300, seed=2026, size=(128, 96)):
     return Sequence(f"demo-seed{seed}", timestamps, DATASET_FROM_SCENE @ poses, None, _reader=lambda i: images[i])
 
 
-def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, options=None, progress=True):
+def run_demo(
+    out_dir: PathLike = "vkfpos-demo", *, models: PathLike | None = None, frames: int = 300, seed: int = 2026,
+    options: FilterOptions | None = None, progress: bool = True,
+) -> dict:  # fmt: skip
     """Run the demo and write its files; returns the report (also written as report.json).
 
     Files in ``out_dir``: ``<method>.tum`` for the four methods, ``predictions.npz``,
@@ -60,7 +70,7 @@ def run_demo(out_dir="vkfpos-demo", *, models=None, frames=300, seed=2026, optio
     predictions = predict(sequence, model_set, progress=progress)
     save_predictions(out / "predictions.npz", predictions)
     trajectories = run_methods(predictions, options)
-    gt = Trajectory(sequence.timestamps, sequence.poses)
+    gt = Trajectory(sequence.timestamps, cast(np.ndarray, sequence.poses))  # rendered: known
     labelled = comparison(trajectories, gt, options)
     results = dict(zip(trajectories, labelled.values(), strict=True))
     for name in ("ekf", "smoother"):

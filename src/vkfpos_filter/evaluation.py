@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -12,6 +12,7 @@ from .metrics import calibration_summary, nees, nis_summary
 from .trajectory_io import associate
 
 if TYPE_CHECKING:
+    from ._typing import PathLike
     from .trajectory import Trajectory
 
 __all__ = [
@@ -107,7 +108,7 @@ def evaluate(
     return result
 
 
-def paper_table(results, written=None):
+def paper_table(results: dict[str, dict], written: str | None = None) -> str:
     """Rows (method, median m, median deg, mean m, mean deg) of named :func:`evaluate` results.
 
     Parameters
@@ -137,7 +138,9 @@ def _percent(x):
     return f"{100 * x:.0f} %"
 
 
-def consistency_lines(label, trajectory, gt=None, *, smoother=False):
+def consistency_lines(
+    label: str, trajectory: Trajectory, gt: Trajectory | None = None, *, smoother: bool = False
+) -> list[str]:
     """What a user should know about a filtered trajectory's uncertainty, as printed lines: the learned
     noise factors (or why none could be learned), the mean NIS against its 95 % band and, with ground
     truth (a Trajectory on the same timestamps), the mean NEES and the shares inside 1/2/3 sigma, with a
@@ -146,7 +149,7 @@ def consistency_lines(label, trajectory, gt=None, *, smoother=False):
     from .constant_velocity import MotionNoise
 
     lines = []
-    noise = trajectory.noise
+    noise: Any = trajectory.noise  # NoiseScales, MotionNoise or None
     if isinstance(noise, MotionNoise):  # an APR alone
         q, a = noise.acceleration, noise.apr
         how = "learned" if noise.learned else "given"
@@ -198,7 +201,7 @@ def consistency_lines(label, trajectory, gt=None, *, smoother=False):
 RESULTS_KIND = "vkfpos evaluation results"
 
 
-def save_results(path, result, settings):
+def save_results(path: PathLike, result: dict, settings: dict) -> None:
     """Write an :func:`evaluate` result made with ``per_frame=True``, with the settings (dict) and the
     library version, to a ``.json`` file or an ``.npz`` archive (per-frame arrays, ``aligned_pose``
     (N, 4, 4) and ``results_json``, the rest as JSON text), atomically."""
@@ -231,7 +234,7 @@ def save_results(path, result, settings):
         raise InputError(f"{path}: saved results are .json or .npz")
 
 
-def saved_results(path):
+def saved_results(path: PathLike) -> dict | None:
     """The results in ``path`` if it is a file written by :func:`save_results` (checked by its content),
     else None."""
     from pathlib import Path
@@ -245,7 +248,7 @@ def saved_results(path):
         return None
 
 
-def load_results(path):
+def load_results(path: PathLike) -> dict:
     """Read results written by :func:`save_results`: the dict (per-frame lists included)."""
     import json
     from pathlib import Path
@@ -269,7 +272,7 @@ def load_results(path):
     return document
 
 
-def comparison_table(results):
+def comparison_table(results: dict[str, dict]) -> tuple[str, str, dict[str, dict]]:
     """Tables of named :func:`evaluate` results (or loaded saved results), side by side.
 
     Returns

@@ -8,9 +8,17 @@ the :class:`~vkfpos_filter.ekf.EKF` interface under it (the numpy EKF, the UKF);
 (:mod:`vkfpos_filter._kernels.ekf`) runs the same policy inline and is tested against this function.
 """
 
-from typing import NamedTuple
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from typing import Any
+
+    from ._typing import FloatArray
 
 __all__ = ["ForwardPass", "forward_pass"]
 
@@ -41,7 +49,9 @@ class ForwardPass(NamedTuple):
     start: np.ndarray
 
 
-def forward_pass(make_filter, Z, R, valid, U, Q):
+def forward_pass(
+    make_filter: Callable[[], Any], Z: FloatArray, R: FloatArray, valid: np.ndarray, U: FloatArray, Q: FloatArray
+) -> ForwardPass:
     """Run one filter per sequence under the sequence policy.
 
     Parameters

@@ -13,8 +13,16 @@ key                   label                         what
 With ``estimator="ukf"`` the filter's label is "temporal (UKF)".
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 from .fusion import dead_reckoning, filter_sequence, single_shot, smooth_sequence
 from .options import FilterOptions
+
+if TYPE_CHECKING:
+    from .predictions import Predictions
+    from .trajectory import Trajectory
 
 __all__ = ["METHODS", "label", "run_methods", "comparison"]
 
@@ -28,20 +36,24 @@ _LABELS = {
 _RUN = {"single_shot": single_shot, "rpr_only": dead_reckoning, "ekf": filter_sequence, "smoother": smooth_sequence}
 
 
-def label(method, options=None):
+def label(method: str, options: FilterOptions | None = None) -> str:
     """The printed name of a method key (the filter's names its estimator)."""
     if method == "ekf" and options is not None and options.estimator == "ukf":
         return "temporal (UKF)"
     return _LABELS[method]
 
 
-def run_methods(predictions, options=None, methods=METHODS):
+def run_methods(
+    predictions: Predictions, options: FilterOptions | None = None, methods: tuple[str, ...] = METHODS
+) -> dict[str, Trajectory]:
     """Trajectories of the named methods on one Predictions: dict key -> Trajectory (in ``methods`` order)."""
     options = FilterOptions() if options is None else options
     return {name: _RUN[name](predictions, options) for name in methods}
 
 
-def comparison(trajectories, gt, options=None):
+def comparison(
+    trajectories: dict[str, Trajectory], gt: Trajectory, options: FilterOptions | None = None
+) -> dict[str, dict]:
     """:func:`~vkfpos_filter.evaluation.evaluate` of each trajectory against ``gt`` (a Trajectory on the
     same timestamps): dict label -> result, ready for :func:`~vkfpos_filter.evaluation.paper_table`."""
     from .evaluation import evaluate

@@ -44,27 +44,27 @@ __all__ = [
 DEFAULT_THRESHOLDS = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 
 
-def _pairs(T_est: ArrayLike, T_true: ArrayLike) -> tuple[FloatArray, FloatArray]:
+def _pairs(T_est: np.ndarray, T_true: np.ndarray) -> tuple[FloatArray, FloatArray]:
     T_est, T_true = as_pose(T_est, "T_est", 1e-3), as_pose(T_true, "T_true", 1e-3)
     if T_est.shape != T_true.shape:
         raise InputError(f"estimate and reference must have the same shape, got {T_est.shape} and {T_true.shape}")
     return T_est, T_true
 
 
-def translation_errors(T_est: ArrayLike, T_true: ArrayLike) -> FloatArray:
+def translation_errors(T_est: np.ndarray, T_true: np.ndarray) -> FloatArray:
     """||t_est - t_true|| in metres; (..., 4, 4) pairs -> (...)."""
     T_est, T_true = _pairs(T_est, T_true)
     return np.linalg.norm(T_est[..., :3, 3] - T_true[..., :3, 3], axis=-1)
 
 
-def rotation_errors(T_est: ArrayLike, T_true: ArrayLike) -> FloatArray:
+def rotation_errors(T_est: np.ndarray, T_true: np.ndarray) -> FloatArray:
     """Angle of R_est^T R_true in degrees (= 2 arccos|<q_est, q_true>|); (..., 4, 4) pairs -> (...)."""
     T_est, T_true = _pairs(T_est, T_true)
     R = np.swapaxes(T_est[..., :3, :3], -1, -2) @ T_true[..., :3, :3]
     return np.rad2deg(so3.angle(so3.project(R)))
 
 
-def summarize(errors: ArrayLike, percentiles: tuple[float, ...] = (50, 90, 95, 99)) -> dict[str, float]:
+def summarize(errors: np.ndarray, percentiles: tuple[float, ...] = (50, 90, 95, 99)) -> dict[str, float]:
     """Median, mean, RMSE, max, min, std and percentiles of a 1-D error array."""
     e = np.asarray(errors, dtype=np.float64).ravel()
     if e.size == 0:
@@ -82,7 +82,7 @@ def summarize(errors: ArrayLike, percentiles: tuple[float, ...] = (50, 90, 95, 9
 
 
 def success_rates(
-    translation_m: ArrayLike, rotation_deg: ArrayLike, thresholds: tuple = DEFAULT_THRESHOLDS
+    translation_m: np.ndarray, rotation_deg: np.ndarray, thresholds: tuple = DEFAULT_THRESHOLDS
 ) -> dict[str, float]:
     """Share of frames with both errors within each (metres, degrees) threshold.
 
@@ -95,7 +95,9 @@ def success_rates(
     return {f"{m:g}m,{d:g}deg": float(np.mean((t <= m) & (r <= d))) for m, d in thresholds}
 
 
-def umeyama(source, target, *, with_scale=False):
+def umeyama(
+    source: np.ndarray, target: np.ndarray, *, with_scale: bool = False
+) -> tuple[FloatArray, FloatArray, float]:
     """Similarity (R, t, s) minimizing sum ||target - (s R source + t)||^2 (Umeyama 1991).
 
     Parameters
@@ -127,7 +129,7 @@ def umeyama(source, target, *, with_scale=False):
 
 
 def alignment(
-    T_est: ArrayLike, T_true: ArrayLike, method: str = "se3", *, n_align: int | None = None
+    T_est: np.ndarray, T_true: np.ndarray, method: str = "se3", *, n_align: int | None = None
 ) -> tuple[FloatArray, FloatArray, float]:
     """The similarity (R (3, 3), t (3,), s) that :func:`align` applies: p -> s R p + t (identity for "none")."""
     if method not in ("none", "se3", "sim3"):
@@ -139,7 +141,7 @@ def alignment(
     return umeyama(T_est[:n, :3, 3], T_true[:n, :3, 3], with_scale=(method == "sim3"))
 
 
-def apply_alignment(T_est, R, t, s):
+def apply_alignment(T_est: np.ndarray, R: np.ndarray, t: np.ndarray, s: float) -> FloatArray:
     """Poses (N, 4, 4) moved by the similarity p -> s R p + t (rotations by R)."""
     aligned = np.array(T_est, dtype=float, copy=True)
     aligned[:, :3, :3] = R @ aligned[:, :3, :3]
@@ -147,7 +149,7 @@ def apply_alignment(T_est, R, t, s):
     return aligned
 
 
-def align(T_est: ArrayLike, T_true: ArrayLike, method: str = "se3", *, n_align: int | None = None) -> FloatArray:
+def align(T_est: np.ndarray, T_true: np.ndarray, method: str = "se3", *, n_align: int | None = None) -> FloatArray:
     """Align an estimated trajectory onto the reference: (N, 4, 4) -> (N, 4, 4).
 
     Parameters
@@ -159,14 +161,14 @@ def align(T_est: ArrayLike, T_true: ArrayLike, method: str = "se3", *, n_align: 
     return apply_alignment(T_est, *alignment(T_est, T_true, method, n_align=n_align))
 
 
-def ate(T_est: ArrayLike, T_true: ArrayLike, align_method: str = "none", *, n_align: int | None = None) -> float:
+def ate(T_est: np.ndarray, T_true: np.ndarray, align_method: str = "none", *, n_align: int | None = None) -> float:
     """Absolute trajectory error: RMSE (m) of the translation errors after alignment."""
     aligned = align(T_est, T_true, align_method, n_align=n_align)
     e = translation_errors(aligned, T_true)
     return float(np.sqrt(np.mean(e * e)))
 
 
-def rpe_pairs(T_true, delta, unit="frames"):
+def rpe_pairs(T_true: np.ndarray, delta: float, unit: str = "frames") -> np.ndarray:
     """Index pairs (i, j) for the RPE, chosen on the reference as evo does.
 
     ``unit="frames"``: i = 0, delta, 2 delta, ... and j = i + delta.
@@ -184,13 +186,13 @@ def rpe_pairs(T_true, delta, unit="frames"):
         if not delta > 0:
             raise InputError(f"RPE delta must be > 0 m, got {delta}")
         steps = np.linalg.norm(np.diff(T_true[:, :3, 3], axis=0), axis=1)
-        ids, path = [], 0.0
+        chosen, path = [], 0.0
         for i, step in enumerate(np.concatenate(([0.0], steps))):
             path += step
             if path >= delta:
-                ids.append(i)
+                chosen.append(i)
                 path = 0.0
-        ids = np.array(ids, dtype=int)
+        ids = np.array(chosen, dtype=int)
     else:
         raise InputError(f"RPE unit must be 'frames' or 'm', got {unit!r}")
     pairs = np.column_stack((ids[:-1], ids[1:])) if len(ids) > 1 else np.zeros((0, 2), int)
@@ -199,7 +201,7 @@ def rpe_pairs(T_true, delta, unit="frames"):
     return pairs
 
 
-def rpe(T_est: ArrayLike, T_true: ArrayLike, delta: float = 1, unit: str = "frames") -> tuple[FloatArray, FloatArray]:
+def rpe(T_est: np.ndarray, T_true: np.ndarray, delta: float = 1, unit: str = "frames") -> tuple[FloatArray, FloatArray]:
     """Relative pose errors of pairs: E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j), P estimate, Q reference.
 
     Returns
@@ -217,7 +219,7 @@ def rpe(T_est: ArrayLike, T_true: ArrayLike, delta: float = 1, unit: str = "fram
     return np.linalg.norm(E[:, :3, 3], axis=1), np.rad2deg(so3.angle(so3.project(E[:, :3, :3])))
 
 
-def nees(T_est: ArrayLike, covs: ArrayLike, T_true: ArrayLike) -> FloatArray:
+def nees(T_est: np.ndarray, covs: np.ndarray, T_true: np.ndarray) -> FloatArray:
     """Normalized estimation error squared e^T P^-1 e with e = Log(T_est^-1 T_true).
 
     Parameters
@@ -238,7 +240,7 @@ def nees(T_est: ArrayLike, covs: ArrayLike, T_true: ArrayLike) -> FloatArray:
     return np.sum(e * weighted, axis=-1)  # e^T C^-1 e
 
 
-def calibration_summary(nees_values, dof=6):
+def calibration_summary(nees_values: np.ndarray, dof: int = 6) -> dict:
     """Mean NEES with its 95 % band, and the share of frames inside the 1/2/3-sigma regions.
 
     The k-sigma region of a dof-dimensional Gaussian holds the NEES values below the chi-square quantile
@@ -261,11 +263,14 @@ def calibration_summary(nees_values, dof=6):
     return {"mean_nees": mean, "dof": dof, "band": [lo, hi], "consistent": bool(lo <= mean <= hi), "regions": regions}
 
 
-def nis_summary(nis, accepted, dof=6):
+def nis_summary(nis: ArrayLike | None, accepted: ArrayLike | None, dof: int = 6) -> dict:
     """Mean NIS of the accepted APR updates with its 95 % band (the filter's own consistency check,
     without ground truth): ``{"mean_nis", "updates", "dof", "band", "consistent"}`` (NaN mean and no band
-    without updates)."""
-    values = np.asarray(nis, dtype=np.float64)[np.asarray(accepted, bool) & np.isfinite(nis)]
+    without updates, or for a trajectory that is not a filter's: None)."""
+    values = np.zeros(0)
+    if nis is not None and accepted is not None:
+        values = np.asarray(nis, dtype=np.float64)
+        values = values[np.asarray(accepted, bool) & np.isfinite(values)]
     if not len(values):
         return {"mean_nis": float("nan"), "updates": 0, "dof": dof, "band": None, "consistent": None}
     mean = float(np.mean(values))

@@ -35,13 +35,21 @@ window, at the cost of whole passes: :func:`vkfpos_filter.fusion.filter_sequence
 the frames before, at doubling frame counts.
 """
 
-from typing import NamedTuple
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from . import _se3
 from .errors import InputError
 from .gaussian import variance_scale
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from ._typing import ArrayLike, FloatArray
+    from .forward import ForwardPass
 
 __all__ = [
     "NoiseScales",
@@ -119,7 +127,15 @@ def _transpose(A):
     return np.swapaxes(A, -1, -2)
 
 
-def cross_covariances(X, Xs, Ps, X_prior, P, P_prior, F):
+def cross_covariances(
+    X: FloatArray,
+    Xs: FloatArray,
+    Ps: FloatArray,
+    X_prior: FloatArray,
+    P: FloatArray,
+    P_prior: FloatArray,
+    F: FloatArray,
+) -> FloatArray:
     """The smoother's lag-one covariances ``C_k = cov(delta_{k+1}, delta_k) = Ps_{k+1} A_k^T``.
 
     ``A_k = Jr(d_k) G_k Jr^-1(Delta_k)`` carries the gain between the charts of the smoothed poses
@@ -140,7 +156,9 @@ def _block_ratios(E, C):
     return np.stack([np.einsum("...ii->...", np.linalg.solve(C[..., s, s], E[..., s, s])) / 3.0 for s in _BLOCKS], -1)
 
 
-def residual_ratios(Z, R, U, Q, Xs, Ps, C):
+def residual_ratios(
+    Z: FloatArray, R: FloatArray, U: FloatArray, Q: FloatArray, Xs: FloatArray, Ps: FloatArray, C: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Normalized expected squared residuals of the smoothed states (module equations).
 
     Parameters
@@ -174,7 +192,7 @@ def residual_ratios(Z, R, U, Q, Xs, Ps, C):
     return _block_ratios(Ev, R), _block_ratios(Ew, Q)
 
 
-def log_likelihood(forward, Z, R, threshold):
+def log_likelihood(forward: ForwardPass, Z: FloatArray, R: FloatArray, threshold: float) -> float:
     """The forward pass's log-likelihood of the APR measurements, up to a constant, with the gate's
     rejections counted at the gate (a Huber-like bound, so that passes that reject different frames
     compare): ``-1/2 sum_k (min(NIS_k, threshold) + log det S_k)``, ``S_k = H P^- H^T + R``, ``H = Jl^-1(r)``.
@@ -200,7 +218,14 @@ def _chains(U):
     return W
 
 
-def variogram(Z, R, valid, U, start, lags=VARIOGRAM_LAGS):
+def variogram(
+    Z: FloatArray,
+    R: FloatArray,
+    valid: np.ndarray,
+    U: FloatArray,
+    start: np.ndarray,
+    lags: tuple[int, ...] = VARIOGRAM_LAGS,
+) -> tuple[FloatArray, np.ndarray, np.ndarray]:
     """How the APR's error against the RPR chain grows with the lag, per block: V (lags, 2), the lags and
     the number of frame pairs of each.
 
@@ -226,8 +251,8 @@ def variogram(Z, R, valid, U, start, lags=VARIOGRAM_LAGS):
         ratios = _block_ratios(D[..., :, None] * D[..., None, :], C)
         rows.append(np.median(ratios, axis=0) / _CHI2_3_MEDIAN_OVER_MEAN)
         kept.append((L, pairs.sum()))
-    kept = np.array(kept, dtype=float).reshape(-1, 2)
-    return np.array(rows).reshape(-1, 2), kept[:, 0], kept[:, 1]
+    lags_pairs = np.array(kept, dtype=float).reshape(-1, 2)
+    return np.array(rows).reshape(-1, 2), lags_pairs[:, 0], lags_pairs[:, 1]
 
 
 class Correlation(NamedTuple):
@@ -258,7 +283,7 @@ class Correlation(NamedTuple):
     windows: float = 0.0
 
 
-def apr_correlation(Z, R, valid, U, start):
+def apr_correlation(Z: FloatArray, R: FloatArray, valid: np.ndarray, U: FloatArray, start: np.ndarray) -> Correlation:
     """Fit ``V(L) = a (1 - phi^L) + c L`` to :func:`variogram` (least squares on log V over the lags):
     a :class:`Correlation` (phi = 0, a = NaN and unresolved where fewer than 4 lags have pairs)."""
     from scipy.optimize import least_squares
@@ -308,7 +333,7 @@ def _log_prior(log_theta, mu):
     return float(-0.5 * np.sum((log_theta - mu) ** 2) / PRIOR_SPREAD**2)
 
 
-def scale_blocks(C, scale):
+def scale_blocks(C: FloatArray, scale: ArrayLike) -> FloatArray:
     """Covariances (..., 6, 6) with their translation and rotation blocks times ``scale`` (t, r); the
     pose-vector covariances are block diagonal, so this is how variance factors act on them."""
     root = np.sqrt(np.repeat(np.asarray(scale, dtype=np.float64), 3))
@@ -316,9 +341,10 @@ def scale_blocks(C, scale):
 
 
 def estimate_scales(
-    run_smoother, inputs, threshold, *, prior_ratio=(1.0, 1.0), apr_fixed=None, start=None,
-    iterations=DEFAULT_EM_ITERATIONS, tol=EM_TOL,
-):  # fmt: skip
+    run_smoother: Callable, inputs: tuple, threshold: float, *, prior_ratio: tuple = (1.0, 1.0),
+    apr_fixed: tuple | None = None, start: NoiseScales | None = None, iterations: int = DEFAULT_EM_ITERATIONS,
+    tol: float = EM_TOL,
+) -> NoiseScales:  # fmt: skip
     """MAP-EM for the four block factors (module notes), from several starts, accelerated by SQUAREM.
 
     The first, robust step (ungated, medians) gives the APR factors ``a0``; the log factors then get a
@@ -425,9 +451,10 @@ def estimate_scales(
 
 
 def learn_scales(
-    run_smoother, inputs, start, threshold, *, prior_ratio=(1.0, 1.0), fallback=((1.0, 1.0), (1.0, 1.0)),
-    previous=None, iterations=DEFAULT_EM_ITERATIONS,
-):  # fmt: skip
+    run_smoother: Callable, inputs: tuple, start: np.ndarray, threshold: float, *, prior_ratio: tuple = (1.0, 1.0),
+    fallback: tuple = ((1.0, 1.0), (1.0, 1.0)), previous: NoiseScales | None = None,
+    iterations: int = DEFAULT_EM_ITERATIONS,
+) -> NoiseScales:  # fmt: skip
     """The factors of the networks' covariances, learned from the predictions alone.
 
     White APR errors: MAP-EM over all four factors (:func:`estimate_scales`). APR errors that persist

@@ -2,7 +2,14 @@
 to the contract's names, and the nodes that make a model's outputs random (a Dropout left in training
 mode, as ``F.dropout(x, training=True)`` in AtLoc and PoseNet exports it)."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 from .errors import ModelError
+
+if TYPE_CHECKING:
+    import onnx
 
 __all__ = ["graph_io", "rename_tensors", "random_nodes", "map_names", "RANDOM_OPS"]
 
@@ -15,7 +22,7 @@ def _shape(value):
     return [d.dim_value if d.HasField("dim_value") else (d.dim_param or None) for d in dims]
 
 
-def graph_io(model):
+def graph_io(model: onnx.ModelProto) -> tuple[list[tuple[str, list]], list[tuple[str, list]]]:
     """([(name, shape)] of the inputs that are not weights, [(name, shape)] of the outputs); a shape lists
     ints for static dimensions and names (or None) for dynamic ones."""
     weights = {init.name for init in model.graph.initializer}
@@ -23,7 +30,7 @@ def graph_io(model):
     return inputs, [(v.name, _shape(v)) for v in model.graph.output]
 
 
-def rename_tensors(model, mapping):
+def rename_tensors(model: onnx.ModelProto, mapping: dict[str, str]) -> None:
     """Rename tensors in place (graph inputs, outputs, node inputs/outputs and value infos), old -> new."""
     taken = {name for node in model.graph.node for name in (*node.input, *node.output)}
     taken |= {v.name for v in (*model.graph.input, *model.graph.output)}
@@ -50,7 +57,7 @@ def _constant_true(model, name):
     return True  # computed at run time: it may be true
 
 
-def random_nodes(model):
+def random_nodes(model: onnx.ModelProto) -> list[str]:
     """Sentences naming the nodes whose outputs are random at inference (empty for a deterministic model)."""
     found = []
     for node in model.graph.node:
@@ -65,7 +72,9 @@ def random_nodes(model):
     return found
 
 
-def map_names(have, wanted, given, kind):
+def map_names(
+    have: list[tuple[str, list]], wanted: tuple[str, ...], given: list[str] | None, kind: str
+) -> tuple[dict[str, str], list[str]]:
     """The renaming (old -> new) of ``have`` [(name, shape)] to the contract names ``wanted``.
 
     ``given`` (names in the order of ``wanted``, or None) says which is which; otherwise names that already

@@ -37,7 +37,7 @@ __all__ = [
 ]
 
 
-def write_metadata(source, target, metadata):
+def write_metadata(source: PathLike, target: PathLike, metadata: dict[str, str]) -> None:
     """Copy an ONNX model with ``metadata`` (dict of str) set in its metadata_props (needs the onnx package)."""
     import onnx
 
@@ -85,7 +85,7 @@ def _session(path, provider=None, threads=None):
 class OnnxModel:
     """One ONNX model of the contract: a session, its spec, and checked inputs and outputs."""
 
-    def __init__(self, path, *, provider=None, threads=None):
+    def __init__(self, path: PathLike, *, provider: str | None = None, threads: int | None = None) -> None:
         self.path = Path(path)
         self.session = _session(self.path, provider, threads)
         try:
@@ -153,7 +153,7 @@ class OnnxModel:
         return outputs
 
 
-def contract_problems(spec, inputs, outputs):
+def contract_problems(spec: ModelSpec, inputs: list, outputs: list) -> list[str]:
     """Everything about a model's inputs and outputs (onnxruntime NodeArg lists: name, shape) that does not
     fit the contract for ``spec``: a list of sentences, empty when it fits."""
     problems = []
@@ -252,24 +252,30 @@ class Models:
         """The spec of the model whose outputs are the relative poses."""
         return (self.rpr_head or self.rpr).spec
 
-    def encode(self, images):
+    def _model(self, role: str) -> OnnxModel:
+        model = getattr(self, role)
+        if model is None:
+            raise ModelError(f"this model set has no {role} model")
+        return model
+
+    def encode(self, images: np.ndarray) -> np.ndarray:
         """What the APR and the RPR take of each frame: the encoder's features (N, D) of preprocessed
         images (N, 3, H, W), or the images themselves for full models."""
-        return self.encoder(image=images)["feature"] if self.shared else images
+        return self._model("encoder")(image=images)["feature"] if self.shared else images
 
-    def absolute(self, codes):
+    def absolute(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Raw APR outputs (pose (N, 6), log_var (N, 2 | 6) or None for a pose-only APR) of the frames'
         codes (see :meth:`encode`)."""
-        out = self.apr_head(feature=codes) if self.shared else self.apr(image=codes)
+        out = self._model("apr_head")(feature=codes) if self.shared else self._model("apr")(image=codes)
         return out["pose"], out.get("log_var")
 
-    def relative(self, codes_prev, codes_curr):
+    def relative(self, codes_prev: np.ndarray, codes_curr: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Raw RPR outputs (pose (N, 6), log_var (N, 2 | 6) or None for a pose-only RPR) of frame pairs'
         codes (see :meth:`encode`)."""
         if self.shared:
-            out = self.rpr_head(feature_prev=codes_prev, feature_curr=codes_curr)
+            out = self._model("rpr_head")(feature_prev=codes_prev, feature_curr=codes_curr)
         else:
-            out = self.rpr(image_prev=codes_prev, image_curr=codes_curr)
+            out = self._model("rpr")(image_prev=codes_prev, image_curr=codes_curr)
         return out["pose"], out.get("log_var")
 
 
@@ -311,7 +317,7 @@ def load_models(path: PathLike, *, provider: str | None = None, threads: int | N
     return models
 
 
-def same_preprocessing(a, b):
+def same_preprocessing(a: ModelSpec, b: ModelSpec) -> bool:
     """Whether two image models' specs preprocess alike (resize, crop, pixel mean and std)."""
     keys = ("vkfpos.resize", "vkfpos.crop", "vkfpos.pixel_mean", "vkfpos.pixel_std")
     ma, mb = a.to_metadata(), b.to_metadata()

@@ -1,7 +1,10 @@
 """The filter's options, owned by one frozen object that the sequence functions, ``localize`` and the
 command line all take (the command line derives its flags and their defaults from it)."""
 
+from __future__ import annotations
+
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 from .constant_velocity import DEFAULT_ACCELERATION
 from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, gate_threshold
@@ -80,7 +83,7 @@ class FilterOptions:
         """The NIS threshold of the gate (inf without one)."""
         return gate_threshold(self.gate)
 
-    def with_changes(self, **changes):
+    def with_changes(self, **changes: Any) -> FilterOptions:
         """A copy with some fields replaced; unknown names are an InputError."""
         names = {f.name for f in fields(self)}
         unknown = sorted(set(changes) - names)

@@ -5,8 +5,10 @@ Every plotting function takes the matplotlib ``Axes`` first and returns it;
 imported with the Agg backend, so no display is needed.
 """
 
+from __future__ import annotations
+
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import matplotlib
 
@@ -19,6 +21,12 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from . import _chi2  # noqa: E402
 from ._files import atomic_savefig  # noqa: E402
 from .errors import InputError  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from ._typing import PathLike
 
 __all__ = [
     "plot_top_view",
@@ -58,7 +66,7 @@ def position_covariances(poses, covs):
     return R @ covs[:, :3, :3] @ np.swapaxes(R, -1, -2)
 
 
-def auto_plane(poses):
+def auto_plane(poses: np.ndarray) -> str:
     """The axis-aligned plane ("xy", "xz" or "yz") seen from above for camera poses T_wc (N, 4, 4).
 
     "Down" is the cameras' mean image y axis (second column of R_wc: x right, y down, as 7-Scenes,
@@ -92,8 +100,10 @@ def _ellipses(ax, poses, covs, a, b, every, extent, color):
 
 
 def plot_top_view(
-    ax, estimate, reference=None, *, plane="xy", covs=None, every=None, label="estimate", color=None, errors=None
-):
+    ax: Axes, estimate: np.ndarray, reference: np.ndarray | None = None, *, plane: str = "xy",
+    covs: np.ndarray | None = None, every: int | None = None, label: str = "estimate", color: str | None = None,
+    errors: np.ndarray | None = None,
+) -> Axes:  # fmt: skip
     """Path of the estimate (and the reference) projected on a plane, with start (o) and end (s) markers.
 
     Parameters
@@ -123,20 +133,20 @@ def plot_top_view(
         from matplotlib.collections import LineCollection
 
         segments = np.stack([np.column_stack((x[:-1], y[:-1])), np.column_stack((x[1:], y[1:]))], axis=1)
-        lines = LineCollection(segments, array=np.asarray(errors)[:-1], cmap="viridis", lw=2.0, label=label)
+        lines = LineCollection(list(segments), array=np.asarray(errors)[:-1], cmap="viridis", lw=2.0, label=label)
         ax.add_collection(lines)
         ax.figure.colorbar(lines, ax=ax, label=f"{label}: translation error (m)")
         ax.autoscale_view()
-        color = color or "C0"
+        drawn: Any = color or "C0"
     else:
         (line,) = ax.plot(x, y, lw=1.2, label=label, color=color)
-        color = line.get_color()
-    ax.plot(x[0], y[0], "o", ms=4, color=color)
-    ax.plot(x[-1], y[-1], "s", ms=4, color=color)
+        drawn = line.get_color()
+    ax.plot(x[0], y[0], "o", ms=4, color=drawn)
+    ax.plot(x[-1], y[-1], "s", ms=4, color=drawn)
     if covs is not None:
         path = reference if reference is not None else estimate
         extent = float(np.ptp(path[:, [a, b], 3], axis=0).max())
-        _ellipses(ax, estimate, covs, a, b, every or max(1, len(estimate) // 20), extent, color)
+        _ellipses(ax, estimate, covs, a, b, every or max(1, len(estimate) // 20), extent, drawn)
     ax.set_xlabel(f"{plane[0]} (m)")
     ax.set_ylabel(f"{plane[1]} (m)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -145,7 +155,10 @@ def plot_top_view(
     return ax
 
 
-def plot_errors_over_time(ax, timestamps, errors, *, sigma=None, ylabel="error", label="error", color="C0", start=None):
+def plot_errors_over_time(
+    ax: Axes, timestamps: np.ndarray, errors: np.ndarray, *, sigma: np.ndarray | None = None, ylabel: str = "error",
+    label: str = "error", color: str = "C0", start: float | None = None,
+) -> Axes:  # fmt: skip
     """An error over time, with the predicted standard error as a shaded band.
 
     ``sigma`` (N,) is drawn from 0 to sigma and 2 sigma, e.g. sqrt(trace) of
@@ -163,7 +176,7 @@ def plot_errors_over_time(ax, timestamps, errors, *, sigma=None, ylabel="error",
     return ax
 
 
-def plot_error_cdf(ax, errors, *, xlabel="error"):
+def plot_error_cdf(ax: Axes, errors: dict[str, np.ndarray], *, xlabel: str = "error") -> Axes:
     """Cumulative distribution of errors; ``errors`` maps a name to an array."""
     for name, values in errors.items():
         values = np.sort(np.asarray(values))
@@ -176,7 +189,7 @@ def plot_error_cdf(ax, errors, *, xlabel="error"):
     return ax
 
 
-def plot_calibration(ax, nees_values, *, dof=6, label="observed"):
+def plot_calibration(ax: Axes, nees_values: np.ndarray, *, dof: int = 6, label: str = "observed") -> Axes:
     """Observed share of frames inside each confidence region against the ideal.
 
     For each probability p the observed share is the fraction of NEES values
@@ -208,7 +221,10 @@ class Matched(NamedTuple):
     covs: np.ndarray | None = None  # (N, 6, 6) right-tangent covariances, or None
 
 
-def report_figure(path, reference, estimates, *, plane="auto", color_error=False, title=None):
+def report_figure(
+    path: PathLike, reference: np.ndarray, estimates: list[Matched], *, plane: str = "auto", color_error: bool = False,
+    title: str | None = None,
+) -> Figure:  # fmt: skip
     """Write a 2x2 figure of one or several estimates against the ground truth: top view (start and end
     marked, 2-sigma ellipses where an estimate has covariances), translation and rotation errors over
     time for each, and the calibration curves of those with covariances (else the error CDFs).
@@ -266,7 +282,7 @@ def report_figure(path, reference, estimates, *, plane="auto", color_error=False
     return fig
 
 
-def error_distributions_figure(path, results):
+def error_distributions_figure(path: PathLike, results: dict[str, dict]) -> Figure:
     """Box plots of the translation and rotation errors of named results side by side (as evo_res), from
     :func:`~vkfpos_filter.evaluation.evaluate` results with ``per_frame`` (or loaded saved results)."""
     check_figure_path(path)

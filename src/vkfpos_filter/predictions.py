@@ -37,7 +37,7 @@ from ._files import atomic_savez, npz_array, open_npz
 from .errors import FileFormatError
 
 if TYPE_CHECKING:
-    from ._typing import PathLike
+    from ._typing import FloatArray, PathLike
 
 __all__ = [
     "Predictions",
@@ -112,7 +112,7 @@ class Predictions:
         """Whether the networks there are reported log-variances."""
         return self.apr_log_var is not None and (self.rpr_log_var is not None or not self.has_rpr)
 
-    def log_var(self, network):
+    def log_var(self, network: str) -> FloatArray:
         """The log-variances of "apr" or "rpr", or :data:`PRIOR_LOG_VAR` on every row where it has none."""
         value = getattr(self, f"{network}_log_var")
         if value is not None:
@@ -130,7 +130,7 @@ class Predictions:
         """Ground-truth poses (N, 4, 4), or None."""
         return None if self.gt_pose is None else se3.from_pose_vector(self.gt_pose)
 
-    def to_dict(self):
+    def to_dict(self) -> dict[str, np.ndarray]:
         """The arrays under their file keys (optional keys only when present)."""
         arrays = {key: getattr(self, key) for key in _REQUIRED + ("apr_valid",)}
         for key in ("rpr_pose", "apr_log_var", "rpr_log_var", "gt_pose"):
@@ -179,7 +179,7 @@ def _check_magnitudes(source, key, pose, rows_required):
     return pose
 
 
-def wrap_rotation(pose):
+def wrap_rotation(pose: np.ndarray) -> FloatArray:
     """Pose vectors (..., 6) with rotation vectors of angle above pi replaced by the equal rotation's of
     angle in [0, pi] (``phi (1 - 2 pi k / |phi|)``; the chart's Jacobian is singular at 2 pi); a copy
     where anything changes, the array itself otherwise."""
@@ -248,7 +248,7 @@ def _validate(p, source):
         setattr(p, key, array)
 
 
-def log_var_bounds(width):
+def log_var_bounds(width: int) -> tuple[FloatArray, FloatArray]:
     """The (low, high) bounds (width,) each of block (2) or per-axis (6) log-variances (LOG_VAR_RANGE)."""
     per_block = np.array([LOG_VAR_RANGE["translation"], LOG_VAR_RANGE["rotation"]])
     bounds = np.repeat(per_block, width // 2, axis=0)

@@ -7,17 +7,24 @@ stay float (their cost is a few small matrix products). The metadata is kept and
 says how the model was made, so ``vkfpos run --models OUT`` takes the result as it is.
 """
 
+from __future__ import annotations
+
 import dataclasses
 import shutil
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .contract import IMAGE_ROLES, PREFIX
 from .errors import InputError
 from .onnx_models import load_models, preprocess
+
+if TYPE_CHECKING:
+    from ._typing import PathLike
+    from .datasets import Sequence
 
 __all__ = ["quantize_models"]
 
@@ -80,7 +87,10 @@ def _per_frame_ms(model, feeds, repeat=3):
     return 1e3 * best
 
 
-def quantize_models(source, target, sequence, *, frames=64, per_channel=True, progress=False):
+def quantize_models(
+    source: PathLike, target: PathLike, sequence: Sequence, *, frames: int = 64, per_channel: bool = True,
+    progress: bool = False,
+) -> dict:  # fmt: skip
     """Quantize the image models of the set at ``source`` into the folder ``target``, calibrated on the
     first ``frames`` frames of ``sequence`` (a dataset Sequence); heads are copied as they are.
 
@@ -111,7 +121,7 @@ def quantize_models(source, target, sequence, *, frames=64, per_channel=True, pr
         else:
             shutil.copyfile(model.path, target / model.path.name)
     quantized = load_models(target, provider="CPUExecutionProvider")
-    report = {"frames": count, "per_channel": per_channel, "models": {}}
+    report: dict[str, Any] = {"frames": count, "per_channel": per_channel, "models": {}}
     for model in files:
         if model.spec.role not in IMAGE_ROLES:
             continue

@@ -7,12 +7,19 @@ the filter assumes — Gaussian noise on the pose vector with the variances the
 small variance.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import _se3, se3, so3
 from ._arrays import as_float_array, as_pose
 from .errors import InputError
 from .predictions import Predictions
+
+if TYPE_CHECKING:
+    from ._typing import ArrayLike, FloatArray
 
 __all__ = ["handheld_trajectory", "simulate_predictions"]
 
@@ -21,8 +28,9 @@ R_LOOK_ALONG_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 def handheld_trajectory(
-    n, *, fps=30.0, speed=0.35, extent=(1.5, 1.5, 0.3), centre=(0.0, 0.0, 1.4), tilt=0.0, bounds=None, seed=0
-):
+    n: int, *, fps: float = 30.0, speed: float = 0.35, extent: tuple = (1.5, 1.5, 0.3),
+    centre: tuple = (0.0, 0.0, 1.4), tilt: float = 0.0, bounds: ArrayLike | None = None, seed: int = 0,
+) -> tuple[FloatArray, FloatArray]:  # fmt: skip
     """A smooth handheld-like camera path: wandering position, turning gaze.
 
     Parameters
@@ -94,20 +102,20 @@ def _ar1(white, phi):
 
 
 def simulate_predictions(
-    timestamps,
-    poses,
+    timestamps: ArrayLike,
+    poses: ArrayLike,
     *,
-    apr_sigma=(0.15, 0.05),
-    rpr_sigma=(0.005, 0.0035),
-    outlier_rate=0.0,
-    outlier_distance=(2.0, 5.0),
-    apr_every=1,
-    log_var="block",
-    heteroscedastic=0.0,
-    apr_correlation=0.0,
-    rpr_correlation=0.0,
-    seed=0,
-):
+    apr_sigma: tuple[float, float] = (0.15, 0.05),
+    rpr_sigma: tuple[float, float] = (0.005, 0.0035),
+    outlier_rate: float = 0.0,
+    outlier_distance: tuple[float, float] = (2.0, 5.0),
+    apr_every: int = 1,
+    log_var: str = "block",
+    heteroscedastic: float = 0.0,
+    apr_correlation: float = 0.0,
+    rpr_correlation: float = 0.0,
+    seed: int = 0,
+) -> Predictions:
     """APR and RPR predictions along a ground-truth path, as a network would give them.
 
     Each APR pose vector is the true one plus N(0, diag(sigma^2)) noise, each RPR

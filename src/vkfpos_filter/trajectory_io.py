@@ -62,7 +62,7 @@ def _split(line):
     return line.replace(",", " ").split()
 
 
-def detect_format(path):
+def detect_format(path: PathLike) -> str:
     """Guess the format from the extension, then from the content."""
     path = Path(path)
     suffix = path.suffix.lower().lstrip(".")

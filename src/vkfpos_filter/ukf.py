@@ -22,6 +22,8 @@ filterpy's own ``rts_smoother`` adds states with ``+`` (it ignores
 :mod:`vkfpos_filter.smoother`.
 """
 
+from __future__ import annotations
+
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
@@ -73,7 +75,10 @@ class UnscentedSE3Filter(EKF):
         non-negative weights and points at sqrt(6) sigma.
     """
 
-    def __init__(self, *, gate=DEFAULT_GATE, reinit_after=DEFAULT_REINIT_AFTER, alpha=1.0, beta=2.0, kappa=0.0):
+    def __init__(
+        self, *, gate: float = DEFAULT_GATE, reinit_after: int | None = DEFAULT_REINIT_AFTER, alpha: float = 1.0,
+        beta: float = 2.0, kappa: float = 0.0,
+    ) -> None:  # fmt: skip
         super().__init__(gate=gate, reinit_after=reinit_after)
         points = MerweScaledSigmaPoints(6, alpha=alpha, beta=beta, kappa=kappa)
         self._ukf = UnscentedKalmanFilter(

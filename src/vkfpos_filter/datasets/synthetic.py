@@ -16,11 +16,14 @@ the room's x axis, y pointing down as in 7-Scenes, so that the camera
 orientations stay far from the rotation-vector wrap at pi.
 """
 
+from __future__ import annotations
+
 import json
 import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -28,6 +31,11 @@ import numpy as np
 from .. import se3
 from ..errors import InputError
 from ..simulation import R_LOOK_ALONG_X, handheld_trajectory
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+
+    from .._typing import ArrayLike, FloatArray, PathLike
 
 __all__ = [
     "Scene",
@@ -147,12 +155,13 @@ class Scene:
         Number of boxes on the floor (0.3-0.9 m tall, below the camera path).
     """
 
-    def __init__(self, seed=0, size=(4.0, 4.0, 2.6), boxes=4):
+    def __init__(self, seed: int = 0, size: tuple[float, float, float] = (4.0, 4.0, 2.6), boxes: int = 4) -> None:
         self.seed = int(seed)
         self.size = np.asarray(size, dtype=np.float64)
         rng = np.random.default_rng(self.seed)
         W, D, _ = self.size
-        lows, highs = [], []
+        lows: list[np.ndarray] = []
+        highs: list[np.ndarray] = []
         while len(lows) < boxes:
             extent = rng.uniform([0.3, 0.3, 0.3], [0.9, 0.9, 0.9])
             corner = rng.uniform([0.05, 0.05], [W - extent[0] - 0.05, D - extent[1] - 0.05])
@@ -166,15 +175,15 @@ class Scene:
         self.box_hi = np.array(highs).reshape(-1, 3)
         self.textures = np.stack([make_texture(rng) for _ in range(len(ROOM_FACES) + boxes)])
         self.lamp = np.array([W / 2, D / 2, self.size[2] - 0.2])
-        self._rays = {}
+        self._rays: dict[tuple[int, int], np.ndarray] = {}
 
     @classmethod
-    def demo(cls):
+    def demo(cls) -> Scene:
         """The scene of the shipped demo models."""
         return cls(DEMO_SCENE_SEED)
 
     @staticmethod
-    def intrinsics(width, height):
+    def intrinsics(width: int, height: int) -> FloatArray:
         """Pinhole matrix K (3, 3): focal 0.9 width (a 58 degree horizontal field), centred."""
         f = 0.9 * width
         return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
@@ -189,7 +198,7 @@ class Scene:
             self._rays[key] = rays.reshape(3, -1)
         return self._rays[key]
 
-    def trace(self, T_wc, width, height):
+    def trace(self, T_wc: ArrayLike, width: int, height: int) -> tuple[FloatArray, np.ndarray, np.ndarray, FloatArray]:
         """Cast the rays of one camera: depth, surface id, normal axis and hit points.
 
         Returns
@@ -237,7 +246,7 @@ class Scene:
         points = c[:, None] + t * d
         return t, surface, axis, points
 
-    def render(self, T_wc, width, height, *, light=(1.0, 1.0, 1.0)):
+    def render(self, T_wc: ArrayLike, width: int, height: int, *, light: ArrayLike = (1.0, 1.0, 1.0)) -> np.ndarray:
         """Render one RGB float32 image (H, W, 3) in [0, 1] from the camera pose T_wc.
 
         Parameters
@@ -272,7 +281,7 @@ class Scene:
 WALL_MARGIN = 0.2
 
 
-def scene_trajectory(scene, frames, seed, fps=30.0):
+def scene_trajectory(scene: Scene, frames: int, seed: int, fps: float = 30.0) -> tuple[FloatArray, FloatArray]:
     """A handheld-like trajectory inside the scene, for every seed and length: (timestamps (N,), poses
     (N, 4, 4))."""
     rng = np.random.default_rng(seed)
@@ -289,7 +298,15 @@ def scene_trajectory(scene, frames, seed, fps=30.0):
     )
 
 
-def render_sequence(scene, poses, width, height, *, augmentation=Augmentation(), seed=0):
+def render_sequence(
+    scene: Scene,
+    poses: np.ndarray,
+    width: int,
+    height: int,
+    *,
+    augmentation: Augmentation = Augmentation(),
+    seed: int = 0,
+) -> Iterator[np.ndarray]:
     """Render frames along scene-frame poses (N, 4, 4); yields RGB uint8 images (H, W, 3)."""
     rng = np.random.default_rng(seed)
     phase = rng.uniform(0, 2 * np.pi, size=4)
@@ -318,17 +335,17 @@ def _split_numbers(sequences):
 
 
 def write_dataset(
-    out_dir,
+    out_dir: PathLike,
     *,
-    frames=300,
-    sequences=4,
-    seed=0,
-    size=(160, 120),
-    scene=None,
-    augmentation=Augmentation(),
-    progress=True,
-    overwrite=False,
-):
+    frames: int = 300,
+    sequences: int = 4,
+    seed: int = 0,
+    size: tuple[int, int] = (160, 120),
+    scene: Scene | None = None,
+    augmentation: Augmentation = Augmentation(),
+    progress: bool = True,
+    overwrite: bool = False,
+) -> Path:
     """Render sequences into the 7-Scenes layout (``seq-XX/frame-XXXXXX.color.png`` and ``.pose.txt``).
 
     Parameters
