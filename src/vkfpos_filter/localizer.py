@@ -18,6 +18,7 @@ RPR runs on the pair (previous frame seen, new frame) and spans the gap.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -97,9 +98,15 @@ class Localizer:
         if int(lag) != lag or lag < 0:
             raise InputError(f"`lag` must be a whole number >= 0, got {lag!r}")
         self.lag = int(lag)
+        self._threshold = self.options.threshold  # the gate's NIS bound (a chi-square quantile: computed once)
         if self.options.estimator != "ekf":
             raise InputError("Localizer runs the compiled EKF: estimator='ekf'")
+        self._encoder = models.encoder if models.shared else None  # the models a step runs, and their decoders
+        self._apr = models.apr_head if models.shared else models.apr
+        self._rpr = (models.rpr_head if models.shared else models.rpr) if models.has_rpr else None
         self._decode_apr = Decoder(models.apr_spec)
+        self._inputs = ("feature", "feature_prev", "feature_curr") if models.shared else ("image", "image_prev",
+                                                                                           "image_curr")  # fmt: skip
         self._decode_rpr = Decoder(models.rpr_spec) if models.has_rpr else None
         self._own_rpr = (
             models.rpr is not None and not models.shared and not same_preprocessing(models.image_spec, models.rpr.spec)
@@ -119,6 +126,8 @@ class Localizer:
             self._capacity = C = max(self.lag + 1, 2)  # frames kept, each twice (a mirrored ring)
             shapes = {"X": 4, "P": 6, "X_prior": 4, "P_prior": 6, "F": 6, "Q": 6, "X_prior_inv": 4, "G": 6}
             self._ring = {name: np.zeros((2 * C, n, n)) for name, n in shapes.items()}
+            names = ("X", "P", "X_prior", "P_prior", "F", "Q")
+            self._slots = [tuple(self._ring[name][j] for name in names) for j in range(C)]  # the step's outputs
             self._smoothed = np.empty((self.lag + 1, 4, 4)), np.empty((self.lag + 1, 6, 6))
             self._scratch = step_scratch()
         self._rejections = 0
@@ -135,18 +144,14 @@ class Localizer:
         """Localize one RGB uint8 image (H, W, 3) taken at ``timestamp`` (s): the frame's :class:`Estimate`."""
         t = float(timestamp)
         times = self._frames["timestamps"]
-        if not np.isfinite(t) or (times and t <= times[-1]):
+        if not math.isfinite(t) or (times and t <= times[-1]):
             raise InputError(f"timestamp {timestamp!r} must be finite and after the previous frame's {times[-1]!r}"
                              if times else f"timestamp {timestamp!r} must be finite")  # fmt: skip
         self._observe(image, t)
         k = len(self) - 1
         if k in self._refits[:1] and self.options.noise == "adaptive":
             self._refit(k)
-        if self.models.has_rpr:
-            estimate = self._ekf_step(k)
-        else:
-            estimate = self._cv_step(k)
-        return estimate
+        return self._ekf_step(k) if self._rpr is not None else self._cv_step(k)
 
     def predictions(self) -> Predictions:
         """The frames seen so far as :class:`~vkfpos_filter.predictions.Predictions`."""
@@ -171,18 +176,20 @@ class Localizer:
     # the networks
 
     def _observe(self, image, t):
-        models = self.models
-        x = preprocess(image, models.image_spec)[None]
-        code = models.encode(x)
-        pose, log_var = self._decode_apr(*models.absolute(code))
+        x = preprocess(image, self.models.image_spec)[None]
+        code = self._encoder.run_checked({"image": x})[0] if self._encoder is not None else x
+        apr = self._apr.run_checked({self._inputs[0]: code})
+        pose, log_var = self._decode_apr(apr[0], apr[1] if len(apr) > 1 else None)
         f = self._frames
         f["timestamps"].append(t)
         f["apr_pose"].append(pose[0])
         f["apr_log_var"].append(None if log_var is None else log_var[0])
-        if models.has_rpr:
-            rpr_code = preprocess(image, models.rpr.spec)[None] if self._own_rpr else code
+        if self._rpr is not None:
+            rpr_code = preprocess(image, self._rpr.spec)[None] if self._own_rpr else code
             if self._previous_code is not None:
-                rpose, rlog = self._decode_rpr(*models.relative(self._previous_code, rpr_code))
+                feed = {self._inputs[1]: self._previous_code, self._inputs[2]: rpr_code}
+                rpr = self._rpr.run_checked(feed)
+                rpose, rlog = self._decode_rpr(rpr[0], rpr[1] if len(rpr) > 1 else None)
                 f["rpr_pose"].append(rpose[0])
                 f["rpr_log_var"].append(None if rlog is None else rlog[0])
             self._previous_code = rpr_code
@@ -204,8 +211,8 @@ class Localizer:
     def _ekf_step(self, k):
         from ._kernels.ekf import ekf_start_into, ekf_step_into
 
-        ring, j = self._ring, k % self._capacity
-        x, p, x_prior, p_prior, F, Q = (ring[name][j] for name in ("X", "P", "X_prior", "P_prior", "F", "Q"))
+        j = k % self._capacity
+        x, p, x_prior, p_prior, F, Q = self._slots[j]
         f = self._frames
         apr_pose = f["apr_pose"][k]
         apr_var = self._variances("apr", k, self._scales[0])
@@ -216,7 +223,7 @@ class Localizer:
             x_prev, p_prev = self._state
             rpr_var = self._variances("rpr", k - 1, self._scales[1])
             ok, nis = ekf_step_into(
-                x_prev, p_prev, f["rpr_pose"][k - 1], rpr_var, apr_pose, apr_var, self.options.threshold,
+                x_prev, p_prev, f["rpr_pose"][k - 1], rpr_var, apr_pose, apr_var, self._threshold,
                 self.options.iterations, x, p, x_prior, p_prior, F, Q, *self._scratch,
             )  # fmt: skip
             self._rejections = 0 if ok else self._rejections + 1
@@ -288,7 +295,7 @@ class Localizer:
             dt = np.array([f["timestamps"][k] - f["timestamps"][k - 1]])
             x, cov, F, Q = cv_predict(x, vel, cov, dt, np.asarray(self._acceleration, float)[None])
         x_prior, v_prior, p_prior = x.copy(), vel.copy(), cov.copy()
-        x, vel, cov, nis, ok, _ = cv_update(x, vel, cov, Z, R, np.ones(1, bool), self.options.threshold)
+        x, vel, cov, nis, ok, _ = cv_update(x, vel, cov, Z, R, np.ones(1, bool), self._threshold)
         self._rejections = 0 if ok[0] else self._rejections + 1
         reinit = self.options.reinit_after
         if reinit is not None and self._rejections >= reinit:
@@ -333,7 +340,7 @@ class Localizer:
             given = variance_scale(self.options.apr_scale)[[0, 3]]
             self._acceleration = noise.acceleration
             self._scales = (tuple(given * np.asarray(noise.apr)), self._scales[1])  # on top of the options'
-            run = {"threshold": self.options.threshold, "reinit_after": self.options.reinit_after}
+            run = {"threshold": self._threshold, "reinit_after": self.options.reinit_after}
             forward = cv_forward(Z, R, valid, dt, noise.acceleration, **run)
             self._state = (forward.X[:, -1], forward.v[:, -1], forward.P[:, -1])
             accepted = forward.accepted[0]

@@ -105,9 +105,8 @@ class OnnxModel:
         batches = {i.shape[0] for i in self.session.get_inputs() if isinstance(i.shape[0], int)}
         self.static_batch = batches.pop() if batches else None
         self._output_names = list(self.outputs)
-        self._widths = [
-            {"pose": 6, "log_var": 2 if self.spec.log_var == "block" else 6}.get(name) for name in self.outputs
-        ]
+        widths = {"pose": 6, "log_var": 2 if self.spec.log_var == "block" else 6}
+        self._expected = [(name, widths.get(name, 0)) for name in self.outputs]  # 0: any width
 
     def _run(self, inputs):
         try:
@@ -123,34 +122,41 @@ class OnnxModel:
         n = len(next(iter(inputs.values())))
         chunk = self.static_batch or n
         if chunk == n:  # one call: no chunks to join
-            return dict(zip(self.outputs, self._checked(self._run(inputs), n), strict=True))
+            return dict(zip(self.outputs, self.run_checked(inputs, n), strict=True))
         parts = []
         for start in range(0, n, chunk):
             rows = {k: v[start : start + chunk] for k, v in inputs.items()}
             short = chunk - len(next(iter(rows.values())))
             if short:
                 rows = {k: np.concatenate([v, np.repeat(v[-1:], short, axis=0)]) for k, v in rows.items()}
-            parts.append([out[: chunk - short] for out in self._checked(self._run(rows), chunk)])
+            parts.append([out[: chunk - short] for out in self.run_checked(rows, chunk)])
         outputs = [np.concatenate(column) for column in zip(*parts, strict=True)]
         return dict(zip(self.outputs, outputs, strict=True))
+
+    def run_checked(self, inputs: dict[str, np.ndarray], n: int = 1) -> list[np.ndarray]:
+        """One session call on n rows of float32 C-contiguous inputs (no chunks): the outputs in contract
+        order, checked (the path of a frame-by-frame loop)."""
+        return self._checked(self._run(inputs), n)
 
     def _checked(self, outputs, n):
         """The outputs, each of which must have the shape (n, K) the contract gives (K = 6 for 'pose', 2 or
         6 for 'log_var' as the metadata says) and be finite."""
-        for name, out, width in zip(self.outputs, outputs, self._widths, strict=True):
-            if out.ndim != 2 or out.shape[0] != n:
-                raise ModelError(
-                    f"{self.path}: output {name!r} has shape {out.shape} for {n} inputs, expected ({n}, K)"
-                )
-            if width is not None and out.shape[1] != width:
-                expected = "6" if name == "pose" else f"{width} (metadata {PREFIX}log_var={self.spec.log_var})"
-                raise ModelError(f"{self.path}: output {name!r} has {out.shape[1]} columns, expected {expected}")
+        for (name, width), out in zip(self._expected, outputs, strict=True):
+            shape = out.shape
+            if len(shape) != 2 or shape[0] != n or (width and shape[1] != width):
+                raise self._shape_error(name, width, shape, n)
             if not math.isfinite(out.sum()) and not np.isfinite(out).all():  # the sum first: one call
                 bad = ~np.isfinite(out).all(axis=1)
                 raise ModelError(
                     f"{self.path}: output {name!r} is NaN or inf on input row {int(np.flatnonzero(bad)[0])}"
                 )
         return outputs
+
+    def _shape_error(self, name, width, shape, n):
+        if len(shape) != 2 or shape[0] != n:
+            return ModelError(f"{self.path}: output {name!r} has shape {shape} for {n} inputs, expected ({n}, K)")
+        expected = "6" if name == "pose" else f"{width} (metadata {PREFIX}log_var={self.spec.log_var})"
+        return ModelError(f"{self.path}: output {name!r} has {shape[1]} columns, expected {expected}")
 
 
 def contract_problems(spec: ModelSpec, inputs: list, outputs: list) -> list[str]:
