@@ -48,9 +48,8 @@ def overheads(models, images, times, lag):
     module.preprocess = timed(real_preprocess)
     localizer = Localizer(models, noise="fixed", lag=lag)
     decoding = [0.0]
-    for name in ("_decode_apr", "_decode_rpr"):  # the output decoding, timed apart
-        decode = getattr(localizer, name)
-        setattr(localizer, name, timed(decode, decoding))
+    for decoder in (localizer._decode_apr, localizer._decode_rpr):  # the output decoding, timed apart
+        decoder.row = timed(decoder.row, decoding)
     step, pieces, decoded = [], [], []
     try:
         for image, t in zip(images, times, strict=True):

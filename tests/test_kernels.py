@@ -161,6 +161,56 @@ def test_rts_kernel_matches_the_numpy_smoother():
     assert np.abs(Xs - X).max() > 1e-3  # smoothing moved the poses
 
 
+def test_the_fixed_lag_window_kernel_matches_the_numpy_smoother_over_each_window():
+    rng = np.random.default_rng(6)
+    apr_pose, apr_var, valid, rpr_pose, rpr_var = (a[:1] for a in _policy_inputs(rng, 2, 30))
+    valid[:] = True
+    X, P, _, _, X_prior, P_prior, _ = ekf_kernels.ekf_forward(
+        apr_pose, apr_var, valid, rpr_pose, rpr_var, np.inf, -1, 1, True, 1
+    )
+    U, Q = lie_kernels.pose_inputs(rpr_pose, rpr_var)
+    first = np.broadcast_to(np.eye(6), (1, 1, 6, 6))
+    F = np.concatenate((first, lie_kernels.adjoint_inverse(U)), axis=1)[0]
+    Q = np.concatenate((first, Q), axis=1)[0]
+    lag = 7
+    C = lag + 1
+    rings = [np.zeros((2 * C, n, n)) for n in (4, 6, 4, 6, 6, 6, 4, 6)]  # X, P, X-, P-, F, Q, (X-)^-1, G
+    Xs, Ps = np.empty((C, 4, 4)), np.empty((C, 6, 6))
+    for k in range(X.shape[1]):
+        for ring, frames in zip(rings, (X[0], P[0], X_prior[0], P_prior[0], F, Q), strict=False):
+            ring[k % C] = frames[k]
+        smoother_kernels.window_into(*rings, k, lag, Xs, Ps)
+        if k >= lag:
+            window = slice(k - lag, k + 1)
+            expected = rts_smooth(X[0, window], P[0, window], X_prior[0, window], P_prior[0, window], F[window],
+                                  Q[window])  # fmt: skip
+            assert np.abs(Xs - expected[0]).max() <= 1e-10 and np.abs(Ps - expected[1]).max() <= 1e-10
+
+
+@pytest.mark.parametrize(
+    "rotation, log_var, std",
+    [("logq", "block", (2.0, 2.0, 2.0)), ("rotvec", "block", (1.0, 2.0, 4.0)), ("rotvec", "axis", (0.5, 0.5, 0.5))],
+)
+def test_the_row_decoder_equals_decode_outputs_bit_for_bit(rotation, log_var, std):
+    from vkfpos_filter.errors import ModelError
+    from vkfpos_filter.onnx_models import Decoder, ModelSpec
+
+    spec = ModelSpec(role="rpr_head", rotation=rotation, log_var=log_var, translation_mean=np.array([1.0, -2.0, 0.5]),
+                     translation_std=np.array(std))  # fmt: skip
+    decoder = Decoder(spec)
+    rng = np.random.default_rng(7)
+    width = 2 if log_var == "block" else 6
+    for _ in range(20):
+        raw_pose = rng.normal(size=(1, 6)).astype(np.float32)
+        raw_log_var = rng.normal(0.0, 12.0, size=(1, width)).astype(np.float32)  # some outside the range
+        pose, decoded = decoder.row(raw_pose[0], raw_log_var[0], "model.onnx")
+        expected_pose, expected_log_var = decoder(raw_pose, raw_log_var)
+        assert np.array_equal(pose, expected_pose[0]) and np.array_equal(decoded, expected_log_var[0])
+    raw_log_var[0, -1] = np.nan
+    with pytest.raises(ModelError, match="model.onnx: output 'log_var' is NaN or inf"):
+        decoder.row(raw_pose[0], raw_log_var[0], "model.onnx")
+
+
 def test_a_nan_nis_is_rejected_not_applied():
     """Variances of 1e-13 and 1e13 in one covariance make S numerically indefinite and its NIS NaN; the
     gate must reject such an update rather than let NaN into the state (it used to, on 298 of 300

@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -39,9 +38,8 @@ if TYPE_CHECKING:
 __all__ = ["Localizer", "Estimate"]
 
 
-@dataclass(frozen=True, repr=False)
-class Estimate:
-    """The estimate of one frame.
+class Estimate(NamedTuple):
+    """The estimate of one frame (a named tuple: cheap to make at every frame).
 
     Attributes
     ----------
@@ -61,7 +59,7 @@ class Estimate:
         With ``lag=L``: the smoothed estimate of frame ``index - L`` (None for the first L frames).
     """
 
-    index: int
+    index: int  # type: ignore[assignment]  # (shadows tuple.index, as the field a user reads)
     timestamp: float
     pose: np.ndarray
     cov: np.ndarray
@@ -69,7 +67,7 @@ class Estimate:
     nis: float
     lagged: Estimate | None = None
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         t = self.pose[:3, 3]
         lagged = "" if self.lagged is None else f", lagged=frame {self.lagged.index}"
         return (
@@ -136,6 +134,7 @@ class Localizer:
         self._acceleration = tuple(self.options.acceleration)
         self._refits = fusion._refit_frames(2**62)
         self._factors: dict[str, tuple] = {}
+        self._prior = {network: np.asarray(PRIOR_LOG_VAR[network], float) for network in ("apr", "rpr")}
 
     def __len__(self):
         return len(self._frames["timestamps"])
@@ -178,33 +177,38 @@ class Localizer:
     def _observe(self, image, t):
         x = preprocess(image, self.models.image_spec)[None]
         code = self._encoder.run_checked({"image": x})[0] if self._encoder is not None else x
-        apr = self._apr.run_checked({self._inputs[0]: code})
-        pose, log_var = self._decode_apr(apr[0], apr[1] if len(apr) > 1 else None)
+        apr = self._apr.run_checked({self._inputs[0]: code}, finite=False)  # the decoder checks
+        pose, log_var = self._decode_apr.row(apr[0][0], apr[1][0] if len(apr) > 1 else None, self._apr.path)
         f = self._frames
         f["timestamps"].append(t)
-        f["apr_pose"].append(pose[0])
-        f["apr_log_var"].append(None if log_var is None else log_var[0])
+        f["apr_pose"].append(pose)
+        f["apr_log_var"].append(log_var)
         if self._rpr is not None:
             rpr_code = preprocess(image, self._rpr.spec)[None] if self._own_rpr else code
             if self._previous_code is not None:
                 feed = {self._inputs[1]: self._previous_code, self._inputs[2]: rpr_code}
-                rpr = self._rpr.run_checked(feed)
-                rpose, rlog = self._decode_rpr(rpr[0], rpr[1] if len(rpr) > 1 else None)
-                f["rpr_pose"].append(rpose[0])
-                f["rpr_log_var"].append(None if rlog is None else rlog[0])
+                rpr = self._rpr.run_checked(feed, finite=False)
+                rpose, rlog = self._decode_rpr.row(rpr[0][0], rpr[1][0] if len(rpr) > 1 else None, self._rpr.path)
+                f["rpr_pose"].append(rpose)
+                f["rpr_log_var"].append(rlog)
             self._previous_code = rpr_code
 
-    def _variances(self, network, k, scale):
-        """Scaled variances of frame k's APR or step k's RPR, as fusion._variances computes them (exp, then
-        the per-axis factors of ``scale``)."""
+    def _log_var(self, network, k, scale):
+        """Frame k's APR or step k's RPR log-variances (PRIOR_LOG_VAR for a model without) and the per-column
+        factors of ``scale`` on their variances, as fusion._variances applies them."""
         log_var = self._frames[f"{network}_log_var"][k]
         if log_var is None:
-            log_var = np.asarray(PRIOR_LOG_VAR[network], float)
+            log_var = self._prior[network]
         if self._factors.get(network, (None,))[0] != scale:
             per_axis = variance_scale(scale)
             self._factors[network] = (scale, per_axis[[0, 3]], np.ascontiguousarray(per_axis))
         _, per_block, per_axis = self._factors[network]
-        return np.exp(log_var) * (per_block if len(log_var) == 2 else per_axis)
+        return log_var, (per_block if len(log_var) == 2 else per_axis)
+
+    def _variances(self, network, k, scale):
+        """Scaled variances of frame k's APR or step k's RPR (exp, then the per-column factors)."""
+        log_var, factor = self._log_var(network, k, scale)
+        return np.exp(log_var) * factor
 
     # the EKF with an RPR
 
@@ -214,53 +218,41 @@ class Localizer:
         j = k % self._capacity
         x, p, x_prior, p_prior, F, Q = self._slots[j]
         f = self._frames
-        apr_pose = f["apr_pose"][k]
-        apr_var = self._variances("apr", k, self._scales[0])
+        apr = (f["apr_pose"][k], *self._log_var("apr", k, self._scales[0]))  # pose, log-variances, factors
         if k == 0:
-            ekf_start_into(apr_pose, apr_var, x, p, self._scratch[2], self._scratch[3])
+            ekf_start_into(*apr, x, p, self._scratch[2], self._scratch[3])
             ok, nis = True, np.nan
         else:
             x_prev, p_prev = self._state
-            rpr_var = self._variances("rpr", k - 1, self._scales[1])
+            rpr = (f["rpr_pose"][k - 1], *self._log_var("rpr", k - 1, self._scales[1]))
             ok, nis = ekf_step_into(
-                x_prev, p_prev, f["rpr_pose"][k - 1], rpr_var, apr_pose, apr_var, self._threshold,
-                self.options.iterations, x, p, x_prior, p_prior, F, Q, *self._scratch,
+                x_prev, p_prev, *rpr, *apr, self._threshold, self.options.iterations, x, p, x_prior, p_prior, F, Q,
+                *self._scratch,
             )  # fmt: skip
             self._rejections = 0 if ok else self._rejections + 1
             reinit = self.options.reinit_after
             if reinit is not None and self._rejections >= reinit:
-                ekf_start_into(apr_pose, apr_var, x, p, self._scratch[2], self._scratch[3])
+                ekf_start_into(*apr, x, p, self._scratch[2], self._scratch[3])
                 self._rejections = 0
         self._state = (x, p)
         estimate = Estimate(k, f["timestamps"][k], x.copy(), p.copy(), bool(ok), float(nis))
         if self.lag == 0:
             return estimate
-        return self._with_smoothed(estimate, k, j)
+        return self._with_smoothed(estimate, k)
 
-    def _with_smoothed(self, estimate, k, j):
+    def _with_smoothed(self, estimate, k):
         """The estimate with the smoothed one of frame k - lag: the RTS recursions over the ring's last
         lag + 1 frames (each frame's gain and inverse prior are computed once, when it arrives)."""
-        from ._kernels.smoother import backward_into
-        from ._se3 import inverse
-        from .smoother import gains
+        from ._kernels.smoother import window_into
 
-        ring, C = self._ring, self._capacity
-        for name in ("X", "P", "X_prior", "P_prior", "F", "Q"):
-            ring[name][j + C] = ring[name][j]  # the mirror: any C consecutive slots hold C consecutive frames
-        if k > 0:
-            pair = slice(j + C - 1, j + C + 1)  # frames k - 1 and k
-            ring["G"][j] = ring["G"][j + C] = gains(ring["P"][pair], ring["P_prior"][pair], ring["F"][pair])[0]
-            ring["X_prior_inv"][j] = ring["X_prior_inv"][j + C] = inverse(ring["X_prior"][j])
+        ring, (Xs, Ps) = self._ring, self._smoothed
+        window_into(ring["X"], ring["P"], ring["X_prior"], ring["P_prior"], ring["F"], ring["Q"],
+                    ring["X_prior_inv"], ring["G"], k, self.lag, Xs, Ps)  # fmt: skip
         if k < self.lag:
             return estimate
-        window = slice((k - self.lag) % C, (k - self.lag) % C + self.lag + 1)
-        steps = slice(window.start + 1, window.stop)  # G, X_prior_inv of the steps into frames k - lag + 1 .. k
-        Xs, Ps = self._smoothed
-        backward_into(ring["X"][window], ring["P"][window], ring["X_prior_inv"][steps], ring["G"][steps],
-                      ring["F"][window], ring["Q"][window], Xs, Ps)  # fmt: skip
         i = k - self.lag
         lagged = Estimate(i, self._frames["timestamps"][i], Xs[0].copy(), Ps[0].copy(), estimate.accepted, np.nan)
-        return Estimate(**{**estimate.__dict__, "lagged": lagged})
+        return estimate._replace(lagged=lagged)
 
     def _with_lagged(self, estimate, k):
         """The constant-velocity estimate with the smoothed one of frame k - lag (the window stacked)."""
@@ -274,7 +266,7 @@ class Localizer:
         Xs, _, Ps = cv_smooth(window)
         i = k - self.lag
         lagged = Estimate(i, self._frames["timestamps"][i], Xs[0, 0], Ps[0, 0, :6, :6], estimate.accepted, np.nan)
-        return Estimate(**{**estimate.__dict__, "lagged": lagged})
+        return estimate._replace(lagged=lagged)
 
     # the constant-velocity prior for an APR alone
 

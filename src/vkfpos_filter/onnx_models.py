@@ -82,6 +82,12 @@ def _session(path, provider=None, threads=None):
         raise ModelError(f"{path}: not a loadable ONNX model ({error})") from error
 
 
+def _finite_sum(out):
+    """Whether the sum of an output is finite (then every value is): one call, a Python sum over a few values
+    (a numpy reduction costs more than their sum)."""
+    return math.isfinite(sum(out.ravel().tolist()) if out.size <= 64 else out.sum())
+
+
 class OnnxModel:
     """One ONNX model of the contract: a session, its spec, and checked inputs and outputs."""
 
@@ -133,19 +139,20 @@ class OnnxModel:
         outputs = [np.concatenate(column) for column in zip(*parts, strict=True)]
         return dict(zip(self.outputs, outputs, strict=True))
 
-    def run_checked(self, inputs: dict[str, np.ndarray], n: int = 1) -> list[np.ndarray]:
+    def run_checked(self, inputs: dict[str, np.ndarray], n: int = 1, *, finite: bool = True) -> list[np.ndarray]:
         """One session call on n rows of float32 C-contiguous inputs (no chunks): the outputs in contract
-        order, checked (the path of a frame-by-frame loop)."""
-        return self._checked(self._run(inputs), n)
+        order, checked (the path of a frame-by-frame loop; ``finite=False`` leaves the finite check to the
+        caller, as :meth:`Decoder.row` makes it)."""
+        return self._checked(self._run(inputs), n, finite)
 
-    def _checked(self, outputs, n):
+    def _checked(self, outputs, n, finite=True):
         """The outputs, each of which must have the shape (n, K) the contract gives (K = 6 for 'pose', 2 or
         6 for 'log_var' as the metadata says) and be finite."""
         for (name, width), out in zip(self._expected, outputs, strict=True):
             shape = out.shape
             if len(shape) != 2 or shape[0] != n or (width and shape[1] != width):
                 raise self._shape_error(name, width, shape, n)
-            if not math.isfinite(out.sum()) and not np.isfinite(out).all():  # the sum first: one call
+            if finite and not _finite_sum(out) and not np.isfinite(out).all():
                 bad = ~np.isfinite(out).all(axis=1)
                 raise ModelError(
                     f"{self.path}: output {name!r} is NaN or inf on input row {int(np.flatnonzero(bad)[0])}"
@@ -423,10 +430,35 @@ class Decoder:
         outside = (shifted < low) | (shifted > high)
         if not outside.any():
             return vector, shifted
+        self._warn_clipped(int(outside.sum()), outside.size)
+        return vector, np.clip(shifted, low, high)
+
+    def row(self, pose: np.ndarray, log_var: np.ndarray | None, source: object) -> tuple[FloatArray, FloatArray | None]:
+        """``self`` on one row of outputs, pose (6,) and log_var (w,) or None, compiled (a frame-by-frame loop's
+        path): pose (6,) and log_var (2 | 6,). A value that is not finite is a ModelError naming ``source``."""
+        if log_var is None:
+            vector, _ = self(pose[None], None)
+            if not np.isfinite(vector).all():
+                raise ModelError(f"{source}: output 'pose' is NaN or inf")
+            return vector[0], None
+        from ._kernels.decoding import decode_row_into
+
+        width = 6 if len(log_var) == 6 or self.anisotropic else 2
+        vector, decoded = np.empty(6), np.empty(width)
+        low, high = self.bounds[width]
+        clipped = decode_row_into(pose, log_var, self.scale, self.offset, self.shifts[width], low, high, vector,
+                                  decoded)  # fmt: skip
+        if clipped < 0:
+            name = "pose" if not np.isfinite(pose).all() else "log_var"
+            raise ModelError(f"{source}: output {name!r} is NaN or inf")
+        if clipped:
+            self._warn_clipped(clipped, width)
+        return vector, decoded
+
+    def _warn_clipped(self, count, size):
         if self.role not in _clipped_roles:
             _clipped_roles.add(self.role)
             log.warning(
                 "the %s's log-variances leave the accepted range (%d of %d values here): clipped to it; "
-                "later clips are not reported", self.role, int(outside.sum()), outside.size,
+                "later clips are not reported", self.role, count, size,
             )  # fmt: skip
-        return vector, np.clip(shifted, low, high)

@@ -232,31 +232,39 @@ def ekf_forward(
 
 
 @njit(cache=True)
+def scaled_variances(log_var, factor):
+    """Variances exp(log_var) * factor (w,) of log-variances and per-column factors (w,): the network's, as
+    :func:`vkfpos_filter.fusion.filter_sequence` scales them."""
+    var = np.empty(log_var.shape[0])
+    for i in range(log_var.shape[0]):
+        var[i] = np.exp(log_var[i]) * factor[i]
+    return var
+
+
+@njit(cache=True)
 def ekf_step_into(
-    x_prev, p_prev, rpr_pose, rpr_var, apr_pose, apr_var, threshold, iterations, x, p, x_prior, p_prior, F, Q,
-    m6, m4, m3, v6,
+    x_prev, p_prev, rpr_pose, rpr_log_var, rpr_factor, apr_pose, apr_log_var, apr_factor, threshold, iterations,
+    x, p, x_prior, p_prior, F, Q, m6, m4, m3, v6,
 ):  # fmt: skip
     """One step of :func:`_forward_into` for one sequence (its exact operations): predict frame k from
-    x_prev, p_prev with the RPR pose vector and variances, keep the prior (x_prior, p_prior) and the
-    motion's F = Ad(U^-1) and Q, then correct with the APR (``apr_var[0] < 0``: no APR on this frame).
-    Writes x, p; returns (accepted, nis). Scratch: m6 (13, 6, 6), m4 (3, 4, 4), m3 (4, 3, 3), v6 (6, 6)."""
+    x_prev, p_prev with the RPR pose vector and variances (:func:`scaled_variances`), keep the prior
+    (x_prior, p_prior) and the motion's F = Ad(U^-1) and Q, then correct with the APR. Writes x, p; returns
+    (accepted, nis). Scratch: m6 (13, 6, 6), m4 (3, 4, 4), m3 (4, 3, 3), v6 (6, 6)."""
     var = v6[5]
     U, Z, R = m4[1], m4[2], m6[10]
-    measurement_into(rpr_pose, rpr_var, U, Q, m3[0], var)
+    measurement_into(rpr_pose, scaled_variances(rpr_log_var, rpr_factor), U, Q, m3[0], var)
     adjoint_inv_into(U, F)
     _predict_into(x_prev, p_prev, U, Q, F, x, p, m6)
     copy_into(x, x_prior)
     copy_into(p, p_prior)
-    if apr_var[0] < 0.0:
-        return False, np.nan
-    measurement_into(apr_pose, apr_var, Z, R, m3[0], var)
+    measurement_into(apr_pose, scaled_variances(apr_log_var, apr_factor), Z, R, m3[0], var)
     return _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
 
 
 @njit(cache=True)
-def ekf_start_into(apr_pose, apr_var, x, p, m3, v6):
+def ekf_start_into(apr_pose, apr_log_var, apr_factor, x, p, m3, v6):
     """The first frame of :func:`_forward_into`: x, p = the APR's pose and tangent covariance."""
-    measurement_into(apr_pose, apr_var, x, p, m3[0], v6[5])
+    measurement_into(apr_pose, scaled_variances(apr_log_var, apr_factor), x, p, m3[0], v6[5])
 
 
 def step_scratch():

@@ -10,7 +10,7 @@ from numba import njit
 
 from .. import _se3
 from ..smoother import GROWTH_BOUND, gains
-from .lie import compose_into, exp_into, jr_into, jr_inv_into, log_into
+from .lie import compose_into, exp_into, inverse_into, jr_into, jr_inv_into, log_into
 from .linalg import dot, is_positive_definite, matmul6, matmul6_transposed
 from .memory import copy_into
 
@@ -97,3 +97,32 @@ def backward_into(X, P, X_prior_inv, G, F, Q, Xs, Ps):
             copy_into(U, Ps[k])  # covariance, carried to Xs_k
         else:
             copy_into(P[k], Ps[k])
+
+
+@njit(cache=True)
+def window_into(X, P, X_prior, P_prior, F, Q, X_prior_inv, G, k, lag, Xs, Ps):
+    """One step of the fixed-lag smoother of :class:`vkfpos_filter.localizer.Localizer`, over mirrored rings
+    (2C, ...) whose slot j = k % C holds frame k, just filtered: mirror it to j + C (so that any C consecutive
+    slots hold C consecutive frames), keep the gain G_{k-1} of :func:`vkfpos_filter.smoother.gains` and the
+    inverse prior of the step into frame k at its slots, and for k >= lag run :func:`backward_into` over
+    frames k - lag .. k into Xs, Ps (lag + 1, ...)."""
+    C = X.shape[0] // 2
+    j = k % C
+    for ring in (X, X_prior):
+        copy_into(ring[j], ring[j + C])
+    for ring in (P, P_prior, F, Q):
+        copy_into(ring[j], ring[j + C])
+    if k > 0:
+        previous, current = j + C - 1, j + C  # frames k - 1 and k, side by side
+        FP = np.empty((6, 6))
+        matmul6(F[current], P[previous], FP)
+        GT = np.linalg.solve(P_prior[current], FP)  # ((P^-_k)^-1 F_k P_{k-1})^T = G_{k-1}
+        for i in range(6):
+            for m in range(6):
+                G[j, i, m] = G[j + C, i, m] = GT[m, i]
+        inverse_into(X_prior[j], X_prior_inv[j])
+        copy_into(X_prior_inv[j], X_prior_inv[j + C])
+    if k >= lag:
+        s = (k - lag) % C
+        backward_into(X[s : s + lag + 1], P[s : s + lag + 1], X_prior_inv[s + 1 : s + lag + 1],
+                      G[s + 1 : s + lag + 1], F[s : s + lag + 1], Q[s : s + lag + 1], Xs, Ps)  # fmt: skip
