@@ -103,8 +103,8 @@ class Localizer:
         self._apr = models.apr_head if models.shared else models.apr
         self._rpr = (models.rpr_head if models.shared else models.rpr) if models.has_rpr else None
         self._decode_apr = Decoder(models.apr_spec)
-        self._inputs = ("feature", "feature_prev", "feature_curr") if models.shared else ("image", "image_prev",
-                                                                                           "image_curr")  # fmt: skip
+        shared, full = ("feature", "feature_prev", "feature_curr"), ("image", "image_prev", "image_curr")
+        self._inputs = shared if models.shared else full  # the APR's input, the RPR's two
         self._decode_rpr = Decoder(models.rpr_spec) if models.has_rpr else None
         self._own_rpr = (
             models.rpr is not None and not models.shared and not same_preprocessing(models.image_spec, models.rpr.spec)
@@ -254,7 +254,7 @@ class Localizer:
         lagged = Estimate(i, self._frames["timestamps"][i], Xs[0].copy(), Ps[0].copy(), estimate.accepted, np.nan)
         return estimate._replace(lagged=lagged)
 
-    def _with_lagged(self, estimate, k):
+    def _with_smoothed_cv(self, estimate, k):
         """The constant-velocity estimate with the smoothed one of frame k - lag (the window stacked)."""
         if self.lag == 0 or k < self.lag:
             return estimate
@@ -298,7 +298,7 @@ class Localizer:
         self._state = (x, vel, cov)
         self._window.append((x[0], vel[0], cov[0], x_prior[0], v_prior[0], p_prior[0], F[0], Q[0]))
         estimate = Estimate(k, f["timestamps"][k], x[0].copy(), cov[0, :6, :6].copy(), bool(ok[0]), float(nis[0]))
-        return self._with_lagged(estimate, k)
+        return self._with_smoothed_cv(estimate, k)
 
     # adaptive noise: the offline filter's causal refits
 
