@@ -5,10 +5,11 @@ Run: python benchmarks/quantize.py [--frames N]   (needs torch, for the export)
 Encoders exported by the project's own code (random weights: speed and agreement, not accuracy) at the
 input sizes they are used at: ResNet34 at 256x341 (the paper's), a plain stack of eight 3x3
 convolutions (64-512 channels) at 128x171, and the shipped demo encoder at 96x128; each quantized with
-`vkfpos_filter.quantization.quantize_models` (static QDQ, u8 activations, s8 per-channel weights)
-calibrated on N frames of the synthetic room preprocessed as the model declares, then timed one frame
-a call, fp32 and int8 in the same run. The demo models also get the change of their APR poses and of
-the EKF's median error on a held-out trajectory of their room.
+`vkfpos_filter.quantization.quantize_models` (static QDQ, u8 activations, s8 per-channel weights; the
+convolutional trunk, and every operator) calibrated on N frames of the synthetic room preprocessed as
+the model declares, then timed one frame a call, fp32 and int8 in the same run. The demo models also
+get the change of their APR poses and RPR steps and of the APR's and EKF's median errors on a held-out
+trajectory of their room.
 """
 
 import argparse
@@ -57,13 +58,37 @@ def _stats(resize):
             "rpr_translation_std": ones}  # fmt: skip
 
 
+def _held_out(models, scratch, frames):
+    """The demo models quantized with each operator set on one trajectory of their room (seed 9001), run on
+    another (seed 9002, used for nothing else): rows of the change of the predictions and the errors."""
+    calibration = demo_sequence(frames, seed=9001, size=(128, 96))
+    held_out = demo_sequence(300, seed=9002, size=(128, 96))
+    p32 = predict(held_out, load_models(models), progress=False)
+    step = np.median(np.linalg.norm(p32.rpr_pose[:, :3], axis=1))
+    rows, speed = [], {}
+    for operators in ("trunk", "all"):
+        out = scratch / f"demo-int8-{operators}"
+        report = quantize_models(models, out, calibration, frames=frames, operators=operators)
+        speed[operators] = report["models"]["encoder.onnx"]
+        p8 = predict(held_out, load_models(out), progress=False)
+        T32, T8 = (se3.from_pose_vector(p.apr_pose) for p in (p32, p8))
+        U32, U8 = (se3.from_pose_vector(p.rpr_pose) for p in (p32, p8))
+        ekf = [
+            np.median(translation_errors(filter_sequence(p, noise="fixed").poses, held_out.poses)) for p in (p32, p8)
+        ]
+        apr = [np.median(translation_errors(T, held_out.poses)) for T in (T32, T8)]
+        rows.append((operators, np.median(translation_errors(T8, T32)), np.median(translation_errors(U8, U32)) / step,
+                     apr, ekf))  # fmt: skip
+    return rows, speed
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=32)
     args = parser.parse_args()
     torch.manual_seed(0)
-    print("| encoder | input | fp32 ms/frame | int8 ms/frame | speedup | feature cosine |")
-    print("|---|---|---:|---:|---:|---:|")
+    print("| encoder | input | operators | fp32 ms/frame | int8 ms/frame | speedup | feature cosine |")
+    print("|---|---|---|---:|---:|---:|---:|")
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
         cases = [("ResNet34", "resnet34", (256, 341), None), ("3x3 conv stack", None, (128, 171), ConvStack())]
@@ -75,25 +100,25 @@ def main():
                 net.encoder.backbone, net.encoder.project = body, nn.Linear(512, 512)
             folder = scratch / name.replace(" ", "")
             export_models(net, folder, _stats(f"exact={h}x{w}"), input_size=(h, w))
-            report = quantize_models(folder, scratch / f"{folder.name}-int8", open_dataset(data)[0], frames=args.frames)
-            e = report["models"]["encoder.onnx"]
-            print(f"| {name} | {h}x{w} | {e['fp32_ms_per_frame']:.1f} | {e['int8_ms_per_frame']:.1f} | "
-                  f"{e['speedup']:.2f}x | {e['feature_cosine']:.5f} |")  # fmt: skip
-        calibration = demo_sequence(args.frames, seed=9001, size=(128, 96))
-        report = quantize_models(DEMO_MODELS, scratch / "demo-int8", calibration, frames=args.frames)
-        e = report["models"]["encoder.onnx"]
-        print(f"| demo (shipped) | 96x128 | {e['fp32_ms_per_frame']:.2f} | {e['int8_ms_per_frame']:.2f} | "
-              f"{e['speedup']:.2f}x | {e['feature_cosine']:.5f} |")  # fmt: skip
-        held_out = demo_sequence(300, seed=9002, size=(128, 96))
-        fp32, int8 = load_models(DEMO_MODELS), load_models(scratch / "demo-int8")
-        p32, p8 = predict(held_out, fp32, progress=False), predict(held_out, int8, progress=False)
-        apr_change = np.median(
-            translation_errors(se3.from_pose_vector(p8.apr_pose), se3.from_pose_vector(p32.apr_pose))
+            for operators in ("trunk", "all"):
+                report = quantize_models(folder, scratch / f"{folder.name}-int8-{operators}", open_dataset(data)[0],
+                                         frames=args.frames, operators=operators)  # fmt: skip
+                e = report["models"]["encoder.onnx"]
+                print(f"| {name} | {h}x{w} | {operators} | {e['fp32_ms_per_frame']:.1f} | "
+                      f"{e['int8_ms_per_frame']:.1f} | {e['speedup']:.2f}x | {e['feature_cosine']:.5f} |")  # fmt: skip
+        rows, speed = _held_out(DEMO_MODELS, scratch, args.frames)
+        for operators, e in speed.items():
+            print(f"| demo (shipped) | 96x128 | {operators} | {e['fp32_ms_per_frame']:.2f} | "
+                  f"{e['int8_ms_per_frame']:.2f} | {e['speedup']:.2f}x | {e['feature_cosine']:.5f} |")  # fmt: skip
+    print("\nThe demo models on a held-out trajectory of their room (seed 9002):\n")
+    print("| operators | APR poses move (m, median) | RPR steps move (of the median step) | APR median error (m) "
+          "| EKF median error (m, fixed noise) |")  # fmt: skip
+    print("|---|---:|---:|---|---|")
+    for operators, apr_move, rpr_move, apr, ekf in rows:
+        print(
+            f"| {operators} | {apr_move:.4f} | {100 * rpr_move:.1f} % | {apr[0]:.3f} -> {apr[1]:.3f} | "
+            f"{ekf[0]:.3f} -> {ekf[1]:.3f} |"
         )
-        ekf = [np.median(translation_errors(filter_sequence(p).poses, held_out.poses)) for p in (p32, p8)]
-        apr = [np.median(translation_errors(se3.from_pose_vector(p.apr_pose), held_out.poses)) for p in (p32, p8)]
-    print(f"\ndemo models on a held-out trajectory (seed 9002): APR poses move by {apr_change:.4f} m (median); "
-          f"APR median error {apr[0]:.3f} -> {apr[1]:.3f} m, EKF {ekf[0]:.3f} -> {ekf[1]:.3f} m")  # fmt: skip
 
 
 if __name__ == "__main__":

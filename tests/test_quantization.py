@@ -12,6 +12,7 @@ from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
 from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import predict
+from vkfpos_filter.quantization import trunk_nodes
 from vkfpos_filter.trajectory_io import read_trajectory
 
 
@@ -74,10 +75,11 @@ def test_quantize_keeps_the_metadata_runs_and_stays_close(setup, capsys):
                  "--json", str(root / "report.json")]) == 0  # fmt: skip
     printed = capsys.readouterr().out
     assert "encoder.onnx:" in printed and "feature cosine" in printed and "APR poses change by" in printed
+    assert "RPR steps change by" in printed and "EKF median error" in printed  # the data has ground truth
     encoder = onnx.load(str(out / "encoder.onnx"))
     meta = {p.key: p.value for p in encoder.metadata_props}
     assert meta["vkfpos.role"] == "encoder" and meta["vkfpos.resize"] == "exact=12x16"
-    assert "int8 static QDQ" in meta["vkfpos.quantized"]
+    assert "int8 static QDQ of the convolutional trunk" in meta["vkfpos.quantized"]
     assert any(node.op_type == "QuantizeLinear" for node in encoder.graph.node)
     assert (out / "apr_head.onnx").read_bytes() == (models / "apr_head.onnx").read_bytes()  # heads copied
     sequence = open_dataset(data)[0]
@@ -98,3 +100,27 @@ def test_quantize_refuses_a_non_empty_target_and_too_few_frames(setup, capsys):
     few = write_dataset(root / "few", frames=4, sequences=1, seed=3, size=(32, 24), progress=False)
     assert main(["quantize", str(models), "-o", str(root / "new"), "--calibration", str(few)]) == 1
     assert "calibration needs at least 8" in capsys.readouterr().err
+
+
+def test_the_trunk_is_the_convolutions_and_what_joins_them_not_what_runs_beside_them():
+    """Conv -> Relu -> MaxPool -> Conv, a residual Add of two trunk outputs, and beside them an image
+    statistic with an Add of a constant and a Relu of a non-trunk input: only the first five are trunk."""
+    nodes = [
+        helper.make_node("Conv", ["image", "w1"], ["c1"], name="conv1"),
+        helper.make_node("Relu", ["c1"], ["r1"], name="relu1"),
+        helper.make_node("MaxPool", ["r1"], ["m1"], name="pool1", kernel_shape=[1, 1]),
+        helper.make_node("Conv", ["m1", "w2"], ["c2"], name="conv2"),
+        helper.make_node("Add", ["c2", "m1"], ["a1"], name="residual"),
+        helper.make_node("ReduceMean", ["image"], ["g"], name="grey", keepdims=1),
+        helper.make_node(
+            "Constant", [], ["eps"], name="eps", value=helper.make_tensor("e", TensorProto.FLOAT, [], [1e-6])
+        ),
+        helper.make_node("Add", ["g", "eps"], ["g1"], name="beside"),
+        helper.make_node("Relu", ["g1"], ["g2"], name="beside_relu"),
+        helper.make_node("Add", ["a1", "g2"], ["out"], name="joined"),
+    ]
+    image = helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 4, 4])
+    out = helper.make_tensor_value_info("out", TensorProto.FLOAT, None)
+    weights = [build._const("w1", np.ones((3, 3, 1, 1))), build._const("w2", np.ones((3, 3, 1, 1)))]
+    graph = helper.make_graph(nodes, "g", [image], [out], weights)
+    assert trunk_nodes(graph) == ["conv1", "relu1", "pool1", "conv2", "residual"]

@@ -5,6 +5,13 @@ The encoder (or the full APR and RPR models) is quantized in QDQ form, u8 activa
 (per channel by default), calibrated on frames preprocessed exactly as each model declares; the heads
 stay float (their cost is a few small matrix products). The metadata is kept and ``vkfpos.quantized``
 says how the model was made, so ``vkfpos run --models OUT`` takes the result as it is.
+
+By default only the convolutional trunk is quantized (``operators="trunk"``): the convolutions and the
+Relu, Add and MaxPool nodes whose inputs all come from it. What follows the trunk stays float: pooling,
+attention, projections, and anything computed on the image beside it (the demo encoder's grey
+thumbnail, which its RPR reads to a fraction of a pixel: quantizing every operator moved the demo RPR's
+steps by a third of their length, against 1 % with the trunk alone, for the same speed).
+``operators="all"`` quantizes every operator onnxruntime can (a few percent faster on a ResNet34).
 """
 
 from __future__ import annotations
@@ -23,10 +30,12 @@ from .errors import InputError
 from .onnx_models import load_models, preprocess
 
 if TYPE_CHECKING:
+    import onnx
+
     from ._typing import PathLike
     from .datasets import Sequence
 
-__all__ = ["quantize_models"]
+__all__ = ["quantize_models", "trunk_nodes", "TRUNK_OPERATORS"]
 
 
 class _Frames:
@@ -47,7 +56,27 @@ def _feeds(model, images):
     return [{"image": a} for a in x]
 
 
-def _quantize(model, images, target, per_channel):
+#: The operators of a convolutional trunk besides its convolutions (see the module notes).
+TRUNK_OPERATORS = ("Relu", "Add", "MaxPool")
+
+
+def trunk_nodes(graph: onnx.GraphProto) -> list[str]:
+    """Names of the nodes of an ONNX graph (topologically sorted, as ONNX requires) in its convolutional
+    trunk: every Conv, and every node of :data:`TRUNK_OPERATORS` whose inputs are all trunk outputs or
+    constants."""
+    constants = {init.name for init in graph.initializer}
+    constants |= {out for node in graph.node if node.op_type == "Constant" for out in node.output}
+    produced: set[str] = set()
+    names = []
+    for node in graph.node:
+        inputs = [name for name in node.input if name and name not in constants]
+        if node.op_type == "Conv" or (node.op_type in TRUNK_OPERATORS and inputs and set(inputs) <= produced):
+            produced.update(node.output)
+            names.append(node.name)
+    return names
+
+
+def _quantize(model, images, target, per_channel, operators):
     import onnx
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -55,16 +84,27 @@ def _quantize(model, images, target, per_channel):
     with tempfile.TemporaryDirectory() as scratch:
         prepared = Path(scratch) / "prepared.onnx"
         quant_pre_process(str(model.path), str(prepared))
+        chosen = None
+        if operators == "trunk":
+            graph = onnx.load(str(prepared))
+            for i, node in enumerate(graph.graph.node):
+                node.name = node.name or f"vkfpos_node_{i}"  # nodes are chosen by name
+            onnx.save(graph, str(prepared))
+            chosen = trunk_nodes(graph.graph)
+            if not chosen:
+                raise InputError(f"{model.path}: no convolution to quantize (try operators='all')")
         quantized = Path(scratch) / "quantized.onnx"
         quantize_static(
             str(prepared), str(quantized), _Frames(_feeds(model, images)), quant_format=QuantFormat.QDQ,
             activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
+            nodes_to_quantize=chosen,
         )  # fmt: skip
         result = onnx.load(str(quantized))
     source = {p.key: p.value for p in onnx.load(str(model.path)).metadata_props}
+    what = "the convolutional trunk" if operators == "trunk" else "every operator"
     source[PREFIX + "quantized"] = (
-        f"int8 static QDQ: u8 activations, s8 {'per-channel' if per_channel else 'per-tensor'} weights, "
-        f"calibrated on {len(images)} frames"
+        f"int8 static QDQ of {what}: u8 activations, s8 {'per-channel' if per_channel else 'per-tensor'} "
+        f"weights, calibrated on {len(images)} frames"
     )
     del result.metadata_props[:]
     for key, value in source.items():
@@ -89,22 +129,28 @@ def _per_frame_ms(model, feeds, repeat=3):
 
 def quantize_models(
     source: PathLike, target: PathLike, sequence: Sequence, *, frames: int = 64, per_channel: bool = True,
-    progress: bool = False,
+    operators: str = "trunk", progress: bool = False,
 ) -> dict:  # fmt: skip
     """Quantize the image models of the set at ``source`` into the folder ``target``, calibrated on the
     first ``frames`` frames of ``sequence`` (a dataset Sequence); heads are copied as they are.
+
+    ``operators``: "trunk" (the convolutional trunk, see the module notes) or "all".
 
     Returns
     -------
     dict
         Per quantized model: ``ms_per_frame`` (float, int8), ``speedup``; for an encoder the mean feature
-        cosine; for the set, on the calibration frames, the median change of the APR poses (m, deg) and,
-        where the sequence has poses, the median APR error of both sets.
+        cosine; for the set, on the calibration frames, the median change of the APR poses (m, deg), of
+        the RPR steps (m, deg, and in translation against the median step) and, where the sequence has
+        poses, the median errors of the APR and of the EKF (fixed noise) with both sets.
     """
     from . import se3
+    from .fusion import filter_sequence
     from .metrics import rotation_errors, translation_errors
     from .pipeline import predict
 
+    if operators not in ("trunk", "all"):
+        raise InputError(f"`operators` must be 'trunk' or 'all', got {operators!r}")
     source, target = Path(source), Path(target)
     if target.exists() and any(target.iterdir()):
         raise InputError(f"{target} is not empty: quantized models go into an empty or new folder")
@@ -117,11 +163,11 @@ def quantize_models(
     files = [m for m in (models.encoder, models.apr_head, models.rpr_head, models.apr, models.rpr) if m is not None]
     for model in files:
         if model.spec.role in IMAGE_ROLES:
-            _quantize(model, images, target / model.path.name, per_channel)
+            _quantize(model, images, target / model.path.name, per_channel, operators)
         else:
             shutil.copyfile(model.path, target / model.path.name)
     quantized = load_models(target, provider="CPUExecutionProvider")
-    report: dict[str, Any] = {"frames": count, "per_channel": per_channel, "models": {}}
+    report: dict[str, Any] = {"frames": count, "per_channel": per_channel, "operators": operators, "models": {}}
     for model in files:
         if model.spec.role not in IMAGE_ROLES:
             continue
@@ -145,9 +191,21 @@ def quantize_models(
     T32, T8 = se3.from_pose_vector(p32.apr_pose), se3.from_pose_vector(p8.apr_pose)
     report["apr_change_m"] = float(np.median(translation_errors(T8, T32)))
     report["apr_change_deg"] = float(np.median(rotation_errors(T8, T32)))
+    if p32.rpr_pose is not None and p8.rpr_pose is not None:
+        U32, U8 = se3.from_pose_vector(p32.rpr_pose), se3.from_pose_vector(p8.rpr_pose)
+        report["rpr_change_m"] = float(np.median(translation_errors(U8, U32)))
+        report["rpr_change_deg"] = float(np.median(rotation_errors(U8, U32)))
+        step = float(np.median(np.linalg.norm(p32.rpr_pose[:, :3], axis=1)))
+        report["rpr_change_of_step"] = report["rpr_change_m"] / step if step > 0 else float("nan")
     if calibration.poses is not None:
         report["apr_median_error_m"] = {
             "fp32": float(np.median(translation_errors(T32, calibration.poses))),
             "int8": float(np.median(translation_errors(T8, calibration.poses))),
         }
+        if p32.rpr_pose is not None:
+            ekf = [filter_sequence(p, noise="fixed").poses for p in (p32, p8)]
+            report["ekf_median_error_m"] = {
+                name: float(np.median(translation_errors(poses, calibration.poses)))
+                for name, poses in zip(("fp32", "int8"), ekf, strict=True)
+            }
     return report

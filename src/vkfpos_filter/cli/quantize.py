@@ -8,7 +8,8 @@ def add_parser(subparsers):
         description="Quantize the image models of MODELS (the encoder, or the full APR and RPR) to int8 with "
         "onnxruntime's static QDQ quantization, calibrated on frames of DATASET preprocessed as each model "
         "declares; heads are copied. Writes OUT (a new folder) with the metadata kept, and reports the speed "
-        "per frame, the feature cosine and the change in the APR's poses (and its error, with ground truth).",
+        "per frame, the feature cosine, the change in the APR's poses and the RPR's steps (and the APR's and "
+        "the EKF's errors, with ground truth).",
     )
     parser.add_argument("models", metavar="MODELS", help="a folder of .onnx models")
     parser.add_argument("-o", "--output", required=True, metavar="OUT", help="folder to write (new or empty)")
@@ -23,6 +24,11 @@ def add_parser(subparsers):
     granularity.add_argument(
         "--per-tensor", dest="per_channel", action="store_false", help="per-tensor weights (default: per channel)"
     )
+    parser.add_argument(
+        "--operators", choices=("trunk", "all"), default="trunk",
+        help="quantize the convolutional trunk (default: the convolutions and the Relu/Add/MaxPool between "
+        "them) or every operator onnxruntime can (a little faster, larger changes)",
+    )  # fmt: skip
     parser.add_argument("--json", metavar="REPORT.json", help="also write the report as JSON")
     parser.set_defaults(run=run)
 
@@ -37,7 +43,8 @@ def run(args):
     sequence = open_dataset(args.calibration)[0]
     print(f"quantizing the image models of {args.models} on {min(args.frames, len(sequence))} frames of "
           f"{sequence.name} (a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
-    report = quantize_models(args.models, args.output, sequence, frames=args.frames, per_channel=args.per_channel)
+    report = quantize_models(args.models, args.output, sequence, frames=args.frames, per_channel=args.per_channel,
+                             operators=args.operators)  # fmt: skip
     for name, entry in report["models"].items():
         cosine = f", feature cosine {entry['feature_cosine']:.5f}" if "feature_cosine" in entry else ""
         print(
@@ -45,9 +52,13 @@ def run(args):
             f"({entry['speedup']:.2f}x){cosine}"
         )
     print(f"APR poses change by {report['apr_change_m']:.4f} m / {report['apr_change_deg']:.3f} deg (medians)")
-    if "apr_median_error_m" in report:
-        e = report["apr_median_error_m"]
-        print(f"APR median error: {e['fp32']:.4f} m (fp32), {e['int8']:.4f} m (int8)")
+    if "rpr_change_m" in report:
+        print(f"RPR steps change by {report['rpr_change_m']:.5f} m / {report['rpr_change_deg']:.4f} deg (medians; "
+              f"{100 * report['rpr_change_of_step']:.1f} % of the median step)")  # fmt: skip
+    for key, what in (("apr_median_error_m", "APR"), ("ekf_median_error_m", "EKF")):
+        if key in report:
+            e = report[key]
+            print(f"{what} median error: {e['fp32']:.4f} m (fp32), {e['int8']:.4f} m (int8)")
     if args.json:
         write_json(args.json, report)
     print(f"wrote {args.output}")
