@@ -83,12 +83,12 @@ def _predict_into(x_prev, p_prev, U, Q, F, x, p, m6):
 def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
     """One correction of x, p in place (vkfpos_filter.ekf.update); returns accepted, nis.
 
-    Scratch: m6 (10, 6, 6), v6 (5, 6), m4 (2, 4, 4), m3 (4, 3, 3), passed as
+    Scratch: m6 (10, 6, 6), v6 (5, 6), m4 (4, 4, 4) (m4[2] unused: the caller's Z), m3 (4, 3, 3), passed as
     plain arrays (a tuple of arrays costs a reference count per member and call).
     """
     H, HP, S, L, KT, K, IKH, A, B, J = m6[0], m6[1], m6[2], m6[3], m6[4], m6[5], m6[6], m6[7], m6[8], m6[9]
     r, delta, e, y, d = v6[0], v6[1], v6[2], v6[3], v6[4]
-    T, E = m4[0], m4[1]
+    T, E, W = m4[0], m4[1], m4[3]
     inverse_into(x, T)
     compose_into(T, Z, E)
     log_into(E, r)  # r = Log((X^-)^-1 Z)
@@ -105,8 +105,8 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
         inverse_into(Z, T)
         compose_into(T, x, E)  # Z^-1 X^-, the same in every iteration
     for _ in range(iterations - 1):
-        exp_into(delta, A[:4, :4])
-        compose_into(E, A[:4, :4], T)
+        exp_into(delta, W)
+        compose_into(E, W, T)
         log_into(T, e)  # e_i = Log(Z^-1 X^- Exp(delta_i))
         jr_inv_into(e, A, m3)
         jr_into(delta, B, m3)
@@ -152,7 +152,7 @@ def _forward_into(
         start[b] = 0
         while not valid[b, start[b]]:
             start[b] += 1
-    m6, m4, m3, v6 = np.empty((13, 6, 6)), np.empty((3, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
+    m6, m4, m3, v6 = np.empty((13, 6, 6)), np.empty((4, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
     # unmanaged views (see unmanaged) of the arrays the loop takes views of, all of which outlive it:
     # arguments, results, and scratch the loop itself indexes
     apr_pose, apr_var = unmanaged(apr_pose), unmanaged(apr_var)
@@ -249,7 +249,7 @@ def ekf_step_into(
     """One step of :func:`_forward_into` for one sequence (its exact operations): predict frame k from
     x_prev, p_prev with the RPR pose vector and variances (:func:`scaled_variances`), keep the prior
     (x_prior, p_prior) and the motion's F = Ad(U^-1) and Q, then correct with the APR. Writes x, p; returns
-    (accepted, nis). Scratch: m6 (13, 6, 6), m4 (3, 4, 4), m3 (4, 3, 3), v6 (6, 6)."""
+    (accepted, nis). Scratch: m6 (13, 6, 6), m4 (4, 4, 4), m3 (4, 3, 3), v6 (6, 6)."""
     var = v6[5]
     U, Z, R = m4[1], m4[2], m6[10]
     measurement_into(rpr_pose, scaled_variances(rpr_log_var, rpr_factor), U, Q, m3[0], var)
@@ -269,7 +269,7 @@ def ekf_start_into(apr_pose, apr_log_var, apr_factor, x, p, m3, v6):
 
 def step_scratch():
     """The scratch arrays (m6, m4, m3, v6) of :func:`ekf_step_into`."""
-    return np.empty((13, 6, 6)), np.empty((3, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
+    return np.empty((13, 6, 6)), np.empty((4, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
 
 
 def compiled_forward_pass(apr, valid, rpr, options, keep_priors):

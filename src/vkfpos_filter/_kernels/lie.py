@@ -8,7 +8,6 @@ from numba import njit
 
 from .._so3 import SMALL_ANGLE, SMALL_QUATERNION
 from .linalg import matmul3
-from .memory import copy_into
 
 
 @njit(cache=True)
@@ -205,7 +204,7 @@ def _jl_inv_of_into(rho, theta, J, w3):
     _so3_poly_into(theta, -0.5, D, J, 3, 3)
     Qm, Ji, QJi = w3[1], w3[2], w3[3]
     _Q_into(rho, theta, C, E, G, Qm, 0, 0)
-    copy_into(J[:3, :3], Ji)
+    _so3_poly_into(theta, -0.5, D, Ji, 0, 0)  # Jl^-1 again, into plain 3x3 scratch
     matmul3(Qm, Ji, QJi)
     for i in range(3):
         for j in range(3):
