@@ -61,6 +61,28 @@ def test_fixed_lag_equals_the_smoother_over_the_frames_seen_so_far(demo):
     assert np.abs(whole.poses - smooth_sequence(p, noise="fixed").poses).max() == 0.0
 
 
+@pytest.mark.parametrize("form, log_var", [("full", "block"), ("full", "axis"), ("shared", "none"), ("full", "none")])
+def test_full_and_pose_only_model_sets_step_as_the_offline_filter(tmp_path, form, log_var):
+    """Full APR and RPR models (the image into each), per-axis log-variances, and networks without any
+    (the filter learns their noise): each step equals the offline filter over the same outputs."""
+    from vkfpos_filter.datasets import open_dataset
+    from vkfpos_filter.datasets.synthetic import write_dataset
+
+    folder = (build.shared_set if form == "shared" else build.full_set)(tmp_path / "m", log_var=log_var)
+    models = load_models(folder)
+    data = write_dataset(tmp_path / "d", frames=12, sequences=1, seed=5, size=(32, 24), progress=False)
+    sequence = open_dataset(data)[0]
+    noise = "adaptive" if log_var == "none" else "fixed"
+    localizer = Localizer(models, noise=noise)
+    estimates = _steps(localizer, sequence)
+    p = localizer.predictions()
+    offline = predict(sequence, models, progress=False)
+    assert np.allclose(p.apr_pose, offline.apr_pose) and np.allclose(p.rpr_pose, offline.rpr_pose)
+    assert (p.apr_log_var is None) == (log_var == "none")
+    expected = filter_sequence(p, noise=noise).poses
+    assert np.abs(np.array([e.pose for e in estimates]) - expected).max() <= 1e-9
+
+
 def test_skipped_frames_are_bridged_by_the_rpr_and_late_ones_refused(demo):
     models, sequence = demo
     kept = list(range(0, 100, 2)) + [99]
