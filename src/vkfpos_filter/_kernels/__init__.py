@@ -13,6 +13,8 @@ kernel mirrors a numpy reference, named in its docstring, and has a parity test 
   :mod:`vkfpos_filter.forward`;
 - :mod:`.smoother`: the recursions of :mod:`vkfpos_filter.smoother`, and the fixed-lag window of
   :class:`vkfpos_filter.localizer.Localizer`;
+- :mod:`.constant_velocity`: the constant-velocity EKF of :mod:`vkfpos_filter.constant_velocity` (an
+  APR alone);
 - :mod:`.decoding`: one row of :class:`vkfpos_filter.onnx_models.Decoder` (the Localizer's frames).
 
 ``benchmarks/RESULTS.md`` tells what each of the EKF step's choices bought.
