@@ -25,7 +25,7 @@ import os
 
 def cold():
     """Whether the filter and smoother kernels have no compiled copy in numba's cache yet (their first
-    use then compiles them, about half a minute on two cores). False where the cache cannot be told."""
+    use then compiles them, about 15 s on two cores). False where the cache cannot be told."""
     from .ekf import _forward_into
     from .smoother import _rts_backward
 

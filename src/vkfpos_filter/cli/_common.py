@@ -134,4 +134,4 @@ def announce_compilation():
     from .._kernels import cold
 
     if cold():
-        print("compiling the filter kernels once (about half a minute; later runs load them)", file=sys.stderr)
+        print("compiling the filter kernels once (15-30 s; later runs load them)", file=sys.stderr)
