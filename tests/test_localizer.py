@@ -41,6 +41,11 @@ def test_step_by_step_equals_the_offline_filter(demo, noise):
     assert np.abs(np.stack([e.pose for e in estimates]) - offline.poses).max() <= 1e-9
     assert np.abs(np.stack([e.cov for e in estimates]) - offline.covs).max() <= 1e-9
     assert [e.accepted for e in estimates] == list(offline.accepted)
+    from vkfpos_filter._kernels.ekf import ekf_step_into
+
+    # the refits' factors are plain arrays: no second compiled step (seconds, at a live refit frame)
+    arrays = [t for signature in ekf_step_into.signatures for t in signature if hasattr(t, "ndim")]
+    assert arrays and all(t.mutable for t in arrays)
 
 
 def test_fixed_lag_equals_the_smoother_over_the_frames_seen_so_far(demo):

@@ -99,6 +99,8 @@ class Localizer:
         self._threshold = self.options.threshold  # the gate's NIS bound (a chi-square quantile: computed once)
         if self.options.estimator != "ekf":
             raise InputError("Localizer runs the compiled EKF: estimator='ekf'")
+        if self.options.noise == "adaptive":
+            import scipy.optimize  # noqa: F401  (the refits' fits: imported now, not at the first refit's frame)
         self._encoder = models.encoder if models.shared else None  # the models a step runs, and their decoders
         self._apr = models.apr_head if models.shared else models.apr
         self._rpr = (models.rpr_head if models.shared else models.rpr) if models.has_rpr else None
@@ -201,7 +203,7 @@ class Localizer:
             log_var = self._prior[network]
         if self._factors.get(network, (None,))[0] != scale:
             per_axis = variance_scale(scale)
-            self._factors[network] = (scale, per_axis[[0, 3]], np.ascontiguousarray(per_axis))
+            self._factors[network] = (scale, per_axis[[0, 3]], np.array(per_axis))  # writeable: one kernel type
         _, per_block, per_axis = self._factors[network]
         return log_var, (per_block if len(log_var) == 2 else per_axis)
 
