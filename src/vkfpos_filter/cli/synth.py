@@ -70,5 +70,6 @@ def run(args):
         augmentation=augmentation,
         overwrite=args.overwrite,
     )
-    print(f"wrote {args.sequences} sequences of {args.frames} frames ({args.size[0]}x{args.size[1]}) to {out}")
+    kind = "sequence" if args.sequences == 1 else "sequences"
+    print(f"wrote {args.sequences} {kind} of {args.frames} frames ({args.size[0]}x{args.size[1]}) to {out}")
     return 0
