@@ -134,4 +134,5 @@ def announce_compilation():
     from .._kernels import cold
 
     if cold():
-        print("compiling the filter kernels once (15-30 s; later runs load them)", file=sys.stderr)
+        message = "compiling the filter kernels once, when the filter first runs (15-30 s; later runs load them)"
+        print(message, file=sys.stderr)
