@@ -42,6 +42,12 @@ def test_importing_the_package_loads_no_heavy_module():
     assert not {"vkfpos_filter.fusion", "numba", "onnxruntime", "matplotlib", "scipy.stats", "cv2"} & loaded
 
 
+def test_building_the_command_line_imports_no_scipy_numba_or_onnxruntime():
+    loaded = _modules_after("from vkfpos_filter.cli import build_parser; build_parser()")
+    assert "vkfpos_filter.options" in loaded  # the filter options' defaults were read
+    assert not {"scipy", "numba", "onnxruntime", "matplotlib", "cv2", "vkfpos_filter.fusion"} & loaded
+
+
 def test_the_filter_verb_imports_neither_scipy_stats_nor_matplotlib(tmp_path):
     t, T = handheld_trajectory(30, seed=1)
     save_predictions(tmp_path / "p.npz", simulate_predictions(t, T, seed=2))

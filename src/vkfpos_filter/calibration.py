@@ -10,9 +10,7 @@ import numpy as np
 from . import _se3
 from .ekf import DEFAULT_GATE
 from .errors import InputError
-from .fusion import filter_sequence
 from .gaussian import pose_vector_covariance, tangent_covariance
-from .metrics import rotation_errors, translation_errors
 
 if TYPE_CHECKING:
     from ._typing import FloatArray
@@ -131,6 +129,9 @@ def calibrate(
     -------
     Calibration
     """
+    from .fusion import filter_sequence  # (here: the command line reads this module's defaults at start-up)
+    from .metrics import rotation_errors, translation_errors
+
     p = predictions
     if p.gt_pose is None:
         raise InputError(f"{p.source}: calibration needs `gt_pose`, which this predictions file lacks")

@@ -54,7 +54,9 @@ from ._arrays import as_float_array, as_pose
 from ._typing import ArrayLike, FloatArray
 from .errors import InputError
 
-__all__ = ["EKF", "UpdateInfo", "predict", "update", "gate_threshold", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER"]
+__all__ = [
+    "EKF", "UpdateInfo", "predict", "update", "gate_threshold", "check_gate", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER",
+]  # fmt: skip
 
 #: Default chi-square gate probability. A consistent APR is rejected on 0.1 % of
 #: the frames, while errors beyond ~4.7 sigma (NIS > 22.5) are refused.
@@ -88,13 +90,18 @@ class UpdateInfo:
     reinitialized: np.ndarray
 
 
+def check_gate(probability: float | None) -> None:
+    """Raise an InputError unless ``probability`` is None (no gate) or in (0, 1)."""
+    if probability is not None and not 0.0 < probability < 1.0:
+        raise InputError(f"gate probability must lie in (0, 1), got {probability}")
+
+
 def gate_threshold(probability: float | None) -> float:
     """NIS threshold of a chi-square gate with 6 dof (inf when ``probability`` is None)."""
+    check_gate(probability)
     if probability is None:
         return np.inf
-    if not 0.0 < probability < 1.0:
-        raise InputError(f"gate probability must lie in (0, 1), got {probability}")
-    from ._chi2 import ppf
+    from ._chi2 import ppf  # scipy.special: imported when a filter first needs it
 
     return float(ppf(probability, 6))
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from .constant_velocity import DEFAULT_ACCELERATION
-from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, gate_threshold
+from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, check_gate, gate_threshold
 from .errors import InputError
 from .gaussian import variance_scale
 from .noise import DEFAULT_EM_ITERATIONS
@@ -61,7 +61,7 @@ class FilterOptions:
     acceleration: tuple = DEFAULT_ACCELERATION
 
     def __post_init__(self):
-        gate_threshold(self.gate)
+        check_gate(self.gate)
         if self.reinit_after is not None and int(self.reinit_after) < 1:
             raise InputError(f"`reinit_after` must be >= 1 or None, got {self.reinit_after}")
         if int(self.iterations) < 1:
@@ -79,7 +79,7 @@ class FilterOptions:
             raise InputError(f"`acceleration` must be two positive numbers (q_t, q_r), got {self.acceleration!r}")
 
     @property
-    def threshold(self):
+    def threshold(self) -> float:
         """The NIS threshold of the gate (inf without one)."""
         return gate_threshold(self.gate)
 
