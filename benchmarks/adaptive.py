@@ -14,7 +14,9 @@ variances). The seeds here were never used to choose anything in the method.
 Cost: the adaptive filter and smoother against the fixed ones on the same sequence (same run).
 
 Demo scene: the shipped models on fresh trajectories of the demo room (seeds never used for a choice):
-the default filter and smoother against the APR alone.
+the default filter and smoother against the APR alone; then, to tell how much a better RPR would buy,
+the same filter with the RPR's errors against the true motion shrunk by a factor s (pose vectors
+``true + s (predicted - true)``, variances times s^2), the APR as it is.
 """
 
 import argparse
@@ -24,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from filter import best  # benchmarks/filter.py: the best of a few timed runs
 
+from vkfpos_filter import se3
 from vkfpos_filter.fusion import FIRST_REFIT, filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
 from vkfpos_filter.simulation import simulate_predictions
@@ -32,6 +35,8 @@ from vkfpos_filter.trajectory_io import read_trajectory
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
 SEEDS = (101, 102, 103)
 DEMO_SEEDS = tuple(range(7001, 7011))
+#: Factors on the demo RPR's errors (1: the shipped network).
+RPR_ERROR_FACTORS = (1.0, 0.25, 0.05)
 
 
 def _reported(p, case):
@@ -155,6 +160,7 @@ def demo(quick):
     print("| seed | APR alone | EKF (default) | smoother (default) | EKF NEES | learned |")
     print("|---|---|---|---|---:|---|")
     wins = {"ekf": 0, "smoother": 0}
+    sharper = []
     seeds = DEMO_SEEDS[:3] if quick else DEMO_SEEDS
     for seed in seeds:
         sequence = demo_sequence(300, seed, size)
@@ -173,7 +179,36 @@ def demo(quick):
             f"| {seed} | {errors['apr'][0]:.3f} / {errors['apr'][1]:.2f} | {cells[0]} | {cells[1]} "
             f"| {_nees(results['ekf'], T):.1f} | {learned} |"
         )
+        rows = [_errors(filter_sequence(_sharper_rpr(p, s)), T) for s in RPR_ERROR_FACTORS]
+        sharper.append((seed, errors["apr"], rows))
     print(f"\nBoth medians better than the APR alone: EKF {wins['ekf']} of {len(seeds)}, smoother {wins['smoother']}.")
+    print("\nThe default EKF with the RPR's errors times s, median translation (m) / rotation (deg):\n")
+    print("| seed | APR alone | " + " | ".join(f"s = {s:g}" for s in RPR_ERROR_FACTORS) + " |")
+    print("|---|---|" + "---|" * len(RPR_ERROR_FACTORS))
+    wins = [0] * len(RPR_ERROR_FACTORS)
+    for seed, apr, rows in sharper:
+        cells = []
+        for i, (t, r) in enumerate(rows):
+            better = t < apr[0] and r < apr[1]
+            wins[i] += better
+            cells.append(f"{t:.3f} / {r:.2f}" + (" *" if better else ""))
+        print(f"| {seed} | {apr[0]:.3f} / {apr[1]:.2f} | " + " | ".join(cells) + " |")
+    print(
+        "\nBoth medians better than the APR alone: "
+        + ", ".join(f"s = {s:g}: {w} of {len(sharper)}" for s, w in zip(RPR_ERROR_FACTORS, wins, strict=True))
+        + "."
+    )
+
+
+def _errors(trajectory, T):
+    """Median translation (m) and rotation (deg) errors."""
+    return _median(trajectory, T), float(np.median(rotation_errors(trajectory.poses, T)))
+
+
+def _sharper_rpr(p, s):
+    """The predictions with the RPR's errors against the true motion times s (its variances times s^2)."""
+    true = se3.to_pose_vector(se3.compose(se3.inverse(p.gt_T[:-1]), p.gt_T[1:]))
+    return dataclasses.replace(p, rpr_pose=true + s * (p.rpr_pose - true), rpr_log_var=p.rpr_log_var + 2 * np.log(s))
 
 
 def main():
