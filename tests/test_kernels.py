@@ -144,6 +144,29 @@ def test_forward_kernel_follows_the_sequence_policy_of_the_numpy_driver(iteratio
     assert (~reference.accepted & valid).any()  # the gate rejected some updates
 
 
+@pytest.mark.parametrize("iterations, reinit_after", [(1, 2), (2, -1)])
+def test_tangent_forward_kernel_follows_the_numpy_driver_with_full_covariances(iterations, reinit_after):
+    rng = np.random.default_rng(5)
+    apr_pose, apr_var, valid, rpr_pose, rpr_var = _policy_inputs(rng, 3, 50)
+    Z, R = lie_kernels.pose_inputs(apr_pose, apr_var)
+    U, Q = lie_kernels.pose_inputs(rpr_pose, rpr_var)
+    mix = np.eye(6) + 0.3 * rng.normal(size=(6, 6))  # correlate every axis with every other
+    R, Q = (np.ascontiguousarray(mix @ C @ mix.T) for C in (R, Q))
+    threshold = gate_threshold(0.99)
+    compiled = ekf_kernels.tangent_forward(Z, R, valid, U, Q, threshold, reinit_after, iterations)
+
+    def make_filter():
+        return EKF(gate=0.99, reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
+
+    reference = forward_pass(make_filter, Z, R, valid, U, Q)
+    assert np.array_equal(compiled.start, reference.start) and reference.start[1] == 4
+    assert np.array_equal(compiled.accepted, reference.accepted)
+    assert (~reference.accepted & valid).any()  # the gate rejected some updates
+    for name in ("X", "P", "nis", "X_prior", "P_prior"):
+        a, b = getattr(compiled, name), getattr(reference, name)
+        assert np.allclose(a, b, rtol=0.0, atol=1e-10, equal_nan=True), name
+
+
 def test_rts_kernel_matches_the_numpy_smoother():
     rng = np.random.default_rng(5)
     apr_pose, apr_var, valid, rpr_pose, rpr_var = _policy_inputs(rng, 2, 40)

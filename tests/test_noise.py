@@ -199,3 +199,53 @@ def test_map_m_step_solves_its_stationarity_condition():
 def test_unknown_noise_model(sequence):
     with pytest.raises(InputError, match="noise model"):
         filter_sequence(sequence[0], noise="vb")
+
+
+def _step_by_step(f, Z, R, valid, U, Q, skip_missing=False):
+    """Run an EKF over tangent inputs (B, N, ...) one frame a call: poses, covariances, NIS (N, B, ...)."""
+    f.initialize(Z[:, 0], R[:, 0])
+    X, P, nis = [f.pose], [f.cov], [np.full(Z.shape[0], np.nan)]
+    for k in range(1, Z.shape[1]):
+        f.predict(U[:, k - 1], Q[:, k - 1])
+        if skip_missing and not valid[:, k].any():
+            nis.append(np.full(Z.shape[0], np.nan))
+        else:
+            nis.append(f.update(Z[:, k], R[:, k], valid[:, k]).nis)
+        X.append(f.pose)
+        P.append(f.cov)
+    return np.array(X), np.array(P), np.array(nis)
+
+
+@pytest.mark.parametrize("skip_missing", [False, True])
+def test_the_adaptive_ekf_class_equals_the_adaptive_filter_sequence(skip_missing):
+    from vkfpos_filter._kernels.lie import pose_inputs
+    from vkfpos_filter.ekf import EKF
+
+    batch = []
+    for seed in (41, 42):
+        t, T = handheld_trajectory(170, seed=seed)
+        p = simulate_predictions(t, T, seed=seed + 10, outlier_rate=0.05, apr_every=2)
+        batch.append(_misreported(p, 0.1, 3.0))  # overconfident APR, underconfident RPR
+    reference = filter_sequence(batch, noise="adaptive")  # refits at frames 40, 80 and 160
+    apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
+    f = EKF(noise="adaptive")
+    X, P, nis = _step_by_step(f, *pose_inputs(*apr), valid, *pose_inputs(*rpr), skip_missing)
+    learned = reference[0].noise
+    assert np.allclose(f.scales.apr + f.scales.rpr, learned.apr + learned.rpr, rtol=1e-8, atol=0.0)
+    assert f.scales.apr[0] > 3.0  # the refits did learn the overconfidence
+    for b, trajectory in enumerate(reference):
+        assert np.allclose(X[:, b], trajectory.poses, rtol=0.0, atol=1e-9)
+        assert np.allclose(P[:, b], trajectory.covs, rtol=1e-7, atol=1e-12)
+        assert np.allclose(nis[:, b], trajectory.nis, rtol=1e-7, equal_nan=True)
+        assert (~trajectory.accepted[1:] & valid[b, 1:]).any()  # the gate rejected some updates
+
+
+def test_the_adaptive_ekf_class_takes_one_update_a_frame():
+    from vkfpos_filter.ekf import EKF
+
+    f = EKF(noise="adaptive")
+    f.initialize(np.eye(4), 0.01 * np.eye(6))
+    with pytest.raises(InputError, match="one predict, then at most one update"):
+        f.update(np.eye(4), 0.01 * np.eye(6))
+    with pytest.raises(InputError, match="noise model"):
+        EKF(noise="vb")

@@ -185,23 +185,59 @@ def _trajectories(batch, is_batch, forward: ForwardPass, noise=None):
 def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0), previous=None):
     """EM (vkfpos_filter.noise.estimate_scales) on unscaled batch-major inputs, from options' factors."""
     from ._kernels.lie import pose_inputs
-    from .noise import cross_covariances, learn_scales
 
-    F = _prediction_jacobians(rpr)
+    def forward(apr_scale, rpr_scale, run_options):
+        return _forward(_rescaled(apr, apr_scale), valid, _rescaled(rpr, rpr_scale), run_options, True)
+
+    def smoothed(forward, rpr_scale):
+        return _smoothed(forward, _rescaled(rpr, rpr_scale))
+
+    inputs = (*pose_inputs(*apr), valid, *pose_inputs(*rpr))
+    return _em_scales(forward, smoothed, inputs, _prediction_jacobians(rpr), options, prior_ratio, previous)
+
+
+def _learned_tangent_scales(Z, R, valid, U, Q, options, prior_ratio=(1.0, 1.0), previous=None):
+    """:func:`_learned_scales` on unscaled tangent inputs (B, N, ...) of any covariance structure, as
+    :class:`vkfpos_filter.ekf.EKF` takes them (sequences that start at their first frame)."""
+    from ._kernels.ekf import tangent_forward
+    from ._kernels.lie import adjoint_inverse
+    from ._kernels.smoother import rts_smooth
+    from .noise import scale_blocks
+
+    first = np.broadcast_to(np.eye(6), (U.shape[0], 1, 6, 6))
+    F = np.concatenate((first, adjoint_inverse(U)), axis=1)
+    Q_padded = np.concatenate((first, Q), axis=1)
+
+    def forward(apr_scale, rpr_scale, run_options):
+        reinit_after = -1 if run_options.reinit_after is None else int(run_options.reinit_after)
+        return tangent_forward(Z, scale_blocks(R, apr_scale), valid, U, scale_blocks(Q, rpr_scale),
+                               run_options.threshold, reinit_after, int(run_options.iterations))  # fmt: skip
+
+    def smoothed(forward, rpr_scale):
+        Xs, Ps = rts_smooth(
+            forward.X, forward.P, forward.X_prior, forward.P_prior, F, scale_blocks(Q_padded, rpr_scale)
+        )
+        return forward._replace(X=Xs, P=Ps)
+
+    return _em_scales(forward, smoothed, (Z, R, valid, U, Q), F, options, prior_ratio, previous)
+
+
+def _em_scales(forward, smoothed, inputs, F, options, prior_ratio, previous):
+    """vkfpos_filter.noise.learn_scales over ``forward(apr_scale, rpr_scale, options)`` (a ForwardPass with
+    priors) and ``smoothed(forward, rpr_scale)`` (the same with the smoothed states), for the tangent
+    ``inputs`` (Z, R, valid, U, Q) and prediction Jacobians F (B, N, 6, 6)."""
+    from .noise import cross_covariances, learn_scales
 
     def run_smoother(apr_scale, rpr_scale, gated):
         run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale, estimator="ekf")
         if not gated:
             run_options = run_options.with_changes(gate=None, reinit_after=None)
-        forward = _forward(_rescaled(apr, apr_scale), valid, _rescaled(rpr, rpr_scale), run_options, True)
-        smoothed = _smoothed(forward, _rescaled(rpr, rpr_scale))
-        C = cross_covariances(forward.X, smoothed.X, smoothed.P, forward.X_prior, forward.P, forward.P_prior, F)
-        return forward, smoothed.X, smoothed.P, C
+        passed = forward(apr_scale, rpr_scale, run_options)
+        smooth = smoothed(passed, rpr_scale)
+        C = cross_covariances(passed.X, smooth.X, smooth.P, passed.X_prior, passed.P, passed.P_prior, F)
+        return passed, smooth.X, smooth.P, C
 
-    Z, R = pose_inputs(*apr)
-    U, Q = pose_inputs(*rpr)
-    start = np.argmax(valid, axis=1)
-    inputs = (Z, R, valid, U, Q)
+    start = np.argmax(inputs[2], axis=1)
     fallback = (options.apr_scale, options.rpr_scale)
     return learn_scales(
         run_smoother, inputs, start, options.threshold, prior_ratio=prior_ratio, fallback=fallback,
@@ -246,13 +282,17 @@ def _prefix(inputs, n):
 
 
 def _refit_scales(apr, valid, rpr, options, current, scales):
-    """One refit of the causal adaptive filter on the frames before it (unscaled inputs): the factors
-    learned keeping the RPR-to-APR ratio of the ``current`` (apr_scale, rpr_scale) unless the data reject
-    it, from the last fit ``scales`` where it was identified."""
+    """One refit of the causal adaptive filter on the frames before it (unscaled inputs)."""
+    return _learned_scales(apr, valid, rpr, options, *_refit_priors(current, scales))
+
+
+def _refit_priors(current: tuple, scales: NoiseScales | None) -> tuple[tuple, NoiseScales | None]:
+    """What a causal refit starts from: it keeps the RPR-to-APR ratio of the ``current`` (apr_scale,
+    rpr_scale) unless the data reject it, and starts EM from the last fit ``scales`` where that was
+    identified. Returns (prior_ratio, previous) for :func:`_learned_scales`."""
     apr_scale, rpr_scale = current
     ratio = tuple(variance_scale(rpr_scale)[[0, 3]] / variance_scale(apr_scale)[[0, 3]])
-    previous = scales if scales is not None and scales.identified else None
-    return _learned_scales(apr, valid, rpr, options, ratio, previous)
+    return ratio, scales if scales is not None and scales.identified else None
 
 
 def _learned_motion(Z, R, valid, dt, options):

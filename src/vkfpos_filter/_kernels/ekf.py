@@ -80,8 +80,9 @@ def _predict_into(x_prev, p_prev, U, Q, F, x, p, m6):
 
 
 @njit(cache=True)
-def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
-    """One correction of x, p in place (vkfpos_filter.ekf.update); returns accepted, nis.
+def _update_into(x, p, Z, Rm, block_diagonal, threshold, iterations, m6, v6, m4, m3):
+    """One correction of x, p in place (vkfpos_filter.ekf.update); returns accepted, nis. ``block_diagonal``:
+    Rm has no translation-rotation terms (as from a pose vector's variances), which the Joseph form skips.
 
     Scratch: m6 (10, 6, 6), v6 (5, 6), m4 (4, 4, 4) (m4[2] unused: the caller's Z), m3 (4, 3, 3), passed as
     plain arrays (a tuple of arrays costs a reference count per member and call).
@@ -128,7 +129,10 @@ def _update_into(x, p, Z, Rm, threshold, iterations, m6, v6, m4, m3):
         for j in range(6):
             IKH[i, j] = (1.0 if i == j else 0.0) - IKH[i, j]
     matmul6(IKH, p, A)  # (I - K H) P^-
-    matmul6_by_blockdiag(K, Rm, B)  # K R
+    if block_diagonal:
+        matmul6_by_blockdiag(K, Rm, B)  # K R
+    else:
+        matmul6(K, Rm, B)
     _joseph_into(IKH, A, K, B, S)
     jr_into(delta, J, m3)
     sandwich_block(J, S, p, A)
@@ -177,13 +181,60 @@ def _forward_into(
                 copy_into(p, P_prior[b, k])
             if k > k0 and valid[b, k]:
                 measurement_into(apr_pose[b, k], apr_var[b, k], Z, R, m3[0], var)
-                ok, value = _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
-                nis[b, k], accepted[b, k] = value, ok
-                rejections[b] = 0 if ok else rejections[b] + 1
-                if reinit_after > 0 and rejections[b] >= reinit_after:
-                    copy_into(Z, x)
-                    copy_into(R, p)
-                    rejections[b] = 0
+                accepted[b, k] = _correct_into(
+                    x, p, Z, R, True, threshold, iterations, reinit_after, rejections, b, nis[b], k, m6, v6, m4, m3
+                )
+
+
+@njit(cache=True)
+def _correct_into(
+    x, p, Z, R, block_diagonal, threshold, iterations, reinit_after, rejections, b, nis, k, m6, v6, m4, m3
+):
+    """The gated correction of frame k of sequence b in place, with the policy's count of consecutive
+    rejections and its re-initialization from the APR; writes nis[k] and returns whether it was accepted."""
+    ok, nis[k] = _update_into(x, p, Z, R, block_diagonal, threshold, iterations, m6, v6, m4, m3)
+    rejections[b] = 0 if ok else rejections[b] + 1
+    if reinit_after > 0 and rejections[b] >= reinit_after:
+        copy_into(Z, x)
+        copy_into(R, p)
+        rejections[b] = 0
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def _tangent_forward_into(
+    Z, R, valid, U, Q, threshold, reinit_after, iterations, out_X, out_P, out_X_prior, out_P_prior, nis, accepted,
+    start,
+):  # fmt: skip
+    """:func:`_forward_into` on inputs already in the tangent space: APR poses and covariances Z, R
+    (B, N, 4, 4), (B, N, 6, 6) and RPR motions U, Q (B, N - 1, ...), as vkfpos_filter.forward.forward_pass
+    takes them, with covariances of any structure; keeps the priors."""
+    B, N = valid.shape
+    rejections = np.zeros(B, np.int64)
+    m6, m4, m3, v6 = np.empty((13, 6, 6)), np.empty((4, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
+    Z, R, U, Q = unmanaged(Z), unmanaged(R), unmanaged(U), unmanaged(Q)
+    X, P, X_prior, P_prior = unmanaged(out_X), unmanaged(out_P), unmanaged(out_X_prior), unmanaged(out_P_prior)
+    m6, m4, m3, v6 = unmanaged(m6), unmanaged(m4), unmanaged(m3), unmanaged(v6)
+    F = m6[12]
+    for b in range(B):
+        start[b] = 0
+        while not valid[b, start[b]]:
+            start[b] += 1
+        k0 = start[b]
+        for k in range(N):
+            x, p = X[b, k], P[b, k]
+            if k <= k0:  # frames up to the first APR wait at it
+                copy_into(Z[b, k0], x)
+                copy_into(R[b, k0], p)
+                accepted[b, k] = k == k0
+            else:
+                adjoint_inv_into(U[b, k - 1], F)
+                _predict_into(X[b, k - 1], P[b, k - 1], U[b, k - 1], Q[b, k - 1], F, x, p, m6)
+            copy_into(x, X_prior[b, k])
+            copy_into(p, P_prior[b, k])
+            if k > k0 and valid[b, k]:
+                accepted[b, k] = _correct_into(x, p, Z[b, k], R[b, k], False, threshold, iterations, reinit_after,
+                                               rejections, b, nis[b], k, m6, v6, m4, m3)  # fmt: skip
 
 
 def ekf_forward(
@@ -258,7 +309,7 @@ def ekf_step_into(
     copy_into(x, x_prior)
     copy_into(p, p_prior)
     measurement_into(apr_pose, scaled_variances(apr_log_var, apr_factor), Z, R, m3[0], var)
-    return _update_into(x, p, Z, R, threshold, iterations, m6, v6, m4, m3)
+    return _update_into(x, p, Z, R, True, threshold, iterations, m6, v6, m4, m3)
 
 
 @njit(cache=True)
@@ -270,6 +321,19 @@ def ekf_start_into(apr_pose, apr_log_var, apr_factor, x, p, m3, v6):
 def step_scratch():
     """The scratch arrays (m6, m4, m3, v6) of :func:`ekf_step_into`."""
     return np.empty((13, 6, 6)), np.empty((4, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
+
+
+def tangent_forward(Z, R, valid, U, Q, threshold, reinit_after, iterations):
+    """The compiled :func:`vkfpos_filter.forward.forward_pass` of the EKF (gate ``threshold``,
+    ``reinit_after`` < 0 for never) on tangent inputs (B, N, ...), C-contiguous float64: a ForwardPass with
+    the priors."""
+    B, N = valid.shape
+    X, P = np.empty((B, N, 4, 4)), np.empty((B, N, 6, 6))
+    X_prior, P_prior = np.empty((B, N, 4, 4)), np.empty((B, N, 6, 6))
+    nis, accepted, start = np.full((B, N), np.nan), np.zeros((B, N), np.bool_), np.zeros(B, np.int64)
+    _tangent_forward_into(Z, R, valid, U, Q, threshold, reinit_after, iterations, X, P, X_prior, P_prior, nis,
+                          accepted, start)  # fmt: skip
+    return ForwardPass(X, P, nis, accepted, X_prior, P_prior, start)
 
 
 def compiled_forward_pass(apr, valid, rpr, options, keep_priors):
