@@ -1,6 +1,7 @@
 """Learned noise (noise="adaptive") against the oracle, on real paths and on the demo scene.
 
-Run: python benchmarks/adaptive.py [--data ../shared/data/trajectories] [--quick] [--part accuracy|cost|demo]
+Run: python benchmarks/adaptive.py [--data ../shared/data/trajectories] [--quick]
+     [--part accuracy|baseline|cost|demo]
 
 Accuracy, on real ground-truth paths (TUM fr1/xyz handheld, EuRoC V1_02 drone) with simulated networks
 whose per-frame variances vary (heteroscedastic: sigma exp(0.3 z), 2 % gross APR errors) and are
@@ -10,6 +11,13 @@ the APR alone, of the oracle (the fixed filter given the true variances), of the
 the reported ones, and of noise="adaptive", for the causal filter and the smoother, with their mean
 NEES (for the causal filter also from its first refit on: the frames before it use the reported
 variances). The seeds here were never used to choose anything in the method.
+
+Baseline: innovation-based covariance matching (Mehra 1970; Mohamed & Schwarz 1999), the simple
+adaptive filter to beat, on the same cases: the EKF stepped with the APR block factors
+``a_b = mean tr((R_bb)^-1 (r r^T - H P^- H^T)_bb) / 3`` over the last 40 frames' innovations r
+(Jacobian H), from frame 40 on, and the RPR's covariances as reported. (Matching Q as well, with
+``Q = K C K^T``, diverged even on calibrated inputs: any Q satisfies it in the steady state, and the
+estimate ran away, q to 1000 and a to 0 within 500 frames.)
 
 Cost: the adaptive filter and smoother against the fixed ones on the same sequence (same run).
 
@@ -26,9 +34,11 @@ from pathlib import Path
 import numpy as np
 from filter import best  # benchmarks/filter.py: the best of a few timed runs
 
-from vkfpos_filter import se3
+from vkfpos_filter import EKF, se3
 from vkfpos_filter.fusion import FIRST_REFIT, filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.gaussian import tangent_covariance, variances_from_log_var
 from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
+from vkfpos_filter.noise import scale_blocks
 from vkfpos_filter.simulation import simulate_predictions
 from vkfpos_filter.trajectory_io import read_trajectory
 
@@ -133,6 +143,74 @@ def accuracy(data, quick):
             )
 
 
+#: Window (frames) of the covariance-matching baseline; its factors apply from this frame on.
+MATCHING_WINDOW = 40
+_BLOCKS = (slice(0, 3), slice(3, 6))
+
+
+def _tangent(pose, log_var):
+    """Poses (M, 4, 4) and tangent covariances (M, 6, 6) of pose vectors and their log-variances."""
+    T = se3.from_pose_vector(pose)
+    return T, tangent_covariance(pose, np.apply_along_axis(np.diag, -1, variances_from_log_var(log_var)))
+
+
+def _block_ratios(C, M):
+    """tr(M_bb^-1 C_bb) / 3 for the translation and rotation blocks."""
+    return np.array([np.trace(np.linalg.solve(M[b, b], C[b, b])) / 3.0 for b in _BLOCKS])
+
+
+def covariance_matching(p, window=MATCHING_WINDOW):
+    """The EKF (default gate and re-initialization) with block factors on R matched to the innovations
+    of the last ``window`` frames with an APR: (poses (N, 4, 4), covariances (N, 6, 6))."""
+    Z, R = _tangent(p.apr_pose, p.log_var("apr"))
+    U, Q = _tangent(p.rpr_pose, p.log_var("rpr"))
+    f = EKF()
+    f.initialize(Z[0], R[0])
+    a, ratios = np.ones(2), []
+    X, P = [f.pose], [f.cov]
+    for k in range(1, len(p)):
+        f.predict(U[k - 1], Q[k - 1])
+        if p.apr_valid[k]:
+            prior = f.cov
+            r = f.update(Z[k], scale_blocks(R[k], a)).residual
+            H = se3.left_jacobian_inv(r)
+            ratios.append(_block_ratios(np.outer(r, r) - H @ prior @ H.T, R[k]))
+            if k >= window:
+                a = np.clip(np.mean(ratios[-window:], axis=0), 1e-3, 1e3)
+        X.append(f.pose)
+        P.append(f.cov)
+    return np.array(X), np.array(P)
+
+
+def baseline(data, quick):
+    print("\n## Covariance matching, the baseline\n")
+    print("Median translation error (m) and mean NEES over the same seeds; ratios to the oracle EKF.\n")
+    print("| path | reported variances | oracle EKF | adaptive EKF (EM) | covariance matching | NEES EM / matching |")
+    print("|---|---|---:|---:|---:|---|")
+    for name, t, T, apr, rpr in real_paths(data, quick):
+        for case, spread, phi in CASES:
+            if case.startswith("absent"):
+                continue
+            rows = []
+            for seed in SEEDS[:1] if quick else SEEDS:
+                truth = simulate_predictions(
+                    t, T, apr_sigma=apr, rpr_sigma=rpr, outlier_rate=0.02, outlier_distance=(10 * apr[0], 25 * apr[0]),
+                    heteroscedastic=spread, apr_correlation=phi, seed=seed,
+                )  # fmt: skip
+                p = _reported(truth, case)
+                adaptive = filter_sequence(p)
+                X, P = covariance_matching(p)
+                matched = np.mean(nees(X, P, T))
+                median = float(np.median(translation_errors(X, T)))
+                rows.append((_median(filter_sequence(truth, noise="fixed"), T), _median(adaptive, T), median,
+                             _nees(adaptive, T), matched))  # fmt: skip
+            oracle, em, matching, nees_em, nees_matching = np.mean(rows, axis=0)
+            print(
+                f"| {name} ({len(t)}) | {case} | {oracle:.3f} | {em:.3f} ({em / oracle:.2f}) "
+                f"| {matching:.3f} ({matching / oracle:.2f}) | {nees_em:.1f} / {nees_matching:.1f} |"
+            )
+
+
 def cost(data):
     print("\n## Cost (same run)\n")
     name, t, T, apr, rpr = next(real_paths(data, False))
@@ -215,11 +293,14 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder with the shared trajectories")
     parser.add_argument("--quick", action="store_true", help="one seed, shorter paths, three demo seeds")
-    parser.add_argument("--part", choices=("accuracy", "cost", "demo"), action="append", help="only these parts")
+    parts = ("accuracy", "baseline", "cost", "demo")
+    parser.add_argument("--part", choices=parts, action="append", help="only these parts")
     args = parser.parse_args()
-    parts = args.part or ("accuracy", "cost", "demo")
+    parts = args.part or parts
     if "accuracy" in parts:
         accuracy(args.data, args.quick)
+    if "baseline" in parts:
+        baseline(args.data, args.quick)
     if "cost" in parts:
         cost(args.data)
     if "demo" in parts:
