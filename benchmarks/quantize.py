@@ -5,16 +5,17 @@ Run: python benchmarks/quantize.py [--frames N]   (needs torch, for the export)
 Encoders exported by the project's own code (random weights: speed and agreement, not accuracy) at the
 input sizes they are used at: ResNet34 at 256x341 (the paper's), a plain stack of eight 3x3
 convolutions (64-512 channels) at 128x171, and the shipped demo encoder at 96x128; each quantized with
-`vkfpos_filter.quantization.quantize_models` (static QDQ, u8 activations, s8 per-channel weights; the
-convolutional trunk, and every operator) calibrated on N frames of the synthetic room preprocessed as
-the model declares, then timed one frame a call, fp32 and int8 in the same run. The demo models also
-get the change of their APR poses and RPR steps and of the APR's and EKF's median errors on a held-out
-trajectory of their room.
+`vkfpos_filter.quantization.quantize_models` (u8 activations, s8 per-channel weights; the convolutional
+trunk as QOperator with asymmetric weights, the default, and as QDQ with symmetric ones, and every
+operator) calibrated on N frames of the synthetic room preprocessed as the model declares, then timed
+one frame a call, fp32 and int8 in the same run. The demo models also get the change of their APR poses
+and RPR steps and of the APR's and EKF's median errors on held-out trajectories of their room.
 """
 
 import argparse
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ from vkfpos_filter.datasets import open_dataset  # noqa: E402
 from vkfpos_filter.datasets.synthetic import Scene, write_dataset  # noqa: E402
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence  # noqa: E402
 from vkfpos_filter.metrics import translation_errors  # noqa: E402
-from vkfpos_filter.onnx_models import load_models  # noqa: E402
+from vkfpos_filter.onnx_models import load_model, load_models, preprocess  # noqa: E402
 from vkfpos_filter.pipeline import predict  # noqa: E402
 from vkfpos_filter.quantization import quantize_models  # noqa: E402
 
@@ -58,28 +59,50 @@ def _stats(resize):
             "rpr_translation_std": ones}  # fmt: skip
 
 
+#: (operators, format) of the rows; the first is quantize's default.
+VARIANTS = (("trunk", "qoperator"), ("trunk", "qdq"), ("all", "qoperator"))
+#: Trajectories of the demo room for the held-out rows (9001 calibrates; none of these chose anything).
+HELD_OUT_SEEDS = (9002, 9101, 9102, 9103, 9104, 9105)
+
+
 def _held_out(models, scratch, frames):
-    """The demo models quantized with each operator set on one trajectory of their room (seed 9001), run on
-    another (seed 9002, used for nothing else): rows of the change of the predictions and the errors."""
+    """The demo models quantized as each variant on one trajectory of their room (seed 9001), run on others
+    (HELD_OUT_SEEDS): rows of the change of the predictions and the errors per seed, and the speed."""
     calibration = demo_sequence(frames, seed=9001, size=(128, 96))
-    held_out = demo_sequence(300, seed=9002, size=(128, 96))
-    p32 = predict(held_out, load_models(models), progress=False)
-    step = np.median(np.linalg.norm(p32.rpr_pose[:, :3], axis=1))
+    sequences = [demo_sequence(300, seed=seed, size=(128, 96)) for seed in HELD_OUT_SEEDS]
+    p32 = [predict(sequence, load_models(models), progress=False) for sequence in sequences]
     rows, speed = [], {}
-    for operators in ("trunk", "all"):
-        out = scratch / f"demo-int8-{operators}"
-        report = quantize_models(models, out, calibration, frames=frames, operators=operators)
-        speed[operators] = report["models"]["encoder.onnx"]
-        p8 = predict(held_out, load_models(out), progress=False)
-        T32, T8 = (se3.from_pose_vector(p.apr_pose) for p in (p32, p8))
-        U32, U8 = (se3.from_pose_vector(p.rpr_pose) for p in (p32, p8))
-        ekf = [
-            np.median(translation_errors(filter_sequence(p, noise="fixed").poses, held_out.poses)) for p in (p32, p8)
-        ]
-        apr = [np.median(translation_errors(T, held_out.poses)) for T in (T32, T8)]
-        rows.append((operators, np.median(translation_errors(T8, T32)), np.median(translation_errors(U8, U32)) / step,
-                     apr, ekf))  # fmt: skip
+    for operators, format in VARIANTS:
+        out = scratch / f"demo-int8-{operators}-{format}"
+        report = quantize_models(models, out, calibration, frames=frames, operators=operators, format=format)
+        speed[operators, format] = report["models"]["encoder.onnx"]
+        for seed, sequence, p in zip(HELD_OUT_SEEDS, sequences, p32, strict=True):
+            p8 = predict(sequence, load_models(out), progress=False)
+            T32, T8 = (se3.from_pose_vector(q.apr_pose) for q in (p, p8))
+            U32, U8 = (se3.from_pose_vector(q.rpr_pose) for q in (p, p8))
+            step = np.median(np.linalg.norm(p.rpr_pose[:, :3], axis=1))
+            ekf = [
+                np.median(translation_errors(filter_sequence(q, noise="fixed").poses, sequence.poses)) for q in (p, p8)
+            ]
+            apr = [np.median(translation_errors(T, sequence.poses)) for T in (T32, T8)]
+            rows.append((operators, format, seed, np.median(translation_errors(T8, T32)),
+                         np.median(translation_errors(U8, U32)) / step, apr, ekf))  # fmt: skip
     return rows, speed
+
+
+def _alternating(fp32, int8, sequence, rounds=8, frames=10):
+    """Speedups of each int8 encoder over the fp32 one, timed alternately in this process (``rounds`` of
+    ``frames`` frames each, one frame a call): {name: (lowest, median, highest)} over the rounds."""
+    images = [preprocess(sequence.read_image(i), fp32.spec)[None] for i in range(frames)]
+    models = {"fp32": fp32, **int8}
+    seconds = {name: [] for name in models}
+    for _ in range(rounds):
+        for name, model in models.items():
+            began = time.perf_counter()
+            for image in images:
+                model(image=image)
+            seconds[name].append(time.perf_counter() - began)
+    return {name: np.percentile(np.array(seconds["fp32"]) / np.array(seconds[name]), (0, 50, 100)) for name in int8}
 
 
 def main():
@@ -87,8 +110,8 @@ def main():
     parser.add_argument("--frames", type=int, default=32)
     args = parser.parse_args()
     torch.manual_seed(0)
-    print("| encoder | input | operators | fp32 ms/frame | int8 ms/frame | speedup | feature cosine |")
-    print("|---|---|---|---:|---:|---:|---:|")
+    print("| encoder | input | operators | format | fp32 ms/frame | int8 ms/frame | speedup | feature cosine |")
+    print("|---|---|---|---|---:|---:|---:|---:|")
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
         cases = [("ResNet34", "resnet34", (256, 341), None), ("3x3 conv stack", None, (128, 171), ConvStack())]
@@ -100,24 +123,33 @@ def main():
                 net.encoder.backbone, net.encoder.project = body, nn.Linear(512, 512)
             folder = scratch / name.replace(" ", "")
             export_models(net, folder, _stats(f"exact={h}x{w}"), input_size=(h, w))
-            for operators in ("trunk", "all"):
-                report = quantize_models(folder, scratch / f"{folder.name}-int8-{operators}", open_dataset(data)[0],
-                                         frames=args.frames, operators=operators)  # fmt: skip
+            outs = {}
+            for operators, format in VARIANTS:
+                outs[operators, format] = scratch / f"{folder.name}-int8-{operators}-{format}"
+                report = quantize_models(folder, outs[operators, format], open_dataset(data)[0], frames=args.frames,
+                                         operators=operators, format=format)  # fmt: skip
                 e = report["models"]["encoder.onnx"]
-                print(f"| {name} | {h}x{w} | {operators} | {e['fp32_ms_per_frame']:.1f} | "
+                print(f"| {name} | {h}x{w} | {operators} | {format} | {e['fp32_ms_per_frame']:.1f} | "
                       f"{e['int8_ms_per_frame']:.1f} | {e['speedup']:.2f}x | {e['feature_cosine']:.5f} |")  # fmt: skip
+            if backbone == "resnet34":
+                int8 = {variant: load_model(out / "encoder.onnx") for variant, out in outs.items()}
+                alternating = _alternating(load_model(folder / "encoder.onnx"), int8, open_dataset(data)[0])
         rows, speed = _held_out(DEMO_MODELS, scratch, args.frames)
-        for operators, e in speed.items():
-            print(f"| demo (shipped) | 96x128 | {operators} | {e['fp32_ms_per_frame']:.2f} | "
+        for (operators, format), e in speed.items():
+            print(f"| demo (shipped) | 96x128 | {operators} | {format} | {e['fp32_ms_per_frame']:.2f} | "
                   f"{e['int8_ms_per_frame']:.2f} | {e['speedup']:.2f}x | {e['feature_cosine']:.5f} |")  # fmt: skip
-    print("\nThe demo models on a held-out trajectory of their room (seed 9002):\n")
-    print("| operators | APR poses move (m, median) | RPR steps move (of the median step) | APR median error (m) "
-          "| EKF median error (m, fixed noise) |")  # fmt: skip
-    print("|---|---:|---:|---|---|")
-    for operators, apr_move, rpr_move, apr, ekf in rows:
+    print("\nResNet34, int8 against fp32 timed alternately in one process, 8 rounds of 10 frames:\n")
+    print("| operators | format | speedup, median over the rounds | lowest - highest |\n|---|---|---:|---|")
+    for (operators, format), (low, median, high) in alternating.items():
+        print(f"| {operators} | {format} | {median:.2f}x | {low:.2f}-{high:.2f}x |")
+    print("\nThe demo models on held-out trajectories of their room (seed 9001 calibrates):\n")
+    print("| operators | format | seed | APR poses move (m, median) | RPR steps move (of the median step) "
+          "| APR median error (m) | EKF median error (m, fixed noise) |")  # fmt: skip
+    print("|---|---|---|---:|---:|---|---|")
+    for operators, format, seed, apr_move, rpr_move, apr, ekf in rows:
         print(
-            f"| {operators} | {apr_move:.4f} | {100 * rpr_move:.1f} % | {apr[0]:.3f} -> {apr[1]:.3f} | "
-            f"{ekf[0]:.3f} -> {ekf[1]:.3f} |"
+            f"| {operators} | {format} | {seed} | {apr_move:.4f} | {100 * rpr_move:.1f} % "
+            f"| {apr[0]:.3f} -> {apr[1]:.3f} | {ekf[0]:.3f} -> {ekf[1]:.3f} ({100 * (ekf[1] / ekf[0] - 1):+.1f} %) |"
         )
 
 

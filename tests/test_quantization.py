@@ -68,27 +68,35 @@ def setup(tmp_path_factory):
     return root, models, data
 
 
-def test_quantize_keeps_the_metadata_runs_and_stays_close(setup, capsys):
+@pytest.mark.parametrize(
+    "format, written, node",
+    [(None, "int8 static QOperator of the convolutional trunk: u8 activations, asymmetric s8", "QLinearConv"),
+     ("qdq", "int8 static QDQ of the convolutional trunk: u8 activations, symmetric s8", "QuantizeLinear")],
+)  # fmt: skip
+def test_quantize_keeps_the_metadata_runs_and_stays_close(setup, capsys, format, written, node):
     root, models, data = setup
-    out = root / "int8"
+    out = root / f"int8-{format}"
+    chosen = [] if format is None else ["--format", format]
     assert main(["quantize", str(models), "-o", str(out), "--calibration", str(data), "--frames", "16",
-                 "--json", str(root / "report.json")]) == 0  # fmt: skip
+                 "--json", str(root / f"report-{format}.json"), *chosen]) == 0  # fmt: skip
     printed = capsys.readouterr().out
     assert "encoder.onnx:" in printed and "feature cosine" in printed and "APR poses change by" in printed
     assert "RPR steps change by" in printed and "EKF median error" in printed  # the data has ground truth
     encoder = onnx.load(str(out / "encoder.onnx"))
     meta = {p.key: p.value for p in encoder.metadata_props}
     assert meta["vkfpos.role"] == "encoder" and meta["vkfpos.resize"] == "exact=12x16"
-    assert "int8 static QDQ of the convolutional trunk" in meta["vkfpos.quantized"]
-    assert any(node.op_type == "QuantizeLinear" for node in encoder.graph.node)
+    assert meta["vkfpos.quantized"].startswith(written)
+    assert any(n.op_type == node for n in encoder.graph.node)
+    dequantized = {o for n in encoder.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    assert all(n.input[0] in dequantized for n in encoder.graph.node if n.op_type == "Conv")  # all quantized
     assert (out / "apr_head.onnx").read_bytes() == (models / "apr_head.onnx").read_bytes()  # heads copied
     sequence = open_dataset(data)[0]
     fp32, int8 = (predict(sequence, load_models(m), progress=False) for m in (models, out))
     scale = np.abs(fp32.apr_pose).max()
     assert np.abs(int8.apr_pose - fp32.apr_pose).max() < 0.05 * scale  # int8 rounding, nothing worse
     assert np.abs(int8.rpr_pose - fp32.rpr_pose).max() < 0.05 * max(np.abs(fp32.rpr_pose).max(), 1e-3)
-    assert main(["run", "--models", str(out), str(data), "-o", str(root / "q.tum"), "--quiet"]) == 0
-    assert len(read_trajectory(root / "q.tum")) == 24
+    assert main(["run", "--models", str(out), str(data), "-o", str(root / f"q-{format}.tum"), "--quiet"]) == 0
+    assert len(read_trajectory(root / f"q-{format}.tum")) == 24
 
 
 def test_quantize_refuses_a_non_empty_target_and_too_few_frames(setup, capsys):

@@ -1,9 +1,9 @@
 """Static int8 quantization of a model set's image networks (``vkfpos quantize``), with onnxruntime's own
 tools, and what it changes.
 
-The encoder (or the full APR and RPR models) is quantized in QDQ form, u8 activations and s8 weights
-(per channel by default), calibrated on frames preprocessed exactly as each model declares; the heads
-stay float (their cost is a few small matrix products). The metadata is kept and ``vkfpos.quantized``
+The encoder (or the full APR and RPR models) is quantized with u8 activations and s8 weights (per channel
+by default), calibrated on frames preprocessed exactly as each model declares; the heads stay float
+(their cost is a few small matrix products). The metadata is kept and ``vkfpos.quantized``
 says how the model was made, so ``vkfpos run --models OUT`` takes the result as it is.
 
 By default only the convolutional trunk is quantized (``operators="trunk"``): the convolutions and the
@@ -12,6 +12,13 @@ attention, projections, and anything computed on the image beside it (the demo e
 thumbnail, which its RPR reads to a fraction of a pixel: quantizing every operator moved the demo RPR's
 steps by a third of their length, against 1 % with the trunk alone, for the same speed).
 ``operators="all"`` quantizes every operator onnxruntime can (a few percent faster on a ResNet34).
+
+The format (``format``): "qoperator" (the default) writes QLinearConv and its kin with asymmetric weights
+(a zero point per channel), which onnxruntime's CPU provider runs through its u8 x s8 matrix products:
+on a ResNet34 at 256x341 on this project's two-core machine, 2.9-3.0x the float speed against 2.5x for
+QDQ with symmetric weights, at the same feature cosine (``benchmarks/RESULTS.md``). "qdq" writes
+QuantizeLinear/DequantizeLinear pairs around float operators with symmetric weights, the form other
+execution providers (TensorRT, OpenVINO) take.
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ if TYPE_CHECKING:
     from ._typing import PathLike
     from .datasets import Sequence
 
-__all__ = ["quantize_models", "trunk_nodes", "TRUNK_OPERATORS"]
+__all__ = ["quantize_models", "trunk_nodes", "TRUNK_OPERATORS", "FORMATS"]
 
 
 class _Frames:
@@ -76,7 +83,11 @@ def trunk_nodes(graph: onnx.GraphProto) -> list[str]:
     return names
 
 
-def _quantize(model, images, target, per_channel, operators):
+#: Quantization formats: (onnxruntime QuantFormat name, symmetric weights).
+FORMATS = {"qoperator": ("QOperator", False), "qdq": ("QDQ", True)}
+
+
+def _quantize(model, images, target, per_channel, operators, format):
     import onnx
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -94,17 +105,18 @@ def _quantize(model, images, target, per_channel, operators):
             if not chosen:
                 raise InputError(f"{model.path}: no convolution to quantize (try operators='all')")
         quantized = Path(scratch) / "quantized.onnx"
+        quant_format, symmetric = FORMATS[format]
         quantize_static(
-            str(prepared), str(quantized), _Frames(_feeds(model, images)), quant_format=QuantFormat.QDQ,
+            str(prepared), str(quantized), _Frames(_feeds(model, images)), quant_format=QuantFormat[quant_format],
             activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
-            nodes_to_quantize=chosen,
+            nodes_to_quantize=chosen, extra_options={"WeightSymmetric": symmetric},
         )  # fmt: skip
         result = onnx.load(str(quantized))
     source = {p.key: p.value for p in onnx.load(str(model.path)).metadata_props}
     what = "the convolutional trunk" if operators == "trunk" else "every operator"
+    weights = f"{'symmetric' if symmetric else 'asymmetric'} s8 {'per-channel' if per_channel else 'per-tensor'}"
     source[PREFIX + "quantized"] = (
-        f"int8 static QDQ of {what}: u8 activations, s8 {'per-channel' if per_channel else 'per-tensor'} "
-        f"weights, calibrated on {len(images)} frames"
+        f"int8 static {quant_format} of {what}: u8 activations, {weights} weights, calibrated on {len(images)} frames"
     )
     del result.metadata_props[:]
     for key, value in source.items():
@@ -129,12 +141,13 @@ def _per_frame_ms(model, feeds, repeat=3):
 
 def quantize_models(
     source: PathLike, target: PathLike, sequence: Sequence, *, frames: int = 64, per_channel: bool = True,
-    operators: str = "trunk", progress: bool = False,
+    operators: str = "trunk", format: str = "qoperator", progress: bool = False,
 ) -> dict:  # fmt: skip
     """Quantize the image models of the set at ``source`` into the folder ``target``, calibrated on the
     first ``frames`` frames of ``sequence`` (a dataset Sequence); heads are copied as they are.
 
-    ``operators``: "trunk" (the convolutional trunk, see the module notes) or "all".
+    ``operators``: "trunk" (the convolutional trunk, see the module notes) or "all". ``format``: "qoperator"
+    or "qdq" (see the module notes).
 
     Returns
     -------
@@ -151,6 +164,8 @@ def quantize_models(
 
     if operators not in ("trunk", "all"):
         raise InputError(f"`operators` must be 'trunk' or 'all', got {operators!r}")
+    if format not in FORMATS:
+        raise InputError(f"`format` must be one of {', '.join(FORMATS)}, got {format!r}")
     source, target = Path(source), Path(target)
     if target.exists() and any(target.iterdir()):
         raise InputError(f"{target} is not empty: quantized models go into an empty or new folder")
@@ -163,11 +178,13 @@ def quantize_models(
     files = [m for m in (models.encoder, models.apr_head, models.rpr_head, models.apr, models.rpr) if m is not None]
     for model in files:
         if model.spec.role in IMAGE_ROLES:
-            _quantize(model, images, target / model.path.name, per_channel, operators)
+            _quantize(model, images, target / model.path.name, per_channel, operators, format)
         else:
             shutil.copyfile(model.path, target / model.path.name)
     quantized = load_models(target, provider="CPUExecutionProvider")
-    report: dict[str, Any] = {"frames": count, "per_channel": per_channel, "operators": operators, "models": {}}
+    report: dict[str, Any] = {
+        "frames": count, "per_channel": per_channel, "operators": operators, "format": format, "models": {},
+    }  # fmt: skip
     for model in files:
         if model.spec.role not in IMAGE_ROLES:
             continue

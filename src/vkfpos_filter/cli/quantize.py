@@ -6,7 +6,7 @@ def add_parser(subparsers):
         "quantize",
         help="int8 copy of a model set (encoder or full models), with a report of speed and change",
         description="Quantize the image models of MODELS (the encoder, or the full APR and RPR) to int8 with "
-        "onnxruntime's static QDQ quantization, calibrated on frames of DATASET preprocessed as each model "
+        "onnxruntime's static quantization, calibrated on frames of DATASET preprocessed as each model "
         "declares; heads are copied. Writes OUT (a new folder) with the metadata kept, and reports the speed "
         "per frame, the feature cosine, the change in the APR's poses and the RPR's steps (and the APR's and "
         "the EKF's errors, with ground truth).",
@@ -29,6 +29,11 @@ def add_parser(subparsers):
         help="quantize the convolutional trunk (default: the convolutions and the Relu/Add/MaxPool between "
         "them) or every operator onnxruntime can (a little faster, larger changes)",
     )  # fmt: skip
+    parser.add_argument(
+        "--format", choices=("qoperator", "qdq"), default="qoperator",
+        help="qoperator (default: QLinearConv with asymmetric weights, the fastest on onnxruntime's CPU provider) "
+        "or qdq (QuantizeLinear/DequantizeLinear pairs, symmetric weights: for TensorRT or OpenVINO)",
+    )  # fmt: skip
     parser.add_argument("--json", metavar="REPORT.json", help="also write the report as JSON")
     parser.set_defaults(run=run)
 
@@ -44,7 +49,7 @@ def run(args):
     print(f"quantizing the image models of {args.models} on {min(args.frames, len(sequence))} frames of "
           f"{sequence.name} (a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
     report = quantize_models(args.models, args.output, sequence, frames=args.frames, per_channel=args.per_channel,
-                             operators=args.operators)  # fmt: skip
+                             operators=args.operators, format=args.format)  # fmt: skip
     for name, entry in report["models"].items():
         cosine = f", feature cosine {entry['feature_cosine']:.5f}" if "feature_cosine" in entry else ""
         print(
