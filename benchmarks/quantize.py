@@ -90,18 +90,24 @@ def _held_out(models, scratch, frames):
     return rows, speed
 
 
-def _alternating(fp32, int8, sequence, rounds=8, frames=10):
-    """Speedups of each int8 encoder over the fp32 one, timed alternately in this process (``rounds`` of
-    ``frames`` frames each, one frame a call): {name: (lowest, median, highest)} over the rounds."""
-    images = [preprocess(sequence.read_image(i), fp32.spec)[None] for i in range(frames)]
-    models = {"fp32": fp32, **int8}
-    seconds = {name: [] for name in models}
+def _alternating(fp32, int8, sequence, spinning, rounds=8, frames=10):
+    """Speedups of each int8 encoder (paths by variant) over the fp32 one (a path), timed alternately in
+    this process: each round loads each model alone (no other session's threads alive), warms it up on two
+    frames and times ``frames`` frames, one a call. {variant: (lowest, median, highest)} over the rounds."""
+    paths = {"fp32": fp32, **int8}
+    spec = load_model(fp32).spec
+    images = [preprocess(sequence.read_image(i), spec)[None] for i in range(frames)]
+    seconds = {name: [] for name in paths}
     for _ in range(rounds):
-        for name, model in models.items():
+        for name, path in paths.items():
+            model = load_model(path, spinning=spinning)
+            for image in images[:2]:
+                model(image=image)
             began = time.perf_counter()
             for image in images:
                 model(image=image)
             seconds[name].append(time.perf_counter() - began)
+            del model
     return {name: np.percentile(np.array(seconds["fp32"]) / np.array(seconds[name]), (0, 50, 100)) for name in int8}
 
 
@@ -132,16 +138,23 @@ def main():
                 print(f"| {name} | {h}x{w} | {operators} | {format} | {e['fp32_ms_per_frame']:.1f} | "
                       f"{e['int8_ms_per_frame']:.1f} | {e['speedup']:.2f}x | {e['feature_cosine']:.5f} |")  # fmt: skip
             if backbone == "resnet34":
-                int8 = {variant: load_model(out / "encoder.onnx") for variant, out in outs.items()}
-                alternating = _alternating(load_model(folder / "encoder.onnx"), int8, open_dataset(data)[0])
+                int8 = {variant: out / "encoder.onnx" for variant, out in outs.items()}
+                alternating = {spinning: _alternating(folder / "encoder.onnx", int8, open_dataset(data)[0], spinning)
+                               for spinning in (True, False)}  # fmt: skip
         rows, speed = _held_out(DEMO_MODELS, scratch, args.frames)
         for (operators, format), e in speed.items():
             print(f"| demo (shipped) | 96x128 | {operators} | {format} | {e['fp32_ms_per_frame']:.2f} | "
                   f"{e['int8_ms_per_frame']:.2f} | {e['speedup']:.2f}x | {e['feature_cosine']:.5f} |")  # fmt: skip
-    print("\nResNet34, int8 against fp32 timed alternately in one process, 8 rounds of 10 frames:\n")
-    print("| operators | format | speedup, median over the rounds | lowest - highest |\n|---|---|---:|---|")
-    for (operators, format), (low, median, high) in alternating.items():
-        print(f"| {operators} | {format} | {median:.2f}x | {low:.2f}-{high:.2f}x |")
+    print("\nResNet34, int8 against fp32 timed alternately in one process (one session alive at a time), 8 rounds")
+    print("of 10 frames, with onnxruntime's")
+    print("idle threads spinning (as `vkfpos run` on recorded frames and `quantize` time them) and sleeping (as the")
+    print("Localizer runs them):\n")
+    print("| operators | format | threads | speedup, median over the rounds | lowest - highest |")
+    print("|---|---|---|---:|---|")
+    for spinning, speedups in alternating.items():
+        for (operators, format), (low, median, high) in speedups.items():
+            threads = "spinning" if spinning else "sleeping"
+            print(f"| {operators} | {format} | {threads} | {median:.2f}x | {low:.2f}-{high:.2f}x |")
     print("\nThe demo models on held-out trajectories of their room (seed 9001 calibrates):\n")
     print("| operators | format | seed | APR poses move (m, median) | RPR steps move (of the median step) "
           "| APR median error (m) | EKF median error (m, fixed noise) |")  # fmt: skip

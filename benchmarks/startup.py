@@ -56,7 +56,7 @@ def main():
         run = seconds(VKFPOS + ["run", "--models", str(DEMO_MODELS), str(folder), "-o", str(scratch / "run.tum"),
                                 "--quiet"], env, repeat=3)  # fmt: skip
         bare = seconds(VKFPOS + ["run", "--help"], env, repeat=3)
-        models = load_models(DEMO_MODELS)
+        models = load_models(DEMO_MODELS, spinning=True)  # as `vkfpos run` loads them for recorded frames
         frames = open_dataset(folder)[0]
         predict(frames, models, progress=False)  # warm-up
         began = time.perf_counter()

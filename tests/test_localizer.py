@@ -164,3 +164,29 @@ def test_camera_with_max_frames_and_lag(video, tmp_path, capsys):
     assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(Path(video).with_name("none.avi")),
                  "-o", str(out)]) == 1  # fmt: skip
     assert "OpenCV cannot open it" in capsys.readouterr().err
+
+
+def test_recorded_frames_run_with_spinning_threads_and_live_ones_with_sleeping_ones(video, tmp_path, monkeypatch):
+    from vkfpos_filter import onnx_models
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.datasets.synthetic import write_dataset
+
+    spinning = []
+    session = onnx_models._session
+
+    def recording(path, provider=None, threads=None, spinning_threads=False):
+        spinning.append(spinning_threads)
+        return session(path, provider, threads, spinning_threads)
+
+    monkeypatch.setattr(onnx_models, "_session", recording)
+    data = write_dataset(tmp_path / "data", frames=6, sequences=1, size=(128, 96), progress=False)
+    assert main(["run", "--models", str(DEMO_MODELS), str(data), "-o", str(tmp_path / "files.tum"), "--quiet",
+                 "--noise", "fixed"]) == 0  # fmt: skip
+    assert spinning == [True] * 3  # encoder and two heads
+    spinning.clear()
+    assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(video), "-o", str(tmp_path / "live.tum"),
+                 "--max-frames", "3", "--noise", "fixed"]) == 0  # fmt: skip
+    assert spinning == [False] * 3
+    spinning.clear()
+    load_models(DEMO_MODELS)
+    assert spinning == [False] * 3  # the library's default: a live loop's

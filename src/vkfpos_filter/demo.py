@@ -64,7 +64,7 @@ def run_demo(
         raise InputError(f"the demo needs at least 2 frames, got {frames}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    model_set = load_models(folder)
+    model_set = load_models(folder, spinning=True)
     size = model_set.image_spec.resize[1][::-1] if model_set.image_spec.resize[0] == "exact" else (128, 96)
     sequence = demo_sequence(frames, seed, size)
     predictions = predict(sequence, model_set, progress=progress)

@@ -58,14 +58,14 @@ def write_metadata(source: PathLike, target: PathLike, metadata: dict[str, str])
         file.write(model.SerializeToString())
 
 
-def _session(path, provider=None, threads=None):
+def _session(path, provider=None, threads=None, spinning=False):
     import onnxruntime as ort
 
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.intra_op_num_threads = threads or os.cpu_count() or 1
     options.inter_op_num_threads = 1
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # idle threads sleep, not spin
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
     available = ort.get_available_providers()
     if provider is None:
         providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in available]
@@ -91,9 +91,11 @@ def _finite_sum(out):
 class OnnxModel:
     """One ONNX model of the contract: a session, its spec, and checked inputs and outputs."""
 
-    def __init__(self, path: PathLike, *, provider: str | None = None, threads: int | None = None) -> None:
+    def __init__(
+        self, path: PathLike, *, provider: str | None = None, threads: int | None = None, spinning: bool = False
+    ) -> None:
         self.path = Path(path)
-        self.session = _session(self.path, provider, threads)
+        self.session = _session(self.path, provider, threads, spinning)
         try:
             metadata = dict(self.session.get_modelmeta().custom_metadata_map)
             self.spec = ModelSpec.from_metadata(metadata, self.path)
@@ -224,12 +226,15 @@ def _image_size_problems(spec, name, shape):
     return []
 
 
-def load_model(path: PathLike, *, provider: str | None = None, threads: int | None = None) -> OnnxModel:
-    """Load and check one ONNX model of the contract."""
+def load_model(
+    path: PathLike, *, provider: str | None = None, threads: int | None = None, spinning: bool = False
+) -> OnnxModel:
+    """Load and check one ONNX model of the contract (``provider``, ``threads``, ``spinning``: as
+    :func:`load_models`)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such model file")
-    return OnnxModel(path, provider=provider, threads=threads)
+    return OnnxModel(path, provider=provider, threads=threads, spinning=spinning)
 
 
 @dataclass
@@ -292,12 +297,23 @@ class Models:
         return out["pose"], out.get("log_var")
 
 
-def load_models(path: PathLike, *, provider: str | None = None, threads: int | None = None) -> Models:
+def load_models(
+    path: PathLike, *, provider: str | None = None, threads: int | None = None, spinning: bool = False
+) -> Models:
     """Load a model file or a folder of them and check that they form a usable set.
 
     A folder must hold either ``encoder`` and ``apr_head`` models (and an
     ``rpr_head`` for filtering) or an ``apr`` model (and an ``rpr``), recognized
     by their ``vkfpos.role`` metadata, not by file name.
+
+    ``provider``: the onnxruntime execution provider (default: CUDA where the
+    installed build has it, else CPU). ``threads``: onnxruntime's intra-op
+    threads (default: one a core). ``spinning``: idle worker threads spin
+    rather than sleep, between operators and between calls. That is faster for
+    work over recorded frames (``predict`` on the demo models 16 %, a ResNet34
+    int8 encoder 25 %: ``benchmarks/RESULTS.md``) and slower for a live loop
+    whose other threads need the cores (the default, False, is for
+    :class:`~vkfpos_filter.localizer.Localizer`).
 
     Raises
     ------
@@ -315,7 +331,7 @@ def load_models(path: PathLike, *, provider: str | None = None, threads: int | N
         raise FileNotFoundError(f"{path}: no such model file or folder")
     models = Models()
     for file in files:
-        model = OnnxModel(file, provider=provider, threads=threads)
+        model = OnnxModel(file, provider=provider, threads=threads, spinning=spinning)
         previous = getattr(models, model.spec.role)
         if previous is not None:
             raise ModelError(f"{path}: two models claim role {model.spec.role!r}: {previous.path.name} and {file.name}")

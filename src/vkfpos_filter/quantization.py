@@ -15,10 +15,10 @@ steps by a third of their length, against 1 % with the trunk alone, for the same
 
 The format (``format``): "qoperator" (the default) writes QLinearConv and its kin with asymmetric weights
 (a zero point per channel), which onnxruntime's CPU provider runs through its u8 x s8 matrix products:
-on a ResNet34 at 256x341 on this project's two-core machine, 2.9-3.0x the float speed against 2.5x for
-QDQ with symmetric weights, at the same feature cosine (``benchmarks/RESULTS.md``). "qdq" writes
-QuantizeLinear/DequantizeLinear pairs around float operators with symmetric weights, the form other
-execution providers (TensorRT, OpenVINO) take.
+on a ResNet34 at 256x341 on this project's two-core machine, 3.8x the float speed against 3.0x for QDQ
+with symmetric weights (3.2x and 2.8x where onnxruntime's threads sleep between operators), at the same
+feature cosine (``benchmarks/RESULTS.md``). "qdq" writes QuantizeLinear/DequantizeLinear pairs around
+float operators with symmetric weights, the form other execution providers (TensorRT, OpenVINO) take.
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ def quantize_models(
     source, target = Path(source), Path(target)
     if target.exists() and any(target.iterdir()):
         raise InputError(f"{target} is not empty: quantized models go into an empty or new folder")
-    models = load_models(source, provider="CPUExecutionProvider")
+    models = load_models(source, provider="CPUExecutionProvider", spinning=True)
     count = min(frames, len(sequence))
     if count < 8:
         raise InputError(f"{sequence.name}: {len(sequence)} frames; calibration needs at least 8")
@@ -181,7 +181,7 @@ def quantize_models(
             _quantize(model, images, target / model.path.name, per_channel, operators, format)
         else:
             shutil.copyfile(model.path, target / model.path.name)
-    quantized = load_models(target, provider="CPUExecutionProvider")
+    quantized = load_models(target, provider="CPUExecutionProvider", spinning=True)
     report: dict[str, Any] = {
         "frames": count, "per_channel": per_channel, "operators": operators, "format": format, "models": {},
     }  # fmt: skip

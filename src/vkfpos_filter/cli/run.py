@@ -95,7 +95,7 @@ def _run_offline(args):
     from ..trajectory_io import write_trajectory
     from ._common import announce_compilation, filter_options, refuse_overwrites
 
-    models = load_models(args.models, provider=args.provider)
+    models = load_models(args.models, provider=args.provider, spinning=True)  # recorded frames: throughput
     sequences = open_dataset(args.input, args.split, poses=args.poses)
     outputs = output_paths(args.output, [s.name for s in sequences])
     prediction_paths = output_paths(args.predictions, [s.name for s in sequences]) if args.predictions else None
