@@ -8,7 +8,10 @@ synthetic scene it measures, in one run:
 - the encoder alone on preprocessed frames (the floor);
 - `localize(mode="filter")` with the shared encoder (decode overlapped with inference);
 - the same with decoding in the main thread (the overlap's gain);
-- full APR and RPR models frame by frame: three encoder passes per frame.
+- full APR and RPR models frame by frame: three encoder passes per frame;
+- the shared set quantized to int8 by `vkfpos quantize`'s defaults (calibrated on another sequence of
+  the scene): its encoder alone and `localize(mode="filter")`, against the fp32 ones.
+Models are loaded as `vkfpos run` loads them for recorded frames (onnxruntime's threads spinning).
 Targets: filter <= 1.15x the encoder alone; >= 2.5x faster than the full models.
 """
 
@@ -23,6 +26,7 @@ from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
 from vkfpos_filter.onnx_models import load_models, preprocess
 from vkfpos_filter.pipeline import localize
+from vkfpos_filter.quantization import quantize_models
 
 
 def export(folder, full):
@@ -57,24 +61,29 @@ def main():
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
         write_dataset(scratch / "data", frames=args.frames, sequences=1, size=(341, 256), progress=False)
+        write_dataset(scratch / "calibration", frames=32, sequences=1, seed=1, size=(341, 256), progress=False)
         sequence = open_dataset(scratch / "data")[0]
         export(scratch / "shared", full=False)
         export(scratch / "full", full=True)
-        shared, full = load_models(scratch / "shared"), load_models(scratch / "full")
+        quantize_models(scratch / "shared", scratch / "int8", open_dataset(scratch / "calibration")[0], frames=32)
+        shared, full, int8 = (load_models(scratch / name, spinning=True) for name in ("shared", "full", "int8"))
         frames = np.stack([preprocess(sequence.read_image(i), shared.image_spec) for i in range(len(sequence))])
 
-        def encoder_only():
+        def encoder_only(models):
             for start in range(0, len(frames), args.batch):
-                shared.encoder(image=frames[start : start + args.batch])
+                models.encoder(image=frames[start : start + args.batch])
 
-        encoder_only()  # warm up every session before timing
-        localize(sequence, shared, "filter", batch=args.batch, progress=False)
+        for models in (shared, int8):  # warm up every session before timing
+            encoder_only(models)
+            localize(sequence, models, "filter", batch=args.batch, progress=False)
         localize(sequence, full, "filter", batch=1, progress=False)
         n = len(sequence)
-        encoder = timed(encoder_only) / n
+        encoder = timed(lambda: encoder_only(shared)) / n
         overlap = timed(lambda: localize(sequence, shared, "filter", batch=args.batch, workers=1, progress=False)) / n
         inline = timed(lambda: localize(sequence, shared, "filter", batch=args.batch, workers=0, progress=False)) / n
         full_time = timed(lambda: localize(sequence, full, "filter", batch=1, progress=False)) / n
+        encoder8 = timed(lambda: encoder_only(int8)) / n
+        inline8 = timed(lambda: localize(sequence, int8, "filter", batch=args.batch, workers=0, progress=False)) / n
     print(f"{n} frames at 341x256 (input 256x341), ResNet34 backbone, batch {args.batch}\n")
     print("| what | ms / frame | ratio |")
     print("|---|---:|---:|")
@@ -86,6 +95,11 @@ def main():
     print(
         f"| mode=filter, full APR + RPR models, frame by frame | {1e3 * full_time:.1f} | "
         f"{full_time / overlap:.2f}x slower than shared |"
+    )
+    print(f"| int8 encoder alone | {1e3 * encoder8:.1f} | {encoder / encoder8:.2f}x faster than fp32 |")
+    print(
+        f"| mode=filter, int8 shared set, decode inline | {1e3 * inline8:.1f} | "
+        f"{inline / inline8:.2f}x faster than fp32 |"
     )
 
 
