@@ -119,13 +119,12 @@ def test_an_apr_alone_runs_the_constant_velocity_prior_online(tmp_path, demo, no
 
 @pytest.fixture(scope="module")
 def video(tmp_path_factory):
-    """A 4800-frame video of the demo room (100 frames played 48 times): long enough that a run over it
-    takes many seconds, so that a test can stop it midway on a loaded machine."""
+    """A 1200-frame video of the demo room (100 frames played 12 times)."""
     path = tmp_path_factory.mktemp("video") / "room.avi"
     sequence = demo_sequence(100, 12, (128, 96))
     frames = [cv2.cvtColor(sequence.read_image(i), cv2.COLOR_RGB2BGR) for i in range(100)]
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, (128, 96))
-    for _ in range(48):
+    for _ in range(12):
         for frame in frames:
             writer.write(frame)
     writer.release()
@@ -147,7 +146,7 @@ def test_camera_writes_one_flushed_line_per_frame_and_a_complete_file_on_ctrl_c(
     stdout, stderr = process.communicate(timeout=60)
     assert process.returncode == 0, stderr
     lines = out.read_text().splitlines()
-    assert lines[0].startswith("#") and 30 <= len(lines) - 1 < 4800  # at least the lines seen before Ctrl-C
+    assert lines[0].startswith("#") and 30 <= len(lines) - 1 < 1200  # at least the lines seen before Ctrl-C
     assert all(len(line.split()) == 8 for line in lines[1:])  # complete lines only
     assert "stopped by Ctrl-C" in stdout and "latency per frame: median" in stdout
 
