@@ -135,7 +135,10 @@ def test_camera_writes_one_flushed_line_per_frame_and_a_complete_file_on_ctrl_c(
     out = tmp_path / "live.tum"
     command = [sys.executable, "-m", "vkfpos_filter", "run", "--models", str(DEMO_MODELS), "--camera", str(video),
                "-o", str(out), "--noise", "fixed"]  # fmt: skip
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a shell that starts the tests in the background ignores SIGINT, and Python then keeps ignoring it:
+    # give the command line the disposition of a terminal's foreground job
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and process.poll() is None:
         if out.is_file() and len(out.read_text().splitlines()) > 30:  # lines arrive while it runs

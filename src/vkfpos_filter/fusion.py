@@ -189,8 +189,8 @@ def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0), previous=N
     def forward(apr_scale, rpr_scale, run_options):
         return _forward(_rescaled(apr, apr_scale), valid, _rescaled(rpr, rpr_scale), run_options, True)
 
-    def smoothed(forward, rpr_scale):
-        return _smoothed(forward, _rescaled(rpr, rpr_scale))
+    def smoothed(passed, rpr_scale):
+        return _smoothed(passed, _rescaled(rpr, rpr_scale))
 
     inputs = (*pose_inputs(*apr), valid, *pose_inputs(*rpr))
     return _em_scales(forward, smoothed, inputs, _prediction_jacobians(rpr), options, prior_ratio, previous)
@@ -213,18 +213,16 @@ def _learned_tangent_scales(Z, R, valid, U, Q, options, prior_ratio=(1.0, 1.0), 
         return tangent_forward(Z, scale_blocks(R, apr_scale), valid, U, scale_blocks(Q, rpr_scale),
                                run_options.threshold, reinit_after, int(run_options.iterations))  # fmt: skip
 
-    def smoothed(forward, rpr_scale):
-        Xs, Ps = rts_smooth(
-            forward.X, forward.P, forward.X_prior, forward.P_prior, F, scale_blocks(Q_padded, rpr_scale)
-        )
-        return forward._replace(X=Xs, P=Ps)
+    def smoothed(passed, rpr_scale):
+        Xs, Ps = rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, scale_blocks(Q_padded, rpr_scale))
+        return passed._replace(X=Xs, P=Ps)
 
     return _em_scales(forward, smoothed, (Z, R, valid, U, Q), F, options, prior_ratio, previous)
 
 
 def _em_scales(forward, smoothed, inputs, F, options, prior_ratio, previous):
     """vkfpos_filter.noise.learn_scales over ``forward(apr_scale, rpr_scale, options)`` (a ForwardPass with
-    priors) and ``smoothed(forward, rpr_scale)`` (the same with the smoothed states), for the tangent
+    priors) and ``smoothed(passed, rpr_scale)`` (that pass with the smoothed states), for the tangent
     ``inputs`` (Z, R, valid, U, Q) and prediction Jacobians F (B, N, 6, 6)."""
     from .noise import cross_covariances, learn_scales
 
