@@ -46,7 +46,8 @@ def run(args):
 
     refuse_overwrites([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
     sequence = open_dataset(args.calibration)[0]
-    print(f"quantizing the image models of {args.models} on {min(args.frames, len(sequence))} frames of "
+    what = f"{'the convolutional trunk' if args.operators == 'trunk' else 'every operator'}, {args.format}"
+    print(f"quantizing the image models of {args.models} ({what}) on {min(args.frames, len(sequence))} frames of "
           f"{sequence.name} (a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
     report = quantize_models(args.models, args.output, sequence, frames=args.frames, per_channel=args.per_channel,
                              operators=args.operators, format=args.format)  # fmt: skip
