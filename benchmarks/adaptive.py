@@ -89,6 +89,14 @@ def real_paths(data, quick):
         yield name, trajectory.timestamps[keep], trajectory.poses[keep], apr, rpr
 
 
+def _simulated(t, T, apr, rpr, spread, phi, seed):
+    """The simulated networks of the accuracy cases: true variances, 2 % gross APR errors."""
+    return simulate_predictions(
+        t, T, apr_sigma=apr, rpr_sigma=rpr, outlier_rate=0.02, outlier_distance=(10 * apr[0], 25 * apr[0]),
+        heteroscedastic=spread, apr_correlation=phi, seed=seed,
+    )  # fmt: skip
+
+
 def _median(trajectory, T):
     return float(np.median(translation_errors(trajectory.poses, T)))
 
@@ -113,10 +121,7 @@ def accuracy(data, quick):
         for case, spread, phi in CASES:
             rows = []
             for seed in SEEDS[:1] if quick else SEEDS:
-                truth = simulate_predictions(
-                    t, T, apr_sigma=apr, rpr_sigma=rpr, outlier_rate=0.02, outlier_distance=(10 * apr[0], 25 * apr[0]),
-                    heteroscedastic=spread, apr_correlation=phi, seed=seed,
-                )  # fmt: skip
+                truth = _simulated(t, T, apr, rpr, spread, phi, seed)
                 p = _reported(truth, case)
                 oracle_f, oracle_s = filter_sequence(truth, noise="fixed"), smooth_sequence(truth, noise="fixed")
                 fixed = filter_sequence(p, noise="fixed") if p.has_variances else None
@@ -193,10 +198,7 @@ def baseline(data, quick):
                 continue
             rows = []
             for seed in SEEDS[:1] if quick else SEEDS:
-                truth = simulate_predictions(
-                    t, T, apr_sigma=apr, rpr_sigma=rpr, outlier_rate=0.02, outlier_distance=(10 * apr[0], 25 * apr[0]),
-                    heteroscedastic=spread, apr_correlation=phi, seed=seed,
-                )  # fmt: skip
+                truth = _simulated(t, T, apr, rpr, spread, phi, seed)
                 p = _reported(truth, case)
                 adaptive = filter_sequence(p)
                 X, P = covariance_matching(p)
