@@ -2,10 +2,12 @@
 
 Run: python benchmarks/startup.py [--frames 300]
 
-In one run: a cold `vkfpos demo` (an empty numba cache of its own) and a warm one on the cache the
-cold one left; a warm `vkfpos run` over the demo frames written as PNG files, against `predict` on the
-same frames in this process (after a warm-up: the networks, decoding and preprocessing only); and the
-start of a bare `vkfpos run --help` (interpreter, imports of the command line).
+In one run: a cold `vkfpos demo` (an empty numba cache of its own), as it runs (the numpy references,
+vkfpos_filter._backends) and with the kernels compiled at once (VKFPOS_KERNELS=compiled, a cache of its
+own), and a warm one on the cache that left; a warm `vkfpos run` over the demo frames written as PNG
+files, against `predict` on the same frames in this process (after a warm-up: the networks, decoding and
+preprocessing only); and the start of a bare `vkfpos run --help` (interpreter, imports of the command
+line).
 """
 
 import argparse
@@ -41,12 +43,15 @@ def main():
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
-        env = {**os.environ, "NUMBA_CACHE_DIR": str(scratch / "numba-cache")}
+        auto = {k: v for k, v in os.environ.items() if k != "VKFPOS_KERNELS"}
+        env = {**auto, "NUMBA_CACHE_DIR": str(scratch / "numba-cache")}
         demo = VKFPOS + ["demo", "--quiet", "--frames", str(args.frames), "--out"]
-        cold = seconds(demo + [str(scratch / "cold")], env)
+        cold = seconds(demo + [str(scratch / "cold")], {**auto, "NUMBA_CACHE_DIR": str(scratch / "cold-cache")})
+        compiling = seconds(demo + [str(scratch / "compiling")], {**env, "VKFPOS_KERNELS": "compiled"})
         warm = seconds(demo + [str(scratch / "warm")], env, repeat=3)
         print("| `vkfpos demo` | seconds |\n|---|---:|")
-        print(f"| cold (empty numba cache) | {cold:.1f} |\n| warm | {warm:.1f} |\n| cold / warm | {cold / warm:.1f}x |")
+        print(f"| cold (empty numba cache) | {cold:.1f} |\n| cold, compiling the kernels at once | {compiling:.1f} |")
+        print(f"| warm | {warm:.1f} |\n| cold / warm | {cold / warm:.1f}x |")
 
         sequence = demo_sequence(args.frames, seed=2026, size=(128, 96))
         folder = scratch / "frames" / "rgb"

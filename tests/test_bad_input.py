@@ -337,12 +337,13 @@ def test_the_smoother_bound_holds_where_the_transports_fail_and_is_idle_elsewher
     largest = np.linalg.eigvalsh(filtered.covs)[:, -1].max()
     assert np.linalg.eigvalsh(smoothed.covs)[:, -1].max() <= 1.5 * smoother.GROWTH_BOUND * largest
     # on a healthy run the compiled smoother (with the bound) equals the numpy one without it
+    from vkfpos_filter._backends import compiled_backend
     from vkfpos_filter._kernels.smoother import rts_smooth as compiled_rts_smooth
     from vkfpos_filter.options import FilterOptions
 
     apr, valid, rpr = fusion._vector_inputs([p], 1.0, 1.0)
-    forward = fusion._forward(apr, valid, rpr, FilterOptions(noise="fixed"), True)
-    F, Q = fusion._motion_terms(rpr)
+    forward = fusion._forward(apr, valid, rpr, FilterOptions(noise="fixed"), True, compiled_backend())
+    F, Q = fusion._motion_terms(rpr, compiled_backend())
     passes = (forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
     _, bounded = compiled_rts_smooth(*passes)
     monkeypatch.setattr(smoother, "GROWTH_BOUND", 1e300)

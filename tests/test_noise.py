@@ -154,14 +154,15 @@ def test_cross_covariances_match_the_joint_posterior():
     p = simulate_predictions(t, T, seed=72)
     n = len(p)
     apr, valid, rpr = _vector_inputs([p], 1.0, 1.0)
+    from vkfpos_filter._backends import compiled_backend
     from vkfpos_filter.fusion import _forward, _smoothed
     from vkfpos_filter.options import FilterOptions
 
-    forward = _forward(apr, valid, rpr, FilterOptions(gate=None, noise="fixed"), True)
-    smoothed = _smoothed(forward, rpr)
-    C = cross_covariances(
-        forward.X, smoothed.X, smoothed.P, forward.X_prior, forward.P, forward.P_prior, _prediction_jacobians(rpr)
-    )[0]
+    backend = compiled_backend()
+    forward = _forward(apr, valid, rpr, FilterOptions(gate=None, noise="fixed"), True, backend)
+    smoothed = _smoothed(forward, rpr, backend)
+    F = _prediction_jacobians(rpr, backend)
+    C = cross_covariances(forward.X, smoothed.X, smoothed.P, forward.X_prior, forward.P, forward.P_prior, F)[0]
     Xs = smoothed.X[0]
     Z_inv = se3.inverse(se3.from_pose_vector(p.apr_pose))
     U_inv = se3.inverse(se3.from_pose_vector(p.rpr_pose))

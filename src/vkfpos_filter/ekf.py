@@ -360,7 +360,7 @@ class EKF:
     def _refit(self):
         """Learn the factors on the frames before this one (as filter_sequence's causal refits), refilter them
         with the factors and take up the state of their last frame."""
-        from ._kernels.ekf import tangent_forward
+        from ._backends import choose
         from .fusion import _learned_tangent_scales, _refit_priors
         from .options import FilterOptions
 
@@ -368,17 +368,17 @@ class EKF:
         Z, R, valid, U, Q = history.arrays()
         options = FilterOptions(gate=self.gate, reinit_after=self.reinit_after, iterations=self.iterations,
                                 em_iterations=self.em_iterations)  # fmt: skip
-        self.scales = _learned_tangent_scales(Z, R, valid, U, Q, options, *_refit_priors(history.factors, self.scales))
+        backend, priors = choose(), _refit_priors(history.factors, self.scales)
+        self.scales = _learned_tangent_scales(Z, R, valid, U, Q, options, backend, *priors)
         history.factors = (self.scales.apr, self.scales.rpr)
-        reinit_after = -1 if self.reinit_after is None else int(self.reinit_after)
-        passed = tangent_forward(Z, scale_blocks(R, self.scales.apr), valid, U, scale_blocks(Q, self.scales.rpr),
-                                 self._threshold, reinit_after, self.iterations)  # fmt: skip
+        passed = backend.tangent_forward(Z, scale_blocks(R, self.scales.apr), valid, U,
+                                         scale_blocks(Q, self.scales.rpr), options)  # fmt: skip
         self.pose = passed.X[:, -1].reshape(batch + (4, 4))
         self.cov = passed.P[:, -1].reshape(batch + (6, 6))
         last = passed.X.shape[1] - 1 - np.argmax(passed.accepted[:, ::-1], axis=1)  # each sequence's last update
         after = np.arange(passed.X.shape[1]) > last[:, None]
         rejections = np.sum(valid & ~passed.accepted & after, axis=1)  # consecutive, since it
-        self._rejections = (rejections % reinit_after if reinit_after > 0 else rejections).reshape(batch)
+        self._rejections = (rejections % self.reinit_after if self.reinit_after else rejections).reshape(batch)
 
     # Unchecked steps, for callers that validated whole sequences up front.
 

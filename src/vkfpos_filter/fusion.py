@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, NamedTuple, overload
 import numpy as np
 
 from . import _se3
+from ._backends import choose
 from .errors import InputError
 from .forward import ForwardPass, forward_pass
 from .gaussian import pose_vector_covariance, tangent_covariance, variance_scale
@@ -122,52 +123,43 @@ def _rescaled(inputs, scale):
     return inputs._replace(var=inputs.var * (per_axis[[0, 3]] if inputs.var.shape[-1] == 2 else per_axis))
 
 
-def _forward(apr, valid, rpr, options, keep_priors):
+def _forward(apr, valid, rpr, options, keep_priors, backend):
     """The forward pass of ``options.estimator`` over batch-major inputs: a ForwardPass."""
     if options.estimator == "ekf":
-        from ._kernels.ekf import compiled_forward_pass
-
-        return compiled_forward_pass(apr, valid, rpr, options, keep_priors)
-    from ._kernels.lie import pose_inputs
+        return backend.vector_forward(apr, valid, rpr, options, keep_priors)
     from .ukf import UnscentedSE3Filter
 
     def make_filter():
         return UnscentedSE3Filter(gate=options.gate, reinit_after=options.reinit_after)
 
-    return forward_pass(make_filter, *pose_inputs(*apr), valid, *pose_inputs(*rpr))
+    return forward_pass(make_filter, *backend.pose_inputs(*apr), valid, *backend.pose_inputs(*rpr))
 
 
-def _prediction_jacobians(rpr):
+def _prediction_jacobians(rpr, backend):
     """F_k = Ad(U_k^-1) (B, N, 6, 6) as the smoother indexes them (F[:, 0] unused)."""
-    return _motion_terms(rpr)[0]
+    return _motion_terms(rpr, backend)[0]
 
 
-def _motion_terms(rpr):
+def _motion_terms(rpr, backend):
     """F_k = Ad(U_k^-1) and the motions' covariances Q_k, (B, N, 6, 6) each, as the smoother indexes them
     (index 0 unused)."""
-    from ._kernels.lie import adjoint_inverse, pose_inputs
-
-    U, Q = pose_inputs(*rpr)
+    U, Q = backend.pose_inputs(*rpr)
     first = np.broadcast_to(np.eye(6), (U.shape[0], 1, 6, 6))
-    return np.concatenate((first, adjoint_inverse(U)), axis=1), np.concatenate((first, Q), axis=1)
+    return np.concatenate((first, backend.adjoint_inverse(U)), axis=1), np.concatenate((first, Q), axis=1)
 
 
-def _smoothed(forward, rpr):
+def _smoothed(forward, rpr, backend):
     """The forward pass with X, P replaced by the RTS smoother's."""
-    from ._kernels.smoother import rts_smooth
-
-    F, Q = _motion_terms(rpr)
-    Xs, Ps = rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
+    F, Q = _motion_terms(rpr, backend)
+    Xs, Ps = backend.rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
     return forward._replace(X=Xs, P=Ps)
 
 
-def _backfill(forward, rpr):
+def _backfill(forward, rpr, backend):
     """Dead-reckon frames before each sequence's first APR backwards: X_k = X_{k+1} U_k^-1, in place."""
-    from ._kernels.lie import pose_inputs
-
     X, P, start = forward.X, forward.P, forward.start
     for b in np.flatnonzero(start > 0):
-        U, Q = pose_inputs(rpr.pose[b : b + 1, : start[b]], rpr.var[b : b + 1, : start[b]])
+        U, Q = backend.pose_inputs(rpr.pose[b : b + 1, : start[b]], rpr.var[b : b + 1, : start[b]])
         for k in range(start[b] - 1, -1, -1):
             Ad = _se3.adjoint(U[0, k])
             X[b, k] = X[b, k + 1] @ _se3.inverse(U[0, k])
@@ -182,39 +174,35 @@ def _trajectories(batch, is_batch, forward: ForwardPass, noise=None):
     return out if is_batch else out[0]
 
 
-def _learned_scales(apr, valid, rpr, options, prior_ratio=(1.0, 1.0), previous=None):
+def _learned_scales(apr, valid, rpr, options, backend, prior_ratio=(1.0, 1.0), previous=None):
     """EM (vkfpos_filter.noise.estimate_scales) on unscaled batch-major inputs, from options' factors."""
-    from ._kernels.lie import pose_inputs
 
     def forward(apr_scale, rpr_scale, run_options):
-        return _forward(_rescaled(apr, apr_scale), valid, _rescaled(rpr, rpr_scale), run_options, True)
+        return _forward(_rescaled(apr, apr_scale), valid, _rescaled(rpr, rpr_scale), run_options, True, backend)
 
     def smoothed(passed, rpr_scale):
-        return _smoothed(passed, _rescaled(rpr, rpr_scale))
+        return _smoothed(passed, _rescaled(rpr, rpr_scale), backend)
 
-    inputs = (*pose_inputs(*apr), valid, *pose_inputs(*rpr))
-    return _em_scales(forward, smoothed, inputs, _prediction_jacobians(rpr), options, prior_ratio, previous)
+    inputs = (*backend.pose_inputs(*apr), valid, *backend.pose_inputs(*rpr))
+    F = _prediction_jacobians(rpr, backend)
+    return _em_scales(forward, smoothed, inputs, F, options, prior_ratio, previous)
 
 
-def _learned_tangent_scales(Z, R, valid, U, Q, options, prior_ratio=(1.0, 1.0), previous=None):
+def _learned_tangent_scales(Z, R, valid, U, Q, options, backend, prior_ratio=(1.0, 1.0), previous=None):
     """:func:`_learned_scales` on unscaled tangent inputs (B, N, ...) of any covariance structure, as
     :class:`vkfpos_filter.ekf.EKF` takes them (sequences that start at their first frame)."""
-    from ._kernels.ekf import tangent_forward
-    from ._kernels.lie import adjoint_inverse
-    from ._kernels.smoother import rts_smooth
     from .noise import scale_blocks
 
     first = np.broadcast_to(np.eye(6), (U.shape[0], 1, 6, 6))
-    F = np.concatenate((first, adjoint_inverse(U)), axis=1)
+    F = np.concatenate((first, backend.adjoint_inverse(U)), axis=1)
     Q_padded = np.concatenate((first, Q), axis=1)
 
     def forward(apr_scale, rpr_scale, run_options):
-        reinit_after = -1 if run_options.reinit_after is None else int(run_options.reinit_after)
-        return tangent_forward(Z, scale_blocks(R, apr_scale), valid, U, scale_blocks(Q, rpr_scale),
-                               run_options.threshold, reinit_after, int(run_options.iterations))  # fmt: skip
+        return backend.tangent_forward(Z, scale_blocks(R, apr_scale), valid, U, scale_blocks(Q, rpr_scale), run_options)
 
     def smoothed(passed, rpr_scale):
-        Xs, Ps = rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, scale_blocks(Q_padded, rpr_scale))
+        Q_scaled = scale_blocks(Q_padded, rpr_scale)
+        Xs, Ps = backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, Q_scaled)
         return passed._replace(X=Xs, P=Ps)
 
     return _em_scales(forward, smoothed, (Z, R, valid, U, Q), F, options, prior_ratio, previous)
@@ -263,7 +251,7 @@ def learn_noise(predictions: PredictionsBatch, options: FilterOptions | None = N
     options = _options(options, changes)
     batch, _ = _as_batch(predictions)
     apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
-    return _learned_scales(apr, valid, rpr, options)
+    return _learned_scales(apr, valid, rpr, options, choose())
 
 
 def _refit_frames(N):
@@ -279,9 +267,9 @@ def _prefix(inputs, n):
     return _Inputs(np.ascontiguousarray(inputs.pose[:, :n]), np.ascontiguousarray(inputs.var[:, :n]))
 
 
-def _refit_scales(apr, valid, rpr, options, current, scales):
+def _refit_scales(apr, valid, rpr, options, backend, current, scales):
     """One refit of the causal adaptive filter on the frames before it (unscaled inputs)."""
-    return _learned_scales(apr, valid, rpr, options, *_refit_priors(current, scales))
+    return _learned_scales(apr, valid, rpr, options, backend, *_refit_priors(current, scales))
 
 
 def _refit_priors(current: tuple, scales: NoiseScales | None) -> tuple[tuple, NoiseScales | None]:
@@ -302,7 +290,7 @@ def _learned_motion(Z, R, valid, dt, options):
     return fit, _scaled_blocks(R, fit.apr)
 
 
-def _adaptive_forward(apr, valid, rpr, options):
+def _adaptive_forward(apr, valid, rpr, options, backend):
     """The causal adaptive filter on unscaled inputs: (ForwardPass, NoiseScales or None).
 
     Frames before the first refit frame use ``options``' factors; frames from refit frame c on (to the
@@ -317,13 +305,13 @@ def _adaptive_forward(apr, valid, rpr, options):
     pieces = []
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=False):
         if lo > 0 and valid[:, :lo].any(axis=1).all():
-            scales = _refit_scales(_prefix(apr, lo), valid[:, :lo], _prefix(rpr, lo - 1), options,
+            scales = _refit_scales(_prefix(apr, lo), valid[:, :lo], _prefix(rpr, lo - 1), options, backend,
                                    (apr_scale, rpr_scale), scales)  # fmt: skip
             apr_scale, rpr_scale = scales.apr, scales.rpr
         run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale)
         forward = _forward(
             _rescaled(_prefix(apr, hi), apr_scale), valid[:, :hi], _rescaled(_prefix(rpr, hi - 1), rpr_scale),
-            run_options, False,
+            run_options, False, backend,
         )  # fmt: skip
         pieces.append([a[:, lo:hi] for a in forward[:4]])
     X, P, nis, accepted = (np.concatenate(parts, axis=1) for parts in zip(*pieces, strict=True))
@@ -338,23 +326,23 @@ def _run(predictions, options, *, smooth):
     chunk = max(1, WORKING_MEMORY // (_WORKING_BYTES_PER_STEP[smooth] * len(batch[0])))
     if options.noise == "fixed" and len(batch) > chunk:  # independent sequences: in chunks
         return [tr for i in range(0, len(batch), chunk) for tr in _run(batch[i : i + chunk], options, smooth=smooth)]
-    scales = None
+    scales, backend = None, choose()
     if options.noise == "fixed":
         apr, valid, rpr = _vector_inputs(batch, options.apr_scale, options.rpr_scale)
-        forward = _forward(apr, valid, rpr, options, keep_priors=smooth)
+        forward = _forward(apr, valid, rpr, options, smooth, backend)
     else:
         apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
         if smooth:
-            scales = _learned_scales(apr, valid, rpr, options)
+            scales = _learned_scales(apr, valid, rpr, options, backend)
             apr, rpr = _rescaled(apr, scales.apr), _rescaled(rpr, scales.rpr)
             learned = options.with_changes(apr_scale=scales.apr, rpr_scale=scales.rpr)
-            forward = _forward(apr, valid, rpr, learned, keep_priors=True)
+            forward = _forward(apr, valid, rpr, learned, True, backend)
         else:
-            forward, scales = _adaptive_forward(apr, valid, rpr, options)
+            forward, scales = _adaptive_forward(apr, valid, rpr, options, backend)
             rpr = _rescaled(rpr, options.rpr_scale if scales is None else scales.rpr)  # for the back-fill
     if smooth:
-        forward = _smoothed(forward, rpr)
-    _backfill(forward, rpr)
+        forward = _smoothed(forward, rpr, backend)
+    _backfill(forward, rpr, backend)
     return _trajectories(batch, is_batch, forward, scales)
 
 
@@ -492,8 +480,9 @@ def dead_reckoning(
     apr, valid, rpr = _vector_inputs(batch, 1.0, options.rpr_scale)
     first_only = np.zeros_like(valid)
     first_only[np.arange(valid.shape[0]), np.argmax(valid, axis=1)] = True
-    forward = _forward(apr, first_only, rpr, FilterOptions(gate=None, reinit_after=None), keep_priors=False)
-    _backfill(forward, rpr)
+    backend = choose()
+    forward = _forward(apr, first_only, rpr, FilterOptions(gate=None, reinit_after=None), False, backend)
+    _backfill(forward, rpr, backend)
     trajectories = _trajectories(batch, True, forward)
     for p, trajectory in zip(batch, trajectories, strict=True):
         if not p.has_variances:

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from . import fusion
+from ._backends import choose
 from .errors import InputError
 from .gaussian import variance_scale
 from .onnx_models import Decoder, preprocess, same_preprocessing
@@ -316,11 +317,12 @@ class Localizer:
         )  # fmt: skip
         if self.models.has_rpr:
             apr, valid, rpr = fusion._vector_inputs([prefix], 1.0, 1.0)
-            self._noise = fusion._refit_scales(apr, valid, rpr, self.options, self._scales, self._noise)
+            backend = choose()
+            self._noise = fusion._refit_scales(apr, valid, rpr, self.options, backend, self._scales, self._noise)
             self._scales = (self._noise.apr, self._noise.rpr)
             run = self.options.with_changes(apr_scale=self._noise.apr, rpr_scale=self._noise.rpr)
             forward = fusion._forward(fusion._rescaled(apr, self._noise.apr), valid,
-                                      fusion._rescaled(rpr, self._noise.rpr), run, False)  # fmt: skip
+                                      fusion._rescaled(rpr, self._noise.rpr), run, False, backend)  # fmt: skip
             self._state = (np.ascontiguousarray(forward.X[0, -1]), np.ascontiguousarray(forward.P[0, -1]))
             accepted = forward.accepted[0]
         else:

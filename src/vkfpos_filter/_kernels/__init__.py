@@ -24,14 +24,16 @@ import os
 
 
 def cold():
-    """Whether the filter and smoother kernels have no compiled copy in numba's cache yet (their first
-    use then compiles them, about 15 s on two cores). False where the cache cannot be told."""
+    """Whether the filter and smoother kernels have no compiled copy yet, in this process or in numba's
+    cache (their first use then compiles them, about 14 s on two cores). False where the cache cannot be
+    told."""
     from .ekf import _forward_into
     from .smoother import _rts_backward
 
     try:
         return any(
-            not os.path.exists(kernel._cache._cache_file._index_path) for kernel in (_forward_into, _rts_backward)
+            not kernel.signatures and not os.path.exists(kernel._cache._cache_file._index_path)
+            for kernel in (_forward_into, _rts_backward)
         )
     except AttributeError:  # another numba's cache layout: say nothing
         return False

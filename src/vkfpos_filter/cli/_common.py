@@ -128,11 +128,12 @@ def refuse_overwrites(inputs, outputs):
 
 
 def announce_compilation():
-    """One line on stderr before the first run compiles the filter kernels (then cached)."""
+    """Print one line on stderr when the filter kernels are about to compile (then cached), once."""
     import sys
 
-    from .._kernels import cold
+    from .. import _backends
 
-    if cold():
-        message = "compiling the filter kernels once, when the filter first runs (15-30 s; later runs load them)"
-        print(message, file=sys.stderr)
+    def announce():
+        print("compiling the filter kernels once (about 15 s; later runs load them)", file=sys.stderr, flush=True)
+
+    _backends.ANNOUNCE = announce

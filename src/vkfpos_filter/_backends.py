@@ -1,0 +1,181 @@
+"""The two implementations of the sequence loops, and which one a call runs.
+
+Each compiled kernel (:mod:`vkfpos_filter._kernels`) mirrors a numpy reference and is tested against
+it to 1e-10 (``tests/test_kernels.py``). numba compiles the kernels the first time they run, about
+14 s on two cores, and caches them for later processes; the references take about 0.5 ms a
+sequence-step forward and 0.4 ms a frame smoothed. So while the kernels have no compiled copy, a
+process runs the references until they have done NUMPY_BUDGET sequence-steps of forward passes and
+smoothing (about 2 s), and the kernels from there on: a first demo, a test or a short recording never
+waits for the compiler, and a longer job pays at most those 2 s more than compiling straight away (the
+ski-rental rule). The results agree to 1e-10 either way.
+
+The environment variable ``VKFPOS_KERNELS`` = ``compiled`` or ``numpy`` forces one of them (``auto``,
+the default, chooses as above).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from .errors import InputError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from .options import FilterOptions
+
+__all__ = ["Backend", "choose", "compiled_backend", "numpy_backend", "NUMPY_BUDGET", "CHOICES", "ANNOUNCE"]
+
+#: Sequence-steps of forward passes and smoothing that a call runs in numpy while the kernels are not
+#: compiled (about 2 s; compiling takes 14 s).
+NUMPY_BUDGET = 4000
+#: Values of VKFPOS_KERNELS.
+CHOICES = ("auto", "compiled", "numpy")
+#: Called with no arguments just before a call compiles the kernels (the command line prints a line).
+ANNOUNCE: Callable[[], None] | None = None
+
+
+class Backend(NamedTuple):
+    """One implementation of the loops that :mod:`vkfpos_filter.fusion` runs, all batch-major (B, ...).
+
+    Attributes
+    ----------
+    name : {"compiled", "numpy", "auto"}
+        "auto": numpy, then compiled (see the module's docstring).
+    pose_inputs : callable
+        (pose (B, M, 6), variances (B, M, 2 | 6)) -> poses (B, M, 4, 4), tangent covariances (B, M, 6, 6).
+    adjoint_inverse : callable
+        Poses (B, M, 4, 4) -> Ad(U^-1) (B, M, 6, 6).
+    vector_forward : callable
+        (apr, valid, rpr, options, keep_priors) -> ForwardPass, on the pose vectors and scaled variances
+        of vkfpos_filter.fusion's _Inputs (priors None unless kept).
+    tangent_forward : callable
+        (Z, R, valid, U, Q, options) -> ForwardPass with the priors, on tangent inputs of any covariance
+        structure.
+    rts_smooth : callable
+        :func:`vkfpos_filter.smoother.rts_smooth`.
+    """
+
+    name: str
+    pose_inputs: Callable
+    adjoint_inverse: Callable
+    vector_forward: Callable
+    tangent_forward: Callable
+    rts_smooth: Callable
+
+
+def _reinit_after(options: FilterOptions) -> int:
+    return -1 if options.reinit_after is None else int(options.reinit_after)
+
+
+def compiled_backend() -> Backend:
+    from ._kernels.ekf import compiled_forward_pass, tangent_forward
+    from ._kernels.lie import adjoint_inverse, pose_inputs
+    from ._kernels.smoother import rts_smooth
+
+    def tangent(Z, R, valid, U, Q, options):
+        return tangent_forward(Z, R, valid, U, Q, options.threshold, _reinit_after(options), int(options.iterations))
+
+    return Backend("compiled", pose_inputs, adjoint_inverse, compiled_forward_pass, tangent, rts_smooth)
+
+
+def _numpy_pose_inputs(pose, variances):
+    from . import _se3
+    from .gaussian import tangent_covariance
+
+    per_axis = np.repeat(variances, 3, axis=-1) if variances.shape[-1] == 2 else variances
+    return _se3.from_pose_vector(pose), tangent_covariance(pose, per_axis[..., :, None] * np.eye(6))
+
+
+def _numpy_adjoint_inverse(U):
+    from . import _se3
+
+    return _se3.adjoint(_se3.inverse(U))
+
+
+def _numpy_tangent_forward(Z, R, valid, U, Q, options):
+    from .ekf import EKF
+    from .forward import forward_pass
+
+    def make_filter():
+        return EKF(gate=options.gate, reinit_after=options.reinit_after, iterations=options.iterations)
+
+    return forward_pass(make_filter, Z, R, valid, U, Q)
+
+
+def _numpy_vector_forward(apr, valid, rpr, options, keep_priors):
+    passed = _numpy_tangent_forward(*_numpy_pose_inputs(*apr), valid, *_numpy_pose_inputs(*rpr), options)
+    return passed if keep_priors else passed._replace(X_prior=None, P_prior=None)
+
+
+def numpy_backend() -> Backend:
+    from .smoother import rts_smooth
+
+    return Backend("numpy", _numpy_pose_inputs, _numpy_adjoint_inverse, _numpy_vector_forward,
+                   _numpy_tangent_forward, rts_smooth)  # fmt: skip
+
+
+def _forced() -> str:
+    choice = os.environ.get("VKFPOS_KERNELS", "auto").strip().lower() or "auto"
+    if choice not in CHOICES:
+        raise InputError(f"VKFPOS_KERNELS={choice!r}: expected one of {', '.join(CHOICES)}")
+    return choice
+
+
+def _steps(a, matrix_axes=2):
+    """Sequence-steps of a batch-major array (B, N, ...) with ``matrix_axes`` trailing axes per step."""
+    return int(np.prod(a.shape[: a.ndim - matrix_axes]))
+
+
+#: This process's state: sequence-steps the numpy references may still run while the kernels are cold,
+#: and whether ANNOUNCE was called.
+_process = {"numpy_left": NUMPY_BUDGET, "announced": False}
+
+
+def _compiled_now() -> Backend:
+    """The kernels, with ANNOUNCE called first if they are about to compile (once a process)."""
+    from ._kernels import cold
+
+    if ANNOUNCE is not None and not _process["announced"] and cold():
+        _process["announced"] = True
+        ANNOUNCE()
+    return compiled_backend()
+
+
+def _tiered() -> Backend:
+    """The numpy references while this process has budget left (:data:`NUMPY_BUDGET`), then the kernels;
+    the Lie maps of the inputs stay in numpy (vectorized there)."""
+    numpy = numpy_backend()
+
+    def pick(steps):
+        if steps <= _process["numpy_left"]:
+            _process["numpy_left"] -= steps
+            return numpy
+        _process["numpy_left"] = 0
+        return _compiled_now()
+
+    def vector_forward(apr, valid, rpr, options, keep_priors):
+        return pick(valid.size).vector_forward(apr, valid, rpr, options, keep_priors)
+
+    def tangent_forward(Z, R, valid, U, Q, options):
+        return pick(valid.size).tangent_forward(Z, R, valid, U, Q, options)
+
+    def rts_smooth(X, P, X_prior, P_prior, F, Q):
+        return pick(_steps(X)).rts_smooth(X, P, X_prior, P_prior, F, Q)
+
+    return Backend("auto", numpy.pose_inputs, numpy.adjoint_inverse, vector_forward, tangent_forward, rts_smooth)
+
+
+def choose() -> Backend:
+    """The implementation for one call of the sequence functions (see the module's docstring)."""
+    choice = _forced()
+    if choice == "numpy":
+        return numpy_backend()
+    from ._kernels import cold
+
+    if choice == "compiled" or not cold() or not _process["numpy_left"]:
+        return _compiled_now()
+    return _tiered()
