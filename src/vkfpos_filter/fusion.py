@@ -2,9 +2,10 @@
 
 The functions here take :class:`~vkfpos_filter.predictions.Predictions` (one, or a list of equally long
 ones that then run as one batch) and :class:`~vkfpos_filter.options.FilterOptions`, run the forward pass
-(:mod:`vkfpos_filter.forward`: the compiled EKF, or the UKF) and, for smoothing, the RTS pass
-(:mod:`vkfpos_filter.smoother`) backward. The network covariances are converted into the tangent space
-inside the compiled step (:mod:`vkfpos_filter.gaussian` is the reference).
+(:mod:`vkfpos_filter.forward`: the EKF, compiled or its numpy reference as :mod:`vkfpos_filter._backends`
+chooses, or the UKF) and, for smoothing, the RTS pass (:mod:`vkfpos_filter.smoother`) backward. The
+network covariances are converted into the tangent space inside the compiled step
+(:mod:`vkfpos_filter.gaussian` is the reference).
 
 Each sequence starts at its first frame with an absolute measurement; frames before it are
 dead-reckoned backwards from there through the RPR.
