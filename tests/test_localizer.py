@@ -193,3 +193,27 @@ def test_recorded_frames_run_with_spinning_threads_and_live_ones_with_sleeping_o
     spinning.clear()
     load_models(DEMO_MODELS)
     assert spinning == [False] * 3  # the library's default: a live loop's
+
+
+def test_a_warmed_up_localizer_steps_as_a_fresh_one_and_the_camera_says_when_it_compiles(
+    demo, video, tmp_path, capsys, monkeypatch
+):
+    from vkfpos_filter.cli import main
+
+    models, sequence = demo
+    fresh = _steps(Localizer(models, noise="fixed", lag=3), sequence, range(20))
+    warmed = Localizer(models, noise="fixed", lag=3)
+    warmed.warm_up(sequence.read_image(50))
+    assert len(warmed) == 0 and not warmed.needs_compiling()
+    for a, b in zip(fresh, _steps(warmed, sequence, range(20)), strict=True):
+        assert np.array_equal(a.pose, b.pose) and np.array_equal(a.cov, b.cov)
+        assert (a.lagged is None) == (b.lagged is None)
+        assert a.lagged is None or np.array_equal(a.lagged.pose, b.lagged.pose)
+    for compiling in (True, False):
+        monkeypatch.setattr(Localizer, "needs_compiling", lambda self, answer=compiling: answer)
+        out = tmp_path / f"compiling-{compiling}.tum"
+        assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(video), "-o", str(out), "--max-frames", "5",
+                     "--noise", "fixed"]) == 0  # fmt: skip
+        assert ("compiling the live filter kernels once" in capsys.readouterr().err) == compiling
+        lines = out.read_text().splitlines()[1:]
+        assert len(lines) == 5 and float(lines[0].split()[0]) == 0.0  # a video's first frame is not lost to the warm-up

@@ -142,6 +142,28 @@ class Localizer:
     def __len__(self):
         return len(self._frames["timestamps"])
 
+    def needs_compiling(self) -> bool:
+        """Whether the kernels a step runs have no compiled copy yet (:meth:`warm_up` then compiles them)."""
+        from . import _kernels
+        from ._kernels.decoding import decode_row_into
+
+        if self._rpr is not None:
+            from ._kernels.ekf import ekf_step_into
+            from ._kernels.smoother import window_into
+
+            return _kernels.cold((ekf_step_into, decode_row_into) + ((window_into,) if self.lag else ()))
+        from ._kernels.lie import pose_inputs
+
+        return _kernels.cold((pose_inputs, decode_row_into))
+
+    def warm_up(self, image: np.ndarray) -> None:
+        """Step ``image`` (RGB uint8, (H, W, 3)) as two frames, then forget them (:meth:`reset`): the kernels
+        a step runs are compiled or loaded now, not at the first real frame (see :meth:`needs_compiling`)."""
+        self.reset()
+        self.step(image, 0.0)
+        self.step(image, 1.0)
+        self.reset()
+
     def step(self, image: np.ndarray, timestamp: float) -> Estimate:
         """Localize one RGB uint8 image (H, W, 3) taken at ``timestamp`` (s): the frame's :class:`Estimate`."""
         t = float(timestamp)

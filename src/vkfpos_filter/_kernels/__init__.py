@@ -23,17 +23,16 @@ kernel mirrors a numpy reference, named in its docstring, and has a parity test 
 import os
 
 
-def cold():
-    """Whether the filter and smoother kernels have no compiled copy yet, in this process or in numba's
-    cache (their first use then compiles them, about 14 s on two cores). False where the cache cannot be
-    told."""
-    from .ekf import _forward_into
-    from .smoother import _rts_backward
+def cold(kernels=None):
+    """Whether some of ``kernels`` (numba dispatchers; by default the filter's and the smoother's) have no
+    compiled copy yet, in this process or in numba's cache (their first use then compiles them: about
+    14 s on two cores for those two). False where the cache cannot be told."""
+    if kernels is None:
+        from .ekf import _forward_into
+        from .smoother import _rts_backward
 
+        kernels = (_forward_into, _rts_backward)
     try:
-        return any(
-            not kernel.signatures and not os.path.exists(kernel._cache._cache_file._index_path)
-            for kernel in (_forward_into, _rts_backward)
-        )
+        return any(not k.signatures and not os.path.exists(k._cache._cache_file._index_path) for k in kernels)
     except AttributeError:  # another numba's cache layout: say nothing
         return False

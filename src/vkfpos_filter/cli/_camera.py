@@ -76,6 +76,8 @@ def open_source(source):
 
 def run_camera(args, options):
     """Localize until the source ends, --max-frames, or Ctrl-C; one flushed TUM line per estimate."""
+    import sys
+
     import cv2
 
     from .. import se3
@@ -96,8 +98,15 @@ def run_camera(args, options):
         out.write("# timestamp tx ty tz qx qy qz qw\n")
         out.flush()
         try:
+            pending = reader.take()
+            if pending is not None:  # compile or load the kernels before the first frame is timed
+                if localizer.needs_compiling():
+                    print("compiling the live filter kernels once (about 10 s; later runs load them)",
+                          file=sys.stderr, flush=True)  # fmt: skip
+                localizer.warm_up(cv2.cvtColor(pending[0], cv2.COLOR_BGR2RGB))
+                pending = None if live else pending  # a live source's first frame is stale by now
             while args.max_frames is None or frames < args.max_frames:
-                frame = reader.take()
+                frame, pending = pending or reader.take(), None
                 if frame is None:
                     break
                 image, stamp = frame
