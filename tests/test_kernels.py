@@ -1,5 +1,5 @@
 """Every compiled kernel equals its numpy reference: the Lie maps, the conversions, the EKF forward pass
-(step by step and under the sequence policy) and the RTS smoother."""
+(step by step and under the sequence policy), the RTS smoother and the learned noise's E-step."""
 
 import numpy as np
 import pytest
@@ -9,6 +9,7 @@ from vkfpos_filter import se3
 from vkfpos_filter._kernels import ekf as ekf_kernels
 from vkfpos_filter._kernels import lie as lie_kernels
 from vkfpos_filter._kernels import memory
+from vkfpos_filter._kernels import noise as noise_kernels
 from vkfpos_filter._kernels import smoother as smoother_kernels
 from vkfpos_filter.ekf import EKF, gate_threshold
 from vkfpos_filter.forward import forward_pass
@@ -182,6 +183,30 @@ def test_rts_kernel_matches_the_numpy_smoother():
     assert np.abs(Xc - Xs).max() <= 1e-10
     assert np.abs(Pc - Ps).max() <= 1e-10
     assert np.abs(Xs - X).max() > 1e-3  # smoothing moved the poses
+
+
+def test_the_e_step_kernels_match_the_numpy_e_step():
+    from vkfpos_filter import noise
+
+    rng = np.random.default_rng(8)
+    apr_pose, apr_var, valid, rpr_pose, rpr_var = _policy_inputs(rng, 3, 60)
+    Z, R = lie_kernels.pose_inputs(apr_pose, apr_var)
+    U, Q = lie_kernels.pose_inputs(rpr_pose, rpr_var)
+    threshold = gate_threshold(0.99)
+    passed = ekf_kernels.tangent_forward(Z, R, valid, U, Q, threshold, 2, 1)
+    first = np.broadcast_to(np.eye(6), (3, 1, 6, 6))
+    F = np.concatenate((first, lie_kernels.adjoint_inverse(U)), axis=1)
+    Xs, Ps = rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, np.concatenate((first, Q), axis=1))
+    smoothed = (passed.X, Xs, Ps, passed.X_prior, passed.P, passed.P_prior, F)
+    C = noise.cross_covariances(*smoothed)
+    assert np.abs(noise_kernels.cross_covariances(*smoothed) - C).max() <= 1e-10 * np.abs(C).max()
+    for ours, theirs in zip(noise_kernels.residual_ratios(Z, R, U, Q, Xs, Ps, C),
+                            noise.residual_ratios(Z, R, U, Q, Xs, Ps, C), strict=True):  # fmt: skip
+        assert ours.shape == theirs.shape and np.abs(ours - theirs).max() <= 1e-10 * np.abs(theirs).max()
+    assert np.isnan(passed.nis).any() and (~passed.accepted & valid).any()  # frames without and rejected
+    for gate in (threshold, np.inf):
+        ours, theirs = noise_kernels.log_likelihood(passed, Z, R, gate), noise.log_likelihood(passed, Z, R, gate)
+        assert abs(ours - theirs) <= 1e-10 * abs(theirs)
 
 
 def test_the_fixed_lag_window_kernel_matches_the_numpy_smoother_over_each_window():

@@ -57,6 +57,8 @@ class Backend(NamedTuple):
         structure.
     rts_smooth : callable
         :func:`vkfpos_filter.smoother.rts_smooth`.
+    cross_covariances, residual_ratios, log_likelihood : callable
+        The E-step of the learned noise (:mod:`vkfpos_filter.noise`).
     """
 
     name: str
@@ -65,6 +67,9 @@ class Backend(NamedTuple):
     vector_forward: Callable
     tangent_forward: Callable
     rts_smooth: Callable
+    cross_covariances: Callable
+    residual_ratios: Callable
+    log_likelihood: Callable
 
 
 def _reinit_after(options: FilterOptions) -> int:
@@ -72,6 +77,7 @@ def _reinit_after(options: FilterOptions) -> int:
 
 
 def compiled_backend() -> Backend:
+    from ._kernels import noise
     from ._kernels.ekf import compiled_forward_pass, tangent_forward
     from ._kernels.lie import adjoint_inverse, pose_inputs
     from ._kernels.smoother import rts_smooth
@@ -79,7 +85,8 @@ def compiled_backend() -> Backend:
     def tangent(Z, R, valid, U, Q, options):
         return tangent_forward(Z, R, valid, U, Q, options.threshold, _reinit_after(options), int(options.iterations))
 
-    return Backend("compiled", pose_inputs, adjoint_inverse, compiled_forward_pass, tangent, rts_smooth)
+    return Backend("compiled", pose_inputs, adjoint_inverse, compiled_forward_pass, tangent, rts_smooth,
+                   noise.cross_covariances, noise.residual_ratios, noise.log_likelihood)  # fmt: skip
 
 
 def _numpy_pose_inputs(pose, variances):
@@ -112,10 +119,12 @@ def _numpy_vector_forward(apr, valid, rpr, options, keep_priors):
 
 
 def numpy_backend() -> Backend:
+    from . import noise
     from .smoother import rts_smooth
 
     return Backend("numpy", _numpy_pose_inputs, _numpy_adjoint_inverse, _numpy_vector_forward,
-                   _numpy_tangent_forward, rts_smooth)  # fmt: skip
+                   _numpy_tangent_forward, rts_smooth, noise.cross_covariances, noise.residual_ratios,
+                   noise.log_likelihood)  # fmt: skip
 
 
 def _forced() -> str:
@@ -166,7 +175,20 @@ def _tiered() -> Backend:
     def rts_smooth(X, P, X_prior, P_prior, F, Q):
         return pick(_steps(X)).rts_smooth(X, P, X_prior, P_prior, F, Q)
 
-    return Backend("auto", numpy.pose_inputs, numpy.adjoint_inverse, vector_forward, tangent_forward, rts_smooth)
+    def e_step():  # vectorized in numpy (microseconds a frame there): costs no budget
+        return numpy if _process["numpy_left"] else compiled_backend()
+
+    def cross_covariances(*args):
+        return e_step().cross_covariances(*args)
+
+    def residual_ratios(*args):
+        return e_step().residual_ratios(*args)
+
+    def log_likelihood(*args):
+        return e_step().log_likelihood(*args)
+
+    return Backend("auto", numpy.pose_inputs, numpy.adjoint_inverse, vector_forward, tangent_forward, rts_smooth,
+                   cross_covariances, residual_ratios, log_likelihood)  # fmt: skip
 
 
 def choose() -> Backend:

@@ -186,7 +186,7 @@ def _learned_scales(apr, valid, rpr, options, backend, prior_ratio=(1.0, 1.0), p
 
     inputs = (*backend.pose_inputs(*apr), valid, *backend.pose_inputs(*rpr))
     F = _prediction_jacobians(rpr, backend)
-    return _em_scales(forward, smoothed, inputs, F, options, prior_ratio, previous)
+    return _em_scales(forward, smoothed, inputs, F, options, prior_ratio, previous, backend)
 
 
 def _learned_tangent_scales(Z, R, valid, U, Q, options, backend, prior_ratio=(1.0, 1.0), previous=None):
@@ -206,14 +206,14 @@ def _learned_tangent_scales(Z, R, valid, U, Q, options, backend, prior_ratio=(1.
         Xs, Ps = backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, Q_scaled)
         return passed._replace(X=Xs, P=Ps)
 
-    return _em_scales(forward, smoothed, (Z, R, valid, U, Q), F, options, prior_ratio, previous)
+    return _em_scales(forward, smoothed, (Z, R, valid, U, Q), F, options, prior_ratio, previous, backend)
 
 
-def _em_scales(forward, smoothed, inputs, F, options, prior_ratio, previous):
+def _em_scales(forward, smoothed, inputs, F, options, prior_ratio, previous, backend):
     """vkfpos_filter.noise.learn_scales over ``forward(apr_scale, rpr_scale, options)`` (a ForwardPass with
     priors) and ``smoothed(passed, rpr_scale)`` (that pass with the smoothed states), for the tangent
-    ``inputs`` (Z, R, valid, U, Q) and prediction Jacobians F (B, N, 6, 6)."""
-    from .noise import cross_covariances, learn_scales
+    ``inputs`` (Z, R, valid, U, Q) and prediction Jacobians F (B, N, 6, 6), with the E-step of ``backend``."""
+    from .noise import learn_scales
 
     def run_smoother(apr_scale, rpr_scale, gated):
         run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale, estimator="ekf")
@@ -221,14 +221,15 @@ def _em_scales(forward, smoothed, inputs, F, options, prior_ratio, previous):
             run_options = run_options.with_changes(gate=None, reinit_after=None)
         passed = forward(apr_scale, rpr_scale, run_options)
         smooth = smoothed(passed, rpr_scale)
-        C = cross_covariances(passed.X, smooth.X, smooth.P, passed.X_prior, passed.P, passed.P_prior, F)
+        C = backend.cross_covariances(passed.X, smooth.X, smooth.P, passed.X_prior, passed.P, passed.P_prior, F)
         return passed, smooth.X, smooth.P, C
 
     start = np.argmax(inputs[2], axis=1)
     fallback = (options.apr_scale, options.rpr_scale)
     return learn_scales(
         run_smoother, inputs, start, options.threshold, prior_ratio=prior_ratio, fallback=fallback,
-        previous=previous, iterations=options.em_iterations,
+        previous=previous, iterations=options.em_iterations, ratios=backend.residual_ratios,
+        likelihood=backend.log_likelihood,
     )  # fmt: skip
 
 

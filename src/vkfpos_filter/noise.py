@@ -343,7 +343,7 @@ def scale_blocks(C: FloatArray, scale: ArrayLike) -> FloatArray:
 def estimate_scales(
     run_smoother: Callable, inputs: tuple, threshold: float, *, prior_ratio: tuple = (1.0, 1.0),
     apr_fixed: tuple | None = None, start: NoiseScales | None = None, iterations: int = DEFAULT_EM_ITERATIONS,
-    tol: float = EM_TOL,
+    tol: float = EM_TOL, ratios: Callable = residual_ratios, likelihood: Callable = log_likelihood,
 ) -> NoiseScales:  # fmt: skip
     """MAP-EM for the four block factors (module notes), from several starts, accelerated by SQUAREM.
 
@@ -382,6 +382,9 @@ def estimate_scales(
         At most this many EM steps (E-step and M-step) in all.
     tol : float
         Stop when every factor changes by less than this fraction in one EM step.
+    ratios, likelihood : callable
+        :func:`residual_ratios` and :func:`log_likelihood`, or their compiled mirrors
+        (:mod:`vkfpos_filter._kernels.noise`).
 
     Returns
     -------
@@ -400,7 +403,7 @@ def estimate_scales(
         calls += 1
         theta = np.exp(log_theta)
         forward, Xs, Ps, C = run_smoother(tuple(theta[:2]), tuple(theta[2:]), gated)
-        apr, rpr = residual_ratios(Z, R, U, Q, Xs, Ps, C)
+        apr, rpr = ratios(Z, R, U, Q, Xs, Ps, C)
         kept = valid & forward.accepted
         if not gated:
             robust = np.concatenate((_robust_mean(apr, kept), _robust_mean(rpr, steps) if N > 1 else theta[2:]))
@@ -408,7 +411,7 @@ def estimate_scales(
             return np.clip(robust, np.exp(-_LOG_BOUND), np.exp(_LOG_BOUND)), None
         new_apr = _map_log_factors(apr, kept, mu[:2]) if apr_fixed is None else log_theta[:2]
         new_rpr = _map_log_factors(rpr, steps, mu[2:]) if N > 1 else log_theta[2:]
-        posterior = log_likelihood(forward, Z, scale_blocks(R, theta[:2]), threshold) + _log_prior(log_theta, mu)
+        posterior = likelihood(forward, Z, scale_blocks(R, theta[:2]), threshold) + _log_prior(log_theta, mu)
         fitted = np.clip(np.concatenate((new_apr, new_rpr)), -_LOG_BOUND, _LOG_BOUND)
         if not (np.isfinite(fitted).all() and np.isfinite(posterior)):  # a pass that broke down: stay
             return log_theta, -np.inf
@@ -453,7 +456,7 @@ def estimate_scales(
 def learn_scales(
     run_smoother: Callable, inputs: tuple, start: np.ndarray, threshold: float, *, prior_ratio: tuple = (1.0, 1.0),
     fallback: tuple = ((1.0, 1.0), (1.0, 1.0)), previous: NoiseScales | None = None,
-    iterations: int = DEFAULT_EM_ITERATIONS,
+    iterations: int = DEFAULT_EM_ITERATIONS, ratios: Callable = residual_ratios, likelihood: Callable = log_likelihood,
 ) -> NoiseScales:  # fmt: skip
     """The factors of the networks' covariances, learned from the predictions alone.
 
@@ -474,7 +477,7 @@ def learn_scales(
 
     Parameters
     ----------
-    run_smoother, inputs, threshold, prior_ratio, iterations
+    run_smoother, inputs, threshold, prior_ratio, iterations, ratios, likelihood
         As :func:`estimate_scales`.
     start : ndarray of int, shape (B,)
         Each sequence's first frame with an APR.
@@ -499,14 +502,14 @@ def learn_scales(
         apr_fixed = tuple(map(float, a * (1.0 + correlation.phi) / (1.0 - correlation.phi)))
     scales = estimate_scales(
         run_smoother, inputs, threshold, prior_ratio=prior_ratio, apr_fixed=apr_fixed, start=previous,
-        iterations=iterations,
+        iterations=iterations, ratios=ratios, likelihood=likelihood,
     )  # fmt: skip
     prior = tuple(float(a_b * r_b) for a_b, r_b in zip(scales.apr, prior_ratio, strict=True))
 
-    def likelihood(rpr):
+    def likelihood_with(rpr):
         forward = run_smoother(scales.apr, rpr, True)[0]
-        return log_likelihood(forward, Z, scale_blocks(R, scales.apr), threshold)
+        return likelihood(forward, Z, scale_blocks(R, scales.apr), threshold)
 
-    if likelihood(scales.rpr) - likelihood(prior) < _LR_THRESHOLD:
+    if likelihood_with(scales.rpr) - likelihood_with(prior) < _LR_THRESHOLD:
         scales = scales._replace(rpr=prior)
     return scales._replace(apr_correlation=phi)

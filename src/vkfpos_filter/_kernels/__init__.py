@@ -13,6 +13,8 @@ kernel mirrors a numpy reference, named in its docstring, and has a parity test 
   :mod:`vkfpos_filter.forward`;
 - :mod:`.smoother`: the recursions of :mod:`vkfpos_filter.smoother`, and the fixed-lag window of
   :class:`vkfpos_filter.localizer.Localizer`;
+- :mod:`.noise`: the E-step of :mod:`vkfpos_filter.noise` (lag-one covariances, residual ratios, the
+  log-likelihood);
 - :mod:`.constant_velocity`: the constant-velocity EKF of :mod:`vkfpos_filter.constant_velocity` (an
   APR alone);
 - :mod:`.decoding`: one row of :class:`vkfpos_filter.onnx_models.Decoder` (the Localizer's frames).
