@@ -77,6 +77,7 @@ def _reinit_after(options: FilterOptions) -> int:
 
 
 def compiled_backend() -> Backend:
+    """The numba kernels (compiled on their first call, then cached)."""
     from ._kernels import noise
     from ._kernels.ekf import compiled_forward_pass, tangent_forward
     from ._kernels.lie import adjoint_inverse, pose_inputs
@@ -119,6 +120,7 @@ def _numpy_vector_forward(apr, valid, rpr, options, keep_priors):
 
 
 def numpy_backend() -> Backend:
+    """The numpy references the kernels are tested against."""
     from . import noise
     from .smoother import rts_smooth
 
