@@ -6,6 +6,7 @@ import onnx
 
 from vkfpos_filter.cli import main
 from vkfpos_filter.datasets.synthetic import write_dataset
+from vkfpos_filter.fusion import smooth_sequence
 from vkfpos_filter.predictions import load_predictions
 from vkfpos_filter.trajectory_io import read_trajectory
 
@@ -168,3 +169,21 @@ def test_annotate_reads_the_log_variance_layout_from_the_outputs(tmp_path, capsy
         meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
         assert meta["vkfpos.log_var"] == layout
         assert main(["inspect", str(out)]) == 0
+
+
+def test_run_smooths_only_what_it_writes_or_compares(tmp_path, monkeypatch):
+    from vkfpos_filter import methods
+
+    data = write_dataset(tmp_path / "data", frames=6, sequences=1, seed=3, size=(32, 24), progress=False)
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for image in sorted((data / "seq-01").glob("*.color.png")):
+        (folder / image.name).write_bytes(image.read_bytes())  # the frames without their poses
+    models = build.full_set(tmp_path / "models")
+    asked = []
+    monkeypatch.setitem(methods._RUN, "smoother", lambda p, options: asked.append(1) or smooth_sequence(p, options))
+    for source, mode, smooths in ((folder, "filter", False), (folder, "smooth", True), (data, "filter", True)):
+        asked.clear()
+        out = tmp_path / f"{source.name}-{mode}.tum"
+        assert main(["run", "--models", str(models), str(source), "-o", str(out), "--mode", mode, "--quiet"]) == 0
+        assert bool(asked) == smooths and len(read_trajectory(out)) == 6

@@ -111,8 +111,10 @@ def _run_offline(args):
     for k, sequence in enumerate(sequences):
         p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable, progress=not args.quiet)
         skipped = int((~p.apr_valid).sum())
-        trajectories = run_methods(p, options, ("single_shot", "ekf", "smoother") if len(p) > 1 else ("single_shot",))
         chosen = {"single": "single_shot", "filter": "ekf", "smooth": "smoother"}[args.mode]
+        smoothed = chosen == "smoother" or sequence.poses is not None  # written, or compared with the truth
+        methods = ("single_shot", "ekf") + (("smoother",) if smoothed else ()) if len(p) > 1 else ("single_shot",)
+        trajectories = run_methods(p, options, methods)
         result = trajectories.get(chosen, trajectories["single_shot"])
         write_trajectory(outputs[k], result, "tum")
         if prediction_paths:
