@@ -10,7 +10,9 @@ waits for the compiler, and a longer job pays at most those 2 s more than compil
 ski-rental rule). The results agree to 1e-10 either way.
 
 The environment variable ``VKFPOS_KERNELS`` = ``compiled`` or ``numpy`` forces one of them (``auto``,
-the default, chooses as above).
+the default, chooses as above). The constant-velocity prior (an APR alone) and the steps of
+:class:`vkfpos_filter.localizer.Localizer` always run compiled (``Localizer.warm_up`` compiles them before
+a live loop starts).
 """
 
 from __future__ import annotations

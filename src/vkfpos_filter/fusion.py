@@ -242,8 +242,8 @@ def learn_noise(predictions: PredictionsBatch, options: FilterOptions | None = N
         A list is one batch: the factors are shared by all its sequences (one network, one scene).
     options, **changes
         As :func:`filter_sequence`; the gate is used and the scales are the fallback (see
-        :func:`vkfpos_filter.noise.learn_scales`). EM runs on the compiled EKF and RTS smoother whatever
-        the estimator.
+        :func:`vkfpos_filter.noise.learn_scales`). EM runs on the EKF and the RTS smoother whatever the
+        estimator.
 
     Returns
     -------
