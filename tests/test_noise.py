@@ -250,3 +250,19 @@ def test_the_adaptive_ekf_class_takes_one_update_a_frame():
         f.update(np.eye(4), 0.01 * np.eye(6))
     with pytest.raises(InputError, match="noise model"):
         EKF(noise="vb")
+
+
+def test_a_sequence_whose_only_apr_is_its_last_frame_learns_quietly():
+    import warnings
+
+    t, T = handheld_trajectory(60, seed=1)
+    p = simulate_predictions(t, T, seed=2)
+    only_last = np.zeros(len(p), bool)
+    only_last[-1] = True
+    q = dataclasses.replace(p, apr_valid=only_last)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "mean of empty slice" from the robust first step
+        filtered, smoothed = filter_sequence(q, noise="adaptive"), smooth_sequence(q, noise="adaptive")
+    for trajectory in (filtered, smoothed):
+        assert np.isfinite(trajectory.poses).all() and np.isfinite(trajectory.covs).all()
+        assert np.allclose(trajectory.poses[-1], se3.from_pose_vector(p.apr_pose[-1]))  # back-filled from it

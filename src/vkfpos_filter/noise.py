@@ -308,7 +308,10 @@ def apr_correlation(Z: FloatArray, R: FloatArray, valid: np.ndarray, U: FloatArr
 
 
 def _robust_mean(ratios, mask):
-    """Per-block median of the ratios over the masked entries, over the chi-square(3) median/mean: (2,)."""
+    """Per-block median of the ratios over the masked entries, over the chi-square(3) median/mean: (2,);
+    NaN where nothing is masked in."""
+    if not mask.any():
+        return np.full(2, np.nan)
     return np.array([np.median(ratios[..., b][mask]) / _CHI2_3_MEDIAN_OVER_MEAN for b in range(2)])
 
 
