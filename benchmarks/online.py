@@ -6,7 +6,8 @@ Per frame with the shipped demo models (128x96): the whole step, and inside the 
 in onnxruntime and in preprocessing (timed around those calls); the overhead is the step less that time
 (the filter, the output decoding, the checks, the bookkeeping), median and p99, for lag 0 and lag 30,
 also without the output decoding (timed apart)
-(fixed noise: the adaptive refits at frames 40, 80, 160, ... are reported apart). End to end: frames
+(fixed noise: the adaptive refits at frames 40, 80, 160, ... are reported apart, in the step and on a
+thread). End to end: frames
 per second of `vkfpos run --camera VIDEO` on a rendered video, whole process included, against the
 offline `vkfpos run` on the same frames as a folder of images.
 """
@@ -89,14 +90,21 @@ def main():
     for lag in (0, 30):
         row = overheads(models, images, sequence.timestamps, lag)
         print(f"| {lag} | {row[0]:.2f} | {row[1]:.2f} | " + " | ".join(f"{v:.0f}" for v in row[2:]) + " |")
-    adaptive = Localizer(models, noise="adaptive")
-    refits = []
-    for i, image in enumerate(images):
-        began = time.perf_counter()
-        adaptive.step(image, sequence.timestamps[i])
-        if i in (40, 80, 160, 320):
-            refits.append(f"frame {i}: {1e3 * (time.perf_counter() - began):.0f} ms")
-    print(f"\nadaptive refits (the step at the refit frame): {', '.join(refits)}")
+    for background in (False, True):
+        adaptive = Localizer(models, noise="adaptive", background_refits=background)
+        adaptive.warm_up(images[0])
+        refits, steps = [], []
+        for i, image in enumerate(images):
+            began = time.perf_counter()
+            adaptive.step(image, sequence.timestamps[i])
+            steps.append(time.perf_counter() - began)
+            if i in (40, 80, 160, 320):
+                refits.append(f"frame {i}: {1e3 * steps[-1]:.1f} ms")
+        how = "on a thread (background_refits=True)" if background else "in the step"
+        print(
+            f"\nadaptive refits {how}, the step at the refit frame: {', '.join(refits)}; every step: max "
+            f"{1e3 * max(steps):.1f} ms, p99 {1e3 * np.percentile(steps, 99):.2f} ms"
+        )
     with tempfile.TemporaryDirectory() as scratch:
         video, folder = Path(scratch) / "room.avi", Path(scratch) / "images"
         folder.mkdir()

@@ -217,3 +217,60 @@ def test_a_warmed_up_localizer_steps_as_a_fresh_one_and_the_camera_says_when_it_
         assert ("compiling the live filter kernels once" in capsys.readouterr().err) == compiling
         lines = out.read_text().splitlines()[1:]
         assert len(lines) == 5 and float(lines[0].split()[0]) == 0.0  # a video's first frame is not lost to the warm-up
+
+
+def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_exactly(demo, monkeypatch):
+    import threading
+
+    models, sequence = demo
+    done = threading.Event()
+    learn = Localizer._learn
+
+    def changed(self, *args):  # the demo networks' noise is not identified: make the refit move the factors
+        learned = learn(self, *args)
+        return learned._replace(apr=tuple(3.0 * np.asarray(learned.apr)))
+
+    def slow(self, *args):  # ... and end only when the test says so
+        assert done.wait(60)
+        return changed(self, *args)
+
+    def run(background, at=None):
+        localizer = Localizer(models, noise="adaptive", background_refits=background)
+        poses, seconds = [], []
+        for i in range(80):  # one refit, at frame 40
+            if i == at:
+                done.set()
+                localizer._pending.result()  # finished before this frame arrives: taken up there
+            began = time.perf_counter()
+            poses.append(localizer.step(sequence.read_image(i), sequence.timestamps[i]).pose)
+            seconds.append(time.perf_counter() - began)
+        return np.stack(poses), seconds, localizer.predictions()
+
+    monkeypatch.setattr(Localizer, "_learn", changed)
+    in_step, _, p = run(False)
+    monkeypatch.setattr(Localizer, "_learn", slow)
+    poses, seconds, _ = run(True, at=51)
+    assert seconds[40] < 5.0  # the refit frame did not wait for the refit
+    before = filter_sequence(p, noise="fixed")  # the factors before the refit
+    assert np.abs(poses[:51] - before.poses[:51]).max() <= 1e-9  # meanwhile, the factors before
+    assert np.abs(poses[51:] - in_step[51:]).max() <= 1e-9  # from frame 51 on, as refitting in step
+    assert np.abs(in_step[51:] - before.poses[51:]).max() > 1e-4  # the refit did change the estimates
+
+
+def test_live_sources_refit_in_the_background_and_files_in_step(video, tmp_path, monkeypatch):
+    from vkfpos_filter import localizer
+    from vkfpos_filter.cli import _camera, main
+
+    made = []
+
+    def recording(*args, **kwargs):
+        made.append(kwargs["background_refits"])
+        return Localizer(*args, **kwargs)
+
+    monkeypatch.setattr(localizer, "Localizer", recording)
+    opened = _camera.open_source
+    for live in (False, True):
+        monkeypatch.setattr(_camera, "open_source", lambda source, live=live: (opened(source)[0], live))
+        assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(video), "-o", str(tmp_path / "o.tum"),
+                     "--max-frames", "3"]) == 0  # fmt: skip
+    assert made == [False, True]

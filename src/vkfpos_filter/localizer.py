@@ -4,7 +4,9 @@
 kept for the RPR) and advances the same filter as :func:`vkfpos_filter.fusion.filter_sequence`: the
 compiled EKF step, or the constant-velocity prior for an APR alone, with the same options and noise
 modes (``noise="adaptive"`` refits at the same frames, on the frames seen so far). Given the same
-network outputs, ``step`` over a sequence gives the offline filter's poses (to 1e-9).
+network outputs, ``step`` over a sequence gives the offline filter's poses (to 1e-9); with
+``background_refits`` it does so from the frame that takes each refit up on (the ones while it runs
+keep the factors before).
 
 With ``lag=L`` each step also returns the smoothed estimate of the frame L back (``Estimate.lagged``):
 the RTS smoother run backwards over the last L + 1 frames only, which is exactly what the smoother over
@@ -89,10 +91,21 @@ class Localizer:
         As for :func:`vkfpos_filter.fusion.filter_sequence`; ``**changes`` change fields of it.
     lag : int
         Also return the smoothed estimate of the frame this many frames back (0: none).
+    background_refits : bool
+        With ``noise="adaptive"``: learn each refit on a thread while frames go on arriving, and take it up
+        at the first frame after it is done (or, waiting, at the next refit frame), instead of stopping the
+        step at the refit frame for it (about 0.25 s at frame 1280 where EM has work to do). The frames in
+        between are estimated with the factors before; from the one that takes it up the estimates equal
+        the offline filter's again.
     """
 
-    def __init__(self, models: Models, options: FilterOptions | None = None, *, lag: int = 0, **changes) -> None:
+    def __init__(
+        self, models: Models, options: FilterOptions | None = None, *, lag: int = 0, background_refits: bool = False,
+        **changes,
+    ) -> None:  # fmt: skip
         self.models = models
+        self.background_refits = bool(background_refits)
+        self._worker = None  # the refit thread (a ThreadPoolExecutor), made at the first background refit
         self.options = fusion._options(options, changes)
         if int(lag) != lag or lag < 0:
             raise InputError(f"`lag` must be a whole number >= 0, got {lag!r}")
@@ -136,6 +149,7 @@ class Localizer:
         self._noise = None
         self._acceleration = tuple(self.options.acceleration)
         self._refits = fusion._refit_frames(2**62)
+        self._pending = None  # a background refit's Future
         self._factors: dict[str, tuple] = {}
         self._prior = {network: np.asarray(PRIOR_LOG_VAR[network], float) for network in ("apr", "rpr")}
 
@@ -173,6 +187,9 @@ class Localizer:
                              if times else f"timestamp {timestamp!r} must be finite")  # fmt: skip
         self._observe(image, t)
         k = len(self) - 1
+        if self._pending is not None and (self._pending.done() or k in self._refits[:1]):
+            learned, self._pending = self._pending.result(), None  # (waits only if the next refit is due)
+            self._adopt(learned)
         if k in self._refits[:1] and self.options.noise == "adaptive":
             self._refit(k)
         return self._ekf_step(k) if self._rpr is not None else self._cv_step(k)
@@ -328,38 +345,65 @@ class Localizer:
     # adaptive noise: the offline filter's causal refits
 
     def _refit(self, k):
-        """At refit frame k: learn on frames 0 .. k - 1 as the offline causal filter does, then re-filter them
-        with what was learned, so that frame k continues from the same state as offline."""
+        """At refit frame k: learn on frames 0 .. k - 1 as the offline causal filter does (on a thread with
+        ``background_refits``, taken up at a later frame by :meth:`_adopt`; here otherwise)."""
         self._refits.pop(0)
+        learn = (self._learn, self._prefix(k), self._scales, self._noise)
+        if not self.background_refits:
+            self._adopt(learn[0](*learn[1:]))
+            return
+        if self._worker is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vkfpos-refit")
+        self._pending = self._worker.submit(*learn)
+
+    def _prefix(self, k):
+        """Frames 0 .. k - 1 as Predictions (copies: a refit thread reads them while frames arrive)."""
         p = self.predictions()
-        prefix = Predictions(
+        return Predictions(
             p.timestamps[:k], p.apr_pose[:k], None if p.apr_log_var is None else p.apr_log_var[:k],
             None if p.rpr_pose is None else p.rpr_pose[: k - 1],
             None if p.rpr_log_var is None else p.rpr_log_var[: k - 1], source="Localizer",
         )  # fmt: skip
+
+    def _learn(self, prefix, scales, previous):
+        """What a refit learns on ``prefix`` from the factors ``scales`` and the fit ``previous``: NoiseScales
+        (with an RPR) or (MotionNoise, the APR's factors on top of the options')."""
         if self.models.has_rpr:
             apr, valid, rpr = fusion._vector_inputs([prefix], 1.0, 1.0)
-            backend = choose()
-            self._noise = fusion._refit_scales(apr, valid, rpr, self.options, backend, self._scales, self._noise)
-            self._scales = (self._noise.apr, self._noise.rpr)
-            run = self.options.with_changes(apr_scale=self._noise.apr, rpr_scale=self._noise.rpr)
-            forward = fusion._forward(fusion._rescaled(apr, self._noise.apr), valid,
-                                      fusion._rescaled(rpr, self._noise.rpr), run, False, backend)  # fmt: skip
+            return fusion._refit_scales(apr, valid, rpr, self.options, choose(), scales, previous)
+        from ._kernels.lie import pose_inputs
+
+        apr, valid, _ = fusion._vector_inputs([prefix], self.options.apr_scale, None)
+        noise, _ = fusion._learned_motion(*pose_inputs(*apr), valid, np.diff(prefix.timestamps)[None], self.options)
+        return noise, tuple(variance_scale(self.options.apr_scale)[[0, 3]] * np.asarray(noise.apr))
+
+    def _adopt(self, learned):
+        """Take up what a refit learned: re-filter every frame before this one with it, so that this frame
+        continues from the state the offline filter has there."""
+        p = self._prefix(len(self) - 1)
+        if self.models.has_rpr:
+            self._noise = learned
+            self._scales = (learned.apr, learned.rpr)
+            apr, valid, rpr = fusion._vector_inputs([p], 1.0, 1.0)
+            run = self.options.with_changes(apr_scale=learned.apr, rpr_scale=learned.rpr)
+            forward = fusion._forward(fusion._rescaled(apr, learned.apr), valid, fusion._rescaled(rpr, learned.rpr),
+                                      run, False, choose())  # fmt: skip
             self._state = (np.ascontiguousarray(forward.X[0, -1]), np.ascontiguousarray(forward.P[0, -1]))
             accepted = forward.accepted[0]
         else:
             from ._kernels.constant_velocity import cv_forward
             from ._kernels.lie import pose_inputs
 
-            apr, valid, _ = fusion._vector_inputs([prefix], self.options.apr_scale, None)
+            noise, apr_factors = learned
+            apr, valid, _ = fusion._vector_inputs([p], self.options.apr_scale, None)
             Z, R = pose_inputs(*apr)
-            dt = np.diff(prefix.timestamps)[None]
-            noise, R = fusion._learned_motion(Z, R, valid, dt, self.options)
-            given = variance_scale(self.options.apr_scale)[[0, 3]]
             self._acceleration = noise.acceleration
-            self._scales = (tuple(given * np.asarray(noise.apr)), self._scales[1])  # on top of the options'
+            self._scales = (apr_factors, self._scales[1])
             run = {"threshold": self._threshold, "reinit_after": self.options.reinit_after}
-            forward = cv_forward(Z, R, valid, dt, noise.acceleration, **run)
+            forward = cv_forward(Z, fusion._scaled_blocks(R, noise.apr), valid, np.diff(p.timestamps)[None],
+                                 noise.acceleration, **run)  # fmt: skip
             self._state = (forward.X[:, -1], forward.v[:, -1], forward.P[:, -1])
             accepted = forward.accepted[0]
         trailing = len(accepted) - 1 - int(np.flatnonzero(accepted)[-1])  # rejected updates since the last one

@@ -29,7 +29,7 @@ def cross_covariances(X, Xs, Ps, X_prior, P, P_prior, F):
     return C.reshape(X.shape[:-3] + (N - 1, 6, 6))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cross_covariances_into(X, Xs, Ps, X_prior, P, P_prior, F, C):
     """C_k = Ps_{k+1} A_k^T, A_k = Jr(d_k) G_k Jr^-1(Delta_k), G_k = P_k F_{k+1}^T (P^-_{k+1})^-1 (the
     smoother's gain, :func:`vkfpos_filter.smoother.gains`), over (B, N, ...) arrays, into C (B, N - 1, 6, 6)."""
@@ -96,7 +96,7 @@ def _block_ratios_into(E, C, out):
         out[i] = trace / 3.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _residual_ratios_into(Z, R, U, Q, Xs, Ps, C, apr, rpr):
     """The APR's and the RPR's block ratios of the expected squared residuals (module equations of
     vkfpos_filter.noise) over (B, N, ...) arrays, into apr (B, N, 2) and rpr (B, N - 1, 2)."""
@@ -144,7 +144,7 @@ def log_likelihood(forward, Z, R, threshold):
     return float(_log_likelihood(*(np.ascontiguousarray(a, dtype=np.float64) for a in arrays), float(threshold)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _log_likelihood(nis, X_prior, P_prior, Z, R, threshold):
     """-1/2 sum_k (min(NIS_k, threshold) + log det S_k) over the frames with a finite NIS, (B, N, ...) arrays."""
     m4, m6, v6, m3 = np.empty((2, 4, 4)), np.empty((4, 6, 6)), np.empty((2, 6)), np.empty((4, 3, 3))

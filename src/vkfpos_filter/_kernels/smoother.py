@@ -34,7 +34,7 @@ def rts_smooth(X, P, X_prior, P_prior, F, Q):
     return Xs.reshape(X.shape), Ps.reshape(P.shape)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rts_backward(X, P, X_prior_inv, G, F, Q):
     """:func:`backward_into` over batch-major (B, N, ...) arrays: the smoothed (Xs, Ps)."""
     Xs, Ps = np.empty_like(X), np.empty_like(P)

@@ -86,7 +86,7 @@ def run_camera(args, options):
 
     models = load_models(args.models, provider=args.provider)
     reader, live = open_source(args.camera)
-    localizer = Localizer(models, options, lag=args.lag)
+    localizer = Localizer(models, options, lag=args.lag, background_refits=live)  # a live loop does not stop
     latencies, frames, interrupted = [], 0, False
     start = None
 
