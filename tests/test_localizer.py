@@ -201,11 +201,11 @@ def test_a_warmed_up_localizer_steps_as_a_fresh_one_and_the_camera_says_when_it_
     from vkfpos_filter.cli import main
 
     models, sequence = demo
-    fresh = _steps(Localizer(models, noise="fixed", lag=3), sequence, range(20))
-    warmed = Localizer(models, noise="fixed", lag=3)
+    fresh = _steps(Localizer(models, noise="adaptive", lag=3), sequence, range(45))  # a refit at frame 40
+    warmed = Localizer(models, noise="adaptive", lag=3)
     warmed.warm_up(sequence.read_image(50))
     assert len(warmed) == 0 and not warmed.needs_compiling()
-    for a, b in zip(fresh, _steps(warmed, sequence, range(20)), strict=True):
+    for a, b in zip(fresh, _steps(warmed, sequence, range(45)), strict=True):
         assert np.array_equal(a.pose, b.pose) and np.array_equal(a.cov, b.cov)
         assert (a.lagged is None) == (b.lagged is None)
         assert a.lagged is None or np.array_equal(a.lagged.pose, b.lagged.pose)

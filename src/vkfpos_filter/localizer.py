@@ -171,11 +171,15 @@ class Localizer:
         return _kernels.cold((pose_inputs, decode_row_into))
 
     def warm_up(self, image: np.ndarray) -> None:
-        """Step ``image`` (RGB uint8, (H, W, 3)) as two frames, then forget them (:meth:`reset`): the kernels
-        a step runs are compiled or loaded now, not at the first real frame (see :meth:`needs_compiling`)."""
+        """Step ``image`` (RGB uint8, (H, W, 3)) as three frames and, with ``noise="adaptive"``, learn on them
+        as a refit does; then forget them (:meth:`reset`). The kernels a step and a refit run are compiled or
+        loaded now, not at the first real frame (see :meth:`needs_compiling`) or the first refit (about
+        0.1 s)."""
         self.reset()
-        self.step(image, 0.0)
-        self.step(image, 1.0)
+        for t in range(3):
+            self.step(image, float(t))
+        if self.options.noise == "adaptive":
+            self._learn(self._prefix(3), self._scales, self._noise)
         self.reset()
 
     def step(self, image: np.ndarray, timestamp: float) -> Estimate:
