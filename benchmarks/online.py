@@ -1,15 +1,15 @@
 """Online localization: what `Localizer.step` costs beyond the networks, and `vkfpos run --camera` end to end.
 
-Run: python benchmarks/online.py [--frames N]
+Run: python benchmarks/online.py [--frames N] [--paced-frames N] [--data ../shared/data/trajectories]
 
 Per frame with the shipped demo models (128x96): the whole step, and inside the same step the time spent
 in onnxruntime and in preprocessing (timed around those calls); the overhead is the step less that time
 (the filter, the output decoding, the checks, the bookkeeping), median and p99, for lag 0 and lag 30,
-also without the output decoding (timed apart)
-(fixed noise: the adaptive refits at frames 40, 80, 160, ... are reported apart, in the step and on a
-thread). End to end: frames
-per second of `vkfpos run --camera VIDEO` on a rendered video, whole process included, against the
-offline `vkfpos run` on the same frames as a folder of images.
+also without the output decoding (timed apart) (fixed noise: the adaptive refits at frames 40, 80, 160,
+... are reported apart, in the step and on a thread; then, where EM has work, the Localizer's filter on
+simulated EuRoC V1_02 network outputs at 30 frames/s). End to end: frames per second of `vkfpos run
+--camera VIDEO` on a rendered video, whole process included, against the offline `vkfpos run` on the
+same frames as a folder of images.
 """
 
 import argparse
@@ -71,6 +71,47 @@ def overheads(models, images, times, lag):
             np.median(decoded) * 1e6, np.median(beyond), np.percentile(beyond, 99))  # fmt: skip
 
 
+class SimulatedNetworks(Localizer):
+    """The Localizer's filter fed with simulated network outputs (a Predictions) in place of the networks."""
+
+    def __init__(self, predictions, *args, **kwargs):
+        self.simulated = predictions
+        super().__init__(*args, **kwargs)
+
+    def _observe(self, image, t):
+        k, f, p = len(self), self._frames, self.simulated
+        f["timestamps"].append(t)
+        f["apr_pose"].append(p.apr_pose[k])
+        f["apr_log_var"].append(p.apr_log_var[k])
+        if k > 0:
+            f["rpr_pose"].append(p.rpr_pose[k - 1])
+            f["rpr_log_var"].append(p.rpr_log_var[k - 1])
+
+
+def paced_refits(models, data, frames, rate=30.0):
+    """Step times (ms) at 30 frames/s of the adaptive Localizer on simulated EuRoC V1_02 networks (where EM
+    has work, unlike with the demo networks), refitting in the step and on a thread."""
+    from vkfpos_filter.simulation import simulate_predictions
+    from vkfpos_filter.trajectory_io import read_trajectory
+
+    truth = read_trajectory(data / "V102_groundtruth.csv")
+    keep = slice(0, 7 * frames, 7)  # 1/7 of the 200 Hz ground truth, as benchmarks/adaptive.py
+    p = simulate_predictions(truth.timestamps[keep], truth.poses[keep], apr_sigma=(0.2, 0.05),
+                             rpr_sigma=(0.01, 0.005), seed=1)  # fmt: skip
+    rows = []
+    for background in (False, True):
+        localizer, steps = SimulatedNetworks(p, models, noise="adaptive", background_refits=background), []
+        for k in range(len(p)):
+            began = time.perf_counter()
+            localizer.step(None, p.timestamps[k])
+            steps.append(time.perf_counter() - began)
+            time.sleep(max(0.0, 1.0 / rate - steps[-1]))
+        steps = 1e3 * np.asarray(steps)
+        rows.append((background, [steps[k] for k in (40, 160, 640, 1280) if k < len(steps)], steps.max(),
+                     np.percentile(steps, 99), int(np.sum(steps > 1e3 / rate))))  # fmt: skip
+    return rows
+
+
 def frames_per_second(command, frames):
     began = time.perf_counter()
     subprocess.run(command, check=True, capture_output=True)
@@ -80,6 +121,9 @@ def frames_per_second(command, frames):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)
+    parser.add_argument("--paced-frames", type=int, default=1300, help="frames of the paced refit part (0: skip)")
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
+    parser.add_argument("--data", type=Path, default=shared, help="the shared trajectories (the paced refit part)")
     args = parser.parse_args()
     models = load_models(DEMO_MODELS)
     sequence = demo_sequence(args.frames, seed=31, size=(128, 96))
@@ -105,6 +149,13 @@ def main():
             f"\nadaptive refits {how}, the step at the refit frame: {', '.join(refits)}; every step: max "
             f"{1e3 * max(steps):.1f} ms, p99 {1e3 * np.percentile(steps, 99):.2f} ms"
         )
+    if args.paced_frames and (args.data / "V102_groundtruth.csv").is_file():
+        print(f"\nadaptive Localizer at 30 frames/s on simulated EuRoC V1_02 networks, {args.paced_frames} frames:\n")
+        print("| refits | step at frames 40 / 160 / 640 / 1280 (ms) | longest step (ms) | p99 (ms) | over 33 ms |")
+        print("|---|---|---:|---:|---:|")
+        for background, at, longest, p99, late in paced_refits(models, args.data, args.paced_frames):
+            where = "on a thread" if background else "in the step"
+            print(f"| {where} | {' / '.join(f'{v:.1f}' for v in at)} | {longest:.1f} | {p99:.2f} | {late} |")
     with tempfile.TemporaryDirectory() as scratch:
         video, folder = Path(scratch) / "room.avi", Path(scratch) / "images"
         folder.mkdir()

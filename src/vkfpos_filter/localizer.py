@@ -94,9 +94,9 @@ class Localizer:
     background_refits : bool
         With ``noise="adaptive"``: learn each refit on a thread while frames go on arriving, and take it up
         at the first frame after it is done (or, waiting, at the next refit frame), instead of stopping the
-        step at the refit frame for it (about 0.25 s at frame 1280 where EM has work to do). The frames in
-        between are estimated with the factors before; from the one that takes it up the estimates equal
-        the offline filter's again.
+        step at the refit frame for it (0.26 s at frame 1280 where EM has work to do,
+        ``benchmarks/online.py``). The frames in between are estimated with the factors before; from the
+        one that takes it up the estimates equal the offline filter's again.
     """
 
     def __init__(
