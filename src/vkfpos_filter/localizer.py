@@ -352,15 +352,15 @@ class Localizer:
         """At refit frame k: learn on frames 0 .. k - 1 as the offline causal filter does (on a thread with
         ``background_refits``, taken up at a later frame by :meth:`_adopt`; here otherwise)."""
         self._refits.pop(0)
-        learn = (self._learn, self._prefix(k), self._scales, self._noise)
+        inputs = (self._prefix(k), self._scales, self._noise)
         if not self.background_refits:
-            self._adopt(learn[0](*learn[1:]))
+            self._adopt(self._learn(*inputs))
             return
         if self._worker is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vkfpos-refit")
-        self._pending = self._worker.submit(*learn)
+        self._pending = self._worker.submit(self._learn, *inputs)
 
     def _prefix(self, k):
         """Frames 0 .. k - 1 as Predictions (copies: a refit thread reads them while frames arrive)."""
