@@ -274,3 +274,18 @@ def test_live_sources_refit_in_the_background_and_files_in_step(video, tmp_path,
         assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(video), "-o", str(tmp_path / "o.tum"),
                      "--max-frames", "3"]) == 0  # fmt: skip
     assert made == [False, True]
+
+
+def test_an_adaptive_warm_up_compiles_the_refit_kernels_too(demo, monkeypatch):
+    import vkfpos_filter._kernels as kernels
+    from vkfpos_filter import _backends
+
+    models, sequence = demo
+    monkeypatch.setattr(kernels, "cold", lambda given=None: given is None)  # only the filter and smoother passes
+    assert Localizer(models, noise="adaptive").needs_compiling()
+    assert not Localizer(models, noise="fixed").needs_compiling()
+    used, compiled = [], _backends.compiled_backend
+    monkeypatch.setattr(_backends, "compiled_backend", lambda: used.append(1) or compiled())
+    monkeypatch.setattr(_backends, "_process", {"numpy_left": 10**9, "announced": False})  # a cold process's choice
+    Localizer(models, noise="adaptive").warm_up(sequence.read_image(0))
+    assert used  # the refit's EM ran compiled: a live run's first refit has nothing left to compile

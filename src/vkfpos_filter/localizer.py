@@ -157,7 +157,8 @@ class Localizer:
         return len(self._frames["timestamps"])
 
     def needs_compiling(self) -> bool:
-        """Whether the kernels a step runs have no compiled copy yet (:meth:`warm_up` then compiles them)."""
+        """Whether the kernels a step or an adaptive refit runs have no compiled copy yet (:meth:`warm_up`
+        then compiles them)."""
         from . import _kernels
         from ._kernels.decoding import decode_row_into
 
@@ -165,21 +166,24 @@ class Localizer:
             from ._kernels.ekf import ekf_step_into
             from ._kernels.smoother import window_into
 
-            return _kernels.cold((ekf_step_into, decode_row_into) + ((window_into,) if self.lag else ()))
+            refits = self.options.noise == "adaptive" and _kernels.cold()  # the filter and smoother passes
+            return refits or _kernels.cold((ekf_step_into, decode_row_into) + ((window_into,) if self.lag else ()))
         from ._kernels.lie import pose_inputs
 
         return _kernels.cold((pose_inputs, decode_row_into))
 
     def warm_up(self, image: np.ndarray) -> None:
         """Step ``image`` (RGB uint8, (H, W, 3)) as three frames and, with ``noise="adaptive"``, learn on them
-        as a refit does; then forget them (:meth:`reset`). The kernels a step and a refit run are compiled or
-        loaded now, not at the first real frame (see :meth:`needs_compiling`) or the first refit (about
-        0.1 s)."""
+        as a refit does, on the compiled kernels; then forget them (:meth:`reset`). The kernels a step and a
+        refit run are compiled or loaded now (see :meth:`needs_compiling`), not at the first real frame or at
+        a refit in the middle of a live run."""
+        from ._backends import compiled_backend
+
         self.reset()
         for t in range(3):
             self.step(image, float(t))
         if self.options.noise == "adaptive":
-            self._learn(self._prefix(3), self._scales, self._noise)
+            self._learn(self._prefix(3), self._scales, self._noise, compiled_backend())
         self.reset()
 
     def step(self, image: np.ndarray, timestamp: float) -> Estimate:
@@ -371,12 +375,12 @@ class Localizer:
             None if p.rpr_log_var is None else p.rpr_log_var[: k - 1], source="Localizer",
         )  # fmt: skip
 
-    def _learn(self, prefix, scales, previous):
+    def _learn(self, prefix, scales, previous, backend=None):
         """What a refit learns on ``prefix`` from the factors ``scales`` and the fit ``previous``: NoiseScales
         (with an RPR) or (MotionNoise, the APR's factors on top of the options')."""
         if self.models.has_rpr:
             apr, valid, rpr = fusion._vector_inputs([prefix], 1.0, 1.0)
-            return fusion._refit_scales(apr, valid, rpr, self.options, choose(), scales, previous)
+            return fusion._refit_scales(apr, valid, rpr, self.options, backend or choose(), scales, previous)
         from ._kernels.lie import pose_inputs
 
         apr, valid, _ = fusion._vector_inputs([prefix], self.options.apr_scale, None)
