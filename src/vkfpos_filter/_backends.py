@@ -138,11 +138,6 @@ def _forced() -> str:
     return choice
 
 
-def _steps(a, matrix_axes=2):
-    """Sequence-steps of a batch-major array (B, N, ...) with ``matrix_axes`` trailing axes per step."""
-    return int(np.prod(a.shape[: a.ndim - matrix_axes]))
-
-
 #: This process's state: sequence-steps the numpy references may still run while the kernels are cold,
 #: and whether ANNOUNCE was called.
 _process = {"numpy_left": NUMPY_BUDGET, "announced": False}
@@ -177,7 +172,7 @@ def _tiered() -> Backend:
         return pick(valid.size).tangent_forward(Z, R, valid, U, Q, options)
 
     def rts_smooth(X, P, X_prior, P_prior, F, Q):
-        return pick(_steps(X)).rts_smooth(X, P, X_prior, P_prior, F, Q)
+        return pick(int(np.prod(X.shape[:-2]))).rts_smooth(X, P, X_prior, P_prior, F, Q)  # sequences x frames
 
     def e_step():  # vectorized in numpy (microseconds a frame there): costs no budget
         return numpy if _process["numpy_left"] else compiled_backend()
