@@ -93,8 +93,12 @@ def test_quantize_keeps_the_metadata_runs_and_stays_close(setup, capsys, format,
     sequence = open_dataset(data)[0]
     fp32, int8 = (predict(sequence, load_models(m), progress=False) for m in (models, out))
     scale = np.abs(fp32.apr_pose).max()
-    assert np.abs(int8.apr_pose - fp32.apr_pose).max() < 0.05 * scale  # int8 rounding, nothing worse
-    assert np.abs(int8.rpr_pose - fp32.rpr_pose).max() < 0.05 * max(np.abs(fp32.rpr_pose).max(), 1e-3)
+    apr_change = int8.apr_pose - fp32.apr_pose
+    assert np.abs(apr_change).max() < 0.05 * scale  # int8 rounding, nothing worse
+    # both heads are the same linear map, the RPR's of the feature difference: its change is the change of
+    # the two frames' APR outputs and nothing else (a relative bound would depend on the CPU's int8 kernels)
+    rpr_change = int8.rpr_pose - fp32.rpr_pose
+    np.testing.assert_allclose(rpr_change, apr_change[1:] - apr_change[:-1], rtol=0, atol=1e-5 * scale)
     assert main(["run", "--models", str(out), str(data), "-o", str(root / f"q-{format}.tum"), "--quiet"]) == 0
     assert len(read_trajectory(root / f"q-{format}.tum")) == 24
 
