@@ -191,8 +191,8 @@ class Localizer:
         t = float(timestamp)
         times = self._frames["timestamps"]
         if not math.isfinite(t) or (times and t <= times[-1]):
-            raise InputError(f"timestamp {timestamp!r} must be finite and after the previous frame's {times[-1]!r}"
-                             if times else f"timestamp {timestamp!r} must be finite")  # fmt: skip
+            raise InputError(f"timestamp {t!r} must be finite and after the previous frame's {times[-1]!r}"
+                             if times else f"timestamp {t!r} must be finite")  # fmt: skip
         self._observe(image, t)
         k = len(self) - 1
         if self._pending is not None and (self._pending.done() or k in self._refits[:1]):
