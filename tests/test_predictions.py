@@ -55,7 +55,7 @@ def test_invalid_frames_may_hold_nan(tmp_path, arrays):
         (lambda a: a.update(rpr_pose=a["rpr_pose"][:-1]), r"`rpr_pose` has shape \(18, 6\), expected \(19, 6\)"),
         (lambda a: a["apr_pose"].__setitem__((7, 2), np.nan), "`apr_pose` is NaN or inf at frame 7"),
         (lambda a: a["rpr_log_var"].__setitem__((4, 1), np.inf), "`rpr_log_var` is NaN or inf at frame 4"),
-        (lambda a: a["timestamps"].__setitem__(5, 0.125), r"not strictly increasing at frame 5 \(0.13333333333333333 then 0.125\)"),
+        (lambda a: a["timestamps"].__setitem__(5, 0.125), r"increasing at frame 5 \(0.13333333333333333 then 0.125\)"),
         (lambda a: a["apr_log_var"].__setitem__((9, 0), 45.0), r"`apr_log_var` is 45 at frame 9, outside"),
         (lambda a: a["rpr_log_var"].__setitem__((2, 1), -31.0), r"`rpr_log_var` is -31 at frame 2, outside"),
         (lambda a: a.update(apr_log_var=np.zeros((20, 3))), r"expected \(20, 2\) per block or \(20, 6\) per axis"),

@@ -136,3 +136,16 @@ def test_the_trunk_is_the_convolutions_and_what_joins_them_not_what_runs_beside_
     weights = [build._const("w1", np.ones((3, 3, 1, 1))), build._const("w2", np.ones((3, 3, 1, 1)))]
     graph = helper.make_graph(nodes, "g", [image], [out], weights)
     assert trunk_nodes(graph) == ["conv1", "relu1", "pool1", "conv2", "residual"]
+
+
+def test_quantize_warns_where_int8_ran_slower(setup, capsys, monkeypatch):
+    """The timings are the CPU's: a model that int8 slowed down gets a plain warning, a faster one none."""
+    root, models, data = setup
+    timing = {"fp32_ms_per_frame": 1.0, "feature_cosine": 0.99999}
+    report = {"models": {"encoder.onnx": {**timing, "int8_ms_per_frame": 1.25, "speedup": 0.8},
+                         "apr_head.onnx": {**timing, "int8_ms_per_frame": 0.5, "speedup": 2.0}},
+              "apr_change_m": 0.01, "apr_change_deg": 0.1}  # fmt: skip
+    monkeypatch.setattr("vkfpos_filter.quantization.quantize_models", lambda *args, **kwargs: report)
+    assert main(["quantize", str(models), "-o", str(root / "slow"), "--calibration", str(data)]) == 0
+    warnings = [line for line in capsys.readouterr().out.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and warnings[0].startswith("warning: encoder.onnx: int8 ran slower than fp32")

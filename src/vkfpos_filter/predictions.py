@@ -202,7 +202,8 @@ def _validate(p, source):
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.flatnonzero(steps <= 0)[0]) + 1
-        _fail(source, "timestamps", f"is not strictly increasing at frame {k} ({float(t[k - 1])!r} then {float(t[k])!r})")
+        before, after = float(t[k - 1]), float(t[k])
+        _fail(source, "timestamps", f"is not strictly increasing at frame {k} ({before!r} then {after!r})")
     if p.apr_valid is None:
         valid = np.ones(n, bool)
     else:

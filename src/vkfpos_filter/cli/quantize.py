@@ -31,7 +31,7 @@ def add_parser(subparsers):
     )  # fmt: skip
     parser.add_argument(
         "--format", choices=("qoperator", "qdq"), default="qoperator",
-        help="qoperator (default: QLinearConv with asymmetric weights, the fastest on onnxruntime's CPU provider) "
+        help="qoperator (default: QLinearConv with asymmetric weights, the faster form on CPUs with VNNI) "
         "or qdq (QuantizeLinear/DequantizeLinear pairs, symmetric weights: for TensorRT or OpenVINO)",
     )  # fmt: skip
     parser.add_argument("--json", metavar="REPORT.json", help="also write the report as JSON")
@@ -57,6 +57,9 @@ def run(args):
             f"{name}: {entry['fp32_ms_per_frame']:.2f} -> {entry['int8_ms_per_frame']:.2f} ms a frame "
             f"({entry['speedup']:.2f}x){cosine}"
         )
+        if entry["speedup"] < 1.0:
+            print(f"warning: {name}: int8 ran slower than fp32 on this CPU; keep the float model here (int8 pays on "
+                  "larger networks, and most on CPUs with VNNI int8 dot products)")  # fmt: skip
     print(f"APR poses change by {report['apr_change_m']:.4f} m / {report['apr_change_deg']:.3f} deg (medians)")
     if "rpr_change_m" in report:
         print(f"RPR steps change by {report['rpr_change_m']:.5f} m / {report['rpr_change_deg']:.4f} deg (medians; "
