@@ -80,6 +80,11 @@ def test_calibrate_never_suggests_scales_that_hurt(files, capsys):
     assert main(["calibrate", str(files / "persistent.npz"), "--per-block", "--horizon", "1"]) == 0
     out = capsys.readouterr().out
     assert "not suggested" in out and "--apr-scale" not in out
+    assert main(["calibrate", str(files / "persistent.npz"), "--per-block", "--horizon", "1", "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)
+    nees_worse = abs(np.log(fit["filter_nees_after"] / 6)) > abs(np.log(fit["filter_nees_before"] / 6))
+    error_worse = np.any(np.array(fit["filter_error_after"]) > 1.01 * np.array(fit["filter_error_before"]))
+    assert ("mean NEES moves away from 6" in out) == nees_worse and ("median error grows" in out) == error_worse
     assert main(["calibrate", str(files / "persistent.npz"), "--per-block", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["helps"] and min(result["rpr_scale"]) > 5

@@ -50,12 +50,20 @@ class Calibration:
     filter_error_after: tuple
 
     @property
+    def nees_closer(self):
+        """The fitted scales bring the EKF's mean NEES closer to 6 (on the log scale)."""
+        return bool(abs(np.log(self.filter_nees_after / 6.0)) <= abs(np.log(self.filter_nees_before / 6.0)))
+
+    @property
+    def error_kept(self):
+        """No median error of the EKF grows by more than ``ERROR_TOLERANCE`` with the fitted scales."""
+        pairs = zip(self.filter_error_after, self.filter_error_before, strict=True)
+        return all(after <= before * (1.0 + ERROR_TOLERANCE) for after, before in pairs)
+
+    @property
     def helps(self):
         """The fitted scales bring the EKF's mean NEES closer to 6 without a median error 1 % larger."""
-        closer = abs(np.log(self.filter_nees_after / 6.0)) <= abs(np.log(self.filter_nees_before / 6.0))
-        pairs = zip(self.filter_error_after, self.filter_error_before, strict=True)
-        no_worse = all(after <= before * (1.0 + ERROR_TOLERANCE) for after, before in pairs)
-        return bool(closer and no_worse)
+        return self.nees_closer and self.error_kept
 
     def as_dict(self) -> dict:
         def plain(value):

@@ -69,9 +69,12 @@ def run(args):
             f"--rpr-scale {_scale_text(result.rpr_scale)}"
         )
     else:
-        print(
-            "\nnot suggested: with these factors the EKF's NEES moves away from 6 or its median error grows "
-            f"({errors(result.filter_error_before)} -> {errors(result.filter_error_after)}); keep the networks' "
-            "variances or try another --horizon"
-        )
+        worse = [] if result.nees_closer else [
+            f"its mean NEES moves away from 6 ({result.filter_nees_before:.2f} -> {result.filter_nees_after:.2f})"
+        ]  # fmt: skip
+        if not result.error_kept:
+            worse.append(f"its median error grows ({errors(result.filter_error_before)} -> "
+                         f"{errors(result.filter_error_after)})")  # fmt: skip
+        print(f"\nnot suggested: with these factors {' and '.join(worse)}; keep the networks' variances or try "
+              "another --horizon")  # fmt: skip
     return 0
