@@ -285,8 +285,21 @@ def test_an_inference_failure_names_the_model(tmp_path, frames, capsys):
     folder = build.shared_set(tmp_path / "models")
     _static_encoder(folder / "encoder.onnx", ["N", 3, 12, 16], {})
     model = load_models(folder)
-    with pytest.raises(ModelError, match=r"encoder.onnx: inference failed on image \(2, 3, 5, 5\)"):
+    with pytest.raises(ModelError, match=r"encoder.onnx: inference failed on image \(2, 3, 5, 5\)") as raised:
         model.encode(np.zeros((2, 3, 5, 5), np.float32))
+    assert "\n" in str(raised.value)  # onnxruntime's text spans lines: the command line prints it on one
+
+
+def test_an_error_of_several_lines_is_printed_on_one(tmp_path, capsys, monkeypatch):
+    from vkfpos_filter.cli import synth
+
+    def failing(args):
+        raise ModelError("m.onnx: inference failed (Got invalid dimensions\n index: 2 Got: 5 Expected: 12\n)")
+
+    monkeypatch.setattr(synth, "run", failing)
+    assert main(["synth", str(tmp_path / "x")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == "vkfpos synth: error: m.onnx: inference failed (Got invalid dimensions index: 2 Got: 5 Expected: 12 )"
 
 
 def test_an_unexpected_error_is_one_line_and_debug_keeps_the_traceback(tmp_path, capsys, monkeypatch):

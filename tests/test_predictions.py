@@ -84,6 +84,18 @@ def test_not_an_archive(tmp_path):
         load_predictions(tmp_path / "single.npy")
 
 
+def test_pickled_data_is_never_loaded_and_said_so(tmp_path, arrays):
+    """A pickle, or an archive entry of Python objects: refused as such, without numpy's advice to load it
+    unsafely."""
+    np.save(tmp_path / "pickle.npy", np.array([{"timestamps": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(FileFormatError, match="pickled Python objects, which are never loaded") as raised:
+        load_predictions(tmp_path / "pickle.npy")
+    assert "allow_pickle" not in str(raised.value)
+    arrays["timestamps"] = arrays["timestamps"].astype(object)
+    with pytest.raises(FileFormatError, match=r"`timestamps` cannot be read \(it holds pickled Python objects"):
+        load_predictions(_write(tmp_path / "objects.npz", arrays))
+
+
 def test_failed_write_leaves_no_partial_file(tmp_path, arrays, monkeypatch):
     p = Predictions(**arrays)
     target = tmp_path / "out.npz"

@@ -96,6 +96,14 @@ def read_lines(path):
     return text.splitlines()
 
 
+def _reason(error):
+    """Why numpy or zipfile could not read an archive or entry; pickled data is named as such (numpy's own
+    text suggests loading it unsafely)."""
+    if isinstance(error, ValueError) and "pickle" in str(error):
+        return "it holds pickled Python objects, which are never loaded: they could run code"
+    return str(error)
+
+
 def open_npz(path, expected):
     """An open ``.npz`` archive (use it in a ``with``), or a FileFormatError saying ``expected``."""
     try:
@@ -103,7 +111,7 @@ def open_npz(path, expected):
     except FileNotFoundError:
         raise
     except Exception as error:  # zipfile and numpy raise many types on a corrupt archive
-        raise FileFormatError(f"{path}: not a readable .npz archive ({error}); expected {expected}") from error
+        raise FileFormatError(f"{path}: not a readable .npz archive ({_reason(error)}); expected {expected}") from error
     if not hasattr(archive, "files"):
         raise FileFormatError(f"{path}: a single array, expected an .npz archive of {expected}")
     return archive
@@ -115,7 +123,7 @@ def npz_array(archive, key, path, kinds="biuf"):
     try:
         value = archive[key]
     except Exception as error:  # zipfile and numpy raise many types on a corrupt entry
-        raise FileFormatError(f"{path}: `{key}` cannot be read ({error})") from error
+        raise FileFormatError(f"{path}: `{key}` cannot be read ({_reason(error)})") from error
     if value.dtype.kind not in kinds:
         raise FileFormatError(f"{path}: `{key}` must hold real numbers, got dtype {value.dtype}")
     return value

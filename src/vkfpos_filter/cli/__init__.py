@@ -71,7 +71,7 @@ def main(argv=None):
     except (VkfposError, OSError) as error:
         if args.debug:
             raise
-        print(f"vkfpos {args.verb}: error: {error}", file=sys.stderr)
+        print(f"vkfpos {args.verb}: error: {_one_line(error)}", file=sys.stderr)
         return 1
     except MemoryError:
         if args.debug:
@@ -82,13 +82,18 @@ def main(argv=None):
         if args.debug:
             raise
         print(
-            f"vkfpos {args.verb}: internal error: {type(error).__name__}: {error} "
+            f"vkfpos {args.verb}: internal error: {type(error).__name__}: {_one_line(error)} "
             "(run with --debug for the traceback, and please report it)",
             file=sys.stderr,
         )
         return 2
     finally:
         restore_logging()
+
+
+def _one_line(error):
+    """The error's text on one line (onnxruntime's and numpy's messages may span several)."""
+    return " ".join(str(error).split())
 
 
 class _Formatter(logging.Formatter):
