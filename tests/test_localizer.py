@@ -154,6 +154,16 @@ def test_camera_writes_one_flushed_line_per_frame_and_a_complete_file_on_ctrl_c(
     assert "stopped by Ctrl-C" in stdout and "latency per frame: median" in stdout
 
 
+def test_a_camera_that_cannot_open_is_one_line(tmp_path, capfd):
+    """OpenCV's own warnings (written to the stderr descriptor) are held back: the error says it all."""
+    from vkfpos_filter.cli import main
+
+    assert main(["run", "--models", str(DEMO_MODELS), "--camera", "97", "-o", str(tmp_path / "o.tum")]) == 1
+    err = capfd.readouterr().err.strip()
+    assert err.splitlines() == [err] and "--camera 97: OpenCV cannot open it" in err
+    assert not (tmp_path / "o.tum").exists()
+
+
 def test_camera_with_max_frames_and_lag(video, tmp_path, capsys):
     from vkfpos_filter.cli import main
 
@@ -270,7 +280,7 @@ def test_live_sources_refit_in_the_background_and_files_in_step(video, tmp_path,
     monkeypatch.setattr(localizer, "Localizer", recording)
     opened = _camera.open_source
     for live in (False, True):
-        monkeypatch.setattr(_camera, "open_source", lambda source, live=live: (opened(source)[0], live))
+        monkeypatch.setattr(_camera, "open_source", lambda source, quiet, live=live: (opened(source)[0], live))
         assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(video), "-o", str(tmp_path / "o.tum"),
                      "--max-frames", "3"]) == 0  # fmt: skip
     assert made == [False, True]

@@ -60,15 +60,28 @@ class _Sequential:
         return image, stamp
 
 
-def open_source(source):
+def open_source(source, quiet=True):
     """A frame reader for a device index, a device path, a stream URL (newest frame) or a video file (every
-    frame), and whether it is live."""
+    frame), and whether it is live. ``quiet``: OpenCV's and FFmpeg's own log lines while opening are held
+    back (the error says what failed; ``-v`` shows them)."""
+    import os
+
     import cv2
+    from cv2.utils import logging as cv_logging
 
     from ..errors import InputError
 
     live = not Path(source).is_file()
-    capture = cv2.VideoCapture(int(source) if source.isdigit() else source)
+    level, ffmpeg = cv_logging.getLogLevel(), os.environ.get("OPENCV_FFMPEG_LOGLEVEL")
+    if quiet:
+        cv_logging.setLogLevel(cv_logging.LOG_LEVEL_ERROR)
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # FFmpeg's AV_LOG_QUIET, unless the user set one
+    try:
+        capture = cv2.VideoCapture(int(source) if source.isdigit() else source)
+    finally:
+        cv_logging.setLogLevel(level)
+        if ffmpeg is None:
+            os.environ.pop("OPENCV_FFMPEG_LOGLEVEL", None)
     if not capture.isOpened():
         raise InputError(f"--camera {source}: OpenCV cannot open it (a device index, a device path, a video or a URL)")
     return (_Newest(capture) if live else _Sequential(capture)), live
@@ -85,7 +98,7 @@ def run_camera(args, options):
     from ..onnx_models import load_models
 
     models = load_models(args.models, provider=args.provider)
-    reader, live = open_source(args.camera)
+    reader, live = open_source(args.camera, quiet=not args.verbose)
     localizer = Localizer(models, options, lag=args.lag, background_refits=live)  # a live loop does not stop
     latencies, frames, interrupted = [], 0, False
     start = None
