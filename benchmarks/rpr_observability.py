@@ -10,7 +10,8 @@ the motion ``T_{k-1}^-1 T_k`` is recovered by least squares from the instantaneo
 exact depth ``Z`` of every pixel (ray cast) and either the exact image motion (a check of the model) or
 OpenCV's DIS optical flow (the image motion an estimator can measure). The ratio is the RMS error of the
 recovered translation (rotation) over the RMS of the true one, as `models/demo/README.md` reports the
-RPR's: 1 is predicting no motion. A network sees less than this: it has no exact depth.
+RPR's: 1 is predicting no motion. A network sees less than this: it has no exact depth. The shipped
+demo RPR's own ratio on the same 128x96 frames is the last line.
 """
 
 import argparse
@@ -18,8 +19,10 @@ import argparse
 import cv2
 import numpy as np
 
-from vkfpos_filter import se3
+from vkfpos_filter import load_models, predict, se3
+from vkfpos_filter.datasets import Sequence
 from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
+from vkfpos_filter.demo import DEMO_MODELS
 
 SIZES = ((128, 96), (256, 192), (512, 384))
 FIRST_SEED = 530
@@ -75,6 +78,21 @@ def measure(scene, size, trajectories, frames):
     }
 
 
+def shipped_rpr(scene, trajectories, frames):
+    """The demo RPR's ratio (t, r) on the 128x96 frames of the same trajectories."""
+    models = load_models(DEMO_MODELS)
+    true, predicted = [], []
+    for seed in range(FIRST_SEED, FIRST_SEED + trajectories):
+        timestamps, poses = scene_trajectory(scene, frames, seed)
+        images = list(render_sequence(scene, poses, 128, 96))
+        p = predict(Sequence(f"seed{seed}", timestamps, poses, None, _reader=images.__getitem__), models,
+                    progress=False)  # fmt: skip
+        relative = np.linalg.inv(poses[:-1]) @ poses[1:]
+        true.append(np.concatenate((relative[:, :3, 3], se3.log(relative)[:, 3:]), axis=1))
+        predicted.append(p.rpr_pose)
+    return ratio(np.concatenate(true), np.concatenate(predicted))
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trajectories", type=int, default=4)
@@ -89,6 +107,8 @@ def main():
         print(f"| {size[0]}x{size[1]} | {m['motion'][0]:.1f}, {m['motion'][1]:.1f} | {m['flow'][0]:.2f} "
               f"| {m['flow'][1]:.2f} | {m['exact'][0]:.2f}, {m['exact'][1]:.2f} "
               f"| {m['measured'][0]:.2f}, {m['measured'][1]:.2f} |", flush=True)  # fmt: skip
+    t, r = shipped_rpr(scene, args.trajectories, args.frames)
+    print(f"\nThe shipped demo RPR on the 128x96 frames: ratio {t:.2f} (translation), {r:.2f} (rotation)")
 
 
 if __name__ == "__main__":
