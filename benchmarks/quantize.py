@@ -3,13 +3,14 @@
 Run: python benchmarks/quantize.py [--frames N]   (needs torch, for the export)
 
 Encoders exported by the project's own code (random weights: speed and agreement, not accuracy) at the
-input sizes they are used at: ResNet34 at 256x341 (the paper's), a plain stack of eight 3x3
-convolutions (64-512 channels) at 128x171, and the shipped demo encoder at 96x128; each quantized with
+input sizes they are used at: ResNet34 at 256x341 (the paper's), a plain stack of eight 3x3 convolutions
+(64-512 channels) at 128x171, and the shipped demo encoder at 96x128; each quantized with
 `vkfpos_filter.quantization.quantize_models` (u8 activations, s8 per-channel weights; the convolutional
 trunk as QOperator with asymmetric weights, the default, and as QDQ with symmetric ones, and every
-operator) calibrated on N frames of the synthetic room preprocessed as the model declares, then timed
-one frame a call, fp32 and int8 in the same run. The demo models also get the change of their APR poses
-and RPR steps and of the APR's and EKF's median errors on held-out trajectories of their room.
+operator) calibrated on N frames of the synthetic room (spread over a 300-frame trajectory for the demo
+models) preprocessed as the model declares, then timed one frame a call, fp32 and int8 in the same run.
+The demo models also get the change of their APR poses and RPR steps and of the APR's and EKF's median
+errors on held-out trajectories of their room.
 """
 
 import argparse
@@ -61,14 +62,15 @@ def _stats(resize):
 
 #: (operators, format) of the rows; the first is quantize's default.
 VARIANTS = (("trunk", "qoperator"), ("trunk", "qdq"), ("all", "qoperator"))
-#: Trajectories of the demo room for the held-out rows (9001 calibrates; none of these chose anything).
-HELD_OUT_SEEDS = (9002, 9101, 9102, 9103, 9104, 9105)
+#: Trajectories of the demo room for the held-out rows (9001 calibrates; none of these chose anything:
+#: 9101-9103 chose spreading the calibration frames and are left out).
+HELD_OUT_SEEDS = (9002, 9104, 9105, *range(9201, 9211))
 
 
 def _held_out(models, scratch, frames):
     """The demo models quantized as each variant on one trajectory of their room (seed 9001), run on others
     (HELD_OUT_SEEDS): rows of the change of the predictions and the errors per seed, and the speed."""
-    calibration = demo_sequence(frames, seed=9001, size=(128, 96))
+    calibration = demo_sequence(300, seed=9001, size=(128, 96))  # ``frames`` of it, spread over it
     sequences = [demo_sequence(300, seed=seed, size=(128, 96)) for seed in HELD_OUT_SEEDS]
     p32 = [predict(sequence, load_models(models), progress=False) for sequence in sequences]
     rows, speed = [], {}
@@ -164,6 +166,12 @@ def main():
             f"| {operators} | {format} | {seed} | {apr_move:.4f} | {100 * rpr_move:.1f} % "
             f"| {apr[0]:.3f} -> {apr[1]:.3f} | {ekf[0]:.3f} -> {ekf[1]:.3f} ({100 * (ekf[1] / ekf[0] - 1):+.1f} %) |"
         )
+    print()
+    for operators, format in VARIANTS:
+        change = [row[-1][1] / row[-1][0] - 1 for row in rows if row[:2] == (operators, format)]
+        within = sum(c <= 0.02 for c in change)
+        print(f"{operators}, {format}: the EKF's median error at most 2 % worse on {within} of {len(change)}, "
+              f"the largest change {100 * max(change):+.1f} %")  # fmt: skip
 
 
 if __name__ == "__main__":

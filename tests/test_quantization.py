@@ -1,6 +1,8 @@
 """`vkfpos quantize` on a small convolutional model set built with onnx.helper: the result keeps its metadata,
 runs through `vkfpos run`, and its predictions stay close to the float model's."""
 
+import json
+
 import _onnx_models as build
 import numpy as np
 import onnx
@@ -12,7 +14,7 @@ from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
 from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import predict
-from vkfpos_filter.quantization import trunk_nodes
+from vkfpos_filter.quantization import calibration_frames, quantize_models, trunk_nodes
 from vkfpos_filter.trajectory_io import read_trajectory
 
 
@@ -81,6 +83,8 @@ def test_quantize_keeps_the_metadata_runs_and_stays_close(setup, capsys, format,
                  "--json", str(root / f"report-{format}.json"), *chosen]) == 0  # fmt: skip
     printed = capsys.readouterr().out
     assert "encoder.onnx:" in printed and "feature cosine" in printed and "APR poses change by" in printed
+    report = json.loads((root / f"report-{format}.json").read_text())
+    assert report["frames"] == 16 and report["report_frames"] == 24  # calibrated on 16, compared on all 24
     assert "RPR steps change by" in printed and "EKF median error" in printed  # the data has ground truth
     encoder = onnx.load(str(out / "encoder.onnx"))
     meta = {p.key: p.value for p in encoder.metadata_props}
@@ -144,8 +148,21 @@ def test_quantize_warns_where_int8_ran_slower(setup, capsys, monkeypatch):
     timing = {"fp32_ms_per_frame": 1.0, "feature_cosine": 0.99999}
     report = {"models": {"encoder.onnx": {**timing, "int8_ms_per_frame": 1.25, "speedup": 0.8},
                          "apr_head.onnx": {**timing, "int8_ms_per_frame": 0.5, "speedup": 2.0}},
-              "apr_change_m": 0.01, "apr_change_deg": 0.1}  # fmt: skip
+              "report_frames": 24, "apr_change_m": 0.01, "apr_change_deg": 0.1}  # fmt: skip
     monkeypatch.setattr("vkfpos_filter.quantization.quantize_models", lambda *args, **kwargs: report)
     assert main(["quantize", str(models), "-o", str(root / "slow"), "--calibration", str(data)]) == 0
     warnings = [line for line in capsys.readouterr().out.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1 and warnings[0].startswith("warning: encoder.onnx: int8 ran slower than fp32")
+
+
+def test_calibration_frames_are_spread_over_the_sequence(setup, monkeypatch):
+    """Evenly spaced, first and last included, each once; and they are the frames quantize_models reads."""
+    assert calibration_frames(300, 32).tolist() == [round(k * 299 / 31) for k in range(32)]
+    assert calibration_frames(10, 64).tolist() == list(range(10))
+    root, models, data = setup
+    sequence = open_dataset(data)[0]
+    read = []
+    original = type(sequence).read_image
+    monkeypatch.setattr(type(sequence), "read_image", lambda self, i: read.append(i) or original(self, i))
+    quantize_models(models, root / "spread", sequence, frames=8)
+    assert read[:8] == calibration_frames(24, 8).tolist() == [0, 3, 7, 10, 13, 16, 20, 23]

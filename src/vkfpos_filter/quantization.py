@@ -15,10 +15,17 @@ steps by a third of their length, against 1 % with the trunk alone, for the same
 
 The format (``format``): "qoperator" (the default) writes QLinearConv and its kin with asymmetric weights
 (a zero point per channel), which onnxruntime's CPU provider runs through its u8 x s8 matrix products:
-on a ResNet34 at 256x341 on this project's two-core machine, 3.8x the float speed against 3.0x for QDQ
+on a ResNet34 at 256x341 on a two-core CPU with AVX-512 VNNI, 3.8x the float speed against 3.0x for QDQ
 with symmetric weights (3.2x and 2.8x where onnxruntime's threads sleep between operators), at the same
-feature cosine (``benchmarks/RESULTS.md``). "qdq" writes QuantizeLinear/DequantizeLinear pairs around
-float operators with symmetric weights, the form other execution providers (TensorRT, OpenVINO) take.
+feature cosine; on an AVX2 CPU without VNNI 1.7x against 1.9x (``benchmarks/RESULTS.md``). "qdq" writes
+QuantizeLinear/DequantizeLinear pairs around float operators with symmetric weights, the form other
+execution providers (TensorRT, OpenVINO) take.
+
+The calibration frames are spread evenly over the sequence: consecutive frames show one stretch of a
+scene, and activation ranges taken there clip elsewhere (on the demo room, calibrating on the first 64
+frames of a trajectory cost the EKF up to +9.9 % median error on other trajectories, spread ones up to
++4.4 %). What changed is reported on a contiguous stretch from the first frame (``REPORT_FRAMES``, or the
+calibration frame count if larger), where the RPR's steps and the EKF mean something.
 """
 
 from __future__ import annotations
@@ -42,7 +49,18 @@ if TYPE_CHECKING:
     from ._typing import PathLike
     from .datasets import Sequence
 
-__all__ = ["quantize_models", "trunk_nodes", "TRUNK_OPERATORS", "FORMATS"]
+__all__ = ["quantize_models", "calibration_frames", "trunk_nodes", "TRUNK_OPERATORS", "FORMATS", "REPORT_FRAMES"]
+
+#: The report compares fp32 and int8 on at least this many frames from the sequence's start (all if fewer).
+REPORT_FRAMES = 300
+
+
+def calibration_frames(length: int, count: int) -> np.ndarray:
+    """Indices (count,) of ``count`` frames spread evenly over a sequence of ``length`` frames, first and
+    last included (all of them where ``count >= length``)."""
+    if count >= length:
+        return np.arange(length)
+    return np.unique(np.round(np.linspace(0.0, length - 1.0, count)).astype(int))
 
 
 class _Frames:
@@ -143,8 +161,9 @@ def quantize_models(
     source: PathLike, target: PathLike, sequence: Sequence, *, frames: int = 64, per_channel: bool = True,
     operators: str = "trunk", format: str = "qoperator", progress: bool = False,
 ) -> dict:  # fmt: skip
-    """Quantize the image models of the set at ``source`` into the folder ``target``, calibrated on the
-    first ``frames`` frames of ``sequence`` (a dataset Sequence); heads are copied as they are.
+    """Quantize the image models of the set at ``source`` into the folder ``target``, calibrated on
+    ``frames`` frames spread over ``sequence`` (a dataset Sequence, :func:`calibration_frames`); heads are
+    copied as they are.
 
     ``operators``: "trunk" (the convolutional trunk, see the module notes) or "all". ``format``: "qoperator"
     or "qdq" (see the module notes).
@@ -153,9 +172,10 @@ def quantize_models(
     -------
     dict
         Per quantized model: ``ms_per_frame`` (float, int8), ``speedup``; for an encoder the mean feature
-        cosine; for the set, on the calibration frames, the median change of the APR poses (m, deg), of
-        the RPR steps (m, deg, and in translation against the median step) and, where the sequence has
-        poses, the median errors of the APR and of the EKF (fixed noise) with both sets.
+        cosine on the calibration frames; for the set, on the first ``report_frames`` frames, the median
+        change of the APR poses (m, deg), of the RPR steps (m, deg, and in translation against the median
+        step) and, where the sequence has poses, the median errors of the APR and of the EKF (fixed noise)
+        with both sets.
     """
     from . import se3
     from .fusion import filter_sequence
@@ -173,7 +193,7 @@ def quantize_models(
     count = min(frames, len(sequence))
     if count < 8:
         raise InputError(f"{sequence.name}: {len(sequence)} frames; calibration needs at least 8")
-    images = [sequence.read_image(i) for i in range(count)]
+    images = [sequence.read_image(int(i)) for i in calibration_frames(len(sequence), count)]
     target.mkdir(parents=True, exist_ok=True)
     files = [m for m in (models.encoder, models.apr_head, models.rpr_head, models.apr, models.rpr) if m is not None]
     for model in files:
@@ -182,8 +202,10 @@ def quantize_models(
         else:
             shutil.copyfile(model.path, target / model.path.name)
     quantized = load_models(target, provider="CPUExecutionProvider", spinning=True)
+    shown = min(len(sequence), max(count, REPORT_FRAMES))
     report: dict[str, Any] = {
-        "frames": count, "per_channel": per_channel, "operators": operators, "format": format, "models": {},
+        "frames": count, "report_frames": shown, "per_channel": per_channel, "operators": operators,
+        "format": format, "models": {},
     }  # fmt: skip
     for model in files:
         if model.spec.role not in IMAGE_ROLES:
@@ -198,13 +220,13 @@ def quantize_models(
             cosine = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-30)
             entry["feature_cosine"] = float(np.mean(cosine))
         report["models"][model.path.name] = entry
-    calibration = dataclasses.replace(
+    stretch = dataclasses.replace(
         sequence,
-        timestamps=sequence.timestamps[:count],
-        poses=None if sequence.poses is None else sequence.poses[:count],
-        image_paths=None if sequence.image_paths is None else sequence.image_paths[:count],
+        timestamps=sequence.timestamps[:shown],
+        poses=None if sequence.poses is None else sequence.poses[:shown],
+        image_paths=None if sequence.image_paths is None else sequence.image_paths[:shown],
     )
-    p32, p8 = (predict(calibration, m, progress=progress) for m in (models, quantized))
+    p32, p8 = (predict(stretch, m, progress=progress) for m in (models, quantized))
     T32, T8 = se3.from_pose_vector(p32.apr_pose), se3.from_pose_vector(p8.apr_pose)
     report["apr_change_m"] = float(np.median(translation_errors(T8, T32)))
     report["apr_change_deg"] = float(np.median(rotation_errors(T8, T32)))
@@ -214,15 +236,15 @@ def quantize_models(
         report["rpr_change_deg"] = float(np.median(rotation_errors(U8, U32)))
         step = float(np.median(np.linalg.norm(p32.rpr_pose[:, :3], axis=1)))
         report["rpr_change_of_step"] = report["rpr_change_m"] / step if step > 0 else float("nan")
-    if calibration.poses is not None:
+    if stretch.poses is not None:
         report["apr_median_error_m"] = {
-            "fp32": float(np.median(translation_errors(T32, calibration.poses))),
-            "int8": float(np.median(translation_errors(T8, calibration.poses))),
+            "fp32": float(np.median(translation_errors(T32, stretch.poses))),
+            "int8": float(np.median(translation_errors(T8, stretch.poses))),
         }
         if p32.rpr_pose is not None:
             ekf = [filter_sequence(p, noise="fixed").poses for p in (p32, p8)]
             report["ekf_median_error_m"] = {
-                name: float(np.median(translation_errors(poses, calibration.poses)))
+                name: float(np.median(translation_errors(poses, stretch.poses)))
                 for name, poses in zip(("fp32", "int8"), ekf, strict=True)
             }
     return report

@@ -6,8 +6,9 @@ def add_parser(subparsers):
         "quantize",
         help="int8 copy of a model set (encoder or full models), with a report of speed and change",
         description="Quantize the image models of MODELS (the encoder, or the full APR and RPR) to int8 with "
-        "onnxruntime's static quantization, calibrated on frames of DATASET preprocessed as each model "
-        "declares; heads are copied. Writes OUT (a new folder) with the metadata kept, and reports the speed "
+        "onnxruntime's static quantization, calibrated on frames spread over the first sequence of DATASET, "
+        "preprocessed as each model declares; heads are copied. "
+        "Writes OUT (a new folder) with the metadata kept, and reports the speed "
         "per frame, the feature cosine, the change in the APR's poses and the RPR's steps (and the APR's and "
         "the EKF's errors, with ground truth).",
     )
@@ -16,7 +17,13 @@ def add_parser(subparsers):
     parser.add_argument(
         "--calibration", required=True, metavar="DATASET", help="frames to calibrate on: anything open_dataset reads"
     )
-    parser.add_argument("--frames", type=int, default=64, metavar="N", help="calibration frames (default 64)")
+    parser.add_argument(
+        "--frames",
+        type=int,
+        default=64,
+        metavar="N",
+        help="calibration frames, spread evenly over the sequence (default 64)",
+    )
     granularity = parser.add_mutually_exclusive_group()
     granularity.add_argument(
         "--per-channel", dest="per_channel", action="store_true", default=True, help="per-channel weights (default)"
@@ -47,8 +54,8 @@ def run(args):
     refuse_overwrites([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
     sequence = open_dataset(args.calibration)[0]
     what = f"{'the convolutional trunk' if args.operators == 'trunk' else 'every operator'}, {args.format}"
-    print(f"quantizing the image models of {args.models} ({what}) on {min(args.frames, len(sequence))} frames of "
-          f"{sequence.name} (a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
+    print(f"quantizing the image models of {args.models} ({what}) on {min(args.frames, len(sequence))} frames "
+          f"spread over {sequence.name} (a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
     report = quantize_models(args.models, args.output, sequence, frames=args.frames, per_channel=args.per_channel,
                              operators=args.operators, format=args.format)  # fmt: skip
     for name, entry in report["models"].items():
@@ -60,6 +67,7 @@ def run(args):
         if entry["speedup"] < 1.0:
             print(f"warning: {name}: int8 ran slower than fp32 on this CPU; keep the float model here (int8 pays on "
                   "larger networks, and most on CPUs with VNNI int8 dot products)")  # fmt: skip
+    print(f"on its first {report['report_frames']} frames:")
     print(f"APR poses change by {report['apr_change_m']:.4f} m / {report['apr_change_deg']:.3f} deg (medians)")
     if "rpr_change_m" in report:
         print(f"RPR steps change by {report['rpr_change_m']:.5f} m / {report['rpr_change_deg']:.4f} deg (medians; "
