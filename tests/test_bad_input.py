@@ -290,29 +290,24 @@ def test_an_inference_failure_names_the_model(tmp_path, frames, capsys):
     assert "\n" in str(raised.value)  # onnxruntime's text spans lines: the command line prints it on one
 
 
-def test_an_error_of_several_lines_is_printed_on_one(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize(
+    "error, status, printed",
+    [(ModelError("m.onnx: inference failed (Got invalid dimensions\n index: 2 Got: 5\n)"), 1,
+      "vkfpos synth: error: m.onnx: inference failed (Got invalid dimensions index: 2 Got: 5 )"),
+     (RuntimeError("something\nbroke"), 2, "vkfpos synth: internal error: RuntimeError: something broke (run with")],
+)  # fmt: skip
+def test_an_error_is_one_line_and_debug_keeps_the_traceback(tmp_path, capsys, monkeypatch, error, status, printed):
+    """Bad input (the library's errors) and bugs alike; onnxruntime's texts span lines."""
     from vkfpos_filter.cli import synth
 
     def failing(args):
-        raise ModelError("m.onnx: inference failed (Got invalid dimensions\n index: 2 Got: 5 Expected: 12\n)")
+        raise error
 
     monkeypatch.setattr(synth, "run", failing)
-    assert main(["synth", str(tmp_path / "x")]) == 1
+    assert main(["synth", str(tmp_path / "x")]) == status
     err = capsys.readouterr().err.strip()
-    assert err == "vkfpos synth: error: m.onnx: inference failed (Got invalid dimensions index: 2 Got: 5 Expected: 12 )"
-
-
-def test_an_unexpected_error_is_one_line_and_debug_keeps_the_traceback(tmp_path, capsys, monkeypatch):
-    from vkfpos_filter.cli import synth
-
-    def broken(args):
-        raise RuntimeError("something broke")
-
-    monkeypatch.setattr(synth, "run", broken)
-    assert main(["synth", str(tmp_path / "x")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.splitlines() == [err] and "internal error: RuntimeError: something broke" in err and "--debug" in err
-    with pytest.raises(RuntimeError, match="something broke"):
+    assert err.splitlines() == [err] and err.startswith(printed)
+    with pytest.raises(type(error), match="something|inference failed"):
         main(["--debug", "synth", str(tmp_path / "x")])
 
 
