@@ -155,14 +155,32 @@ def test_quantize_warns_where_int8_ran_slower(setup, capsys, monkeypatch):
     assert len(warnings) == 1 and warnings[0].startswith("warning: encoder.onnx: int8 ran slower than fp32")
 
 
-def test_calibration_frames_are_spread_over_the_sequence(setup, monkeypatch):
-    """Evenly spaced, first and last included, each once; and they are the frames quantize_models reads."""
+def test_calibration_frames_are_spread_over_the_sequences(setup, monkeypatch):
+    """Evenly spaced, first and last included, each once, over the sequences end to end; and they are the frames
+    quantize_models reads."""
     assert calibration_frames(300, 32).tolist() == [round(k * 299 / 31) for k in range(32)]
     assert calibration_frames(10, 64).tolist() == list(range(10))
     root, models, data = setup
     sequence = open_dataset(data)[0]
     read = []
     original = type(sequence).read_image
-    monkeypatch.setattr(type(sequence), "read_image", lambda self, i: read.append(i) or original(self, i))
+    monkeypatch.setattr(type(sequence), "read_image", lambda self, i: read.append((self.name, i)) or original(self, i))
     quantize_models(models, root / "spread", sequence, frames=8)
-    assert read[:8] == calibration_frames(24, 8).tolist() == [0, 3, 7, 10, 13, 16, 20, 23]
+    assert [i for _, i in read[:8]] == calibration_frames(24, 8).tolist() == [0, 3, 7, 10, 13, 16, 20, 23]
+    two = open_dataset(write_dataset(root / "two", frames=12, sequences=2, seed=4, size=(32, 24), progress=False))
+    read.clear()
+    quantize_models(models, root / "spread-two", two, frames=8)  # frames 0, 3, 7, 10 | 13, 16, 20, 23 end to end
+    assert read[:8] == [(two[0].name, i) for i in (0, 3, 7, 10)] + [(two[1].name, i) for i in (1, 4, 8, 11)]
+
+
+def test_quantize_calibrates_on_every_sequence_or_on_a_split(setup, capsys):
+    root, models, _ = setup
+    data = write_dataset(root / "split", frames=12, sequences=2, seed=4, size=(32, 24), progress=False)
+    train, test = open_dataset(data, "train"), open_dataset(data, "test")
+    assert main(["quantize", str(models), "-o", str(root / "every"), "--calibration", str(data), "--frames", "8"]) == 0
+    assert f"on 8 frames spread over 2 sequences of {data}" in capsys.readouterr().out
+    assert main(["quantize", str(models), "-o", str(root / "test-split"), "--calibration", str(data), "--split", "test",
+                 "--frames", "8"]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert f"on 8 frames spread over {test[0].name}" in printed and f"of {test[0].name}:" in printed
+    assert len(train) == len(test) == 1 and train[0].name != test[0].name

@@ -21,11 +21,12 @@ feature cosine; on an AVX2 CPU without VNNI 1.7x against 1.9x (``benchmarks/RESU
 QuantizeLinear/DequantizeLinear pairs around float operators with symmetric weights, the form other
 execution providers (TensorRT, OpenVINO) take.
 
-The calibration frames are spread evenly over the sequence: consecutive frames show one stretch of a
+The calibration frames are spread evenly over the sequences: consecutive frames show one stretch of a
 scene, and activation ranges taken there clip elsewhere (on the demo room, calibrating on the first 64
 frames of a trajectory cost the EKF up to +9.9 % median error on other trajectories, spread ones up to
-+4.4 %). What changed is reported on a contiguous stretch from the first frame (``REPORT_FRAMES``, or the
-calibration frame count if larger), where the RPR's steps and the EKF mean something.
++4.4 %). What changed is reported on a contiguous stretch from the first sequence's first frame
+(``REPORT_FRAMES``, or the calibration frame count if larger), where the RPR's steps and the EKF mean
+something.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .contract import IMAGE_ROLES, PREFIX
+from .datasets import Sequence
 from .errors import InputError
 from .onnx_models import load_models, preprocess
 
@@ -47,11 +49,11 @@ if TYPE_CHECKING:
     import onnx
 
     from ._typing import PathLike
-    from .datasets import Sequence
 
 __all__ = ["quantize_models", "calibration_frames", "trunk_nodes", "TRUNK_OPERATORS", "FORMATS", "REPORT_FRAMES"]
 
-#: The report compares fp32 and int8 on at least this many frames from the sequence's start (all if fewer).
+#: The report compares fp32 and int8 on at least this many frames from the first sequence's start (all if
+#: fewer).
 REPORT_FRAMES = 300
 
 
@@ -158,12 +160,13 @@ def _per_frame_ms(model, feeds, repeat=3):
 
 
 def quantize_models(
-    source: PathLike, target: PathLike, sequence: Sequence, *, frames: int = 64, per_channel: bool = True,
+    source: PathLike, target: PathLike, sequences: Sequence | list[Sequence], *, frames: int = 64,
+    per_channel: bool = True,
     operators: str = "trunk", format: str = "qoperator", progress: bool = False,
 ) -> dict:  # fmt: skip
     """Quantize the image models of the set at ``source`` into the folder ``target``, calibrated on
-    ``frames`` frames spread over ``sequence`` (a dataset Sequence, :func:`calibration_frames`); heads are
-    copied as they are.
+    ``frames`` frames spread over ``sequences`` (dataset Sequences, or one; :func:`calibration_frames` over
+    their frames end to end); heads are copied as they are.
 
     ``operators``: "trunk" (the convolutional trunk, see the module notes) or "all". ``format``: "qoperator"
     or "qdq" (see the module notes).
@@ -172,7 +175,8 @@ def quantize_models(
     -------
     dict
         Per quantized model: ``ms_per_frame`` (float, int8), ``speedup``; for an encoder the mean feature
-        cosine on the calibration frames; for the set, on the first ``report_frames`` frames, the median
+        cosine on the calibration frames; for the set, on the first ``report_frames`` frames of the first
+        sequence, the median
         change of the APR poses (m, deg), of the RPR steps (m, deg, and in translation against the median
         step) and, where the sequence has poses, the median errors of the APR and of the EKF (fixed noise)
         with both sets.
@@ -190,10 +194,16 @@ def quantize_models(
     if target.exists() and any(target.iterdir()):
         raise InputError(f"{target} is not empty: quantized models go into an empty or new folder")
     models = load_models(source, provider="CPUExecutionProvider", spinning=True)
-    count = min(frames, len(sequence))
+    sequences = [sequences] if isinstance(sequences, Sequence) else list(sequences)
+    starts = np.cumsum([0] + [len(q) for q in sequences])
+    count = min(frames, int(starts[-1]))
     if count < 8:
-        raise InputError(f"{sequence.name}: {len(sequence)} frames; calibration needs at least 8")
-    images = [sequence.read_image(int(i)) for i in calibration_frames(len(sequence), count)]
+        names = ", ".join(q.name for q in sequences)
+        raise InputError(f"{names}: {starts[-1]} frames; calibration needs at least 8")
+    chosen = calibration_frames(int(starts[-1]), count)
+    owner = np.searchsorted(starts, chosen, side="right") - 1  # the sequence of each chosen frame
+    images = [sequences[s].read_image(int(i - starts[s])) for s, i in zip(owner, chosen, strict=True)]
+    sequence = sequences[0]
     target.mkdir(parents=True, exist_ok=True)
     files = [m for m in (models.encoder, models.apr_head, models.rpr_head, models.apr, models.rpr) if m is not None]
     for model in files:

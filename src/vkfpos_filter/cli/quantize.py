@@ -6,7 +6,7 @@ def add_parser(subparsers):
         "quantize",
         help="int8 copy of a model set (encoder or full models), with a report of speed and change",
         description="Quantize the image models of MODELS (the encoder, or the full APR and RPR) to int8 with "
-        "onnxruntime's static quantization, calibrated on frames spread over the first sequence of DATASET, "
+        "onnxruntime's static quantization, calibrated on frames spread over the sequences of DATASET, "
         "preprocessed as each model declares; heads are copied. "
         "Writes OUT (a new folder) with the metadata kept, and reports the speed "
         "per frame, the feature cosine, the change in the APR's poses and the RPR's steps (and the APR's and "
@@ -22,7 +22,10 @@ def add_parser(subparsers):
         type=int,
         default=64,
         metavar="N",
-        help="calibration frames, spread evenly over the sequence (default 64)",
+        help="calibration frames, spread evenly over the sequences end to end (default 64)",
+    )
+    parser.add_argument(
+        "--split", choices=("train", "test"), help="calibrate on this split of DATASET only (default: every sequence)"
     )
     granularity = parser.add_mutually_exclusive_group()
     granularity.add_argument(
@@ -52,11 +55,13 @@ def run(args):
     from ._common import refuse_overwrites
 
     refuse_overwrites([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
-    sequence = open_dataset(args.calibration)[0]
+    sequences = open_dataset(args.calibration, args.split)
     what = f"{'the convolutional trunk' if args.operators == 'trunk' else 'every operator'}, {args.format}"
-    print(f"quantizing the image models of {args.models} ({what}) on {min(args.frames, len(sequence))} frames "
-          f"spread over {sequence.name} (a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
-    report = quantize_models(args.models, args.output, sequence, frames=args.frames, per_channel=args.per_channel,
+    over = sequences[0].name if len(sequences) == 1 else f"{len(sequences)} sequences of {args.calibration}"
+    count = min(args.frames, sum(len(q) for q in sequences))
+    print(f"quantizing the image models of {args.models} ({what}) on {count} frames spread over {over} "
+          "(a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
+    report = quantize_models(args.models, args.output, sequences, frames=args.frames, per_channel=args.per_channel,
                              operators=args.operators, format=args.format)  # fmt: skip
     for name, entry in report["models"].items():
         cosine = f", feature cosine {entry['feature_cosine']:.5f}" if "feature_cosine" in entry else ""
@@ -67,7 +72,7 @@ def run(args):
         if entry["speedup"] < 1.0:
             print(f"warning: {name}: int8 ran slower than fp32 on this CPU; keep the float model here (int8 pays on "
                   "larger networks, and most on CPUs with VNNI int8 dot products)")  # fmt: skip
-    print(f"on its first {report['report_frames']} frames:")
+    print(f"on the first {report['report_frames']} frames of {sequences[0].name}:")
     print(f"APR poses change by {report['apr_change_m']:.4f} m / {report['apr_change_deg']:.3f} deg (medians)")
     if "rpr_change_m" in report:
         print(f"RPR steps change by {report['rpr_change_m']:.5f} m / {report['rpr_change_deg']:.4f} deg (medians; "
