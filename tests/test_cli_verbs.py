@@ -121,6 +121,27 @@ def test_eval_json_keys(files, capsys):
     )
 
 
+def test_eval_of_too_few_or_degenerate_poses_says_so_without_nan(files, capsys):
+    """One pose: no RPE pair, said in words (null in the JSON, n/a in compare's table); two poses cannot be
+    aligned; a Sim(3) alignment of poses at one point has no scale."""
+    gt = read_trajectory(files / "gt.tum")
+    write_trajectory(files / "one.tum", Trajectory(gt.timestamps[:1], gt.poses[:1]))
+    assert main(["eval", str(files / "one.tum"), str(files / "gt.tum"), "--json", str(files / "one.json")]) == 0
+    out = capsys.readouterr().out
+    assert "RPE (delta 1 frames): no pair of matched frames that far apart (1 matched)" in out and "nan" not in out
+    assert json.loads((files / "one.json").read_text())["rpe_translation_m"]["rmse"] is None
+    assert main(["compare", str(files / "gt.tum"), str(files / "one.tum")]) == 0
+    assert "n/a" in (table := capsys.readouterr().out) and "nan" not in table
+    write_trajectory(files / "two.tum", Trajectory(gt.timestamps[:2], gt.poses[:2]))
+    assert main(["eval", str(files / "two.tum"), str(files / "gt.tum"), "--align", "se3"]) == 1
+    assert "alignment needs at least 3 matched positions, got 2" in capsys.readouterr().err
+    still = np.repeat(gt.poses[:1], 5, axis=0)
+    write_trajectory(files / "still.tum", Trajectory(gt.timestamps[:5], still))
+    assert main(["eval", str(files / "still.tum"), str(files / "gt.tum"), "--align", "sim3"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Sim(3) alignment needs the estimate's positions to spread; all 5" in err
+
+
 def test_plot_and_compare(files, capsys):
     main(["filter", str(files / "pred.npz"), "-o", str(files / "ekf.tum"), "--save-npz", str(files / "ekf.npz")])
     main(["filter", str(files / "pred.npz"), "-o", str(files / "rts.tum"), "--smooth"])

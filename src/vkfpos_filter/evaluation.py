@@ -295,8 +295,9 @@ def comparison_table(results: dict[str, dict]) -> tuple[str, str, dict[str, dict
         row = [name, str(r["frames"]), r["alignment"]]
         row += [f"{t[k]:.4f}" for k in ("median", "mean", "rmse", "max")]
         row += [f"{q[k]:.3f}" for k in ("median", "mean", "rmse", "max")]
-        row += [f"{r['ate_rmse_m']:.4f}", f"{r['rpe_translation_m']['rmse']:.4f}"]
-        row += [f"{r['rpe_rotation_deg']['rmse']:.3f}"]
+        rpe_t, rpe_r = r["rpe_translation_m"]["rmse"], r["rpe_rotation_deg"]["rmse"]
+        row += [f"{r['ate_rmse_m']:.4f}"]
+        row += [f"{rpe_t:.4f}", f"{rpe_r:.3f}"] if np.isfinite(rpe_t) else ["n/a", "n/a"]  # no pair that far apart
         rows.append(row)
         thresholds = thresholds or list(r["success_rates"])
         rate_rows.append([name] + [f"{100 * r['success_rates'].get(k, float('nan')):.1f} %" for k in thresholds])

@@ -113,10 +113,14 @@ def umeyama(
     s : float
     """
     x, y = np.asarray(source, float), np.asarray(target, float)
-    if x.shape != y.shape or x.ndim != 2 or x.shape[1] != 3 or len(x) < 3:
-        raise InputError(f"alignment needs two (N, 3) point sets with N >= 3, got {x.shape} and {y.shape}")
+    if x.shape != y.shape or x.ndim != 2 or x.shape[1] != 3:
+        raise InputError(f"alignment needs two (N, 3) point sets of one shape, got {x.shape} and {y.shape}")
+    if len(x) < 3:
+        raise InputError(f"alignment needs at least 3 matched positions, got {len(x)}")
     mu_x, mu_y = x.mean(axis=0), y.mean(axis=0)
     var_x = np.mean(np.sum((x - mu_x) ** 2, axis=1))  # Eq. (36)
+    if with_scale and not var_x > 0.0:
+        raise InputError(f"a Sim(3) alignment needs the estimate's positions to spread; all {len(x)} are one point")
     Sigma = (y - mu_y).T @ (x - mu_x) / len(x)  # Eq. (38)
     U, D, Vt = np.linalg.svd(Sigma)
     S = np.eye(3)

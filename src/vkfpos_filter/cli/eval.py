@@ -32,6 +32,8 @@ def add_parser(subparsers):
 def run(args):
     from pathlib import Path
 
+    import numpy as np
+
     from .._files import write_json
     from ..errors import InputError
     from ..evaluation import evaluate, save_results
@@ -66,11 +68,10 @@ def run(args):
     ]
     print(table(("error", "median", "mean", "rmse", "max"), rows))
     print(f"\nATE RMSE: {result['ate_rmse_m']:.4f} m")
-    print(
-        f"RPE (delta {args.rpe_delta:g} {args.rpe_unit}): "
-        f"translation RMSE {result['rpe_translation_m']['rmse']:.4f} m, "
-        f"rotation RMSE {result['rpe_rotation_deg']['rmse']:.3f} deg"
-    )
+    rpe_t, rpe_r = result["rpe_translation_m"]["rmse"], result["rpe_rotation_deg"]["rmse"]
+    rpe = (f"translation RMSE {rpe_t:.4f} m, rotation RMSE {rpe_r:.3f} deg" if np.isfinite(rpe_t)
+           else f"no pair of matched frames that far apart ({result['frames']} matched)")  # fmt: skip
+    print(f"RPE (delta {args.rpe_delta:g} {args.rpe_unit}): {rpe}")
     print("success rates: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in result["success_rates"].items()))
     if "calibration" in result:
         c = result["calibration"]
