@@ -9,7 +9,7 @@ the motion ``T_{k-1}^-1 T_k`` is recovered by least squares from the instantaneo
 ``y' = (y t_z - t_y) / Z + (1 + y^2) w_x - x y w_y - x w_z`` on normalized image coordinates, given the
 exact depth ``Z`` of every pixel (ray cast) and either the exact image motion (a check of the model) or
 OpenCV's DIS optical flow (the image motion an estimator can measure). The ratio is the RMS error of the
-recovered translation (rotation) over the RMS of the true one, as `models/demo/README.md` reports the
+recovered translation (rotation) over the RMS of the true one, as `src/vkfpos_filter/demo_models/README.md` reports the
 RPR's: 1 is predicting no motion. A network sees less than this: it has no exact depth. The shipped
 demo RPR's own ratio on the same 128x96 frames is the last line.
 """

@@ -1,6 +1,10 @@
 """`vkfpos demo` with the shipped models: runs, writes its files, and shows the paper's effect."""
 
+import ast
+import fnmatch
 import json
+import re
+from pathlib import Path
 
 from vkfpos_filter.cli import main
 from vkfpos_filter.demo import DEMO_MODELS
@@ -23,6 +27,15 @@ def test_shipped_models_fit_the_contract():
     assert models.shared and models.has_rpr
     size = sum(p.stat().st_size for p in DEMO_MODELS.glob("*.onnx"))
     assert size < 8 * 2**20  # a few MB
+
+
+def test_the_shipped_models_are_package_data():
+    """A plain `pip install` carries every file of the demo models' folder (pyproject's package-data)."""
+    pyproject = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    patterns = ast.literal_eval(re.search(r"(?m)^vkfpos_filter = (\[.*\])$", pyproject).group(1))
+    package = DEMO_MODELS.parent
+    files = [path.relative_to(package).as_posix() for path in DEMO_MODELS.iterdir()]
+    assert len(files) >= 4 and all(any(fnmatch.fnmatch(f, pattern) for pattern in patterns) for f in files)
 
 
 def test_demo_writes_report_and_files(tmp_path, capsys):

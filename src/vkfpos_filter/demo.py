@@ -3,7 +3,7 @@
 It renders a held-out trajectory in the scene the demo models were trained in,
 runs the ONNX models through the pipeline (the encoder once per frame), and
 compares single-shot APR, RPR dead-reckoning, the EKF and the smoother against
-the ground truth. The models live in the repository's ``models/demo`` folder.
+the ground truth. The models are installed with the package (:data:`DEMO_MODELS`).
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ if TYPE_CHECKING:
 
 __all__ = ["DEMO_MODELS", "run_demo", "demo_sequence"]
 
-#: The shipped demo models (in a checkout or an editable install).
-DEMO_MODELS = Path(__file__).resolve().parents[2] / "models" / "demo"
+#: The shipped demo models: installed with the package, so `vkfpos demo` runs from any install.
+DEMO_MODELS = Path(__file__).resolve().parent / "demo_models"
 
 
 def demo_sequence(frames: int = 300, seed: int = 2026, size: tuple[int, int] = (128, 96)) -> Sequence:
