@@ -114,7 +114,7 @@ def run_camera(args, options):
             pending = reader.take()
             if pending is not None:  # compile or load the kernels before the first frame is timed
                 if localizer.needs_compiling():
-                    print("compiling the live filter kernels once (10-20 s; later runs load them)",
+                    print("compiling the live filter kernels once (15-40 s by the CPU; later runs load them)",
                           file=sys.stderr, flush=True)  # fmt: skip
                 localizer.warm_up(cv2.cvtColor(pending[0], cv2.COLOR_BGR2RGB))
                 pending = None if live else pending  # a live source's first frame is stale by now

@@ -134,6 +134,7 @@ def announce_compilation():
     from .. import _backends
 
     def announce():
-        print("compiling the filter kernels once (about 15 s; later runs load them)", file=sys.stderr, flush=True)
+        print("compiling the filter kernels once (15-25 s by the CPU; later runs load them)", file=sys.stderr,
+              flush=True)  # fmt: skip
 
     _backends.ANNOUNCE = announce
