@@ -161,8 +161,7 @@ def _per_frame_ms(model, feeds, repeat=3):
 
 def quantize_models(
     source: PathLike, target: PathLike, sequences: Sequence | list[Sequence], *, frames: int = 64,
-    per_channel: bool = True,
-    operators: str = "trunk", format: str = "qoperator", progress: bool = False,
+    per_channel: bool = True, operators: str = "trunk", format: str = "qoperator", progress: bool = False,
 ) -> dict:  # fmt: skip
     """Quantize the image models of the set at ``source`` into the folder ``target``, calibrated on
     ``frames`` frames spread over ``sequences`` (dataset Sequences, or one; :func:`calibration_frames` over
@@ -176,10 +175,9 @@ def quantize_models(
     dict
         Per quantized model: ``ms_per_frame`` (float, int8), ``speedup``; for an encoder the mean feature
         cosine on the calibration frames; for the set, on the first ``report_frames`` frames of the first
-        sequence, the median
-        change of the APR poses (m, deg), of the RPR steps (m, deg, and in translation against the median
-        step) and, where the sequence has poses, the median errors of the APR and of the EKF (fixed noise)
-        with both sets.
+        sequence, the median change of the APR poses (m, deg), of the RPR steps (m, deg, and in translation
+        against the median step) and, where the sequence has poses, the median errors of the APR and of the
+        EKF (fixed noise) with both sets.
     """
     from . import se3
     from .fusion import filter_sequence

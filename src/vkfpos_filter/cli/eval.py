@@ -30,9 +30,8 @@ def add_parser(subparsers):
 
 
 def run(args):
+    import math
     from pathlib import Path
-
-    import numpy as np
 
     from .._files import write_json
     from ..errors import InputError
@@ -69,7 +68,7 @@ def run(args):
     print(table(("error", "median", "mean", "rmse", "max"), rows))
     print(f"\nATE RMSE: {result['ate_rmse_m']:.4f} m")
     rpe_t, rpe_r = result["rpe_translation_m"]["rmse"], result["rpe_rotation_deg"]["rmse"]
-    rpe = (f"translation RMSE {rpe_t:.4f} m, rotation RMSE {rpe_r:.3f} deg" if np.isfinite(rpe_t)
+    rpe = (f"translation RMSE {rpe_t:.4f} m, rotation RMSE {rpe_r:.3f} deg" if math.isfinite(rpe_t)
            else f"no pair of matched frames that far apart ({result['frames']} matched)")  # fmt: skip
     print(f"RPE (delta {args.rpe_delta:g} {args.rpe_unit}): {rpe}")
     print("success rates: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in result["success_rates"].items()))
