@@ -63,7 +63,8 @@ def _stats(resize):
 #: (operators, format) of the rows; the first is quantize's default.
 VARIANTS = (("trunk", "qoperator"), ("trunk", "qdq"), ("all", "qoperator"))
 #: Trajectories of the demo room for the held-out rows (9001 calibrates; none of these chose anything:
-#: 9101-9103 chose spreading the calibration frames and are left out).
+#: 9101-9103 chose spreading the calibration frames, they and 9301-9306 keeping the image's convolutions
+#: float, and they are left out).
 HELD_OUT_SEEDS = (9002, 9104, 9105, *range(9201, 9211))
 
 

@@ -92,7 +92,8 @@ def test_quantize_keeps_the_metadata_runs_and_stays_close(setup, capsys, format,
     assert meta["vkfpos.quantized"].startswith(written)
     assert any(n.op_type == node for n in encoder.graph.node)
     dequantized = {o for n in encoder.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
-    assert all(n.input[0] in dequantized for n in encoder.graph.node if n.op_type == "Conv")  # all quantized
+    float_convs = [n.input[0] for n in encoder.graph.node if n.op_type == "Conv" and n.input[0] not in dequantized]
+    assert float_convs == ["image"]  # the convolution on the image stays float, the other is quantized
     assert (out / "apr_head.onnx").read_bytes() == (models / "apr_head.onnx").read_bytes()  # heads copied
     sequence = open_dataset(data)[0]
     fp32, int8 = (predict(sequence, load_models(m), progress=False) for m in (models, out))
@@ -119,10 +120,13 @@ def test_quantize_refuses_a_non_empty_target_and_too_few_frames(setup, capsys):
 
 
 def test_the_trunk_is_the_convolutions_and_what_joins_them_not_what_runs_beside_them():
-    """Conv -> Relu -> MaxPool -> Conv, a residual Add of two trunk outputs, and beside them an image
-    statistic with an Add of a constant and a Relu of a non-trunk input: only the first five are trunk."""
+    """A normalization and a convolution on the image (float), then Conv -> Relu -> MaxPool -> Conv, a
+    residual Add of two trunk outputs, and beside them an image statistic with an Add of a constant and a
+    Relu of a non-trunk input: only those five are trunk."""
     nodes = [
-        helper.make_node("Conv", ["image", "w1"], ["c1"], name="conv1"),
+        helper.make_node("Sub", ["image", "w1"], ["normalized"], name="normalize"),
+        helper.make_node("Conv", ["normalized", "w1"], ["c0"], name="stem"),
+        helper.make_node("Conv", ["c0", "w1"], ["c1"], name="conv1"),
         helper.make_node("Relu", ["c1"], ["r1"], name="relu1"),
         helper.make_node("MaxPool", ["r1"], ["m1"], name="pool1", kernel_shape=[1, 1]),
         helper.make_node("Conv", ["m1", "w2"], ["c2"], name="conv2"),

@@ -7,10 +7,14 @@ by default), calibrated on frames preprocessed exactly as each model declares; t
 says how the model was made, so ``vkfpos run --models OUT`` takes the result as it is.
 
 By default only the convolutional trunk is quantized (``operators="trunk"``): the convolutions and the
-Relu, Add and MaxPool nodes whose inputs all come from it. What follows the trunk stays float: pooling,
-attention, projections, and anything computed on the image beside it (the demo encoder's grey
-thumbnail, which its RPR reads to a fraction of a pixel: quantizing every operator moved the demo RPR's
-steps by a third of their length, against 1 % with the trunk alone, for the same speed).
+Relu, Add and MaxPool nodes whose inputs all come from it, less the convolutions that read the image
+itself. Those stay float because a u8 grid over the normalized pixels is not the pixels' own grid, and
+its rounding follows the scene, so consecutive frames share it: with the demo encoder's first
+convolution quantized too, its APR moved by 2.0 cm instead of 0.9 cm and the EKF's median error by up
+to +5.0 % instead of +1.9 % (nine trajectories; ``benchmarks/RESULTS.md``). What follows the trunk
+stays float: pooling, attention, projections, and anything computed on the image beside it (the demo
+encoder's grey thumbnail, which its RPR reads to a fraction of a pixel: quantizing every operator moved
+the demo RPR's steps by a third of their length, against 1 % with the trunk alone, for the same speed).
 ``operators="all"`` quantizes every operator onnxruntime can (a few percent faster on a ResNet34).
 
 The format (``format``): "qoperator" (the default) writes QLinearConv and its kin with asymmetric weights
@@ -89,17 +93,24 @@ TRUNK_OPERATORS = ("Relu", "Add", "MaxPool")
 
 def trunk_nodes(graph: onnx.GraphProto) -> list[str]:
     """Names of the nodes of an ONNX graph (topologically sorted, as ONNX requires) in its convolutional
-    trunk: every Conv, and every node of :data:`TRUNK_OPERATORS` whose inputs are all trunk outputs or
-    constants."""
+    trunk: every Conv that reads the output of another convolution (not the image: see the module notes),
+    and every node of :data:`TRUNK_OPERATORS` whose inputs are all trunk outputs or constants."""
     constants = {init.name for init in graph.initializer}
     constants |= {out for node in graph.node if node.op_type == "Constant" for out in node.output}
+    convolved: set[str] = set()  # tensors computed through at least one convolution
     produced: set[str] = set()
     names = []
     for node in graph.node:
         inputs = [name for name in node.input if name and name not in constants]
-        if node.op_type == "Conv" or (node.op_type in TRUNK_OPERATORS and inputs and set(inputs) <= produced):
+        after_conv = any(name in convolved for name in inputs)
+        stem = node.op_type == "Conv" and node.input[0] not in convolved
+        if (node.op_type == "Conv" and not stem) or (
+            node.op_type in TRUNK_OPERATORS and inputs and set(inputs) <= produced
+        ):
             produced.update(node.output)
             names.append(node.name)
+        if node.op_type == "Conv" or after_conv:
+            convolved.update(node.output)
     return names
 
 
