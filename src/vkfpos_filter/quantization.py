@@ -21,7 +21,7 @@ The format (``format``): "qoperator" (the default) writes QLinearConv and its ki
 (a zero point per channel), which onnxruntime's CPU provider runs through its u8 x s8 matrix products:
 on a ResNet34 at 256x341 on a two-core CPU with AVX-512 VNNI, 3.8x the float speed against 3.0x for QDQ
 with symmetric weights (3.2x and 2.8x where onnxruntime's threads sleep between operators), at the same
-feature cosine; on an AVX2 CPU without VNNI 1.7x against 1.9x (``benchmarks/RESULTS.md``). "qdq" writes
+feature cosine; on an AVX2 CPU without VNNI 1.6x against 1.6-1.7x (``benchmarks/RESULTS.md``). "qdq" writes
 QuantizeLinear/DequantizeLinear pairs around float operators with symmetric weights, the form other
 execution providers (TensorRT, OpenVINO) take.
 
