@@ -10,7 +10,9 @@ which no method can recover; two rows show them on a truth without one): median 
 the APR alone, of the oracle (the fixed filter given the true variances), of the fixed filter given
 the reported ones, and of noise="adaptive", for the causal filter and the smoother, with their mean
 NEES (for the causal filter also from its first refit on: the frames before it use the reported
-variances). The seeds here were never used to choose anything in the method.
+variances). In the last two cases the APR's errors persist beyond what the predictions resolve
+(AR(1) 0.999): where that is found, the factors stay the reported ones and the covariances allow for
+the persistence. The seeds here were never used to choose anything in the method.
 
 Baseline: innovation-based covariance matching (Mehra 1970; Mohamed & Schwarz 1999), the simple
 adaptive filter to beat, on the same cases: the EKF stepped with the APR block factors
@@ -22,7 +24,8 @@ estimate ran away, q to 1000 and a to 0 within 500 frames.)
 Cost: the adaptive filter and smoother against the fixed ones on the same sequence (same run).
 
 Demo scene: the shipped models on fresh trajectories of the demo room (seeds never used for a choice):
-the default filter and smoother against the APR alone; then, to tell how much a better RPR would buy,
+the default filter and smoother against the APR alone, and the mean NEES of each (the APR's with its
+own variances); then, to tell how much a better RPR would buy,
 the same filter with the RPR's errors against the true motion shrunk by a factor s (pose vectors
 ``true + s (predicted - true)``, variances times s^2), the APR as it is.
 """
@@ -51,7 +54,7 @@ RPR_ERROR_FACTORS = (1.0, 0.25, 0.05)
 
 def _reported(p, case):
     """The predictions as a network whose variances are off in the way ``case`` names would give them."""
-    if case in ("calibrated", "AR(1) 0.9, honest marginals"):
+    if case == "calibrated" or case.endswith("honest marginals"):
         return p
     if case.startswith("absent"):
         return dataclasses.replace(p, apr_log_var=None, rpr_log_var=None)
@@ -76,6 +79,8 @@ CASES = (
     ("constant guess, true sigmas constant", 0.0, 0.0),
     ("absent, true sigmas constant", 0.0, 0.0),
     ("AR(1) 0.9, honest marginals", 0.3, 0.9),
+    ("AR(1) 0.999, honest marginals", 0.3, 0.999),
+    ("AR(1) 0.999, honest marginals, true sigmas constant", 0.0, 0.999),
 )
 
 
@@ -237,8 +242,9 @@ def demo(quick):
     models = load_models(DEMO_MODELS)
     size = models.image_spec.resize[1][::-1] if models.image_spec.resize[0] == "exact" else (128, 96)
     print("Median translation (m) / rotation (deg); `*` where both beat the APR alone.\n")
-    print("| seed | APR alone | EKF (default) | smoother (default) | EKF NEES | learned |")
-    print("|---|---|---|---|---:|---|")
+    print(f"| seed | APR alone | EKF (default) | smoother (default) | NEES APR / EKF / EKF from frame {FIRST_REFIT} / "
+          "smoother | learned |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
     wins = {"ekf": 0, "smoother": 0}
     sharper = []
     seeds = DEMO_SEEDS[:3] if quick else DEMO_SEEDS
@@ -255,9 +261,11 @@ def demo(quick):
             cells.append(f"{errors[key][0]:.3f} / {errors[key][1]:.2f}" + (" *" if better else ""))
         noise = results["ekf"].noise
         learned = "yes" if noise is not None and noise.identified else "no (persistence unresolved)"
+        consistency = [_nees(results["apr"], T), _nees(results["ekf"], T), _nees(results["ekf"], T, FIRST_REFIT),
+                       _nees(results["smoother"], T)]  # fmt: skip
         print(
             f"| {seed} | {errors['apr'][0]:.3f} / {errors['apr'][1]:.2f} | {cells[0]} | {cells[1]} "
-            f"| {_nees(results['ekf'], T):.1f} | {learned} |"
+            f"| {' / '.join(f'{n:.1f}' for n in consistency)} | {learned} |"
         )
         rows = [_errors(filter_sequence(_sharper_rpr(p, s)), T) for s in RPR_ERROR_FACTORS]
         sharper.append((seed, errors["apr"], rows))

@@ -52,6 +52,8 @@ def test_demo_writes_report_and_files(tmp_path, capsys):
     assert (out / "demo.png").read_bytes()[:4] == b"\x89PNG" and (out / "predictions.npz").is_file()
     assert sorted(p.name for p in out.iterdir()) == sorted(report["files"])  # the printed list is complete
     assert "wrote " + str(out) + "/: " + " ".join(report["files"]) in printed
+    assert report["consistency"][0].startswith("single-shot (APR): mean NEES")  # what the filter's rests on
+    assert any("the covariances add the APR's" in line for line in report["consistency"])  # unresolved persistence
 
 
 def test_demo_fusion_and_drift(tmp_path, capsys):

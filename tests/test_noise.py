@@ -9,10 +9,17 @@ import pytest
 from vkfpos_filter import InputError, se3
 from vkfpos_filter._chi2 import mean_band
 from vkfpos_filter.cli import main
-from vkfpos_filter.fusion import _prediction_jacobians, _vector_inputs, filter_sequence, learn_noise, smooth_sequence
+from vkfpos_filter.fusion import (
+    FIRST_REFIT,
+    _prediction_jacobians,
+    _vector_inputs,
+    filter_sequence,
+    learn_noise,
+    smooth_sequence,
+)
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
 from vkfpos_filter.metrics import nees, translation_errors
-from vkfpos_filter.noise import _map_log_factors, cross_covariances
+from vkfpos_filter.noise import _map_log_factors, cross_covariances, persistent_covariance
 from vkfpos_filter.predictions import save_predictions
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 
@@ -128,6 +135,40 @@ def test_persistence_beyond_what_the_rpr_resolves_keeps_the_networks_factors():
     assert np.array_equal(smooth_sequence(p, apr_scale=2.0, rpr_scale=(3.0, 4.0)).poses, fixed.poses)
 
 
+def test_unresolved_persistence_widens_the_covariances_by_the_aprs():
+    """Twelve sequences whose APR errors are nearly constant (phi = 0.999), with honest marginal variances:
+    the estimates stay those of the factors given, their covariances add the APR's
+    (noise.persistent_covariance, from the first refit on for the causal filter), and the NEES comes down
+    from over 100 to the chi-square mean (each sequence is about one draw of the offset: the mean of 12
+    chi-square(6) draws is 6 +- 1)."""
+    batch, truths = [], []
+    for i in range(12):
+        t, T = handheld_trajectory(300, seed=70 + i)
+        batch.append(simulate_predictions(t, T, seed=90 + i, apr_correlation=0.999))
+        truths.append(T)
+    valid = np.ones((12, 300), bool)
+    R = np.stack([tangent_covariance(p.apr_pose, pose_vector_covariance(p.apr_log_var)) for p in batch])
+    for method, first in ((filter_sequence, FIRST_REFIT), (smooth_sequence, 0)):
+        fixed, adaptive = method(batch, noise="fixed"), method(batch)
+        assert all(a.noise is not None and not a.noise.identified for a in adaptive)
+        P_fixed, P = np.stack([f.covs for f in fixed]), np.stack([a.covs for a in adaptive])
+        np.testing.assert_array_equal(np.stack([a.poses for a in adaptive]), np.stack([f.poses for f in fixed]))
+        np.testing.assert_array_equal(P[:, :first], P_fixed[:, :first])  # before the first refit: nothing known
+        widened = persistent_covariance(P_fixed, R, valid)[:, first:]
+        np.testing.assert_allclose(P[:, first:], widened, rtol=1e-9, atol=1e-12)
+        before = np.mean([nees(f.poses, f.covs, T)[first:] for f, T in zip(fixed, truths, strict=True)])
+        after = np.mean([nees(a.poses, a.covs, T)[first:] for a, T in zip(adaptive, truths, strict=True)])
+        assert before > 100 and 3.0 < after < 9.0
+
+
+def test_persistent_covariance_takes_the_latest_apr():
+    P = np.zeros((1, 5, 6, 6))
+    R = np.arange(1.0, 6.0)[None, :, None, None] * np.eye(6)
+    valid = np.array([[False, True, False, True, False]])
+    widened = persistent_covariance(P, R, valid)[0, :, 0, 0]
+    np.testing.assert_array_equal(widened, [2.0, 2.0, 2.0, 4.0, 4.0])  # the first APR's before it
+
+
 def test_predictions_without_variances(sequence, tmp_path, capsys):
     p, T = sequence
     bare = dataclasses.replace(p, apr_log_var=None, rpr_log_var=None)
@@ -145,6 +186,7 @@ def test_predictions_without_variances(sequence, tmp_path, capsys):
     assert main(["filter", str(tmp_path / "bare.npz"), "-o", str(tmp_path / "x.tum")]) == 0
     out = capsys.readouterr().out
     assert "learned noise factors" in out and "mean NIS" in out and "mean NEES" in out
+    assert "single-shot (APR): mean NEES" not in out  # no variances: no APR consistency to report
 
 
 def test_cross_covariances_match_the_joint_posterior():

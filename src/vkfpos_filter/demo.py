@@ -17,7 +17,7 @@ from ._files import write_json
 from .datasets import Sequence
 from .datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory
 from .errors import InputError
-from .evaluation import consistency_lines, paper_table
+from .evaluation import apr_consistency_lines, consistency_lines, paper_table
 from .methods import comparison, label, run_methods
 from .metrics import nis_summary
 from .onnx_models import load_models
@@ -75,7 +75,8 @@ def run_demo(
     results = dict(zip(trajectories, labelled.values(), strict=True))
     for name in ("ekf", "smoother"):
         results[name]["nis"] = nis_summary(trajectories[name].nis, trajectories[name].accepted)
-    consistency = consistency_lines("EKF", trajectories["ekf"], gt)
+    consistency = apr_consistency_lines(trajectories["single_shot"], gt)
+    consistency += consistency_lines("EKF", trajectories["ekf"], gt)
     consistency += consistency_lines("smoother", trajectories["smoother"], gt, smoother=True)
     for name, trajectory in trajectories.items():
         write_trajectory(out / f"{name}.tum", trajectory)

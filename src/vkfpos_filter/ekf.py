@@ -248,7 +248,9 @@ class EKF:
         those frames with them and goes on; its estimates then equal that
         function's on the same inputs. A frame is a ``predict`` and an ``update``
         (``valid`` False or a second ``predict`` where it has no APR); the inputs
-        so far are kept.
+        so far are kept. Where a refit leaves the APR's persistence unresolved
+        (``scales.identified`` False), ``cov`` stays the filter's own; that function
+        reports it widened (:func:`vkfpos_filter.noise.persistent_covariance`).
     em_iterations : int
         At most this many EM steps a refit (``noise="adaptive"``).
 

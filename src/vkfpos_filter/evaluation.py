@@ -19,6 +19,7 @@ __all__ = [
     "evaluate",
     "paper_table",
     "consistency_lines",
+    "apr_consistency_lines",
     "save_results",
     "load_results",
     "saved_results",
@@ -167,8 +168,9 @@ def consistency_lines(
     elif noise is not None and not smoother:
         lines.append(
             f"warning: {label}: the APR's errors persist over more frames than the RPR chain can resolve (AR(1) "
-            f"{max(noise.apr_correlation):.2f}); nothing could be learned without ground truth and the networks' "
-            "variances are kept: expect overconfident covariances, or fit them with `vkfpos calibrate`"
+            f"{max(noise.apr_correlation):.2f}); nothing could be learned without ground truth, so the networks' "
+            "variances are kept and the covariances add the APR's (its error may persist throughout): they are as "
+            "honest as the APR's variances, which `vkfpos calibrate` fits against ground truth"
         )
     nis = nis_summary(trajectory.nis, trajectory.accepted)
     if not smoother and nis["updates"]:
@@ -195,6 +197,18 @@ def consistency_lines(
             kind = "overconfident" if summary["mean_nees"] > hi else "underconfident"
             lines.append(f"warning: {label}: the covariances are {kind} against the ground truth")
     return lines
+
+
+def apr_consistency_lines(single_shot: Trajectory, gt: Trajectory, label: str = "single-shot (APR)") -> list[str]:
+    """:func:`consistency_lines` of the APR alone (:func:`vkfpos_filter.fusion.single_shot`, on the frames
+    with an APR) against ground truth on every frame: the mean NEES that the filter's covariances,
+    resting on the APR's, can be no more honest than. No lines where the APR reports no variances."""
+    from .trajectory import Trajectory
+
+    if single_shot.covs is None:
+        return []
+    keep = np.isin(gt.timestamps, single_shot.timestamps)
+    return consistency_lines(label, single_shot, Trajectory(gt.timestamps[keep], gt.poses[keep]))
 
 
 #: Saved results (:func:`save_results`) say what they are with this key.

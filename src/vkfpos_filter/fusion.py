@@ -298,8 +298,10 @@ def _adaptive_forward(apr, valid, rpr, options, backend):
     Frames before the first refit frame use ``options``' factors; frames from refit frame c on (to the
     next) are filtered with the factors that :func:`learn_noise` finds on frames 0 .. c - 1 (keeping the
     RPR-to-APR ratio of the factors before unless the data reject it), so every estimate depends on
-    earlier frames only. Refitting at doubling frame counts keeps the total work at
-    about twice one fit on the whole sequence. A refit is skipped while a sequence has no APR yet.
+    earlier frames only; where that refit leaves the APR's persistence unresolved, their covariances
+    allow for it (:func:`vkfpos_filter.noise.persistent_covariance`). Refitting at doubling frame counts
+    keeps the total work at about twice one fit on the whole sequence. A refit is skipped while a sequence
+    has no APR yet.
     """
     N = valid.shape[1]
     apr_scale, rpr_scale, scales = options.apr_scale, options.rpr_scale, None
@@ -311,10 +313,12 @@ def _adaptive_forward(apr, valid, rpr, options, backend):
                                    (apr_scale, rpr_scale), scales)  # fmt: skip
             apr_scale, rpr_scale = scales.apr, scales.rpr
         run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale)
+        scaled = _rescaled(_prefix(apr, hi), apr_scale)
         forward = _forward(
-            _rescaled(_prefix(apr, hi), apr_scale), valid[:, :hi], _rescaled(_prefix(rpr, hi - 1), rpr_scale),
-            run_options, False, backend,
-        )  # fmt: skip
+            scaled, valid[:, :hi], _rescaled(_prefix(rpr, hi - 1), rpr_scale), run_options, False, backend
+        )
+        if scales is not None and not scales.identified:
+            forward = _with_persistent_apr(forward, scaled, valid[:, :hi], backend)
         pieces.append([a[:, lo:hi] for a in forward[:4]])
     X, P, nis, accepted = (np.concatenate(parts, axis=1) for parts in zip(*pieces, strict=True))
     return ForwardPass(X, P, nis, accepted, None, None, np.argmax(valid, axis=1)), scales
@@ -344,8 +348,19 @@ def _run(predictions, options, *, smooth):
             rpr = _rescaled(rpr, options.rpr_scale if scales is None else scales.rpr)  # for the back-fill
     if smooth:
         forward = _smoothed(forward, rpr, backend)
+        if scales is not None and not scales.identified:
+            forward = _with_persistent_apr(forward, apr, valid, backend)
     _backfill(forward, rpr, backend)
     return _trajectories(batch, is_batch, forward, scales)
+
+
+def _with_persistent_apr(forward, apr, valid, backend):
+    """The pass with covariances that allow for APR errors persisting unresolved
+    (:func:`vkfpos_filter.noise.persistent_covariance`), for the scaled APR inputs it ran on."""
+    from .noise import persistent_covariance
+
+    R = backend.pose_inputs(*apr)[1]
+    return forward._replace(P=persistent_covariance(forward.P, R, valid))
 
 
 def _run_motion_prior(batch, is_batch, options, *, smooth):

@@ -285,10 +285,23 @@ class Localizer:
                 ekf_start_into(*apr, x, p, self._scratch[2], self._scratch[3])
                 self._rejections = 0
         self._state = (x, p)
-        estimate = Estimate(k, f["timestamps"][k], x.copy(), p.copy(), bool(ok), float(nis))
+        estimate = Estimate(k, f["timestamps"][k], x.copy(), self._reported(p, k), bool(ok), float(nis))
         if self.lag == 0:
             return estimate
         return self._with_smoothed(estimate, k)
+
+    def _reported(self, cov, k):
+        """A copy of the covariance of frame k's estimate as the offline filter reports it: allowing for APR
+        errors that persist unresolved where the last refit found them
+        (:func:`vkfpos_filter.noise.persistent_covariance`)."""
+        if self._noise is None or self._noise.identified:
+            return cov.copy()
+        from ._kernels.lie import pose_inputs
+        from .noise import persistent_covariance
+
+        pose = np.asarray(self._frames["apr_pose"][k], float)[None, None]
+        _, R = pose_inputs(pose, self._variances("apr", k, self._scales[0])[None, None])
+        return persistent_covariance(cov[None, None], R, np.ones((1, 1), bool))[0, 0]
 
     def _with_smoothed(self, estimate, k):
         """The estimate with the smoothed one of frame k - lag: the RTS recursions over the ring's last
@@ -301,7 +314,8 @@ class Localizer:
         if k < self.lag:
             return estimate
         i = k - self.lag
-        lagged = Estimate(i, self._frames["timestamps"][i], Xs[0].copy(), Ps[0].copy(), estimate.accepted, np.nan)
+        lagged = Estimate(i, self._frames["timestamps"][i], Xs[0].copy(), self._reported(Ps[0], i), estimate.accepted,
+                          np.nan)  # fmt: skip
         return estimate._replace(lagged=lagged)
 
     def _with_smoothed_cv(self, estimate, k):

@@ -33,6 +33,19 @@ innovations correlate over the filter's averaging window, and the one-step poste
 barely moves from its prior (its update is of order ``(qQ / S)^2``). EM on the smoother sees that
 window, at the cost of whole passes: :func:`vkfpos_filter.fusion.filter_sequence` refits causally on
 the frames before, at doubling frame counts.
+
+Where the APR's errors persist beyond what the predictions resolve (:func:`learn_scales` returns
+``identified=False``), the networks' factors are kept and the filter's covariance is that of white APR
+errors: it shrinks with every update, while an APR error ``b`` that persists over the filter's whole
+averaging window is not averaged out. With h the identity the filter's steady-state gain to a constant
+offset of the measurements is one (the estimate follows the APR's slow part), so to first order its
+error is its white-noise error plus ``b``, and the covariance it reports is the consider covariance
+(Schmidt 1966) of that unestimated offset, with ``cov(b)`` at most the APR's whole covariance::
+
+    P_k' = P_k + R_j        j: the latest frame <= k with an APR (the first one, for frames before it)
+
+(:func:`persistent_covariance`; an upper bound where part of the APR's error is white). The estimates
+are unchanged: this is what their covariances must allow for.
 """
 
 from __future__ import annotations
@@ -54,6 +67,7 @@ if TYPE_CHECKING:
 __all__ = [
     "NoiseScales",
     "estimate_scales",
+    "persistent_covariance",
     "learn_scales",
     "apr_correlation",
     "variogram",
@@ -307,6 +321,30 @@ def apr_correlation(Z: FloatArray, R: FloatArray, valid: np.ndarray, U: FloatArr
     return Correlation(phi, a, c, resolved, windows)
 
 
+def persistent_covariance(P: FloatArray, R: FloatArray, valid: np.ndarray) -> FloatArray:
+    """The covariances of estimates whose APR errors persist beyond what the predictions resolve:
+    ``P_k + R_j`` (module notes).
+
+    Parameters
+    ----------
+    P : ndarray of shape (B, N, 6, 6)
+        The filter's (or the smoother's) covariances.
+    R : ndarray of shape (B, N, 6, 6)
+        The APR's tangent covariances as the filter used them (factors applied); rows of frames without
+        an APR are not read.
+    valid : ndarray of bool, shape (B, N)
+        Frames with an APR (each sequence has one at least).
+
+    Returns
+    -------
+    ndarray of shape (B, N, 6, 6)
+    """
+    N = valid.shape[1]
+    latest = np.maximum.accumulate(np.where(valid, np.arange(N), -1), axis=1)  # the latest frame <= k with one
+    latest = np.where(latest < 0, np.argmax(valid, axis=1)[:, None], latest)
+    return P + np.take_along_axis(R, latest[:, :, None, None], axis=1)
+
+
 def _robust_mean(ratios, mask):
     """Per-block median of the ratios over the masked entries, over the chi-square(3) median/mean: (2,);
     NaN where nothing is masked in."""
@@ -476,7 +514,8 @@ def learn_scales(
     ratio stays as the networks give it, where EM alone would move it by its noise. Where the variogram
     does not resolve the persistence (errors that persist over more frames than the RPR chain holds, as with
     networks whose errors follow the scene rather than the image noise), nothing can be learned without
-    ground truth: ``fallback`` is returned, marked ``identified=False``.
+    ground truth: ``fallback`` is returned, marked ``identified=False`` (the filter and the smoother then
+    report :func:`persistent_covariance`).
 
     Parameters
     ----------

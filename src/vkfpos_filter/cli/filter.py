@@ -23,8 +23,8 @@ def add_parser(subparsers):
 
 def run(args):
 
-    from ..evaluation import consistency_lines, paper_table
-    from ..fusion import filter_sequence, smooth_sequence
+    from ..evaluation import apr_consistency_lines, consistency_lines, paper_table
+    from ..fusion import filter_sequence, single_shot, smooth_sequence
     from ..methods import comparison, run_methods
     from ..predictions import load_predictions
     from ..trajectory import Trajectory
@@ -47,6 +47,9 @@ def run(args):
     gt = Trajectory(predictions.timestamps, predictions.gt_T) if predictions.gt_pose is not None else None
     print(f"{args.predictions}: {len(predictions)} frames, {updates + 1} with an APR")
     print(f"APR updates rejected by the gate: {rejected} of {updates}")
+    if gt is not None:
+        apr = apr_consistency_lines(single_shot(predictions, options), gt)
+        print("\n".join(apr), end="\n" if apr else "")
     for name, trajectory in (("EKF", filtered), ("smoother", smoothed)):
         if trajectory is not None and (name == "EKF" or gt is not None):
             print("\n".join(consistency_lines(name, trajectory, gt, smoother=name == "smoother")))

@@ -86,7 +86,7 @@ def run(args):
 
 def _run_offline(args):
     from ..datasets import open_dataset
-    from ..evaluation import consistency_lines, paper_table
+    from ..evaluation import apr_consistency_lines, consistency_lines, paper_table
     from ..methods import comparison, label, run_methods
     from ..onnx_models import load_models
     from ..pipeline import predict
@@ -126,6 +126,10 @@ def _run_offline(args):
             write_trajectory(gt_paths[k], gt, "tum")
             also = f" and its ground truth {gt_paths[k]}"
         print(f"{sequence.name}: {len(p)} frames{note}; wrote {outputs[k]} ({label(chosen, options)}){also}")
+        if gt is not None and "ekf" in trajectories:
+            name = f"{sequence.name} {label('single_shot', options)}"
+            apr = apr_consistency_lines(trajectories["single_shot"], gt, name)
+            print("\n".join(apr), end="\n" if apr else "")
         for key in ("ekf", "smoother"):
             if key in trajectories and (key == "ekf" or gt is not None):
                 name = f"{sequence.name} {label(key, options)}"
