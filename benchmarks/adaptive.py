@@ -54,7 +54,7 @@ RPR_ERROR_FACTORS = (1.0, 0.25, 0.05)
 
 def _reported(p, case):
     """The predictions as a network whose variances are off in the way ``case`` names would give them."""
-    if case == "calibrated" or case.endswith("honest marginals"):
+    if case == "calibrated" or "honest marginals" in case:
         return p
     if case.startswith("absent"):
         return dataclasses.replace(p, apr_log_var=None, rpr_log_var=None)
