@@ -292,16 +292,15 @@ class Localizer:
 
     def _reported(self, cov, k):
         """A copy of the covariance of frame k's estimate as the offline filter reports it: allowing for APR
-        errors that persist unresolved where the last refit found them
-        (:func:`vkfpos_filter.noise.persistent_covariance`)."""
+        errors that persist unresolved where the last refit found them, ``P_k + R_k``
+        (:func:`vkfpos_filter.noise.persistent_covariance`; here every frame has an APR)."""
         if self._noise is None or self._noise.identified:
             return cov.copy()
         from ._kernels.lie import pose_inputs
-        from .noise import persistent_covariance
 
         pose = np.asarray(self._frames["apr_pose"][k], float)[None, None]
         _, R = pose_inputs(pose, self._variances("apr", k, self._scales[0])[None, None])
-        return persistent_covariance(cov[None, None], R, np.ones((1, 1), bool))[0, 0]
+        return cov + R[0, 0]
 
     def _with_smoothed(self, estimate, k):
         """The estimate with the smoothed one of frame k - lag: the RTS recursions over the ring's last
