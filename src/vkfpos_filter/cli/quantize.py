@@ -37,7 +37,7 @@ def add_parser(subparsers):
     parser.add_argument(
         "--operators", choices=("trunk", "all"), default="trunk",
         help="quantize the convolutional trunk (default: the convolutions and the Relu/Add/MaxPool between "
-        "them) or every operator onnxruntime can (a little faster, larger changes)",
+        "them, less those on the image) or every operator onnxruntime can (faster, larger changes)",
     )  # fmt: skip
     parser.add_argument(
         "--format", choices=("qoperator", "qdq"), default="qoperator",
