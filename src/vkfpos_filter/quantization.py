@@ -15,7 +15,8 @@ to +5.0 % instead of +1.9 % (nine trajectories; ``benchmarks/RESULTS.md``). What
 stays float: pooling, attention, projections, and anything computed on the image beside it (the demo
 encoder's grey thumbnail, which its RPR reads to a fraction of a pixel: quantizing every operator moved
 the demo RPR's steps by a third of their length, against 1 % with the trunk alone, for the same speed).
-``operators="all"`` quantizes every operator onnxruntime can (a few percent faster on a ResNet34).
+``operators="all"`` quantizes every operator onnxruntime can, the image's convolutions included: the
+fastest form (on a ResNet34 with VNNI 3.9x, against 3.8x for the trunk when it still quantized them).
 
 The format (``format``): "qoperator" (the default) writes QLinearConv and its kin with asymmetric weights
 (a zero point per channel), which onnxruntime's CPU provider runs through its u8 x s8 matrix products:
