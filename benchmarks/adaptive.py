@@ -68,19 +68,20 @@ def _reported(p, case):
     return dataclasses.replace(p, apr_log_var=p.apr_log_var + np.log(apr), rpr_log_var=p.rpr_log_var + np.log(rpr))
 
 
-#: (reported variances, spread of the true per-frame sigmas, AR(1) of the APR errors)
+#: (reported variances, spread of the true per-frame sigmas, AR(1) of the APR errors, AR(1) of the sigmas)
 CASES = (
-    ("calibrated", 0.3, 0.0),
-    ("overconfident x0.1", 0.3, 0.0),
-    ("underconfident x10", 0.3, 0.0),
-    ("APR x0.1, RPR x10", 0.3, 0.0),
-    ("constant guess", 0.3, 0.0),
-    ("absent", 0.3, 0.0),
-    ("constant guess, true sigmas constant", 0.0, 0.0),
-    ("absent, true sigmas constant", 0.0, 0.0),
-    ("AR(1) 0.9, honest marginals", 0.3, 0.9),
-    ("AR(1) 0.999, honest marginals", 0.3, 0.999),
-    ("AR(1) 0.999, honest marginals, true sigmas constant", 0.0, 0.999),
+    ("calibrated", 0.3, 0.0, 0.0),
+    ("overconfident x0.1", 0.3, 0.0, 0.0),
+    ("underconfident x10", 0.3, 0.0, 0.0),
+    ("APR x0.1, RPR x10", 0.3, 0.0, 0.0),
+    ("constant guess", 0.3, 0.0, 0.0),
+    ("absent", 0.3, 0.0, 0.0),
+    ("constant guess, true sigmas constant", 0.0, 0.0, 0.0),
+    ("absent, true sigmas constant", 0.0, 0.0, 0.0),
+    ("AR(1) 0.9, honest marginals", 0.3, 0.9, 0.0),
+    ("AR(1) 0.999, honest marginals", 0.3, 0.999, 0.0),
+    ("AR(1) 0.999, honest marginals, sigmas varying slowly", 0.3, 0.999, 0.999),
+    ("AR(1) 0.999, honest marginals, true sigmas constant", 0.0, 0.999, 0.0),
 )
 
 
@@ -94,11 +95,11 @@ def real_paths(data, quick):
         yield name, trajectory.timestamps[keep], trajectory.poses[keep], apr, rpr
 
 
-def _simulated(t, T, apr, rpr, spread, phi, seed):
+def _simulated(t, T, apr, rpr, spread, phi, sigma_phi, seed):
     """The simulated networks of the accuracy cases: true variances, 2 % gross APR errors."""
     return simulate_predictions(
         t, T, apr_sigma=apr, rpr_sigma=rpr, outlier_rate=0.02, outlier_distance=(10 * apr[0], 25 * apr[0]),
-        heteroscedastic=spread, apr_correlation=phi, seed=seed,
+        heteroscedastic=spread, sigma_correlation=sigma_phi, apr_correlation=phi, seed=seed,
     )  # fmt: skip
 
 
@@ -123,10 +124,10 @@ def accuracy(data, quick):
     )
     print("|---|---|---:|---:|---:|---:|---|---:|---:|---:|")
     for name, t, T, apr, rpr in real_paths(data, quick):
-        for case, spread, phi in CASES:
+        for case, spread, phi, sigma_phi in CASES:
             rows = []
             for seed in SEEDS[:1] if quick else SEEDS:
-                truth = _simulated(t, T, apr, rpr, spread, phi, seed)
+                truth = _simulated(t, T, apr, rpr, spread, phi, sigma_phi, seed)
                 p = _reported(truth, case)
                 oracle_f, oracle_s = filter_sequence(truth, noise="fixed"), smooth_sequence(truth, noise="fixed")
                 fixed = filter_sequence(p, noise="fixed") if p.has_variances else None
@@ -198,12 +199,12 @@ def baseline(data, quick):
     print("| path | reported variances | oracle EKF | adaptive EKF (EM) | covariance matching | NEES EM / matching |")
     print("|---|---|---:|---:|---:|---|")
     for name, t, T, apr, rpr in real_paths(data, quick):
-        for case, spread, phi in CASES:
+        for case, spread, phi, sigma_phi in CASES:
             if case.startswith("absent"):
                 continue
             rows = []
             for seed in SEEDS[:1] if quick else SEEDS:
-                truth = _simulated(t, T, apr, rpr, spread, phi, seed)
+                truth = _simulated(t, T, apr, rpr, spread, phi, sigma_phi, seed)
                 p = _reported(truth, case)
                 adaptive = filter_sequence(p)
                 X, P = covariance_matching(p)

@@ -161,6 +161,17 @@ def test_unresolved_persistence_widens_the_covariances_by_the_aprs():
         assert before > 100 and 3.0 < after < 9.0
 
 
+def test_simulated_sigmas_vary_slowly_or_per_frame():
+    t, T = handheld_trajectory(1000, seed=73)
+    per_frame = simulate_predictions(t, T, seed=74, heteroscedastic=0.3).apr_log_var[:, 0]
+    slow = simulate_predictions(t, T, seed=74, heteroscedastic=0.3, sigma_correlation=0.99).apr_log_var[:, 0]
+    assert abs(np.corrcoef(per_frame[:-1], per_frame[1:])[0, 1]) < 0.1
+    assert np.corrcoef(slow[:-1], slow[1:])[0, 1] > 0.95
+    assert 0.4 < np.std(slow) < 0.8  # the same spread, 2 h = 0.6 in log-variance
+    with pytest.raises(InputError, match="sigma_correlation"):
+        simulate_predictions(t, T, sigma_correlation=1.0)
+
+
 def test_persistent_covariance_takes_the_latest_apr():
     P = np.zeros((1, 5, 6, 6))
     R = np.arange(1.0, 6.0)[None, :, None, None] * np.eye(6)

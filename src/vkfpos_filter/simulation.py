@@ -112,6 +112,7 @@ def simulate_predictions(
     apr_every: int = 1,
     log_var: str = "block",
     heteroscedastic: float = 0.0,
+    sigma_correlation: float = 0.0,
     apr_correlation: float = 0.0,
     rpr_correlation: float = 0.0,
     seed: int = 0,
@@ -141,6 +142,9 @@ def simulate_predictions(
         Spread of the per-frame standard deviations: frame k draws ``sigma exp(h z_k)`` with
         ``z_k ~ N(0, 1)`` for the APR and for the RPR, and reports that frame's variance (0: every frame
         alike).
+    sigma_correlation : float
+        AR(1) coefficient in [0, 1) of those ``z_k`` over consecutive frames (0: drawn independently per
+        frame; a network's reported variance, a function of the image, changes slowly).
     apr_correlation : float
         AR(1) coefficient phi in [0, 1) of the APR noise over consecutive frames, with the marginal
         variance kept at the reported one (consecutive images give nearly the same error); 0: white.
@@ -163,14 +167,18 @@ def simulate_predictions(
     apr_sigma, rpr_sigma = _sigmas(apr_sigma, "apr_sigma"), _sigmas(rpr_sigma, "rpr_sigma")
     if not (np.isfinite(heteroscedastic) and heteroscedastic >= 0):
         raise InputError(f"`heteroscedastic` must be a finite number >= 0, got {heteroscedastic}")
-    for name, phi in (("apr_correlation", apr_correlation), ("rpr_correlation", rpr_correlation)):
+    correlations = (("sigma_correlation", sigma_correlation), ("apr_correlation", apr_correlation),
+                    ("rpr_correlation", rpr_correlation))  # fmt: skip
+    for name, phi in correlations:
         if not 0.0 <= phi < 1.0:
             raise InputError(f"`{name}` must lie in [0, 1), got {phi}")
     rng = np.random.default_rng(seed)
     gt_pose = se3.to_pose_vector(poses)
     spread = np.random.default_rng([seed, 1])  # its own stream: the others stay as without spread
-    apr_std = np.repeat(apr_sigma, 3) * np.exp(heteroscedastic * spread.standard_normal((n, 1)))
-    rpr_std = np.repeat(rpr_sigma, 3) * np.exp(heteroscedastic * spread.standard_normal((n - 1, 1)))
+    apr_z = _ar1(spread.standard_normal((n, 1)), sigma_correlation)
+    rpr_z = _ar1(spread.standard_normal((n - 1, 1)), sigma_correlation)
+    apr_std = np.repeat(apr_sigma, 3) * np.exp(heteroscedastic * apr_z)
+    rpr_std = np.repeat(rpr_sigma, 3) * np.exp(heteroscedastic * rpr_z)
     apr_pose = gt_pose + apr_std * _ar1(rng.standard_normal((n, 6)), apr_correlation)
     outliers = rng.random(n) < outlier_rate
     direction = rng.standard_normal((n, 3))
