@@ -144,9 +144,10 @@ def consistency_lines(
 ) -> list[str]:
     """What a user should know about a filtered trajectory's uncertainty, as printed lines: the learned
     noise factors (or why none could be learned), the mean NIS against its 95 % band and, with ground
-    truth (a Trajectory on the same timestamps), the mean NEES and the shares inside 1/2/3 sigma, with a
-    plain warning where a mean leaves its band (``smoother=True``: no NIS, they are the forward pass's,
-    and no second warning about unresolved persistence)."""
+    truth (a Trajectory on the same timestamps), the mean NEES and the shares inside 1/2/3 sigma (for a
+    causal filter with learned noise also the mean NEES from its first refit on), with a plain warning
+    where a mean leaves its band (``smoother=True``: no NIS, they are the forward pass's, and no second
+    warning about unresolved persistence)."""
     from .constant_velocity import MotionNoise
 
     lines = []
@@ -186,13 +187,19 @@ def consistency_lines(
                 why = " (as errors that persist from frame to frame give: the innovations miss their slow part)"
             lines.append(f"warning: {label}: the innovations are {side} than the covariances say{why}")
     if gt is not None and trajectory.covs is not None:
-        summary = calibration_summary(nees(trajectory.poses, trajectory.covs, gt.poses))
+        from .fusion import FIRST_REFIT
+
+        values = nees(trajectory.poses, trajectory.covs, gt.poses)
+        summary = calibration_summary(values)
         lo, hi = summary["band"]
         inside = " / ".join(_percent(summary["regions"][f"{k}sigma"]["observed"]) for k in (1, 2, 3))
-        lines.append(
+        line = (
             f"{label}: mean NEES {summary['mean_nees']:.2f} (consistent: 6, 95 % band {lo:.2f}-{hi:.2f}); "
             f"inside 1/2/3 sigma {inside} (ideal 68 / 95 / 99.7 %)"
         )
+        if trajectory.noise is not None and not smoother and len(values) > FIRST_REFIT:  # causal learned noise
+            line += f"; from the first refit on (frame {FIRST_REFIT}) {np.mean(values[FIRST_REFIT:]):.2f}"
+        lines.append(line)
         if not summary["consistent"]:
             kind = "overconfident" if summary["mean_nees"] > hi else "underconfident"
             lines.append(f"warning: {label}: the covariances are {kind} against the ground truth")
