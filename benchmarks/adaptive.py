@@ -10,7 +10,7 @@ which no method can recover; two rows show them on a truth without one): median 
 the APR alone, of the oracle (the fixed filter given the true variances), of the fixed filter given
 the reported ones, and of noise="adaptive", for the causal filter and the smoother, with their mean
 NEES (for the causal filter also from its first refit on: the frames before it use the reported
-variances). In the last two cases the APR's errors persist beyond what the predictions resolve
+variances). In the last three cases the APR's errors persist beyond what the predictions resolve
 (AR(1) 0.999): where that is found, the factors stay the reported ones and the covariances allow for
 the persistence. The seeds here were never used to choose anything in the method.
 
