@@ -134,7 +134,7 @@ def announce_compilation():
     from .. import _backends
 
     def announce():
-        print("compiling the filter kernels once (15-25 s by the CPU; later runs load them)", file=sys.stderr,
+        print("compiling the filter kernels once (15-30 s by the CPU; later runs load them)", file=sys.stderr,
               flush=True)  # fmt: skip
 
     _backends.ANNOUNCE = announce
