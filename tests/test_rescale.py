@@ -24,9 +24,11 @@ def test_rescaled_heads_change_only_the_log_variances(tmp_path):
     assert (tmp_path / "out" / "encoder.onnx").read_bytes() == (DEMO_MODELS / "encoder.onnx").read_bytes()
 
 
-def test_rescaling_writes_only_into_a_new_folder(tmp_path):
+def test_rescaling_writes_only_into_a_new_folder(tmp_path, capsys):
     (tmp_path / "taken").mkdir()
     with pytest.raises(InputError, match="new folder"):
         rescale_models(DEMO_MODELS, tmp_path / "taken", rpr=(2.0, 2.0))
-    with pytest.raises(InputError, match="two positive numbers"):
+    with pytest.raises(SystemExit) as exit_:
         rescale_main([str(DEMO_MODELS), "-o", str(tmp_path / "bad"), "--rpr", "0", "1"])
+    assert exit_.value.code == 2 and not (tmp_path / "bad").exists()  # nothing half-written
+    assert capsys.readouterr().err.strip().endswith("must be two positive numbers (translation, rotation), got [0. 1.]")

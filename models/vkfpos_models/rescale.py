@@ -30,11 +30,16 @@ BIASES = ("head.log_var_translation.bias", "head.log_var_rotation.bias")
 TOLERANCE = 1e-5
 
 
-def rescale_head(source, target, factors):
-    """Write the head at ``source`` to ``target`` with its block variances times ``factors`` (T, R)."""
+def _factors(factors):
     factors = np.asarray(factors, dtype=np.float64)
     if factors.shape != (2,) or not np.all(np.isfinite(factors)) or np.any(factors <= 0):
         raise InputError(f"variance factors must be two positive numbers (translation, rotation), got {factors}")
+    return factors
+
+
+def rescale_head(source, target, factors):
+    """Write the head at ``source`` to ``target`` with its block variances times ``factors`` (T, R)."""
+    factors = _factors(factors)
     model = onnx.load(str(source))
     initializers = {init.name: init for init in model.graph.initializer}
     missing = [name for name in BIASES if name not in initializers]
@@ -63,18 +68,26 @@ def _check(source, model, shift):
 
 def rescale_models(source, target, *, apr=(1.0, 1.0), rpr=(1.0, 1.0)):
     """Copy the model set at ``source`` into the new folder ``target``, its heads' variances times ``apr`` and
-    ``rpr`` (translation, rotation factors)."""
+    ``rpr`` (translation, rotation factors). The set is written beside ``target`` and renamed to it when
+    complete."""
     source, target = Path(source), Path(target)
+    factors = {"apr_head": _factors(apr), "rpr_head": _factors(rpr)}
     if target.exists():
         raise InputError(f"{target} exists: the rescaled set goes into a new folder")
-    target.mkdir(parents=True)
-    factors = {"apr_head": apr, "rpr_head": rpr}
-    for path in sorted(source.iterdir()):
-        role = load_model(path).spec.role if path.suffix == ".onnx" else None
-        if role in factors and tuple(factors[role]) != (1.0, 1.0):
-            rescale_head(path, target / path.name, factors[role])
-        elif path.is_file():
-            shutil.copyfile(path, target / path.name)
+    partial = target.with_name(f".{target.name}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    try:
+        for path in sorted(source.iterdir()):
+            role = load_model(path).spec.role if path.suffix == ".onnx" else None
+            if role in factors and not np.all(factors[role] == 1.0):
+                rescale_head(path, partial / path.name, factors[role])
+            elif path.is_file():
+                shutil.copyfile(path, partial / path.name)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    partial.rename(target)
 
 
 def main(argv=None):
@@ -84,7 +97,10 @@ def main(argv=None):
     parser.add_argument("--apr", nargs=2, type=float, default=(1.0, 1.0), metavar=("T", "R"))
     parser.add_argument("--rpr", nargs=2, type=float, default=(1.0, 1.0), metavar=("T", "R"))
     args = parser.parse_args(argv)
-    rescale_models(args.models, args.out, apr=args.apr, rpr=args.rpr)
+    try:
+        rescale_models(args.models, args.out, apr=args.apr, rpr=args.rpr)
+    except InputError as error:
+        parser.exit(2, f"{parser.prog}: error: {error}\n")
 
 
 if __name__ == "__main__":
