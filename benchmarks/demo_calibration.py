@@ -14,16 +14,12 @@ EKF's mean (``python -m vkfpos_models.rescale``); its fresh trajectories (7001-7
 """
 
 import argparse
-import itertools
 import tempfile
 
-import numpy as np
-
+from vkfpos_filter.calibration import search_rpr_scale
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import Augmentation, Scene, write_dataset
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
-from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
-from vkfpos_filter.metrics import rotation_errors, translation_errors
 from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import predict
 
@@ -43,33 +39,24 @@ def selection(models):
         return [predict(sequence, models, progress=False) for sequence in sequences]
 
 
-def _medians(trajectory, T):
-    return np.median(translation_errors(trajectory.poses, T)), np.median(rotation_errors(trajectory.poses, T))
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default=DEMO_MODELS, help="model set (default: the shipped demo models)")
     args = parser.parse_args()
     predictions = selection(load_models(args.models))
-    apr = [_medians(single_shot(p), p.gt_T) for p in predictions]
-    rows = []
-    for t, r in itertools.product(TRANSLATION_FACTORS, ROTATION_FACTORS):
-        for name, run in (("EKF", filter_sequence), ("smoother", smooth_sequence)):
-            ratios = np.log([np.divide(_medians(run(p, noise="fixed", rpr_scale=(t, r)), p.gt_T), a)
-                             for p, a in zip(predictions, apr, strict=True)])  # fmt: skip
-            worse = ratios.max(axis=1)
-            rows.append((name, t, r, worse.mean(), int(np.sum(worse < 0)), *np.exp(ratios.max(axis=0))))
     print(f"{len(predictions)} trajectories; the ten best pairs for each filter, and the models as they are:\n")
     print("| filter | RPR factors (T, R) | mean worse log ratio | both medians ahead | largest ratio (t, r) |")
     print("|---|---|---:|---:|---|")
-    for name in ("EKF", "smoother"):
-        ranked = sorted((row for row in rows if row[0] == name), key=lambda row: row[3])
-        for row in ranked[:10] + [row for row in ranked[10:] if row[1:3] == (1, 1)]:
-            print(f"| {name} | {row[1]:g}, {row[2]:g} | {row[3]:+.4f} | {row[4]} of {len(predictions)} "
-                  f"| {row[5]:.3f}, {row[6]:.3f} |")  # fmt: skip
-    best = min((row for row in rows if row[0] == "EKF"), key=lambda row: row[3])
-    print(f"\nThe EKF's best: RPR variances times ({best[1]:g}, {best[2]:g}).")
+    best = {}
+    for name, smooth in (("EKF", False), ("smoother", True)):
+        ranked = search_rpr_scale(predictions, translation=TRANSLATION_FACTORS, rotation=ROTATION_FACTORS,
+                                  smooth=smooth)  # fmt: skip
+        best[name] = ranked[0].rpr_scale
+        for row in ranked[:10] + [row for row in ranked[10:] if row.rpr_scale == (1.0, 1.0)]:
+            (t, r), (lt, lr) = row.rpr_scale, row.largest
+            print(f"| {name} | {t:g}, {r:g} | {row.score:+.4f} | {row.ahead} of {len(predictions)} "
+                  f"| {lt:.3f}, {lr:.3f} |")  # fmt: skip
+    print(f"\nThe EKF's best: RPR variances times ({best['EKF'][0]:g}, {best['EKF'][1]:g}).")
 
 
 if __name__ == "__main__":

@@ -92,6 +92,29 @@ def test_calibrate_never_suggests_scales_that_hurt(files, capsys):
     assert abs(result["filter_nees_after"] - 6) < abs(result["filter_nees_before"] - 6)
 
 
+def test_calibrate_search_rpr_weighs_a_persistent_rpr_down(files, capsys):
+    """RPR errors that persist (AR(1) 0.95) with honest marginal variances: the search by the EKF's error
+    puts the RPR's variances up, ahead of the networks' own, and suggests it; the JSON holds every pair,
+    best first."""
+    paths = []
+    for seed in (1, 2):
+        t, T = handheld_trajectory(300, seed=seed)
+        p = simulate_predictions(t, T, seed=seed, rpr_correlation=0.95, rpr_sigma=(0.003, 0.002), apr_correlation=0.9)
+        paths.append(str(files / f"persistent{seed}.npz"))
+        save_predictions(paths[-1], p)
+    assert main(["calibrate", *paths, "--search-rpr", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    scores = [row["score"] for row in result["ranked"]]
+    given = next(row for row in result["ranked"] if row["rpr_scale"] == [1.0, 1.0])
+    assert scores == sorted(scores) and result["best"] == result["ranked"][0] and len(scores) == 54
+    assert max(result["best"]["rpr_scale"]) >= 10 and result["best"]["score"] < given["score"] - 0.02
+    assert main(["calibrate", *paths, "--search-rpr"]) == 0
+    out = capsys.readouterr().out
+    assert "--noise fixed --rpr-scale" in out and "chosen on these 2 file(s)" in out
+    assert main(["calibrate", *paths]) == 1
+    assert "calibrate fits one file, got 2; --search-rpr takes several" in capsys.readouterr().err
+
+
 def test_eval_json_keys(files, capsys):
     main(["filter", str(files / "pred.npz"), "-o", str(files / "out.tum")])
     capsys.readouterr()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -16,7 +16,17 @@ if TYPE_CHECKING:
     from ._typing import FloatArray
     from .predictions import Predictions
 
-__all__ = ["calibrate", "chained_errors", "Calibration", "CHI2_MEDIAN", "DEFAULT_HORIZON"]
+__all__ = [
+    "calibrate",
+    "chained_errors",
+    "search_rpr_scale",
+    "Calibration",
+    "ScaleScore",
+    "CHI2_MEDIAN",
+    "DEFAULT_HORIZON",
+    "SEARCH_TRANSLATION",
+    "SEARCH_ROTATION",
+]
 
 #: Median of the chi-square distribution with 6 and 3 degrees of freedom.
 CHI2_MEDIAN = {6: 5.348120627447122, 3: 2.3659738843753377}
@@ -25,6 +35,9 @@ CHI2_MEDIAN = {6: 5.348120627447122, 3: 2.3659738843753377}
 DEFAULT_HORIZON = 30
 #: Median errors may grow by this fraction (noise) for the fitted scales still to count as helping.
 ERROR_TOLERANCE = 0.01
+#: Factors on the RPR's translation and rotation variances that :func:`search_rpr_scale` tries.
+SEARCH_TRANSLATION = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
+SEARCH_ROTATION = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0)
 
 
 @dataclass(frozen=True)
@@ -188,3 +201,58 @@ def calibrate(
         filter_error_before=error_before,
         filter_error_after=error_after,
     )
+
+
+class ScaleScore(NamedTuple):
+    """How one pair of RPR variance factors does over a set of sequences (:func:`search_rpr_scale`).
+
+    ``score`` is the mean over the sequences of the worse of the two log ratios of the filter's median
+    errors (translation, rotation) to the APR alone's (negative: ahead of the APR in both); ``ahead``
+    counts the sequences where both are below the APR's; ``largest`` holds the largest ratios.
+    """
+
+    rpr_scale: tuple[float, float]
+    score: float
+    ahead: int
+    largest: tuple[float, float]
+
+
+def search_rpr_scale(
+    predictions: Predictions | list[Predictions], *, translation: tuple = SEARCH_TRANSLATION,
+    rotation: tuple = SEARCH_ROTATION, smooth: bool = False, gate: float = DEFAULT_GATE,
+) -> list[ScaleScore]:  # fmt: skip
+    """Factors on the RPR's (translation, rotation) variances chosen by the filter's error against
+    ``gt_pose``, best first.
+
+    Fitting each network's variances to its own errors (:func:`calibrate`) can leave a causal filter
+    behind the APR alone: an RPR whose errors persist and lean towards its prior drifts between APR
+    corrections, however consistent its chain. Here every pair of ``translation`` x ``rotation`` factors
+    runs the filter (or with ``smooth`` the smoother; noise fixed, the APR's variances as given) on each
+    sequence, scored as :class:`ScaleScore` says. Choose on validation sequences and judge on others: on
+    the sequences it was chosen on, the best pair's score is optimistic.
+    """
+    from .fusion import filter_sequence, single_shot, smooth_sequence
+    from .metrics import rotation_errors, translation_errors
+
+    batch = [predictions] if not isinstance(predictions, list) else predictions
+    for p in batch:
+        if p.gt_pose is None:
+            raise InputError(f"{p.source}: the search needs `gt_pose`, which this predictions file lacks")
+        if p.rpr_pose is None or p.apr_log_var is None or p.rpr_log_var is None:
+            raise InputError(f"{p.source}: the search scales the RPR's variances against the APR's; it needs both")
+
+    def medians(trajectory, gt):
+        return np.median(translation_errors(trajectory.poses, gt)), np.median(rotation_errors(trajectory.poses, gt))
+
+    run = smooth_sequence if smooth else filter_sequence
+    apr = [medians(single_shot(p), p.gt_T[p.apr_valid]) for p in batch]
+    scores = []
+    for t in translation:
+        for r in rotation:
+            ratios = np.log([np.divide(medians(run(p, gate=gate, rpr_scale=(t, r), noise="fixed"), p.gt_T), a)
+                             for p, a in zip(batch, apr, strict=True)])  # fmt: skip
+            worse = ratios.max(axis=1)
+            largest = np.exp(ratios.max(axis=0))
+            scores.append(ScaleScore((float(t), float(r)), float(worse.mean()), int(np.sum(worse < 0)),
+                                     (float(largest[0]), float(largest[1]))))  # fmt: skip
+    return sorted(scores, key=lambda s: s.score)

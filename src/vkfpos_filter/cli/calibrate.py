@@ -10,9 +10,17 @@ def add_parser(subparsers):
         description="Fit factors on the APR and RPR variances so that their errors against gt_pose are "
         "chi-square distributed (median NEES; the RPR chained over --horizon frames, as the filter uses it), "
         "and report the EKF's NEES and median errors with and without them (noise fixed). The factors are "
-        "suggested for `vkfpos filter --noise fixed --apr-scale --rpr-scale` only where they help.",
+        "suggested for `vkfpos filter --noise fixed --apr-scale --rpr-scale` only where they help. With "
+        "--search-rpr, instead: the factors on the RPR's variances that put the EKF furthest ahead of the APR "
+        "alone over one or more files (choose on validation files, judge on others).",
     )
-    parser.add_argument("predictions", metavar="PRED.npz", help="predictions file with gt_pose")
+    parser.add_argument("predictions", metavar="PRED.npz", nargs="+", help="predictions file(s) with gt_pose")
+    parser.add_argument(
+        "--search-rpr",
+        action="store_true",
+        help="search (translation, rotation) factors on the RPR's variances by the EKF's median errors against "
+        "the APR alone's (the worse of the two, averaged over the files)",
+    )
     parser.add_argument("--per-block", action="store_true", help="fit translation and rotation factors separately")
     parser.add_argument(
         "--horizon",
@@ -33,10 +41,15 @@ def run(args):
     import json
 
     from ..calibration import calibrate
+    from ..errors import InputError
     from ..predictions import load_predictions
     from ._common import table
 
-    result = calibrate(load_predictions(args.predictions), per_block=args.per_block, horizon=args.horizon)
+    if args.search_rpr:
+        return _search(args)
+    if len(args.predictions) > 1:
+        raise InputError(f"calibrate fits one file, got {len(args.predictions)}; --search-rpr takes several")
+    result = calibrate(load_predictions(args.predictions[0]), per_block=args.per_block, horizon=args.horizon)
     if args.json:
         print(json.dumps(result.as_dict(), indent=2))
         return 0
@@ -65,8 +78,8 @@ def run(args):
     print(table(headers, rows))
     if result.helps:
         print(
-            f"\nvkfpos filter {args.predictions} -o OUT.tum --noise fixed --apr-scale {_scale_text(result.apr_scale)} "
-            f"--rpr-scale {_scale_text(result.rpr_scale)}"
+            f"\nvkfpos filter {args.predictions[0]} -o OUT.tum --noise fixed "
+            f"--apr-scale {_scale_text(result.apr_scale)} --rpr-scale {_scale_text(result.rpr_scale)}"
         )
     else:
         worse = [] if result.nees_closer else [
@@ -77,4 +90,36 @@ def run(args):
                          f"{errors(result.filter_error_after)})")  # fmt: skip
         print(f"\nnot suggested: with these factors {' and '.join(worse)}; keep the networks' variances or try "
               "another --horizon")  # fmt: skip
+    return 0
+
+
+#: Rows of the search's table besides the networks' own variances.
+SEARCH_ROWS = 5
+
+
+def _search(args):
+    import json
+
+    from ..calibration import search_rpr_scale
+    from ..predictions import load_predictions
+    from ._common import table
+
+    ranked = search_rpr_scale([load_predictions(path) for path in args.predictions])
+    given = next(row for row in ranked if row.rpr_scale == (1.0, 1.0))
+    best = ranked[0]
+    if args.json:
+        print(json.dumps({"ranked": [row._asdict() for row in ranked], "best": best._asdict()}, indent=2))
+        return 0
+    n = len(args.predictions)
+    rows = [
+        (_scale_text(row.rpr_scale), f"{row.score:+.4f}", f"{row.ahead} of {n}", _scale_text(row.largest))
+        for row in ranked[:SEARCH_ROWS] + ([given] if given not in ranked[:SEARCH_ROWS] else [])
+    ]
+    headers = ("RPR variance factors", "mean worse log ratio to the APR", "both medians ahead", "largest ratios")
+    print(table(headers, rows))
+    if best.score < given.score:
+        print(f"\nvkfpos filter PRED.npz -o OUT.tum --noise fixed --rpr-scale {_scale_text(best.rpr_scale)}")
+        print(f"(chosen on these {n} file(s): judge it on others)")
+    else:
+        print("\nnot suggested: no factors put the EKF further ahead of the APR than the networks' variances")
     return 0
