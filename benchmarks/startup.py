@@ -6,8 +6,9 @@ In one run: a cold `vkfpos demo` (an empty numba cache of its own), as it runs (
 vkfpos_filter._backends) and with the kernels compiled at once (VKFPOS_KERNELS=compiled, a cache of its
 own), and a warm one on the cache that left; a warm `vkfpos run` over the demo frames written as PNG
 files, against `predict` on the same frames in this process (after a warm-up: the networks, decoding and
-preprocessing only); and the start of a bare `vkfpos run --help` (interpreter, imports of the command
-line).
+preprocessing only), and the same `run` loading the cached kernels at once (VKFPOS_KERNELS=compiled)
+rather than running its few sequence-steps in numpy; and the start of a bare `vkfpos run --help`
+(interpreter, imports of the command line).
 """
 
 import argparse
@@ -58,8 +59,10 @@ def main():
         folder.mkdir(parents=True)
         for i in range(len(sequence)):
             cv2.imwrite(str(folder / f"{i:06d}.png"), cv2.cvtColor(sequence.read_image(i), cv2.COLOR_RGB2BGR))
-        run = seconds(VKFPOS + ["run", "--models", str(DEMO_MODELS), str(folder), "-o", str(scratch / "run.tum"),
-                                "--quiet"], env, repeat=3)  # fmt: skip
+        run_frames = VKFPOS + ["run", "--models", str(DEMO_MODELS), str(folder), "-o", str(scratch / "run.tum")]
+        run_frames.append("--quiet")
+        run = seconds(run_frames, env, repeat=3)
+        loading = seconds(run_frames, {**env, "VKFPOS_KERNELS": "compiled"}, repeat=3)
         bare = seconds(VKFPOS + ["run", "--help"], env, repeat=3)
         models = load_models(DEMO_MODELS, spinning=True)  # as `vkfpos run` loads them for recorded frames
         frames = open_dataset(folder)[0]
@@ -68,7 +71,9 @@ def main():
         predict(frames, models, progress=False)
         in_process = time.perf_counter() - began
         print(f"\n| {args.frames} demo frames (PNG) | seconds |\n|---|---:|")
-        print(f"| warm `vkfpos run` (whole process) | {run:.2f} |\n| `predict` in process | {in_process:.2f} |")
+        print(f"| warm `vkfpos run` (whole process) | {run:.2f} |")
+        print(f"| the same, loading the cached kernels at once | {loading:.2f} |")
+        print(f"| `predict` in process | {in_process:.2f} |")
         print(f"| `vkfpos run --help` (start-up alone) | {bare:.2f} |\n| run / predict | {run / in_process:.1f}x |")
 
 

@@ -84,34 +84,61 @@ def test_the_adaptive_ekf_class_refits_alike_on_either(monkeypatch):
     assert np.allclose(X, X_c, rtol=0.0, atol=1e-9) and np.allclose(P, P_c, rtol=1e-8, atol=1e-13)
 
 
-def test_a_cold_process_runs_numpy_within_its_budget_then_compiles_and_says_so_once(monkeypatch):
+def test_a_process_runs_numpy_first_then_looks_at_the_cache_and_says_once_that_it_compiles(monkeypatch):
     from vkfpos_filter.options import FilterOptions
 
     monkeypatch.delenv("VKFPOS_KERNELS", raising=False)
-    monkeypatch.setattr(kernels, "cold", lambda: True)
-    monkeypatch.setattr(_backends, "_process", {"numpy_left": 300, "announced": False})
-    said = []
+    monkeypatch.setattr(_backends, "WARM_BUDGET", 300)
+    monkeypatch.setattr(_backends, "NUMPY_BUDGET", 700)
+    looked, said = [], []
+    monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or True)
     monkeypatch.setattr(_backends, "ANNOUNCE", lambda: said.append(1))
+    monkeypatch.setattr(_backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
     apr, valid, rpr = _vector_inputs(_batch(100), 1.0, 1.0)  # 200 sequence-steps
     backend = _backends.choose()
     assert backend.name == "auto"
     passed = backend.vector_forward(apr, valid, rpr, FilterOptions(), True)
-    assert _backends._process["numpy_left"] == 100 and not said  # numpy, within the budget
+    assert _backends._process["numpy_left"] == 100 and not looked  # numpy, within the first budget
     F = np.concatenate(
         (np.broadcast_to(np.eye(6), (2, 1, 6, 6)), backend.adjoint_inverse(backend.pose_inputs(*rpr)[0])), 1
     )
-    backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)  # 200 more: over it
-    assert _backends._process["numpy_left"] == 0 and said == [1]
+    backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)  # over it: the kernels are cold
+    assert looked == [1] and _backends._process["numpy_left"] == 300 and not said  # so numpy up to NUMPY_BUDGET
+    backend.vector_forward(apr, valid, rpr, FilterOptions(), False)
+    backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)  # over that: compiles
+    assert _backends._process["numpy_left"] == 0 and said == [1] and looked == [1, 1]
     backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)
     assert _backends.choose().name == "compiled" and said == [1]  # once a process
-    monkeypatch.setattr(_backends, "_process", {"numpy_left": 300, "announced": False})
-    monkeypatch.setattr(kernels, "cold", lambda: False)
-    assert _backends.choose().name == "compiled"  # compiled already: no reason to wait in numpy
+
+    looked.clear(), said.clear()
+    monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or False)
+    monkeypatch.setattr(_backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
+    backend = _backends.choose()
+    backend.vector_forward(apr, valid, rpr, FilterOptions(), False)
+    assert _backends._process["numpy_left"] == 100 and not looked
+    backend.vector_forward(apr, valid, rpr, FilterOptions(), False)  # over it, compiled already: the kernels
+    assert looked and _backends._process["numpy_left"] == 0 and not said
+    assert _backends.choose().name == "compiled"
     monkeypatch.setenv("VKFPOS_KERNELS", "numpy")
     assert _backends.choose().name == "numpy"
     monkeypatch.setenv("VKFPOS_KERNELS", "fast")
     with pytest.raises(InputError, match=r"VKFPOS_KERNELS='fast': expected one of auto, compiled, numpy"):
         _backends.choose()
+
+
+def test_a_short_job_does_not_import_numba(tmp_path):
+    t, T = handheld_trajectory(200, seed=65)
+    save_predictions(tmp_path / "pred.npz", simulate_predictions(t, T, seed=66))
+    argv = ["filter", str(tmp_path / "pred.npz"), "-o", str(tmp_path / "out.tum"), "--noise", "fixed"]
+    probe = "import sys\nfrom vkfpos_filter.cli import main\nmain(sys.argv[1:])\nprint('numba' in sys.modules)\n"
+    env = {k: v for k, v in os.environ.items() if k != "VKFPOS_KERNELS"}
+    done = subprocess.run([sys.executable, "-c", probe, *argv], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "False"  # the cache never looked at, warm or cold
+    argv[3] = str(tmp_path / "again.tum")
+    assert main(argv) == 0  # this process, whichever it runs
+    first, again = (read_trajectory(tmp_path / name) for name in ("out.tum", "again.tum"))
+    assert np.allclose(first.poses, again.poses, rtol=0.0, atol=1e-8)
 
 
 def test_a_first_small_run_compiles_nothing_and_says_nothing(tmp_path):

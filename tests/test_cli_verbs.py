@@ -262,9 +262,9 @@ def test_a_first_run_says_it_compiles(files, capsys, monkeypatch):
     main(["filter", str(files / "pred.npz"), "-o", str(files / "warm2.tum"), "--noise", "fixed"])
     assert "compiling the filter kernels" not in capsys.readouterr().err
     monkeypatch.setattr(kernels, "cold", lambda: True)
-    monkeypatch.setattr("vkfpos_filter._backends._process", {"numpy_left": 10**6, "announced": False})
+    monkeypatch.setattr("vkfpos_filter._backends._process", {"numpy_left": 10**6, "checked": True, "announced": False})
     assert main(["filter", str(files / "pred.npz"), "-o", str(files / "small.tum"), "--noise", "fixed"]) == 0
     assert "compiling" not in capsys.readouterr().err  # within the budget: the numpy references run
-    monkeypatch.setattr("vkfpos_filter._backends._process", {"numpy_left": 100, "announced": False})
+    monkeypatch.setattr("vkfpos_filter._backends._process", {"numpy_left": 100, "checked": True, "announced": False})
     assert main(["filter", str(files / "pred.npz"), "-o", str(files / "cold.tum"), "--noise", "fixed"]) == 0
     assert capsys.readouterr().err.count("compiling the filter kernels once") == 1

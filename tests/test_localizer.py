@@ -296,6 +296,7 @@ def test_an_adaptive_warm_up_compiles_the_refit_kernels_too(demo, monkeypatch):
     assert not Localizer(models, noise="fixed").needs_compiling()
     used, compiled = [], _backends.compiled_backend
     monkeypatch.setattr(_backends, "compiled_backend", lambda: used.append(1) or compiled())
-    monkeypatch.setattr(_backends, "_process", {"numpy_left": 10**9, "announced": False})  # a cold process's choice
+    cold_process = {"numpy_left": 10**9, "checked": True, "announced": False}  # a cold process's choice
+    monkeypatch.setattr(_backends, "_process", cold_process)
     Localizer(models, noise="adaptive").warm_up(sequence.read_image(0))
     assert used  # the refit's EM ran compiled: a live run's first refit has nothing left to compile

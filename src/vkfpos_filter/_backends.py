@@ -2,12 +2,15 @@
 
 Each compiled kernel (:mod:`vkfpos_filter._kernels`) mirrors a numpy reference and is tested against
 it to 1e-10 (``tests/test_kernels.py``). numba compiles the kernels the first time they run, about
-14 s on two cores, and caches them for later processes; the references take about 0.5 ms a
-sequence-step forward and 0.4 ms a frame smoothed. So while the kernels have no compiled copy, a
-process runs the references until they have done NUMPY_BUDGET sequence-steps of forward passes and
-smoothing (about 2 s), and the kernels from there on: a first demo, a test or a short recording never
-waits for the compiler, and a longer job pays at most those 2 s more than compiling straight away (the
-ski-rental rule). The results agree to 1e-10 either way.
+14 s on two cores, and caches them for later processes; even cached, a process pays about 0.8 s to
+import numba and load them, while the references take about 0.5 ms a sequence-step forward and 0.4 ms a
+frame smoothed. Both costs are paid once and the work is not known in advance, so a process follows the
+ski-rental rule: it runs the references for its first WARM_BUDGET sequence-steps of forward passes and
+smoothing (about what loading the cached kernels costs) without touching numba, and then, where the
+kernels have a compiled copy, the kernels; where they have none it goes on in numpy up to NUMPY_BUDGET
+steps (about 2 s) before compiling. A short job (one 300-frame recording) never imports numba, a first
+demo or test never waits for the compiler, and a longer job pays at most those 0.8 s (2 s where the
+kernels compile) more than it would have with the kernels straight away. The results agree to 1e-10 either way.
 
 The environment variable ``VKFPOS_KERNELS`` = ``compiled`` or ``numpy`` forces one of them (``auto``,
 the default, chooses as above). The constant-velocity prior (an APR alone) and the steps of
@@ -29,10 +32,14 @@ if TYPE_CHECKING:
 
     from .options import FilterOptions
 
-__all__ = ["Backend", "choose", "compiled_backend", "numpy_backend", "NUMPY_BUDGET", "CHOICES", "ANNOUNCE"]
+__all__ = ["Backend", "choose", "compiled_backend", "numpy_backend", "WARM_BUDGET", "NUMPY_BUDGET", "CHOICES",
+           "ANNOUNCE"]  # fmt: skip
 
-#: Sequence-steps of forward passes and smoothing that a call runs in numpy while the kernels are not
-#: compiled (about 2 s; compiling takes 14 s).
+#: Sequence-steps of forward passes and smoothing that a process runs in numpy before it looks at the
+#: kernels (about 0.8 s in numpy: what importing numba and loading the cached kernels cost).
+WARM_BUDGET = 1500
+#: Sequence-steps in all that it runs in numpy where the kernels are not compiled (about 2 s; compiling
+#: takes 14 s).
 NUMPY_BUDGET = 4000
 #: Values of VKFPOS_KERNELS.
 CHOICES = ("auto", "compiled", "numpy")
@@ -138,9 +145,10 @@ def _forced() -> str:
     return choice
 
 
-#: This process's state: sequence-steps the numpy references may still run while the kernels are cold,
-#: and whether ANNOUNCE was called.
-_process = {"numpy_left": NUMPY_BUDGET, "announced": False}
+#: This process's state: sequence-steps the numpy references may still run, whether it has looked at the
+#: kernels' cache (the budget then grows to NUMPY_BUDGET where they are cold), and whether ANNOUNCE was
+#: called.
+_process = {"numpy_left": WARM_BUDGET, "checked": False, "announced": False}
 
 
 def _compiled_now() -> Backend:
@@ -154,11 +162,17 @@ def _compiled_now() -> Backend:
 
 
 def _tiered() -> Backend:
-    """The numpy references while this process has budget left (:data:`NUMPY_BUDGET`), then the kernels;
-    the Lie maps of the inputs stay in numpy (vectorized there)."""
+    """The numpy references while this process has budget left (the module's docstring), then the
+    kernels; the Lie maps of the inputs stay in numpy (vectorized there)."""
     numpy = numpy_backend()
 
     def pick(steps):
+        if steps > _process["numpy_left"] and not _process["checked"]:
+            from ._kernels import cold
+
+            _process["checked"] = True
+            if cold():
+                _process["numpy_left"] += NUMPY_BUDGET - WARM_BUDGET
         if steps <= _process["numpy_left"]:
             _process["numpy_left"] -= steps
             return numpy
@@ -195,8 +209,6 @@ def choose() -> Backend:
     choice = _forced()
     if choice == "numpy":
         return numpy_backend()
-    from ._kernels import cold
-
-    if choice == "compiled" or not cold() or not _process["numpy_left"]:
+    if choice == "compiled" or not _process["numpy_left"]:
         return _compiled_now()
     return _tiered()
