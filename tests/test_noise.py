@@ -172,6 +172,30 @@ def test_simulated_sigmas_vary_slowly_or_per_frame():
         simulate_predictions(t, T, sigma_correlation=1.0)
 
 
+def test_refits_that_keep_the_factors_share_one_forward_pass(monkeypatch):
+    """The causal filter runs one pass for each stretch of refits with the same factors: one in all where
+    the APR's persistence is unresolved at every refit (the factors given stay), one a refit where each
+    finds new ones; the estimates are those of a pass to each refit frame alone."""
+    import vkfpos_filter.fusion as fusion
+
+    ends = []
+    forward = fusion._forward
+    monkeypatch.setattr(
+        fusion, "_forward", lambda apr, valid, *a: ends.append(valid.shape[1]) or forward(apr, valid, *a)
+    )
+    t, T = handheld_trajectory(300, seed=65)
+    kept = simulate_predictions(t, T, seed=66, apr_correlation=0.999)
+    assert not filter_sequence(kept).noise.identified
+    assert ends == [300]  # refits at 40, 80 and 160 kept the factors
+    ends.clear()
+    moved = _misreported(simulate_predictions(t, T, seed=66), 0.1, 0.1)
+    adaptive = filter_sequence(moved)
+    assert ends[-4:] == [40, 80, 160, 300]  # each refit found new factors: a pass to each refit frame
+    first = filter_sequence(moved, noise="fixed")  # before the first refit: the factors given
+    np.testing.assert_array_equal(adaptive.poses[:40], first.poses[:40])
+    assert np.abs(adaptive.poses[40:] - first.poses[40:]).max() > 1e-4
+
+
 def test_persistent_covariance_takes_the_latest_apr():
     P = np.zeros((1, 5, 6, 6))
     R = np.arange(1.0, 6.0)[None, :, None, None] * np.eye(6)

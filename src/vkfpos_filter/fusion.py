@@ -301,27 +301,49 @@ def _adaptive_forward(apr, valid, rpr, options, backend):
     earlier frames only; where that refit leaves the APR's persistence unresolved, their covariances
     allow for it (:func:`vkfpos_filter.noise.persistent_covariance`). Refitting at doubling frame counts
     keeps the total work at about twice one fit on the whole sequence. A refit is skipped while a sequence
-    has no APR yet.
+    has no APR yet. The refits read the inputs only, so they all run first; the filter then runs one pass
+    for each stretch of consecutive refits that found the same factors (it is causal: a pass to a later
+    frame agrees with a shorter one on the frames they share).
     """
     N = valid.shape[1]
-    apr_scale, rpr_scale, scales = options.apr_scale, options.rpr_scale, None
+    factors, scales = (options.apr_scale, options.rpr_scale), None
     bounds = [0] + _refit_frames(N) + [N]
-    pieces = []
+    schedule = []  # (lo, hi, factors, persistent): frames lo .. hi - 1 and how they are filtered
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=False):
         if lo > 0 and valid[:, :lo].any(axis=1).all():
             scales = _refit_scales(_prefix(apr, lo), valid[:, :lo], _prefix(rpr, lo - 1), options, backend,
-                                   (apr_scale, rpr_scale), scales)  # fmt: skip
-            apr_scale, rpr_scale = scales.apr, scales.rpr
+                                   factors, scales)  # fmt: skip
+            factors = (scales.apr, scales.rpr)
+        schedule.append((lo, hi, factors, scales is not None and not scales.identified))
+    pieces = []
+    for stretch in _stretches(schedule):
+        (apr_scale, rpr_scale), end = stretch[0][2], stretch[-1][1]
         run_options = options.with_changes(apr_scale=apr_scale, rpr_scale=rpr_scale)
-        scaled = _rescaled(_prefix(apr, hi), apr_scale)
+        scaled = _rescaled(_prefix(apr, end), apr_scale)
         forward = _forward(
-            scaled, valid[:, :hi], _rescaled(_prefix(rpr, hi - 1), rpr_scale), run_options, False, backend
+            scaled, valid[:, :end], _rescaled(_prefix(rpr, end - 1), rpr_scale), run_options, False, backend
         )
-        if scales is not None and not scales.identified:
-            forward = _with_persistent_apr(forward, scaled, valid[:, :hi], backend)
-        pieces.append([a[:, lo:hi] for a in forward[:4]])
+        if any(persistent for *_, persistent in stretch):
+            allowing = _with_persistent_apr(forward, scaled, valid[:, :end], backend)
+        for lo, hi, _, persistent in stretch:
+            pieces.append([a[:, lo:hi] for a in (allowing if persistent else forward)[:4]])
     X, P, nis, accepted = (np.concatenate(parts, axis=1) for parts in zip(*pieces, strict=True))
     return ForwardPass(X, P, nis, accepted, None, None, np.argmax(valid, axis=1)), scales
+
+
+def _stretches(schedule: list) -> list[list]:
+    """The pieces (lo, hi, factors, persistent) of a schedule in runs of consecutive ones whose factors
+    (apr_scale, rpr_scale) scale the networks' variances alike."""
+    runs: list[list] = []
+    for piece in schedule:
+        same = runs and all(
+            np.array_equal(variance_scale(x), variance_scale(y)) for x, y in zip(runs[-1][0][2], piece[2], strict=True)
+        )
+        if same:
+            runs[-1].append(piece)
+        else:
+            runs.append([piece])
+    return runs
 
 
 def _run(predictions, options, *, smooth):
