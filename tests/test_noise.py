@@ -175,7 +175,7 @@ def test_simulated_sigmas_vary_slowly_or_per_frame():
 def test_refits_that_keep_the_factors_share_one_forward_pass(monkeypatch):
     """The causal filter runs one pass for each stretch of refits with the same factors: one in all where
     the APR's persistence is unresolved at every refit (the factors given stay), one a refit where each
-    finds new ones; the estimates are those of a pass to each refit frame alone."""
+    finds new ones (and before the first refit, the factors given)."""
     import vkfpos_filter.fusion as fusion
 
     ends = []

@@ -20,6 +20,7 @@ shared by the whole batch, so it runs at once.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import groupby
 from typing import TYPE_CHECKING, NamedTuple, overload
 
 import numpy as np
@@ -334,16 +335,11 @@ def _adaptive_forward(apr, valid, rpr, options, backend):
 def _stretches(schedule: list) -> list[list]:
     """The pieces (lo, hi, factors, persistent) of a schedule in runs of consecutive ones whose factors
     (apr_scale, rpr_scale) scale the networks' variances alike."""
-    runs: list[list] = []
-    for piece in schedule:
-        same = runs and all(
-            np.array_equal(variance_scale(x), variance_scale(y)) for x, y in zip(runs[-1][0][2], piece[2], strict=True)
-        )
-        if same:
-            runs[-1].append(piece)
-        else:
-            runs.append([piece])
-    return runs
+
+    def per_axis(piece):
+        return tuple(tuple(np.broadcast_to(variance_scale(f), 6)) for f in piece[2])
+
+    return [list(run) for _, run in groupby(schedule, key=per_axis)]
 
 
 def _run(predictions, options, *, smooth):
