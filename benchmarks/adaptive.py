@@ -38,7 +38,8 @@ import numpy as np
 from filter import best  # benchmarks/filter.py: the best of a few timed runs
 
 from vkfpos_filter import EKF, se3
-from vkfpos_filter.fusion import FIRST_REFIT, filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.adaptive import FIRST_REFIT
+from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.gaussian import tangent_covariance, variances_from_log_var
 from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
 from vkfpos_filter.noise import scale_blocks

@@ -11,8 +11,10 @@ import pytest
 
 import vkfpos_filter._kernels as kernels
 from vkfpos_filter import InputError, _backends
+from vkfpos_filter.adaptive import learn_noise
 from vkfpos_filter.cli import main
-from vkfpos_filter.fusion import _vector_inputs, dead_reckoning, filter_sequence, learn_noise, smooth_sequence
+from vkfpos_filter.fusion import dead_reckoning, filter_sequence, smooth_sequence
+from vkfpos_filter.inputs import vector_inputs
 from vkfpos_filter.predictions import save_predictions
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.trajectory_io import read_trajectory
@@ -65,9 +67,9 @@ def test_the_numpy_references_and_the_kernels_give_the_same_results(monkeypatch,
 
 def test_the_adaptive_ekf_class_refits_alike_on_either(monkeypatch):
     from vkfpos_filter._kernels.lie import pose_inputs
-    from vkfpos_filter.ekf import EKF
+    from vkfpos_filter.adaptive import EKF
 
-    apr, valid, rpr = _vector_inputs(_batch(90), 1.0, 1.0)
+    apr, valid, rpr = vector_inputs(_batch(90), 1.0, 1.0)
     valid[1, :5] = True  # the class starts at the first frame
     (Z, R), (U, Q) = pose_inputs(*apr), pose_inputs(*rpr)
     states = {}
@@ -94,7 +96,7 @@ def test_a_process_runs_numpy_first_then_looks_at_the_cache_and_says_once_that_i
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or True)
     monkeypatch.setattr(_backends, "ANNOUNCE", lambda: said.append(1))
     monkeypatch.setattr(_backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
-    apr, valid, rpr = _vector_inputs(_batch(100), 1.0, 1.0)  # 200 sequence-steps
+    apr, valid, rpr = vector_inputs(_batch(100), 1.0, 1.0)  # 200 sequence-steps
     backend = _backends.choose()
     assert backend.name == "auto"
     passed = backend.vector_forward(apr, valid, rpr, FilterOptions(), True)

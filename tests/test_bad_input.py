@@ -12,7 +12,7 @@ import onnx
 import pytest
 from onnx import TensorProto, helper
 
-from vkfpos_filter import FileFormatError, InputError, ModelError, fusion, smoother
+from vkfpos_filter import FileFormatError, InputError, ModelError, inputs, smoother
 from vkfpos_filter._files import TEMPORARY_TAG
 from vkfpos_filter.cli import main
 from vkfpos_filter.datasets import open_dataset, synthetic
@@ -349,9 +349,9 @@ def test_the_smoother_bound_holds_where_the_transports_fail_and_is_idle_elsewher
     from vkfpos_filter._kernels.smoother import rts_smooth as compiled_rts_smooth
     from vkfpos_filter.options import FilterOptions
 
-    apr, valid, rpr = fusion._vector_inputs([p], 1.0, 1.0)
-    forward = fusion._forward(apr, valid, rpr, FilterOptions(noise="fixed"), True, compiled_backend())
-    F, Q = fusion._motion_terms(rpr, compiled_backend())
+    apr, valid, rpr = inputs.vector_inputs([p], 1.0, 1.0)
+    forward = inputs.run_forward(apr, valid, rpr, FilterOptions(noise="fixed"), True, compiled_backend())
+    F, Q = inputs.motion_terms(rpr, compiled_backend())
     passes = (forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
     _, bounded = compiled_rts_smooth(*passes)
     monkeypatch.setattr(smoother, "GROWTH_BOUND", 1e300)
@@ -363,7 +363,7 @@ def test_fixed_noise_batches_run_in_chunks_with_the_same_results(sequence, monke
     p, _, _ = sequence
     batch = [p, dataclasses.replace(p, apr_pose=p.apr_pose + 0.01), dataclasses.replace(p, rpr_pose=p.rpr_pose * 1.1)]
     whole = smooth_sequence(batch, noise="fixed")
-    monkeypatch.setattr(fusion, "WORKING_MEMORY", 1)  # one sequence a chunk
+    monkeypatch.setattr(inputs, "WORKING_MEMORY", 1)  # one sequence a chunk
     chunked = smooth_sequence(batch, noise="fixed")
     for a, b in zip(whole, chunked, strict=True):
         assert np.array_equal(a.poses, b.poses) and np.array_equal(a.covs, b.covs)

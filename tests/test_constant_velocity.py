@@ -16,7 +16,7 @@ from vkfpos_filter._kernels.lie import pose_inputs
 from vkfpos_filter.cli import main
 from vkfpos_filter.constant_velocity import MotionNoise, cv_forward, cv_smooth
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.ekf import gate_threshold
+from vkfpos_filter.forward import gate_threshold
 from vkfpos_filter.fusion import dead_reckoning, filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
 from vkfpos_filter.predictions import Predictions, load_predictions, save_predictions

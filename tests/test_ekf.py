@@ -5,7 +5,8 @@ import pytest
 from _helpers import numerical_jacobian, random_tangent, relative_error
 
 from vkfpos_filter import InputError, se3
-from vkfpos_filter.ekf import EKF, _update, gate_threshold, predict, update
+from vkfpos_filter.ekf import EKF, predict, update
+from vkfpos_filter.forward import gate_threshold
 
 
 def _random_covariance(rng, scale=0.1):
@@ -189,8 +190,8 @@ def test_covariance_stays_symmetric_positive_definite(apr_var, rpr_var):
     U = se3.exp(0.05 * rng.normal(size=(steps // chains, chains, 6)))
     Z = se3.exp(0.05 * rng.normal(size=(steps // chains, chains, 6)))
     for k in range(steps // chains):
-        ekf._predict(U[k], se3.adjoint(se3.inverse(U[k])), Q)
-        ekf._update(Z[k], R, np.ones(chains, bool))
+        ekf.predict(U[k], Q)
+        ekf.update(Z[k], R)
         assert np.all(np.isfinite(ekf.cov))
     P = ekf.cov
     assert np.abs(P - np.swapaxes(P, -1, -2)).max() <= 1e-12 * np.abs(P).max()
@@ -216,5 +217,5 @@ def test_bad_inputs_are_named():
 def test_update_info_residual_is_prior_chart_residual():
     X = np.eye(4)
     Z = se3.exp(np.array([0.1, 0.2, 0.3, 0.01, 0.02, 0.03]))
-    _, _, accepted, nis, r = _update(X, np.eye(6), Z, np.eye(6), np.inf, 1)
-    assert np.allclose(r, se3.log(Z)) and accepted and nis > 0
+    _, _, info = update(X, np.eye(6), Z, np.eye(6), gate=None)
+    assert np.allclose(info.residual, se3.log(Z)) and info.accepted and info.nis > 0

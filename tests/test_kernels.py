@@ -11,8 +11,8 @@ from vkfpos_filter._kernels import lie as lie_kernels
 from vkfpos_filter._kernels import memory
 from vkfpos_filter._kernels import noise as noise_kernels
 from vkfpos_filter._kernels import smoother as smoother_kernels
-from vkfpos_filter.ekf import EKF, gate_threshold
-from vkfpos_filter.forward import forward_pass
+from vkfpos_filter.ekf import EKF
+from vkfpos_filter.forward import forward_pass, gate_threshold
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance, variance_scale
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.smoother import rts_smooth

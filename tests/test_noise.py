@@ -8,18 +8,13 @@ import pytest
 
 from vkfpos_filter import InputError, se3
 from vkfpos_filter._chi2 import mean_band
+from vkfpos_filter.adaptive import FIRST_REFIT, learn_noise
 from vkfpos_filter.cli import main
-from vkfpos_filter.fusion import (
-    FIRST_REFIT,
-    _prediction_jacobians,
-    _vector_inputs,
-    filter_sequence,
-    learn_noise,
-    smooth_sequence,
-)
+from vkfpos_filter.fusion import filter_sequence, smooth_sequence
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
+from vkfpos_filter.inputs import vector_inputs
 from vkfpos_filter.metrics import nees, translation_errors
-from vkfpos_filter.noise import _map_log_factors, cross_covariances, persistent_covariance
+from vkfpos_filter.noise import cross_covariances, map_log_factors, persistent_covariance
 from vkfpos_filter.predictions import save_predictions
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 
@@ -176,12 +171,12 @@ def test_refits_that_keep_the_factors_share_one_forward_pass(monkeypatch):
     """The causal filter runs one pass for each stretch of refits with the same factors: one in all where
     the APR's persistence is unresolved at every refit (the factors given stay), one a refit where each
     finds new ones (and before the first refit, the factors given)."""
-    import vkfpos_filter.fusion as fusion
+    import vkfpos_filter.adaptive as adaptive
 
     ends = []
-    forward = fusion._forward
+    forward = adaptive.run_forward
     monkeypatch.setattr(
-        fusion, "_forward", lambda apr, valid, *a: ends.append(valid.shape[1]) or forward(apr, valid, *a)
+        adaptive, "run_forward", lambda apr, valid, *a: ends.append(valid.shape[1]) or forward(apr, valid, *a)
     )
     t, T = handheld_trajectory(300, seed=65)
     kept = simulate_predictions(t, T, seed=66, apr_correlation=0.999)
@@ -230,15 +225,15 @@ def test_cross_covariances_match_the_joint_posterior():
     t, T = handheld_trajectory(25, seed=71)
     p = simulate_predictions(t, T, seed=72)
     n = len(p)
-    apr, valid, rpr = _vector_inputs([p], 1.0, 1.0)
+    apr, valid, rpr = vector_inputs([p], 1.0, 1.0)
     from vkfpos_filter._backends import compiled_backend
-    from vkfpos_filter.fusion import _forward, _smoothed
+    from vkfpos_filter.inputs import motion_terms, run_forward, smoothed
     from vkfpos_filter.options import FilterOptions
 
     backend = compiled_backend()
-    forward = _forward(apr, valid, rpr, FilterOptions(gate=None, noise="fixed"), True, backend)
-    smoothed = _smoothed(forward, rpr, backend)
-    F = _prediction_jacobians(rpr, backend)
+    forward = run_forward(apr, valid, rpr, FilterOptions(gate=None, noise="fixed"), True, backend)
+    smoothed = smoothed(forward, rpr, backend)
+    F = motion_terms(rpr, backend)[0]
     C = cross_covariances(forward.X, smoothed.X, smoothed.P, forward.X_prior, forward.P, forward.P_prior, F)[0]
     Xs = smoothed.X[0]
     Z_inv = se3.inverse(se3.from_pose_vector(p.apr_pose))
@@ -267,7 +262,7 @@ def test_map_m_step_solves_its_stationarity_condition():
     for _ in range(20):
         ratios = rng.gamma(1.5, rng.uniform(0.01, 100.0), size=(int(rng.integers(1, 50)), 2))
         mu = rng.normal(0.0, 3.0, size=2)
-        u = _map_log_factors(ratios, np.ones(len(ratios), bool), mu)
+        u = map_log_factors(ratios, np.ones(len(ratios), bool), mu)
         m, rbar = 3.0 * len(ratios), ratios.mean(axis=0)
         spread = np.log(10.0)
         slope = -0.5 * m * (1.0 - rbar * np.exp(-u)) - (u - mu) / spread**2
@@ -296,8 +291,8 @@ def _step_by_step(f, Z, R, valid, U, Q, skip_missing=False):
 
 @pytest.mark.parametrize("skip_missing", [False, True])
 def test_the_adaptive_ekf_class_equals_the_adaptive_filter_sequence(skip_missing):
+    from vkfpos_filter import EKF
     from vkfpos_filter._kernels.lie import pose_inputs
-    from vkfpos_filter.ekf import EKF
 
     batch = []
     for seed in (41, 42):
@@ -305,7 +300,7 @@ def test_the_adaptive_ekf_class_equals_the_adaptive_filter_sequence(skip_missing
         p = simulate_predictions(t, T, seed=seed + 10, outlier_rate=0.05, apr_every=2)
         batch.append(_misreported(p, 0.1, 3.0))  # overconfident APR, underconfident RPR
     reference = filter_sequence(batch, noise="adaptive")  # refits at frames 40, 80 and 160
-    apr, valid, rpr = _vector_inputs(batch, 1.0, 1.0)
+    apr, valid, rpr = vector_inputs(batch, 1.0, 1.0)
     f = EKF(noise="adaptive")
     X, P, nis = _step_by_step(f, *pose_inputs(*apr), valid, *pose_inputs(*rpr), skip_missing)
     learned = reference[0].noise
@@ -319,7 +314,7 @@ def test_the_adaptive_ekf_class_equals_the_adaptive_filter_sequence(skip_missing
 
 
 def test_the_adaptive_ekf_class_takes_one_update_a_frame():
-    from vkfpos_filter.ekf import EKF
+    from vkfpos_filter import EKF
 
     f = EKF(noise="adaptive")
     f.initialize(np.eye(4), 0.01 * np.eye(6))

@@ -28,11 +28,11 @@ __version__ = "0.1.0"
 _ENTRY_POINTS = {
     "Localizer": "localizer",
     "Estimate": "localizer",
-    "EKF": "ekf",
+    "EKF": "adaptive",
     "FilterOptions": "options",
     "filter_sequence": "fusion",
     "smooth_sequence": "fusion",
-    "learn_noise": "fusion",
+    "learn_noise": "adaptive",
     "single_shot": "fusion",
     "dead_reckoning": "fusion",
     "localize": "pipeline",

@@ -13,9 +13,9 @@ demo or test never waits for the compiler, and a longer job pays at most those 0
 kernels compile) more than it would have with the kernels straight away. The results agree to 1e-10 either way.
 
 The environment variable ``VKFPOS_KERNELS`` = ``compiled`` or ``numpy`` forces one of them (``auto``,
-the default, chooses as above). The constant-velocity prior (an APR alone) and the steps of
-:class:`vkfpos_filter.localizer.Localizer` always run compiled (``Localizer.warm_up`` compiles them before
-a live loop starts).
+the default, chooses as above); the constant-velocity prior (an APR alone) is chosen the same way. The
+steps of :class:`vkfpos_filter.localizer.Localizer` always run compiled (``Localizer.warm_up`` compiles
+them before a live loop starts).
 """
 
 from __future__ import annotations
@@ -25,7 +25,12 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from . import _kernels, _se3, constant_velocity, noise
+from .ekf import EKF
 from .errors import InputError
+from .forward import forward_pass
+from .gaussian import tangent_covariance
+from .smoother import rts_smooth
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -68,6 +73,8 @@ class Backend(NamedTuple):
         :func:`vkfpos_filter.smoother.rts_smooth`.
     cross_covariances, residual_ratios, log_likelihood : callable
         The E-step of the learned noise (:mod:`vkfpos_filter.noise`).
+    cv_forward : callable
+        :func:`vkfpos_filter.constant_velocity.cv_forward` (an APR alone).
     """
 
     name: str
@@ -79,6 +86,7 @@ class Backend(NamedTuple):
     cross_covariances: Callable
     residual_ratios: Callable
     log_likelihood: Callable
+    cv_forward: Callable
 
 
 def _reinit_after(options: FilterOptions) -> int:
@@ -87,36 +95,30 @@ def _reinit_after(options: FilterOptions) -> int:
 
 def compiled_backend() -> Backend:
     """The numba kernels (compiled on their first call, then cached)."""
-    from ._kernels import noise
+    from ._kernels import noise as compiled_noise
+    from ._kernels.constant_velocity import cv_forward
     from ._kernels.ekf import compiled_forward_pass, tangent_forward
     from ._kernels.lie import adjoint_inverse, pose_inputs
-    from ._kernels.smoother import rts_smooth
+    from ._kernels.smoother import rts_smooth as compiled_rts_smooth
 
     def tangent(Z, R, valid, U, Q, options):
         return tangent_forward(Z, R, valid, U, Q, options.threshold, _reinit_after(options), int(options.iterations))
 
-    return Backend("compiled", pose_inputs, adjoint_inverse, compiled_forward_pass, tangent, rts_smooth,
-                   noise.cross_covariances, noise.residual_ratios, noise.log_likelihood)  # fmt: skip
+    return Backend("compiled", pose_inputs, adjoint_inverse, compiled_forward_pass, tangent, compiled_rts_smooth,
+                   compiled_noise.cross_covariances, compiled_noise.residual_ratios, compiled_noise.log_likelihood,
+                   cv_forward)  # fmt: skip
 
 
 def _numpy_pose_inputs(pose, variances):
-    from . import _se3
-    from .gaussian import tangent_covariance
-
     per_axis = np.repeat(variances, 3, axis=-1) if variances.shape[-1] == 2 else variances
     return _se3.from_pose_vector(pose), tangent_covariance(pose, per_axis[..., :, None] * np.eye(6))
 
 
 def _numpy_adjoint_inverse(U):
-    from . import _se3
-
     return _se3.adjoint(_se3.inverse(U))
 
 
 def _numpy_tangent_forward(Z, R, valid, U, Q, options):
-    from .ekf import EKF
-    from .forward import forward_pass
-
     def make_filter():
         return EKF(gate=options.gate, reinit_after=options.reinit_after, iterations=options.iterations)
 
@@ -130,12 +132,9 @@ def _numpy_vector_forward(apr, valid, rpr, options, keep_priors):
 
 def numpy_backend() -> Backend:
     """The numpy references the kernels are tested against."""
-    from . import noise
-    from .smoother import rts_smooth
-
     return Backend("numpy", _numpy_pose_inputs, _numpy_adjoint_inverse, _numpy_vector_forward,
                    _numpy_tangent_forward, rts_smooth, noise.cross_covariances, noise.residual_ratios,
-                   noise.log_likelihood)  # fmt: skip
+                   noise.log_likelihood, constant_velocity.cv_forward)  # fmt: skip
 
 
 def _forced() -> str:
@@ -153,9 +152,7 @@ _process = {"numpy_left": WARM_BUDGET, "checked": False, "announced": False}
 
 def _compiled_now() -> Backend:
     """The kernels, with ANNOUNCE called first if they are about to compile (once a process)."""
-    from ._kernels import cold
-
-    if ANNOUNCE is not None and not _process["announced"] and cold():
+    if ANNOUNCE is not None and not _process["announced"] and _kernels.cold():
         _process["announced"] = True
         ANNOUNCE()
     return compiled_backend()
@@ -168,10 +165,8 @@ def _tiered() -> Backend:
 
     def pick(steps):
         if steps > _process["numpy_left"] and not _process["checked"]:
-            from ._kernels import cold
-
             _process["checked"] = True
-            if cold():
+            if _kernels.cold():
                 _process["numpy_left"] += NUMPY_BUDGET - WARM_BUDGET
         if steps <= _process["numpy_left"]:
             _process["numpy_left"] -= steps
@@ -185,8 +180,11 @@ def _tiered() -> Backend:
     def tangent_forward(Z, R, valid, U, Q, options):
         return pick(valid.size).tangent_forward(Z, R, valid, U, Q, options)
 
-    def rts_smooth(X, P, X_prior, P_prior, F, Q):
+    def smooth(X, P, X_prior, P_prior, F, Q):
         return pick(int(np.prod(X.shape[:-2]))).rts_smooth(X, P, X_prior, P_prior, F, Q)  # sequences x frames
+
+    def cv_forward(Z, R, valid, dt, acceleration, **run):
+        return pick(valid.size).cv_forward(Z, R, valid, dt, acceleration, **run)
 
     def e_step():  # vectorized in numpy (microseconds a frame there): costs no budget
         return numpy if _process["numpy_left"] else compiled_backend()
@@ -200,8 +198,8 @@ def _tiered() -> Backend:
     def log_likelihood(*args):
         return e_step().log_likelihood(*args)
 
-    return Backend("auto", numpy.pose_inputs, numpy.adjoint_inverse, vector_forward, tangent_forward, rts_smooth,
-                   cross_covariances, residual_ratios, log_likelihood)  # fmt: skip
+    return Backend("auto", numpy.pose_inputs, numpy.adjoint_inverse, vector_forward, tangent_forward, smooth,
+                   cross_covariances, residual_ratios, log_likelihood, cv_forward)  # fmt: skip
 
 
 def choose() -> Backend:

@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from . import _se3
-from .ekf import DEFAULT_GATE
 from .errors import InputError
+from .forward import DEFAULT_GATE
 from .gaussian import pose_vector_covariance, tangent_covariance
 
 if TYPE_CHECKING:

@@ -23,13 +23,13 @@ The correction is the APR's, as in :mod:`vkfpos_filter.ekf` (``r = Log((X^-)^-1 
 and re-initialization. The smoother is the SE(3) RTS of :mod:`vkfpos_filter.smoother` on the
 12-dimensional state (the velocity block is Euclidean: its transports are the identity).
 
-The filter starts at frame 0 from the first APR pose with a vague prior (:data:`INITIAL_STD`), so
-frames before the first measurement carry wide covariances in the filter and are recovered by the
-smoother. With ``noise="adaptive"`` the densities ``q`` and factors on the APR covariances are those
-that maximize the likelihood of the innovations (the prediction-error decomposition, each NIS cut at
-the gate so that outliers do not pass for noise), under the same log-normal prior as
-:mod:`vkfpos_filter.noise`; the causal filter refits them on the frames seen so far, at the same
-frames as the RPR filter.
+The filter starts at frame 0 from the first APR pose with a vague prior
+(:data:`vkfpos_filter.forward.INITIAL_STD`), so frames before the first measurement carry wide
+covariances in the filter and are recovered by the smoother. With ``noise="adaptive"`` the densities
+``q`` and factors on the APR covariances are those that maximize the likelihood of the innovations (the
+prediction-error decomposition, each NIS cut at the gate so that outliers do not pass for noise), under
+the same log-normal prior as :mod:`vkfpos_filter.noise`; the causal filter refits them on the frames
+seen so far, at the same frames as the RPR filter (:mod:`vkfpos_filter.adaptive`).
 """
 
 from __future__ import annotations
@@ -39,8 +39,12 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from . import _se3
+from .forward import CVPass, after_update, initial_covariance
+from .noise import PRIOR_SPREAD
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from ._typing import ArrayLike, FloatArray
 
 __all__ = [
@@ -50,14 +54,11 @@ __all__ = [
     "cv_smooth",
     "learn_motion_noise",
     "DEFAULT_ACCELERATION",
-    "INITIAL_STD",
     "MotionNoise",
 ]
 
 #: Default acceleration spectral densities (q_t m^2/s^3, q_r rad^2/s^3): handheld motion.
 DEFAULT_ACCELERATION = (1.0, 1.0)
-#: Standard deviations of the vague start: position (m), rotation (rad), velocity (m/s), angular rate (rad/s).
-INITIAL_STD = (10.0, np.pi, 2.0, 2.0)
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 
@@ -68,24 +69,6 @@ class MotionNoise(NamedTuple):
     acceleration: tuple
     apr: tuple
     learned: bool
-
-
-class CVPass(NamedTuple):
-    """A forward pass: filtered X (B, N, 4, 4), v (B, N, 6), P (B, N, 12, 12), NIS and accepted (B, N),
-    the log-likelihood of the innovations (B,), and for the smoother the priors X^-, v^-, P^-, F and Q
-    (index 0 unused)."""
-
-    X: np.ndarray
-    v: np.ndarray
-    P: np.ndarray
-    nis: np.ndarray
-    accepted: np.ndarray
-    loglik: np.ndarray
-    X_prior: np.ndarray
-    v_prior: np.ndarray
-    P_prior: np.ndarray
-    F: np.ndarray
-    Q: np.ndarray
 
 
 def _transpose(A):
@@ -112,11 +95,6 @@ def _white_acceleration(q, dt):
     Qc[:, i, i + 6] = Qc[:, i + 6, i] = per_axis * d**2 / 2.0
     Qc[:, i + 6, i + 6] = per_axis * d
     return Qc
-
-
-def _initial_covariance(batch):
-    pos, rot, vel, rate = INITIAL_STD
-    return np.tile(np.diag(np.repeat(np.square([pos, rot, vel, rate]), 3)), (batch, 1, 1))
 
 
 def cv_forward(
@@ -156,7 +134,7 @@ def cv_forward(
     F_all, Q_all = np.tile(np.eye(12), (B, N, 1, 1)), np.zeros((B, N, 12, 12))
     nis, accepted, loglik = np.full((B, N), np.nan), np.zeros((B, N), bool), np.zeros(B)
     rejected = np.zeros(B, int)
-    x, vel, cov = Z[np.arange(B), first], np.zeros((B, 6)), _initial_covariance(B)
+    x, vel, cov = Z[np.arange(B), first], np.zeros((B, 6)), initial_covariance(B)
     for k in range(N):
         if k > 0:
             x, cov, F, Q = cv_predict(x, vel, cov, dt[:, k - 1], q)
@@ -168,16 +146,13 @@ def cv_forward(
             nis[:, k] = np.where(measured, nis_k, np.nan)
             accepted[:, k] = ok
             loglik += np.where(measured, ll, 0.0)
-            rejected = np.where(ok, 0, rejected + (measured & ~ok))
-            if reinit_after is not None:
-                restart = rejected >= reinit_after
-                if restart.any():
-                    x = np.where(restart[:, None, None], Z[:, k], x)
-                    fresh = _initial_covariance(B)
-                    fresh[:, :6, :6] = R[:, k]
-                    cov = np.where(restart[:, None, None], fresh, cov)
-                    vel = np.where(restart[:, None], 0.0, vel)
-                    rejected = np.where(restart, 0, rejected)
+            rejected, restart = after_update(rejected, measured, ok, reinit_after)
+            if restart.any():
+                x = np.where(restart[:, None, None], Z[:, k], x)
+                fresh = initial_covariance(B)
+                fresh[:, :6, :6] = R[:, k]
+                cov = np.where(restart[:, None, None], fresh, cov)
+                vel = np.where(restart[:, None], 0.0, vel)
         X[:, k], v[:, k], P[:, k] = x, vel, cov
     return CVPass(X, v, P, nis, accepted, loglik, X_prior, v_prior, P_prior, F_all, Q_all)
 
@@ -261,6 +236,7 @@ def cv_smooth(forward: CVPass, growth_bound: float = 2.0) -> tuple[FloatArray, F
 def learn_motion_noise(
     Z: FloatArray, R: FloatArray, valid: np.ndarray, dt: FloatArray, start: tuple = DEFAULT_ACCELERATION,
     apr_start: tuple = (1.0, 1.0), *, threshold: float = np.inf, max_evaluations: int = 200,
+    forward: Callable[..., CVPass] | None = None,
 ) -> MotionNoise:  # fmt: skip
     """The acceleration densities and APR factors that maximize the innovations' likelihood.
 
@@ -273,6 +249,9 @@ def learn_motion_noise(
     threshold : float
         The gate: a rejected measurement counts with its NIS cut at the gate (a trimmed likelihood, so
         that gross outliers do not pass for noise).
+    forward : callable, optional
+        The forward pass each evaluation runs, :func:`cv_forward` by default (the compiled one is
+        ``vkfpos_filter._backends.choose().cv_forward``).
 
     Returns
     -------
@@ -280,9 +259,7 @@ def learn_motion_noise(
     """
     from scipy.optimize import minimize
 
-    from ._kernels.constant_velocity import cv_forward as compiled_forward
-    from .noise import PRIOR_SPREAD
-
+    forward = cv_forward if forward is None else forward
     centre = np.log(np.concatenate((start, apr_start)))
     if valid.sum() < 10:
         return MotionNoise(tuple(start), tuple(apr_start), False)
@@ -292,7 +269,7 @@ def learn_motion_noise(
         q, a = np.exp(log_theta[:2]), np.exp(log_theta[2:])
         scale = np.repeat(a, 3)
         R_scaled = R * np.sqrt(scale[:, None] * scale[None, :])
-        loglik = compiled_forward(Z, R_scaled, valid, dt, q, threshold=threshold).loglik.sum()
+        loglik = forward(Z, R_scaled, valid, dt, q, threshold=threshold).loglik.sum()
         prior = 0.5 * np.sum(((log_theta - centre) / PRIOR_SPREAD) ** 2)
         return -loglik + prior
 

@@ -53,20 +53,9 @@ from . import _se3
 from ._arrays import as_float_array, as_pose
 from ._typing import ArrayLike, FloatArray
 from .errors import InputError
-from .noise import DEFAULT_EM_ITERATIONS, NoiseScales, scale_blocks
+from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ITERATION_TOL, after_update, gate_threshold
 
-__all__ = [
-    "EKF", "UpdateInfo", "predict", "update", "gate_threshold", "check_gate", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER",
-]  # fmt: skip
-
-#: Default chi-square gate probability. A consistent APR is rejected on 0.1 % of
-#: the frames, while errors beyond ~4.7 sigma (NIS > 22.5) are refused.
-DEFAULT_GATE = 0.999
-#: Default number of consecutive rejected APR updates after which the filter is
-#: re-initialized from the APR (a third of a second at 30 fps).
-DEFAULT_REINIT_AFTER = 10
-#: The iterated update stops when no component of the correction moves by more than this.
-ITERATION_TOL = 1e-12
+__all__ = ["EKF", "UpdateInfo", "predict", "update", "as_covariance"]
 
 
 @dataclass(frozen=True)
@@ -89,22 +78,6 @@ class UpdateInfo:
     nis: np.ndarray
     residual: np.ndarray
     reinitialized: np.ndarray
-
-
-def check_gate(probability: float | None) -> None:
-    """Raise an InputError unless ``probability`` is None (no gate) or in (0, 1)."""
-    if probability is not None and not 0.0 < probability < 1.0:
-        raise InputError(f"gate probability must lie in (0, 1), got {probability}")
-
-
-def gate_threshold(probability: float | None) -> float:
-    """NIS threshold of a chi-square gate with 6 dof (inf when ``probability`` is None)."""
-    check_gate(probability)
-    if probability is None:
-        return np.inf
-    from ._chi2 import ppf  # scipy.special: imported when a filter first needs it
-
-    return float(ppf(probability, 6))
 
 
 def _transpose(A):
@@ -156,7 +129,9 @@ def _update(X, P, Z, R, threshold, iterations):
     return X_out, P_out, accepted, nis, r
 
 
-def _as_covariance(C: ArrayLike, name: str) -> FloatArray:
+def as_covariance(C: ArrayLike, name: str) -> FloatArray:
+    """``C`` as a float array (..., 6, 6), checked symmetric and positive definite (an InputError naming
+    ``name`` otherwise)."""
     C = as_float_array(C, name, (6, 6))
     if np.abs(C - _transpose(C)).max(initial=0.0) > 1e-9 * max(1.0, np.abs(C).max(initial=0.0)):
         raise InputError(f"`{name}` must be symmetric")
@@ -189,7 +164,7 @@ def predict(X: ArrayLike, P: ArrayLike, U: ArrayLike, Q: ArrayLike) -> tuple[Flo
         ``Ad(U^-1) P Ad(U^-1)^T + Q``.
     """
     X, U = as_pose(X, "X"), as_pose(U, "U")
-    return _predict(X, _as_covariance(P, "P"), U, _se3.adjoint(_se3.inverse(U)), _as_covariance(Q, "Q"))
+    return _predict(X, as_covariance(P, "P"), U, _se3.adjoint(_se3.inverse(U)), as_covariance(Q, "Q"))
 
 
 def update(
@@ -222,13 +197,16 @@ def update(
         raise InputError(f"`iterations` must be >= 1, got {iterations}")
     X, Z = as_pose(X, "X"), as_pose(Z, "Z")
     X_post, P_post, accepted, nis, r = _update(
-        X, _as_covariance(P, "P"), Z, _as_covariance(R, "R"), gate_threshold(gate), int(iterations)
+        X, as_covariance(P, "P"), Z, as_covariance(R, "R"), gate_threshold(gate), int(iterations)
     )
     return X_post, P_post, UpdateInfo(accepted, nis, r, np.zeros_like(accepted))
 
 
 class EKF:
-    """SE(3) error-state EKF: RPR as control, APR as measurement (see module notes).
+    """SE(3) error-state EKF with fixed noise: RPR as control, APR as measurement (see module notes).
+
+    :class:`vkfpos_filter.EKF` (:mod:`vkfpos_filter.adaptive`) is this filter with ``noise="adaptive"``
+    as well.
 
     Parameters
     ----------
@@ -240,19 +218,6 @@ class EKF:
         (default 10); None never does.
     iterations : int
         Iterations of the update (1: EKF; more: iterated EKF).
-    noise : {"fixed", "adaptive"}
-        "fixed" takes every Q and R as given. "adaptive" learns factors on their
-        translation and rotation blocks (:mod:`vkfpos_filter.noise`) as
-        :func:`vkfpos_filter.fusion.filter_sequence` does with ``noise="adaptive"``:
-        at frames 40, 80, 160, ... it fits them on the frames before, refilters
-        those frames with them and goes on; its estimates then equal that
-        function's on the same inputs. A frame is a ``predict`` and an ``update``
-        (``valid`` False or a second ``predict`` where it has no APR); the inputs
-        so far are kept. Where a refit leaves the APR's persistence unresolved
-        (``scales.identified`` False), ``cov`` stays the filter's own; that function
-        reports it widened (:func:`vkfpos_filter.noise.persistent_covariance`).
-    em_iterations : int
-        At most this many EM steps a refit (``noise="adaptive"``).
 
     Attributes
     ----------
@@ -260,8 +225,6 @@ class EKF:
         Current estimate of T_wc.
     cov : ndarray of shape (..., 6, 6)
         Its covariance in the right tangent (rho, theta).
-    scales : vkfpos_filter.noise.NoiseScales or None
-        The factors of the last refit (``noise="adaptive"``; None before the first).
 
     Examples
     --------
@@ -272,45 +235,35 @@ class EKF:
     """
 
     def __init__(
-        self, *, gate: float | None = DEFAULT_GATE, reinit_after: int | None = DEFAULT_REINIT_AFTER,
-        iterations: int = 1, noise: str = "fixed", em_iterations: int = DEFAULT_EM_ITERATIONS,
-    ) -> None:  # fmt: skip
+        self, *, gate: float | None = DEFAULT_GATE, reinit_after: int | None = DEFAULT_REINIT_AFTER, iterations: int = 1
+    ) -> None:
         if reinit_after is not None and int(reinit_after) < 1:
             raise InputError(f"`reinit_after` must be >= 1 or None, got {reinit_after}")
         if int(iterations) < 1:
             raise InputError(f"`iterations` must be >= 1, got {iterations}")
-        if noise not in ("fixed", "adaptive"):
-            raise InputError(f"unknown noise model {noise!r}; choose one of fixed, adaptive")
-        if int(em_iterations) < 1:
-            raise InputError(f"`em_iterations` must be >= 1, got {em_iterations}")
         self.gate = gate
         self.reinit_after = reinit_after
         self.iterations = int(iterations)
-        self.noise = noise
-        self.em_iterations = int(em_iterations)
         self._threshold = gate_threshold(gate)
         self.pose: FloatArray | None = None
         self.cov: FloatArray | None = None
-        self.scales: NoiseScales | None = None
-        self._rejections: np.ndarray | None = None
-        self._history: _History | None = None
+        self.rejections: np.ndarray | None = None
 
     def __repr__(self) -> str:
         state = "not initialized" if self.pose is None else f"batch {self.pose.shape[:-2]}"
-        settings = f"gate={self.gate}, reinit_after={self.reinit_after}, iterations={self.iterations}"
-        return f"EKF({settings}, noise={self.noise!r}; {state})"
+        return f"{type(self).__name__}({self._settings()}; {state})"
+
+    def _settings(self) -> str:
+        return f"gate={self.gate}, reinit_after={self.reinit_after}, iterations={self.iterations}"
 
     def initialize(self, Z: ArrayLike, cov: ArrayLike) -> None:
         """Start from a pose (..., 4, 4) with covariance (..., 6, 6); the leading axes set the batch."""
         Z = as_pose(Z, "Z")
-        cov = _as_covariance(cov, "cov")
+        cov = as_covariance(cov, "cov")
         shape = np.broadcast_shapes(Z.shape[:-2], cov.shape[:-2])
         self.pose = np.broadcast_to(Z, shape + (4, 4)).copy()
         self.cov = np.broadcast_to(cov, shape + (6, 6)).copy()
-        self._rejections = np.zeros(shape, dtype=int)
-        self.scales = None
-        if self.noise == "adaptive":
-            self._history = _History(self.pose, self.cov)
+        self.rejections = np.zeros(shape, dtype=int)
 
     def _require_initialized(self) -> FloatArray:
         """The current pose; an InputError before ``initialize``."""
@@ -320,17 +273,8 @@ class EKF:
 
     def predict(self, U: ArrayLike, cov: ArrayLike) -> None:
         """Propagate with the relative pose U (..., 4, 4) of covariance cov (..., 6, 6)."""
-        pose = self._require_initialized()
-        U, cov = as_pose(U, "U"), _as_covariance(cov, "cov")
-        if self._history is not None:
-            U, cov = np.broadcast_to(U, pose.shape), np.broadcast_to(cov, pose.shape[:-2] + (6, 6))
-            if self._history.needs_update:  # the frame before had no APR
-                no_apr = np.zeros(pose.shape[:-2], bool)
-                self._history.add_measurement(pose, np.broadcast_to(np.eye(6), cov.shape), no_apr)
-            if self._history.frames in self._history.refits:
-                self._refit()
-            self._history.add_motion(U, cov)
-            cov = scale_blocks(cov, self._history.factors[1])
+        self._require_initialized()
+        U, cov = as_pose(U, "U"), as_covariance(cov, "cov")
         self._predict(U, _se3.adjoint(_se3.inverse(U)), cov)
 
     def update(self, Z: ArrayLike, cov: ArrayLike, valid: ArrayLike | None = None) -> UpdateInfo:
@@ -346,43 +290,19 @@ class EKF:
         -------
         UpdateInfo
         """
+        Z, cov, has = self._measurement(Z, cov, valid)
+        return self._update(Z, cov, has)
+
+    def _measurement(self, Z, cov, valid):
+        """Z, cov checked, with the current pose and the identity where ``valid`` is False, and valid (...)."""
         pose = self._require_initialized()
         batch = pose.shape[:-2]
         has = np.ones(batch, bool) if valid is None else np.broadcast_to(np.asarray(valid, bool), batch)
         Z_used = np.where(has[..., None, None], np.asarray(Z, dtype=np.float64), pose)
         cov_used = np.where(has[..., None, None], np.asarray(cov, dtype=np.float64), np.eye(6))
-        Z_used, cov_used = as_pose(Z_used, "Z"), _as_covariance(cov_used, "cov")
-        if self._history is not None:
-            if not self._history.needs_update:
-                raise InputError("with noise='adaptive' each frame takes one predict, then at most one update")
-            self._history.add_measurement(Z_used, cov_used, has)
-            cov_used = scale_blocks(cov_used, self._history.factors[0])
-        return self._update(Z_used, cov_used, has)
+        return as_pose(Z_used, "Z"), as_covariance(cov_used, "cov"), has
 
-    def _refit(self):
-        """Learn the factors on the frames before this one (as filter_sequence's causal refits), refilter them
-        with the factors and take up the state of their last frame."""
-        from ._backends import choose
-        from .fusion import _learned_tangent_scales, _refit_priors
-        from .options import FilterOptions
-
-        history, batch = self._history, self.pose.shape[:-2]
-        Z, R, valid, U, Q = history.arrays()
-        options = FilterOptions(gate=self.gate, reinit_after=self.reinit_after, iterations=self.iterations,
-                                em_iterations=self.em_iterations)  # fmt: skip
-        backend, priors = choose(), _refit_priors(history.factors, self.scales)
-        self.scales = _learned_tangent_scales(Z, R, valid, U, Q, options, backend, *priors)
-        history.factors = (self.scales.apr, self.scales.rpr)
-        passed = backend.tangent_forward(Z, scale_blocks(R, self.scales.apr), valid, U,
-                                         scale_blocks(Q, self.scales.rpr), options)  # fmt: skip
-        self.pose = passed.X[:, -1].reshape(batch + (4, 4))
-        self.cov = passed.P[:, -1].reshape(batch + (6, 6))
-        last = passed.X.shape[1] - 1 - np.argmax(passed.accepted[:, ::-1], axis=1)  # each sequence's last update
-        after = np.arange(passed.X.shape[1]) > last[:, None]
-        rejections = np.sum(valid & ~passed.accepted & after, axis=1)  # consecutive, since it
-        self._rejections = (rejections % self.reinit_after if self.reinit_after else rejections).reshape(batch)
-
-    # Unchecked steps, for callers that validated whole sequences up front.
+    # The steps on checked inputs; a subclass (the UKF) replaces _predict and _correct.
 
     def _predict(self, U, F, Q):
         self.pose, self.cov = _predict(self.pose, self.cov, U, F, Q)
@@ -392,63 +312,12 @@ class EKF:
         return _update(self.pose, self.cov, Z, R, self._threshold, self.iterations)
 
     def _update(self, Z, R, valid):
+        """The correction, then the rejection count and re-initialization of the sequence policy."""
         pose, P, accepted, nis, r = self._correct(Z, R)
         accepted &= valid
         self.pose = np.where(accepted[..., None, None], pose, self.pose)
         self.cov = np.where(accepted[..., None, None], P, self.cov)
-        reinitialized = self._recover(valid, accepted, Z, R)
-        return UpdateInfo(accepted, np.where(valid, nis, np.nan), r, reinitialized)
-
-    def _recover(self, valid, accepted, Z, R):
-        self._rejections = np.where(accepted, 0, self._rejections + (valid & ~accepted))
-        if self.reinit_after is None:
-            return np.zeros_like(accepted)
-        reset = self._rejections >= self.reinit_after
+        self.rejections, reset = after_update(self.rejections, valid, accepted, self.reinit_after)
         self.pose = np.where(reset[..., None, None], Z, self.pose)
         self.cov = np.where(reset[..., None, None], R, self.cov)
-        self._rejections = np.where(reset, 0, self._rejections)
-        return reset
-
-
-class _History:
-    """The inputs an adaptive :class:`EKF` has taken so far, unscaled: one APR row a frame (Z, R, valid) and
-    one motion (U, Q) between frames; its factors (translation, rotation) on R and Q; and the frames at
-    which it refits them."""
-
-    def __init__(self, Z, R):
-        from .fusion import _refit_frames
-
-        self.Z, self.R, self.valid = [Z.copy()], [R.copy()], [np.ones(Z.shape[:-2], bool)]
-        self.U, self.Q = [], []
-        self.factors = ((1.0, 1.0), (1.0, 1.0))
-        self.refits = set(_refit_frames(2**62))
-
-    @property
-    def frames(self):
-        """Frames with their APR row (the first one's: the initial state)."""
-        return len(self.Z)
-
-    @property
-    def needs_update(self):
-        """The last motion's frame has no APR row yet."""
-        return len(self.U) == len(self.Z)
-
-    def add_motion(self, U, Q):
-        self.U.append(U.copy())
-        self.Q.append(Q.copy())
-
-    def add_measurement(self, Z, R, valid):
-        self.Z.append(Z.copy())
-        self.R.append(R.copy())
-        self.valid.append(np.asarray(valid, bool).copy())
-
-    def arrays(self):
-        """Z, R, valid (B, n, ...) of the n frames and U, Q (B, n - 1, ...) between them, C-contiguous."""
-        B = self.valid[0].size
-
-        def stacked(rows, tail):
-            return np.ascontiguousarray(np.stack(rows, axis=-len(tail) - 1).reshape((B, len(rows)) + tail))
-
-        n = self.frames
-        return (stacked(self.Z, (4, 4)), stacked(self.R, (6, 6)), stacked(self.valid, ()),
-                stacked(self.U[: n - 1], (4, 4)), stacked(self.Q[: n - 1], (6, 6)))  # fmt: skip
+        return UpdateInfo(accepted, np.where(valid, nis, np.nan), r, reset)

@@ -187,7 +187,7 @@ def consistency_lines(
                 why = " (as errors that persist from frame to frame give: the innovations miss their slow part)"
             lines.append(f"warning: {label}: the innovations are {side} than the covariances say{why}")
     if gt is not None and trajectory.covs is not None:
-        from .fusion import FIRST_REFIT
+        from .adaptive import FIRST_REFIT
 
         values = nees(trajectory.poses, trajectory.covs, gt.poses)
         summary = calibration_summary(values)

@@ -1,11 +1,14 @@
-"""The forward pass over whole sequences: its result type and the sequence policy, written once.
+"""The forward pass over whole sequences: its result types and the sequence policy, written once.
 
 The policy: each sequence starts at its first frame with an APR (frames before it wait there and are
-back-filled later by dead-reckoning); every later frame is predicted with the RPR and, where it has an
-APR, corrected, subject to the chi-square gate; after ``reinit_after`` consecutive rejections the filter
-restarts from the APR (:meth:`vkfpos_filter.ekf.EKF.update`). :func:`forward_pass` runs any filter of
-the :class:`~vkfpos_filter.ekf.EKF` interface under it (the numpy EKF, the UKF); the compiled kernel
-(:mod:`vkfpos_filter._kernels.ekf`) runs the same policy inline and is tested against this function.
+back-filled later by dead-reckoning); every later frame is predicted with the RPR (or the
+constant-velocity prior) and, where it has an APR, corrected, subject to the chi-square gate
+(:func:`gate_threshold`); after ``reinit_after`` consecutive rejections the filter restarts from the APR
+(:func:`after_update`). :func:`forward_pass` runs any filter of the :class:`~vkfpos_filter.ekf.EKF`
+interface under it (the numpy EKF, the UKF); the EKF, the constant-velocity filter and the
+:class:`~vkfpos_filter.localizer.Localizer` count rejections with :func:`after_update`, and the compiled
+kernels (:mod:`vkfpos_filter._kernels`) run the same policy inline and are tested against the numpy
+references.
 """
 
 from __future__ import annotations
@@ -14,13 +17,89 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from .errors import InputError
+
 if TYPE_CHECKING:
     from collections.abc import Callable
     from typing import Any
 
-    from ._typing import FloatArray
+    from ._typing import ArrayLike, FloatArray
 
-__all__ = ["ForwardPass", "forward_pass"]
+__all__ = [
+    "ForwardPass", "CVPass", "forward_pass", "gate_threshold", "check_gate", "after_update", "rejections_at_end",
+    "initial_covariance", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER", "ITERATION_TOL", "INITIAL_STD",
+]  # fmt: skip
+
+#: Default chi-square gate probability. A consistent APR is rejected on 0.1 % of
+#: the frames, while errors beyond ~4.7 sigma (NIS > 22.5) are refused.
+DEFAULT_GATE = 0.999
+#: Default number of consecutive rejected APR updates after which the filter is
+#: re-initialized from the APR (a third of a second at 30 fps).
+DEFAULT_REINIT_AFTER = 10
+#: The iterated update stops when no component of the correction moves by more than this.
+ITERATION_TOL = 1e-12
+#: The constant-velocity filter's vague start: standard deviations of position (m), rotation (rad),
+#: velocity (m/s) and angular rate (rad/s).
+INITIAL_STD = (10.0, np.pi, 2.0, 2.0)
+
+
+def check_gate(probability: float | None) -> None:
+    """Raise an InputError unless ``probability`` is None (no gate) or in (0, 1)."""
+    if probability is not None and not 0.0 < probability < 1.0:
+        raise InputError(f"gate probability must lie in (0, 1), got {probability}")
+
+
+def gate_threshold(probability: float | None) -> float:
+    """NIS threshold of a chi-square gate with 6 dof (inf when ``probability`` is None)."""
+    check_gate(probability)
+    if probability is None:
+        return np.inf
+    from ._chi2 import ppf  # scipy.special: imported when a filter first needs it
+
+    return float(ppf(probability, 6))
+
+
+def after_update(
+    rejections: ArrayLike, measured: ArrayLike, accepted: ArrayLike, reinit_after: int | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The count of consecutive rejected APR updates after a frame, and where the filter restarts.
+
+    Parameters
+    ----------
+    rejections : int or ndarray of int, shape (...)
+        Consecutive rejections before this frame.
+    measured, accepted : bool or ndarray of bool, shape (...)
+        The frame had an APR; its update passed the gate.
+    reinit_after : int or None
+        Restart from the APR at this many rejections (None: never).
+
+    Returns
+    -------
+    rejections : ndarray of int, shape (...)
+        0 after an accepted update or a restart.
+    reset : ndarray of bool, shape (...)
+        Restart from this frame's APR (its pose and covariance).
+    """
+    rejections = np.where(accepted, 0, rejections + np.logical_and(measured, np.logical_not(accepted)))
+    if reinit_after is None:
+        return rejections, np.zeros_like(accepted)
+    reset = rejections >= reinit_after
+    return np.where(reset, 0, rejections), reset
+
+
+def rejections_at_end(accepted: np.ndarray, valid: np.ndarray, reinit_after: int | None) -> np.ndarray:
+    """The rejection count (B,) that :func:`after_update` reaches after the last frame of a pass whose
+    accepted and valid (B, N) are given (each sequence accepts its first frame)."""
+    N = accepted.shape[1]
+    last = N - 1 - np.argmax(accepted[:, ::-1], axis=1)  # each sequence's last accepted update
+    rejections = np.sum(valid & ~accepted & (np.arange(N) > last[:, None]), axis=1)  # consecutive, since it
+    return rejections % reinit_after if reinit_after else rejections
+
+
+def initial_covariance(batch: int) -> FloatArray:
+    """The constant-velocity filter's vague start (batch, 12, 12) (:data:`INITIAL_STD`)."""
+    pos, rot, vel, rate = INITIAL_STD
+    return np.tile(np.diag(np.repeat(np.square([pos, rot, vel, rate]), 3)), (batch, 1, 1))
 
 
 class ForwardPass(NamedTuple):
@@ -47,6 +126,24 @@ class ForwardPass(NamedTuple):
     X_prior: np.ndarray
     P_prior: np.ndarray
     start: np.ndarray
+
+
+class CVPass(NamedTuple):
+    """A constant-velocity forward pass (:mod:`vkfpos_filter.constant_velocity`): filtered X (B, N, 4, 4),
+    v (B, N, 6), P (B, N, 12, 12), NIS and accepted (B, N), the log-likelihood of the innovations (B,), and
+    for the smoother the priors X^-, v^-, P^-, F and Q (index 0 unused)."""
+
+    X: np.ndarray
+    v: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+    accepted: np.ndarray
+    loglik: np.ndarray
+    X_prior: np.ndarray
+    v_prior: np.ndarray
+    P_prior: np.ndarray
+    F: np.ndarray
+    Q: np.ndarray
 
 
 def forward_pass(

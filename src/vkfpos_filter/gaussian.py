@@ -21,6 +21,7 @@ from .errors import InputError
 
 __all__ = [
     "variances_from_log_var",
+    "column_factors",
     "pose_vector_covariance",
     "tangent_covariance",
     "pose_vector_covariance_from_tangent",
@@ -71,6 +72,13 @@ def variance_scale(scale: float | tuple[float, float] | ArrayLike) -> FloatArray
     if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
         raise InputError(f"`scale` must be positive and finite, got {scale}")
     return np.broadcast_to(scale, (6,))
+
+
+def column_factors(scale: float | tuple[float, float] | ArrayLike, columns: int) -> FloatArray:
+    """The factors of ``scale`` (:func:`variance_scale`) on variance columns: (2,) per block (translation,
+    rotation) where ``columns`` is 2, (6,) per axis otherwise."""
+    per_axis = variance_scale(scale)
+    return per_axis[[0, 3]] if columns == 2 else per_axis
 
 
 def tangent_covariance(p: ArrayLike, Sigma_p: ArrayLike) -> FloatArray:

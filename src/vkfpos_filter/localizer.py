@@ -26,10 +26,14 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from . import fusion
-from ._backends import choose
+from . import _backends, _kernels, fusion
+from .adaptive import learned_motion, refit_frames, refit_scales
+from .constant_velocity import cv_predict, cv_smooth, cv_update
 from .errors import InputError
-from .gaussian import variance_scale
+from .forward import CVPass, after_update, initial_covariance, rejections_at_end
+from .gaussian import column_factors
+from .inputs import rescaled, resolve_options, run_forward, vector_inputs
+from .noise import scale_blocks
 from .onnx_models import Decoder, preprocess, same_preprocessing
 from .predictions import PRIOR_LOG_VAR, Predictions
 
@@ -106,7 +110,7 @@ class Localizer:
         self.models = models
         self.background_refits = bool(background_refits)
         self._worker = None  # the refit thread (a ThreadPoolExecutor), made at the first background refit
-        self.options = fusion._options(options, changes)
+        self.options = resolve_options(options, changes)
         if int(lag) != lag or lag < 0:
             raise InputError(f"`lag` must be a whole number >= 0, got {lag!r}")
         self.lag = int(lag)
@@ -148,7 +152,7 @@ class Localizer:
         self._scales = (self.options.apr_scale, self.options.rpr_scale)
         self._noise = None
         self._acceleration = tuple(self.options.acceleration)
-        self._refits = fusion._refit_frames(2**62)
+        self._refits = refit_frames(2**62)
         self._pending = None  # a background refit's Future
         self._factors: dict[str, tuple] = {}
         self._prior = {network: np.asarray(PRIOR_LOG_VAR[network], float) for network in ("apr", "rpr")}
@@ -159,7 +163,6 @@ class Localizer:
     def needs_compiling(self) -> bool:
         """Whether the kernels a step or an adaptive refit runs have no compiled copy yet (:meth:`warm_up`
         then compiles them)."""
-        from . import _kernels
         from ._kernels.decoding import decode_row_into
 
         if self._rpr is not None:
@@ -177,13 +180,11 @@ class Localizer:
         as a refit does, on the compiled kernels; then forget them (:meth:`reset`). The kernels a step and a
         refit run are compiled or loaded now (see :meth:`needs_compiling`), not at the first real frame or at
         a refit in the middle of a live run."""
-        from ._backends import compiled_backend
-
         self.reset()
         for t in range(3):
             self.step(image, float(t))
         if self.options.noise == "adaptive":
-            self._learn(self._prefix(3), self._scales, self._noise, compiled_backend())
+            self._learn(self._prefix(3), self._scales, self._noise, _backends.compiled_backend())
         self.reset()
 
     def step(self, image: np.ndarray, timestamp: float) -> Estimate:
@@ -245,13 +246,12 @@ class Localizer:
 
     def _log_var(self, network, k, scale):
         """Frame k's APR or step k's RPR log-variances (PRIOR_LOG_VAR for a model without) and the per-column
-        factors of ``scale`` on their variances, as fusion._variances applies them."""
+        factors of ``scale`` on their variances, as :func:`vkfpos_filter.inputs.vector_inputs` applies them."""
         log_var = self._frames[f"{network}_log_var"][k]
         if log_var is None:
             log_var = self._prior[network]
-        if self._factors.get(network, (None,))[0] != scale:
-            per_axis = variance_scale(scale)
-            self._factors[network] = (scale, per_axis[[0, 3]], np.array(per_axis))  # writeable: one kernel type
+        if self._factors.get(network, (None,))[0] != scale:  # writeable arrays: one kernel type
+            self._factors[network] = (scale, np.array(column_factors(scale, 2)), np.array(column_factors(scale, 6)))
         _, per_block, per_axis = self._factors[network]
         return log_var, (per_block if len(log_var) == 2 else per_axis)
 
@@ -279,11 +279,9 @@ class Localizer:
                 x_prev, p_prev, *rpr, *apr, self._threshold, self.options.iterations, x, p, x_prior, p_prior, F, Q,
                 *self._scratch,
             )  # fmt: skip
-            self._rejections = 0 if ok else self._rejections + 1
-            reinit = self.options.reinit_after
-            if reinit is not None and self._rejections >= reinit:
+            self._rejections, reset = after_update(self._rejections, True, ok, self.options.reinit_after)
+            if reset:
                 ekf_start_into(*apr, x, p, self._scratch[2], self._scratch[3])
-                self._rejections = 0
         self._state = (x, p)
         estimate = Estimate(k, f["timestamps"][k], x.copy(), self._reported(p, k), bool(ok), float(nis))
         if self.lag == 0:
@@ -321,8 +319,6 @@ class Localizer:
         """The constant-velocity estimate with the smoothed one of frame k - lag (the window stacked)."""
         if self.lag == 0 or k < self.lag:
             return estimate
-        from .constant_velocity import CVPass, cv_smooth
-
         X, v, P, X_prior, v_prior, P_prior, F, Q = (np.stack(a)[None] for a in zip(*self._window, strict=True))
         nothing = np.zeros((1, len(self._window)))
         window = CVPass(X, v, P, nothing, nothing.astype(bool), np.zeros(1), X_prior, v_prior, P_prior, F, Q)
@@ -335,7 +331,6 @@ class Localizer:
 
     def _cv_step(self, k):
         from ._kernels.lie import pose_inputs
-        from .constant_velocity import _initial_covariance, cv_predict, cv_update
 
         f = self._frames
         apr_scale = self._scales[0]
@@ -343,7 +338,7 @@ class Localizer:
                            self._variances("apr", k, apr_scale)[None, None])  # fmt: skip
         Z, R = Z[:, 0], R[:, 0]
         if k == 0:
-            x, vel, cov = Z.copy(), np.zeros((1, 6)), _initial_covariance(1)
+            x, vel, cov = Z.copy(), np.zeros((1, 6)), initial_covariance(1)
             F, Q = np.eye(12)[None], np.zeros((1, 12, 12))
         else:
             x, vel, cov = self._state
@@ -351,13 +346,11 @@ class Localizer:
             x, cov, F, Q = cv_predict(x, vel, cov, dt, np.asarray(self._acceleration, float)[None])
         x_prior, v_prior, p_prior = x.copy(), vel.copy(), cov.copy()
         x, vel, cov, nis, ok, _ = cv_update(x, vel, cov, Z, R, np.ones(1, bool), self._threshold)
-        self._rejections = 0 if ok[0] else self._rejections + 1
-        reinit = self.options.reinit_after
-        if reinit is not None and self._rejections >= reinit:
+        self._rejections, reset = after_update(self._rejections, True, ok[0], self.options.reinit_after)
+        if reset:
             x, vel = Z.copy(), np.zeros((1, 6))
-            cov = _initial_covariance(1)
+            cov = initial_covariance(1)
             cov[:, :6, :6] = R
-            self._rejections = 0
         self._state = (x, vel, cov)
         self._window.append((x[0], vel[0], cov[0], x_prior[0], v_prior[0], p_prior[0], F[0], Q[0]))
         estimate = Estimate(k, f["timestamps"][k], x[0].copy(), cov[0, :6, :6].copy(), bool(ok[0]), float(nis[0]))
@@ -392,13 +385,13 @@ class Localizer:
         """What a refit learns on ``prefix`` from the factors ``scales`` and the fit ``previous``: NoiseScales
         (with an RPR) or (MotionNoise, the APR's factors on top of the options')."""
         if self.models.has_rpr:
-            apr, valid, rpr = fusion._vector_inputs([prefix], 1.0, 1.0)
-            return fusion._refit_scales(apr, valid, rpr, self.options, backend or choose(), scales, previous)
-        from ._kernels.lie import pose_inputs
-
-        apr, valid, _ = fusion._vector_inputs([prefix], self.options.apr_scale, None)
-        noise, _ = fusion._learned_motion(*pose_inputs(*apr), valid, np.diff(prefix.timestamps)[None], self.options)
-        return noise, tuple(variance_scale(self.options.apr_scale)[[0, 3]] * np.asarray(noise.apr))
+            apr, valid, rpr = vector_inputs([prefix], 1.0, 1.0)
+            return refit_scales(apr, valid, rpr, self.options, backend or _backends.choose(), scales, previous)
+        backend = backend or _backends.compiled_backend()
+        apr, valid, _ = vector_inputs([prefix], self.options.apr_scale, None)
+        dt = np.diff(prefix.timestamps)[None]
+        noise, _ = learned_motion(*backend.pose_inputs(*apr), valid, dt, self.options, backend)
+        return noise, tuple(column_factors(self.options.apr_scale, 2) * np.asarray(noise.apr))
 
     def _adopt(self, learned):
         """Take up what a refit learned: re-filter every frame before this one with it, so that this frame
@@ -407,26 +400,20 @@ class Localizer:
         if self.models.has_rpr:
             self._noise = learned
             self._scales = (learned.apr, learned.rpr)
-            apr, valid, rpr = fusion._vector_inputs([p], 1.0, 1.0)
+            apr, valid, rpr = vector_inputs([p], 1.0, 1.0)
             run = self.options.with_changes(apr_scale=learned.apr, rpr_scale=learned.rpr)
-            forward = fusion._forward(fusion._rescaled(apr, learned.apr), valid, fusion._rescaled(rpr, learned.rpr),
-                                      run, False, choose())  # fmt: skip
+            scaled = rescaled(apr, learned.apr), valid, rescaled(rpr, learned.rpr)
+            forward = run_forward(*scaled, run, False, _backends.choose())
             self._state = (np.ascontiguousarray(forward.X[0, -1]), np.ascontiguousarray(forward.P[0, -1]))
-            accepted = forward.accepted[0]
         else:
-            from ._kernels.constant_velocity import cv_forward
-            from ._kernels.lie import pose_inputs
-
+            backend = _backends.compiled_backend()
             noise, apr_factors = learned
-            apr, valid, _ = fusion._vector_inputs([p], self.options.apr_scale, None)
-            Z, R = pose_inputs(*apr)
+            apr, valid, _ = vector_inputs([p], self.options.apr_scale, None)
+            Z, R = backend.pose_inputs(*apr)
             self._acceleration = noise.acceleration
             self._scales = (apr_factors, self._scales[1])
             run = {"threshold": self._threshold, "reinit_after": self.options.reinit_after}
-            forward = cv_forward(Z, fusion._scaled_blocks(R, noise.apr), valid, np.diff(p.timestamps)[None],
-                                 noise.acceleration, **run)  # fmt: skip
+            forward = backend.cv_forward(Z, scale_blocks(R, noise.apr), valid, np.diff(p.timestamps)[None],
+                                         noise.acceleration, **run)  # fmt: skip
             self._state = (forward.X[:, -1], forward.v[:, -1], forward.P[:, -1])
-            accepted = forward.accepted[0]
-        trailing = len(accepted) - 1 - int(np.flatnonzero(accepted)[-1])  # rejected updates since the last one
-        reinit = self.options.reinit_after
-        self._rejections = trailing % reinit if reinit else trailing
+        self._rejections = int(rejections_at_end(forward.accepted, valid, self.options.reinit_after)[0])

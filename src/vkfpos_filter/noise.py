@@ -353,7 +353,7 @@ def _robust_mean(ratios, mask):
     return np.array([np.median(ratios[..., b][mask]) / _CHI2_3_MEDIAN_OVER_MEAN for b in range(2)])
 
 
-def _map_log_factors(ratios, mask, mu):
+def map_log_factors(ratios, mask, mu):
     """The M-step with the log-normal prior: log factors (2,) maximizing, per block, in u = log factor,
     ``-(m/2) (u + rbar e^-u) - (u - mu)^2 / (2 SPREAD^2)`` (m = 3 residuals a frame, rbar their mean
     ratio); concave, solved by Newton's method from ``log rbar``."""
@@ -375,9 +375,13 @@ def _log_prior(log_theta, mu):
 
 
 def scale_blocks(C: FloatArray, scale: ArrayLike) -> FloatArray:
-    """Covariances (..., 6, 6) with their translation and rotation blocks times ``scale`` (t, r); the
-    pose-vector covariances are block diagonal, so this is how variance factors act on them."""
-    root = np.sqrt(np.repeat(np.asarray(scale, dtype=np.float64), 3))
+    """Covariances (..., 6, 6) with their translation and rotation blocks times ``scale`` (t, r), or all
+    times one number; the pose-vector covariances are block diagonal, so this is how variance factors act
+    on them."""
+    scale = np.asarray(scale, dtype=np.float64)
+    if scale.ndim == 0:
+        return C * scale
+    root = np.sqrt(np.repeat(scale, 3))
     return C * root[:, None] * root[None, :]
 
 
@@ -450,8 +454,8 @@ def estimate_scales(
             robust = np.concatenate((_robust_mean(apr, kept), _robust_mean(rpr, steps) if N > 1 else theta[2:]))
             robust = np.where(np.isfinite(robust), robust, theta)
             return np.clip(robust, np.exp(-_LOG_BOUND), np.exp(_LOG_BOUND)), None
-        new_apr = _map_log_factors(apr, kept, mu[:2]) if apr_fixed is None else log_theta[:2]
-        new_rpr = _map_log_factors(rpr, steps, mu[2:]) if N > 1 else log_theta[2:]
+        new_apr = map_log_factors(apr, kept, mu[:2]) if apr_fixed is None else log_theta[:2]
+        new_rpr = map_log_factors(rpr, steps, mu[2:]) if N > 1 else log_theta[2:]
         posterior = likelihood(forward, Z, scale_blocks(R, theta[:2]), threshold) + _log_prior(log_theta, mu)
         fitted = np.clip(np.concatenate((new_apr, new_rpr)), -_LOG_BOUND, _LOG_BOUND)
         if not (np.isfinite(fitted).all() and np.isfinite(posterior)):  # a pass that broke down: stay

@@ -7,8 +7,8 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from .constant_velocity import DEFAULT_ACCELERATION
-from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, check_gate, gate_threshold
 from .errors import InputError
+from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, check_gate, gate_threshold
 from .gaussian import variance_scale
 from .noise import DEFAULT_EM_ITERATIONS
 

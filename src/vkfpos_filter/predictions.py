@@ -26,9 +26,10 @@ AtLoc as exported) leaves its log-variance out; the filter then learns the noise
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Union
 
 import numpy as np
 
@@ -41,6 +42,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Predictions",
+    "PredictionsBatch",
     "load_predictions",
     "save_predictions",
     "wrap_rotation",
@@ -137,6 +139,10 @@ class Predictions:
             if getattr(self, key) is not None:
                 arrays[key] = getattr(self, key)
         return arrays
+
+
+#: One Predictions, or a list of equally long ones (a batch).
+PredictionsBatch = Union[Predictions, Sequence[Predictions]]  # noqa: UP007  (a runtime alias for Python 3.10)
 
 
 def _fail(source, key, message):

@@ -28,7 +28,8 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from . import _se3
-from .ekf import DEFAULT_GATE, DEFAULT_REINIT_AFTER, EKF
+from .ekf import EKF
+from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER
 
 __all__ = ["UnscentedSE3Filter"]
 

@@ -7,6 +7,7 @@ against the numpy reference to 1e-9.
 import numpy as np
 from numba import njit
 
+from ..forward import CVPass, initial_covariance
 from .lie import adjoint_inv_into, exp, inverse, jl_inv, jr, log
 from .linalg import mm, mv
 
@@ -106,12 +107,10 @@ def cv_forward_kernel(Z, R, valid, dt, q, threshold, reinit_after, initial):
 
 def cv_forward(Z, R, valid, dt, acceleration, *, threshold=np.inf, reinit_after=None):
     """:func:`vkfpos_filter.constant_velocity.cv_forward` (same arguments and CVPass), compiled."""
-    from ..constant_velocity import CVPass, _initial_covariance
-
     B = valid.shape[0]
     q = np.ascontiguousarray(np.broadcast_to(np.asarray(acceleration, float), (B, 2)))
     arrays = cv_forward_kernel(
         np.ascontiguousarray(Z, float), np.ascontiguousarray(R, float), np.ascontiguousarray(valid, bool),
-        np.ascontiguousarray(dt, float), q, float(threshold), int(reinit_after or 0), _initial_covariance(1)[0],
+        np.ascontiguousarray(dt, float), q, float(threshold), int(reinit_after or 0), initial_covariance(1)[0],
     )  # fmt: skip
     return CVPass(*arrays)

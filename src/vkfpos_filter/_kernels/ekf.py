@@ -9,8 +9,7 @@ count rejections, re-initialize) inline; ``tests/test_kernels.py`` pins both to 
 import numpy as np
 from numba import njit
 
-from ..ekf import ITERATION_TOL
-from ..forward import ForwardPass
+from ..forward import ITERATION_TOL, ForwardPass
 from .lie import (
     adjoint_inv_into,
     compose_into,
