@@ -24,8 +24,9 @@ import numpy as np
 
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.onnx_models import load_models, preprocess
+from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import localize
+from vkfpos_filter.preprocessing import preprocess
 from vkfpos_filter.quantization import quantize_models
 
 

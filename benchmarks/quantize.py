@@ -33,8 +33,9 @@ from vkfpos_filter.datasets import open_dataset  # noqa: E402
 from vkfpos_filter.datasets.synthetic import Scene, write_dataset  # noqa: E402
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence  # noqa: E402
 from vkfpos_filter.metrics import translation_errors  # noqa: E402
-from vkfpos_filter.onnx_models import load_model, load_models, preprocess  # noqa: E402
+from vkfpos_filter.onnx_models import load_model, load_models  # noqa: E402
 from vkfpos_filter.pipeline import predict  # noqa: E402
+from vkfpos_filter.preprocessing import preprocess  # noqa: E402
 from vkfpos_filter.quantization import quantize_models  # noqa: E402
 
 

@@ -11,8 +11,14 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
 
 
+#: Examples that need the [train] extra (torch); they skip, saying so, where it is not installed.
+NEEDS_TORCH = {"export_own_network.py"}
+
+
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_example_runs(script, tmp_path):
+    if script.name in NEEDS_TORCH:
+        pytest.importorskip("torch", reason=f"{script.name} needs the [train] extra (pip install -e '.[train]')")
     result = subprocess.run(
         [sys.executable, str(script), str(tmp_path / "out")], capture_output=True, text=True, cwd=tmp_path, timeout=600
     )

@@ -12,8 +12,9 @@ from vkfpos_filter import se3
 from vkfpos_filter.cli import main
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.onnx_models import load_models, preprocess
+from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import predict
+from vkfpos_filter.preprocessing import preprocess
 from vkfpos_filter.trajectory_io import read_trajectory
 
 A = build.A_APR

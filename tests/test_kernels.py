@@ -241,7 +241,8 @@ def test_the_fixed_lag_window_kernel_matches_the_numpy_smoother_over_each_window
 )
 def test_the_row_decoder_equals_decode_outputs_bit_for_bit(rotation, log_var, std):
     from vkfpos_filter.errors import ModelError
-    from vkfpos_filter.onnx_models import Decoder, ModelSpec
+    from vkfpos_filter.onnx_models import ModelSpec
+    from vkfpos_filter.preprocessing import Decoder
 
     spec = ModelSpec(role="rpr_head", rotation=rotation, log_var=log_var, translation_mean=np.array([1.0, -2.0, 0.5]),
                      translation_std=np.array(std))  # fmt: skip

@@ -52,7 +52,7 @@ def test_fixed_lag_equals_the_smoother_over_the_frames_seen_so_far(demo):
     models, sequence = demo
     localizer = Localizer(models, noise="fixed", lag=12)
     estimates = _steps(localizer, sequence, range(60))
-    assert all(e.lagged is None for e in estimates[:12]) and localizer._ring["X"].shape[0] == 2 * 13  # a bounded window
+    assert all(e.lagged is None for e in estimates[:12]) and localizer.window == 13  # a bounded window
     p = localizer.predictions()
     for k in (12, 35, 59):
         seen = Predictions(p.timestamps[: k + 1], p.apr_pose[: k + 1], p.apr_log_var[: k + 1], p.rpr_pose[:k],
@@ -250,7 +250,7 @@ def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_exactly(demo,
         for i in range(80):  # one refit, at frame 40
             if i == at:
                 done.set()
-                localizer._pending.result()  # finished before this frame arrives: taken up there
+                localizer.wait_for_refit()  # finished before this frame arrives: taken up there
             began = time.perf_counter()
             poses.append(localizer.step(sequence.read_image(i), sequence.timestamps[i]).pose)
             seconds.append(time.perf_counter() - began)
@@ -269,7 +269,7 @@ def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_exactly(demo,
 
 def test_live_sources_refit_in_the_background_and_files_in_step(video, tmp_path, monkeypatch):
     from vkfpos_filter import localizer
-    from vkfpos_filter.cli import _camera, main
+    from vkfpos_filter.cli import camera, main
 
     made = []
 
@@ -278,9 +278,9 @@ def test_live_sources_refit_in_the_background_and_files_in_step(video, tmp_path,
         return Localizer(*args, **kwargs)
 
     monkeypatch.setattr(localizer, "Localizer", recording)
-    opened = _camera.open_source
+    opened = camera.open_source
     for live in (False, True):
-        monkeypatch.setattr(_camera, "open_source", lambda source, quiet, live=live: (opened(source)[0], live))
+        monkeypatch.setattr(camera, "open_source", lambda source, quiet, live=live: (opened(source)[0], live))
         assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(video), "-o", str(tmp_path / "o.tum"),
                      "--max-frames", "3"]) == 0  # fmt: skip
     assert made == [False, True]

@@ -5,15 +5,17 @@ import math
 
 import numpy as np
 import pytest
-import torch
-from vkfpos_models import networks
-from vkfpos_models.export import export_models
-from vkfpos_models.losses import gaussian_nll, pose_nll
-from vkfpos_models.train import main as train_main
 
-from vkfpos_filter.cli import main
-from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.onnx_models import load_models
+torch = pytest.importorskip("torch", reason="the torch side needs the [train] extra (pip install -e '.[train]')")
+
+from vkfpos_models import networks  # noqa: E402
+from vkfpos_models.export import export_models  # noqa: E402
+from vkfpos_models.losses import gaussian_nll, pose_nll  # noqa: E402
+from vkfpos_models.train import main as train_main  # noqa: E402
+
+from vkfpos_filter.cli import main  # noqa: E402
+from vkfpos_filter.datasets.synthetic import write_dataset  # noqa: E402
+from vkfpos_filter.onnx_models import load_models  # noqa: E402
 
 
 def test_losses_equal_a_hand_computation():

@@ -14,7 +14,8 @@ from vkfpos_filter.fusion import filter_sequence, smooth_sequence
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
 from vkfpos_filter.inputs import vector_inputs
 from vkfpos_filter.metrics import nees, translation_errors
-from vkfpos_filter.noise import cross_covariances, map_log_factors, persistent_covariance
+from vkfpos_filter.noise import cross_covariances, map_log_factors
+from vkfpos_filter.persistence import persistent_covariance
 from vkfpos_filter.predictions import save_predictions
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 
@@ -133,7 +134,7 @@ def test_persistence_beyond_what_the_rpr_resolves_keeps_the_networks_factors():
 def test_unresolved_persistence_widens_the_covariances_by_the_aprs():
     """Twelve sequences whose APR errors are nearly constant (phi = 0.999), with honest marginal variances:
     the estimates stay those of the factors given, their covariances add the APR's
-    (noise.persistent_covariance, from the first refit on for the causal filter), and the NEES comes down
+    (persistence.persistent_covariance, from the first refit on for the causal filter), and the NEES comes down
     from over 100 to the chi-square mean (each sequence is about one draw of the offset: the mean of 12
     chi-square(6) draws is 6 +- 1)."""
     batch, truths = [], []

@@ -10,9 +10,10 @@ import pytest
 from vkfpos_filter import InputError, ModelError, se3
 from vkfpos_filter.datasets import ImageReadError, open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.onnx_models import ModelSpec, decode_outputs, load_model, load_models, preprocess
+from vkfpos_filter.onnx_models import ModelSpec, load_model, load_models
 from vkfpos_filter.options import FilterOptions
 from vkfpos_filter.pipeline import localize, predict
+from vkfpos_filter.preprocessing import decode_outputs, preprocess
 
 
 @pytest.fixture(scope="module")

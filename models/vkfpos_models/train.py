@@ -25,7 +25,7 @@ from tqdm import tqdm
 from vkfpos_filter.calibration import CHI2_MEDIAN
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.metrics import rotation_errors, translation_errors
-from vkfpos_filter.onnx_models import preprocess
+from vkfpos_filter.preprocessing import preprocess
 
 from . import networks
 from .data import PairDataset, SyntheticPairs, image_spec, translation_stats

@@ -1,17 +1,112 @@
-"""Files in and out: atomic writes (a temporary file beside the target, then a rename), text read
-with or without a UTF-8 byte-order mark, and ``.npz`` archives read key by key with every failure
-named."""
+"""Files in and out: the output rule, atomic writes (a temporary file beside the target, then a rename),
+text read with or without a UTF-8 byte-order mark, and ``.npz`` archives read key by key with every
+failure named.
+
+The output rule, which every verb's outputs go through (:func:`check_outputs`, before any work):
+
+- never onto a path the run reads (links resolved), nor two outputs onto one path;
+- never into a folder the run scans for inputs (a dataset sequence, a models folder) under a name its
+  reader would take as input (:func:`read_as_input`); beside an input *file* is fine;
+- a device, a pipe or a socket is written in place, never replaced by a rename (:func:`atomic_open`),
+  and no name is derived beside one (:func:`derived_path`);
+- never into a missing or read-only folder, nor onto a folder.
+"""
 
 import json
 import math
 import os
+import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from .errors import FileFormatError
+from .errors import FileFormatError, InputError
+
+#: Image files, as the dataset readers take them.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+#: Besides images, what a reader that scans a folder takes as input: text (poses, image lists, splits,
+#: statistics), tables and models.
+SCANNED_SUFFIXES = (".txt", ".csv", ".onnx")
+#: Names the readers take whatever their suffix (the image folder's poses files).
+SCANNED_NAMES = ("poses.tum",)
+
+
+def is_special(path) -> bool:
+    """Whether ``path`` exists and is neither a regular file nor a folder: a device, a pipe, a socket."""
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return False
+    return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))
+
+
+def read_as_input(name: str) -> bool:
+    """Whether a reader that scans a folder takes a file of this name as input."""
+    lower = name.lower()
+    return lower.endswith(IMAGE_SUFFIXES + SCANNED_SUFFIXES) or lower in SCANNED_NAMES
+
+
+def derived_path(path, tag: str) -> Path:
+    """``PATH_STEM_tag<suffix>`` beside ``path`` (one output of several named after it); an InputError
+    where ``path`` is a device or a pipe, beside which nothing is made."""
+    path = Path(path)
+    if is_special(path):
+        raise InputError(f"{path} is a device or a pipe: it takes one output, written in place, and no file "
+                         f"is made beside it (here {path.stem}_{tag}{path.suffix}); give a file name")  # fmt: skip
+    return path.with_name(f"{path.stem}_{tag}{path.suffix}")
+
+
+def check_outputs(inputs, outputs) -> None:
+    """Refuse, before any work, an output that breaks the output rule (module notes).
+
+    Parameters
+    ----------
+    inputs, outputs : iterable of (flag, path)
+        What the run reads (files or folders; a folder is scanned) and writes, named by the option that
+        gave them (path None where not given).
+
+    Raises
+    ------
+    InputError
+        Naming the output, its option and what it would overwrite.
+    """
+    seen: dict[str, tuple] = {}
+    scanned: list[tuple] = []
+    for flag, path in inputs:
+        if path is None:
+            continue
+        real = os.path.realpath(path)
+        seen.setdefault(real, (flag, path, "input"))
+        if os.path.isdir(real):
+            scanned.append((flag, path, real))
+    for flag, path in outputs:
+        if path is None:
+            continue
+        if os.path.isdir(path) or str(path).endswith(os.sep):
+            raise InputError(f"{path} ({flag}) is a folder; expected a file name")
+        real = os.path.realpath(path)
+        if real in seen:
+            other_flag, other_path, kind = seen[real]
+            raise InputError(
+                f"{path} ({flag}) would overwrite the {kind} {other_path} ({other_flag}); give the output another path"
+            )
+        seen[real] = (flag, path, "output")
+        if is_special(real):
+            continue  # written in place
+        folder = os.path.dirname(real)
+        if not os.path.isdir(folder):
+            raise InputError(f"{path} ({flag}): the folder {os.path.dirname(os.path.abspath(path))} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise InputError(f"{path} ({flag}): the folder {folder} is not writable")
+        for input_flag, input_path, root in scanned:
+            if real.startswith(root.rstrip(os.sep) + os.sep) and read_as_input(os.path.basename(real)):
+                raise InputError(
+                    f"{path} ({flag}) lies in the input folder {input_path} ({input_flag}) under a name its reader "
+                    "takes as input; write it elsewhere"
+                )
+
 
 #: Temporary files are named ``.NAME.vkfpos-PID-XXXXXXXX.tmp`` beside the target NAME.
 TEMPORARY_TAG = ".vkfpos-"
@@ -39,9 +134,14 @@ def _remove_stale_temporaries(path):
 def atomic_open(path, mode="w"):
     """Open a temporary file beside ``path``; on success it replaces ``path``, on error it vanishes.
 
-    Temporary files of earlier writes of ``path`` whose process was killed are deleted first.
+    Temporary files of earlier writes of ``path`` whose process was killed are deleted first. A device
+    or a pipe is opened and written in place instead: it is never replaced.
     """
     path = Path(path)
+    if is_special(path):
+        with open(path, mode) as file:
+            yield file
+        return
     _remove_stale_temporaries(path)
     prefix = f".{path.name}{TEMPORARY_TAG}{os.getpid()}-"
     fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")

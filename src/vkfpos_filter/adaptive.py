@@ -13,7 +13,7 @@ the whole sequence. A refit waits while some sequence of a batch has no APR yet
 A refit keeps the RPR-to-APR ratio of the factors before unless the data reject it
 (:func:`refit_priors`), and starts EM from the last fit where that was identified. Where it leaves the
 APR's persistence unresolved, the covariances allow for it
-(:func:`vkfpos_filter.noise.persistent_covariance`).
+(:func:`vkfpos_filter.persistence.persistent_covariance`).
 
 :func:`adaptive_forward` (whole sequences), :class:`EKF` (a predict and an update a frame) and
 :class:`vkfpos_filter.localizer.Localizer` (images) all follow this schedule and give the same estimates on
@@ -36,8 +36,9 @@ from .errors import InputError
 from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ForwardPass, rejections_at_end
 from .gaussian import variance_scale
 from .inputs import as_batch, motion_terms, prefix, rescaled, resolve_options, run_forward, smoothed, vector_inputs
-from .noise import DEFAULT_EM_ITERATIONS, NoiseScales, learn_scales, persistent_covariance, scale_blocks
+from .noise import DEFAULT_EM_ITERATIONS, NoiseScales, learn_scales, scale_blocks
 from .options import FilterOptions
+from .persistence import persistent_covariance
 
 if TYPE_CHECKING:
     from ._backends import Backend
@@ -240,7 +241,7 @@ def _stretches(schedule: list) -> list[list]:
 
 def with_persistent_apr(forward: ForwardPass, apr: Inputs, valid: np.ndarray, backend: Backend) -> ForwardPass:
     """The pass with covariances that allow for APR errors persisting unresolved
-    (:func:`vkfpos_filter.noise.persistent_covariance`), for the scaled APR inputs it ran on."""
+    (:func:`vkfpos_filter.persistence.persistent_covariance`), for the scaled APR inputs it ran on."""
     R = backend.pose_inputs(*apr)[1]
     return forward._replace(P=persistent_covariance(forward.P, R, valid))
 
@@ -260,7 +261,7 @@ class EKF(ekf.EKF):
         is a ``predict`` and an ``update`` (``valid`` False or a second ``predict`` where it has no APR); the
         inputs so far are kept. Where a refit leaves the APR's persistence unresolved
         (``scales.identified`` False), ``cov`` stays the filter's own; that function reports it widened
-        (:func:`vkfpos_filter.noise.persistent_covariance`).
+        (:func:`vkfpos_filter.persistence.persistent_covariance`).
     em_iterations : int
         At most this many EM steps a refit (``noise="adaptive"``).
 
@@ -319,7 +320,7 @@ class EKF(ekf.EKF):
         if not self._history.needs_update:
             raise InputError("with noise='adaptive' each frame takes one predict, then at most one update")
         self._history.add_measurement(Z, cov, has)
-        return self._update(Z, scale_blocks(cov, self._history.factors[0]), has)
+        return self._update(Z, scale_blocks(np.asarray(cov), self._history.factors[0]), has)
 
     def _refit(self):
         """Learn the factors on the frames before this one (as filter_sequence's causal refits), refilter them

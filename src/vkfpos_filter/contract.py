@@ -32,7 +32,7 @@ import numpy as np
 
 from .errors import ModelError
 
-__all__ = ["ModelSpec", "ROLES", "IMAGE_ROLES", "POSE_ROLES", "IO", "PREFIX", "CONTRACT_VERSION"]
+__all__ = ["ModelSpec", "ROLES", "IMAGE_ROLES", "POSE_ROLES", "IO", "PREFIX", "CONTRACT_VERSION", "article"]
 
 ROLES = ("apr", "rpr", "encoder", "apr_head", "rpr_head")
 PREFIX = "vkfpos."
@@ -54,7 +54,7 @@ MAX_SIDE = 8192
 INPUT_RANKS = {"image": 4, "image_prev": 4, "image_curr": 4, "feature": 2, "feature_prev": 2, "feature_curr": 2}
 
 
-def _article(role):
+def article(role: str) -> str:
     """'an apr', 'a rpr_head': the role with its article."""
     return f"{'an' if role[0] in 'aeiou' else 'a'} {role}"
 
@@ -116,7 +116,7 @@ class ModelSpec:
 
         def need(key):
             if key not in meta:
-                raise ModelError(f"{source}: {_article(role)} model needs metadata {PREFIX}{key}")
+                raise ModelError(f"{source}: {article(role)} model needs metadata {PREFIX}{key}")
             return meta[key]
 
         version = meta.get("version", CONTRACT_VERSION)

@@ -2,20 +2,29 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import metrics
+from . import __version__, metrics, se3
+from ._files import atomic_savez, npz_array, open_npz, write_json
+from .adaptive import FIRST_REFIT
+from .constant_velocity import MotionNoise
+from .datasets import open_dataset
+from .datasets.seven_scenes import is_seven_scenes
 from .errors import FileFormatError, InputError, VkfposError
 from .metrics import calibration_summary, nees, nis_summary
-from .trajectory_io import associate
+from .predictions import load_predictions
+from .trajectory import Trajectory
+from .trajectory_io import associate, detect_format, read_trajectory
 
 if TYPE_CHECKING:
     from ._typing import PathLike
-    from .trajectory import Trajectory
 
 __all__ = [
+    "read_reference",
     "evaluate",
     "paper_table",
     "consistency_lines",
@@ -148,7 +157,6 @@ def consistency_lines(
     causal filter with learned noise also the mean NEES from its first refit on), with a plain warning
     where a mean leaves its band (``smoother=True``: no NIS, they are the forward pass's, and no second
     warning about unresolved persistence)."""
-    from .constant_velocity import MotionNoise
 
     lines = []
     noise: Any = trajectory.noise  # NoiseScales, MotionNoise or None
@@ -187,8 +195,6 @@ def consistency_lines(
                 why = " (as errors that persist from frame to frame give: the innovations miss their slow part)"
             lines.append(f"warning: {label}: the innovations are {side} than the covariances say{why}")
     if gt is not None and trajectory.covs is not None:
-        from .adaptive import FIRST_REFIT
-
         values = nees(trajectory.poses, trajectory.covs, gt.poses)
         summary = calibration_summary(values)
         lo, hi = summary["band"]
@@ -210,7 +216,6 @@ def apr_consistency_lines(single_shot: Trajectory, gt: Trajectory, label: str = 
     """:func:`consistency_lines` of the APR alone (:func:`vkfpos_filter.fusion.single_shot`, on the frames
     with an APR) against ground truth on every frame: the mean NEES that the filter's covariances,
     resting on the APR's, can be no more honest than. No lines where the APR reports no variances."""
-    from .trajectory import Trajectory
 
     if single_shot.covs is None:
         return []
@@ -227,9 +232,6 @@ def save_results(path: PathLike, result: dict, settings: dict) -> None:
     library version, to a ``.json`` file or an ``.npz`` archive (per-frame arrays, ``aligned_pose``
     (N, 4, 4) and ``results_json``, the rest as JSON text), atomically."""
     from pathlib import Path
-
-    from . import __version__
-    from ._files import atomic_savez, write_json
 
     if "per_frame" not in result:
         raise InputError("save_results needs an evaluate(..., per_frame=True) result")
@@ -273,8 +275,6 @@ def load_results(path: PathLike) -> dict:
     """Read results written by :func:`save_results`: the dict (per-frame lists included)."""
     import json
     from pathlib import Path
-
-    from ._files import npz_array, open_npz
 
     path = Path(path)
     try:
@@ -330,3 +330,45 @@ def comparison_table(results: dict[str, dict]) -> tuple[str, str, dict[str, dict
 def _markdown(headers, rows):
     lines = ["| " + " | ".join(headers) + " |", "|---|" + "---:|" * (len(headers) - 1)]
     return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+
+
+def _is_predictions_file(path):
+    if path.suffix.lower() != ".npz" and detect_format(path) != "npz":
+        return False
+    with open_npz(path, "a trajectory or predictions archive") as archive:
+        return "apr_pose" in archive.files and "pose" not in archive.files
+
+
+def read_reference(path: PathLike, format: str | None = None, *, times: PathLike | None = None) -> Trajectory:
+    """A ground truth from a trajectory file, a predictions file (its ``gt_pose``) or a dataset
+    sequence (a folder :func:`vkfpos_filter.datasets.open_dataset` reads, or one ``seq-XX`` folder of a
+    7-Scenes scene): a Trajectory.
+
+    Raises
+    ------
+    FileFormatError
+        If the source holds no poses, or a dataset holds several sequences (naming them).
+    """
+    path = Path(path)
+    if path.is_dir():
+        return _dataset_reference(path)
+    if path.is_file() and format in (None, "npz") and _is_predictions_file(path):
+        predictions = load_predictions(path)
+        if predictions.gt_pose is None:
+            raise FileFormatError(f"{path}: a predictions file without `gt_pose` holds no ground truth")
+        return Trajectory(predictions.timestamps, se3.from_pose_vector(predictions.gt_pose))
+    return read_trajectory(path, format, times=times)
+
+
+def _dataset_reference(path):
+    if re.fullmatch(r"seq-\d+", path.name) and is_seven_scenes(path.parent):
+        sequences = [s for s in open_dataset(path.parent) if s.name.endswith("/" + path.name)]
+    else:
+        sequences = open_dataset(path)
+    if len(sequences) > 1:
+        names = ", ".join(s.name for s in sequences[:4]) + (", ..." if len(sequences) > 4 else "")
+        raise FileFormatError(f"{path}: holds {len(sequences)} sequences ({names}); give the folder of one")
+    (sequence,) = sequences
+    if sequence.poses is None:
+        raise FileFormatError(f"{path}: the sequence {sequence.name} has no poses to serve as ground truth")
+    return Trajectory(np.asarray(sequence.timestamps, float), sequence.poses)

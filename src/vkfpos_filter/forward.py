@@ -123,8 +123,8 @@ class ForwardPass(NamedTuple):
     P: np.ndarray
     nis: np.ndarray
     accepted: np.ndarray
-    X_prior: np.ndarray
-    P_prior: np.ndarray
+    X_prior: np.ndarray | None
+    P_prior: np.ndarray | None
     start: np.ndarray
 
 

@@ -29,6 +29,7 @@ from .constant_velocity import MotionNoise, cv_smooth
 from .errors import InputError
 from .gaussian import pose_vector_covariance, tangent_covariance
 from .inputs import (
+    apr_inputs,
     as_batch,
     backfill,
     chunk_size,
@@ -79,7 +80,8 @@ def _run(predictions, options, *, smooth):
         if scales is not None and not scales.identified:
             forward = with_persistent_apr(forward, apr, valid, backend)
     backfill(forward, rpr, backend)
-    return trajectories(batch, is_batch, forward, scales)
+    out = trajectories(batch, forward, scales)
+    return out if is_batch else out[0]
 
 
 def _run_motion_prior(batch, is_batch, options, *, smooth):
@@ -90,7 +92,7 @@ def _run_motion_prior(batch, is_batch, options, *, smooth):
         raise InputError("without an RPR the constant-velocity prior runs the EKF: estimator='ekf', iterations=1")
     require_variances(batch, options, networks=("apr",))
     backend = choose()
-    apr, valid, _ = vector_inputs(batch, options.apr_scale, None)
+    apr, valid = apr_inputs(batch, options.apr_scale)
     Z, R = backend.pose_inputs(*apr)
     dt = np.diff(np.stack([p.timestamps for p in batch]), axis=1)
     run = {"threshold": options.threshold, "reinit_after": options.reinit_after}
@@ -201,7 +203,7 @@ def dead_reckoning(
     backend = choose()
     forward = run_forward(apr, first_only, rpr, FilterOptions(gate=None, reinit_after=None), False, backend)
     backfill(forward, rpr, backend)
-    chained = trajectories(batch, True, forward)
+    chained = trajectories(batch, forward)
     for p, trajectory in zip(batch, chained, strict=True):
         if not p.has_variances:
             trajectory.covs = None

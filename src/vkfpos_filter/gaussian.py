@@ -22,6 +22,8 @@ from .errors import InputError
 __all__ = [
     "variances_from_log_var",
     "column_factors",
+    "block_ratios",
+    "CHI2_3_MEDIAN_OVER_MEAN",
     "pose_vector_covariance",
     "tangent_covariance",
     "pose_vector_covariance_from_tangent",
@@ -72,6 +74,17 @@ def variance_scale(scale: float | tuple[float, float] | ArrayLike) -> FloatArray
     if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
         raise InputError(f"`scale` must be positive and finite, got {scale}")
     return np.broadcast_to(scale, (6,))
+
+
+#: Median of the chi-square distribution with 3 degrees of freedom, over its mean.
+CHI2_3_MEDIAN_OVER_MEAN = 2.3659738843753377 / 3.0
+_BLOCKS = (slice(0, 3), slice(3, 6))
+
+
+def block_ratios(E: FloatArray, C: FloatArray) -> FloatArray:
+    """tr(C_bb^-1 E_bb) / 3 per block b (translation, rotation): (..., 2) of (..., 6, 6); 1 on average
+    where E is a second moment of errors of covariance C."""
+    return np.stack([np.einsum("...ii->...", np.linalg.solve(C[..., s, s], E[..., s, s])) / 3.0 for s in _BLOCKS], -1)
 
 
 def column_factors(scale: float | tuple[float, float] | ArrayLike, columns: int) -> FloatArray:

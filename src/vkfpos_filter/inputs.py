@@ -33,9 +33,9 @@ if TYPE_CHECKING:
     from .predictions import PredictionsBatch
 
 __all__ = [
-    "Inputs", "as_batch", "chunk_size", "resolve_options", "require_variances", "vector_inputs", "rescaled", "prefix",
-    "run_forward", "motion_terms", "smoothed", "backfill", "trajectories", "joined", "WORKING_MEMORY",
-    "WORKING_BYTES_PER_STEP",
+    "Inputs", "as_batch", "chunk_size", "apr_inputs", "resolve_options", "require_variances", "vector_inputs",
+    "rescaled", "prefix", "run_forward", "motion_terms", "smoothed", "backfill", "trajectories", "joined",
+    "WORKING_MEMORY", "WORKING_BYTES_PER_STEP",
 ]  # fmt: skip
 
 #: Bytes of working arrays a fixed-noise batch may take at once (about 2.7 KB a sequence-step smoothed).
@@ -95,18 +95,22 @@ def require_variances(batch: list[Predictions], options: FilterOptions, networks
                 )
 
 
-def vector_inputs(
-    batch: list[Predictions], apr_scale: float | tuple, rpr_scale: float | tuple | None
-) -> tuple[Inputs, np.ndarray, Inputs | None]:
-    """The APR's and the RPR's Inputs and valid (B, N); frames without an APR get placeholders (zero pose,
-    unit variances). ``rpr_scale`` None: no RPR inputs (None)."""
+def apr_inputs(batch: list[Predictions], apr_scale: float | tuple) -> tuple[Inputs, np.ndarray]:
+    """The APR's Inputs and valid (B, N); frames without an APR get placeholders (zero pose, unit
+    variances)."""
     valid = np.array([p.apr_valid for p in batch])
     apr = Inputs(_stack(p.apr_pose for p in batch), _variances([p.log_var("apr") for p in batch], apr_scale))
     if not valid.all():
         apr.pose[~valid] = 0.0
         apr.var[~valid] = 1.0
-    if rpr_scale is None:  # an APR alone
-        return apr, valid, None
+    return apr, valid
+
+
+def vector_inputs(
+    batch: list[Predictions], apr_scale: float | tuple, rpr_scale: float | tuple
+) -> tuple[Inputs, np.ndarray, Inputs]:
+    """The APR's Inputs and valid (B, N) as :func:`apr_inputs`, and the RPR's Inputs."""
+    apr, valid = apr_inputs(batch, apr_scale)
     rpr = Inputs(_stack(p.rpr_pose for p in batch), _variances([p.log_var("rpr") for p in batch], rpr_scale))
     return apr, valid, rpr
 
@@ -147,7 +151,9 @@ def run_forward(
     def make_filter():
         return UnscentedSE3Filter(gate=options.gate, reinit_after=options.reinit_after)
 
-    return forward_pass(make_filter, *backend.pose_inputs(*apr), valid, *backend.pose_inputs(*rpr))
+    Z, R = backend.pose_inputs(*apr)
+    U, Q = backend.pose_inputs(*rpr)
+    return forward_pass(make_filter, Z, R, valid, U, Q)
 
 
 def motion_terms(rpr: Inputs, backend: Backend) -> tuple[np.ndarray, np.ndarray]:
@@ -176,14 +182,11 @@ def backfill(forward: ForwardPass, rpr: Inputs, backend: Backend) -> None:
             P[b, k] = Ad @ (P[b, k + 1] + Q[0, k]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
 
 
-def trajectories(
-    batch: list[Predictions], is_batch: bool, forward: ForwardPass, noise: NoiseScales | None = None
-) -> Trajectory | list[Trajectory]:
-    """Trajectories of a batch-major pass, each a contiguous block of its own (one where not ``is_batch``)."""
+def trajectories(batch: list[Predictions], forward: ForwardPass, noise: NoiseScales | None = None) -> list[Trajectory]:
+    """Trajectories of a batch-major pass, each a contiguous block of its own."""
     X, P, nis, accepted = (np.ascontiguousarray(a) for a in forward[:4])
     times = np.stack([p.timestamps for p in batch])
-    out = [Trajectory(times[b], X[b], P[b], nis[b], accepted[b], noise) for b in range(len(batch))]
-    return out if is_batch else out[0]
+    return [Trajectory(times[b], X[b], P[b], nis[b], accepted[b], noise) for b in range(len(batch))]
 
 
 def joined(pieces: list, bounds: list[int]) -> CVPass:

@@ -32,10 +32,10 @@ from .constant_velocity import cv_predict, cv_smooth, cv_update
 from .errors import InputError
 from .forward import CVPass, after_update, initial_covariance, rejections_at_end
 from .gaussian import column_factors
-from .inputs import rescaled, resolve_options, run_forward, vector_inputs
+from .inputs import apr_inputs, rescaled, resolve_options, run_forward, vector_inputs
 from .noise import scale_blocks
-from .onnx_models import Decoder, preprocess, same_preprocessing
 from .predictions import PRIOR_LOG_VAR, Predictions
+from .preprocessing import Decoder, preprocess, same_preprocessing
 
 if TYPE_CHECKING:
     from .onnx_models import Models
@@ -157,8 +157,20 @@ class Localizer:
         self._factors: dict[str, tuple] = {}
         self._prior = {network: np.asarray(PRIOR_LOG_VAR[network], float) for network in ("apr", "rpr")}
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self._frames["timestamps"])
+
+    @property
+    def window(self) -> int:
+        """Frames of filter state the fixed-lag smoother keeps (``lag + 1``, at least 2): bounded, whatever
+        the sequence's length."""
+        return self._capacity if self._rpr is not None else self.lag + 1
+
+    def wait_for_refit(self, timeout: float | None = None) -> None:
+        """Block until a background refit under way has finished (it is still taken up at the next step,
+        as it would have been); returns at once where none is."""
+        if self._pending is not None:
+            self._pending.result(timeout)
 
     def needs_compiling(self) -> bool:
         """Whether the kernels a step or an adaptive refit runs have no compiled copy yet (:meth:`warm_up`
@@ -291,7 +303,7 @@ class Localizer:
     def _reported(self, cov, k):
         """A copy of the covariance of frame k's estimate as the offline filter reports it: allowing for APR
         errors that persist unresolved where the last refit found them, ``P_k + R_k``
-        (:func:`vkfpos_filter.noise.persistent_covariance`; here every frame has an APR)."""
+        (:func:`vkfpos_filter.persistence.persistent_covariance`; here every frame has an APR)."""
         if self._noise is None or self._noise.identified:
             return cov.copy()
         from ._kernels.lie import pose_inputs
@@ -388,7 +400,7 @@ class Localizer:
             apr, valid, rpr = vector_inputs([prefix], 1.0, 1.0)
             return refit_scales(apr, valid, rpr, self.options, backend or _backends.choose(), scales, previous)
         backend = backend or _backends.compiled_backend()
-        apr, valid, _ = vector_inputs([prefix], self.options.apr_scale, None)
+        apr, valid = apr_inputs([prefix], self.options.apr_scale)
         dt = np.diff(prefix.timestamps)[None]
         noise, _ = learned_motion(*backend.pose_inputs(*apr), valid, dt, self.options, backend)
         return noise, tuple(column_factors(self.options.apr_scale, 2) * np.asarray(noise.apr))
@@ -408,7 +420,7 @@ class Localizer:
         else:
             backend = _backends.compiled_backend()
             noise, apr_factors = learned
-            apr, valid, _ = vector_inputs([p], self.options.apr_scale, None)
+            apr, valid = apr_inputs([p], self.options.apr_scale)
             Z, R = backend.pose_inputs(*apr)
             self._acceleration = noise.acceleration
             self._scales = (apr_factors, self._scales[1])

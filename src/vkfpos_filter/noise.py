@@ -34,18 +34,8 @@ barely moves from its prior (its update is of order ``(qQ / S)^2``). EM on the s
 window, at the cost of whole passes: :func:`vkfpos_filter.fusion.filter_sequence` refits causally on
 the frames before, at doubling frame counts.
 
-Where the APR's errors persist beyond what the predictions resolve (:func:`learn_scales` returns
-``identified=False``), the networks' factors are kept and the filter's covariance is that of white APR
-errors: it shrinks with every update, while an APR error ``b`` that persists over the filter's whole
-averaging window is not averaged out. With h the identity the filter's steady-state gain to a constant
-offset of the measurements is one (the estimate follows the APR's slow part), so to first order its
-error is its white-noise error plus ``b``, and the covariance it reports is the consider covariance
-(Schmidt 1966) of that unestimated offset, with ``cov(b)`` at most the APR's whole covariance::
-
-    P_k' = P_k + R_j        j: the latest frame <= k with an APR (the first one, for frames before it)
-
-(:func:`persistent_covariance`; an upper bound where part of the APR's error is white). The estimates
-are unchanged: this is what their covariances must allow for.
+Where the APR's errors persist beyond what the predictions resolve, :mod:`vkfpos_filter.persistence` says
+what the covariances must allow for.
 """
 
 from __future__ import annotations
@@ -56,7 +46,9 @@ import numpy as np
 
 from . import _se3
 from .errors import InputError
-from .gaussian import variance_scale
+from .gaussian import CHI2_3_MEDIAN_OVER_MEAN, block_ratios, variance_scale
+from .persistence import CORRELATION_THRESHOLD, MIN_WINDOWS, apr_correlation
+from .smoother import gains
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -67,45 +59,29 @@ if TYPE_CHECKING:
 __all__ = [
     "NoiseScales",
     "estimate_scales",
-    "persistent_covariance",
     "learn_scales",
-    "apr_correlation",
-    "variogram",
-    "Correlation",
     "cross_covariances",
     "residual_ratios",
     "log_likelihood",
     "scale_blocks",
     "DEFAULT_EM_ITERATIONS",
     "EM_TOL",
+    "PRIOR_SPREAD",
+    "map_log_factors",
 ]
 
 #: At most this many EM iterations.
 DEFAULT_EM_ITERATIONS = 80
 #: EM stops when no factor changes by more than this fraction.
 EM_TOL = 1e-3
-#: Median of the chi-square distribution with 3 degrees of freedom, over its mean.
-_CHI2_3_MEDIAN_OVER_MEAN = 2.3659738843753377 / 3.0
-_BLOCKS = (slice(0, 3), slice(3, 6))
-#: Lags (frames) of the variogram that detects time-correlated APR errors.
-VARIOGRAM_LAGS = (1, 2, 3, 5, 8, 13, 21, 34, 55, 89)
-#: Fewest frame pairs a lag of the variogram needs.
-MIN_PAIRS = 30
-#: APR errors count as time-correlated above this AR(1) coefficient (white ones fit 0 to 0.05).
-CORRELATION_THRESHOLD = 0.2
 #: Spread (standard deviation) of the normal prior on the log factors: a factor of 10 is one sigma.
 PRIOR_SPREAD = float(np.log(10.0))
 _NEWTON_STEPS = 8
 #: Learned factors stay within [1e-6, 1e6] of the networks' variances.
 _LOG_BOUND = float(np.log(1e6))
-#: Persistence up to this AR(1) coefficient can be resolved by the variogram's lags (an inflation of at
-#: most (1 + 0.97) / (1 - 0.97) = 66); beyond it the networks' factors are kept.
-MAX_CORRELATION = 0.97
 #: Half the 95 % quantile of chi-square with 2 dof: the log-likelihood gain that learned RPR factors need
 #: over the prior ones (learn_scales).
 _LR_THRESHOLD = 0.5 * 5.991464547107979
-#: Correlation lengths the frames must span for persistence to count as resolved.
-MIN_WINDOWS = 10
 #: RPR factors of the extra EM starts, relative to the APR's.
 _START_RATIOS = (1.0, 1e-2, 1e-4)
 #: EM steps each start runs before the best one is kept.
@@ -156,18 +132,12 @@ def cross_covariances(
     (:mod:`vkfpos_filter.smoother`): ``d_k = Log(X_k^-1 Xs_k)``, ``Delta_k = Log((X^-_{k+1})^-1 Xs_{k+1})``.
     Shapes as :func:`vkfpos_filter.smoother.rts_smooth` (..., N, ...); returns (..., N - 1, 6, 6).
     """
-    from .smoother import gains
 
     G = gains(P, P_prior, F)
     d = _se3.log(_se3.inverse(X[..., :-1, :, :]) @ Xs[..., :-1, :, :])
     Delta = _se3.log(_se3.inverse(X_prior[..., 1:, :, :]) @ Xs[..., 1:, :, :])
     A = _se3.jr(d) @ G @ _se3.jr_inv(Delta)
     return Ps[..., 1:, :, :] @ _transpose(A)
-
-
-def _block_ratios(E, C):
-    """tr(C_bb^-1 E_bb) / 3 per block: (..., 2) of (..., 6, 6)."""
-    return np.stack([np.einsum("...ii->...", np.linalg.solve(C[..., s, s], E[..., s, s])) / 3.0 for s in _BLOCKS], -1)
 
 
 def residual_ratios(
@@ -203,7 +173,7 @@ def residual_ratios(
     CDt = C @ _transpose(D)
     eta = Ps[..., 1:, :, :] + D @ Ps[..., :-1, :, :] @ _transpose(D) - CDt - _transpose(CDt)
     Ew = m[..., :, None] * m[..., None, :] + Jw @ eta @ _transpose(Jw)
-    return _block_ratios(Ev, R), _block_ratios(Ew, Q)
+    return block_ratios(Ev, R), block_ratios(Ew, Q)
 
 
 def log_likelihood(forward: ForwardPass, Z: FloatArray, R: FloatArray, threshold: float) -> float:
@@ -215,134 +185,12 @@ def log_likelihood(forward: ForwardPass, Z: FloatArray, R: FloatArray, threshold
     tried update (NaN NIS) do not count.
     """
     tried = np.isfinite(forward.nis)
-    r = _se3.log(_se3.inverse(forward.X_prior[tried]) @ Z[tried])
+    X_prior, P_prior = np.asarray(forward.X_prior), np.asarray(forward.P_prior)  # a pass that kept them
+    r = _se3.log(_se3.inverse(X_prior[tried]) @ Z[tried])
     H = _se3.jl_inv(r)
-    S = H @ forward.P_prior[tried] @ _transpose(H) + R[tried]
+    S = H @ P_prior[tried] @ _transpose(H) + R[tried]
     _, log_det = np.linalg.slogdet(S)
     return float(-0.5 * np.sum(np.minimum(forward.nis[tried], threshold) + log_det))
-
-
-def _chains(U):
-    """W_k = U_0 ... U_{k-1} (B, N, 4, 4) of motions (B, N - 1, 4, 4): the RPR chained from frame 0."""
-    B, M = U.shape[:2]
-    W = np.empty((B, M + 1, 4, 4))
-    W[:, 0] = np.eye(4)
-    for k in range(M):
-        W[:, k + 1] = W[:, k] @ U[:, k]
-    return W
-
-
-def variogram(
-    Z: FloatArray,
-    R: FloatArray,
-    valid: np.ndarray,
-    U: FloatArray,
-    start: np.ndarray,
-    lags: tuple[int, ...] = VARIOGRAM_LAGS,
-) -> tuple[FloatArray, np.ndarray, np.ndarray]:
-    """How the APR's error against the RPR chain grows with the lag, per block: V (lags, 2), the lags and
-    the number of frame pairs of each.
-
-    For frames k and k + L with an APR, ``D = Log((Z_k W_k^-1 W_{k+L})^-1 Z_{k+L})`` is the APR's error
-    difference plus the RPR's drift over L steps; normalized by the APRs' covariances
-    ``C = Ad R_k Ad^T + R_{k+L}`` (``Ad = Ad((W_k^-1 W_{k+L})^-1)``) its block ratio has mean
-    ``V(L) = a (1 - phi^L) + c L`` for an APR error of factor a and AR(1) coefficient phi (white: phi = 0)
-    and an RPR drift c per step. Medians over the pairs (over the chi-square(3) median/mean) resist gross
-    APR errors. Lags with fewer than ``MIN_PAIRS`` pairs are left out.
-    """
-    W = _chains(U)
-    rows, kept = [], []
-    for L in lags:
-        if L >= valid.shape[1]:
-            break
-        pairs = valid[:, :-L] & valid[:, L:] & (np.arange(valid.shape[1] - L)[None, :] >= start[:, None])
-        if pairs.sum() < MIN_PAIRS:
-            continue
-        chain = _se3.inverse(W[:, :-L][pairs]) @ W[:, L:][pairs]
-        D = _se3.log(_se3.inverse(Z[:, :-L][pairs] @ chain) @ Z[:, L:][pairs])
-        Ad = _se3.adjoint(_se3.inverse(chain))
-        C = Ad @ R[:, :-L][pairs] @ _transpose(Ad) + R[:, L:][pairs]
-        ratios = _block_ratios(D[..., :, None] * D[..., None, :], C)
-        rows.append(np.median(ratios, axis=0) / _CHI2_3_MEDIAN_OVER_MEAN)
-        kept.append((L, pairs.sum()))
-    lags_pairs = np.array(kept, dtype=float).reshape(-1, 2)
-    return np.array(rows).reshape(-1, 2), lags_pairs[:, 0], lags_pairs[:, 1]
-
-
-class Correlation(NamedTuple):
-    """The variogram's fit (:func:`apr_correlation`), per block (translation, rotation).
-
-    Attributes
-    ----------
-    phi : ndarray of shape (2,)
-        AR(1) coefficient of the APR's errors from frame to frame (0: white).
-    a : ndarray of shape (2,)
-        Factor of the APR's variances (the variogram's plateau); NaN where too few lags have pairs.
-    drift : ndarray of shape (2,)
-        The RPR chain's drift per step, in units of the APR's variances.
-    resolved : bool
-        The plateau shows, in both blocks: phi < MAX_CORRELATION, the lags reach the APR's correlation
-        length ``3 / (1 - phi)`` (where ``phi^L`` is 0.05) and the RPR's drift over it stays below the
-        plateau. Otherwise the APR's persistence and the RPR's drift cannot be told apart from the
-        predictions alone.
-    windows : float
-        How many correlation lengths the frames span (the plateau's height ``a`` is trusted from
-        ``MIN_WINDOWS`` on).
-    """
-
-    phi: np.ndarray
-    a: np.ndarray
-    drift: np.ndarray
-    resolved: bool
-    windows: float = 0.0
-
-
-def apr_correlation(Z: FloatArray, R: FloatArray, valid: np.ndarray, U: FloatArray, start: np.ndarray) -> Correlation:
-    """Fit ``V(L) = a (1 - phi^L) + c L`` to :func:`variogram` (least squares on log V over the lags):
-    a :class:`Correlation` (phi = 0, a = NaN and unresolved where fewer than 4 lags have pairs)."""
-    from scipy.optimize import least_squares
-
-    V, lags, pairs = variogram(Z, R, valid, U, start)
-    phi, a, c = np.zeros(2), np.full(2, np.nan), np.zeros(2)
-    if len(lags) < 4:
-        return Correlation(phi, a, c, False, 0.0)
-
-    def misfit(x, V_b):
-        a_b, phi_b, c_b = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1])), np.exp(x[2])
-        return np.log(a_b * (1.0 - phi_b**lags) + c_b * lags) - np.log(V_b)  # log V(L) = log(a (1 - phi^L) + c L)
-
-    V = np.maximum(V, 1e-300)
-    for b in range(2):
-        x = least_squares(misfit, [np.log(V[0, b]), 0.0, np.log(V[0, b]) - 5.0], args=(V[:, b],)).x
-        a[b], phi[b], c[b] = np.exp(x[0]), 1.0 / (1.0 + np.exp(-x[1])), np.exp(x[2])
-    length = 3.0 / (1.0 - np.minimum(phi, MAX_CORRELATION))  # lags to 95 % of the plateau (phi^L = 0.05)
-    resolved = bool(np.all(phi < MAX_CORRELATION) and np.all(length <= lags[-1]) and np.all(c * length < a))
-    windows = float(pairs[0] / np.max(length))  # independent stretches the plateau is measured on
-    return Correlation(phi, a, c, resolved, windows)
-
-
-def persistent_covariance(P: FloatArray, R: FloatArray, valid: np.ndarray) -> FloatArray:
-    """The covariances of estimates whose APR errors persist beyond what the predictions resolve:
-    ``P_k + R_j`` (module notes).
-
-    Parameters
-    ----------
-    P : ndarray of shape (B, N, 6, 6)
-        The filter's (or the smoother's) covariances.
-    R : ndarray of shape (B, N, 6, 6)
-        The APR's tangent covariances as the filter used them (factors applied); rows of frames without
-        an APR are not read.
-    valid : ndarray of bool, shape (B, N)
-        Frames with an APR (each sequence has one at least).
-
-    Returns
-    -------
-    ndarray of shape (B, N, 6, 6)
-    """
-    N = valid.shape[1]
-    latest = np.maximum.accumulate(np.where(valid, np.arange(N), -1), axis=1)  # the latest frame <= k with one
-    latest = np.where(latest < 0, np.argmax(valid, axis=1)[:, None], latest)
-    return P + np.take_along_axis(R, latest[:, :, None, None], axis=1)
 
 
 def _robust_mean(ratios, mask):
@@ -350,10 +198,10 @@ def _robust_mean(ratios, mask):
     NaN where nothing is masked in."""
     if not mask.any():
         return np.full(2, np.nan)
-    return np.array([np.median(ratios[..., b][mask]) / _CHI2_3_MEDIAN_OVER_MEAN for b in range(2)])
+    return np.array([np.median(ratios[..., b][mask]) / CHI2_3_MEDIAN_OVER_MEAN for b in range(2)])
 
 
-def map_log_factors(ratios, mask, mu):
+def map_log_factors(ratios: np.ndarray, mask: np.ndarray, mu: np.ndarray) -> np.ndarray:
     """The M-step with the log-normal prior: log factors (2,) maximizing, per block, in u = log factor,
     ``-(m/2) (u + rbar e^-u) - (u - mu)^2 / (2 SPREAD^2)`` (m = 3 residuals a frame, rbar their mean
     ratio); concave, solved by Newton's method from ``log rbar``."""

@@ -27,8 +27,8 @@ from . import se3
 from .datasets import ImageReadError, Sequence
 from .errors import InputError, ModelError
 from .fusion import filter_sequence, single_shot, smooth_sequence
-from .onnx_models import decode_outputs, preprocess, same_preprocessing
 from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
+from .preprocessing import decode_outputs, preprocess, same_preprocessing
 
 if TYPE_CHECKING:
     from ._typing import PathLike

@@ -36,6 +36,7 @@ import numpy as np
 from . import se3
 from ._files import atomic_savez, npz_array, open_npz
 from .errors import FileFormatError
+from .trajectory import time_span
 
 if TYPE_CHECKING:
     from ._typing import FloatArray, PathLike
@@ -95,8 +96,6 @@ class Predictions:
         return len(self.timestamps)
 
     def __repr__(self):
-        from .trajectory import time_span
-
         keys = [k for k in ("rpr_pose", "apr_log_var", "rpr_log_var", "gt_pose") if getattr(self, k) is not None]
         valid = int(np.sum(self.apr_valid))
         return (

@@ -45,10 +45,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import se3
+from ._files import atomic_open
 from .contract import IMAGE_ROLES, PREFIX
 from .datasets import Sequence
 from .errors import InputError
-from .onnx_models import load_models, preprocess
+from .onnx_models import load_models
+from .preprocessing import preprocess
 
 if TYPE_CHECKING:
     import onnx
@@ -154,7 +157,6 @@ def _quantize(model, images, target, per_channel, operators, format):
     for key, value in source.items():
         entry = result.metadata_props.add()
         entry.key, entry.value = key, value
-    from ._files import atomic_open
 
     with atomic_open(target, "wb") as file:
         file.write(result.SerializeToString())
@@ -191,7 +193,6 @@ def quantize_models(
         against the median step) and, where the sequence has poses, the median errors of the APR and of the
         EKF (fixed noise) with both sets.
     """
-    from . import se3
     from .fusion import filter_sequence
     from .metrics import rotation_errors, translation_errors
     from .pipeline import predict

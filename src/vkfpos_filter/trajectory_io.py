@@ -24,7 +24,6 @@ file and line.
 from __future__ import annotations
 
 import logging
-import re
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -38,7 +37,7 @@ from .trajectory import Trajectory
 if TYPE_CHECKING:
     from ._typing import PathLike
 
-__all__ = ["read_trajectory", "read_reference", "write_trajectory", "detect_format", "associate", "FORMATS"]
+__all__ = ["read_trajectory", "write_trajectory", "detect_format", "associate", "FORMATS"]
 
 log = logging.getLogger(__name__)
 
@@ -315,53 +314,6 @@ def read_trajectory(path: PathLike, format: str | None = None, *, times: PathLik
         trajectory = {"tum": _read_tum, "euroc": _read_euroc, "csv": _read_csv, "npz": _read_npz}[format](path)
     log.info("read %d poses from %s (%s)", len(trajectory), path, format)
     return trajectory
-
-
-def _is_predictions_file(path):
-    if path.suffix.lower() != ".npz" and detect_format(path) != "npz":
-        return False
-    with open_npz(path, "a trajectory or predictions archive") as archive:
-        return "apr_pose" in archive.files and "pose" not in archive.files
-
-
-def read_reference(path: PathLike, format: str | None = None, *, times: PathLike | None = None) -> Trajectory:
-    """A ground truth from a trajectory file, a predictions file (its ``gt_pose``) or a dataset
-    sequence (a folder :func:`vkfpos_filter.datasets.open_dataset` reads, or one ``seq-XX`` folder of a
-    7-Scenes scene): a Trajectory.
-
-    Raises
-    ------
-    FileFormatError
-        If the source holds no poses, or a dataset holds several sequences (naming them).
-    """
-    path = Path(path)
-    if path.is_dir():
-        return _dataset_reference(path)
-    if path.is_file() and format in (None, "npz") and _is_predictions_file(path):
-        from .predictions import load_predictions
-
-        predictions = load_predictions(path)
-        if predictions.gt_pose is None:
-            raise FileFormatError(f"{path}: a predictions file without `gt_pose` holds no ground truth")
-        return Trajectory(predictions.timestamps, se3.from_pose_vector(predictions.gt_pose))
-    return read_trajectory(path, format, times=times)
-
-
-def _dataset_reference(path):
-    from .datasets import open_dataset
-    from .datasets.seven_scenes import is_seven_scenes
-
-    if re.fullmatch(r"seq-\d+", path.name) and is_seven_scenes(path.parent):
-        sequences = [s for s in open_dataset(path.parent) if s.name.endswith("/" + path.name)]
-    else:
-        sequences = open_dataset(path)
-    if len(sequences) > 1:
-        names = ", ".join(s.name for s in sequences[:4]) + (", ..." if len(sequences) > 4 else "")
-        raise FileFormatError(f"{path}: holds {len(sequences)} sequences ({names}); give the folder of one")
-    (sequence,) = sequences
-    if sequence.poses is None:
-        raise FileFormatError(f"{path}: the sequence {sequence.name} has no poses to serve as ground truth")
-    return Trajectory(np.asarray(sequence.timestamps, float), sequence.poses)
 
 
 def _format_rows(rows, fmt):

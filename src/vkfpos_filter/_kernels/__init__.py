@@ -17,7 +17,7 @@ kernel mirrors a numpy reference, named in its docstring, and has a parity test 
   log-likelihood);
 - :mod:`.constant_velocity`: the constant-velocity EKF of :mod:`vkfpos_filter.constant_velocity` (an
   APR alone);
-- :mod:`.decoding`: one row of :class:`vkfpos_filter.onnx_models.Decoder` (the Localizer's frames).
+- :mod:`.decoding`: one row of :class:`vkfpos_filter.preprocessing.Decoder` (the Localizer's frames).
 
 ``benchmarks/RESULTS.md`` tells what each of the EKF step's choices bought.
 """
@@ -30,10 +30,10 @@ def cold(kernels=None):
     compiled copy yet, in this process or in numba's cache (their first use then compiles them: about
     14 s on two cores for those two). False where the cache cannot be told."""
     if kernels is None:
-        from .ekf import _forward_into
-        from .smoother import _rts_backward
+        from .ekf import forward_into
+        from .smoother import rts_backward
 
-        kernels = (_forward_into, _rts_backward)
+        kernels = (forward_into, rts_backward)
     try:
         return any(not k.signatures and not os.path.exists(k._cache._cache_file._index_path) for k in kernels)
     except AttributeError:  # another numba's cache layout: say nothing

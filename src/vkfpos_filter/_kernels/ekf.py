@@ -142,7 +142,7 @@ def _update_into(x, p, Z, Rm, block_diagonal, threshold, iterations, m6, v6, m4,
 
 
 @njit(cache=True, nogil=True)
-def _forward_into(
+def forward_into(
     apr_pose, apr_var, valid, rpr_pose, rpr_var, threshold, reinit_after, iterations, keep_priors,
     out_X, out_P, out_X_prior, out_P_prior, nis, accepted, start,
 ):  # fmt: skip
@@ -205,7 +205,7 @@ def _tangent_forward_into(
     Z, R, valid, U, Q, threshold, reinit_after, iterations, out_X, out_P, out_X_prior, out_P_prior, nis, accepted,
     start,
 ):  # fmt: skip
-    """:func:`_forward_into` on inputs already in the tangent space: APR poses and covariances Z, R
+    """:func:`forward_into` on inputs already in the tangent space: APR poses and covariances Z, R
     (B, N, 4, 4), (B, N, 6, 6) and RPR motions U, Q (B, N - 1, ...), as vkfpos_filter.forward.forward_pass
     takes them, with covariances of any structure; keeps the priors."""
     B, N = valid.shape
@@ -264,7 +264,7 @@ def ekf_forward(
 
     def run(span):
         a, b = span
-        _forward_into(*(x[a:b] for x in inputs), threshold, reinit_after, iterations, keep_priors,
+        forward_into(*(x[a:b] for x in inputs), threshold, reinit_after, iterations, keep_priors,
                       *(y[a:b] for y in outputs))  # fmt: skip
 
     edges = np.linspace(0, B, max(1, min(B, blocks)) + 1).astype(int)
@@ -296,7 +296,7 @@ def ekf_step_into(
     x_prev, p_prev, rpr_pose, rpr_log_var, rpr_factor, apr_pose, apr_log_var, apr_factor, threshold, iterations,
     x, p, x_prior, p_prior, F, Q, m6, m4, m3, v6,
 ):  # fmt: skip
-    """One step of :func:`_forward_into` for one sequence (its exact operations): predict frame k from
+    """One step of :func:`forward_into` for one sequence (its exact operations): predict frame k from
     x_prev, p_prev with the RPR pose vector and variances (:func:`scaled_variances`), keep the prior
     (x_prior, p_prior) and the motion's F = Ad(U^-1) and Q, then correct with the APR. Writes x, p; returns
     (accepted, nis). Scratch: m6 (13, 6, 6), m4 (4, 4, 4), m3 (4, 3, 3), v6 (6, 6)."""
@@ -313,7 +313,7 @@ def ekf_step_into(
 
 @njit(cache=True)
 def ekf_start_into(apr_pose, apr_log_var, apr_factor, x, p, m3, v6):
-    """The first frame of :func:`_forward_into`: x, p = the APR's pose and tangent covariance."""
+    """The first frame of :func:`forward_into`: x, p = the APR's pose and tangent covariance."""
     measurement_into(apr_pose, scaled_variances(apr_log_var, apr_factor), x, p, m3[0], v6[5])
 
 

@@ -28,14 +28,14 @@ def rts_smooth(X, P, X_prior, P_prior, F, Q):
 
     X_prior_inv = _se3.inverse(X_prior[..., 1:, :, :])
     G = gains(P, P_prior, F)
-    Xs, Ps = _rts_backward(
+    Xs, Ps = rts_backward(
         plain(X, N), plain(P, N), plain(X_prior_inv, N - 1), plain(G, N - 1), plain(F, N), plain(Q, N)
     )
     return Xs.reshape(X.shape), Ps.reshape(P.shape)
 
 
 @njit(cache=True, nogil=True)
-def _rts_backward(X, P, X_prior_inv, G, F, Q):
+def rts_backward(X, P, X_prior_inv, G, F, Q):
     """:func:`backward_into` over batch-major (B, N, ...) arrays: the smoothed (Xs, Ps)."""
     Xs, Ps = np.empty_like(X), np.empty_like(P)
     for b in range(X.shape[0]):

@@ -2,11 +2,12 @@
 
 import math
 
+from ..errors import InputError
+from ..options import ESTIMATORS, NOISE_MODES, FilterOptions
+
 
 def add_filter_options(parser):
     """Options of the filter itself, shared by `filter`, `run` and `demo`; defaults from FilterOptions."""
-    from ..options import ESTIMATORS, NOISE_MODES, FilterOptions
-
     defaults = FilterOptions()
     group = parser.add_argument_group("filter")
     gate = group.add_mutually_exclusive_group()
@@ -55,8 +56,6 @@ def add_filter_options(parser):
 
 def filter_options(args):
     """The FilterOptions of the parsed flags."""
-    from ..options import FilterOptions
-
     return FilterOptions(
         gate=None if args.no_gate else args.gate,
         reinit_after=args.reinit_after or None,
@@ -101,8 +100,6 @@ def refuse_overwrites(inputs, outputs):
     after resolving links, so ``./a`` and ``a`` are one file. Raises InputError naming both.
     """
     import os
-
-    from ..errors import InputError
 
     seen = {}
     for flag, path in inputs:

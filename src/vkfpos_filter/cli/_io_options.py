@@ -22,7 +22,8 @@ def add_association_options(parser):
 def read_inputs(args, estimate_paths, gt_path):
     """The estimates (trajectory files) and the ground truth (a trajectory file, a predictions file's
     ``gt_pose`` or a dataset sequence folder)."""
-    from ..trajectory_io import read_reference, read_trajectory
+    from ..evaluation import read_reference
+    from ..trajectory_io import read_trajectory
 
     gt = read_reference(gt_path, args.gt_format, times=args.gt_times)
     estimates = [read_trajectory(path, args.format, times=args.est_times) for path in estimate_paths]

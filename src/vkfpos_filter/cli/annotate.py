@@ -1,5 +1,9 @@
 """`vkfpos annotate`: write vkfpos metadata into a model exported elsewhere."""
 
+from ..errors import InputError, ModelError
+from ..onnx_graph import graph_io, map_names, random_nodes, rename_tensors
+from ._common import refuse_overwrites
+
 
 def add_parser(subparsers):
     parser = subparsers.add_parser(
@@ -64,8 +68,6 @@ def _log_var_layout(outputs, given):
 
 
 def _triple(text, name):
-    from ..errors import InputError
-
     try:
         values = [float(x) for x in text.split(",")]
     except ValueError as error:
@@ -82,10 +84,7 @@ def run(args):
     from .._files import atomic_open
     from ..contract import IMAGE_ROLES, IO, POSE_ROLES, ModelSpec
     from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
-    from ..errors import InputError, ModelError
-    from ..onnx_graph import graph_io, map_names, random_nodes, rename_tensors
     from ..onnx_models import contract_problems
-    from ._common import refuse_overwrites
 
     refuse_overwrites([("MODEL.onnx", args.model)], [("-o", args.output)])
     try:

@@ -1,5 +1,8 @@
 """`vkfpos calibrate`: fit variance scales of the networks against ground truth."""
 
+from ..errors import InputError
+from ._common import table
+
 
 def add_parser(subparsers):
     from ..calibration import DEFAULT_HORIZON
@@ -41,9 +44,7 @@ def run(args):
     import json
 
     from ..calibration import calibrate
-    from ..errors import InputError
     from ..predictions import load_predictions
-    from ._common import table
 
     if args.search_rpr:
         return _search(args)
@@ -102,7 +103,6 @@ def _search(args):
 
     from ..calibration import search_rpr_scale
     from ..predictions import load_predictions
-    from ._common import table
 
     ranked = search_rpr_scale([load_predictions(path) for path in args.predictions])
     given = next(row for row in ranked if row.rpr_scale == (1.0, 1.0))

@@ -2,10 +2,12 @@
 
 from pathlib import Path
 
+from ..errors import InputError
+from ._common import refuse_overwrites
+from ._io_options import GT_HELP, add_association_options
+
 
 def add_parser(subparsers):
-    from ._io_options import GT_HELP, add_association_options
-
     parser = subparsers.add_parser(
         "compare",
         help="tables (and a figure) of several estimates or saved results",
@@ -28,7 +30,6 @@ def add_parser(subparsers):
 
 def _split_paths(args):
     """(ground truth path or None, estimate paths) of the two command forms."""
-    from ..errors import InputError
     from ..evaluation import saved_results
 
     if args.gt:
@@ -42,10 +43,8 @@ def _split_paths(args):
 
 def run(args):
     from .._files import write_json
-    from ..errors import InputError
-    from ..evaluation import comparison_table, evaluate, saved_results
-    from ..trajectory_io import read_reference, read_trajectory
-    from ._common import refuse_overwrites
+    from ..evaluation import comparison_table, evaluate, read_reference, saved_results
+    from ..trajectory_io import read_trajectory
 
     gt_path, paths = _split_paths(args)
     names = args.names or [Path(p).stem for p in paths]

@@ -1,9 +1,9 @@
 """`vkfpos demo`: the shipped networks on a held-out synthetic sequence."""
 
+from ._common import add_filter_options, announce_compilation, filter_options
+
 
 def add_parser(subparsers):
-    from ._common import add_filter_options
-
     parser = subparsers.add_parser(
         "demo",
         help="run the shipped demo models on a held-out synthetic sequence",
@@ -22,7 +22,6 @@ def add_parser(subparsers):
 
 def run(args):
     from ..demo import run_demo
-    from ._common import announce_compilation, filter_options
 
     announce_compilation()
     report = run_demo(

@@ -1,9 +1,11 @@
 """`vkfpos eval`: errors of an estimate against ground truth (paper metrics, ATE, RPE)."""
 
+from ..errors import InputError
+from ._common import refuse_overwrites, table
+from ._io_options import GT_HELP, add_association_options, read_inputs
+
 
 def add_parser(subparsers):
-    from ._io_options import GT_HELP, add_association_options
-
     parser = subparsers.add_parser(
         "eval",
         help="errors of an estimated trajectory against ground truth",
@@ -34,10 +36,7 @@ def run(args):
     from pathlib import Path
 
     from .._files import write_json
-    from ..errors import InputError
     from ..evaluation import evaluate, save_results
-    from ._common import refuse_overwrites, table
-    from ._io_options import read_inputs
 
     inputs = [("EST", args.estimate), ("GT", args.ground_truth)]
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]

@@ -2,10 +2,10 @@
 
 import sys
 
+from ._common import add_filter_options, announce_compilation, filter_options, refuse_overwrites
+
 
 def add_parser(subparsers):
-    from ._common import add_filter_options
-
     parser = subparsers.add_parser(
         "filter",
         help="filter (or smooth) a predictions .npz into a TUM trajectory",
@@ -22,14 +22,12 @@ def add_parser(subparsers):
 
 
 def run(args):
-
     from ..evaluation import apr_consistency_lines, consistency_lines, paper_table
     from ..fusion import filter_sequence, single_shot, smooth_sequence
     from ..methods import comparison, run_methods
     from ..predictions import load_predictions
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
-    from ._common import announce_compilation, filter_options, refuse_overwrites
 
     refuse_overwrites([("PRED.npz", args.predictions)], [("-o", args.output), ("--save-npz", args.save_npz)])
     predictions = load_predictions(args.predictions)

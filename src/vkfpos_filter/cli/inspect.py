@@ -2,6 +2,9 @@
 
 from pathlib import Path
 
+from ..errors import ModelError
+from ..onnx_graph import random_nodes
+
 
 def add_parser(subparsers):
     parser = subparsers.add_parser(
@@ -20,8 +23,6 @@ def run(args):
     import onnxruntime as ort
 
     from ..contract import ModelSpec
-    from ..errors import ModelError
-    from ..onnx_graph import random_nodes
     from ..onnx_models import contract_problems, load_models
 
     path = Path(args.path)

@@ -1,9 +1,11 @@
 """`vkfpos plot`: a figure of one or several estimates against ground truth."""
 
+from ..errors import InputError
+from ._common import refuse_overwrites
+from ._io_options import GT_HELP, add_association_options, read_inputs
+
 
 def add_parser(subparsers):
-    from ._io_options import GT_HELP, add_association_options
-
     parser = subparsers.add_parser(
         "plot",
         help="figure: trajectories, errors over time, calibration",
@@ -35,7 +37,6 @@ def add_parser(subparsers):
 
 def _covariances_of(path, estimate):
     """The `cov` of an .npz trajectory on the estimate's timestamps."""
-    from ..errors import InputError
     from ..trajectory_io import associate, read_trajectory
 
     with_cov = read_trajectory(path, "npz")
@@ -50,12 +51,9 @@ def _covariances_of(path, estimate):
 def run(args):
     from pathlib import Path
 
-    from ..errors import InputError
     from ..metrics import align
     from ..plots import Matched, check_figure_path, report_figure
     from ..trajectory_io import associate
-    from ._common import refuse_overwrites
-    from ._io_options import read_inputs
 
     estimates_paths, gt_path = (args.paths, args.gt) if args.gt else (args.paths[:-1], args.paths[-1])
     if not estimates_paths:

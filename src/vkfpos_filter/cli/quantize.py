@@ -1,5 +1,7 @@
 """`vkfpos quantize`: static int8 quantization of a model set's image networks."""
 
+from ._common import refuse_overwrites
+
 
 def add_parser(subparsers):
     parser = subparsers.add_parser(
@@ -52,7 +54,6 @@ def run(args):
     from .._files import write_json
     from ..datasets import open_dataset
     from ..quantization import quantize_models
-    from ._common import refuse_overwrites
 
     refuse_overwrites([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
     sequences = open_dataset(args.calibration, args.split)

@@ -3,10 +3,11 @@
 import re
 from pathlib import Path
 
+from ..errors import InputError
+from ._common import add_filter_options, announce_compilation, filter_options, refuse_overwrites
+
 
 def add_parser(subparsers):
-    from ._common import add_filter_options
-
     parser = subparsers.add_parser(
         "run",
         help="localize images with ONNX models (APR + RPR) and filter",
@@ -70,14 +71,10 @@ def ground_truth_path(path):
 
 
 def run(args):
-    from ..errors import InputError
-    from ._common import filter_options
-
     if (args.input is None) == (args.camera is None):
         raise InputError("give INPUT (a dataset, image folder or video) or --camera SOURCE, one of them")
     if args.camera is not None:
-        from ._camera import run_camera
-        from ._common import refuse_overwrites
+        from .camera import run_camera
 
         refuse_overwrites([("--camera", args.camera)], [("-o", args.output)])
         return run_camera(args, filter_options(args))
@@ -93,7 +90,6 @@ def _run_offline(args):
     from ..predictions import save_predictions
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
-    from ._common import announce_compilation, filter_options, refuse_overwrites
 
     models = load_models(args.models, provider=args.provider, spinning=True)  # recorded frames: throughput
     sequences = open_dataset(args.input, args.split, poses=args.poses)

@@ -1,5 +1,7 @@
 """`vkfpos synth`: render synthetic sequences in the 7-Scenes layout."""
 
+from ..errors import InputError
+
 
 def _size(text):
     import argparse
@@ -48,7 +50,6 @@ def add_parser(subparsers):
 
 def run(args):
     from ..datasets.synthetic import Augmentation, Scene, write_dataset
-    from ..errors import InputError
 
     if args.scene == "seed":
         scene = Scene(args.seed)

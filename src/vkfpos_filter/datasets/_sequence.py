@@ -9,6 +9,7 @@ import numpy as np
 
 from .._files import read_lines
 from ..errors import FileFormatError
+from ..trajectory import time_span
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 
@@ -95,8 +96,6 @@ class Sequence:
     _reader: object = field(default=None, repr=False)
 
     def __repr__(self):
-        from ..trajectory import time_span
-
         poses = "with poses" if self.poses is not None else "no poses"
         return f"Sequence({self.name!r}: {time_span(np.asarray(self.timestamps))}, {poses})"
 

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
+
 
 class _Newest:
     """Reads a live source on a thread and keeps only its newest frame (the ones never taken are counted)."""
@@ -68,8 +70,6 @@ def open_source(source, quiet=True):
 
     import cv2
     from cv2.utils import logging as cv_logging
-
-    from ..errors import InputError
 
     live = not Path(source).is_file()
     level, ffmpeg = cv_logging.getLogLevel(), os.environ.get("OPENCV_FFMPEG_LOGLEVEL")
