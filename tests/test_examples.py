@@ -11,13 +11,9 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
 
 
-#: Examples that need the [train] extra (torch); they skip, saying so, where it is not installed.
-NEEDS_TORCH = {"export_own_network.py"}
-
-
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_example_runs(script, tmp_path):
-    if script.name in NEEDS_TORCH:
+    if "import torch" in script.read_text():  # the [train] extra's examples skip, saying so, without it
         pytest.importorskip("torch", reason=f"{script.name} needs the [train] extra (pip install -e '.[train]')")
     result = subprocess.run(
         [sys.executable, str(script), str(tmp_path / "out")], capture_output=True, text=True, cwd=tmp_path, timeout=600
