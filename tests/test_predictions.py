@@ -77,7 +77,7 @@ def test_malformed_file_names_key_frame_and_expectation(tmp_path, arrays, change
 def test_not_an_archive(tmp_path):
     path = tmp_path / "p.npz"
     path.write_text("hello")
-    with pytest.raises(FileFormatError, match="not a readable .npz"):
+    with pytest.raises(FileFormatError, match="not an .npz archive .its first bytes read as text"):
         load_predictions(path)
     np.save(tmp_path / "single.npy", np.zeros(3))
     with pytest.raises(FileFormatError, match="single array"):

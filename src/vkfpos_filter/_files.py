@@ -33,6 +33,13 @@ SCANNED_SUFFIXES = (".txt", ".csv", ".onnx")
 SCANNED_NAMES = ("poses.tum",)
 
 
+def as_path(value: object, name: str) -> Path:
+    """``value`` (a str or os.PathLike) as a Path; an InputError naming the parameter ``name`` otherwise."""
+    if isinstance(value, str | os.PathLike) and str(value):
+        return Path(value)
+    raise InputError(f"`{name}` must be a file or folder path (str or os.PathLike), got {type(value).__name__}")
+
+
 def is_special(path) -> bool:
     """Whether ``path`` exists and is neither a regular file nor a folder: a device, a pipe, a socket."""
     try:
@@ -204,8 +211,22 @@ def _reason(error):
     return str(error)
 
 
+def _is_text(head):
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return all(c >= 32 or c in b"\t\r\n" for c in head)
+
+
 def open_npz(path, expected):
     """An open ``.npz`` archive (use it in a ``with``), or a FileFormatError saying ``expected``."""
+    with open(path, "rb") as file:  # FileNotFoundError as it is
+        head = file.read(6)
+    if not head.startswith((b"PK", b"\x93NUMPY")):
+        kind = "a pickle" if head.startswith(b"\x80") else "text" if _is_text(head) else "another kind of file"
+        what = "it is empty" if not head else f"its first bytes read as {kind}"
+        raise FileFormatError(f"{path}: not an .npz archive ({what}); expected {expected}")
     try:
         archive = np.load(path, allow_pickle=False)
     except FileNotFoundError:

@@ -33,7 +33,7 @@ from ._backends import choose
 from .constant_velocity import learn_motion_noise
 from .ekf import UpdateInfo, as_covariance
 from .errors import InputError
-from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ForwardPass, rejections_at_end
+from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ForwardPass, check_count, rejections_at_end
 from .gaussian import variance_scale
 from .inputs import as_batch, motion_terms, prefix, rescaled, resolve_options, run_forward, smoothed, vector_inputs
 from .noise import DEFAULT_EM_ITERATIONS, NoiseScales, learn_scales, scale_blocks
@@ -280,8 +280,7 @@ class EKF(ekf.EKF):
         super().__init__(gate=gate, reinit_after=reinit_after, iterations=iterations)
         if noise not in ("fixed", "adaptive"):
             raise InputError(f"unknown noise model {noise!r}; choose one of fixed, adaptive")
-        if int(em_iterations) < 1:
-            raise InputError(f"`em_iterations` must be >= 1, got {em_iterations}")
+        check_count(em_iterations, "em_iterations")
         self.noise = noise
         self.em_iterations = int(em_iterations)
         self.scales: NoiseScales | None = None

@@ -11,6 +11,7 @@ from . import _se3
 from .errors import InputError
 from .forward import DEFAULT_GATE
 from .gaussian import pose_vector_covariance, tangent_covariance
+from .noise import scale_blocks
 
 if TYPE_CHECKING:
     from ._typing import FloatArray
@@ -91,20 +92,18 @@ def _nees(errors, covs):
     return np.einsum("...i,...i->...", errors, np.linalg.solve(covs, errors[..., None])[..., 0])
 
 
-def _fit_scale(errors, covs, per_block):
-    """Median-based variance scale: robust to the gross errors learned regressors make."""
+def _fit_scale(errors, covs, per_block, source, network):
+    """Median-based variance scale: robust to the gross errors learned regressors make. An InputError
+    where the errors are all but zero (a network that matches the ground truth leaves no factor to fit)."""
     if not per_block:
-        return float(np.median(_nees(errors, covs)) / CHI2_MEDIAN[6])
-    blocks = (slice(0, 3), slice(3, 6))
-    return tuple(float(np.median(_nees(errors[:, s], covs[:, s, s])) / CHI2_MEDIAN[3]) for s in blocks)
-
-
-def _scaled(covs, scale):
-    scale = np.asarray(scale, dtype=np.float64)
-    if scale.ndim == 0:
-        return covs * scale
-    root = np.sqrt(np.repeat(scale, 3))
-    return covs * root[:, None] * root[None, :]
+        scales = (float(np.median(_nees(errors, covs)) / CHI2_MEDIAN[6]),)
+    else:
+        blocks = (slice(0, 3), slice(3, 6))
+        scales = tuple(float(np.median(_nees(errors[:, s], covs[:, s, s])) / CHI2_MEDIAN[3]) for s in blocks)
+    if not all(np.isfinite(scales)) or min(scales) <= 1e-12:  # errors at rounding level
+        raise InputError(f"{source}: the {network} matches `gt_pose` exactly on most frames; its variances cannot "
+                         "be fitted against it")  # fmt: skip
+    return scales[0] if not per_block else scales
 
 
 def chained_errors(U: FloatArray, Q: FloatArray, gt: FloatArray, horizon: int) -> tuple[FloatArray, FloatArray]:
@@ -163,20 +162,20 @@ def calibrate(
         raise InputError(f"{p.source}: calibration fits factors on the networks' log-variances, which it lacks")
     if int(horizon) < 1:
         raise InputError(f"`horizon` must be >= 1, got {horizon}")
+    if len(p) < 2:
+        raise InputError(f"{p.source}: {len(p)} frame; calibration needs at least 2 (the RPR's motion between them)")
     horizon = max(1, min(int(horizon), len(p) - 1))
     gt = p.gt_T
     valid = p.apr_valid
     Z = _se3.from_pose_vector(p.apr_pose[valid])
     R = tangent_covariance(p.apr_pose[valid], pose_vector_covariance(apr_log_var[valid]))
     apr_errors = _se3.log(_se3.inverse(Z) @ gt[valid])
-    apr_scale = _fit_scale(apr_errors, R, per_block)
-    rpr_scale, rpr_before, rpr_after = 1.0, float("nan"), float("nan")
-    if len(p) > 1:
-        Q = tangent_covariance(rpr_pose, pose_vector_covariance(rpr_log_var))
-        rpr_errors, S = chained_errors(p.rpr_T, Q, gt, horizon)
-        rpr_scale = _fit_scale(rpr_errors, S, per_block)
-        rpr_before = float(np.mean(_nees(rpr_errors, S)))
-        rpr_after = float(np.mean(_nees(rpr_errors, _scaled(S, rpr_scale))))
+    apr_scale = _fit_scale(apr_errors, R, per_block, p.source, "APR")
+    Q = tangent_covariance(rpr_pose, pose_vector_covariance(rpr_log_var))
+    rpr_errors, S = chained_errors(p.rpr_T, Q, gt, horizon)
+    rpr_scale = _fit_scale(rpr_errors, S, per_block, p.source, "RPR")
+    rpr_before = float(np.mean(_nees(rpr_errors, S)))
+    rpr_after = float(np.mean(_nees(rpr_errors, scale_blocks(S, rpr_scale))))
 
     def filtered(a, r):
         trajectory = filter_sequence(p, gate=gate, apr_scale=a, rpr_scale=r, noise="fixed")
@@ -193,7 +192,7 @@ def calibrate(
         rpr_scale=rpr_scale,
         horizon=horizon,
         apr_nees_before=float(np.mean(_nees(apr_errors, R))),
-        apr_nees_after=float(np.mean(_nees(apr_errors, _scaled(R, apr_scale)))),
+        apr_nees_after=float(np.mean(_nees(apr_errors, scale_blocks(R, apr_scale)))),
         rpr_nees_before=rpr_before,
         rpr_nees_after=rpr_after,
         filter_nees_before=nees_before,

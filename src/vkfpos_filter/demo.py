@@ -13,12 +13,12 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
-from ._files import write_json
+from ._files import check_outputs, write_json
 from .datasets import Sequence
 from .datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory
 from .errors import InputError
 from .evaluation import apr_consistency_lines, consistency_lines, paper_table
-from .methods import comparison, label, run_methods
+from .methods import METHODS, comparison, label, run_methods
 from .metrics import nis_summary
 from .onnx_models import load_models
 from .pipeline import predict
@@ -63,6 +63,11 @@ def run_demo(
     if frames < 2:
         raise InputError(f"the demo needs at least 2 frames, got {frames}")
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} (--out) is not a folder; the demo writes its files into one")
+    names = ["predictions.npz", *(f"{m}.tum" for m in METHODS), "ekf.npz", "ground_truth.tum", "demo.png"]
+    if out.is_dir():  # a new folder holds nothing to overwrite
+        check_outputs([("--models", folder)], [("--out", out / name) for name in names + ["report.json"]])
     out.mkdir(parents=True, exist_ok=True)
     model_set = load_models(folder, spinning=True)
     size = model_set.image_spec.resize[1][::-1] if model_set.image_spec.resize[0] == "exact" else (128, 96)

@@ -53,7 +53,7 @@ from . import _se3
 from ._arrays import as_float_array, as_pose
 from ._typing import ArrayLike, FloatArray
 from .errors import InputError
-from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ITERATION_TOL, after_update, gate_threshold
+from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ITERATION_TOL, after_update, check_policy, gate_threshold
 
 __all__ = ["EKF", "UpdateInfo", "predict", "update", "as_covariance"]
 
@@ -237,10 +237,7 @@ class EKF:
     def __init__(
         self, *, gate: float | None = DEFAULT_GATE, reinit_after: int | None = DEFAULT_REINIT_AFTER, iterations: int = 1
     ) -> None:
-        if reinit_after is not None and int(reinit_after) < 1:
-            raise InputError(f"`reinit_after` must be >= 1 or None, got {reinit_after}")
-        if int(iterations) < 1:
-            raise InputError(f"`iterations` must be >= 1, got {iterations}")
+        check_policy(gate, reinit_after, iterations)
         self.gate = gate
         self.reinit_after = reinit_after
         self.iterations = int(iterations)

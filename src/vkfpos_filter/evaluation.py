@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -9,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import __version__, metrics, se3
-from ._files import atomic_savez, npz_array, open_npz, write_json
+from ._files import as_path, atomic_savez, npz_array, open_npz, write_json
 from .adaptive import FIRST_REFIT
 from .constant_velocity import MotionNoise
 from .datasets import open_dataset
@@ -34,6 +35,19 @@ __all__ = [
     "saved_results",
     "comparison_table",
 ]
+
+
+def _check_evaluation_options(rpe_delta, rpe_unit, n_align):
+    """InputErrors for an RPE spacing that is not positive (a whole number of frames) or an alignment on
+    fewer than one pose."""
+    if rpe_unit not in ("frames", "m"):
+        raise InputError(f"`rpe_unit` must be 'frames' or 'm', got {rpe_unit!r}")
+    if not isinstance(rpe_delta, int | float) or not math.isfinite(rpe_delta) or rpe_delta <= 0:
+        raise InputError(f"the RPE spacing (--rpe-delta) must be positive and finite, got {rpe_delta!r}")
+    if rpe_unit == "frames" and int(rpe_delta) != rpe_delta:
+        raise InputError(f"the RPE spacing (--rpe-delta) in frames must be a whole number, got {rpe_delta!r}")
+    if n_align is not None and (not isinstance(n_align, int | np.integer) or n_align < 1):
+        raise InputError(f"`n_align` (--n-align) must be a whole number >= 1, got {n_align!r}")
 
 
 def evaluate(
@@ -77,6 +91,10 @@ def evaluate(
         ``alignment_transform`` (``rotation`` 3x3, ``translation``, ``scale``: p -> s R p + t) and
         ``aligned_estimate`` (``pose`` (N, 4, 4) as nested lists).
     """
+    for name, value in (("estimate", estimate), ("reference", reference)):
+        if not isinstance(value, Trajectory):
+            raise InputError(f"`{name}` must be a Trajectory, got {type(value).__name__}")
+    _check_evaluation_options(rpe_delta, rpe_unit, n_align)
     i_ref, i_est = associate(
         reference, estimate, max_diff=max_diff, offset=offset, names=("the ground truth", "the estimate")
     )
@@ -231,7 +249,6 @@ def save_results(path: PathLike, result: dict, settings: dict) -> None:
     """Write an :func:`evaluate` result made with ``per_frame=True``, with the settings (dict) and the
     library version, to a ``.json`` file or an ``.npz`` archive (per-frame arrays, ``aligned_pose``
     (N, 4, 4) and ``results_json``, the rest as JSON text), atomically."""
-    from pathlib import Path
 
     if "per_frame" not in result:
         raise InputError("save_results needs an evaluate(..., per_frame=True) result")
@@ -260,7 +277,6 @@ def save_results(path: PathLike, result: dict, settings: dict) -> None:
 def saved_results(path: PathLike) -> dict | None:
     """The results in ``path`` if it is a file written by :func:`save_results` (checked by its content),
     else None."""
-    from pathlib import Path
 
     path = Path(path)
     if not path.is_file() or path.suffix.lower() not in (".json", ".npz"):
@@ -274,7 +290,6 @@ def saved_results(path: PathLike) -> dict | None:
 def load_results(path: PathLike) -> dict:
     """Read results written by :func:`save_results`: the dict (per-frame lists included)."""
     import json
-    from pathlib import Path
 
     path = Path(path)
     try:
@@ -349,7 +364,7 @@ def read_reference(path: PathLike, format: str | None = None, *, times: PathLike
     FileFormatError
         If the source holds no poses, or a dataset holds several sequences (naming them).
     """
-    path = Path(path)
+    path = as_path(path, "path")
     if path.is_dir():
         return _dataset_reference(path)
     if path.is_file() and format in (None, "npz") and _is_predictions_file(path):

@@ -26,8 +26,9 @@ if TYPE_CHECKING:
     from ._typing import ArrayLike, FloatArray
 
 __all__ = [
-    "ForwardPass", "CVPass", "forward_pass", "gate_threshold", "check_gate", "after_update", "rejections_at_end",
-    "initial_covariance", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER", "ITERATION_TOL", "INITIAL_STD",
+    "ForwardPass", "CVPass", "forward_pass", "gate_threshold", "check_gate", "check_count", "check_policy",
+    "after_update", "rejections_at_end", "initial_covariance", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER",
+    "ITERATION_TOL", "INITIAL_STD",
 ]  # fmt: skip
 
 #: Default chi-square gate probability. A consistent APR is rejected on 0.1 % of
@@ -45,8 +46,28 @@ INITIAL_STD = (10.0, np.pi, 2.0, 2.0)
 
 def check_gate(probability: float | None) -> None:
     """Raise an InputError unless ``probability`` is None (no gate) or in (0, 1)."""
+    number = isinstance(probability, int | float | np.floating) and not isinstance(probability, bool)
+    if probability is not None and not number:
+        raise InputError(f"gate probability must be a number in (0, 1) or None, got {probability!r}")
     if probability is not None and not 0.0 < probability < 1.0:
         raise InputError(f"gate probability must lie in (0, 1), got {probability}")
+
+
+def check_count(value: object, name: str, *, none: bool = False) -> None:
+    """Raise an InputError naming ``name`` unless ``value`` is a whole number >= 1 (or None where ``none``)."""
+    if value is None and none:
+        return
+    if isinstance(value, bool) or not isinstance(value, int | np.integer | float) or value != int(value) or value < 1:
+        also = " or None" if none else ""
+        raise InputError(f"`{name}` must be a whole number >= 1{also}, got {value!r}")
+
+
+def check_policy(gate: float | None, reinit_after: int | None, iterations: int) -> None:
+    """The sequence policy's settings checked: the gate (:func:`check_gate`), ``reinit_after`` and
+    ``iterations``."""
+    check_gate(gate)
+    check_count(reinit_after, "reinit_after", none=True)
+    check_count(iterations, "iterations")
 
 
 def gate_threshold(probability: float | None) -> float:

@@ -64,15 +64,19 @@ def pose_vector_covariance(log_var: ArrayLike, scale: float | tuple[float, float
     return (variances_from_log_var(log_var) * variance_scale(scale))[..., :, None] * np.eye(6)
 
 
-def variance_scale(scale: float | tuple[float, float] | ArrayLike) -> FloatArray:
-    """Per-axis factors (6,) from a number or (translation, rotation) factors; checked positive and finite."""
-    scale = np.asarray(scale, dtype=np.float64)
+def variance_scale(scale: float | tuple[float, float] | ArrayLike, name: str = "scale") -> FloatArray:
+    """Per-axis factors (6,) from a number or (translation, rotation) factors; checked positive and finite
+    (an InputError naming ``name`` otherwise)."""
+    try:
+        scale = np.asarray(scale, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise InputError(f"`{name}` must be a number or two numbers (translation, rotation), got {scale!r}") from error
     if scale.shape == (2,):
         scale = np.repeat(scale, 3)
     elif scale.shape != ():
-        raise InputError(f"`scale` must be a number or two numbers (translation, rotation), got shape {scale.shape}")
+        raise InputError(f"`{name}` must be a number or two numbers (translation, rotation), got shape {scale.shape}")
     if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
-        raise InputError(f"`scale` must be positive and finite, got {scale}")
+        raise InputError(f"`{name}` must be positive and finite, got {scale}")
     return np.broadcast_to(scale, (6,))
 
 

@@ -21,6 +21,7 @@ RPR runs on the pair (previous frame seen, new frame) and spans the gap.
 from __future__ import annotations
 
 import math
+import os
 from collections import deque
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -34,15 +35,17 @@ from .forward import CVPass, after_update, initial_covariance, rejections_at_end
 from .gaussian import column_factors
 from .inputs import apr_inputs, rescaled, resolve_options, run_forward, vector_inputs
 from .noise import scale_blocks
+from .onnx_models import as_models
 from .predictions import PRIOR_LOG_VAR, Predictions
 from .preprocessing import Decoder, preprocess, same_preprocessing
 
 if TYPE_CHECKING:
+    from ._typing import PathLike
     from .onnx_models import Models
     from .options import FilterOptions
     from .trajectory import Trajectory
 
-__all__ = ["Localizer", "Estimate"]
+__all__ = ["Localizer", "Estimate", "check_lag", "WINDOW_BYTES_PER_FRAME"]
 
 
 class Estimate(NamedTuple):
@@ -83,14 +86,34 @@ class Estimate(NamedTuple):
         )
 
 
+#: Bytes of state the fixed-lag smoother keeps a frame of its window (the filter's pose, covariance,
+#: prediction, Jacobian, noise and gain, twice over in a mirrored ring, and the smoothed results).
+WINDOW_BYTES_PER_FRAME = 4096
+
+
+def check_lag(lag: object) -> None:
+    """An InputError unless ``lag`` is a whole number >= 0 whose fixed-lag window fits in the memory
+    available (with the figures)."""
+    if isinstance(lag, bool) or not isinstance(lag, int | float) or int(lag) != lag or lag < 0:
+        raise InputError(f"`lag` must be a whole number >= 0, got {lag!r}")
+    try:
+        available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not told: no bound
+        return
+    need = (lag + 2) * WINDOW_BYTES_PER_FRAME
+    if need > available:
+        raise InputError(f"`lag` {lag} keeps a window of about {need / 2**30:.3g} GiB; {available / 2**30:.3g} GiB "
+                         "of memory are available")  # fmt: skip
+
+
 class Localizer:
     """Frame-by-frame localization with ONNX models (see the module notes).
 
     Parameters
     ----------
-    models : Models
+    models : Models or path
         From :func:`vkfpos_filter.onnx_models.load_models` (shared-encoder or full; an APR alone runs the
-        constant-velocity prior).
+        constant-velocity prior), or the folder or file it loads them from.
     options : FilterOptions, optional
         As for :func:`vkfpos_filter.fusion.filter_sequence`; ``**changes`` change fields of it.
     lag : int
@@ -104,15 +127,14 @@ class Localizer:
     """
 
     def __init__(
-        self, models: Models, options: FilterOptions | None = None, *, lag: int = 0, background_refits: bool = False,
-        **changes,
+        self, models: Models | PathLike, options: FilterOptions | None = None, *, lag: int = 0,
+        background_refits: bool = False, **changes,
     ) -> None:  # fmt: skip
-        self.models = models
+        self.models = models = as_models(models)
         self.background_refits = bool(background_refits)
         self._worker = None  # the refit thread (a ThreadPoolExecutor), made at the first background refit
         self.options = resolve_options(options, changes)
-        if int(lag) != lag or lag < 0:
-            raise InputError(f"`lag` must be a whole number >= 0, got {lag!r}")
+        check_lag(lag)
         self.lag = int(lag)
         self._threshold = self.options.threshold  # the gate's NIS bound (a chi-square quantile: computed once)
         if self.options.estimator != "ekf":

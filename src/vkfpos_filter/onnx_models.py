@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._files import atomic_open
+from ._files import as_path, atomic_open
 from .contract import INPUT_RANKS, IO, PREFIX, ROLES, ModelSpec, article
-from .errors import ModelError
+from .errors import InputError, ModelError
 
 if TYPE_CHECKING:
     from ._typing import PathLike
@@ -27,6 +27,7 @@ __all__ = [
     "Models",
     "load_model",
     "load_models",
+    "as_models",
     "write_metadata",
     "contract_problems",
     "ROLES",
@@ -60,6 +61,7 @@ def _session(path, provider=None, threads=None, spinning=False):
     options.intra_op_num_threads = threads or os.cpu_count() or 1
     options.inter_op_num_threads = 1
     options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
+    options.log_severity_level = 1 if log.isEnabledFor(logging.DEBUG) else 3  # its own warnings only with -vv
     available = ort.get_available_providers()
     if provider is None:
         providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in available]
@@ -314,7 +316,7 @@ def load_models(
     ModelError
         Naming the file and what does not fit.
     """
-    path = Path(path)
+    path = as_path(path, "path")
     if path.is_dir():
         files = sorted(path.glob("*.onnx"))
         if not files:
@@ -338,3 +340,14 @@ def load_models(
     elif models.apr is None:
         raise ModelError(f"{path}: no APR model: expected an apr model or an encoder with an apr_head")
     return models
+
+
+def as_models(models: Models | PathLike, **load: object) -> Models:
+    """``models`` as a Models: itself, or the set :func:`load_models` loads from a path (with ``load``'s
+    keywords); an InputError for anything else."""
+    if isinstance(models, Models):
+        return models
+    if isinstance(models, str | os.PathLike):
+        return load_models(models, **load)  # type: ignore[arg-type]
+    raise InputError(f"`models` must be a Models (vkfpos_filter.load_models) or a path to them, got "
+                     f"{type(models).__name__}")  # fmt: skip

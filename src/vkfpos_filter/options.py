@@ -8,7 +8,7 @@ from typing import Any
 
 from .constant_velocity import DEFAULT_ACCELERATION
 from .errors import InputError
-from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, check_gate, gate_threshold
+from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, check_count, check_policy, gate_threshold
 from .gaussian import variance_scale
 from .noise import DEFAULT_EM_ITERATIONS
 
@@ -61,19 +61,14 @@ class FilterOptions:
     acceleration: tuple = DEFAULT_ACCELERATION
 
     def __post_init__(self):
-        check_gate(self.gate)
-        if self.reinit_after is not None and int(self.reinit_after) < 1:
-            raise InputError(f"`reinit_after` must be >= 1 or None, got {self.reinit_after}")
-        if int(self.iterations) < 1:
-            raise InputError(f"`iterations` must be >= 1, got {self.iterations}")
-        variance_scale(self.apr_scale)
-        variance_scale(self.rpr_scale)
+        check_policy(self.gate, self.reinit_after, self.iterations)
+        variance_scale(self.apr_scale, "apr_scale")
+        variance_scale(self.rpr_scale, "rpr_scale")
         if self.estimator not in ESTIMATORS:
             raise InputError(f"unknown estimator {self.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
         if self.noise not in NOISE_MODES:
             raise InputError(f"unknown noise model {self.noise!r}; choose one of {', '.join(NOISE_MODES)}")
-        if int(self.em_iterations) < 1:
-            raise InputError(f"`em_iterations` must be >= 1, got {self.em_iterations}")
+        check_count(self.em_iterations, "em_iterations")
         q = tuple(self.acceleration) if isinstance(self.acceleration, tuple | list) else ()
         if len(q) != 2 or not all(isinstance(x, int | float) and 0 < x < float("inf") for x in q):
             raise InputError(f"`acceleration` must be two positive numbers (q_t, q_r), got {self.acceleration!r}")

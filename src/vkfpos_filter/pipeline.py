@@ -18,15 +18,17 @@ from __future__ import annotations
 import os
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import se3
+from ._files import as_path
 from .datasets import ImageReadError, Sequence
 from .errors import InputError, ModelError
 from .fusion import filter_sequence, single_shot, smooth_sequence
+from .inputs import resolve_options
+from .onnx_models import as_models
 from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
 from .preprocessing import decode_outputs, preprocess, same_preprocessing
 
@@ -44,7 +46,9 @@ MODES = ("single", "filter", "smooth")
 def _as_sequence(source):
     if isinstance(source, Sequence):
         return source
-    paths = [Path(p) for p in source]
+    if source is None or isinstance(source, str | bytes) or not hasattr(source, "__iter__"):
+        raise InputError(f"`source` must be a dataset Sequence or a list of image paths, got {type(source).__name__}")
+    paths = [as_path(p, "source") for p in source]
     if not paths:
         raise InputError("no images given")
     return Sequence("images", np.arange(len(paths)) / 30.0, None, paths)
@@ -167,7 +171,7 @@ def _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress):
 
 
 def predict(
-    source: Sequence | list[PathLike], models: Models, *, batch: int = 16, workers: int | None = None,
+    source: Sequence | list[PathLike], models: Models | PathLike, *, batch: int = 16, workers: int | None = None,
     skip_unreadable: bool = False, progress: bool = True,
 ) -> Predictions:  # fmt: skip
     """Run the networks over a sequence and return its :class:`Predictions`.
@@ -175,8 +179,8 @@ def predict(
     Parameters
     ----------
     source : Sequence or list of image paths
-    models : Models
-        From :func:`vkfpos_filter.onnx_models.load_models`.
+    models : Models or path
+        From :func:`vkfpos_filter.onnx_models.load_models`, or the folder or file it loads them from.
     batch : int
         Frames per inference call.
     workers : int, optional
@@ -190,6 +194,7 @@ def predict(
         Show a tqdm progress bar with frames/s.
     """
     sequence = _as_sequence(source)
+    models = as_models(models)
     n = len(sequence)
     if batch < 1:
         raise InputError(f"batch must be >= 1, got {batch}")
@@ -225,15 +230,17 @@ def predict(
 
 
 def localize(
-    source: Sequence | list[PathLike], models: Models, mode: str = "filter", options: FilterOptions | None = None,
-    *, batch: int = 16, workers: int | None = None, skip_unreadable: bool = False, progress: bool = True,
+    source: Sequence | list[PathLike], models: Models | PathLike, mode: str = "filter",
+    options: FilterOptions | None = None, *, batch: int = 16, workers: int | None = None,
+    skip_unreadable: bool = False, progress: bool = True,
 ) -> tuple[Trajectory, Predictions]:  # fmt: skip
     """Localize a sequence of images: (Trajectory, Predictions).
 
     Parameters
     ----------
     source : Sequence or list of image paths
-    models : Models
+    models : Models or path
+        As :func:`predict`.
     mode : {"single", "filter", "smooth"}
         APR alone, the causal EKF, or the offline smoother.
     options : FilterOptions, optional
@@ -241,6 +248,7 @@ def localize(
     """
     if mode not in MODES:
         raise InputError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    options = resolve_options(options, {})  # checked before the networks run
     predictions = predict(
         source, models, batch=batch, workers=workers, skip_unreadable=skip_unreadable, progress=progress
     )

@@ -28,14 +28,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Union
 
 import numpy as np
 
 from . import se3
-from ._files import atomic_savez, npz_array, open_npz
-from .errors import FileFormatError
+from ._files import as_path, atomic_savez, npz_array, open_npz
+from .errors import FileFormatError, InputError
 from .trajectory import time_span
 
 if TYPE_CHECKING:
@@ -155,7 +154,12 @@ def _first_bad_row(mask):
 
 def _check_array(source, key, value, shape, rows_required=None):
     """Convert to float64 and check the shape; NaN/inf is checked on ``rows_required``."""
-    kind = np.asarray(value).dtype.kind
+    if value is None or isinstance(value, str | bytes):
+        _fail(source, key, f"must be an array of real numbers, got {type(value).__name__}")
+    try:
+        kind = np.asarray(value).dtype.kind
+    except ValueError:  # a ragged nesting of lists
+        _fail(source, key, "is ragged: its rows differ in length")
     if kind not in "biuf":
         _fail(source, key, f"must hold real numbers, got dtype {np.asarray(value).dtype}")
     array = np.asarray(value, dtype=np.float64)
@@ -269,7 +273,7 @@ def load_predictions(path: PathLike) -> Predictions:
     FileFormatError
         Naming the file, the key, the frame and what was expected.
     """
-    path = Path(path)
+    path = as_path(path, "path")
     with open_npz(path, f"the predictions keys {', '.join(_REQUIRED)}") as archive:
         missing = [key for key in _REQUIRED if key not in archive.files]
         if missing:
@@ -282,4 +286,6 @@ def load_predictions(path: PathLike) -> Predictions:
 
 def save_predictions(path: PathLike, predictions: Predictions) -> None:
     """Write a :class:`Predictions` atomically (temporary file, then rename)."""
-    atomic_savez(path, predictions.to_dict())
+    if not isinstance(predictions, Predictions):
+        raise InputError(f"`predictions` must be a Predictions, got {type(predictions).__name__}")
+    atomic_savez(as_path(path, "path"), predictions.to_dict())

@@ -37,6 +37,7 @@ something.
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import tempfile
 import time
@@ -58,11 +59,14 @@ if TYPE_CHECKING:
 
     from ._typing import PathLike
 
-__all__ = ["quantize_models", "calibration_frames", "trunk_nodes", "TRUNK_OPERATORS", "FORMATS", "REPORT_FRAMES"]
+__all__ = ["quantize_models", "calibration_frames", "trunk_nodes", "TRUNK_OPERATORS", "FORMATS", "REPORT_FRAMES",
+           "MIN_CALIBRATION_FRAMES"]  # fmt: skip
 
 #: The report compares fp32 and int8 on at least this many frames from the first sequence's start (all if
 #: fewer).
 REPORT_FRAMES = 300
+#: Fewest calibration frames.
+MIN_CALIBRATION_FRAMES = 8
 
 
 def calibration_frames(length: int, count: int) -> np.ndarray:
@@ -201,16 +205,23 @@ def quantize_models(
         raise InputError(f"`operators` must be 'trunk' or 'all', got {operators!r}")
     if format not in FORMATS:
         raise InputError(f"`format` must be one of {', '.join(FORMATS)}, got {format!r}")
+    if int(frames) != frames or frames < MIN_CALIBRATION_FRAMES:
+        raise InputError(
+            f"`frames` must be a whole number >= {MIN_CALIBRATION_FRAMES} (calibration frames), got {frames}"
+        )
     source, target = Path(source), Path(target)
+    inside = os.path.realpath(target) + os.sep
+    if inside.startswith(os.path.realpath(source) + os.sep):
+        raise InputError(f"{target} is the models folder {source} or inside it: the quantized set goes elsewhere")
     if target.exists() and any(target.iterdir()):
         raise InputError(f"{target} is not empty: quantized models go into an empty or new folder")
     models = load_models(source, provider="CPUExecutionProvider", spinning=True)
     sequences = [sequences] if isinstance(sequences, Sequence) else list(sequences)
     starts = np.cumsum([0] + [len(q) for q in sequences])
     count = min(frames, int(starts[-1]))
-    if count < 8:
+    if count < MIN_CALIBRATION_FRAMES:
         names = ", ".join(q.name for q in sequences)
-        raise InputError(f"{names}: {starts[-1]} frames; calibration needs at least 8")
+        raise InputError(f"{names}: {starts[-1]} frames; calibration needs at least {MIN_CALIBRATION_FRAMES}")
     chosen = calibration_frames(int(starts[-1]), count)
     owner = np.searchsorted(starts, chosen, side="right") - 1  # the sequence of each chosen frame
     images = [sequences[s].read_image(int(i - starts[s])) for s, i in zip(owner, chosen, strict=True)]

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._files import atomic_savez
+from .errors import InputError
 
 if TYPE_CHECKING:
     from ._typing import PathLike
@@ -50,7 +51,20 @@ class Trajectory:
     noise: object = None
 
     def __post_init__(self):
-        n = len(self.timestamps)
+        try:
+            self.timestamps = np.asarray(self.timestamps, dtype=np.float64)
+            self.poses = np.asarray(self.poses, dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise InputError(f"Trajectory: `timestamps` and `poses` must be arrays of numbers ({error})") from error
+        n = len(self.timestamps) if self.timestamps.ndim else -1
+        if self.timestamps.shape != (n,) or self.poses.shape != (n, 4, 4):
+            raise InputError(f"Trajectory: `timestamps` (N,) and `poses` (N, 4, 4) of one length, got shapes "
+                             f"{self.timestamps.shape} and {self.poses.shape}")  # fmt: skip
+        if n > 1 and not np.all(np.diff(self.timestamps) >= 0):
+            k = int(np.flatnonzero(np.diff(self.timestamps) < 0)[0]) + 1
+            raise InputError(f"Trajectory: `timestamps` decrease at frame {k}")
+        if self.covs is not None and np.shape(self.covs) != (n, 6, 6):
+            raise InputError(f"Trajectory: `covs` must have shape ({n}, 6, 6), got {np.shape(self.covs)}")
         if self.nis is None:
             self.nis = np.full(n, np.nan)
         if self.accepted is None:

@@ -30,8 +30,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import _se3, se3, so3
-from ._files import atomic_open, npz_array, open_npz, read_lines
+from ._files import as_path, atomic_open, npz_array, open_npz, read_lines
 from .errors import FileFormatError, InputError
+from .predictions import MAX_TRANSLATION
 from .trajectory import Trajectory
 
 if TYPE_CHECKING:
@@ -130,6 +131,17 @@ def _checked_rotations(path, R, lines):
     return so3.project(R)
 
 
+def _checked_translations(path, t, lines=None):
+    """The translations (N, 3), or a FileFormatError naming the first row beyond MAX_TRANSLATION (m), as
+    the predictions file bounds them: beyond any map, and where errors and alignments overflow."""
+    bad = np.abs(t).max(axis=1) > MAX_TRANSLATION
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        where = f"{path}:{lines[k]}:" if lines is not None else f"{path}: `pose` frame {k}:"
+        raise FileFormatError(f"{where} translation {np.abs(t[k]).max():.6g} m, beyond {MAX_TRANSLATION:g} m")
+    return t
+
+
 def _check_increasing(path, timestamps, lines=None):
     """Timestamps must not decrease; repeated ones are kept (as evo reads them) with one warning.
     ``lines``: the file line of each row (text files), else rows are named as frames."""
@@ -156,7 +168,7 @@ def _read_tum(path):
     rows, lines = _parse_rows(path, 8, "timestamp tx ty tz qx qy qz qw")
     _check_increasing(path, rows[:, 0], lines)
     R = _rotations_from_quaternions(path, rows[:, 4:8], lines, "xyzw")
-    return Trajectory(rows[:, 0], _se3.assemble(R, rows[:, 1:4]))
+    return Trajectory(rows[:, 0], _se3.assemble(R, _checked_translations(path, rows[:, 1:4], lines)))
 
 
 def _read_kitti(path, times):
@@ -171,7 +183,7 @@ def _read_kitti(path, times):
         if len(timestamps) != len(rows):
             raise FileFormatError(f"{times}: {len(timestamps)} timestamps for the {len(rows)} poses of {path}")
         _check_increasing(times, timestamps, t_lines)
-    return Trajectory(timestamps, _se3.assemble(R, M[:, :, 3]))
+    return Trajectory(timestamps, _se3.assemble(R, _checked_translations(path, M[:, :, 3], lines)))
 
 
 def _read_euroc(path):
@@ -179,7 +191,7 @@ def _read_euroc(path):
     timestamps = rows[:, 0] * 1e-9
     _check_increasing(path, timestamps, lines)
     R = _rotations_from_quaternions(path, rows[:, 4:8], lines, "wxyz")
-    return Trajectory(timestamps, _se3.assemble(R, rows[:, 1:4]))
+    return Trajectory(timestamps, _se3.assemble(R, _checked_translations(path, rows[:, 1:4], lines)))
 
 
 _CSV_NAMES = {
@@ -229,7 +241,7 @@ def _read_csv(path):
         raise FileFormatError(f"{path}:{lines[k]}: NaN or inf")
     _check_increasing(path, rows[:, 0], lines)
     R = _rotations_from_quaternions(path, rows[:, 4:8], lines, "xyzw")
-    return Trajectory(rows[:, 0], _se3.assemble(R, rows[:, 1:4]))
+    return Trajectory(rows[:, 0], _se3.assemble(R, _checked_translations(path, rows[:, 1:4], lines)))
 
 
 def _not_covariance(covs):
@@ -269,6 +281,8 @@ def _read_npz(path):
         raise FileFormatError(f"{path}: `timestamps` is NaN or inf at frame {int(np.flatnonzero(~np.isfinite(t))[0])}")
     _check_increasing(path, t)
     valid = se3.is_valid(poses, TEXT_TOL)
+    if valid.all():
+        _checked_translations(path, poses[:, :3, 3])
     if not valid.all():
         raise FileFormatError(f"{path}: `pose` frame {int(np.flatnonzero(~valid)[0])} is not a rigid transform")
     if covs is not None:
@@ -300,7 +314,7 @@ def read_trajectory(path: PathLike, format: str | None = None, *, times: PathLik
     FileFormatError
         Naming the file and line of the first malformed row.
     """
-    path = Path(path)
+    path = as_path(path, "path")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such trajectory file")
     format = detect_format(path) if format is None else format
@@ -326,7 +340,9 @@ def write_trajectory(path: PathLike, trajectory: Trajectory, format: str | None 
     KITTI files hold no timestamps; EuRoC files are written with ns timestamps
     and the quaternion wxyz.
     """
-    path = Path(path)
+    if not isinstance(trajectory, Trajectory):
+        raise InputError(f"`trajectory` must be a Trajectory, got {type(trajectory).__name__}")
+    path = as_path(path, "path")
     if format is None:
         suffix = path.suffix.lower().lstrip(".")
         format = {"txt": "tum", "": "tum"}.get(suffix, suffix)

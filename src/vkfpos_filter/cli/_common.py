@@ -2,7 +2,6 @@
 
 import math
 
-from ..errors import InputError
 from ..options import ESTIMATORS, NOISE_MODES, FilterOptions
 
 
@@ -90,38 +89,6 @@ def table(headers, rows):
 
     separator = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
     return "\n".join([line(cells[0]), separator] + [line(row) for row in cells[1:]])
-
-
-def refuse_overwrites(inputs, outputs):
-    """Refuse, before any work, an output that is one of the inputs or another output, or that cannot be
-    written (its folder missing or read-only).
-
-    ``inputs`` and ``outputs`` are (flag, path) pairs (path None where not given); paths are compared
-    after resolving links, so ``./a`` and ``a`` are one file. Raises InputError naming both.
-    """
-    import os
-
-    seen = {}
-    for flag, path in inputs:
-        if path is not None:
-            seen.setdefault(os.path.realpath(path), (flag, path, "input"))
-    for flag, path in outputs:
-        if path is None:
-            continue
-        if os.path.isdir(path) or str(path).endswith(os.sep):
-            raise InputError(f"{path} ({flag}) is a folder; expected a file name")
-        folder = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(folder):
-            raise InputError(f"{path} ({flag}): the folder {folder} does not exist")
-        if not os.access(folder, os.W_OK):
-            raise InputError(f"{path} ({flag}): the folder {folder} is not writable")
-        key = os.path.realpath(path)
-        if key in seen:
-            other_flag, other_path, kind = seen[key]
-            raise InputError(
-                f"{path} ({flag}) would overwrite the {kind} {other_path} ({other_flag}); give the output another path"
-            )
-        seen[key] = (flag, path, "output")
 
 
 def announce_compilation():

@@ -1,8 +1,8 @@
 """`vkfpos annotate`: write vkfpos metadata into a model exported elsewhere."""
 
+from .._files import check_outputs
 from ..errors import InputError, ModelError
 from ..onnx_graph import graph_io, map_names, random_nodes, rename_tensors
-from ._common import refuse_overwrites
 
 
 def add_parser(subparsers):
@@ -86,7 +86,7 @@ def run(args):
     from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
     from ..onnx_models import contract_problems
 
-    refuse_overwrites([("MODEL.onnx", args.model)], [("-o", args.output)])
+    check_outputs([("MODEL.onnx", args.model)], [("-o", args.output)])
     try:
         model = onnx.load(args.model)
     except FileNotFoundError:

@@ -94,9 +94,10 @@ def run_camera(args, options):
     import cv2
 
     from .. import se3
-    from ..localizer import Localizer
+    from ..localizer import Localizer, check_lag
     from ..onnx_models import load_models
 
+    check_lag(args.lag)
     models = load_models(args.models, provider=args.provider)
     reader, live = open_source(args.camera, quiet=not args.verbose)
     localizer = Localizer(models, options, lag=args.lag, background_refits=live)  # a live loop does not stop

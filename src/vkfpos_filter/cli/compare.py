@@ -2,8 +2,8 @@
 
 from pathlib import Path
 
+from .._files import check_outputs
 from ..errors import InputError
-from ._common import refuse_overwrites
 from ._io_options import GT_HELP, add_association_options
 
 
@@ -51,7 +51,7 @@ def run(args):
     if len(names) != len(paths):
         raise InputError(f"--names gives {len(names)} names for {len(paths)} estimates")
     inputs = [("GT", gt_path)] + [("EST", p) for p in paths] + [("--gt-times", args.gt_times)]
-    refuse_overwrites(inputs + [("--est-times", args.est_times)], [("--json", args.json), ("--plot", args.plot)])
+    check_outputs(inputs + [("--est-times", args.est_times)], [("--json", args.json), ("--plot", args.plot)])
     if args.plot:
         from ..plots import check_figure_path
 

@@ -1,7 +1,8 @@
 """`vkfpos eval`: errors of an estimate against ground truth (paper metrics, ATE, RPE)."""
 
+from .._files import check_outputs
 from ..errors import InputError
-from ._common import refuse_overwrites, table
+from ._common import table
 from ._io_options import GT_HELP, add_association_options, read_inputs
 
 
@@ -40,11 +41,12 @@ def run(args):
 
     inputs = [("EST", args.estimate), ("GT", args.ground_truth)]
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
-    refuse_overwrites(inputs, [("--json", args.json), ("--save-results", args.save_results)])
+    check_outputs(inputs, [("--json", args.json), ("--save-results", args.save_results)])
     if args.save_results and Path(args.save_results).suffix.lower() not in (".json", ".npz"):
         raise InputError(f"{args.save_results} (--save-results): saved results are .json or .npz")
     (estimate,), gt = read_inputs(args, [args.estimate], args.ground_truth)
-    delta = int(args.rpe_delta) if args.rpe_unit == "frames" else args.rpe_delta
+    whole = args.rpe_unit == "frames" and math.isfinite(args.rpe_delta) and args.rpe_delta == int(args.rpe_delta)
+    delta = int(args.rpe_delta) if whole else args.rpe_delta
     result = evaluate(
         estimate,
         gt,

@@ -2,7 +2,8 @@
 
 import sys
 
-from ._common import add_filter_options, announce_compilation, filter_options, refuse_overwrites
+from .._files import check_outputs
+from ._common import add_filter_options, announce_compilation, filter_options
 
 
 def add_parser(subparsers):
@@ -29,7 +30,7 @@ def run(args):
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
 
-    refuse_overwrites([("PRED.npz", args.predictions)], [("-o", args.output), ("--save-npz", args.save_npz)])
+    check_outputs([("PRED.npz", args.predictions)], [("-o", args.output), ("--save-npz", args.save_npz)])
     predictions = load_predictions(args.predictions)
     announce_compilation()
     options = filter_options(args)

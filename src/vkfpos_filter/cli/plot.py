@@ -1,7 +1,7 @@
 """`vkfpos plot`: a figure of one or several estimates against ground truth."""
 
+from .._files import check_outputs
 from ..errors import InputError
-from ._common import refuse_overwrites
 from ._io_options import GT_HELP, add_association_options, read_inputs
 
 
@@ -63,7 +63,7 @@ def run(args):
         raise InputError(f"--names gives {len(names)} names for {len(estimates_paths)} estimates")
     inputs = [("EST", p) for p in estimates_paths] + [("GT", gt_path), ("--cov", args.cov)]
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
-    refuse_overwrites(inputs, [("-o", args.output)])
+    check_outputs(inputs, [("-o", args.output)])
     check_figure_path(args.output)
     estimates, gt = read_inputs(args, estimates_paths, gt_path)
     if args.cov:

@@ -1,6 +1,6 @@
 """`vkfpos quantize`: static int8 quantization of a model set's image networks."""
 
-from ._common import refuse_overwrites
+from .._files import check_outputs
 
 
 def add_parser(subparsers):
@@ -55,7 +55,7 @@ def run(args):
     from ..datasets import open_dataset
     from ..quantization import quantize_models
 
-    refuse_overwrites([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
+    check_outputs([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
     sequences = open_dataset(args.calibration, args.split)
     what = f"{'the convolutional trunk' if args.operators == 'trunk' else 'every operator'}, {args.format}"
     over = sequences[0].name if len(sequences) == 1 else f"{len(sequences)} sequences of {args.calibration}"

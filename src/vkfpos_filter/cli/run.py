@@ -3,8 +3,9 @@
 import re
 from pathlib import Path
 
-from ..errors import InputError
-from ._common import add_filter_options, announce_compilation, filter_options, refuse_overwrites
+from .._files import check_outputs, derived_path
+from ..errors import InputError, VkfposError
+from ._common import add_filter_options, announce_compilation, filter_options
 
 
 def add_parser(subparsers):
@@ -62,21 +63,23 @@ def output_paths(path, names):
     if all(len(p) > 1 for p in parts) and len({p[0] for p in parts}) == 1:
         names = ["/".join(p[1:]) for p in parts]
     clean = [re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") for name in names]
-    return [path.with_name(f"{path.stem}_{name}{path.suffix}") for name in clean]
+    return [derived_path(path, name) for name in clean]
 
 
 def ground_truth_path(path):
     """Where `run` writes the ground truth of the trajectory it writes to ``path``: PATH_STEM_gt<suffix>."""
-    return path.with_name(f"{path.stem}_gt{path.suffix}")
+    return derived_path(path, "gt")
 
 
 def run(args):
     if (args.input is None) == (args.camera is None):
         raise InputError("give INPUT (a dataset, image folder or video) or --camera SOURCE, one of them")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames must be >= 1, got {args.max_frames}")
     if args.camera is not None:
         from .camera import run_camera
 
-        refuse_overwrites([("--camera", args.camera)], [("-o", args.output)])
+        check_outputs([("--camera", args.camera)], [("-o", args.output)])
         return run_camera(args, filter_options(args))
     return _run_offline(args)
 
@@ -100,12 +103,19 @@ def _run_offline(args):
     ]
     written = [("-o", path) for path in outputs] + [("--predictions", path) for path in prediction_paths or ()]
     written += [("ground truth", path) for path in gt_paths if path is not None]
-    refuse_overwrites([("INPUT", args.input), ("--poses", args.poses)], written)
+    check_outputs([("INPUT", args.input), ("--poses", args.poses), ("--models", args.models)], written)
     options = filter_options(args)
     announce_compilation()
     tables = []
     for k, sequence in enumerate(sequences):
-        p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable, progress=not args.quiet)
+        try:
+            p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable,
+                        progress=not args.quiet)  # fmt: skip
+        except VkfposError as error:
+            if k == 0:
+                raise
+            done = ", ".join(str(path) for path in outputs[:k])
+            raise type(error)(f"{error} (the sequences before it are finished and kept: {done})") from error
         skipped = int((~p.apr_valid).sum())
         chosen = {"single": "single_shot", "filter": "ekf", "smooth": "smoother"}[args.mode]
         smoothed = chosen == "smoother" or sequence.poses is not None  # written, or compared with the truth

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from .._files import as_path
 from ..errors import FileFormatError, InputError
 from ._sequence import ImageReadError, Sequence, read_rgb
 from .cambridge import is_cambridge, open_cambridge
@@ -68,6 +69,7 @@ def open_dataset(
     """
     if split not in (None, "train", "test"):
         raise InputError(f"split must be 'train', 'test' or None, got {split!r}")
+    path = as_path(path, "path")
     layout = layout or detect_layout(path)
     if layout not in LAYOUTS:
         raise InputError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")

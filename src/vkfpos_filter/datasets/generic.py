@@ -12,10 +12,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .._files import IMAGE_SUFFIXES
 from ..errors import FileFormatError
 from ..trajectory import Trajectory
 from ..trajectory_io import associate, detect_format, read_trajectory
-from ._sequence import IMAGE_SUFFIXES, ImageReadError, Sequence, natural_key
+from ._sequence import ImageReadError, Sequence, natural_key
 
 FPS = 30.0
 POSE_FILES = ("poses.txt", "poses.tum", "poses.csv", "groundtruth.txt", "groundtruth.csv", "trajectory.txt")

@@ -19,6 +19,7 @@ orientations stay far from the rotation-vector wrap at pi.
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 from dataclasses import dataclass
@@ -378,6 +379,7 @@ def write_dataset(
         raise InputError(f"image size must be {MIN_SIDE} to {MAX_SIDE} pixels a side, got {width}x{height}")
     scene = Scene(seed) if scene is None else scene
     out = Path(out_dir)
+    _check_size(out, frames, sequences, width, height)
     _prepare_folder(out, overwrite)
     info = {"scene_seed": scene.seed, "trajectory_seed": seed, "size": [width, height], "fps": 30.0}
     info["dataset_from_scene"] = DATASET_FROM_SCENE.tolist()
@@ -404,18 +406,54 @@ def write_dataset(
     return out
 
 
+#: Bytes a rendered frame takes on disk at most, per pixel (a PNG of the textured room compresses to
+#: about 1 byte a pixel; 3 is an uncompressed one) and for its pose file.
+DISK_PER_PIXEL, DISK_PER_FRAME = 3, 256
+#: Bytes of memory a frame of a sequence's trajectory takes while it is made (poses and their steps).
+MEMORY_PER_FRAME = 4096
+
+
+def _check_size(out, frames, sequences, width, height):
+    """Refuse, before writing anything, a dataset that cannot fit on the disk of ``out`` or a sequence whose
+    trajectory cannot fit in memory, with the figures."""
+
+    disk = frames * sequences * (DISK_PER_PIXEL * width * height + DISK_PER_FRAME)
+    existing = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    free = shutil.disk_usage(existing).free
+    if disk > free:
+        raise InputError(f"{sequences} sequence(s) of {frames} frames at {width}x{height} need up to "
+                         f"{disk / 2**30:.3g} GiB; {existing} has {free / 2**30:.3g} GiB free")  # fmt: skip
+    try:
+        memory = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not told: no bound
+        return
+    if frames * MEMORY_PER_FRAME > memory:
+        raise InputError(f"a sequence of {frames} frames needs about {frames * MEMORY_PER_FRAME / 2**30:.3g} GiB "
+                         f"of memory while it is made; {memory / 2**30:.3g} GiB are available")  # fmt: skip
+
+
+def _ours(entry):
+    """Whether ``entry`` of an output folder is what :func:`write_dataset` writes: the dataset files, or a
+    seq-XX folder (complete or partial) holding frames only."""
+    if entry.name in DATASET_FILES and entry.is_file():
+        return True
+    if not (entry.is_dir() and re.fullmatch(r"\.?seq-\d+(\.partial)?", entry.name)):
+        return False
+    return all(f.is_file() and re.fullmatch(r"frame-\d{6}\.(color\.png|pose\.txt)", f.name) for f in entry.iterdir())
+
+
 def _prepare_folder(out, overwrite):
     """Create ``out``, or check that it is empty; with ``overwrite``, remove an earlier synthetic dataset
-    there (its seq-XX folders and DATASET_FILES), and refuse anything else."""
+    there (its seq-XX folders of frames and DATASET_FILES), and refuse anything else."""
     out.mkdir(parents=True, exist_ok=True)
     entries = sorted(out.iterdir())
     if not entries:
         return
-    ours = [e for e in entries if e.name in DATASET_FILES or re.fullmatch(r"\.?seq-\d+(\.partial)?", e.name)]
     if not overwrite:
         raise InputError(
             f"{out} is not empty ({entries[0].name}, ...); choose an empty folder or overwrite it (--overwrite)"
         )
+    ours = [e for e in entries if _ours(e)]
     others = [e.name for e in entries if e not in ours]
     if others:
         raise InputError(f"{out} holds files that are not a synthetic dataset ({', '.join(others[:3])}); not touched")
