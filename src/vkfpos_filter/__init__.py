@@ -27,7 +27,7 @@ __version__ = "0.1.0"
 #: Public name -> the module that defines it (imported on first access).
 _ENTRY_POINTS = {
     "Localizer": "localizer",
-    "Estimate": "localizer",
+    "Estimate": "estimate",
     "EKF": "adaptive",
     "FilterOptions": "options",
     "filter_sequence": "fusion",

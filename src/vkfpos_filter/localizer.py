@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import os
 from collections import deque
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from . import _backends, _kernels, fusion
 from .adaptive import learned_motion, refit_frames, refit_scales
 from .constant_velocity import cv_predict, cv_smooth, cv_update
 from .errors import InputError
+from .estimate import Estimate
 from .forward import CVPass, after_update, initial_covariance, rejections_at_end
 from .gaussian import column_factors
 from .inputs import apr_inputs, rescaled, resolve_options, run_forward, vector_inputs
@@ -46,44 +47,6 @@ if TYPE_CHECKING:
     from .trajectory import Trajectory
 
 __all__ = ["Localizer", "Estimate", "check_lag", "WINDOW_BYTES_PER_FRAME"]
-
-
-class Estimate(NamedTuple):
-    """The estimate of one frame (a named tuple: cheap to make at every frame).
-
-    Attributes
-    ----------
-    index : int
-        Frame number, from 0 (since the last ``reset``).
-    timestamp : float
-        Seconds, as given to ``step``.
-    pose : ndarray of shape (4, 4)
-        T_wc.
-    cov : ndarray of shape (6, 6)
-        Covariance in the right tangent (rho, theta).
-    accepted : bool
-        Whether this frame's APR update passed the gate.
-    nis : float
-        Its NIS (NaN without an update).
-    lagged : Estimate or None
-        With ``lag=L``: the smoothed estimate of frame ``index - L`` (None for the first L frames).
-    """
-
-    index: int  # type: ignore[assignment]  # (shadows tuple.index, as the field a user reads)
-    timestamp: float
-    pose: np.ndarray
-    cov: np.ndarray
-    accepted: bool
-    nis: float
-    lagged: Estimate | None = None
-
-    def __repr__(self) -> str:
-        t = self.pose[:3, 3]
-        lagged = "" if self.lagged is None else f", lagged=frame {self.lagged.index}"
-        return (
-            f"Estimate(index={self.index}, timestamp={self.timestamp:.6f}, position=[{t[0]:.4f}, {t[1]:.4f}, "
-            f"{t[2]:.4f}], sigma_t={np.sqrt(np.trace(self.cov[:3, :3])):.4f} m, accepted={self.accepted}{lagged})"
-        )
 
 
 #: Bytes of state the fixed-lag smoother keeps a frame of its window (the filter's pose, covariance,

@@ -177,6 +177,22 @@ def _per_frame_ms(model, feeds, repeat=3):
     return 1e3 * best
 
 
+def _check_arguments(source, target, frames, operators, format):
+    """InputErrors for the options of :func:`quantize_models`, and for a target that is not a new or empty
+    folder outside the models folder."""
+    if operators not in ("trunk", "all"):
+        raise InputError(f"`operators` must be 'trunk' or 'all', got {operators!r}")
+    if format not in FORMATS:
+        raise InputError(f"`format` must be one of {', '.join(FORMATS)}, got {format!r}")
+    if int(frames) != frames or frames < MIN_CALIBRATION_FRAMES:
+        least = MIN_CALIBRATION_FRAMES
+        raise InputError(f"`frames` must be a whole number >= {least} (calibration frames), got {frames}")
+    if (os.path.realpath(target) + os.sep).startswith(os.path.realpath(source) + os.sep):
+        raise InputError(f"{target} is the models folder {source} or inside it: the quantized set goes elsewhere")
+    if target.exists() and any(target.iterdir()):
+        raise InputError(f"{target} is not empty: quantized models go into an empty or new folder")
+
+
 def quantize_models(
     source: PathLike, target: PathLike, sequences: Sequence | list[Sequence], *, frames: int = 64,
     per_channel: bool = True, operators: str = "trunk", format: str = "qoperator", progress: bool = False,
@@ -201,20 +217,8 @@ def quantize_models(
     from .metrics import rotation_errors, translation_errors
     from .pipeline import predict
 
-    if operators not in ("trunk", "all"):
-        raise InputError(f"`operators` must be 'trunk' or 'all', got {operators!r}")
-    if format not in FORMATS:
-        raise InputError(f"`format` must be one of {', '.join(FORMATS)}, got {format!r}")
-    if int(frames) != frames or frames < MIN_CALIBRATION_FRAMES:
-        raise InputError(
-            f"`frames` must be a whole number >= {MIN_CALIBRATION_FRAMES} (calibration frames), got {frames}"
-        )
     source, target = Path(source), Path(target)
-    inside = os.path.realpath(target) + os.sep
-    if inside.startswith(os.path.realpath(source) + os.sep):
-        raise InputError(f"{target} is the models folder {source} or inside it: the quantized set goes elsewhere")
-    if target.exists() and any(target.iterdir()):
-        raise InputError(f"{target} is not empty: quantized models go into an empty or new folder")
+    _check_arguments(source, target, frames, operators, format)
     models = load_models(source, provider="CPUExecutionProvider", spinning=True)
     sequences = [sequences] if isinstance(sequences, Sequence) else list(sequences)
     starts = np.cumsum([0] + [len(q) for q in sequences])

@@ -32,6 +32,7 @@ import numpy as np
 from .. import se3
 from ..errors import InputError
 from ..simulation import R_LOOK_ALONG_X, handheld_trajectory
+from .textures import TEXTURE_SIZE, make_texture
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -50,64 +51,11 @@ __all__ = [
 
 #: Seed of the scene the shipped demo models were trained in.
 DEMO_SCENE_SEED = 2025
-TEXTURE_SIZE = 256
 TEXELS_PER_METRE = 64.0
 #: Maps room (scene) coordinates, z up, to the dataset frame, y down: T_dataset = DATASET_FROM_SCENE @ T_scene.
 DATASET_FROM_SCENE = se3.from_rotation_translation(R_LOOK_ALONG_X.T, np.zeros(3))
 #: Wall faces: (axis, side) for x=0, x=W, y=0, y=D, floor z=0, ceiling z=H.
 ROOM_FACES = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1))
-
-
-def _value_noise(rng, size, cells):
-    """Smooth random field in [0, 1] of shape (size, size): bicubic upsampling of random cells."""
-    grid = rng.random((cells, cells)).astype(np.float32)
-    tiled = np.tile(grid, (3, 3))  # wrap so the texture tiles seamlessly
-    big = cv2.resize(tiled, (3 * size, 3 * size), interpolation=cv2.INTER_CUBIC)
-    field = big[size : 2 * size, size : 2 * size]
-    return (field - field.min()) / max(float(np.ptp(field)), 1e-6)
-
-
-def _random_colour(rng):
-    hsv = np.uint8([[[rng.integers(0, 180), rng.integers(90, 255), rng.integers(90, 255)]]])
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32) / 255.0
-
-
-def _stripes(rng, image, x, y):
-    angle, period = rng.uniform(0, np.pi), int(rng.integers(2, 9))
-    wave = np.sin(2 * np.pi * period * (np.cos(angle) * x + np.sin(angle) * y))
-    return np.where((wave > 0)[..., None], image, 0.6 * image + 0.4 * _random_colour(rng))
-
-
-def _checkers(rng, image, x, y):
-    period = int(rng.integers(2, 8))
-    checks = ((np.floor(x * period) + np.floor(y * period)) % 2).astype(bool)
-    return np.where(checks[..., None], image, 0.5 * image + 0.5 * _random_colour(rng))
-
-
-def _dots(rng, image, x, y):
-    period = int(rng.integers(3, 8))
-    fx, fy = (x * period) % 1 - 0.5, (y * period) % 1 - 0.5
-    return np.where((fx * fx + fy * fy < 0.08)[..., None], _random_colour(rng), image)
-
-
-_PATTERNS = (_stripes, _checkers, _dots)
-
-
-def make_texture(rng, size=TEXTURE_SIZE):
-    """One procedural texture (size, size, 3) float32 in [0, 1]."""
-    a, b = _random_colour(rng), _random_colour(rng)
-    noise = _value_noise(rng, size, int(rng.integers(4, 12)))
-    image = a * noise[..., None] + b * (1.0 - noise[..., None])
-    y, x = np.mgrid[0:size, 0:size].astype(np.float32) / size
-    for pattern in rng.choice(3, size=int(rng.integers(1, 3)), replace=False):
-        image = _PATTERNS[pattern](rng, image, x, y)
-    for _ in range(int(rng.integers(2, 6))):  # posters
-        w, h = rng.integers(size // 10, size // 3, size=2)
-        x0, y0 = rng.integers(0, size - w), rng.integers(0, size - h)
-        poster = _random_colour(rng) * (0.6 + 0.4 * _value_noise(rng, size, 16)[y0 : y0 + h, x0 : x0 + w, None])
-        image[y0 : y0 + h, x0 : x0 + w] = poster
-    grain = rng.normal(0.0, 0.03, size=(size, size, 1)).astype(np.float32)
-    return np.clip(image + grain, 0.0, 1.0).astype(np.float32)
 
 
 #: Limits of the synthetic data: sub-frames of motion blur, and image side (pixels).
