@@ -45,7 +45,7 @@ def _dots(rng, image, x, y):
 _PATTERNS = (_stripes, _checkers, _dots)
 
 
-def make_texture(rng, size=TEXTURE_SIZE):
+def make_texture(rng: np.random.Generator, size: int = TEXTURE_SIZE) -> np.ndarray:
     """One procedural texture (size, size, 3) float32 in [0, 1]."""
     a, b = _random_colour(rng), _random_colour(rng)
     noise = _value_noise(rng, size, int(rng.integers(4, 12)))
