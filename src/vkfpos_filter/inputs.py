@@ -34,8 +34,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Inputs", "as_batch", "chunk_size", "apr_inputs", "resolve_options", "require_variances", "vector_inputs",
-    "rescaled", "prefix", "run_forward", "motion_terms", "smoothed", "backfill", "trajectories", "joined",
-    "WORKING_MEMORY", "WORKING_BYTES_PER_STEP",
+    "rescaled", "prefix", "bridged_motion", "run_forward", "motion_terms", "smoothed", "backfill",
+    "trajectories", "joined", "WORKING_MEMORY", "WORKING_BYTES_PER_STEP", "VAGUE_MOTION_VAR",
 ]  # fmt: skip
 
 #: Bytes of working arrays a fixed-noise batch may take at once (about 2.7 KB a sequence-step smoothed).
@@ -109,10 +109,76 @@ def apr_inputs(batch: list[Predictions], apr_scale: float | tuple) -> tuple[Inpu
 def vector_inputs(
     batch: list[Predictions], apr_scale: float | tuple, rpr_scale: float | tuple
 ) -> tuple[Inputs, np.ndarray, Inputs]:
-    """The APR's Inputs and valid (B, N) as :func:`apr_inputs`, and the RPR's Inputs."""
+    """The APR's Inputs and valid (B, N) as :func:`apr_inputs`, and the RPR's Inputs, steps without a
+    relative pose bridged (:func:`bridged_motion`; the variances then per axis)."""
     apr, valid = apr_inputs(batch, apr_scale)
     rpr = Inputs(_stack(p.rpr_pose for p in batch), _variances([p.log_var("rpr") for p in batch], rpr_scale))
-    return apr, valid, rpr
+    if all(p.all_rpr_valid for p in batch):
+        return apr, valid, rpr
+    var = np.repeat(rpr.var, 3, axis=-1) if rpr.var.shape[-1] == 2 else rpr.var
+    pose = rpr.pose.copy()
+    for b, p in enumerate(batch):
+        if not p.all_rpr_valid:
+            pose[b], var[b] = bridged_motion(rpr.pose[b], var[b], np.asarray(p.rpr_valid))
+    return apr, valid, Inputs(pose, var)
+
+
+#: Per-axis variances (m^2, rad^2) of a step bridged before any relative pose was seen: vague, so that the
+#: APR carries those frames.
+VAGUE_MOTION_VAR = 1.0
+#: Consecutive valid steps a bridge needs before it estimates how fast the motion changes.
+MIN_BRIDGE_PAIRS = 5
+#: The least share of the steps' spread of change taken as true change (bridged_motion).
+MIN_CHANGE_SHARE = 0.25
+_CHI2_1_MEDIAN = 0.45493642311957283
+
+
+def bridged_motion(pose: np.ndarray, var: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The motions of one sequence with each step that has no relative pose bridged.
+
+    The RPR filter has no velocity state, so a missing step k takes the motion a constant-velocity prior
+    gives from the steps before it. Per axis of the pose vector, let the per-step motion be a random walk,
+    ``u_{i+1} = u_i + a_i`` with ``a_i ~ N(0, D)``; from the last valid step j (motion u_j, variance V_j)::
+
+        u_k ~ N(u_j, V_j + (k - j) D)
+
+    D is estimated on the valid consecutive steps before k, robustly, net of the steps' own noise:
+    ``D = max(s - median(V_i + V_{i+1}), MIN_CHANGE_SHARE s)``, ``s = median((u_{i+1} - u_i)^2) / chi2_1
+    median`` (the floor keeps a bridge from trusting the last motion where the steps' noise hides the
+    change). Before any valid
+    step (or with fewer than MIN_BRIDGE_PAIRS pairs to estimate D) the step is zero motion with
+    VAGUE_MOTION_VAR. Every bridged step depends on earlier steps only (the causal filter stays causal).
+
+    Parameters
+    ----------
+    pose : ndarray of shape (M, 6)
+        Pose vectors of the steps (any value where not valid).
+    var : ndarray of shape (M, 6)
+        Their per-axis variances (scaled).
+    valid : ndarray of bool, shape (M,)
+
+    Returns
+    -------
+    pose, var : ndarray of shape (M, 6)
+    """
+    pose, var = pose.copy(), var.copy()
+    pairs = valid[:-1] & valid[1:]
+    change = np.diff(pose, axis=0) ** 2
+    noise = var[:-1] + var[1:]
+    last = -1
+    for k in range(len(valid)):
+        if valid[k]:
+            last = k
+            continue
+        before = np.flatnonzero(pairs[: max(last, 0)])
+        if last < 0 or len(before) < MIN_BRIDGE_PAIRS:
+            pose[k], var[k] = 0.0, VAGUE_MOTION_VAR
+            continue
+        spread = np.median(change[before], axis=0) / _CHI2_1_MEDIAN  # of (u_{i+1} - u_i), noise included
+        D = np.maximum(spread - np.median(noise[before], axis=0), MIN_CHANGE_SHARE * spread)
+        pose[k] = pose[last]
+        var[k] = var[last] + (k - last) * D
+    return pose, var
 
 
 def _stack(arrays):

@@ -12,11 +12,15 @@ key                shape                 meaning
                                          the filter uses a constant-velocity motion prior
 ``rpr_log_var``    (N-1, 2) or (N-1, 6)  as above; optional
 ``apr_valid``      (N,) bool, optional   False where a frame has no absolute measurement
+``rpr_valid``      (N-1,) bool, optional False where a step has no relative pose (geometry failed)
 ``gt_pose``        (N, 6), optional      ground-truth pose vectors, for evaluation
+``format_version`` () int                2 (written; a file without it is version 1)
 =================  ====================  ===============================================
 
-Where ``apr_valid`` is False the APR rows are ignored and may be NaN. Rotation vectors are charts of
-rotations: one of angle above pi is read as the equal rotation's of angle at most pi
+Where ``apr_valid`` is False the APR rows are ignored and may be NaN; where ``rpr_valid`` is False the
+RPR rows are written as NaN (so that a reader that knows no ``rpr_valid`` refuses them rather than filters
+a placeholder) and the filter bridges the step (:func:`vkfpos_filter.inputs.bridged_motion`). Rotation
+vectors are charts of rotations: one of angle above pi is read as the equal rotation's of angle at most pi
 (:func:`wrap_rotation`), as the chart's Jacobian is singular at 2 pi. Translations must lie within
 :data:`MAX_TRANSLATION` of the origin on each axis, rotation angles within :data:`MAX_ANGLE`, and
 log-variances within :data:`LOG_VAR_RANGE`. A network without a variance output (PoseNet, MapNet,
@@ -51,6 +55,7 @@ __all__ = [
     "MAX_TRANSLATION",
     "MAX_ANGLE",
     "PRIOR_LOG_VAR",
+    "FORMAT_VERSION",
 ]
 
 #: Accepted log-variances per block, (low, high): translation std 45 um to 400 m, rotation std 45 urad
@@ -68,7 +73,9 @@ PRIOR_LOG_VAR = {
     "rpr": (2 * np.log(0.02), 2 * np.log(np.deg2rad(1.0))),
 }
 _REQUIRED = ("timestamps", "apr_pose")
-_OPTIONAL = ("rpr_pose", "apr_log_var", "rpr_log_var", "apr_valid", "gt_pose")
+_OPTIONAL = ("rpr_pose", "apr_log_var", "rpr_log_var", "apr_valid", "gt_pose", "rpr_valid")
+#: The version :func:`save_predictions` writes; a file of a later one is refused.
+FORMAT_VERSION = 2
 
 
 @dataclass(repr=False)
@@ -87,6 +94,7 @@ class Predictions:
     apr_valid: np.ndarray | None = None
     gt_pose: np.ndarray | None = None
     source: str = field(default="predictions", compare=False)
+    rpr_valid: np.ndarray | None = None
 
     def __post_init__(self):
         _validate(self, self.source)
@@ -130,12 +138,24 @@ class Predictions:
         """Ground-truth poses (N, 4, 4), or None."""
         return None if self.gt_pose is None else se3.from_pose_vector(self.gt_pose)
 
+    @property
+    def all_rpr_valid(self) -> bool:
+        """Whether every step has its relative pose (none to bridge)."""
+        return self.rpr_valid is None or bool(self.rpr_valid.all())
+
     def to_dict(self) -> dict[str, np.ndarray]:
-        """The arrays under their file keys (optional keys only when present)."""
+        """The arrays under their file keys (optional keys only when present; RPR rows NaN where
+        ``rpr_valid`` is False) and ``format_version``."""
         arrays = {key: getattr(self, key) for key in _REQUIRED + ("apr_valid",)}
         for key in ("rpr_pose", "apr_log_var", "rpr_log_var", "gt_pose"):
             if getattr(self, key) is not None:
                 arrays[key] = getattr(self, key)
+        if self.rpr_valid is not None:
+            arrays["rpr_valid"] = self.rpr_valid
+            for key in ("rpr_pose", "rpr_log_var"):
+                if key in arrays:
+                    arrays[key] = np.where(self.rpr_valid[:, None], arrays[key], np.nan)
+        arrays["format_version"] = np.array(FORMAT_VERSION)
         return arrays
 
 
@@ -229,13 +249,14 @@ def _validate(p, source):
     p.apr_valid = valid
     if p.rpr_pose is None and p.rpr_log_var is not None:
         _fail(source, "rpr_log_var", "is given without `rpr_pose`")
+    steps = _rpr_valid(p, source, n)
     every = np.ones(n, bool)
-    for key, rows, required in (("apr_pose", n, valid), ("rpr_pose", n - 1, every[1:]), ("gt_pose", n, every)):
+    for key, rows, required in (("apr_pose", n, valid), ("rpr_pose", n - 1, steps), ("gt_pose", n, every)):
         if getattr(p, key) is not None:
             pose = _check_array(source, key, getattr(p, key), (rows, 6), required)
             pose = _check_magnitudes(source, key, pose, required)
             setattr(p, key, wrap_rotation(pose))
-    for key, rows, required in (("apr_log_var", n, valid), ("rpr_log_var", n - 1, np.ones(n - 1, bool))):
+    for key, rows, required in (("apr_log_var", n, valid), ("rpr_log_var", n - 1, steps)):
         if getattr(p, key) is None:
             continue
         value = np.asarray(getattr(p, key))
@@ -256,6 +277,24 @@ def _validate(p, source):
                 "log-variance",
             )
         setattr(p, key, array)
+
+
+def _rpr_valid(p, source, n):
+    """The steps (N-1,) whose relative pose is required: ``rpr_valid`` checked (and stored as bool), or
+    every step."""
+    if p.rpr_valid is None:
+        return np.ones(max(n - 1, 0), bool)
+    if p.rpr_pose is None:
+        _fail(source, "rpr_valid", "is given without `rpr_pose`")
+    steps = np.asarray(p.rpr_valid)
+    if steps.shape != (n - 1,):
+        _fail(source, "rpr_valid", f"has shape {steps.shape}, expected ({n - 1},)")
+    if steps.dtype != bool:
+        if not np.all(np.isin(steps, (0, 1))):
+            _fail(source, "rpr_valid", f"must be boolean, got dtype {steps.dtype}")
+        steps = steps.astype(bool)
+    p.rpr_valid = steps
+    return steps
 
 
 def log_var_bounds(width: int) -> tuple[FloatArray, FloatArray]:
@@ -280,6 +319,10 @@ def load_predictions(path: PathLike) -> Predictions:
             raise FileFormatError(
                 f"{path}: missing key(s) {', '.join(missing)}; a predictions file needs {', '.join(_REQUIRED)}"
             )
+        version = int(npz_array(archive, "format_version", path, "iu")) if "format_version" in archive.files else 1
+        if version > FORMAT_VERSION:
+            raise FileFormatError(f"{path}: `format_version` {version}: written by a later vkfpos_filter (this one "
+                                  f"reads up to {FORMAT_VERSION}); upgrade it")  # fmt: skip
         arrays = {key: npz_array(archive, key, path) if key in archive.files else None for key in _REQUIRED + _OPTIONAL}
     return Predictions(**arrays, source=str(path))  # type: ignore[arg-type]  # None where absent: checked there
 
