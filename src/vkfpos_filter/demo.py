@@ -8,6 +8,7 @@ the ground truth. The models are installed with the package (:data:`DEMO_MODELS`
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
@@ -20,6 +21,7 @@ from .errors import InputError
 from .evaluation import apr_consistency_lines, consistency_lines, paper_table
 from .methods import METHODS, comparison, label, run_methods
 from .metrics import nis_summary
+from .odometry import geometric_rpr
 from .onnx_models import load_models
 from .pipeline import predict
 from .plots import Matched, report_figure
@@ -38,11 +40,25 @@ DEMO_MODELS = Path(__file__).resolve().parent / "demo_models"
 
 
 def demo_sequence(frames: int = 300, seed: int = 2026, size: tuple[int, int] = (128, 96)) -> Sequence:
-    """A held-out sequence of the demo scene, rendered in memory; poses in the dataset frame."""
+    """A held-out sequence of the demo scene, rendered in memory with its exact depth and intrinsics; poses
+    in the dataset frame."""
     scene = Scene.demo()
     timestamps, poses = scene_trajectory(scene, frames, int(np.random.default_rng([seed, 0]).integers(2**31)))
     images = list(render_sequence(scene, poses, *size))
-    return Sequence(f"demo-seed{seed}", timestamps, DATASET_FROM_SCENE @ poses, None, _reader=lambda i: images[i])
+    depths = [scene.depth(T, *size) for T in poses]
+    return Sequence(f"demo-seed{seed}", timestamps, DATASET_FROM_SCENE @ poses, None, _reader=lambda i: images[i],
+                    intrinsics=Scene.opencv_intrinsics(*size), _depth_reader=lambda i: depths[i])  # fmt: skip
+
+
+#: The methods the demo runs on the learned APR with the geometric RPR.
+GEOMETRIC_METHODS = ("rpr_only", "ekf", "smoother")
+
+
+def _with_geometric_rpr(predictions, sequence, progress):
+    """The predictions with the RPR replaced by the geometric one (:func:`vkfpos_filter.odometry.geometric_rpr`)."""
+    pose, log_var, valid = geometric_rpr(sequence, progress=progress)  # missing steps: bridged by the filter
+    return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid,
+                               source=f"{predictions.source} (geometric RPR)")  # fmt: skip
 
 
 def run_demo(
@@ -51,11 +67,15 @@ def run_demo(
 ) -> dict:  # fmt: skip
     """Run the demo and write its files; returns the report (also written as report.json).
 
-    Files in ``out_dir``: ``<method>.tum`` for the four methods, ``predictions.npz``,
-    ``ekf.npz`` (with covariances), ``demo.png`` and ``report.json`` whose
-    ``methods`` hold, per method, the keys of ``vkfpos eval --json`` (with the NIS summary of the
-    filtered ones), and ``consistency`` the lines ``vkfpos demo`` prints about the uncertainty.
-    ``options`` (a FilterOptions) default to the library's.
+    Two systems run on the same images: the paper's (the learned APR and RPR) and the learned APR with
+    the geometric RPR of :mod:`vkfpos_filter.odometry` (the rendered depth and intrinsics).
+
+    Files in ``out_dir``: ``<method>.tum`` for the four methods of the paper's system and
+    ``<method>_geometric.tum`` for the other's, ``predictions.npz`` and ``predictions_geometric.npz``,
+    ``ekf.npz`` (with covariances), ``demo.png`` and ``report.json`` whose ``methods`` hold, per method,
+    the keys of ``vkfpos eval --json`` (with the NIS summary of the filtered ones), and ``consistency``
+    the lines ``vkfpos demo -v`` prints about the uncertainty. ``options`` (a FilterOptions) default to
+    the library's.
     """
     folder = Path(models) if models is not None else DEMO_MODELS
     if not folder.is_dir():
@@ -65,7 +85,8 @@ def run_demo(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out} (--out) is not a folder; the demo writes its files into one")
-    names = ["predictions.npz", *(f"{m}.tum" for m in METHODS), "ekf.npz", "ground_truth.tum", "demo.png"]
+    names = ["predictions.npz", "predictions_geometric.npz", *(f"{m}.tum" for m in METHODS), "ekf.npz",
+             "ground_truth.tum", "demo.png", *(f"{m}_geometric.tum" for m in GEOMETRIC_METHODS)]  # fmt: skip
     if out.is_dir():  # a new folder holds nothing to overwrite
         check_outputs([("--models", folder)], [("--out", out / name) for name in names + ["report.json"]])
     out.mkdir(parents=True, exist_ok=True)
@@ -76,19 +97,30 @@ def run_demo(
     save_predictions(out / "predictions.npz", predictions)
     trajectories = run_methods(predictions, options)
     gt = Trajectory(sequence.timestamps, cast(np.ndarray, sequence.poses))  # rendered: known
-    labelled = comparison(trajectories, gt, options)
+    geometric = _with_geometric_rpr(predictions, sequence, progress)
+    save_predictions(out / "predictions_geometric.npz", geometric)
+    trajectories.update({f"{m}_geometric": t for m, t in run_methods(geometric, options, GEOMETRIC_METHODS).items()})
+    labelled = {label(name, options): result for name, result in zip(
+        trajectories, comparison(trajectories, gt, options).values(), strict=True)}  # fmt: skip
     results = dict(zip(trajectories, labelled.values(), strict=True))
-    for name in ("ekf", "smoother"):
+    for name in ("ekf", "smoother", "ekf_geometric", "smoother_geometric"):
         results[name]["nis"] = nis_summary(trajectories[name].nis, trajectories[name].accepted)
     consistency = apr_consistency_lines(trajectories["single_shot"], gt)
     consistency += consistency_lines("EKF", trajectories["ekf"], gt)
     consistency += consistency_lines("smoother", trajectories["smoother"], gt, smoother=True)
+    consistency += consistency_lines("EKF, geometric RPR", trajectories["ekf_geometric"], gt)
     for name, trajectory in trajectories.items():
         write_trajectory(out / f"{name}.tum", trajectory)
     trajectories["ekf"].save_npz(out / "ekf.npz")
     write_trajectory(out / "ground_truth.tum", gt)
     matched = [
-        Matched(label(name, options), t.timestamps, t.poses, gt.poses, t.covs if name in ("ekf", "smoother") else None)
+        Matched(
+            label(name, options),
+            t.timestamps,
+            t.poses,
+            gt.poses,
+            t.covs if name.startswith(("ekf", "smoother")) else None,
+        )
         for name, t in trajectories.items()
     ]
     report_figure(out / "demo.png", gt.poses, matched, title=f"demo: {sequence.name}")
@@ -99,8 +131,10 @@ def run_demo(
         "methods": results,
         "consistency": consistency,
         "table": paper_table(labelled),
+        "bridged": int((~geometric.rpr_valid).sum()),
     }
-    written = ["predictions.npz"] + [f"{name}.tum" for name in trajectories] + ["ekf.npz", "ground_truth.tum"]
+    written = ["predictions.npz", "predictions_geometric.npz"] + [f"{name}.tum" for name in trajectories]
+    written += ["ekf.npz", "ground_truth.tum"]
     report["files"] = written + ["demo.png", "report.json"]
     write_json(out / "report.json", report)
     return report

@@ -32,6 +32,9 @@ _LABELS = {
     "rpr_only": "RPR dead-reckoning",
     "ekf": "temporal (EKF)",
     "smoother": "smoother (RTS)",
+    "rpr_only_geometric": "geometric RPR dead-reckoning",
+    "ekf_geometric": "EKF, APR + geometric RPR",
+    "smoother_geometric": "smoother, APR + geometric RPR",
 }
 _RUN = {"single_shot": single_shot, "rpr_only": dead_reckoning, "ekf": filter_sequence, "smoother": smooth_sequence}
 

@@ -7,9 +7,10 @@ def add_parser(subparsers):
     parser = subparsers.add_parser(
         "demo",
         help="run the shipped demo models on a held-out synthetic sequence",
-        description="Render a held-out sequence of the demo scene, run the shipped ONNX models, filter and smooth, "
-        "and print single-shot, RPR dead-reckoning, EKF and smoother errors. Writes trajectories (TUM), the "
-        "predictions file, a figure and report.json into --out.",
+        description="Render a held-out sequence of the demo scene, run the shipped ONNX models, filter and smooth "
+        "with the learned RPR (the paper's system) and with the geometric RPR of the rendered depth, and print "
+        "the errors of each method (-v before the verb: also what the filter knows of its uncertainty). Writes "
+        "trajectories (TUM), the predictions files, a figure and report.json into --out.",
     )
     parser.add_argument("--out", default="vkfpos-demo", metavar="DIR", help="output folder (default ./vkfpos-demo)")
     parser.add_argument("--frames", type=int, default=300, metavar="N", help="frames to render (default 300)")
@@ -28,8 +29,16 @@ def run(args):
         args.out, models=args.models, frames=args.frames, seed=args.seed, options=filter_options(args),
         progress=not args.quiet,
     )  # fmt: skip
-    print("\n".join(report["consistency"]))
-    print()
+    if args.verbose:
+        print("\n".join(report["consistency"]))
+        print()
     print(report["table"])
+    methods = report["methods"]
+    apr = methods["single_shot"]
+    for name, what in (("ekf", "the paper's system (learned RPR)"), ("ekf_geometric", "the geometric RPR")):
+        t, r = (methods[name][k]["median"] / apr[k]["median"] for k in ("translation_m", "rotation_deg"))
+        print(f"EKF with {what}: {t:.2f} x the APR alone's median translation error, {r:.2f} x its rotation")
+    if report["bridged"]:
+        print(f"{report['bridged']} step(s) where geometry could not answer were bridged by the motion prior")
     print(f"\nwrote {args.out}/: {' '.join(report['files'])}")
     return 0

@@ -93,6 +93,9 @@ class Sequence:
         Dataset statistics when present: ``translation_mean``, ``translation_std``
         (m, from 7-Scenes' pose_stats.txt), ``pixel_mean``, ``pixel_std`` (RGB in
         [0, 1], from stats.txt, whose second row is a variance).
+    intrinsics : ndarray of shape (3, 3) or None
+        Pinhole matrix K of the (undistorted) images, OpenCV's convention (pixel centres at whole
+        coordinates), where known.
     """
 
     name: str
@@ -101,6 +104,8 @@ class Sequence:
     image_paths: list | None = None
     stats: dict = field(default_factory=dict)
     _reader: object = field(default=None, repr=False)
+    intrinsics: np.ndarray | None = None
+    _depth_reader: object = field(default=None, repr=False)
 
     def __repr__(self):
         poses = "with poses" if self.poses is not None else "no poses"
@@ -108,6 +113,19 @@ class Sequence:
 
     def __len__(self):
         return len(self.timestamps)
+
+    @property
+    def has_depth(self):
+        """Whether the frames have depth images (:meth:`read_depth`)."""
+        return self._depth_reader is not None
+
+    def read_depth(self, i):
+        """Frame i's z-depth (H, W) float (m, registered to its image; 0 where unknown)."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} out of range for {self.name!r} with {len(self)} frames")
+        if self._depth_reader is None:
+            raise FileFormatError(f"{self.name}: the sequence has no depth images")
+        return self._depth_reader(i)
 
     def read_image(self, i):
         """Frame i as RGB uint8 (H, W, 3); raises ImageReadError naming the file."""

@@ -137,6 +137,18 @@ class Scene:
         f = 0.9 * width
         return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
 
+    @classmethod
+    def opencv_intrinsics(cls, width: int, height: int) -> FloatArray:
+        """:meth:`intrinsics` in OpenCV's convention, whose pixel centres lie at whole coordinates (the
+        rays here pass through them at half ones): the principal point half a pixel up and left."""
+        K = cls.intrinsics(width, height)
+        K[:2, 2] -= 0.5
+        return K
+
+    def depth(self, T_wc: ArrayLike, width: int, height: int) -> FloatArray:
+        """The exact z-depth (H, W) float32 (m) of the camera at T_wc, as :meth:`render` sees the scene."""
+        return self.trace(T_wc, width, height)[0].reshape(height, width).astype(np.float32)
+
     def _camera_rays(self, width, height):
         """Ray directions in the camera frame, (3, H*W), z = 1 (so ray length is z-depth)."""
         key = (width, height)

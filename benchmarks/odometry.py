@@ -1,0 +1,100 @@
+"""The geometric RPR (vkfpos_filter.odometry) on fresh demo-room trajectories: its accuracy, consistency and
+speed, and what it gains the EKF and the smoother over the APR alone, against the learned RPR.
+
+Each trajectory is rendered at the demo models' 128x96 with its exact depth (`vkfpos_filter.demo.demo_sequence`);
+the shipped APR runs on it, and the filter (the default: adaptive noise) runs once with the learned RPR
+and once with the geometric one. Seeds 8001-8010 are fresh: no choice of the odometry (its settings, its
+covariance factor, chosen on seeds 100-109) ever saw them.
+
+    python benchmarks/odometry.py [--seeds 8001 ... 8010] [--frames 300]
+"""
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+
+from vkfpos_filter import se3
+from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
+from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.metrics import rotation_errors, translation_errors
+from vkfpos_filter.odometry import geometric_rpr, rgbd_motion
+from vkfpos_filter.onnx_models import load_models
+from vkfpos_filter.pipeline import predict
+
+
+def motion_errors(sequence, pose, log_var, valid):
+    """RMS translation (mm) and rotation (deg) of the valid motions, their mean NEES (per-axis), and the RMS
+    errors over the RMS of the true motions (translation, rotation; 1 is predicting no motion)."""
+    true = se3.to_pose_vector(se3.inverse(sequence.poses[:-1]) @ sequence.poses[1:])
+    e = se3.log(se3.inverse(se3.from_pose_vector(true[valid])) @ se3.from_pose_vector(pose[valid]))
+    rms_t = 1e3 * np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1)))
+    rms_r = np.degrees(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1))))
+    nees = np.mean(np.sum((pose[valid] - true[valid]) ** 2 / np.exp(log_var[valid]), axis=1))
+    step = se3.log(se3.from_pose_vector(true[valid]))
+    ratio = (rms_t / (1e3 * np.sqrt(np.mean(np.sum(step[:, :3] ** 2, axis=1)))),
+             rms_r / np.degrees(np.sqrt(np.mean(np.sum(step[:, 3:] ** 2, axis=1)))))  # fmt: skip
+    return rms_t, rms_r, nees, ratio
+
+
+def medians(trajectory, gt):
+    return np.median(translation_errors(trajectory.poses, gt)), np.median(rotation_errors(trajectory.poses, gt))
+
+
+def speed(width, height, pairs=40):
+    """Pairs a second of rgbd_motion at a size (the demo room, one trajectory)."""
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, pairs + 1, 5)
+    images = list(render_sequence(scene, poses, width, height))
+    depths = [scene.depth(T, width, height) for T in poses]
+    K = Scene.opencv_intrinsics(width, height)
+    began = time.perf_counter()
+    for k in range(pairs):
+        rgbd_motion(images[k], depths[k], images[k + 1], K)
+    return pairs / (time.perf_counter() - began)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(range(8001, 8011)))
+    parser.add_argument("--frames", type=int, default=300)
+    args = parser.parse_args()
+    models = load_models(DEMO_MODELS, spinning=True)
+    print("| seed | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | learned RPR RMS (mm / deg; of the motion) | APR alone (m / deg) | "
+          "EKF/APR learned RPR | EKF/APR geometric | smoother/APR geometric | bridged |")  # fmt: skip
+    print("|---|---|---:|---|---|---|---|---|---:|")
+    rows = []
+    for seed in args.seeds:
+        sequence = demo_sequence(args.frames, seed)
+        learned = predict(sequence, models, progress=False)
+        pose, log_var, valid = geometric_rpr(sequence, progress=False)
+        geometric = dataclasses.replace(learned, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid)
+        gt = sequence.poses
+        apr = medians(single_shot(learned), gt)
+        ekf_learned = medians(filter_sequence(learned), gt)
+        ekf = medians(filter_sequence(geometric), gt)
+        smoother = medians(smooth_sequence(geometric), gt)
+        g_t, g_r, g_nees, g_ratio = motion_errors(sequence, pose, log_var, valid)
+        l_t, l_r, _, l_ratio = motion_errors(sequence, learned.rpr_pose, learned.rpr_log_var, np.ones(len(valid), bool))
+        ratios = [np.divide(x, apr) for x in (ekf_learned, ekf, smoother)]
+        rows.append((g_t, g_r, g_nees, g_ratio, l_ratio, *ratios))
+        cells = [f"{g_t:.2f} / {g_r:.3f} ({g_ratio[0]:.2f}, {g_ratio[1]:.2f})", f"{g_nees:.1f}",
+                 f"{l_t:.2f} / {l_r:.3f} ({l_ratio[0]:.2f}, {l_ratio[1]:.2f})", f"{apr[0]:.3f} / {apr[1]:.2f}"]  # fmt: skip
+        cells += [f"{r[0]:.2f} / {r[1]:.2f}" for r in ratios] + [str(int((~valid).sum()))]
+        print(f"| {seed} | " + " | ".join(cells) + " |")
+    g_t, g_r, nees, g_ratio, l_ratio, ekf_learned, ekf, smoother = (np.array(x) for x in zip(*rows, strict=True))
+    ahead = int(np.sum((ekf[:, 0] < 1) & (ekf[:, 1] < 1)))
+    print(f"\nmedian over the {len(rows)}: geometric RPR {np.median(g_t):.2f} mm / {np.median(g_r):.3f} deg a frame "
+          f"(NEES {nees.min():.1f}-{nees.max():.1f}; of the motion {np.median(g_ratio[:, 0]):.2f}, "
+          f"{np.median(g_ratio[:, 1]):.2f}, the learned RPR's {np.median(l_ratio[:, 0]):.2f}, "
+          f"{np.median(l_ratio[:, 1]):.2f}); EKF/APR {np.median(ekf[:, 0]):.2f} / {np.median(ekf[:, 1]):.2f} "
+          f"(learned RPR: {np.median(ekf_learned[:, 0]):.2f} / {np.median(ekf_learned[:, 1]):.2f}), smoother/APR "
+          f"{np.median(smoother[:, 0]):.2f} / {np.median(smoother[:, 1]):.2f}; EKF ahead of the APR in both medians "
+          f"on {ahead} of {len(rows)}")  # fmt: skip
+    print(f"speed: {speed(128, 96):.0f} pairs/s at 128x96, {speed(640, 480):.0f} pairs/s at 640x480")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,93 @@
+"""The geometric RPR (vkfpos_filter.odometry) on rendered pairs of known motion: accurate with exact and noisy
+depth, missing (never made up) where geometry cannot answer, refusing depth of the wrong size, and
+consistent (its covariance's NEES by Monte Carlo over many pairs)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from vkfpos_filter import se3
+from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
+from vkfpos_filter.demo import demo_sequence
+from vkfpos_filter.errors import InputError
+from vkfpos_filter.gaussian import tangent_covariance
+from vkfpos_filter.odometry import geometric_rpr, rgbd_motion
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    """Consecutive rendered frames of the demo room at 128x96 (seed 41: not one the odometry was tuned on),
+    their exact depth, the true motions and the intrinsics."""
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 41, 41)
+    images = list(render_sequence(scene, poses, 128, 96))
+    depths = [scene.depth(T, 128, 96) for T in poses]
+    truth = se3.inverse(poses[:-1]) @ poses[1:]
+    return images, depths, truth, Scene.opencv_intrinsics(128, 96)
+
+
+def _errors(motion, true):
+    e = se3.log(se3.inverse(true) @ se3.from_pose_vector(motion.pose))
+    return np.linalg.norm(e[:3]), np.degrees(np.linalg.norm(e[3:])), e, tangent_covariance(motion.pose, motion.cov)
+
+
+def test_exact_depth_recovers_the_motion_to_millimetres(pairs):
+    images, depths, truth, K = pairs
+    motions = [rgbd_motion(images[k], depths[k], images[k + 1], K) for k in range(len(truth))]
+    assert all(m.valid for m in motions) and min(m.inliers for m in motions) >= 15
+    errors = np.array([_errors(m, T)[:2] for m, T in zip(motions, truth, strict=True)])
+    steps = np.linalg.norm(truth[:, :3, 3], axis=1)
+    rms_t, rms_r = np.sqrt(np.mean(errors**2, axis=0))
+    assert rms_t < 0.5 * np.sqrt(np.mean(steps**2)) and rms_t < 0.008  # under half a step, under 8 mm
+    assert rms_r < 0.25
+    assert motions[0].tracks.shape == (motions[0].inliers, 2, 2)
+
+
+def test_noisy_depth_still_recovers_the_motion(pairs):
+    images, depths, truth, K = pairs
+    rng = np.random.default_rng(5)
+    errors = []
+    for k in range(0, len(truth), 2):
+        z = depths[k]
+        noisy = (z + rng.normal(0.0, 1.5e-3, z.shape) * z**2).astype(np.float32)
+        noisy[rng.random(z.shape) < 0.05] = 0.0  # holes
+        motion = rgbd_motion(images[k], noisy, images[k + 1], K)
+        assert motion.valid
+        errors.append(_errors(motion, truth[k])[:2])
+    rms_t, rms_r = np.sqrt(np.mean(np.square(errors), axis=0))
+    assert rms_t < 0.012 and rms_r < 0.35
+
+
+def test_a_textureless_wall_or_no_depth_gives_no_motion(pairs):
+    images, depths, _, K = pairs
+    wall = np.full_like(images[0], 128)
+    motion = rgbd_motion(wall, depths[0], wall, K)
+    assert not motion.valid and np.isnan(motion.pose).all() and "corners" in motion.reason
+    blank = rgbd_motion(images[0], np.zeros_like(depths[0]), images[1], K)
+    assert not blank.valid and "depth" in blank.reason
+
+
+def test_depth_of_another_size_is_refused(pairs):
+    images, depths, _, K = pairs
+    with pytest.raises(InputError, match="registered"):
+        rgbd_motion(images[0], depths[0][:-1], images[1], K)
+
+
+def test_the_covariance_is_consistent_by_monte_carlo():
+    """The NEES of the motions against the truth, over 5 x 40 pairs of trajectories no choice saw: its mean
+    in [3, 12] (the fixed filter can trust the covariance as given)."""
+    values = []
+    for seed in (51, 52, 53, 54, 55):
+        sequence = demo_sequence(41, seed)
+        pose, log_var, valid = geometric_rpr(sequence, progress=False)
+        true = se3.to_pose_vector(se3.inverse(sequence.poses[:-1]) @ sequence.poses[1:])
+        assert valid.mean() > 0.9
+        values.append(np.sum((pose[valid] - true[valid]) ** 2 / np.exp(log_var[valid]), axis=1))
+    assert 3.0 <= np.mean(np.concatenate(values)) <= 12.0
+
+
+def test_a_sequence_without_depth_is_refused():
+    sequence = dataclasses.replace(demo_sequence(3, 1), intrinsics=None)
+    with pytest.raises(InputError, match="depth and intrinsics"):
+        geometric_rpr(sequence, progress=False)
