@@ -62,7 +62,8 @@ def main():
     parser.add_argument("--frames", type=int, default=300)
     args = parser.parse_args()
     models = load_models(DEMO_MODELS, spinning=True)
-    print("| seed | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | learned RPR RMS (mm / deg; of the motion) | APR alone (m / deg) | "
+    print("| seed | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | learned RPR RMS (mm / deg; of the "
+          "motion) | APR alone (m / deg) | "
           "EKF/APR learned RPR | EKF/APR geometric | smoother/APR geometric | bridged |")  # fmt: skip
     print("|---|---|---:|---|---|---|---|---|---:|")
     rows = []
@@ -80,8 +81,8 @@ def main():
         l_t, l_r, _, l_ratio = motion_errors(sequence, learned.rpr_pose, learned.rpr_log_var, np.ones(len(valid), bool))
         ratios = [np.divide(x, apr) for x in (ekf_learned, ekf, smoother)]
         rows.append((g_t, g_r, g_nees, g_ratio, l_ratio, *ratios))
-        cells = [f"{g_t:.2f} / {g_r:.3f} ({g_ratio[0]:.2f}, {g_ratio[1]:.2f})", f"{g_nees:.1f}",
-                 f"{l_t:.2f} / {l_r:.3f} ({l_ratio[0]:.2f}, {l_ratio[1]:.2f})", f"{apr[0]:.3f} / {apr[1]:.2f}"]  # fmt: skip
+        cells = [f"{g_t:.2f} / {g_r:.3f} ({g_ratio[0]:.2f}, {g_ratio[1]:.2f})", f"{g_nees:.1f}"]
+        cells += [f"{l_t:.2f} / {l_r:.3f} ({l_ratio[0]:.2f}, {l_ratio[1]:.2f})", f"{apr[0]:.3f} / {apr[1]:.2f}"]
         cells += [f"{r[0]:.2f} / {r[1]:.2f}" for r in ratios] + [str(int((~valid).sum()))]
         print(f"| {seed} | " + " | ".join(cells) + " |")
     g_t, g_r, nees, g_ratio, l_ratio, ekf_learned, ekf, smoother = (np.array(x) for x in zip(*rows, strict=True))

@@ -44,7 +44,9 @@ def test_demo_writes_report_and_files(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "temporal (EKF)" in printed and "RPR dead-reckoning" in printed
     report = json.loads((out / "report.json").read_text())
-    assert set(report["methods"]) == {"single_shot", "rpr_only", "ekf", "smoother"}
+    paper, geometric = {"single_shot", "rpr_only", "ekf", "smoother"}, {"rpr_only_geometric", "ekf_geometric",
+                                                                       "smoother_geometric"}  # fmt: skip
+    assert set(report["methods"]) == paper | geometric
     for result in report["methods"].values():
         assert EVAL_KEYS <= set(result)
     for name in ("single_shot", "rpr_only", "ekf", "smoother"):

@@ -91,3 +91,25 @@ def test_a_sequence_without_depth_is_refused():
     sequence = dataclasses.replace(demo_sequence(3, 1), intrinsics=None)
     with pytest.raises(InputError, match="depth and intrinsics"):
         geometric_rpr(sequence, progress=False)
+
+
+def test_run_takes_the_geometric_rpr_from_a_dataset_with_depth(tmp_path, capsys):
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.datasets.synthetic import write_dataset
+    from vkfpos_filter.demo import DEMO_MODELS
+
+    data = write_dataset(tmp_path / "data", frames=12, sequences=1, size=(128, 96), progress=False)
+    args = ["run", str(data), "--models", str(DEMO_MODELS), "--quiet", "--noise", "fixed"]
+    assert main([*args, "--rpr", "geometric", "-o", str(tmp_path / "geo.tum"),
+                 "--predictions", str(tmp_path / "geo.npz")]) == 0  # fmt: skip
+    from vkfpos_filter.predictions import load_predictions
+
+    p = load_predictions(tmp_path / "geo.npz")
+    assert p.rpr_valid is not None and p.rpr_valid.all() and p.rpr_log_var.shape == (11, 6)
+    for k in (1, 2):
+        (data / "seq-01" / f"frame-{k:06d}.depth.png").unlink()
+    capsys.readouterr()
+    assert main([*args, "--rpr", "geometric", "-o", str(tmp_path / "none.tum")]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "depth" in err and "seq-01" in err
+    assert not (tmp_path / "none.tum").exists()

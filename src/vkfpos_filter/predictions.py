@@ -145,7 +145,7 @@ class Predictions:
 
     def to_dict(self) -> dict[str, np.ndarray]:
         """The arrays under their file keys (optional keys only when present; RPR rows NaN where
-        ``rpr_valid`` is False) and ``format_version``."""
+        ``rpr_valid`` is False)."""
         arrays = {key: getattr(self, key) for key in _REQUIRED + ("apr_valid",)}
         for key in ("rpr_pose", "apr_log_var", "rpr_log_var", "gt_pose"):
             if getattr(self, key) is not None:
@@ -155,7 +155,6 @@ class Predictions:
             for key in ("rpr_pose", "rpr_log_var"):
                 if key in arrays:
                     arrays[key] = np.where(self.rpr_valid[:, None], arrays[key], np.nan)
-        arrays["format_version"] = np.array(FORMAT_VERSION)
         return arrays
 
 
@@ -328,7 +327,7 @@ def load_predictions(path: PathLike) -> Predictions:
 
 
 def save_predictions(path: PathLike, predictions: Predictions) -> None:
-    """Write a :class:`Predictions` atomically (temporary file, then rename)."""
+    """Write a :class:`Predictions` atomically (temporary file, then rename), with ``format_version``."""
     if not isinstance(predictions, Predictions):
         raise InputError(f"`predictions` must be a Predictions, got {type(predictions).__name__}")
-    atomic_savez(as_path(path, "path"), predictions.to_dict())
+    atomic_savez(as_path(path, "path"), {**predictions.to_dict(), "format_version": np.array(FORMAT_VERSION)})

@@ -1,5 +1,6 @@
 """`vkfpos run`: images to trajectories with ONNX models."""
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -38,6 +39,13 @@ def add_parser(subparsers):
         "--mode", choices=("single", "filter", "smooth"), default="filter", help="what -o gets (default filter)"
     )
     parser.add_argument("--predictions", metavar="PRED.npz", help="also write the predictions file")
+    parser.add_argument(
+        "--rpr",
+        choices=RPR_SOURCES,
+        help="the relative poses: the models' RPR network (the default where they have one), the geometry of "
+        "the frames' depth (needs depth images and intrinsics: 7-Scenes-style frame-XXXXXX.depth.png, as "
+        "`vkfpos synth` writes), or none (the constant-velocity prior, the default for an APR alone)",
+    )
     parser.add_argument("--batch", type=int, default=16, metavar="N", help="frames per inference call (default 16)")
     parser.add_argument(
         "--provider",
@@ -51,6 +59,35 @@ def add_parser(subparsers):
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_filter_options(parser)
     parser.set_defaults(run=run)
+
+
+#: Where `run` takes the relative poses from (--rpr).
+RPR_SOURCES = ("network", "geometric", "none")
+
+
+def _rpr_source(args, models, sequences):
+    """The --rpr choice, checked against the models and the sequences before any work."""
+    source = args.rpr or ("network" if models.has_rpr else "none")
+    if source == "network" and not models.has_rpr:
+        raise InputError(f"{args.models}: the models have no RPR (rpr or rpr_head); use --rpr geometric or none")
+    if source == "geometric":
+        lacking = next((s for s in sequences if not s.has_depth or s.intrinsics is None), None)
+        if lacking is not None:
+            raise InputError(f"{args.input}: the sequence {lacking.name} has no depth images or intrinsics; --rpr "
+                             "geometric needs both (frame-XXXXXX.depth.png beside each colour frame)")  # fmt: skip
+    return source
+
+
+def _with_rpr(p, sequence, source, progress):
+    """The predictions with their relative poses from ``source`` (see --rpr)."""
+    if source == "none":
+        return dataclasses.replace(p, rpr_pose=None, rpr_log_var=None, rpr_valid=None)
+    if source == "geometric":
+        from ..odometry import geometric_rpr
+
+        pose, log_var, valid = geometric_rpr(sequence, progress=progress)
+        return dataclasses.replace(p, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid)
+    return p
 
 
 def output_paths(path, names):
@@ -104,6 +141,7 @@ def _run_offline(args):
     written = [("-o", path) for path in outputs] + [("--predictions", path) for path in prediction_paths or ()]
     written += [("ground truth", path) for path in gt_paths if path is not None]
     check_outputs([("INPUT", args.input), ("--poses", args.poses), ("--models", args.models)], written)
+    source = _rpr_source(args, models, sequences)
     options = filter_options(args)
     announce_compilation()
     tables = []
@@ -111,11 +149,13 @@ def _run_offline(args):
         try:
             p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable,
                         progress=not args.quiet)  # fmt: skip
+            p = _with_rpr(p, sequence, source, not args.quiet)
         except VkfposError as error:
             if k == 0:
                 raise
             done = ", ".join(str(path) for path in outputs[:k])
             raise type(error)(f"{error} (the sequences before it are finished and kept: {done})") from error
+        bridged = 0 if p.rpr_valid is None else int((~p.rpr_valid).sum())
         skipped = int((~p.apr_valid).sum())
         chosen = {"single": "single_shot", "filter": "ekf", "smooth": "smoother"}[args.mode]
         smoothed = chosen == "smoother" or sequence.poses is not None  # written, or compared with the truth
@@ -126,6 +166,7 @@ def _run_offline(args):
         if prediction_paths:
             save_predictions(prediction_paths[k], p)
         note = f", {skipped} unreadable image(s) skipped" if skipped else ""
+        note += f", {bridged} step(s) without a geometric motion bridged by the motion prior" if bridged else ""
         gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
         also = ""
         if gt is not None:

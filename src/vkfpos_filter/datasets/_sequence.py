@@ -76,6 +76,18 @@ def read_rgb(path):
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
+def read_depth_png(path, scale):
+    """A 16-bit depth image as z-depth (H, W) float32 (m): the values over ``scale`` (1000 for millimetres,
+    5000 for TUM RGB-D); 0 and 65535 read as unknown (0)."""
+    path = Path(path)
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None or raw.ndim != 2 or raw.dtype != np.uint16:
+        raise ImageReadError(f"{path}: not a 16-bit single-channel depth image")
+    depth = raw.astype(np.float32) / np.float32(scale)
+    depth[raw == 65535] = 0.0
+    return depth
+
+
 @dataclass(repr=False)
 class Sequence:
     """One sequence of frames.

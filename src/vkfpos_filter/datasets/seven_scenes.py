@@ -7,6 +7,7 @@ optional ``pose_stats.txt`` (translation mean, then std) and ``stats.txt``
 (pixel mean, then pixel variance, RGB in [0, 1]). Frames are at 30 Hz.
 """
 
+import json
 import re
 from pathlib import Path
 
@@ -15,9 +16,14 @@ import numpy as np
 from .. import so3
 from .._files import read_lines
 from ..errors import FileFormatError
-from ._sequence import Sequence, natural_key, number_rows
+from ._sequence import Sequence, natural_key, number_rows, read_depth_png
 
 FPS = 30.0
+#: 7-Scenes' depth images: uint16 millimetres (65535 where unknown).
+DEPTH_SCALE = 1000.0
+#: fx = fy = 585, principal point (320, 240): the calibration used for 7-Scenes' 640x480 frames (as in
+#: Shotton et al. 2013's scene coordinate regression and its followers).
+SEVEN_SCENES_INTRINSICS = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
 _SPLIT_FILES = {"train": ("TrainSplit.txt", "train_split.txt"), "test": ("TestSplit.txt", "test_split.txt")}
 
 
@@ -91,14 +97,34 @@ def _read_pose(path):
     return T
 
 
-def read_sequence(folder, name, stats):
-    """One ``seq-XX`` folder as a Sequence (frames sorted by number)."""
+def read_sequence(folder, name, stats, intrinsics=None):
+    """One ``seq-XX`` folder as a Sequence (frames sorted by number), with its depth images where every frame
+    has one (``frame-XXXXXX.depth.png``)."""
     images = sorted(Path(folder).glob("frame-*.color.*"), key=natural_key)
     if not images:
         raise FileFormatError(f"{folder}: no frame-XXXXXX.color.png images")
     frame_numbers = [int(re.search(r"frame-(\d+)", p.name).group(1)) for p in images]
     poses = np.stack([_read_pose(p.with_name(p.name.split(".")[0] + ".pose.txt")) for p in images])
-    return Sequence(name, np.asarray(frame_numbers, float) / FPS, poses, images, stats)
+    depths = [p.with_name(p.name.split(".")[0] + ".depth.png") for p in images]
+    reader = (lambda i: read_depth_png(depths[i], DEPTH_SCALE)) if all(p.is_file() for p in depths) else None
+    return Sequence(name, np.asarray(frame_numbers, float) / FPS, poses, images, stats,
+                    intrinsics=intrinsics, _depth_reader=reader)  # fmt: skip
+
+
+def scene_intrinsics(root):
+    """The pinhole matrix (3, 3, OpenCV's convention) of a scene folder's images: a synthetic scene's own
+    (``scene.json``), else the calibration the 7-Scenes literature uses for its 640x480 frames
+    (:data:`SEVEN_SCENES_INTRINSICS`; the dataset's depth is not registered to its colour images, so depth
+    read at a colour pixel is off by the offset between the two cameras)."""
+    info = Path(root) / "scene.json"
+    if info.is_file():
+        try:
+            K = np.array(json.loads(info.read_text())["intrinsics_opencv"], dtype=float)
+        except (ValueError, KeyError, TypeError):
+            K = None
+        if K is not None and K.shape == (3, 3) and np.isfinite(K).all():
+            return K
+    return SEVEN_SCENES_INTRINSICS.copy()
 
 
 def open_seven_scenes(root, split=None):
@@ -120,4 +146,5 @@ def open_seven_scenes(root, split=None):
             raise FileFormatError(
                 f"{split_file}: lists sequence{missing[0]}, but {root}/seq-{missing[0]:02d} is missing"
             )
-    return [read_sequence(available[n], f"{root.name}/seq-{n:02d}", stats) for n in numbers]
+    K = scene_intrinsics(root)
+    return [read_sequence(available[n], f"{root.name}/seq-{n:02d}", stats, K) for n in numbers]

@@ -307,7 +307,8 @@ def write_dataset(
     progress: bool = True,
     overwrite: bool = False,
 ) -> Path:
-    """Render sequences into the 7-Scenes layout (``seq-XX/frame-XXXXXX.color.png`` and ``.pose.txt``).
+    """Render sequences into the 7-Scenes layout (``seq-XX/frame-XXXXXX.color.png``, ``.pose.txt`` and the
+    exact depth as ``.depth.png``: uint16 millimetres, 65535 where unknown).
 
     Parameters
     ----------
@@ -344,6 +345,7 @@ def write_dataset(
     info = {"scene_seed": scene.seed, "trajectory_seed": seed, "size": [width, height], "fps": 30.0}
     info["dataset_from_scene"] = DATASET_FROM_SCENE.tolist()
     info["intrinsics"] = Scene.intrinsics(width, height).tolist()
+    info["intrinsics_opencv"] = Scene.opencv_intrinsics(width, height).tolist()
     (out / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
     bar = tqdm(total=frames * sequences, desc="rendering", unit="frame", disable=not progress)
     for n in range(1, sequences + 1):
@@ -356,6 +358,7 @@ def write_dataset(
         for k, (T, image) in enumerate(zip(poses, images, strict=True)):
             cv2.imwrite(str(folder / f"frame-{k:06d}.color.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
             np.savetxt(folder / f"frame-{k:06d}.pose.txt", DATASET_FROM_SCENE @ T, fmt="%.10f")
+            cv2.imwrite(str(folder / f"frame-{k:06d}.depth.png"), depth_millimetres(scene.depth(T, width, height)))
             bar.update()
         folder.rename(out / f"seq-{n:02d}")
     bar.close()
@@ -367,8 +370,18 @@ def write_dataset(
 
 
 #: Bytes a rendered frame takes on disk at most, per pixel (a PNG of the textured room compresses to
-#: about 1 byte a pixel; 3 is an uncompressed one) and for its pose file.
-DISK_PER_PIXEL, DISK_PER_FRAME = 3, 256
+#: about 1 byte a pixel; 3 is an uncompressed one, and 2 more its depth) and for its pose file.
+DISK_PER_PIXEL, DISK_PER_FRAME = 5, 256
+#: 7-Scenes' depth images: uint16 millimetres, this value where the depth is unknown.
+DEPTH_UNKNOWN = 65535
+
+
+def depth_millimetres(depth: np.ndarray) -> np.ndarray:
+    """z-depth (m) as a 7-Scenes depth image: uint16 millimetres, DEPTH_UNKNOWN where unknown or beyond."""
+    mm = np.round(np.nan_to_num(depth, nan=0.0) * 1000.0)
+    return np.where((mm > 0) & (mm < DEPTH_UNKNOWN), mm, DEPTH_UNKNOWN).astype(np.uint16)
+
+
 #: Bytes of memory a frame of a sequence's trajectory takes while it is made (poses and their steps).
 MEMORY_PER_FRAME = 4096
 
@@ -399,7 +412,8 @@ def _ours(entry):
         return True
     if not (entry.is_dir() and re.fullmatch(r"\.?seq-\d+(\.partial)?", entry.name)):
         return False
-    return all(f.is_file() and re.fullmatch(r"frame-\d{6}\.(color\.png|pose\.txt)", f.name) for f in entry.iterdir())
+    frames = r"frame-\d{6}\.(color\.png|pose\.txt|depth\.png)"
+    return all(f.is_file() and re.fullmatch(frames, f.name) for f in entry.iterdir())
 
 
 def _prepare_folder(out, overwrite):
