@@ -1,7 +1,7 @@
 """Learned noise (noise="adaptive") against the oracle, on real paths and on the demo scene.
 
 Run: python benchmarks/adaptive.py [--data ../shared/data/trajectories] [--quick]
-     [--part accuracy|baseline|cost|demo]
+     [--part accuracy|baseline|cost|demo|short]
 
 Accuracy, on real ground-truth paths (TUM fr1/xyz handheld, EuRoC V1_02 drone) with simulated networks
 whose per-frame variances vary (heteroscedastic: sigma exp(0.3 z), 2 % gross APR errors) and are
@@ -22,6 +22,10 @@ adaptive filter to beat, on the same cases: the EKF stepped with the APR block f
 estimate ran away, q to 1000 and a to 0 within 500 frames.)
 
 Cost: the adaptive filter and smoother against the fixed ones on the same sequence (same run).
+
+Short inputs: the first 20, 30, 60 and 120 frames of the real paths, simulated networks with honest
+heteroscedastic variances (three seeds): the adaptive smoother's mean NEES against the fixed one's, and
+the learned factors (a few frames cannot identify a factor: they must stay near the networks' own).
 
 Demo scene: the shipped models on fresh trajectories of the demo room (seeds never used for a choice):
 the default filter and smoother against the APR alone, and the mean NEES of each (the APR's with its
@@ -301,11 +305,32 @@ def _sharper_rpr(p, s):
     return dataclasses.replace(p, rpr_pose=true + s * (p.rpr_pose - true), rpr_log_var=p.rpr_log_var + 2 * np.log(s))
 
 
+SHORT_FRAMES = (20, 30, 60, 120)
+
+
+def short(data, quick):
+    print("\n## Short inputs (honest heteroscedastic variances)\n")
+    print("| path | frames | NEES smoother fixed | NEES smoother adaptive | ratio | learned APR, RPR factors (t, r) |")
+    print("|---|---:|---:|---:|---:|---|")
+    for name, t, T, apr, rpr in real_paths(data, quick):
+        for n in SHORT_FRAMES:
+            fixed, adaptive, factors = [], [], []
+            for seed in SEEDS[:1] if quick else SEEDS:
+                p = _simulated(t[:n], T[:n], apr, rpr, 0.3, 0.0, 0.0, seed)
+                fixed.append(_nees(smooth_sequence(p, noise="fixed"), T[:n]))
+                learned = smooth_sequence(p)
+                adaptive.append(_nees(learned, T[:n]))
+                factors += [*learned.noise.apr, *learned.noise.rpr]
+            ratio = np.mean(adaptive) / np.mean(fixed)
+            print(f"| {name} | {n} | {np.mean(fixed):.1f} | {np.mean(adaptive):.1f} | {ratio:.2f} | "
+                  f"x{min(factors):.3g} to x{max(factors):.3g} |")  # fmt: skip
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder with the shared trajectories")
     parser.add_argument("--quick", action="store_true", help="one seed, shorter paths, three demo seeds")
-    parts = ("accuracy", "baseline", "cost", "demo")
+    parts = ("accuracy", "baseline", "cost", "demo", "short")
     parser.add_argument("--part", choices=parts, action="append", help="only these parts")
     args = parser.parse_args()
     parts = args.part or parts
@@ -317,6 +342,8 @@ def main():
         cost(args.data)
     if "demo" in parts:
         demo(args.quick)
+    if "short" in parts:
+        short(args.data, args.quick)
 
 
 if __name__ == "__main__":

@@ -197,3 +197,25 @@ def test_unrecognized_inputs(tmp_path):
     (tmp_path / "notes.txt").write_text("x")
     with pytest.raises(FileFormatError, match="must be a video"):
         open_dataset(tmp_path / "notes.txt")
+
+
+def test_tum_rgbd_depth_is_associated_and_scaled_with_the_freiburg_intrinsics(tmp_path):
+    import cv2
+
+    from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
+
+    root = tmp_path / "rgbd_dataset_freiburg1_room"
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    scene = Scene.demo()
+    t, poses = scene_trajectory(scene, 4, 3)
+    for k, image in enumerate(render_sequence(scene, poses, 32, 24)):
+        cv2.imwrite(str(root / "rgb" / f"{k}.png"), image[..., ::-1])
+        cv2.imwrite(str(root / "depth" / f"{k}.png"), np.round(scene.depth(poses[k], 32, 24) * 5000).astype(np.uint16))
+    (root / "rgb.txt").write_text("".join(f"{t[k]:.6f} rgb/{k}.png\n" for k in range(4)))
+    (root / "depth.txt").write_text("".join(f"{t[k] + 0.004:.6f} depth/{k}.png\n" for k in (3, 0, 2, 1)))
+    sequence = open_dataset(root)[0]
+    assert sequence.has_depth and sequence.intrinsics[0, 0] == 517.3
+    assert np.allclose(sequence.read_depth(2), scene.depth(poses[2], 32, 24), atol=2e-4)  # 1/5000 m steps
+    (root / "depth.txt").write_text(f"{t[0]:.6f} depth/0.png\n")  # most frames without depth: none
+    assert not open_dataset(root)[0].has_depth

@@ -339,3 +339,17 @@ def test_a_sequence_whose_only_apr_is_its_last_frame_learns_quietly():
     for trajectory in (filtered, smoothed):
         assert np.isfinite(trajectory.poses).all() and np.isfinite(trajectory.covs).all()
         assert np.allclose(trajectory.poses[-1], se3.from_pose_vector(p.apr_pose[-1]))  # back-filled from it
+
+
+def test_a_few_frames_learn_nothing_and_take_the_variances_as_given():
+    """On 30 frames the variogram cannot tell persistent APR errors from white ones: the factors stay the
+    fallback ones, taken as given (the fixed filter's estimates), never the extremes EM alone finds."""
+    t, T = handheld_trajectory(30, seed=81)
+    p = simulate_predictions(t, T, seed=82, apr_correlation=0.99)
+    learned = smooth_sequence(p)
+    assert learned.noise.apr == (1.0, 1.0) and learned.noise.rpr == (1.0, 1.0) and learned.noise.identified
+    assert np.isnan(learned.noise.apr_correlation).all()
+    fixed = smooth_sequence(p, noise="fixed")
+    assert np.allclose(learned.poses, fixed.poses, atol=1e-12) and np.allclose(learned.covs, fixed.covs, atol=1e-15)
+    longer = smooth_sequence(simulate_predictions(*handheld_trajectory(200, seed=83), seed=84))
+    assert np.isfinite(longer.noise.apr_correlation).all()  # with frames enough the variogram runs

@@ -17,6 +17,7 @@ from .datasets import open_dataset
 from .datasets.seven_scenes import is_seven_scenes
 from .errors import FileFormatError, InputError, VkfposError
 from .metrics import calibration_summary, nees, nis_summary
+from .noise import MIN_LEARNING_FRAMES
 from .predictions import load_predictions
 from .trajectory import Trajectory
 from .trajectory_io import associate, detect_format, read_trajectory
@@ -186,7 +187,10 @@ def consistency_lines(
             f"{q[1]:.3g} rad^2/s^3), APR x({a[0]:.3g}, {a[1]:.3g}) (translation, rotation)"
         )
         noise = None
-    if noise is not None and noise.identified:
+    if noise is not None and np.isnan(noise.apr_correlation).all():
+        lines.append(f"{label}: {len(trajectory)} frames are too few to learn the noise from (it needs "
+                     f"{MIN_LEARNING_FRAMES} with an APR): the networks' variances are taken as given")  # fmt: skip
+    elif noise is not None and noise.identified:
         a, q = noise.apr, noise.rpr
         line = f"{label}: learned noise factors APR x({a[0]:.3g}, {a[1]:.3g}), RPR x({q[0]:.3g}, {q[1]:.3g})"
         if max(noise.apr_correlation) > 0.2:

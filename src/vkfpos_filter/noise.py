@@ -67,9 +67,12 @@ __all__ = [
     "DEFAULT_EM_ITERATIONS",
     "EM_TOL",
     "PRIOR_SPREAD",
+    "MIN_LEARNING_FRAMES",
     "map_log_factors",
 ]
 
+#: Fewest frames with an APR a sequence needs before anything is learned (learn_scales).
+MIN_LEARNING_FRAMES = 40
 #: At most this many EM iterations.
 DEFAULT_EM_ITERATIONS = 80
 #: EM stops when no factor changes by more than this fraction.
@@ -103,7 +106,8 @@ class NoiseScales(NamedTuple):
         The AR(1) coefficients (translation, rotation) found in the APR's errors (0: white).
     identified : bool
         False where the errors persist beyond what the predictions resolve and the factors are the
-        fallback ones (:func:`learn_scales`).
+        fallback ones (:func:`learn_scales`). Where the frames were too few to learn anything,
+        ``apr_correlation`` is NaN and the factors are the fallback ones, taken as given.
     """
 
     apr: tuple
@@ -367,7 +371,13 @@ def learn_scales(
     does not resolve the persistence (errors that persist over more frames than the RPR chain holds, as with
     networks whose errors follow the scene rather than the image noise), nothing can be learned without
     ground truth: ``fallback`` is returned, marked ``identified=False`` (the filter and the smoother then
-    report :func:`persistent_covariance`).
+    report :func:`vkfpos_filter.persistence.persistent_covariance`). Where a sequence has fewer than
+    ``MIN_LEARNING_FRAMES`` frames with an APR, too few for the variogram to tell persistent errors from
+    white ones (its lags up to 8 need ``MIN_PAIRS`` frame pairs each), nothing is learned either:
+    ``fallback`` is returned as it is, the networks' variances taken as given (the fixed filter), with
+    ``apr_correlation`` NaN. On 20-30 frames of the demo
+    networks EM alone learned factors of 1/2000 and NEES of 15000-25000: a few frames cannot identify a
+    factor.
 
     Parameters
     ----------
@@ -389,6 +399,9 @@ def learn_scales(
     phi = tuple(map(float, correlation.phi))
     apr_fixed = None
     apr_fallback, rpr_fallback = (variance_scale(f)[[0, 3]] for f in fallback)
+    if valid.sum(axis=1).min() < MIN_LEARNING_FRAMES:  # too few frames: nothing can be told
+        nothing = (float("nan"), float("nan"))
+        return NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)), 0, nothing, True)
     if max(phi) > CORRELATION_THRESHOLD:
         if not correlation.resolved:
             return NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)), 0, phi, False)
