@@ -52,6 +52,8 @@ __all__ = [
     "cv_predict",
     "cv_update",
     "cv_smooth",
+    "cv_step",
+    "cv_window_smoothed",
     "learn_motion_noise",
     "DEFAULT_ACCELERATION",
     "MotionNoise",
@@ -202,6 +204,60 @@ def cv_update(
     vel = np.where(ok[:, None], vel + delta[:, 6:], vel)  # v = v^- + delta_v
     cov = np.where(ok[:, None, None], posterior, cov)
     return x, vel, cov, nis, ok, loglik
+
+
+def cv_step(
+    state: tuple | None, Z: FloatArray, R: FloatArray, dt: float, acceleration: ArrayLike, threshold: float,
+    reinit_after: int | None, rejections: int,
+) -> tuple[tuple, tuple, float, bool, int]:  # fmt: skip
+    """One frame of :func:`cv_forward` for one sequence (a frame-by-frame loop's step).
+
+    Parameters
+    ----------
+    state : (x (1, 4, 4), vel (1, 6), cov (1, 12, 12)) or None
+        The filter after the frame before; None at the first frame (the vague start).
+    Z, R : ndarray of shape (1, 4, 4), (1, 6, 6)
+        The frame's APR pose and tangent covariance.
+    dt : float
+        Seconds since the frame before.
+    acceleration : (float, float)
+    threshold, reinit_after, rejections
+        The gate's NIS bound, the re-initialization count and the rejections so far.
+
+    Returns
+    -------
+    state : tuple
+        The filter after this frame.
+    row : tuple
+        (X, v, P, X^-, v^-, P^-, F, Q) of the frame, for :func:`cv_window_smoothed`.
+    nis : float
+    accepted : bool
+    rejections : int
+    """
+    if state is None:
+        x, vel, cov = Z.copy(), np.zeros((1, 6)), initial_covariance(1)
+        F, Q = np.eye(12)[None], np.zeros((1, 12, 12))
+    else:
+        x, vel, cov = state
+        x, cov, F, Q = cv_predict(x, vel, cov, np.array([dt]), np.asarray(acceleration, float)[None])
+    x_prior, v_prior, p_prior = x.copy(), vel.copy(), cov.copy()
+    x, vel, cov, nis, ok, _ = cv_update(x, vel, cov, Z, R, np.ones(1, bool), threshold)
+    rejections, reset = after_update(rejections, True, ok[0], reinit_after)
+    if reset:
+        x, vel = Z.copy(), np.zeros((1, 6))
+        cov = initial_covariance(1)
+        cov[:, :6, :6] = R
+    row = (x[0], vel[0], cov[0], x_prior[0], v_prior[0], p_prior[0], F[0], Q[0])
+    return (x, vel, cov), row, float(nis[0]), bool(ok[0]), int(rejections)
+
+
+def cv_window_smoothed(rows: list) -> tuple[FloatArray, FloatArray]:
+    """The smoothed pose (4, 4) and covariance (6, 6) of the first frame of a window of :func:`cv_step`
+    rows: the RTS smoother over the window alone (:func:`cv_smooth`)."""
+    X, v, P, X_prior, v_prior, P_prior, F, Q = (np.stack(a)[None] for a in zip(*rows, strict=True))
+    nothing = np.zeros((1, len(rows)))
+    Xs, _, Ps = cv_smooth(CVPass(X, v, P, nothing, nothing.astype(bool), np.zeros(1), X_prior, v_prior, P_prior, F, Q))
+    return Xs[0, 0], Ps[0, 0, :6, :6]
 
 
 def cv_smooth(forward: CVPass, growth_bound: float = 2.0) -> tuple[FloatArray, FloatArray, FloatArray]:

@@ -29,10 +29,10 @@ import numpy as np
 
 from . import _backends, _kernels, fusion
 from .adaptive import learned_motion, refit_frames, refit_scales
-from .constant_velocity import cv_predict, cv_smooth, cv_update
+from .constant_velocity import cv_step, cv_window_smoothed
 from .errors import InputError
 from .estimate import Estimate
-from .forward import CVPass, after_update, initial_covariance, rejections_at_end
+from .forward import after_update, rejections_at_end
 from .gaussian import column_factors
 from .inputs import apr_inputs, rescaled, resolve_options, run_forward, vector_inputs
 from .noise import scale_blocks
@@ -312,46 +312,27 @@ class Localizer:
                           np.nan)  # fmt: skip
         return estimate._replace(lagged=lagged)
 
-    def _with_smoothed_cv(self, estimate, k):
-        """The constant-velocity estimate with the smoothed one of frame k - lag (the window stacked)."""
-        if self.lag == 0 or k < self.lag:
-            return estimate
-        X, v, P, X_prior, v_prior, P_prior, F, Q = (np.stack(a)[None] for a in zip(*self._window, strict=True))
-        nothing = np.zeros((1, len(self._window)))
-        window = CVPass(X, v, P, nothing, nothing.astype(bool), np.zeros(1), X_prior, v_prior, P_prior, F, Q)
-        Xs, _, Ps = cv_smooth(window)
-        i = k - self.lag
-        lagged = Estimate(i, self._frames["timestamps"][i], Xs[0, 0], Ps[0, 0, :6, :6], estimate.accepted, np.nan)
-        return estimate._replace(lagged=lagged)
-
     # the constant-velocity prior for an APR alone
 
     def _cv_step(self, k):
         from ._kernels.lie import pose_inputs
 
         f = self._frames
-        apr_scale = self._scales[0]
         Z, R = pose_inputs(np.asarray(f["apr_pose"][k], float)[None, None],
-                           self._variances("apr", k, apr_scale)[None, None])  # fmt: skip
-        Z, R = Z[:, 0], R[:, 0]
-        if k == 0:
-            x, vel, cov = Z.copy(), np.zeros((1, 6)), initial_covariance(1)
-            F, Q = np.eye(12)[None], np.zeros((1, 12, 12))
-        else:
-            x, vel, cov = self._state
-            dt = np.array([f["timestamps"][k] - f["timestamps"][k - 1]])
-            x, cov, F, Q = cv_predict(x, vel, cov, dt, np.asarray(self._acceleration, float)[None])
-        x_prior, v_prior, p_prior = x.copy(), vel.copy(), cov.copy()
-        x, vel, cov, nis, ok, _ = cv_update(x, vel, cov, Z, R, np.ones(1, bool), self._threshold)
-        self._rejections, reset = after_update(self._rejections, True, ok[0], self.options.reinit_after)
-        if reset:
-            x, vel = Z.copy(), np.zeros((1, 6))
-            cov = initial_covariance(1)
-            cov[:, :6, :6] = R
-        self._state = (x, vel, cov)
-        self._window.append((x[0], vel[0], cov[0], x_prior[0], v_prior[0], p_prior[0], F[0], Q[0]))
-        estimate = Estimate(k, f["timestamps"][k], x[0].copy(), cov[0, :6, :6].copy(), bool(ok[0]), float(nis[0]))
-        return self._with_smoothed_cv(estimate, k)
+                           self._variances("apr", k, self._scales[0])[None, None])  # fmt: skip
+        dt = f["timestamps"][k] - f["timestamps"][k - 1] if k else 0.0
+        self._state, row, nis, ok, self._rejections = cv_step(
+            self._state, Z[:, 0], R[:, 0], dt, self._acceleration, self._threshold, self.options.reinit_after,
+            self._rejections,
+        )  # fmt: skip
+        self._window.append(row)
+        x, cov = self._state[0][0], self._state[2][0]
+        estimate = Estimate(k, f["timestamps"][k], x.copy(), cov[:6, :6].copy(), ok, nis)
+        if self.lag == 0 or k < self.lag:
+            return estimate
+        i = k - self.lag
+        Xs, Ps = cv_window_smoothed(list(self._window))
+        return estimate._replace(lagged=Estimate(i, f["timestamps"][i], Xs, Ps, ok, np.nan))
 
     # adaptive noise: the offline filter's causal refits
 
