@@ -300,3 +300,32 @@ def test_an_adaptive_warm_up_compiles_the_refit_kernels_too(demo, monkeypatch):
     monkeypatch.setattr(_backends, "_process", cold_process)
     Localizer(models, noise="adaptive").warm_up(sequence.read_image(0))
     assert used  # the refit's EM ran compiled: a live run's first refit has nothing left to compile
+
+
+@pytest.mark.parametrize("noise", ["fixed", "adaptive"])
+def test_a_geometric_localizer_equals_the_offline_filter_across_missing_steps(noise):
+    from vkfpos_filter.demo import demo_sequence
+
+    sequence = demo_sequence(90, 12)
+    localizer = Localizer(DEMO_MODELS, noise=noise, rpr="geometric", intrinsics=sequence.intrinsics)
+    poses = []
+    for k in range(len(sequence)):
+        image, depth = sequence.read_image(k), sequence.read_depth(k)
+        if k == 50:  # a blank view: geometry cannot answer for the steps into and out of it
+            image = np.full_like(image, 127)
+        poses.append(localizer.step(image, sequence.timestamps[k], depth).pose)
+    p = localizer.predictions()
+    assert list(np.flatnonzero(~p.rpr_valid)) == [49, 50]
+    offline = filter_sequence(p, noise=noise)
+    assert np.abs(np.stack(poses) - offline.poses).max() <= 1e-9
+
+
+def test_a_geometric_localizer_needs_intrinsics_and_depth():
+    with pytest.raises(InputError, match="intrinsics"):
+        Localizer(DEMO_MODELS, rpr="geometric")
+    with pytest.raises(InputError, match="'network', 'geometric' or 'none'"):
+        Localizer(DEMO_MODELS, rpr="flow")
+    localizer = Localizer(DEMO_MODELS, rpr="geometric", intrinsics=np.eye(3))
+    with pytest.raises(InputError, match="depth"):
+        localizer.step(np.zeros((96, 128, 3), np.uint8), 0.0)
+    assert len(localizer) == 0  # nothing was taken

@@ -242,13 +242,13 @@ def cv_step(
         x, cov, F, Q = cv_predict(x, vel, cov, np.array([dt]), np.asarray(acceleration, float)[None])
     x_prior, v_prior, p_prior = x.copy(), vel.copy(), cov.copy()
     x, vel, cov, nis, ok, _ = cv_update(x, vel, cov, Z, R, np.ones(1, bool), threshold)
-    rejections, reset = after_update(rejections, True, ok[0], reinit_after)
+    count, reset = after_update(rejections, True, ok[0], reinit_after)
     if reset:
         x, vel = Z.copy(), np.zeros((1, 6))
         cov = initial_covariance(1)
         cov[:, :6, :6] = R
     row = (x[0], vel[0], cov[0], x_prior[0], v_prior[0], p_prior[0], F[0], Q[0])
-    return (x, vel, cov), row, float(nis[0]), bool(ok[0]), int(rejections)
+    return (x, vel, cov), row, float(nis[0]), bool(ok[0]), int(count)
 
 
 def cv_window_smoothed(rows: list) -> tuple[FloatArray, FloatArray]:

@@ -110,17 +110,19 @@ def vector_inputs(
     batch: list[Predictions], apr_scale: float | tuple, rpr_scale: float | tuple
 ) -> tuple[Inputs, np.ndarray, Inputs]:
     """The APR's Inputs and valid (B, N) as :func:`apr_inputs`, and the RPR's Inputs, steps without a
-    relative pose bridged (:func:`bridged_motion`; the variances then per axis)."""
+    relative pose bridged (:func:`bridged_motion`, on the networks' variances before ``rpr_scale``; the
+    variances then per axis)."""
     apr, valid = apr_inputs(batch, apr_scale)
-    rpr = Inputs(_stack(p.rpr_pose for p in batch), _variances([p.log_var("rpr") for p in batch], rpr_scale))
     if all(p.all_rpr_valid for p in batch):
+        rpr = Inputs(_stack(p.rpr_pose for p in batch), _variances([p.log_var("rpr") for p in batch], rpr_scale))
         return apr, valid, rpr
+    rpr = Inputs(_stack(p.rpr_pose for p in batch), _variances([p.log_var("rpr") for p in batch], 1.0))
     var = np.repeat(rpr.var, 3, axis=-1) if rpr.var.shape[-1] == 2 else rpr.var
     pose = rpr.pose.copy()
     for b, p in enumerate(batch):
         if not p.all_rpr_valid:
             pose[b], var[b] = bridged_motion(rpr.pose[b], var[b], np.asarray(p.rpr_valid))
-    return apr, valid, Inputs(pose, var)
+    return apr, valid, Inputs(pose, var * column_factors(rpr_scale, 6))  # bridged on the networks' variances
 
 
 #: Per-axis variances (m^2, rad^2) of a step bridged before any relative pose was seen: vague, so that the

@@ -34,14 +34,15 @@ from .errors import InputError
 from .estimate import Estimate
 from .forward import after_update, rejections_at_end
 from .gaussian import column_factors
-from .inputs import apr_inputs, rescaled, resolve_options, run_forward, vector_inputs
+from .inputs import apr_inputs, bridged_motion, rescaled, resolve_options, run_forward, vector_inputs
 from .noise import scale_blocks
+from .odometry import rgbd_motion
 from .onnx_models import as_models
-from .predictions import PRIOR_LOG_VAR, Predictions
+from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
 from .preprocessing import Decoder, preprocess, same_preprocessing
 
 if TYPE_CHECKING:
-    from ._typing import PathLike
+    from ._typing import ArrayLike, PathLike
     from .onnx_models import Models
     from .options import FilterOptions
     from .trajectory import Trajectory
@@ -69,6 +70,21 @@ def check_lag(lag: object) -> None:
                          "of memory are available")  # fmt: skip
 
 
+def _rpr_source(models, rpr, intrinsics):
+    """The Localizer's ``rpr`` and ``intrinsics`` checked: (rpr, K or None)."""
+    rpr = rpr or ("network" if models.has_rpr else "none")
+    if rpr not in ("network", "geometric", "none"):
+        raise InputError(f"`rpr` must be 'network', 'geometric' or 'none', got {rpr!r}")
+    if rpr == "network" and not models.has_rpr:
+        raise InputError("`rpr` is 'network' but the models have no RPR (rpr or rpr_head): use 'geometric' or 'none'")
+    if rpr != "geometric":
+        return rpr, None
+    K = np.asarray(intrinsics, dtype=float) if intrinsics is not None else None
+    if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
+        raise InputError(f"rpr='geometric' needs `intrinsics`, a finite (3, 3) K, got {intrinsics!r}")
+    return rpr, K
+
+
 class Localizer:
     """Frame-by-frame localization with ONNX models (see the module notes).
 
@@ -87,13 +103,21 @@ class Localizer:
         step at the refit frame for it (0.26 s at frame 1280 where EM has work to do,
         ``benchmarks/online.py``). The frames in between are estimated with the factors before; from the
         one that takes it up the estimates equal the offline filter's again.
+    rpr : {"network", "geometric", "none"}, optional
+        Where the relative poses come from: the models' RPR (the default where they have one), the geometry
+        of each step's RGB-D pair (:func:`vkfpos_filter.odometry.rgbd_motion`: every :meth:`step` then takes
+        the frame's depth, and a step geometry cannot answer is bridged as the offline filter bridges it),
+        or none (the constant-velocity prior; the default for an APR alone).
+    intrinsics : array_like of shape (3, 3), optional
+        The camera's K (OpenCV's convention, undistorted images), for ``rpr="geometric"``.
     """
 
     def __init__(
         self, models: Models | PathLike, options: FilterOptions | None = None, *, lag: int = 0,
-        background_refits: bool = False, **changes,
+        background_refits: bool = False, rpr: str | None = None, intrinsics: ArrayLike | None = None, **changes,
     ) -> None:  # fmt: skip
         self.models = models = as_models(models)
+        self.rpr, self.intrinsics = _rpr_source(models, rpr, intrinsics)
         self.background_refits = bool(background_refits)
         self._worker = None  # the refit thread (a ThreadPoolExecutor), made at the first background refit
         self.options = resolve_options(options, changes)
@@ -106,7 +130,7 @@ class Localizer:
             import scipy.optimize  # noqa: F401  (the refits' fits: imported now, not at the first refit's frame)
         self._encoder = models.encoder if models.shared else None  # the models a step runs, and their decoders
         self._apr = models.apr_head if models.shared else models.apr
-        self._rpr = (models.rpr_head if models.shared else models.rpr) if models.has_rpr else None
+        self._rpr = (models.rpr_head if models.shared else models.rpr) if self.rpr == "network" else None
         self._decode_apr = Decoder(models.apr_spec)
         shared, full = ("feature", "feature_prev", "feature_curr"), ("image", "image_prev", "image_curr")
         self._inputs = shared if models.shared else full  # the APR's input, the RPR's two
@@ -119,11 +143,12 @@ class Localizer:
     def reset(self) -> None:
         """Forget every frame: the next ``step`` starts a new sequence."""
         self._frames: dict[str, list] = {key: [] for key in ("timestamps", "apr_pose", "apr_log_var", "rpr_pose",
-                                                              "rpr_log_var")}  # fmt: skip
+                                                              "rpr_log_var", "rpr_valid")}  # fmt: skip
         self._previous_code = None
+        self._previous_frame = None  # (image, depth) of the frame before, for the geometric RPR
         self._state = None
         self._window: deque[tuple] = deque(maxlen=self.lag + 1)  # the constant-velocity prior's
-        if self.models.has_rpr:
+        if self.rpr != "none":
             from ._kernels.ekf import step_scratch
 
             self._capacity = C = max(self.lag + 1, 2)  # frames kept, each twice (a mirrored ring)
@@ -149,7 +174,7 @@ class Localizer:
     def window(self) -> int:
         """Frames of filter state the fixed-lag smoother keeps (``lag + 1``, at least 2): bounded, whatever
         the sequence's length."""
-        return self._capacity if self._rpr is not None else self.lag + 1
+        return self._capacity if self.rpr != "none" else self.lag + 1
 
     def wait_for_refit(self, timeout: float | None = None) -> None:
         """Block until a background refit under way has finished (it is still taken up at the next step,
@@ -162,7 +187,7 @@ class Localizer:
         then compiles them)."""
         from ._kernels.decoding import decode_row_into
 
-        if self._rpr is not None:
+        if self.rpr != "none":
             from ._kernels.ekf import ekf_step_into
             from ._kernels.smoother import window_into
 
@@ -172,33 +197,37 @@ class Localizer:
 
         return _kernels.cold((pose_inputs, decode_row_into))
 
-    def warm_up(self, image: np.ndarray) -> None:
-        """Step ``image`` (RGB uint8, (H, W, 3)) as three frames and, with ``noise="adaptive"``, learn on them
-        as a refit does, on the compiled kernels; then forget them (:meth:`reset`). The kernels a step and a
-        refit run are compiled or loaded now (see :meth:`needs_compiling`), not at the first real frame or at
-        a refit in the middle of a live run."""
+    def warm_up(self, image: np.ndarray, depth: np.ndarray | None = None) -> None:
+        """Step ``image`` (RGB uint8, (H, W, 3); with ``depth`` for the geometric RPR) as three frames and, with
+        ``noise="adaptive"``, learn on them as a refit does, on the compiled kernels; then forget them
+        (:meth:`reset`). The kernels a step and a refit run are compiled or loaded now (see
+        :meth:`needs_compiling`), not at the first real frame or at a refit in the middle of a live run."""
         self.reset()
         for t in range(3):
-            self.step(image, float(t))
+            self.step(image, float(t), depth)
         if self.options.noise == "adaptive":
             self._learn(self._prefix(3), self._scales, self._noise, _backends.compiled_backend())
         self.reset()
 
-    def step(self, image: np.ndarray, timestamp: float) -> Estimate:
-        """Localize one RGB uint8 image (H, W, 3) taken at ``timestamp`` (s): the frame's :class:`Estimate`."""
+    def step(self, image: np.ndarray, timestamp: float, depth: np.ndarray | None = None) -> Estimate:
+        """Localize one RGB uint8 image (H, W, 3) taken at ``timestamp`` (s), with its z-depth (H, W) (m) for
+        ``rpr="geometric"``: the frame's :class:`Estimate`."""
         t = float(timestamp)
         times = self._frames["timestamps"]
         if not math.isfinite(t) or (times and t <= times[-1]):
             raise InputError(f"timestamp {t!r} must be finite and after the previous frame's {times[-1]!r}"
                              if times else f"timestamp {t!r} must be finite")  # fmt: skip
-        self._observe(image, t)
+        if self.rpr == "geometric" and (depth is None or np.shape(depth) != np.shape(image)[:2]):
+            raise InputError(f"with rpr='geometric' each step needs the frame's depth (H, W) of its image's size, "
+                             f"got {None if depth is None else np.shape(depth)}")  # fmt: skip
+        self._observe(image, t, depth)
         k = len(self) - 1
         if self._pending is not None and (self._pending.done() or k in self._refits[:1]):
             learned, self._pending = self._pending.result(), None  # (waits only if the next refit is due)
             self._adopt(learned)
         if k in self._refits[:1] and self.options.noise == "adaptive":
             self._refit(k)
-        return self._ekf_step(k) if self._rpr is not None else self._cv_step(k)
+        return self._ekf_step(k) if self.rpr != "none" else self._cv_step(k)
 
     def predictions(self) -> Predictions:
         """The frames seen so far as :class:`~vkfpos_filter.predictions.Predictions`."""
@@ -206,8 +235,10 @@ class Localizer:
         n = len(self)
         if n == 0:
             raise InputError("no frames yet")
-        rpr = f["rpr_pose"] if self.models.has_rpr else None
+        rpr = f["rpr_pose"] if self.rpr != "none" else None
+        geometric = self.rpr == "geometric" and n > 1
         return Predictions(
+            rpr_valid=np.array(f["rpr_valid"]) if geometric else None,
             timestamps=np.array(f["timestamps"]),
             apr_pose=np.array(f["apr_pose"]),
             apr_log_var=None if f["apr_log_var"][0] is None else np.array(f["apr_log_var"]),
@@ -222,7 +253,7 @@ class Localizer:
 
     # the networks
 
-    def _observe(self, image, t):
+    def _observe(self, image, t, depth):
         x = preprocess(image, self.models.image_spec)[None]
         code = self._encoder.run_checked({"image": x})[0] if self._encoder is not None else x
         apr = self._apr.run_checked({self._inputs[0]: code}, finite=False)  # the decoder checks
@@ -240,6 +271,14 @@ class Localizer:
                 f["rpr_pose"].append(rpose)
                 f["rpr_log_var"].append(rlog)
             self._previous_code = rpr_code
+        elif self.rpr == "geometric":
+            if self._previous_frame is not None:
+                motion = rgbd_motion(*self._previous_frame, image, self.intrinsics)
+                f["rpr_pose"].append(motion.pose if motion.valid else np.zeros(6))
+                f["rpr_log_var"].append(np.clip(np.log(np.diag(motion.cov)), *log_var_bounds(6)) if motion.valid
+                                        else np.zeros(6))  # fmt: skip
+                f["rpr_valid"].append(motion.valid)
+            self._previous_frame = (image, depth)
 
     def _log_var(self, network, k, scale):
         """Frame k's APR or step k's RPR log-variances (PRIOR_LOG_VAR for a model without) and the per-column
@@ -251,6 +290,17 @@ class Localizer:
             self._factors[network] = (scale, np.array(column_factors(scale, 2)), np.array(column_factors(scale, 6)))
         _, per_block, per_axis = self._factors[network]
         return log_var, (per_block if len(log_var) == 2 else per_axis)
+
+    def _motion(self, j):
+        """Step j's RPR as the compiled step takes it: (pose (6,), log-variances, factors on their variances);
+        a step without one bridged as :func:`vkfpos_filter.inputs.bridged_motion` bridges it offline."""
+        f = self._frames
+        if self.rpr != "geometric" or f["rpr_valid"][j]:
+            return (f["rpr_pose"][j], *self._log_var("rpr", j, self._scales[1]))
+        poses = np.array(f["rpr_pose"][: j + 1])
+        variances = np.exp(np.array(f["rpr_log_var"][: j + 1]))  # the networks' (per axis), as offline
+        pose, var = bridged_motion(poses, variances, np.array(f["rpr_valid"][: j + 1]))
+        return pose[j], np.log(var[j]), self._log_var("rpr", j, self._scales[1])[1]
 
     def _variances(self, network, k, scale):
         """Scaled variances of frame k's APR or step k's RPR (exp, then the per-column factors)."""
@@ -271,7 +321,7 @@ class Localizer:
             ok, nis = True, np.nan
         else:
             x_prev, p_prev = self._state
-            rpr = (f["rpr_pose"][k - 1], *self._log_var("rpr", k - 1, self._scales[1]))
+            rpr = self._motion(k - 1)
             ok, nis = ekf_step_into(
                 x_prev, p_prev, *rpr, *apr, self._threshold, self.options.iterations, x, p, x_prior, p_prior, F, Q,
                 *self._scratch,
@@ -357,12 +407,13 @@ class Localizer:
             p.timestamps[:k], p.apr_pose[:k], None if p.apr_log_var is None else p.apr_log_var[:k],
             None if p.rpr_pose is None else p.rpr_pose[: k - 1],
             None if p.rpr_log_var is None else p.rpr_log_var[: k - 1], source="Localizer",
+            rpr_valid=None if p.rpr_valid is None else p.rpr_valid[: k - 1],
         )  # fmt: skip
 
     def _learn(self, prefix, scales, previous, backend=None):
         """What a refit learns on ``prefix`` from the factors ``scales`` and the fit ``previous``: NoiseScales
         (with an RPR) or (MotionNoise, the APR's factors on top of the options')."""
-        if self.models.has_rpr:
+        if self.rpr != "none":
             apr, valid, rpr = vector_inputs([prefix], 1.0, 1.0)
             return refit_scales(apr, valid, rpr, self.options, backend or _backends.choose(), scales, previous)
         backend = backend or _backends.compiled_backend()
@@ -375,7 +426,7 @@ class Localizer:
         """Take up what a refit learned: re-filter every frame before this one with it, so that this frame
         continues from the state the offline filter has there."""
         p = self._prefix(len(self) - 1)
-        if self.models.has_rpr:
+        if self.rpr != "none":
             self._noise = learned
             self._scales = (learned.apr, learned.rpr)
             apr, valid, rpr = vector_inputs([p], 1.0, 1.0)
