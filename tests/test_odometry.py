@@ -113,3 +113,48 @@ def test_run_takes_the_geometric_rpr_from_a_dataset_with_depth(tmp_path, capsys)
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "depth" in err and "seq-01" in err
     assert not (tmp_path / "none.tum").exists()
+
+
+def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_path, capsys):
+    import cv2
+
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.datasets.synthetic import depth_millimetres
+    from vkfpos_filter.demo import DEMO_MODELS
+
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 8, 21)
+    (tmp_path / "images").mkdir()
+    (tmp_path / "depth").mkdir()
+    for k, image in enumerate(render_sequence(scene, poses, 128, 96)):
+        cv2.imwrite(str(tmp_path / "images" / f"{k:04d}.png"), image[..., ::-1])
+        cv2.imwrite(str(tmp_path / "depth" / f"{k:04d}.png"), depth_millimetres(scene.depth(poses[k], 128, 96)))
+    K = Scene.opencv_intrinsics(128, 96)
+    numbers = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
+    calibration = cv2.FileStorage(str(tmp_path / "camera.yaml"), cv2.FILE_STORAGE_WRITE)
+    calibration.write("camera_matrix", K)
+    calibration.write("distortion_coefficients", np.zeros(5))
+    calibration.release()
+    base = ["run", str(tmp_path / "images"), "--models", str(DEMO_MODELS), "--quiet", "--rpr", "geometric"]
+    for intrinsics in (numbers, str(tmp_path / "camera.yaml")):
+        out = tmp_path / "out.npz"
+        assert main([*base, "--depth", str(tmp_path / "depth"), "--intrinsics", intrinsics, "-o",
+                     str(tmp_path / "o.tum"), "--predictions", str(out)]) == 0  # fmt: skip
+        from vkfpos_filter.predictions import load_predictions
+
+        p = load_predictions(out)
+        true = se3.to_pose_vector(se3.inverse(poses[:-1]) @ poses[1:])
+        assert p.rpr_valid.all() and np.abs(p.rpr_pose[:, :3] - true[:, :3]).max() < 0.02
+    capsys.readouterr()
+    assert main([*base, "--intrinsics", numbers, "-o", str(tmp_path / "x.tum")]) == 1  # no depth
+    assert "depth" in capsys.readouterr().err
+    calibration = cv2.FileStorage(str(tmp_path / "distorted.yaml"), cv2.FILE_STORAGE_WRITE)
+    calibration.write("camera_matrix", K)
+    calibration.write("distortion_coefficients", np.array([0.1, 0.0, 0.0, 0.0, 0.0]))
+    calibration.release()
+    for bad, word in (("1,2,3", "fx,fy,cx,cy"), (str(tmp_path / "distorted.yaml"), "distortion")):
+        args = [*base, "--depth", str(tmp_path / "depth"), "--intrinsics", bad, "-o", str(tmp_path / "x.tum")]
+        assert main(args) == 1
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and word in err
+    assert not (tmp_path / "x.tum").exists()

@@ -35,6 +35,7 @@ take its per-axis diagonal.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 import cv2
@@ -49,8 +50,8 @@ if TYPE_CHECKING:
     from .datasets import Sequence
 
 __all__ = [
-    "PairMotion", "rgbd_motion", "geometric_rpr", "DEFAULT_DEPTH_NOISE", "MIN_INLIERS", "MAX_TRACK_ERROR",
-    "MIN_PIXEL_STD", "COVARIANCE_INFLATION",
+    "PairMotion", "rgbd_motion", "geometric_rpr", "read_intrinsics", "DEFAULT_DEPTH_NOISE", "MIN_INLIERS",
+    "MAX_TRACK_ERROR", "MIN_PIXEL_STD", "COVARIANCE_INFLATION",
 ]  # fmt: skip
 
 #: sigma_z = c z^2 (m) of the depth: a Kinect's is about 1.4e-3 z^2 (Khoshelham & Elberink 2012).
@@ -166,6 +167,42 @@ def _tangent_covariance(X, b, z, pixels, U, K, depth_noise):
     S = s2 * np.eye(2) + depth_var[:, None, None] * g[:, :, None] * g[:, None, :]
     information = np.einsum("kai,kab,kbj->ij", J, np.linalg.inv(S), J)  # sum J^T S^-1 J
     return COVARIANCE_INFLATION * np.linalg.inv(information)
+
+
+def read_intrinsics(value: str) -> np.ndarray:
+    """K (3, 3) from ``fx,fy,cx,cy`` or an OpenCV calibration file (YAML or XML with ``camera_matrix`` or
+    ``K``). Distortion coefficients other than zero are refused: the geometric RPR takes undistorted images.
+
+    Raises
+    ------
+    InputError
+        Naming the value or the file and what was expected.
+    """
+    parts = value.split(",")
+    if len(parts) == 4:
+        try:
+            fx, fy, cx, cy = (float(x) for x in parts)
+        except ValueError as error:
+            raise InputError(f"--intrinsics {value!r}: expected four numbers fx,fy,cx,cy ({error})") from error
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    else:
+        storage = cv2.FileStorage(value, cv2.FILE_STORAGE_READ) if Path(value).is_file() else None
+        if storage is None or not storage.isOpened():
+            raise InputError(f"--intrinsics {value!r}: expected fx,fy,cx,cy or an OpenCV calibration file")
+        node = next((storage.getNode(n) for n in ("camera_matrix", "K") if not storage.getNode(n).empty()), None)
+        matrix = None if node is None else node.mat()
+        distortion = next((storage.getNode(n).mat() for n in ("distortion_coefficients", "D", "dist_coeffs")
+                           if not storage.getNode(n).empty()), None)  # fmt: skip
+        storage.release()
+        if matrix is None or np.shape(matrix) != (3, 3):
+            raise InputError(f"{value}: no 3x3 camera_matrix (or K) in the calibration file")
+        if distortion is not None and np.any(np.asarray(distortion) != 0):
+            raise InputError(f"{value}: distortion coefficients other than zero; the geometric RPR takes "
+                             "undistorted images (undistort them first, e.g. cv2.undistort)")  # fmt: skip
+        K = np.asarray(matrix, dtype=float)
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
+        raise InputError(f"--intrinsics {value!r}: the focal lengths must be positive and finite")
+    return K
 
 
 def rgbd_motion(

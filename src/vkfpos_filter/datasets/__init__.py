@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 from .._files import as_path
 from ..errors import FileFormatError, InputError
-from ._sequence import ImageReadError, Sequence, read_rgb
+from ._sequence import ImageReadError, Sequence, natural_key, read_rgb
 from .cambridge import is_cambridge, open_cambridge
 from .generic import VIDEO_SUFFIXES, is_image_folder, open_image_folder, open_video
 from .seven_scenes import is_seven_scenes, open_seven_scenes
@@ -21,7 +21,7 @@ from .tum_rgbd import is_tum_rgbd, open_tum_rgbd
 if TYPE_CHECKING:
     from .._typing import PathLike
 
-__all__ = ["open_dataset", "Sequence", "ImageReadError", "read_rgb", "LAYOUTS"]
+__all__ = ["open_dataset", "Sequence", "ImageReadError", "read_rgb", "natural_key", "LAYOUTS"]
 
 LAYOUTS = ("7scenes", "cambridge", "tum", "images", "video")
 

@@ -1,5 +1,6 @@
 """The Sequence: timestamped frames with optional poses and lazy image access."""
 
+import dataclasses
 import logging
 import re
 from dataclasses import dataclass, field
@@ -125,6 +126,14 @@ class Sequence:
 
     def __len__(self):
         return len(self.timestamps)
+
+    def with_depth(self, paths: list, scale: float = 1000.0) -> "Sequence":
+        """A copy whose frames read their depth from 16-bit PNG ``paths`` (one a frame; :func:`read_depth_png`
+        with ``scale``)."""
+        if len(paths) != len(self):
+            raise FileFormatError(f"{self.name}: {len(paths)} depth images for {len(self)} frames")
+        chosen = list(paths)
+        return dataclasses.replace(self, _depth_reader=lambda i: read_depth_png(chosen[i], scale))
 
     @property
     def has_depth(self):

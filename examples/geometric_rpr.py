@@ -1,0 +1,42 @@
+"""Your APR with relative poses from geometry: RGB-D frames to a filtered trajectory.
+
+Renders a short RGB-D sequence of the demo room (images, exact depth, intrinsics), runs the shipped APR
+on it, takes the relative poses from two-view geometry (vkfpos_filter.odometry) instead of a network, and
+filters: the same as ``vkfpos run DATA --models DIR --rpr geometric``. A live loop would call
+``Localizer(models, rpr="geometric", intrinsics=K).step(rgb, t, depth)`` frame by frame.
+Run: python examples/geometric_rpr.py [OUT_DIR]
+"""
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from vkfpos_filter import filter_sequence, load_models, predict, single_shot
+from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.metrics import translation_errors
+from vkfpos_filter.odometry import geometric_rpr, rgbd_motion
+from vkfpos_filter.predictions import save_predictions
+
+
+def main(out_dir="vkfpos-example"):
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sequence = demo_sequence(120, seed=31)  # any Sequence with depth and intrinsics (7-Scenes, TUM RGB-D, ...)
+    motion = rgbd_motion(sequence.read_image(0), sequence.read_depth(0), sequence.read_image(1), sequence.intrinsics)
+    print(f"frame 0 -> 1: {motion.inliers} inliers, translation sigma {motion.cov.diagonal()[:3] ** 0.5} m")
+
+    apr_only = predict(sequence, load_models(DEMO_MODELS), progress=False)  # your network's predictions
+    pose, log_var, valid = geometric_rpr(sequence, progress=False)
+    fused = dataclasses.replace(apr_only, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid)
+    save_predictions(out / "geometric.npz", fused)
+
+    for name, trajectory in (("APR alone", single_shot(fused)), ("EKF, geometric RPR", filter_sequence(fused))):
+        error = np.median(translation_errors(trajectory.poses, sequence.poses))  # every frame has an APR here
+        print(f"{name}: median translation error {error:.3f} m")
+    print(f"{int((~valid).sum())} of {len(valid)} steps missing (bridged); wrote {out / 'geometric.npz'}")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
