@@ -158,3 +158,27 @@ def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_pa
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and word in err
     assert not (tmp_path / "x.tum").exists()
+
+
+def test_the_odometry_verb_joins_geometric_motions_to_an_apr_file(tmp_path, capsys):
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.datasets.synthetic import write_dataset
+    from vkfpos_filter.demo import DEMO_MODELS
+    from vkfpos_filter.predictions import load_predictions
+
+    data = write_dataset(tmp_path / "data", frames=10, sequences=1, size=(128, 96), progress=False)
+    assert main(["run", str(data), "--models", str(DEMO_MODELS), "--rpr", "none", "--quiet", "-o",
+                 str(tmp_path / "apr.tum"), "--predictions", str(tmp_path / "apr.npz")]) == 0  # fmt: skip
+    sequence = data / "seq-01"
+    assert main(["odometry", str(sequence), "--apr", str(tmp_path / "apr.npz"), "-o", str(tmp_path / "j.npz"),
+                 "--quiet"]) == 0  # fmt: skip
+    joined, apr = load_predictions(tmp_path / "j.npz"), load_predictions(tmp_path / "apr.npz")
+    assert np.array_equal(joined.apr_pose, apr.apr_pose) and joined.rpr_valid.all() and joined.rpr_pose.shape == (9, 6)
+    assert main(["filter", str(tmp_path / "j.npz"), "-o", str(tmp_path / "ekf.tum")]) == 0
+    capsys.readouterr()
+    short = tmp_path / "short"
+    write_dataset(short, frames=6, sequences=1, size=(128, 96), progress=False)
+    assert main(["odometry", str(short / "seq-01"), "--apr", str(tmp_path / "apr.npz"), "-o",
+                 str(tmp_path / "bad.npz")]) == 1  # fmt: skip
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "same frames" in err and not (tmp_path / "bad.npz").exists()

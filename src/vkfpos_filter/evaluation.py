@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -13,8 +12,7 @@ from . import __version__, metrics, se3
 from ._files import as_path, atomic_savez, npz_array, open_npz, write_json
 from .adaptive import FIRST_REFIT
 from .constant_velocity import MotionNoise
-from .datasets import open_dataset
-from .datasets.seven_scenes import is_seven_scenes
+from .datasets import open_sequence
 from .errors import FileFormatError, InputError, VkfposError
 from .metrics import calibration_summary, nees, nis_summary
 from .noise import MIN_LEARNING_FRAMES
@@ -380,14 +378,7 @@ def read_reference(path: PathLike, format: str | None = None, *, times: PathLike
 
 
 def _dataset_reference(path):
-    if re.fullmatch(r"seq-\d+", path.name) and is_seven_scenes(path.parent):
-        sequences = [s for s in open_dataset(path.parent) if s.name.endswith("/" + path.name)]
-    else:
-        sequences = open_dataset(path)
-    if len(sequences) > 1:
-        names = ", ".join(s.name for s in sequences[:4]) + (", ..." if len(sequences) > 4 else "")
-        raise FileFormatError(f"{path}: holds {len(sequences)} sequences ({names}); give the folder of one")
-    (sequence,) = sequences
+    sequence = open_sequence(path)
     if sequence.poses is None:
         raise FileFormatError(f"{path}: the sequence {sequence.name} has no poses to serve as ground truth")
     return Trajectory(np.asarray(sequence.timestamps, float), sequence.poses)

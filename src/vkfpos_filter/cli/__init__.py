@@ -14,7 +14,20 @@ from .. import __version__
 from ..errors import VkfposError
 
 #: The verbs, in the order `vkfpos --help` lists them (module names under vkfpos_filter.cli).
-VERBS = ("demo", "filter", "calibrate", "eval", "plot", "compare", "synth", "run", "inspect", "annotate", "quantize")
+VERBS = (
+    "demo",
+    "filter",
+    "calibrate",
+    "eval",
+    "plot",
+    "compare",
+    "synth",
+    "run",
+    "odometry",
+    "inspect",
+    "annotate",
+    "quantize",
+)
 
 
 def build_parser():

@@ -1,7 +1,10 @@
 """Pieces shared by the verbs: common options, tables, JSON output."""
 
+import dataclasses
 import math
+from pathlib import Path
 
+from ..errors import InputError
 from ..options import ESTIMATORS, NOISE_MODES, FilterOptions
 
 
@@ -102,3 +105,47 @@ def announce_compilation():
               flush=True)  # fmt: skip
 
     _backends.ANNOUNCE = announce
+
+
+def add_camera_options(parser):
+    """--intrinsics, --depth and --depth-scale: what the geometric RPR needs of an image folder or a video."""
+    parser.add_argument(
+        "--intrinsics",
+        metavar="FX,FY,CX,CY|FILE",
+        help="the camera's pinhole intrinsics (pixels), or an OpenCV calibration file, for --rpr geometric on "
+        "an image folder or a video (or to replace a dataset's)",
+    )
+    parser.add_argument(
+        "--depth",
+        metavar="DIR",
+        help="an image folder's depth images (16-bit PNG, one a frame, matched by name or else in order), for "
+        "--rpr geometric",
+    )
+    parser.add_argument(
+        "--depth-scale", type=float, default=1000.0, metavar="S",
+        help="depth image values per metre (default 1000: millimetres; TUM RGB-D's are 5000)",
+    )  # fmt: skip
+
+
+def with_camera(args, sequences):
+    """The sequences with --intrinsics and --depth applied (checked before any work)."""
+    if args.intrinsics is not None:
+        from ..odometry import read_intrinsics
+
+        K = read_intrinsics(args.intrinsics)
+        sequences = [dataclasses.replace(s, intrinsics=K) for s in sequences]
+    if args.depth is None:
+        return sequences
+    if not (math.isfinite(args.depth_scale) and args.depth_scale > 0):
+        raise InputError(f"--depth-scale must be positive and finite, got {args.depth_scale}")
+    folder = Path(args.depth)
+    if not folder.is_dir() or len(sequences) != 1 or sequences[0].image_paths is None:
+        raise InputError(f"--depth {folder}: expected the folder of an image folder's depth images")
+    (sequence,) = sequences
+    by_name = {p.name: p for p in folder.iterdir() if p.suffix.lower() == ".png"}
+    paths = [by_name.get(p.name) for p in sequence.image_paths]
+    if None in paths:
+        from ..datasets import natural_key
+
+        paths = sorted(by_name.values(), key=natural_key)
+    return [sequence.with_depth(paths, args.depth_scale)]

@@ -1,13 +1,12 @@
 """`vkfpos run`: images to trajectories with ONNX models."""
 
 import dataclasses
-import math
 import re
 from pathlib import Path
 
 from .._files import check_outputs, derived_path
 from ..errors import InputError, VkfposError
-from ._common import add_filter_options, announce_compilation, filter_options
+from ._common import add_camera_options, add_filter_options, announce_compilation, filter_options, with_camera
 
 
 def add_parser(subparsers):
@@ -40,22 +39,7 @@ def add_parser(subparsers):
         "--mode", choices=("single", "filter", "smooth"), default="filter", help="what -o gets (default filter)"
     )
     parser.add_argument("--predictions", metavar="PRED.npz", help="also write the predictions file")
-    parser.add_argument(
-        "--intrinsics",
-        metavar="FX,FY,CX,CY|FILE",
-        help="the camera's pinhole intrinsics (pixels), or an OpenCV calibration file, for --rpr geometric on "
-        "an image folder or a video (or to replace a dataset's)",
-    )
-    parser.add_argument(
-        "--depth",
-        metavar="DIR",
-        help="an image folder's depth images (16-bit PNG, one a frame, matched by name or else in order), for "
-        "--rpr geometric",
-    )
-    parser.add_argument(
-        "--depth-scale", type=float, default=1000.0, metavar="S",
-        help="depth image values per metre (default 1000: millimetres; TUM RGB-D's are 5000)",
-    )  # fmt: skip
+    add_camera_options(parser)
     parser.add_argument(
         "--rpr",
         choices=RPR_SOURCES,
@@ -80,30 +64,6 @@ def add_parser(subparsers):
 
 #: Where `run` takes the relative poses from (--rpr).
 RPR_SOURCES = ("network", "geometric", "none")
-
-
-def _with_camera(args, sequences):
-    """The sequences with --intrinsics and --depth applied (checked before any work)."""
-    if args.intrinsics is not None:
-        from ..odometry import read_intrinsics
-
-        K = read_intrinsics(args.intrinsics)
-        sequences = [dataclasses.replace(s, intrinsics=K) for s in sequences]
-    if args.depth is None:
-        return sequences
-    if not (math.isfinite(args.depth_scale) and args.depth_scale > 0):
-        raise InputError(f"--depth-scale must be positive and finite, got {args.depth_scale}")
-    folder = Path(args.depth)
-    if not folder.is_dir() or len(sequences) != 1 or sequences[0].image_paths is None:
-        raise InputError(f"--depth {folder}: expected the folder of an image folder's depth images")
-    (sequence,) = sequences
-    by_name = {p.name: p for p in folder.iterdir() if p.suffix.lower() == ".png"}
-    paths = [by_name.get(p.name) for p in sequence.image_paths]
-    if None in paths:
-        from ..datasets import natural_key
-
-        paths = sorted(by_name.values(), key=natural_key)
-    return [sequence.with_depth(paths, args.depth_scale)]
 
 
 def _rpr_source(args, models, sequences):
@@ -184,7 +144,7 @@ def _run_offline(args):
     intrinsics = args.intrinsics if args.intrinsics and Path(args.intrinsics).is_file() else None
     inputs = [("INPUT", args.input), ("--poses", args.poses), ("--models", args.models), ("--depth", args.depth)]
     check_outputs([*inputs, ("--intrinsics", intrinsics)], written)
-    sequences = _with_camera(args, sequences)
+    sequences = with_camera(args, sequences)
     source = _rpr_source(args, models, sequences)
     options = filter_options(args)
     announce_compilation()

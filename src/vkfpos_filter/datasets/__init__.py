@@ -7,6 +7,7 @@ T_wc in metres or None, ``image_paths`` and ``read_image(i)`` (RGB uint8).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,7 +22,7 @@ from .tum_rgbd import is_tum_rgbd, open_tum_rgbd
 if TYPE_CHECKING:
     from .._typing import PathLike
 
-__all__ = ["open_dataset", "Sequence", "ImageReadError", "read_rgb", "natural_key", "LAYOUTS"]
+__all__ = ["open_dataset", "open_sequence", "Sequence", "ImageReadError", "read_rgb", "natural_key", "LAYOUTS"]
 
 LAYOUTS = ("7scenes", "cambridge", "tum", "images", "video")
 
@@ -90,3 +91,22 @@ def open_dataset(
     if not sequences:
         raise FileFormatError(f"{path}: no sequences" + (f" in split {split!r}" if split else ""))
     return sequences
+
+
+def open_sequence(path: PathLike) -> Sequence:
+    """One sequence: of a dataset folder that holds one, or one ``seq-XX`` folder of a 7-Scenes scene.
+
+    Raises
+    ------
+    FileFormatError
+        Naming the folder where it holds several sequences.
+    """
+    path = as_path(path, "path")
+    if re.fullmatch(r"seq-\d+", path.name) and is_seven_scenes(path.parent):
+        sequences = [s for s in open_dataset(path.parent) if s.name.endswith("/" + path.name)]
+    else:
+        sequences = open_dataset(path)
+    if len(sequences) > 1:
+        names = ", ".join(s.name for s in sequences[:4]) + (", ..." if len(sequences) > 4 else "")
+        raise FileFormatError(f"{path}: holds {len(sequences)} sequences ({names}); give the folder of one")
+    return sequences[0]

@@ -1,0 +1,51 @@
+"""`vkfpos odometry`: relative poses from the geometry of RGB-D frames, joined to your APR's predictions."""
+
+from .._files import check_outputs
+from ..errors import InputError
+from ._common import add_camera_options, with_camera
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "odometry",
+        help="relative poses from RGB-D geometry, joined to a predictions file of your APR",
+        description="Compute each step's relative pose from the depth and images of INPUT (one RGB-D sequence: "
+        "7-Scenes-style frame-XXXXXX.depth.png, TUM RGB-D's depth.txt, or an image folder with --depth) and "
+        "write --apr's predictions with those relative poses as the RPR (steps geometry cannot answer marked "
+        "missing: the filter bridges them). No network runs. Filter the result with `vkfpos filter`.",
+    )
+    parser.add_argument("input", metavar="INPUT", help="one RGB-D sequence (a dataset sequence or an image folder)")
+    parser.add_argument("--apr", required=True, metavar="PRED.npz",
+                        help="predictions of your APR on the same frames (timestamps in the same order)")  # fmt: skip
+    parser.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="predictions file to write")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_camera_options(parser)
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    import dataclasses
+
+    import numpy as np
+
+    from ..datasets import open_sequence
+    from ..odometry import geometric_rpr
+    from ..predictions import load_predictions, save_predictions
+
+    inputs = [("INPUT", args.input), ("--apr", args.apr), ("--depth", args.depth)]
+    check_outputs(inputs, [("-o", args.output)])
+    theirs = load_predictions(args.apr)
+    (sequence,) = with_camera(args, [open_sequence(args.input)])
+    if not sequence.has_depth or sequence.intrinsics is None:
+        raise InputError(f"{args.input}: no depth images or intrinsics (see --depth and --intrinsics)")
+    if len(sequence) != len(theirs) or not np.allclose(sequence.timestamps, theirs.timestamps, rtol=0, atol=1e-3):
+        raise InputError(f"{args.apr}: {len(theirs)} frames whose timestamps are not the {len(sequence)} frames of "
+                         f"{args.input}; the APR's predictions must be of the same frames, in order")  # fmt: skip
+    pose, log_var, valid = geometric_rpr(sequence, progress=not args.quiet)
+    joined = dataclasses.replace(theirs, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid,
+                                 source=f"{args.apr} (geometric RPR)")  # fmt: skip
+    save_predictions(args.output, joined)
+    missing = int((~valid).sum())
+    print(f"{sequence.name}: {len(valid)} steps, {missing} without a geometric motion (the filter bridges them); "
+          f"wrote {args.output} (`vkfpos filter {args.output} -o OUT.tum`)")  # fmt: skip
+    return 0
