@@ -6,7 +6,7 @@ the shipped APR runs on it, and the filter (the default: adaptive noise) runs on
 and once with the geometric one. Seeds 8001-8010 are fresh: no choice of the odometry (its settings, its
 covariance factor, chosen on seeds 100-109) ever saw them.
 
-    python benchmarks/odometry.py [--seeds 8001 ... 8010] [--frames 300]
+    python benchmarks/odometry.py [--seeds 8001 ... 8010] [--frames 300] [--depth-noise 1.5e-3]
 """
 
 import argparse
@@ -60,6 +60,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(8001, 8011)))
     parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument(
+        "--depth-noise", type=float, default=0.0, help="Kinect-like depth c (sigma_z = c z^2); 0: exact"
+    )
     args = parser.parse_args()
     models = load_models(DEMO_MODELS, spinning=True)
     print("| seed | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | learned RPR RMS (mm / deg; of the "
@@ -68,7 +71,7 @@ def main():
     print("|---|---|---:|---|---|---|---|---|---:|")
     rows = []
     for seed in args.seeds:
-        sequence = demo_sequence(args.frames, seed)
+        sequence = demo_sequence(args.frames, seed, depth_noise=args.depth_noise)
         learned = predict(sequence, models, progress=False)
         pose, log_var, valid = geometric_rpr(sequence, progress=False)
         geometric = dataclasses.replace(learned, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid)

@@ -119,7 +119,7 @@ def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_pa
     import cv2
 
     from vkfpos_filter.cli import main
-    from vkfpos_filter.datasets.synthetic import depth_millimetres
+    from vkfpos_filter.datasets.written import depth_millimetres
     from vkfpos_filter.demo import DEMO_MODELS
 
     scene = Scene.demo()

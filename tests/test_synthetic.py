@@ -162,3 +162,25 @@ def test_a_demo_trajectory_that_left_the_room_renders():
     _, poses = scene_trajectory(scene, 300, int(np.random.default_rng([7005, 0]).integers(2**31)))
     for T in poses[::30]:
         scene.render(T, 16, 12)
+
+
+def test_a_kinect_like_depth_is_noisy_quantized_and_holed_where_a_sensor_would_be(tmp_path):
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.datasets import open_dataset
+    from vkfpos_filter.datasets.synthetic import Scene, scene_trajectory
+
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 2, 4)
+    exact = scene.depth(poses[0], 128, 96)
+    sensed = scene.sensor_depth(poses[0], 128, 96, np.random.default_rng(1), 1.5e-3)
+    seen = sensed > 0
+    assert 0.01 < 1 - seen.mean() < 0.2  # holes: edges, grazing views, dropouts
+    error = (sensed - exact)[seen]
+    expected = 1.5e-3 * exact[seen] ** 2
+    assert 0.7 < np.sqrt(np.mean(error**2)) / np.sqrt(np.mean(expected**2)) < 1.3
+    assert np.allclose(sensed[seen] * 1000, np.round(sensed[seen] * 1000), atol=1e-3)  # whole millimetres
+    assert main(["synth", str(tmp_path / "d"), "--frames", "2", "--sequences", "1", "--size", "64x48",
+                 "--depth-noise", "1.5e-3"]) == 0  # fmt: skip
+    depth = open_dataset(tmp_path / "d")[0].read_depth(0)
+    assert (depth == 0).any() and depth.max() > 0.3
+    assert main(["synth", str(tmp_path / "e"), "--depth-noise", "-1"]) == 1

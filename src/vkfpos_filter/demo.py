@@ -39,13 +39,17 @@ __all__ = ["DEMO_MODELS", "run_demo", "demo_sequence"]
 DEMO_MODELS = Path(__file__).resolve().parent / "demo_models"
 
 
-def demo_sequence(frames: int = 300, seed: int = 2026, size: tuple[int, int] = (128, 96)) -> Sequence:
-    """A held-out sequence of the demo scene, rendered in memory with its exact depth and intrinsics; poses
-    in the dataset frame."""
+def demo_sequence(
+    frames: int = 300, seed: int = 2026, size: tuple[int, int] = (128, 96), depth_noise: float = 0.0
+) -> Sequence:
+    """A held-out sequence of the demo scene, rendered in memory with its depth (exact, or Kinect-like with
+    ``depth_noise`` c: :meth:`~vkfpos_filter.datasets.synthetic.Scene.sensor_depth`) and intrinsics; poses in
+    the dataset frame."""
     scene = Scene.demo()
     timestamps, poses = scene_trajectory(scene, frames, int(np.random.default_rng([seed, 0]).integers(2**31)))
     images = list(render_sequence(scene, poses, *size))
-    depths = [scene.depth(T, *size) for T in poses]
+    rng = np.random.default_rng([seed, 1])
+    depths = [scene.sensor_depth(T, *size, rng, depth_noise) if depth_noise else scene.depth(T, *size) for T in poses]
     return Sequence(f"demo-seed{seed}", timestamps, DATASET_FROM_SCENE @ poses, None, _reader=lambda i: images[i],
                     intrinsics=Scene.opencv_intrinsics(*size), _depth_reader=lambda i: depths[i])  # fmt: skip
 

@@ -43,6 +43,11 @@ def add_parser(subparsers):
         "--noise", type=float, default=0.0, metavar="SIGMA", help="pixel noise std in [0, 1] units (default 0)"
     )
     parser.add_argument(
+        "--depth-noise", type=float, default=0.0, metavar="C",
+        help="Kinect-like depth: noise sigma_z = C z^2 (m; a Kinect's C is 1.4e-3), millimetres, holes at grazing "
+        "angles and depth edges (default 0: the exact depth)",
+    )  # fmt: skip
+    parser.add_argument(
         "--overwrite", action="store_true", help="replace an earlier synthetic dataset in OUT_DIR (nothing else)"
     )
     parser.set_defaults(run=run)
@@ -70,6 +75,7 @@ def run(args):
         scene=scene,
         augmentation=augmentation,
         overwrite=args.overwrite,
+        depth_noise=args.depth_noise,
     )
     kind = "sequence" if args.sequences == 1 else "sequences"
     print(f"wrote {args.sequences} {kind} of {args.frames} frames ({args.size[0]}x{args.size[1]}) to {out}")

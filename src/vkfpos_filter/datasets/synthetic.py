@@ -19,8 +19,6 @@ orientations stay far from the rotation-vector wrap at pi.
 from __future__ import annotations
 
 import json
-import os
-import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +31,7 @@ from .. import se3
 from ..errors import InputError
 from ..simulation import R_LOOK_ALONG_X, handheld_trajectory
 from .textures import TEXTURE_SIZE, make_texture
+from .written import check_size, depth_millimetres, prepare_folder
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -58,11 +57,12 @@ DATASET_FROM_SCENE = se3.from_rotation_translation(R_LOOK_ALONG_X.T, np.zeros(3)
 ROOM_FACES = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1))
 
 
+#: The Kinect-like depth of :meth:`Scene.sensor_depth`: sigma_z = KINECT_NOISE z^2 (m; Khoshelham &
+#: Elberink 2012 measured 1.4e-3), holes below this cosine of the viewing angle and at this rate.
+KINECT_NOISE, GRAZING_COSINE, HOLE_RATE = 1.5e-3, 0.2, 0.01
 #: Limits of the synthetic data: sub-frames of motion blur, and image side (pixels).
 MAX_BLUR = 64
 MIN_SIDE, MAX_SIDE = 8, 4096
-#: What :func:`write_dataset` writes at the top of its folder (besides the seq-XX folders).
-DATASET_FILES = ("TrainSplit.txt", "TestSplit.txt", "pose_stats.txt", "scene.json")
 
 
 @dataclass(frozen=True)
@@ -148,6 +148,24 @@ class Scene:
     def depth(self, T_wc: ArrayLike, width: int, height: int) -> FloatArray:
         """The exact z-depth (H, W) float32 (m) of the camera at T_wc, as :meth:`render` sees the scene."""
         return self.trace(T_wc, width, height)[0].reshape(height, width).astype(np.float32)
+
+    def sensor_depth(
+        self, T_wc: ArrayLike, width: int, height: int, rng: np.random.Generator, noise: float = KINECT_NOISE
+    ) -> FloatArray:  # fmt: skip
+        """A Kinect-like depth image (H, W) float32 (m; 0 where unknown) of the camera at T_wc: the exact depth
+        with Gaussian noise of sigma ``noise`` z^2, held to whole millimetres, and holes where the surface is
+        seen at a grazing angle (under GRAZING_COSINE), at depth edges (a neighbour more than 5 % nearer or
+        farther) and at HOLE_RATE of the pixels at random."""
+        z, _, axis, _ = self.trace(T_wc, width, height)
+        rays = np.asarray(T_wc, dtype=np.float64)[:3, :3] @ self._camera_rays(width, height)
+        cosine = np.abs(np.choose(axis, rays)) / np.linalg.norm(rays, axis=0)
+        z = z.reshape(height, width)
+        noisy = np.round((z + rng.normal(0.0, 1.0, z.shape) * noise * z**2) * 1000.0) / 1000.0
+        edge = np.zeros_like(z, bool)
+        for shifted in (np.roll(z, 1, 0), np.roll(z, -1, 0), np.roll(z, 1, 1), np.roll(z, -1, 1)):
+            edge |= np.abs(shifted - z) > 0.05 * z
+        holes = edge | (cosine.reshape(height, width) < GRAZING_COSINE) | (rng.random(z.shape) < HOLE_RATE)
+        return np.where(holes, 0.0, noisy).astype(np.float32)
 
     def _camera_rays(self, width, height):
         """Ray directions in the camera frame, (3, H*W), z = 1 (so ray length is z-depth)."""
@@ -306,6 +324,7 @@ def write_dataset(
     augmentation: Augmentation = Augmentation(),
     progress: bool = True,
     overwrite: bool = False,
+    depth_noise: float = 0.0,
 ) -> Path:
     """Render sequences into the 7-Scenes layout (``seq-XX/frame-XXXXXX.color.png``, ``.pose.txt`` and the
     exact depth as ``.depth.png``: uint16 millimetres, 65535 where unknown).
@@ -325,6 +344,9 @@ def write_dataset(
     scene : Scene, optional
         The scene to render (``Scene.demo()`` for the demo models' scene).
     augmentation : Augmentation
+    depth_noise : float
+        0 for the exact depth; else the Kinect-like depth of :meth:`Scene.sensor_depth` with this c
+        (sigma_z = c z^2).
 
     Returns
     -------
@@ -333,6 +355,10 @@ def write_dataset(
     """
     from tqdm import tqdm
 
+    if not (np.isfinite(depth_noise) and 0.0 <= depth_noise <= 0.1):
+        raise InputError(
+            f"depth_noise must be in [0, 0.1] (sigma_z = c z^2, a Kinect's c is 1.4e-3), got {depth_noise}"
+        )
     if frames < 1 or sequences < 1:
         raise InputError(f"need at least one frame and one sequence, got frames={frames}, sequences={sequences}")
     width, height = (int(s) for s in size)
@@ -340,8 +366,8 @@ def write_dataset(
         raise InputError(f"image size must be {MIN_SIDE} to {MAX_SIDE} pixels a side, got {width}x{height}")
     scene = Scene(seed) if scene is None else scene
     out = Path(out_dir)
-    _check_size(out, frames, sequences, width, height)
-    _prepare_folder(out, overwrite)
+    check_size(out, frames, sequences, width, height)
+    prepare_folder(out, overwrite)
     info = {"scene_seed": scene.seed, "trajectory_seed": seed, "size": [width, height], "fps": 30.0}
     info["dataset_from_scene"] = DATASET_FROM_SCENE.tolist()
     info["intrinsics"] = Scene.intrinsics(width, height).tolist()
@@ -355,10 +381,14 @@ def write_dataset(
         trajectory_seed = int(np.random.default_rng([seed, n]).integers(2**31))
         _, poses = scene_trajectory(scene, frames, trajectory_seed)
         images = render_sequence(scene, poses, width, height, augmentation=augmentation, seed=trajectory_seed)
+        rng = np.random.default_rng([trajectory_seed, 1])  # the depth's noise
         for k, (T, image) in enumerate(zip(poses, images, strict=True)):
             cv2.imwrite(str(folder / f"frame-{k:06d}.color.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
             np.savetxt(folder / f"frame-{k:06d}.pose.txt", DATASET_FROM_SCENE @ T, fmt="%.10f")
-            cv2.imwrite(str(folder / f"frame-{k:06d}.depth.png"), depth_millimetres(scene.depth(T, width, height)))
+            depth = (
+                scene.sensor_depth(T, width, height, rng, depth_noise) if depth_noise else scene.depth(T, width, height)
+            )
+            cv2.imwrite(str(folder / f"frame-{k:06d}.depth.png"), depth_millimetres(depth))
             bar.update()
         folder.rename(out / f"seq-{n:02d}")
     bar.close()
@@ -367,72 +397,3 @@ def write_dataset(
     (out / "TrainSplit.txt").write_text("".join(f"sequence{n}\n" for n in train))
     (out / "TestSplit.txt").write_text("".join(f"sequence{n}\n" for n in test))
     return out
-
-
-#: Bytes a rendered frame takes on disk at most, per pixel (a PNG of the textured room compresses to
-#: about 1 byte a pixel; 3 is an uncompressed one, and 2 more its depth) and for its pose file.
-DISK_PER_PIXEL, DISK_PER_FRAME = 5, 256
-#: 7-Scenes' depth images: uint16 millimetres, this value where the depth is unknown.
-DEPTH_UNKNOWN = 65535
-
-
-def depth_millimetres(depth: np.ndarray) -> np.ndarray:
-    """z-depth (m) as a 7-Scenes depth image: uint16 millimetres, DEPTH_UNKNOWN where unknown or beyond."""
-    mm = np.round(np.nan_to_num(depth, nan=0.0) * 1000.0)
-    return np.where((mm > 0) & (mm < DEPTH_UNKNOWN), mm, DEPTH_UNKNOWN).astype(np.uint16)
-
-
-#: Bytes of memory a frame of a sequence's trajectory takes while it is made (poses and their steps).
-MEMORY_PER_FRAME = 4096
-
-
-def _check_size(out, frames, sequences, width, height):
-    """Refuse, before writing anything, a dataset that cannot fit on the disk of ``out`` or a sequence whose
-    trajectory cannot fit in memory, with the figures."""
-
-    disk = frames * sequences * (DISK_PER_PIXEL * width * height + DISK_PER_FRAME)
-    existing = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
-    free = shutil.disk_usage(existing).free
-    if disk > free:
-        raise InputError(f"{sequences} sequence(s) of {frames} frames at {width}x{height} need up to "
-                         f"{disk / 2**30:.3g} GiB; {existing} has {free / 2**30:.3g} GiB free")  # fmt: skip
-    try:
-        memory = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):  # not told: no bound
-        return
-    if frames * MEMORY_PER_FRAME > memory:
-        raise InputError(f"a sequence of {frames} frames needs about {frames * MEMORY_PER_FRAME / 2**30:.3g} GiB "
-                         f"of memory while it is made; {memory / 2**30:.3g} GiB are available")  # fmt: skip
-
-
-def _ours(entry):
-    """Whether ``entry`` of an output folder is what :func:`write_dataset` writes: the dataset files, or a
-    seq-XX folder (complete or partial) holding frames only."""
-    if entry.name in DATASET_FILES and entry.is_file():
-        return True
-    if not (entry.is_dir() and re.fullmatch(r"\.?seq-\d+(\.partial)?", entry.name)):
-        return False
-    frames = r"frame-\d{6}\.(color\.png|pose\.txt|depth\.png)"
-    return all(f.is_file() and re.fullmatch(frames, f.name) for f in entry.iterdir())
-
-
-def _prepare_folder(out, overwrite):
-    """Create ``out``, or check that it is empty; with ``overwrite``, remove an earlier synthetic dataset
-    there (its seq-XX folders of frames and DATASET_FILES), and refuse anything else."""
-    out.mkdir(parents=True, exist_ok=True)
-    entries = sorted(out.iterdir())
-    if not entries:
-        return
-    if not overwrite:
-        raise InputError(
-            f"{out} is not empty ({entries[0].name}, ...); choose an empty folder or overwrite it (--overwrite)"
-        )
-    ours = [e for e in entries if _ours(e)]
-    others = [e.name for e in entries if e not in ours]
-    if others:
-        raise InputError(f"{out} holds files that are not a synthetic dataset ({', '.join(others[:3])}); not touched")
-    for entry in ours:
-        if entry.is_dir():
-            shutil.rmtree(entry)
-        else:
-            entry.unlink()
