@@ -97,3 +97,15 @@ def test_the_adaptive_filter_takes_missing_steps():
     p = _with_gaps(simulate_predictions(t, T, seed=11), seed=12)
     f = filter_sequence(p)
     assert np.isfinite(f.poses).all() and np.isfinite(f.covs).all()
+
+
+def test_the_command_line_says_what_was_bridged_and_calibrate_refuses_gaps(tmp_path, capsys):
+    from vkfpos_filter.cli import main
+
+    t, T = handheld_trajectory(60, seed=13)
+    save_predictions(tmp_path / "p.npz", _with_gaps(simulate_predictions(t, T, seed=14), seed=15))
+    assert main(["filter", str(tmp_path / "p.npz"), "-o", str(tmp_path / "o.tum")]) == 0
+    assert "without a relative pose (rpr_valid False): bridged" in capsys.readouterr().out
+    assert main(["calibrate", str(tmp_path / "p.npz")]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "no relative pose" in err

@@ -162,6 +162,10 @@ def calibrate(
         raise InputError(f"{p.source}: calibration fits factors on the networks' log-variances, which it lacks")
     if int(horizon) < 1:
         raise InputError(f"`horizon` must be >= 1, got {horizon}")
+    if not p.all_rpr_valid:
+        missing = int((~p.rpr_valid).sum())
+        raise InputError(f"{p.source}: {missing} steps have no relative pose (rpr_valid False); calibration fits "
+                         "the RPR on its chain over every step")  # fmt: skip
     if len(p) < 2:
         raise InputError(f"{p.source}: {len(p)} frame; calibration needs at least 2 (the RPR's motion between them)")
     horizon = max(1, min(int(horizon), len(p) - 1))

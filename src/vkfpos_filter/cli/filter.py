@@ -46,6 +46,10 @@ def run(args):
     gt = Trajectory(predictions.timestamps, predictions.gt_T) if predictions.gt_pose is not None else None
     print(f"{args.predictions}: {len(predictions)} frames, {updates + 1} with an APR")
     print(f"APR updates rejected by the gate: {rejected} of {updates}")
+    if not predictions.all_rpr_valid:
+        missing = int((~predictions.rpr_valid).sum())
+        print(f"{missing} of {len(predictions) - 1} steps without a relative pose (rpr_valid False): bridged by the "
+              "constant-velocity prior of the steps before")  # fmt: skip
     if gt is not None:
         apr = apr_consistency_lines(single_shot(predictions, options), gt)
         print("\n".join(apr), end="\n" if apr else "")
