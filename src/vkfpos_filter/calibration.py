@@ -163,7 +163,7 @@ def calibrate(
     if int(horizon) < 1:
         raise InputError(f"`horizon` must be >= 1, got {horizon}")
     if not p.all_rpr_valid:
-        missing = int((~p.rpr_valid).sum())
+        missing = int((~np.asarray(p.rpr_valid)).sum())
         raise InputError(f"{p.source}: {missing} steps have no relative pose (rpr_valid False); calibration fits "
                          "the RPR on its chain over every step")  # fmt: skip
     if len(p) < 2:

@@ -33,7 +33,7 @@ def depth_millimetres(depth: np.ndarray) -> np.ndarray:
 MEMORY_PER_FRAME = 4096
 
 
-def check_size(out, frames, sequences, width, height):
+def check_size(out: Path, frames: int, sequences: int, width: int, height: int) -> None:
     """Refuse, before writing anything, a dataset that cannot fit on the disk of ``out`` or a sequence whose
     trajectory cannot fit in memory, with the figures."""
 
@@ -52,7 +52,7 @@ def check_size(out, frames, sequences, width, height):
                          f"of memory while it is made; {memory / 2**30:.3g} GiB are available")  # fmt: skip
 
 
-def owned(entry):
+def owned(entry: Path) -> bool:
     """Whether ``entry`` of an output folder is what :func:`write_dataset` writes: the dataset files, or a
     seq-XX folder (complete or partial) holding frames only."""
     if entry.name in DATASET_FILES and entry.is_file():
@@ -63,7 +63,7 @@ def owned(entry):
     return all(f.is_file() and re.fullmatch(frames, f.name) for f in entry.iterdir())
 
 
-def prepare_folder(out, overwrite):
+def prepare_folder(out: Path, overwrite: bool) -> None:
     """Create ``out``, or check that it is empty; with ``overwrite``, remove an earlier synthetic dataset
     there (its seq-XX folders of frames and DATASET_FILES), and refuse anything else."""
     out.mkdir(parents=True, exist_ok=True)
