@@ -8,7 +8,6 @@ the ground truth. The models are installed with the package (:data:`DEMO_MODELS`
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
@@ -21,7 +20,7 @@ from .errors import InputError
 from .evaluation import apr_consistency_lines, consistency_lines, paper_table
 from .methods import METHODS, comparison, label, run_methods
 from .metrics import nis_summary
-from .odometry import geometric_rpr
+from .odometry import with_geometric_rpr
 from .onnx_models import load_models
 from .pipeline import predict
 from .plots import Matched, report_figure
@@ -56,13 +55,6 @@ def demo_sequence(
 
 #: The methods the demo runs on the learned APR with the geometric RPR.
 GEOMETRIC_METHODS = ("rpr_only", "ekf", "smoother")
-
-
-def _with_geometric_rpr(predictions, sequence, progress):
-    """The predictions with the RPR replaced by the geometric one (:func:`vkfpos_filter.odometry.geometric_rpr`)."""
-    pose, log_var, valid = geometric_rpr(sequence, progress=progress)  # missing steps: bridged by the filter
-    return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid,
-                               source=f"{predictions.source} (geometric RPR)")  # fmt: skip
 
 
 def run_demo(
@@ -101,7 +93,7 @@ def run_demo(
     save_predictions(out / "predictions.npz", predictions)
     trajectories = run_methods(predictions, options)
     gt = Trajectory(sequence.timestamps, cast(np.ndarray, sequence.poses))  # rendered: known
-    geometric = _with_geometric_rpr(predictions, sequence, progress)
+    geometric = with_geometric_rpr(predictions, sequence, progress=progress)
     save_predictions(out / "predictions_geometric.npz", geometric)
     trajectories.update({f"{m}_geometric": t for m, t in run_methods(geometric, options, GEOMETRIC_METHODS).items()})
     labelled = {label(name, options): result for name, result in zip(
@@ -135,7 +127,7 @@ def run_demo(
         "methods": results,
         "consistency": consistency,
         "table": paper_table(labelled),
-        "bridged": int((~geometric.rpr_valid).sum()),
+        "bridged": int((~np.asarray(geometric.rpr_valid)).sum()),
     }
     written = ["predictions.npz", "predictions_geometric.npz"] + [f"{name}.tum" for name in trajectories]
     written += ["ekf.npz", "ground_truth.tum"]

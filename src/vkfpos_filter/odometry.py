@@ -35,6 +35,7 @@ take its per-axis diagonal.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -48,10 +49,11 @@ from .predictions import log_var_bounds
 
 if TYPE_CHECKING:
     from .datasets import Sequence
+    from .predictions import Predictions
 
 __all__ = [
-    "PairMotion", "rgbd_motion", "geometric_rpr", "read_intrinsics", "DEFAULT_DEPTH_NOISE", "MIN_INLIERS",
-    "MAX_TRACK_ERROR", "MIN_PIXEL_STD", "COVARIANCE_INFLATION",
+    "PairMotion", "rgbd_motion", "geometric_rpr", "with_geometric_rpr", "read_intrinsics", "DEFAULT_DEPTH_NOISE",
+    "MIN_INLIERS", "MAX_TRACK_ERROR", "MIN_PIXEL_STD", "COVARIANCE_INFLATION",
 ]  # fmt: skip
 
 #: sigma_z = c z^2 (m) of the depth: a Kinect's is about 1.4e-3 z^2 (Khoshelham & Elberink 2012).
@@ -286,3 +288,11 @@ def geometric_rpr(
             pose[k], log_var[k], valid[k] = motion.pose, np.clip(np.log(np.diag(motion.cov)), *bounds), True
         previous, depth = current, sequence.read_depth(k + 1)
     return pose, log_var, valid
+
+
+def with_geometric_rpr(predictions: Predictions, sequence: Sequence, *, progress: bool = True) -> Predictions:
+    """``predictions`` (of ``sequence``'s frames) with their RPR replaced by :func:`geometric_rpr`'s, the
+    steps it cannot answer marked missing (``rpr_valid``; the filter bridges them)."""
+    pose, log_var, valid = geometric_rpr(sequence, progress=progress)
+    return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid,
+                               source=f"{predictions.source} (geometric RPR)")  # fmt: skip

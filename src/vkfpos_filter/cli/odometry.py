@@ -24,12 +24,11 @@ def add_parser(subparsers):
 
 
 def run(args):
-    import dataclasses
 
     import numpy as np
 
     from ..datasets import open_sequence
-    from ..odometry import geometric_rpr
+    from ..odometry import with_geometric_rpr
     from ..predictions import load_predictions, save_predictions
 
     inputs = [("INPUT", args.input), ("--apr", args.apr), ("--depth", args.depth)]
@@ -41,10 +40,9 @@ def run(args):
     if len(sequence) != len(theirs) or not np.allclose(sequence.timestamps, theirs.timestamps, rtol=0, atol=1e-3):
         raise InputError(f"{args.apr}: {len(theirs)} frames whose timestamps are not the {len(sequence)} frames of "
                          f"{args.input}; the APR's predictions must be of the same frames, in order")  # fmt: skip
-    pose, log_var, valid = geometric_rpr(sequence, progress=not args.quiet)
-    joined = dataclasses.replace(theirs, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid,
-                                 source=f"{args.apr} (geometric RPR)")  # fmt: skip
+    joined = with_geometric_rpr(theirs, sequence, progress=not args.quiet)
     save_predictions(args.output, joined)
+    valid = joined.rpr_valid
     missing = int((~valid).sum())
     print(f"{sequence.name}: {len(valid)} steps, {missing} without a geometric motion (the filter bridges them); "
           f"wrote {args.output} (`vkfpos filter {args.output} -o OUT.tum`)")  # fmt: skip

@@ -84,10 +84,9 @@ def _with_rpr(p, sequence, source, progress):
     if source == "none":
         return dataclasses.replace(p, rpr_pose=None, rpr_log_var=None, rpr_valid=None)
     if source == "geometric":
-        from ..odometry import geometric_rpr
+        from ..odometry import with_geometric_rpr
 
-        pose, log_var, valid = geometric_rpr(sequence, progress=progress)
-        return dataclasses.replace(p, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid)
+        return with_geometric_rpr(p, sequence, progress=progress)
     return p
 
 
