@@ -42,7 +42,7 @@ import numpy as np
 from filter import best  # benchmarks/filter.py: the best of a few timed runs
 
 from vkfpos_filter import EKF, se3
-from vkfpos_filter.adaptive import FIRST_REFIT
+from vkfpos_filter.adaptive import FIRST_TAKE_UP
 from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.gaussian import tangent_covariance, variances_from_log_var
 from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
@@ -125,7 +125,7 @@ def accuracy(data, quick):
     )
     print(
         "| path | reported variances | APR alone | oracle EKF | fixed EKF | adaptive EKF | NEES fixed / adaptive "
-        f"/ adaptive from frame {FIRST_REFIT} | oracle smoother | adaptive smoother | NEES adaptive smoother |"
+        f"/ adaptive from frame {FIRST_TAKE_UP} | oracle smoother | adaptive smoother | NEES adaptive smoother |"
     )
     print("|---|---|---:|---:|---:|---:|---|---:|---:|---:|")
     for name, t, T, apr, rpr in real_paths(data, quick):
@@ -145,7 +145,7 @@ def accuracy(data, quick):
                         _median(adaptive_f, T),
                         _nees(fixed, T) if fixed else np.nan,
                         _nees(adaptive_f, T),
-                        _nees(adaptive_f, T, FIRST_REFIT),
+                        _nees(adaptive_f, T, FIRST_TAKE_UP),
                         _median(oracle_s, T),
                         _median(adaptive_s, T),
                         _nees(adaptive_s, T),
@@ -248,8 +248,8 @@ def demo(quick):
     models = load_models(DEMO_MODELS)
     size = models.image_spec.resize[1][::-1] if models.image_spec.resize[0] == "exact" else (128, 96)
     print("Median translation (m) / rotation (deg); `*` where both beat the APR alone.\n")
-    print(f"| seed | APR alone | EKF (default) | smoother (default) | NEES APR / EKF / EKF from frame {FIRST_REFIT} / "
-          "smoother | learned |")  # fmt: skip
+    print("| seed | APR alone | EKF (default) | smoother (default) | NEES APR / EKF / EKF from frame "
+          f"{FIRST_TAKE_UP} / smoother | learned |")  # fmt: skip
     print("|---|---|---|---|---|---|")
     wins = {"ekf": 0, "smoother": 0}
     sharper = []
@@ -267,7 +267,7 @@ def demo(quick):
             cells.append(f"{errors[key][0]:.3f} / {errors[key][1]:.2f}" + (" *" if better else ""))
         noise = results["ekf"].noise
         learned = "yes" if noise is not None and noise.identified else "no (persistence unresolved)"
-        consistency = [_nees(results["apr"], T), _nees(results["ekf"], T), _nees(results["ekf"], T, FIRST_REFIT),
+        consistency = [_nees(results["apr"], T), _nees(results["ekf"], T), _nees(results["ekf"], T, FIRST_TAKE_UP),
                        _nees(results["smoother"], T)]  # fmt: skip
         print(
             f"| {seed} | {errors['apr'][0]:.3f} / {errors['apr'][1]:.2f} | {cells[0]} | {cells[1]} "
@@ -305,6 +305,48 @@ def _sharper_rpr(p, s):
     return dataclasses.replace(p, rpr_pose=true + s * (p.rpr_pose - true), rpr_log_var=p.rpr_log_var + 2 * np.log(s))
 
 
+#: Every track of ../shared/data: (name, file, times file, frame step, APR sigmas, RPR sigmas).
+TRACKS = (
+    ("TUM fr1/xyz", "freiburg1_xyz-groundtruth.txt", None, 3, (0.15, 0.05), (0.005, 0.004)),
+    ("TUM fr1/xyz RGB-D SLAM", "freiburg1_xyz-rgbdslam.txt", None, 1, (0.15, 0.05), (0.005, 0.004)),
+    ("KITTI 00", "KITTI_00_gt.txt", "KITTI_00_gt_times.txt", 1, (1.5, 0.03), (0.03, 0.002)),
+    ("EuRoC V1_02", "V102_groundtruth.csv", None, 7, (0.2, 0.05), (0.01, 0.005)),
+)
+#: Seeds of the honest-input part: the method was never tuned on them.
+HONEST_SEEDS = (301, 302, 303)
+
+
+def all_tracks(data, quick):
+    for name, file, times, step, apr, rpr in TRACKS:
+        trajectory = read_trajectory(data / file, times=data / times if times else None)
+        keep = slice(0, 600 * step if quick else None, step)
+        yield name, trajectory.timestamps[keep], trajectory.poses[keep], apr, rpr
+
+
+def honest(data, quick):
+    print("\n## Honest inputs (every shared track, honest heteroscedastic variances)\n")
+    print("Seeds " + ", ".join(map(str, HONEST_SEEDS[:1] if quick else HONEST_SEEDS))
+          + "; median translation (m) / rotation (deg), the ratio default / fixed in brackets.\n")  # fmt: skip
+    print("| track (frames) | fixed EKF | default EKF | NEES fixed / default | fixed smoother | default smoother "
+          "| NEES fixed / default | learned factors |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    for name, t, T, apr, rpr in all_tracks(data, quick):
+        rows, factors = [], []
+        for seed in HONEST_SEEDS[:1] if quick else HONEST_SEEDS:
+            p = _simulated(t, T, apr, rpr, 0.3, 0.0, 0.0, seed)
+            runs = (filter_sequence(p, noise="fixed"), filter_sequence(p), smooth_sequence(p, noise="fixed"),
+                    smooth_sequence(p))  # fmt: skip
+            rows.append([x for run in runs for x in (*_errors(run, T), _nees(run, T))])
+            factors += [*runs[1].noise.apr, *runs[1].noise.rpr, *runs[3].noise.apr, *runs[3].noise.rpr]
+        m = np.mean(rows, axis=0)
+        cells = []
+        for i in (0, 6):
+            cells += [f"{m[i]:.3f} / {m[i + 1]:.2f}",
+                      f"{m[i + 3]:.3f} / {m[i + 4]:.2f} ({m[i + 3] / m[i]:.3f} / {m[i + 4] / m[i + 1]:.3f})",
+                      f"{m[i + 2]:.1f} / {m[i + 5]:.1f}"]  # fmt: skip
+        print(f"| {name} ({len(t)}) | " + " | ".join(cells) + f" | x{min(factors):.3g} to x{max(factors):.3g} |")
+
+
 SHORT_FRAMES = (20, 30, 60, 120)
 
 
@@ -330,12 +372,14 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder with the shared trajectories")
     parser.add_argument("--quick", action="store_true", help="one seed, shorter paths, three demo seeds")
-    parts = ("accuracy", "baseline", "cost", "demo", "short")
+    parts = ("accuracy", "honest", "baseline", "cost", "demo", "short")
     parser.add_argument("--part", choices=parts, action="append", help="only these parts")
     args = parser.parse_args()
     parts = args.part or parts
     if "accuracy" in parts:
         accuracy(args.data, args.quick)
+    if "honest" in parts:
+        honest(args.data, args.quick)
     if "baseline" in parts:
         baseline(args.data, args.quick)
     if "cost" in parts:

@@ -229,7 +229,7 @@ def test_a_warmed_up_localizer_steps_as_a_fresh_one_and_the_camera_says_when_it_
         assert len(lines) == 5 and float(lines[0].split()[0]) == 0.0  # a video's first frame is not lost to the warm-up
 
 
-def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_exactly(demo, monkeypatch):
+def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_at_a_fixed_frame(demo, monkeypatch):
     import threading
 
     models, sequence = demo
@@ -247,10 +247,9 @@ def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_exactly(demo,
     def run(background, at=None):
         localizer = Localizer(models, noise="adaptive", background_refits=background)
         poses, seconds = [], []
-        for i in range(80):  # one refit, at frame 40
+        for i in range(80):  # one refit, at frame 40, taken up at frame 45
             if i == at:
-                done.set()
-                localizer.wait_for_refit()  # finished before this frame arrives: taken up there
+                done.set()  # the thread ends while frames go on arriving: when does not matter
             began = time.perf_counter()
             poses.append(localizer.step(sequence.read_image(i), sequence.timestamps[i]).pose)
             seconds.append(time.perf_counter() - began)
@@ -259,31 +258,14 @@ def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_exactly(demo,
     monkeypatch.setattr(Localizer, "_learn", changed)
     in_step, _, p = run(False)
     monkeypatch.setattr(Localizer, "_learn", slow)
-    poses, seconds, _ = run(True, at=51)
-    assert seconds[40] < 5.0  # the refit frame did not wait for the refit
+    for at in (41, 44):
+        done.clear()
+        poses, seconds, _ = run(True, at=at)
+        assert max(seconds[40:at]) < 5.0  # no step waited for the refit
+        assert np.abs(poses - in_step).max() <= 1e-9  # every frame as with the refit in the step
     before = filter_sequence(p, noise="fixed")  # the factors before the refit
-    assert np.abs(poses[:51] - before.poses[:51]).max() <= 1e-9  # meanwhile, the factors before
-    assert np.abs(poses[51:] - in_step[51:]).max() <= 1e-9  # from frame 51 on, as refitting in step
-    assert np.abs(in_step[51:] - before.poses[51:]).max() > 1e-4  # the refit did change the estimates
-
-
-def test_live_sources_refit_in_the_background_and_files_in_step(video, tmp_path, monkeypatch):
-    from vkfpos_filter import localizer
-    from vkfpos_filter.cli import camera, main
-
-    made = []
-
-    def recording(*args, **kwargs):
-        made.append(kwargs["background_refits"])
-        return Localizer(*args, **kwargs)
-
-    monkeypatch.setattr(localizer, "Localizer", recording)
-    opened = camera.open_source
-    for live in (False, True):
-        monkeypatch.setattr(camera, "open_source", lambda source, quiet, live=live: (opened(source)[0], live))
-        assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(video), "-o", str(tmp_path / "o.tum"),
-                     "--max-frames", "3"]) == 0  # fmt: skip
-    assert made == [False, True]
+    assert np.abs(in_step[:45] - before.poses[:45]).max() <= 1e-9  # up to the take-up, the factors before
+    assert np.abs(in_step[45:] - before.poses[45:]).max() > 1e-4  # from it on, what the refit learned
 
 
 def test_an_adaptive_warm_up_compiles_the_refit_kernels_too(demo, monkeypatch):

@@ -8,7 +8,7 @@ import pytest
 
 from vkfpos_filter import InputError, se3
 from vkfpos_filter._chi2 import mean_band
-from vkfpos_filter.adaptive import FIRST_REFIT, learn_noise
+from vkfpos_filter.adaptive import FIRST_TAKE_UP, learn_noise
 from vkfpos_filter.cli import main
 from vkfpos_filter.fusion import filter_sequence, smooth_sequence
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
@@ -144,7 +144,7 @@ def test_unresolved_persistence_widens_the_covariances_by_the_aprs():
         truths.append(T)
     valid = np.ones((12, 300), bool)
     R = np.stack([tangent_covariance(p.apr_pose, pose_vector_covariance(p.apr_log_var)) for p in batch])
-    for method, first in ((filter_sequence, FIRST_REFIT), (smooth_sequence, 0)):
+    for method, first in ((filter_sequence, FIRST_TAKE_UP), (smooth_sequence, 0)):
         fixed, adaptive = method(batch, noise="fixed"), method(batch)
         assert all(a.noise is not None and not a.noise.identified for a in adaptive)
         P_fixed, P = np.stack([f.covs for f in fixed]), np.stack([a.covs for a in adaptive])
@@ -186,7 +186,7 @@ def test_refits_that_keep_the_factors_share_one_forward_pass(monkeypatch):
     ends.clear()
     moved = _misreported(simulate_predictions(t, T, seed=66), 0.1, 0.1)
     adaptive = filter_sequence(moved)
-    assert ends[-4:] == [40, 80, 160, 300]  # each refit found new factors: a pass to each refit frame
+    assert ends[-4:] == [45, 90, 180, 300]  # each refit found new factors: a pass to each take-up frame
     first = filter_sequence(moved, noise="fixed")  # before the first refit: the factors given
     np.testing.assert_array_equal(adaptive.poses[:40], first.poses[:40])
     assert np.abs(adaptive.poses[40:] - first.poses[40:]).max() > 1e-4

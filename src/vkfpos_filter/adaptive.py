@@ -3,16 +3,21 @@
 With ``noise="adaptive"`` the networks' covariances are scaled by factors learned from the predictions
 (:mod:`vkfpos_filter.noise`: EM on the RTS smoother; :func:`vkfpos_filter.constant_velocity.learn_motion_noise`
 for an APR alone). The offline smoother learns them on the whole sequence (:func:`learn_noise`). The
-causal filter cannot look ahead, so it refits them on the frames before each refit frame of
-:func:`refit_frames` (40, 80, 160, ...): frames before the first refit use the options' factors, and
-frames from refit frame c on (to the next) those found on frames 0 .. c - 1; every estimate depends on
-earlier frames only. Refitting at doubling frame counts keeps the total work at about twice one fit on
-the whole sequence. A refit waits while some sequence of a batch has no APR yet
-(:func:`causal_spans`).
+causal filter cannot look ahead, so it refits them on the frames before each refit frame c of
+:func:`refit_frames` (40, 80, 160, ...) and takes the factors up at the fixed later frame
+:func:`take_up_frame` (c + c / 8: 45, 90, 180, ...): frames before the first take-up use the options'
+factors, and frames from one take-up on (to the next) those learned on frames 0 .. c - 1, as a filter
+run with them from the first frame gives them (the frames so far are filtered again: one compiled pass,
+about 3 us a frame). The c / 8 frames between a refit frame and its take-up is the time an online
+filter has to learn on a thread (:class:`vkfpos_filter.localizer.Localizer`) without its estimates
+depending on when the thread finishes. Every estimate depends on earlier frames only. Refitting at doubling
+frame counts keeps the total work at about twice one fit on the whole sequence. A refit waits while some
+sequence of a batch has no APR yet (:func:`causal_spans`).
 
-A refit keeps the RPR-to-APR ratio of the factors before unless the data reject it
-(:func:`refit_priors`), and starts EM from the last fit where that was identified. Where it leaves the
-APR's persistence unresolved, the covariances allow for it
+A refit moves the factors away from the networks' variances only where the data reject those, and the
+RPR-to-APR ratio only where the data reject the networks' ratio (:func:`vkfpos_filter.noise.learn_scales`:
+likelihood-ratio tests at the 99.9 % level); it starts EM from the last fit where that was identified. Where it
+leaves the APR's persistence unresolved, the covariances allow for it
 (:func:`vkfpos_filter.persistence.persistent_covariance`).
 
 :func:`adaptive_forward` (whole sequences), :class:`EKF` (a predict and an update a frame) and
@@ -35,7 +40,16 @@ from .ekf import UpdateInfo, as_covariance
 from .errors import InputError
 from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ForwardPass, check_count, rejections_at_end
 from .gaussian import variance_scale
-from .inputs import as_batch, motion_terms, prefix, rescaled, resolve_options, run_forward, smoothed, vector_inputs
+from .inputs import (
+    as_batch,
+    motion_terms,
+    prefix,
+    rescaled,
+    resolve_options,
+    run_forward,
+    smoothed,
+    vector_inputs,
+)
 from .noise import DEFAULT_EM_ITERATIONS, NoiseScales, learn_scales, scale_blocks
 from .options import FilterOptions
 from .persistence import persistent_covariance
@@ -48,9 +62,9 @@ if TYPE_CHECKING:
     from .predictions import PredictionsBatch
 
 __all__ = [
-    "EKF", "learn_noise", "refit_frames", "is_refit_frame", "causal_spans", "refit_priors", "learned_scales",
+    "EKF", "learn_noise", "refit_frames", "take_up_frame", "taken_up_at", "causal_spans", "learned_scales",
     "learned_tangent_scales", "refit_scales", "learned_motion", "adaptive_forward", "with_persistent_apr",
-    "FIRST_REFIT",
+    "FIRST_REFIT", "FIRST_TAKE_UP",
 ]  # fmt: skip
 
 #: The causal adaptive filter first learns its noise factors after this many frames (then at 2x, 4x, ...).
@@ -58,40 +72,43 @@ FIRST_REFIT = 40
 
 
 def refit_frames(N: int) -> list[int]:
-    """The frames at which the causal adaptive filter learns its factors anew: 40, 80, 160, ... < N."""
+    """The frames c at which the causal adaptive filter learns its factors anew, on frames 0 .. c - 1:
+    40, 80, 160, ... whose take-up (:func:`take_up_frame`) is a frame of the N."""
     frames: list[int] = []
-    while (frames[-1] * 2 if frames else FIRST_REFIT) < N:
+    while take_up_frame(frames[-1] * 2 if frames else FIRST_REFIT) < N:
         frames.append(frames[-1] * 2 if frames else FIRST_REFIT)
     return frames
 
 
-def is_refit_frame(k: int) -> bool:
-    """Whether frame k is one of :func:`refit_frames`."""
-    return k >= FIRST_REFIT and refit_frames(k + 1)[-1] == k
+def take_up_frame(c: int) -> int:
+    """The frame from which the factors learned on frames 0 .. c - 1 are used: c + c // 8."""
+    return c + c // 8
 
 
-def causal_spans(valid: np.ndarray) -> list[tuple[int, int, bool]]:
-    """The causal schedule of a batch whose APR valid is (B, N): (lo, hi, refit) for each span of frames
-    lo .. hi - 1, ``refit`` True where the span is filtered with what a refit on frames 0 .. lo - 1 learns
-    (False: with the factors before, while some sequence has no APR yet)."""
+#: The first frame filtered with learned factors.
+FIRST_TAKE_UP = take_up_frame(FIRST_REFIT)
+
+
+def taken_up_at(k: int) -> int | None:
+    """The refit frame c whose factors frame k takes up (:func:`take_up_frame`), or None."""
+    frames = refit_frames(k + 1)
+    return frames[-1] if frames and take_up_frame(frames[-1]) == k else None
+
+
+def causal_spans(valid: np.ndarray) -> list[tuple[int, int, int]]:
+    """The causal schedule of a batch whose APR valid is (B, N): (lo, hi, c) for each span of frames
+    lo .. hi - 1, filtered with what a refit on frames 0 .. c - 1 learns (c = 0: with the factors before,
+    at the start or while some sequence has no APR in frames 0 .. c - 1)."""
     N = valid.shape[1]
-    bounds = [0] + refit_frames(N) + [N]
-    spans = zip(bounds[:-1], bounds[1:], strict=True)
-    return [(lo, hi, lo > 0 and bool(valid[:, :lo].any(axis=1).all())) for lo, hi in spans]
-
-
-def refit_priors(current: tuple, scales: NoiseScales | None) -> tuple[tuple, NoiseScales | None]:
-    """What a causal refit starts from: it keeps the RPR-to-APR ratio of the ``current`` (apr_scale,
-    rpr_scale) unless the data reject it, and starts EM from the last fit ``scales`` where that was
-    identified. Returns (prior_ratio, previous) for :func:`learned_scales`."""
-    apr_scale, rpr_scale = current
-    ratio = tuple(variance_scale(rpr_scale)[[0, 3]] / variance_scale(apr_scale)[[0, 3]])
-    return ratio, scales if scales is not None and scales.identified else None
+    refits = refit_frames(N)
+    bounds = [0] + [take_up_frame(c) for c in refits] + [N]
+    learned = [0] + [c if valid[:, :c].any(axis=1).all() else 0 for c in refits]
+    return list(zip(bounds[:-1], bounds[1:], learned, strict=True))
 
 
 def learned_scales(
     apr: Inputs, valid: np.ndarray, rpr: Inputs, options: FilterOptions, backend: Backend,
-    prior_ratio: tuple = (1.0, 1.0), previous: NoiseScales | None = None,
+    previous: NoiseScales | None = None,
 ) -> NoiseScales:  # fmt: skip
     """EM (:func:`vkfpos_filter.noise.learn_scales`) on unscaled batch-major inputs, from options' factors."""
 
@@ -103,12 +120,12 @@ def learned_scales(
 
     inputs = (*backend.pose_inputs(*apr), valid, *backend.pose_inputs(*rpr))
     F = motion_terms(rpr, backend)[0]
-    return _em_scales(forward, smoothed_pass, inputs, F, options, prior_ratio, previous, backend)
+    return _em_scales(forward, smoothed_pass, inputs, F, options, previous, backend)
 
 
 def learned_tangent_scales(
     Z: np.ndarray, R: np.ndarray, valid: np.ndarray, U: np.ndarray, Q: np.ndarray, options: FilterOptions,
-    backend: Backend, prior_ratio: tuple = (1.0, 1.0), previous: NoiseScales | None = None,
+    backend: Backend, previous: NoiseScales | None = None,
 ) -> NoiseScales:  # fmt: skip
     """:func:`learned_scales` on unscaled tangent inputs (B, N, ...) of any covariance structure, as
     :class:`EKF` takes them (sequences that start at their first frame)."""
@@ -124,10 +141,10 @@ def learned_tangent_scales(
         Xs, Ps = backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, Q_scaled)
         return passed._replace(X=Xs, P=Ps)
 
-    return _em_scales(forward, smoothed_pass, (Z, R, valid, U, Q), F, options, prior_ratio, previous, backend)
+    return _em_scales(forward, smoothed_pass, (Z, R, valid, U, Q), F, options, previous, backend)
 
 
-def _em_scales(forward, smoothed_pass, inputs, F, options, prior_ratio, previous, backend):
+def _em_scales(forward, smoothed_pass, inputs, F, options, previous, backend):
     """learn_scales over ``forward(apr_scale, rpr_scale, options)`` (a ForwardPass with priors) and
     ``smoothed_pass(passed, rpr_scale)`` (that pass with the smoothed states), for the tangent ``inputs``
     (Z, R, valid, U, Q) and prediction Jacobians F (B, N, 6, 6), with the E-step of ``backend``."""
@@ -144,7 +161,7 @@ def _em_scales(forward, smoothed_pass, inputs, F, options, prior_ratio, previous
     start = np.argmax(inputs[2], axis=1)
     fallback = (options.apr_scale, options.rpr_scale)
     return learn_scales(
-        run_smoother, inputs, start, options.threshold, prior_ratio=prior_ratio, fallback=fallback,
+        run_smoother, inputs, start, options.threshold, fallback=fallback,
         previous=previous, iterations=options.em_iterations, ratios=backend.residual_ratios,
         likelihood=backend.log_likelihood,
     )  # fmt: skip
@@ -177,12 +194,12 @@ def learn_noise(predictions: PredictionsBatch, options: FilterOptions | None = N
 
 
 def refit_scales(
-    apr: Inputs, valid: np.ndarray, rpr: Inputs, options: FilterOptions, backend: Backend, current: tuple,
-    scales: NoiseScales | None,
-) -> NoiseScales:  # fmt: skip
-    """One refit of the causal adaptive filter on the frames before it (unscaled inputs), from the factors
-    ``current`` and the last fit ``scales`` (:func:`refit_priors`)."""
-    return learned_scales(apr, valid, rpr, options, backend, *refit_priors(current, scales))
+    apr: Inputs, valid: np.ndarray, rpr: Inputs, options: FilterOptions, backend: Backend, scales: NoiseScales | None
+) -> NoiseScales:
+    """One refit of the causal adaptive filter on the frames before it (unscaled inputs), EM starting from
+    the last fit ``scales`` too where that was identified."""
+    previous = scales if scales is not None and scales.identified else None
+    return learned_scales(apr, valid, rpr, options, backend, previous=previous)
 
 
 def learned_motion(
@@ -200,17 +217,16 @@ def adaptive_forward(
 ) -> tuple[ForwardPass, NoiseScales | None]:
     """The causal adaptive filter on unscaled inputs: (ForwardPass, NoiseScales or None).
 
-    Each span of :func:`causal_spans` is filtered with the factors of its refit. The refits read the inputs
-    only, so they all run first; the filter then runs one pass for each stretch of consecutive spans that
-    found the same factors (it is causal: a pass to a later frame agrees with a shorter one on the frames
-    they share).
+    Each span of :func:`causal_spans` is filtered with the factors of its refit, from the first frame on.
+    The refits read the inputs only, so they all run first; the filter then runs one pass for each stretch
+    of consecutive spans that found the same factors (it is causal: a pass to a later frame agrees with a
+    shorter one on the frames they share).
     """
     factors, scales = (options.apr_scale, options.rpr_scale), None
     schedule = []  # (lo, hi, factors, persistent): frames lo .. hi - 1 and how they are filtered
-    for lo, hi, refit in causal_spans(valid):
-        if refit:
-            scales = refit_scales(prefix(apr, lo), valid[:, :lo], prefix(rpr, lo - 1), options, backend, factors,
-                                  scales)  # fmt: skip
+    for lo, hi, c in causal_spans(valid):
+        if c:
+            scales = refit_scales(prefix(apr, c), valid[:, :c], prefix(rpr, c - 1), options, backend, scales)
             factors = (scales.apr, scales.rpr)
         schedule.append((lo, hi, factors, scales is not None and not scales.identified))
     pieces = []
@@ -256,8 +272,9 @@ class EKF(ekf.EKF):
     noise : {"fixed", "adaptive"}
         "fixed" takes every Q and R as given (the textbook filter). "adaptive" learns factors on their
         translation and rotation blocks as :func:`vkfpos_filter.fusion.filter_sequence` does with
-        ``noise="adaptive"``: at frames 40, 80, 160, ... it fits them on the frames before, refilters those
-        frames with them and goes on; its estimates then equal that function's on the same inputs. A frame
+        ``noise="adaptive"``: at frames 45, 90, 180, ... (:func:`take_up_frame`) it fits them on the frames
+        before 40, 80, 160, ..., refilters the frames so far with them and goes on; its estimates then equal
+        that function's on the same inputs. A frame
         is a ``predict`` and an ``update`` (``valid`` False or a second ``predict`` where it has no APR); the
         inputs so far are kept. Where a refit leaves the APR's persistence unresolved
         (``scales.identified`` False), ``cov`` stays the filter's own; that function reports it widened
@@ -305,8 +322,9 @@ class EKF(ekf.EKF):
         if self._history.needs_update:  # the frame before had no APR
             no_apr = np.zeros(pose.shape[:-2], bool)
             self._history.add_measurement(pose, np.broadcast_to(np.eye(6), cov.shape), no_apr)
-        if is_refit_frame(self._history.frames):
-            self._refit()
+        c = taken_up_at(self._history.frames)
+        if c is not None:
+            self._refit(c)
         self._history.add_motion(U, cov)
         self._predict(U, _se3.adjoint(_se3.inverse(U)), scale_blocks(cov, self._history.factors[1]))
 
@@ -321,16 +339,17 @@ class EKF(ekf.EKF):
         self._history.add_measurement(Z, cov, has)
         return self._update(Z, scale_blocks(np.asarray(cov), self._history.factors[0]), has)
 
-    def _refit(self):
-        """Learn the factors on the frames before this one (as filter_sequence's causal refits), refilter them
-        with the factors and take up the state of their last frame."""
+    def _refit(self, c):
+        """Learn the factors on frames 0 .. c - 1 (as filter_sequence's causal refits), refilter every frame
+        so far with them and take up the state of the last."""
         history, batch = self._history, self.pose.shape[:-2]
-        Z, R, valid, U, Q = history.arrays()
         options = FilterOptions(gate=self.gate, reinit_after=self.reinit_after, iterations=self.iterations,
                                 em_iterations=self.em_iterations)  # fmt: skip
-        backend, priors = choose(), refit_priors(history.factors, self.scales)
-        self.scales = learned_tangent_scales(Z, R, valid, U, Q, options, backend, *priors)
+        previous = self.scales if self.scales is not None and self.scales.identified else None
+        backend = choose()
+        self.scales = learned_tangent_scales(*history.arrays(c), options, backend, previous=previous)
         history.factors = (self.scales.apr, self.scales.rpr)
+        Z, R, valid, U, Q = history.arrays(history.frames)
         passed = backend.tangent_forward(Z, scale_blocks(R, self.scales.apr), valid, U,
                                          scale_blocks(Q, self.scales.rpr), options)  # fmt: skip
         self.pose = passed.X[:, -1].reshape(batch + (4, 4))
@@ -366,13 +385,12 @@ class _History:
         self.R.append(R.copy())
         self.valid.append(np.asarray(valid, bool).copy())
 
-    def arrays(self):
-        """Z, R, valid (B, n, ...) of the n frames and U, Q (B, n - 1, ...) between them, C-contiguous."""
+    def arrays(self, n):
+        """Z, R, valid (B, n, ...) of the first n frames and U, Q (B, n - 1, ...) between them, C-contiguous."""
         B = self.valid[0].size
 
         def stacked(rows, tail):
             return np.ascontiguousarray(np.stack(rows, axis=-len(tail) - 1).reshape((B, len(rows)) + tail))
 
-        n = self.frames
-        return (stacked(self.Z, (4, 4)), stacked(self.R, (6, 6)), stacked(self.valid, ()),
+        return (stacked(self.Z[:n], (4, 4)), stacked(self.R[:n], (6, 6)), stacked(self.valid[:n], ()),
                 stacked(self.U[: n - 1], (4, 4)), stacked(self.Q[: n - 1], (6, 6)))  # fmt: skip

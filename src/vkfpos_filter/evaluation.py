@@ -10,7 +10,7 @@ import numpy as np
 
 from . import __version__, metrics, se3
 from ._files import as_path, atomic_savez, npz_array, open_npz, write_json
-from .adaptive import FIRST_REFIT
+from .adaptive import FIRST_TAKE_UP
 from .constant_velocity import MotionNoise
 from .datasets import open_sequence
 from .errors import FileFormatError, InputError, VkfposError
@@ -171,7 +171,7 @@ def consistency_lines(
     """What a user should know about a filtered trajectory's uncertainty, as printed lines: the learned
     noise factors (or why none could be learned), the mean NIS against its 95 % band and, with ground
     truth (a Trajectory on the same timestamps), the mean NEES and the shares inside 1/2/3 sigma (for a
-    causal filter with learned noise also the mean NEES from its first refit on), with a plain warning
+    causal filter with learned noise also the mean NEES from its first learned factors on), with a plain warning
     where a mean leaves its band (``smoother=True``: no NIS, they are the forward pass's, and no second
     warning about unresolved persistence)."""
 
@@ -223,8 +223,9 @@ def consistency_lines(
             f"{label}: mean NEES {summary['mean_nees']:.2f} (consistent: 6, 95 % band {lo:.2f}-{hi:.2f}); "
             f"inside 1/2/3 sigma {inside} (ideal 68 / 95 / 99.7 %)"
         )
-        if trajectory.noise is not None and not smoother and len(values) > FIRST_REFIT:  # causal learned noise
-            line += f"; from the first refit on (frame {FIRST_REFIT}) {np.mean(values[FIRST_REFIT:]):.2f}"
+        if trajectory.noise is not None and not smoother and len(values) > FIRST_TAKE_UP:  # causal learned noise
+            first = FIRST_TAKE_UP
+            line += f"; from the first learned factors on (frame {first}) {np.mean(values[first:]):.2f}"
         lines.append(line)
         if not summary["consistent"]:
             kind = "overconfident" if summary["mean_nees"] > hi else "underconfident"

@@ -107,11 +107,11 @@ def _run_motion_prior(batch, is_batch, options, *, smooth):
     elif smooth:
         noise, R_learned = learned(valid.shape[1])
         forward = backend.cv_forward(Z, R_learned, valid, dt, noise.acceleration, **run)
-    else:  # causal: frames from each refit frame on use what the frames before it gave
+    else:  # causal: frames from each take-up on use what the frames before its refit gave
         spans, pieces, R_now = causal_spans(valid), [], R
-        for lo, hi, refit in spans:
-            if refit:
-                noise, R_now = learned(lo)
+        for _, hi, c in spans:
+            if c:
+                noise, R_now = learned(c)
             pieces.append(
                 backend.cv_forward(Z[:, :hi], R_now[:, :hi], valid[:, :hi], dt[:, : hi - 1], noise.acceleration, **run)
             )

@@ -3,10 +3,12 @@
 :class:`Localizer` runs the networks on each new image (the encoder once; the previous frame's code is
 kept for the RPR) and advances the same filter as :func:`vkfpos_filter.fusion.filter_sequence`: the
 compiled EKF step, or the constant-velocity prior for an APR alone, with the same options and noise
-modes (``noise="adaptive"`` refits at the same frames, on the frames seen so far). Given the same
-network outputs, ``step`` over a sequence gives the offline filter's poses (to 1e-9); with
-``background_refits`` it does so from the frame that takes each refit up on (the ones while it runs
-keep the factors before).
+modes. With ``noise="adaptive"`` it learns at the same frames as the offline causal filter, on the frames
+seen so far, on a thread, and takes what it learned up at the frame fixed in advance
+(:func:`vkfpos_filter.adaptive.take_up_frame`: an eighth of the frames later), so no step waits for
+learning unless the thread is still at work when that frame arrives, and the estimates do not depend on
+when it finishes. Given the same network outputs, ``step`` over a sequence gives the offline filter's
+poses (to 1e-9).
 
 With ``lag=L`` each step also returns the smoothed estimate of the frame L back (``Estimate.lagged``):
 the RTS smoother run backwards over the last L + 1 frames only, which is exactly what the smoother over
@@ -28,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import _backends, _kernels, fusion
-from .adaptive import learned_motion, refit_frames, refit_scales
+from .adaptive import learned_motion, refit_frames, refit_scales, take_up_frame
 from .constant_velocity import cv_step, cv_window_smoothed
 from .errors import InputError
 from .estimate import Estimate
@@ -98,11 +100,10 @@ class Localizer:
     lag : int
         Also return the smoothed estimate of the frame this many frames back (0: none).
     background_refits : bool
-        With ``noise="adaptive"``: learn each refit on a thread while frames go on arriving, and take it up
-        at the first frame after it is done (or, waiting, at the next refit frame), instead of stopping the
-        step at the refit frame for it (0.26 s at frame 1280 where EM has work to do,
-        ``benchmarks/online.py``). The frames in between are estimated with the factors before; from the
-        one that takes it up the estimates equal the offline filter's again.
+        With ``noise="adaptive"``: learn each refit on a thread while frames go on arriving (the default),
+        or in the step at the refit frame (which then waits for it: 0.26 s at frame 1280 where EM has work
+        to do, ``benchmarks/online.py``). Either way the factors are taken up at the same later frame, so
+        the estimates are the same.
     rpr : {"network", "geometric", "none"}, optional
         Where the relative poses come from: the models' RPR (the default where they have one), the geometry
         of each step's RGB-D pair (:func:`vkfpos_filter.odometry.rgbd_motion`: every :meth:`step` then takes
@@ -114,7 +115,7 @@ class Localizer:
 
     def __init__(
         self, models: Models | PathLike, options: FilterOptions | None = None, *, lag: int = 0,
-        background_refits: bool = False, rpr: str | None = None, intrinsics: ArrayLike | None = None, **changes,
+        background_refits: bool = True, rpr: str | None = None, intrinsics: ArrayLike | None = None, **changes,
     ) -> None:  # fmt: skip
         self.models = models = as_models(models)
         self.rpr, self.intrinsics = _rpr_source(models, rpr, intrinsics)
@@ -163,7 +164,7 @@ class Localizer:
         self._noise = None
         self._acceleration = tuple(self.options.acceleration)
         self._refits = refit_frames(2**62)
-        self._pending = None  # a background refit's Future
+        self._pending = None  # (take-up frame, a background refit's Future or what an in-step refit learned)
         self._factors: dict[str, tuple] = {}
         self._prior = {network: np.asarray(PRIOR_LOG_VAR[network], float) for network in ("apr", "rpr")}
 
@@ -177,10 +178,10 @@ class Localizer:
         return self._capacity if self.rpr != "none" else self.lag + 1
 
     def wait_for_refit(self, timeout: float | None = None) -> None:
-        """Block until a background refit under way has finished (it is still taken up at the next step,
-        as it would have been); returns at once where none is."""
-        if self._pending is not None:
-            self._pending.result(timeout)
+        """Block until a background refit under way has finished (it is still taken up at its take-up frame);
+        returns at once where none is."""
+        if self._pending is not None and hasattr(self._pending[1], "result"):
+            self._pending[1].result(timeout)
 
     def needs_compiling(self) -> bool:
         """Whether the kernels a step or an adaptive refit runs have no compiled copy yet (:meth:`warm_up`
@@ -222,8 +223,9 @@ class Localizer:
                              f"got {None if depth is None else np.shape(depth)}")  # fmt: skip
         self._observe(image, t, depth)
         k = len(self) - 1
-        if self._pending is not None and (self._pending.done() or k in self._refits[:1]):
-            learned, self._pending = self._pending.result(), None  # (waits only if the next refit is due)
+        if self._pending is not None and self._pending[0] == k:  # waits only if the thread is still at work
+            learned = self._pending[1].result() if hasattr(self._pending[1], "result") else self._pending[1]
+            self._pending = None
             self._adopt(learned)
         if k in self._refits[:1] and self.options.noise == "adaptive":
             self._refit(k)
@@ -388,17 +390,17 @@ class Localizer:
 
     def _refit(self, k):
         """At refit frame k: learn on frames 0 .. k - 1 as the offline causal filter does (on a thread with
-        ``background_refits``, taken up at a later frame by :meth:`_adopt`; here otherwise)."""
+        ``background_refits``; here otherwise), to be taken up by :meth:`_adopt` at its take-up frame."""
         self._refits.pop(0)
         inputs = (self._prefix(k), self._scales, self._noise)
         if not self.background_refits:
-            self._adopt(self._learn(*inputs))
+            self._pending = (take_up_frame(k), self._learn(*inputs))
             return
         if self._worker is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vkfpos-refit")
-        self._pending = self._worker.submit(self._learn, *inputs)
+        self._pending = (take_up_frame(k), self._worker.submit(self._learn, *inputs))
 
     def _prefix(self, k):
         """Frames 0 .. k - 1 as Predictions (copies: a refit thread reads them while frames arrive)."""
@@ -415,7 +417,7 @@ class Localizer:
         (with an RPR) or (MotionNoise, the APR's factors on top of the options')."""
         if self.rpr != "none":
             apr, valid, rpr = vector_inputs([prefix], 1.0, 1.0)
-            return refit_scales(apr, valid, rpr, self.options, backend or _backends.choose(), scales, previous)
+            return refit_scales(apr, valid, rpr, self.options, backend or _backends.choose(), previous)
         backend = backend or _backends.compiled_backend()
         apr, valid = apr_inputs([prefix], self.options.apr_scale)
         dt = np.diff(prefix.timestamps)[None]

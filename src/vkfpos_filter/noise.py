@@ -82,9 +82,12 @@ PRIOR_SPREAD = float(np.log(10.0))
 _NEWTON_STEPS = 8
 #: Learned factors stay within [1e-6, 1e6] of the networks' variances.
 _LOG_BOUND = float(np.log(1e6))
-#: Half the 95 % quantile of chi-square with 2 dof: the log-likelihood gain that learned RPR factors need
+#: Half the 99.9 % quantile of chi-square with 2 dof: the log-likelihood gain that learned RPR factors need
 #: over the prior ones (learn_scales).
-_LR_THRESHOLD = 0.5 * 5.991464547107979
+_LR_THRESHOLD = 0.5 * 13.815510557964274
+#: Half the 99.9 % quantile of chi-square with 4 dof: the log-likelihood gain that learned factors need over
+#: the networks' variances before anything moves (learn_scales).
+_MOVE_THRESHOLD = 0.5 * 18.46682695290317
 #: RPR factors of the extra EM starts, relative to the APR's.
 _START_RATIOS = (1.0, 1e-2, 1e-4)
 #: EM steps each start runs before the best one is kept.
@@ -357,27 +360,38 @@ def learn_scales(
 ) -> NoiseScales:  # fmt: skip
     """The factors of the networks' covariances, learned from the predictions alone.
 
-    White APR errors: MAP-EM over all four factors (:func:`estimate_scales`). APR errors that persist
-    from frame to frame (:func:`apr_correlation` above ``CORRELATION_THRESHOLD`` in a block) carry less
-    information than their number says, and a white-noise EM would explain their slow part as RPR drift
-    (the filter then follows the APR's error); where the variogram resolves them, the APR factors are set
-    to the effective-sample-size inflation ``a (1 + phi) / (1 - phi)`` (the variance of the mean of an
-    AR(1) sequence, per sample, over that of white noise) of the fitted factors ``a`` (of the fallback
-    ones while the frames span fewer than ``MIN_WINDOWS`` correlation lengths), and EM learns the RPR
-    factors. The learned RPR factors replace the prior ones (``prior_ratio`` times the APR factors: the
-    networks' own RPR-to-APR ratio by default) only where they raise the log-likelihood by more than
-    half the 95 % quantile of chi-square with 2 dof (a likelihood-ratio test): on calibrated inputs the
-    ratio stays as the networks give it, where EM alone would move it by its noise. Where the variogram
-    does not resolve the persistence (errors that persist over more frames than the RPR chain holds, as with
-    networks whose errors follow the scene rather than the image noise), nothing can be learned without
-    ground truth: ``fallback`` is returned, marked ``identified=False`` (the filter and the smoother then
-    report :func:`vkfpos_filter.persistence.persistent_covariance`). Where a sequence has fewer than
+    White APR errors: MAP-EM over all four factors (:func:`estimate_scales`). The learned factors replace
+    the networks' variances (``fallback``: the options' factors, 1 by default) only where the frames
+    reject those: where they raise the log-likelihood by more than half the 99.9 % quantile of chi-square
+    with 4 dof (Wilks: twice the log-likelihood ratio of nested models is asymptotically chi-square with
+    as many dof as free parameters). The level is strict because the gated likelihood of a filter with
+    heteroscedastic inputs and gross APR errors is not the model's: on honest inputs its ratio ran at
+    about 2.5 times chi-square's mean, and at the 95 % level refits on 80-320 frames moved an RPR factor
+    to x0.12 or x6 (10 % behind the fixed filter on the frames after). A factor off by x10 raises it by
+    hundreds within 40 frames. Each refit tests afresh against the networks' variances, so a stretch too
+    short to tell moves nothing and a chance move is undone by the next refit.
+
+    APR errors that persist from frame to frame (:func:`apr_correlation` above ``CORRELATION_THRESHOLD``
+    in a block) carry less information than their number says, and a white-noise EM would explain their
+    slow part as RPR drift (the filter then follows the APR's error); where the variogram resolves them,
+    the APR factors are set to the effective-sample-size inflation ``a (1 + phi) / (1 - phi)`` (the
+    variance of the mean of an AR(1) sequence, per sample, over that of white noise) of the fitted factors
+    ``a`` (of the fallback ones while the frames span fewer than ``MIN_WINDOWS`` correlation lengths), and
+    EM learns the RPR factors.
+
+    Either way, the learned RPR factors replace the prior ones (``prior_ratio`` times the APR factors: the
+    networks' own RPR-to-APR ratio by default) only where they raise the log-likelihood by more than half
+    the 99.9 % quantile of chi-square with 2 dof: on calibrated inputs the ratio stays as the networks give
+    it, where EM alone would move it by its noise. Where the variogram does not resolve the persistence
+    (errors that persist over more frames than the RPR chain holds, as with networks whose errors follow
+    the scene rather than the image noise), nothing can be learned without ground truth: ``fallback`` is
+    returned, marked ``identified=False`` (the filter and the smoother then report
+    :func:`vkfpos_filter.persistence.persistent_covariance`). Where a sequence has fewer than
     ``MIN_LEARNING_FRAMES`` frames with an APR, too few for the variogram to tell persistent errors from
     white ones (its lags up to 8 need ``MIN_PAIRS`` frame pairs each), nothing is learned either:
     ``fallback`` is returned as it is, the networks' variances taken as given (the fixed filter), with
-    ``apr_correlation`` NaN. On 20-30 frames of the demo
-    networks EM alone learned factors of 1/2000 and NEES of 15000-25000: a few frames cannot identify a
-    factor.
+    ``apr_correlation`` NaN. On 20-30 frames of the demo networks EM alone learned factors of 1/2000 and
+    NEES of 15000-25000: a few frames cannot identify a factor.
 
     Parameters
     ----------
@@ -413,10 +427,15 @@ def learn_scales(
     )  # fmt: skip
     prior = tuple(float(a_b * r_b) for a_b, r_b in zip(scales.apr, prior_ratio, strict=True))
 
-    def likelihood_with(rpr):
-        forward = run_smoother(scales.apr, rpr, True)[0]
-        return likelihood(forward, Z, scale_blocks(R, scales.apr), threshold)
+    def likelihood_with(apr, rpr):
+        forward = run_smoother(apr, rpr, True)[0]
+        return likelihood(forward, Z, scale_blocks(R, apr), threshold)
 
-    if likelihood_with(scales.rpr) - likelihood_with(prior) < _LR_THRESHOLD:
+    fitted = likelihood_with(scales.apr, scales.rpr)
+    if apr_fixed is None:  # white errors: the networks' variances stay unless the frames reject them
+        given = tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback))
+        if fitted - likelihood_with(*given) < _MOVE_THRESHOLD:
+            return scales._replace(apr=given[0], rpr=given[1], apr_correlation=phi)
+    if fitted - likelihood_with(scales.apr, prior) < _LR_THRESHOLD:
         scales = scales._replace(rpr=prior)
     return scales._replace(apr_correlation=phi)

@@ -100,7 +100,7 @@ def run_camera(args, options):
     check_lag(args.lag)
     models = load_models(args.models, provider=args.provider)
     reader, live = open_source(args.camera, quiet=not args.verbose)
-    localizer = Localizer(models, options, lag=args.lag, background_refits=live)  # a live loop does not stop
+    localizer = Localizer(models, options, lag=args.lag)  # learning runs on a thread: no step waits for it
     latencies, frames, interrupted = [], 0, False
     start = None
 
