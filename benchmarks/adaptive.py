@@ -313,7 +313,7 @@ TRACKS = (
     ("EuRoC V1_02", "V102_groundtruth.csv", None, 7, (0.2, 0.05), (0.01, 0.005)),
 )
 #: Seeds of the honest-input part: the method was never tuned on them.
-HONEST_SEEDS = (301, 302, 303)
+HONEST_SEEDS = (401, 402, 403)
 
 
 def all_tracks(data, quick):

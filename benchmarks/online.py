@@ -1,6 +1,10 @@
 """Online localization: what `Localizer.step` costs beyond the networks, and `vkfpos run --camera` end to end.
 
 Run: python benchmarks/online.py [--frames N] [--paced-frames N] [--data ../shared/data/trajectories]
+     [--adaptive-only]
+
+First, the default adaptive Localizer (learning on a thread, taken up at fixed frames) stepped back to back
+over 300 and 1000 frames of fresh demo sequences with the demo models: the step's median, p99 and max.
 
 Per frame with the shipped demo models (128x96): the whole step, and inside the same step the time spent
 in onnxruntime and in preprocessing (timed around those calls); the overhead is the step less that time
@@ -112,6 +116,25 @@ def paced_refits(models, data, frames, rate=30.0):
     return rows
 
 
+def adaptive_latency(models, frames):
+    """Step times (ms) of the default adaptive Localizer (learning on a thread), called back to back over
+    ``frames`` frames of a fresh demo sequence: median, p99, max, and the steps at the take-up frames."""
+    from vkfpos_filter.adaptive import refit_frames, take_up_frame
+
+    sequence = demo_sequence(frames, seed=32, size=(128, 96))
+    images = [sequence.read_image(i) for i in range(frames)]
+    localizer = Localizer(models, noise="adaptive")
+    localizer.warm_up(images[0])
+    steps = []
+    for i, image in enumerate(images):
+        began = time.perf_counter()
+        localizer.step(image, sequence.timestamps[i])
+        steps.append(time.perf_counter() - began)
+    steps = 1e3 * np.asarray(steps)
+    take_ups = [take_up_frame(c) for c in refit_frames(frames)]
+    return np.median(steps), np.percentile(steps, 99), steps.max(), [(k, steps[k]) for k in take_ups]
+
+
 def frames_per_second(command, frames):
     began = time.perf_counter()
     subprocess.run(command, check=True, capture_output=True)
@@ -124,8 +147,17 @@ def main():
     parser.add_argument("--paced-frames", type=int, default=1300, help="frames of the paced refit part (0: skip)")
     shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
     parser.add_argument("--data", type=Path, default=shared, help="the shared trajectories (the paced refit part)")
+    parser.add_argument("--adaptive-only", action="store_true", help="only the adaptive step latency")
     args = parser.parse_args()
     models = load_models(DEMO_MODELS)
+    print("| adaptive, frames | step median (ms) | p99 (ms) | max (ms) | steps at the take-up frames (ms) |")
+    print("|---:|---:|---:|---:|---|")
+    for frames in (300, 1000):
+        median, p99, longest, at = adaptive_latency(models, frames)
+        cells = ", ".join(f"{k}: {v:.1f}" for k, v in at)
+        print(f"| {frames} | {median:.2f} | {p99:.2f} | {longest:.1f} | {cells} |")
+    if args.adaptive_only:
+        return
     sequence = demo_sequence(args.frames, seed=31, size=(128, 96))
     images = [sequence.read_image(i) for i in range(len(sequence))]
     print("| lag | step median (ms) | networks + preprocessing (ms) | overhead median (us) | overhead p99 (us) "

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
     from .options import FilterOptions
 
-__all__ = ["Backend", "choose", "compiled_backend", "numpy_backend", "WARM_BUDGET", "NUMPY_BUDGET", "CHOICES",
+__all__ = ["Backend", "choose", "online", "compiled_backend", "numpy_backend", "WARM_BUDGET", "NUMPY_BUDGET", "CHOICES",
            "ANNOUNCE"]  # fmt: skip
 
 #: Sequence-steps of forward passes and smoothing that a process runs in numpy before it looks at the
@@ -210,3 +210,9 @@ def choose() -> Backend:
     if choice == "compiled" or not _process["numpy_left"]:
         return _compiled_now()
     return _tiered()
+
+
+def online() -> Backend:
+    """The implementation for a filter that runs as long as its source does (the Localizer's refits and
+    take-ups): the kernels (compiled or loaded once, at its warm-up), unless VKFPOS_KERNELS=numpy."""
+    return numpy_backend() if _forced() == "numpy" else _compiled_now()

@@ -417,7 +417,7 @@ class Localizer:
         (with an RPR) or (MotionNoise, the APR's factors on top of the options')."""
         if self.rpr != "none":
             apr, valid, rpr = vector_inputs([prefix], 1.0, 1.0)
-            return refit_scales(apr, valid, rpr, self.options, backend or _backends.choose(), previous)
+            return refit_scales(apr, valid, rpr, self.options, backend or _backends.online(), previous)
         backend = backend or _backends.compiled_backend()
         apr, valid = apr_inputs([prefix], self.options.apr_scale)
         dt = np.diff(prefix.timestamps)[None]
@@ -434,7 +434,7 @@ class Localizer:
             apr, valid, rpr = vector_inputs([p], 1.0, 1.0)
             run = self.options.with_changes(apr_scale=learned.apr, rpr_scale=learned.rpr)
             scaled = rescaled(apr, learned.apr), valid, rescaled(rpr, learned.rpr)
-            forward = run_forward(*scaled, run, False, _backends.choose())
+            forward = run_forward(*scaled, run, False, _backends.online())
             self._state = (np.ascontiguousarray(forward.X[0, -1]), np.ascontiguousarray(forward.P[0, -1]))
         else:
             backend = _backends.compiled_backend()
