@@ -46,6 +46,7 @@ from .inputs import (
     prefix,
     rescaled,
     resolve_options,
+    rows,
     run_forward,
     smoothed,
     vector_inputs,
@@ -55,16 +56,19 @@ from .options import FilterOptions
 from .persistence import persistent_covariance
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from ._backends import Backend
     from ._typing import ArrayLike
     from .constant_velocity import MotionNoise
+    from .em import Evidence
     from .inputs import Inputs
     from .predictions import PredictionsBatch
 
 __all__ = [
     "EKF", "learn_noise", "refit_frames", "take_up_frame", "taken_up_at", "causal_spans", "learned_scales",
-    "learned_tangent_scales", "refit_scales", "learned_motion", "adaptive_forward", "with_persistent_apr",
-    "FIRST_REFIT", "FIRST_TAKE_UP",
+    "learned_tangent_scales", "refit_scales", "incremental", "learned_motion", "adaptive_forward",
+    "with_persistent_apr", "FIRST_REFIT", "FIRST_TAKE_UP",
 ]  # fmt: skip
 
 #: The causal adaptive filter first learns its noise factors after this many frames (then at 2x, 4x, ...).
@@ -108,9 +112,10 @@ def causal_spans(valid: np.ndarray) -> list[tuple[int, int, int]]:
 
 def learned_scales(
     apr: Inputs, valid: np.ndarray, rpr: Inputs, options: FilterOptions, backend: Backend,
-    previous: NoiseScales | None = None,
+    previous: NoiseScales | None = None, carried: Evidence | None = None, keep_evidence: bool = False,
 ) -> NoiseScales:  # fmt: skip
-    """EM (:func:`vkfpos_filter.noise.learn_scales`) on unscaled batch-major inputs, from options' factors."""
+    """EM (:func:`vkfpos_filter.noise.learn_scales`, whose arguments ``previous``, ``carried`` and
+    ``keep_evidence`` are) on unscaled batch-major inputs, from options' factors."""
 
     def forward(apr_scale, rpr_scale, run_options):
         return run_forward(rescaled(apr, apr_scale), valid, rescaled(rpr, rpr_scale), run_options, True, backend)
@@ -120,12 +125,13 @@ def learned_scales(
 
     inputs = (*backend.pose_inputs(*apr), valid, *backend.pose_inputs(*rpr))
     F = motion_terms(rpr, backend)[0]
-    return _em_scales(forward, smoothed_pass, inputs, F, options, previous, backend)
+    return _em_scales(forward, smoothed_pass, inputs, F, options, backend, previous, carried, keep_evidence)
 
 
 def learned_tangent_scales(
     Z: np.ndarray, R: np.ndarray, valid: np.ndarray, U: np.ndarray, Q: np.ndarray, options: FilterOptions,
-    backend: Backend, previous: NoiseScales | None = None,
+    backend: Backend, previous: NoiseScales | None = None, carried: Evidence | None = None,
+    keep_evidence: bool = False,
 ) -> NoiseScales:  # fmt: skip
     """:func:`learned_scales` on unscaled tangent inputs (B, N, ...) of any covariance structure, as
     :class:`EKF` takes them (sequences that start at their first frame)."""
@@ -141,10 +147,11 @@ def learned_tangent_scales(
         Xs, Ps = backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, Q_scaled)
         return passed._replace(X=Xs, P=Ps)
 
-    return _em_scales(forward, smoothed_pass, (Z, R, valid, U, Q), F, options, previous, backend)
+    inputs = (Z, R, valid, U, Q)
+    return _em_scales(forward, smoothed_pass, inputs, F, options, backend, previous, carried, keep_evidence)
 
 
-def _em_scales(forward, smoothed_pass, inputs, F, options, previous, backend):
+def _em_scales(forward, smoothed_pass, inputs, F, options, backend, previous, carried, keep_evidence):
     """learn_scales over ``forward(apr_scale, rpr_scale, options)`` (a ForwardPass with priors) and
     ``smoothed_pass(passed, rpr_scale)`` (that pass with the smoothed states), for the tangent ``inputs``
     (Z, R, valid, U, Q) and prediction Jacobians F (B, N, 6, 6), with the E-step of ``backend``."""
@@ -163,7 +170,7 @@ def _em_scales(forward, smoothed_pass, inputs, F, options, previous, backend):
     return learn_scales(
         run_smoother, inputs, start, options.threshold, fallback=fallback,
         previous=previous, iterations=options.em_iterations, ratios=backend.residual_ratios,
-        likelihood=backend.log_likelihood,
+        likelihood=backend.log_likelihood, carried=carried, keep_evidence=keep_evidence,
     )  # fmt: skip
 
 
@@ -196,10 +203,30 @@ def learn_noise(predictions: PredictionsBatch, options: FilterOptions | None = N
 def refit_scales(
     apr: Inputs, valid: np.ndarray, rpr: Inputs, options: FilterOptions, backend: Backend, scales: NoiseScales | None
 ) -> NoiseScales:
-    """One refit of the causal adaptive filter on the frames before it (unscaled inputs), EM starting from
-    the last fit ``scales`` too where that was identified."""
+    """One refit of the causal adaptive filter on the frames before it (unscaled inputs), from the last fit
+    ``scales`` (:func:`incremental`)."""
+
+    def learn(lo, previous, carried):
+        n = valid.shape[1]
+        return learned_scales(rows(apr, lo, n), valid[:, lo:], rows(rpr, lo, n - 1), options, backend, previous,
+                              carried, keep_evidence=True)  # fmt: skip
+
+    return incremental(learn, scales, valid)
+
+
+def incremental(learn: Callable, scales: NoiseScales | None, valid: np.ndarray) -> NoiseScales:
+    """A refit that learns on the new frames only: ``learn(lo, previous, carried)`` fits on frames lo ..
+    (:func:`vkfpos_filter.noise.learn_scales`), here from the last fit ``scales`` and its evidence of the
+    frames before lo, where it has that and every sequence has an APR among the new frames; on every
+    frame otherwise, or where the new frames' errors look persistent. Each frame's E-step then runs in
+    one refit only, and the refits cost about one fit on the whole sequence in all."""
     previous = scales if scales is not None and scales.identified else None
-    return learned_scales(apr, valid, rpr, options, backend, previous=previous)
+    evidence = previous.evidence if previous is not None else None
+    if evidence is not None and valid[:, evidence.frames :].any(axis=1).all():
+        fit = learn(evidence.frames, previous, evidence)
+        if fit.evidence is not None:
+            return fit
+    return learn(0, previous, None)
 
 
 def learned_motion(
@@ -345,9 +372,13 @@ class EKF(ekf.EKF):
         history, batch = self._history, self.pose.shape[:-2]
         options = FilterOptions(gate=self.gate, reinit_after=self.reinit_after, iterations=self.iterations,
                                 em_iterations=self.em_iterations)  # fmt: skip
-        previous = self.scales if self.scales is not None and self.scales.identified else None
         backend = choose()
-        self.scales = learned_tangent_scales(*history.arrays(c), options, backend, previous=previous)
+
+        def learn(lo, previous, carried):
+            window = [np.ascontiguousarray(a[:, lo:]) for a in history.arrays(c)]
+            return learned_tangent_scales(*window, options, backend, previous, carried, keep_evidence=True)
+
+        self.scales = incremental(learn, self.scales, history.arrays(c)[2])
         history.factors = (self.scales.apr, self.scales.rpr)
         Z, R, valid, U, Q = history.arrays(history.frames)
         passed = backend.tangent_forward(Z, scale_blocks(R, self.scales.apr), valid, U,

@@ -23,6 +23,7 @@ __all__ = [
     "variances_from_log_var",
     "column_factors",
     "block_ratios",
+    "scale_blocks",
     "CHI2_3_MEDIAN_OVER_MEAN",
     "pose_vector_covariance",
     "tangent_covariance",
@@ -124,3 +125,14 @@ def pose_vector_covariance_from_tangent(p: ArrayLike, C: ArrayLike) -> FloatArra
     G_inv = se3.tangent_to_pose_vector_jacobian(p)
     C = as_float_array(C, "C", (6, 6))
     return G_inv @ C @ np.swapaxes(G_inv, -1, -2)
+
+
+def scale_blocks(C: FloatArray, scale: ArrayLike) -> FloatArray:
+    """Covariances (..., 6, 6) with their translation and rotation blocks times ``scale`` (t, r), or all
+    times one number; the pose-vector covariances are block diagonal, so this is how variance factors act
+    on them."""
+    scale = np.asarray(scale, dtype=np.float64)
+    if scale.ndim == 0:
+        return C * scale
+    root = np.sqrt(np.repeat(scale, 3))
+    return C * root[:, None] * root[None, :]

@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Inputs", "as_batch", "chunk_size", "apr_inputs", "resolve_options", "require_variances", "vector_inputs",
-    "rescaled", "prefix", "bridged_motion", "run_forward", "motion_terms", "smoothed", "backfill",
+    "rescaled", "prefix", "rows", "bridged_motion", "run_forward", "motion_terms", "smoothed", "backfill",
     "trajectories", "joined", "WORKING_MEMORY", "WORKING_BYTES_PER_STEP", "VAGUE_MOTION_VAR",
 ]  # fmt: skip
 
@@ -206,6 +206,11 @@ def rescaled(inputs: Inputs, scale: float | tuple) -> Inputs:
 def prefix(inputs: Inputs, n: int) -> Inputs:
     """The first n rows of each sequence's inputs, contiguous (as the kernels take them)."""
     return Inputs(np.ascontiguousarray(inputs.pose[:, :n]), np.ascontiguousarray(inputs.var[:, :n]))
+
+
+def rows(inputs: Inputs, lo: int, hi: int) -> Inputs:
+    """Rows lo .. hi - 1 of each sequence's inputs, contiguous."""
+    return Inputs(np.ascontiguousarray(inputs.pose[:, lo:hi]), np.ascontiguousarray(inputs.var[:, lo:hi]))
 
 
 def run_forward(
