@@ -39,7 +39,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-from filter import best  # benchmarks/filter.py: the best of a few timed runs
+from filter import best, filterpy_step_time  # benchmarks/filter.py
 
 from vkfpos_filter import EKF, se3
 from vkfpos_filter.adaptive import FIRST_TAKE_UP
@@ -237,6 +237,46 @@ def cost(data):
     print("|---|---:|---:|---:|---:|")
     for label, a, b in (("filter", fixed_f, adaptive_f), ("smoother", fixed_s, adaptive_s)):
         print(f"| {label} | {1e3 * a:.1f} | {1e3 * b:.0f} | {b / a:.0f}x | {1e6 * b / len(t):.0f} |")
+    long_recording(data)
+
+
+#: Frames of the long recording of the cost part.
+LONG_FRAMES = 20000
+
+
+def long_recording(data):
+    """The default filter on a 20000-frame recording (EuRoC V1_02 at 200 Hz, there and back), through
+    ``filter_sequence`` and through the whole ``vkfpos filter`` process, against filterpy's plain EKF step,
+    in the same run."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from vkfpos_filter.predictions import save_predictions
+
+    truth = read_trajectory(data / "V102_groundtruth.csv")
+    back = np.arange(len(truth.timestamps) - 2, -1, -1)
+    index = np.concatenate([np.arange(len(truth.timestamps)), back])[:LONG_FRAMES]
+    p = _simulated(0.005 * np.arange(LONG_FRAMES), truth.poses[index], (0.2, 0.05), (0.01, 0.005), 0.3, 0.0, 0.0, 5)
+    filter_sequence(p)  # compile and warm up
+    ours = best(lambda: filter_sequence(p), repeat=2) / LONG_FRAMES
+    fixed = best(lambda: filter_sequence(p, noise="fixed")) / LONG_FRAMES
+    with tempfile.TemporaryDirectory() as scratch:
+        path = Path(scratch) / "long.npz"
+        save_predictions(path, p)
+        command = [sys.executable, "-m", "vkfpos_filter", "filter", str(path), "-o", str(Path(scratch) / "o.tum")]
+
+        def run():
+            subprocess.run(command, check=True, capture_output=True)
+
+        whole = best(run, repeat=2) / LONG_FRAMES
+    theirs = filterpy_step_time()
+    print(f"\n{LONG_FRAMES} frames (simulated EuRoC V1_02 networks, honest variances), per frame:\n")
+    print("| default filter | us a frame | x filterpy's EKF step |")
+    print("|---|---:|---:|")
+    for label, seconds in (("filter_sequence", ours), ("`vkfpos filter` (whole process)", whole),
+                           ("fixed noise, filter_sequence", fixed), ("filterpy ExtendedKalmanFilter step", theirs)):
+        print(f"| {label} | {1e6 * seconds:.1f} | {seconds / theirs:.2f}x |")  # fmt: skip
 
 
 def demo(quick):

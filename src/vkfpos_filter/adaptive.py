@@ -10,9 +10,15 @@ factors, and frames from one take-up on (to the next) those learned on frames 0 
 run with them from the first frame gives them (the frames so far are filtered again: one compiled pass,
 about 3 us a frame). The c / 8 frames between a refit frame and its take-up is the time an online
 filter has to learn on a thread (:class:`vkfpos_filter.localizer.Localizer`) without its estimates
-depending on when the thread finishes. Every estimate depends on earlier frames only. Refitting at doubling
-frame counts keeps the total work at about twice one fit on the whole sequence. A refit waits while some
-sequence of a batch has no APR yet (:func:`causal_spans`).
+depending on when the thread finishes. Every estimate depends on earlier frames only. A refit waits while
+some sequence of a batch has no APR yet (:func:`causal_spans`).
+
+Refits are incremental (:func:`incremental`): each runs EM on the frames since the last one only, starting
+from its fit, with the evidence of the earlier frames carried as sufficient statistics
+(:class:`vkfpos_filter.em.Evidence`: their expected normalized squared residuals at their last E-step,
+incremental EM after Neal & Hinton 1998). Every frame's E-step runs in one refit, so all refits together
+cost about one fit on the whole sequence (a sequence of N frames, about 25 us a frame of E-steps: 4-7 EM
+steps a refit from the last fit, against 17-68 from scratch).
 
 A refit moves the factors away from the networks' variances only where the data reject those, and the
 RPR-to-APR ratio only where the data reject the networks' ratio (:func:`vkfpos_filter.noise.learn_scales`:
@@ -68,11 +74,13 @@ if TYPE_CHECKING:
 __all__ = [
     "EKF", "learn_noise", "refit_frames", "take_up_frame", "taken_up_at", "causal_spans", "learned_scales",
     "learned_tangent_scales", "refit_scales", "incremental", "learned_motion", "adaptive_forward",
-    "with_persistent_apr", "FIRST_REFIT", "FIRST_TAKE_UP",
+    "with_persistent_apr", "FIRST_REFIT", "FIRST_TAKE_UP", "MIN_EVIDENCE_FRAMES",
 ]  # fmt: skip
 
 #: The causal adaptive filter first learns its noise factors after this many frames (then at 2x, 4x, ...).
 FIRST_REFIT = 40
+#: Refits learn on their new frames only once the last fit's evidence spans this many frames (:func:`incremental`).
+MIN_EVIDENCE_FRAMES = 160
 
 
 def refit_frames(N: int) -> list[int]:
@@ -217,12 +225,18 @@ def refit_scales(
 def incremental(learn: Callable, scales: NoiseScales | None, valid: np.ndarray) -> NoiseScales:
     """A refit that learns on the new frames only: ``learn(lo, previous, carried)`` fits on frames lo ..
     (:func:`vkfpos_filter.noise.learn_scales`), here from the last fit ``scales`` and its evidence of the
-    frames before lo, where it has that and every sequence has an APR among the new frames; on every
-    frame otherwise, or where the new frames' errors look persistent. Each frame's E-step then runs in
+    frames before lo, where that spans ``MIN_EVIDENCE_FRAMES`` frames at least and every sequence has an APR
+    among the new frames; on every frame otherwise, or where the new frames' errors look persistent. (A fit
+    on 40 frames with gross APR errors and overconfident variances can be far off, an RPR factor of 10^4,
+    and frozen statistics would keep it; a refit on every frame corrects it.) Each frame's E-step then runs in
     one refit only, and the refits cost about one fit on the whole sequence in all."""
     previous = scales if scales is not None and scales.identified else None
     evidence = previous.evidence if previous is not None else None
-    if evidence is not None and valid[:, evidence.frames :].any(axis=1).all():
+    if (
+        evidence is not None
+        and evidence.frames >= MIN_EVIDENCE_FRAMES
+        and valid[:, evidence.frames :].any(axis=1).all()
+    ):
         fit = learn(evidence.frames, previous, evidence)
         if fit.evidence is not None:
             return fit

@@ -31,8 +31,9 @@ fixed points satisfy only that sum. Where the APR is much noisier than one RPR s
 the ratio of the two, which sets the filter's gain and most of its error, shows only in how the
 innovations correlate over the filter's averaging window, and the one-step posterior of the RPR noise
 barely moves from its prior (its update is of order ``(qQ / S)^2``). EM on the smoother sees that
-window, at the cost of whole passes: :func:`vkfpos_filter.fusion.filter_sequence` refits causally on
-the frames before, at doubling frame counts.
+window, at the cost of whole passes: :func:`vkfpos_filter.fusion.filter_sequence` refits causally at
+doubling frame counts, each refit on its new frames with the earlier ones' evidence
+(:mod:`vkfpos_filter.adaptive`).
 
 Where the APR's errors persist beyond what the predictions resolve, :mod:`vkfpos_filter.persistence` says
 what the covariances must allow for.
@@ -143,7 +144,9 @@ def learn_scales(
         tests count the earlier frames' likelihood too. Where these frames' APR errors look persistent,
         ``previous`` comes back with their ``apr_correlation``, for a refit on every frame.
     keep_evidence : bool
-        Return the statistics of the frames learned on (``evidence``), for a later refit on new frames.
+        Return the statistics of the frames learned on (``evidence``), for a later refit on new frames
+        (None where a sum is not positive: where re-initializations broke the pass up, the smoother's
+        lag-one covariances across them are not the posterior's).
 
     Returns
     -------
@@ -192,5 +195,7 @@ def _with_evidence(scales, run_smoother, inputs, ratios, carried):
     apr, rpr = ratios(Z, R, U, Q, Xs, Ps, C)
     steps = np.arange(valid.shape[1] - 1)[None, :] >= np.argmax(valid, axis=1)[:, None]
     before = carried if carried is not None else NO_EVIDENCE
-    return scales._replace(evidence=before.joined(before.frames + valid.shape[1], apr, valid & forward.accepted,
-                                                  rpr, steps))  # fmt: skip
+    evidence = before.joined(before.frames + valid.shape[1], apr, valid & forward.accepted, rpr, steps)
+    sums = np.concatenate((evidence.apr_sum, evidence.rpr_sum))
+    usable = np.isfinite(sums).all() and (sums > 0).all()  # (a pass the gate broke up has none to give)
+    return scales._replace(evidence=evidence if usable else None)
