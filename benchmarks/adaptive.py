@@ -246,8 +246,8 @@ LONG_FRAMES = 20000
 
 def long_recording(data):
     """The default filter on a 20000-frame recording (EuRoC V1_02 at 200 Hz, there and back), through
-    ``filter_sequence`` and through the whole ``vkfpos filter`` process, against filterpy's plain EKF step,
-    in the same run."""
+    ``filter_sequence`` and through the whole ``vkfpos filter`` process (start-up, reading, writing, the
+    summary; no ground truth in the file), against filterpy's plain EKF step, in the same run."""
     import subprocess
     import sys
     import tempfile
@@ -263,7 +263,7 @@ def long_recording(data):
     fixed = best(lambda: filter_sequence(p, noise="fixed")) / LONG_FRAMES
     with tempfile.TemporaryDirectory() as scratch:
         path = Path(scratch) / "long.npz"
-        save_predictions(path, p)
+        save_predictions(path, dataclasses.replace(p, gt_pose=None))  # a recording: no ground truth
         command = [sys.executable, "-m", "vkfpos_filter", "filter", str(path), "-o", str(Path(scratch) / "o.tum")]
 
         def run():

@@ -82,7 +82,7 @@ class SimulatedNetworks(Localizer):
         self.simulated = predictions
         super().__init__(*args, **kwargs)
 
-    def _observe(self, image, t):
+    def _observe(self, image, t, depth=None):
         k, f, p = len(self), self._frames, self.simulated
         f["timestamps"].append(t)
         f["apr_pose"].append(p.apr_pose[k])
@@ -111,8 +111,8 @@ def paced_refits(models, data, frames, rate=30.0):
             steps.append(time.perf_counter() - began)
             time.sleep(max(0.0, 1.0 / rate - steps[-1]))
         steps = 1e3 * np.asarray(steps)
-        rows.append((background, [steps[k] for k in (40, 160, 640, 1280) if k < len(steps)], steps.max(),
-                     np.percentile(steps, 99), int(np.sum(steps > 1e3 / rate))))  # fmt: skip
+        at = [steps[k] for k in (40, 45, 160, 180, 640, 720, 1280, 1440) if k < len(steps)]
+        rows.append((background, at, steps.max(), np.percentile(steps, 99), int(np.sum(steps > 1e3 / rate))))
     return rows
 
 
@@ -183,7 +183,8 @@ def main():
         )
     if args.paced_frames and (args.data / "V102_groundtruth.csv").is_file():
         print(f"\nadaptive Localizer at 30 frames/s on simulated EuRoC V1_02 networks, {args.paced_frames} frames:\n")
-        print("| refits | step at frames 40 / 160 / 640 / 1280 (ms) | longest step (ms) | p99 (ms) | over 33 ms |")
+        print("| refits | step at frames 40 / 45 / 160 / 180 / 640 / 720 / 1280 / 1440 (ms) | longest step (ms) "
+              "| p99 (ms) | over 33 ms |")  # fmt: skip
         print("|---|---|---:|---:|---:|")
         for background, at, longest, p99, late in paced_refits(models, args.data, args.paced_frames):
             where = "on a thread" if background else "in the step"

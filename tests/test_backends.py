@@ -128,6 +128,22 @@ def test_a_process_runs_numpy_first_then_looks_at_the_cache_and_says_once_that_i
         _backends.choose()
 
 
+def test_a_job_known_to_be_long_takes_the_kernels_at_once(monkeypatch):
+    """choose(steps): a call that will run more sequence-steps than the budget left skips the numpy warm-up
+    (a 20000-frame adaptive filter spent 1.5 s of it in its first refits' small passes); a short one
+    keeps it."""
+    looked = []
+    monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or False)
+    monkeypatch.setattr(_backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
+    assert _backends.choose(300).name == "auto" and _backends._process["numpy_left"] == 1500 and not looked
+    assert _backends.choose(20000).name == "compiled" and _backends._process["numpy_left"] == 0 and looked == [1]
+    looked.clear()
+    monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or True)  # no compiled copy: the larger budget
+    monkeypatch.setattr(_backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
+    assert _backends.choose(3000).name == "auto" and _backends._process["numpy_left"] == 4000
+    assert _backends.choose(5000).name == "compiled" and looked == [1]
+
+
 def test_a_short_job_does_not_import_numba(tmp_path):
     t, T = handheld_trajectory(200, seed=65)
     save_predictions(tmp_path / "pred.npz", simulate_predictions(t, T, seed=66))

@@ -8,7 +8,8 @@ frame smoothed. Both costs are paid once and the work is not known in advance, s
 ski-rental rule: it runs the references for its first WARM_BUDGET sequence-steps of forward passes and
 smoothing (about what loading the cached kernels costs) without touching numba, and then, where the
 kernels have a compiled copy, the kernels; where they have none it goes on in numpy up to NUMPY_BUDGET
-steps (about 2 s) before compiling. A short job (one 300-frame recording) never imports numba, a first
+steps (about 2 s) before compiling. A call that knows it will run more than the budget left (``choose(steps)``)
+takes the kernels at once. A short job (one 300-frame recording) never imports numba, a first
 demo or test never waits for the compiler, and a longer job pays at most those 0.8 s (2 s where the
 kernels compile) more than it would have with the kernels straight away. The results agree to 1e-10 either way.
 
@@ -202,11 +203,20 @@ def _tiered() -> Backend:
                    cross_covariances, residual_ratios, log_likelihood, cv_forward)  # fmt: skip
 
 
-def choose() -> Backend:
-    """The implementation for one call of the sequence functions (see the module's docstring)."""
+def choose(steps: int = 0) -> Backend:
+    """The implementation for one call of the sequence functions (see the module's docstring); ``steps``:
+    sequence-steps the call is known to run at least (a filter over B sequences of N frames: B N). Where
+    they exceed the budget left, the kernels are taken at once: an adaptive filter over a long recording
+    would otherwise spend the budget in its first refits' many small passes."""
     choice = _forced()
     if choice == "numpy":
         return numpy_backend()
+    if steps > _process["numpy_left"] and not _process["checked"]:
+        _process["checked"] = True
+        if _kernels.cold():
+            _process["numpy_left"] += NUMPY_BUDGET - WARM_BUDGET
+    if steps > _process["numpy_left"]:
+        _process["numpy_left"] = 0
     if choice == "compiled" or not _process["numpy_left"]:
         return _compiled_now()
     return _tiered()

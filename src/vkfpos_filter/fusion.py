@@ -61,7 +61,7 @@ def _run(predictions, options, *, smooth):
     chunk = chunk_size(len(batch[0]), smooth)
     if options.noise == "fixed" and len(batch) > chunk:  # independent sequences: in chunks
         return [tr for i in range(0, len(batch), chunk) for tr in _run(batch[i : i + chunk], options, smooth=smooth)]
-    scales, backend = None, choose()
+    scales, backend = None, choose(len(batch) * len(batch[0]))
     if options.noise == "fixed":
         apr, valid, rpr = vector_inputs(batch, options.apr_scale, options.rpr_scale)
         forward = run_forward(apr, valid, rpr, options, smooth, backend)

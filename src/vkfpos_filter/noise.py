@@ -173,8 +173,15 @@ def learn_scales(
     )  # fmt: skip
     prior = tuple(float(a_b * r_b) for a_b, r_b in zip(scales.apr, prior_ratio, strict=True))
 
+    runs: dict[tuple, tuple] = {}  # the gated passes run so far, by factors
+
+    def run(apr, rpr):
+        if (apr, rpr) not in runs:
+            runs[apr, rpr] = run_smoother(apr, rpr, True)
+        return runs[apr, rpr]
+
     def likelihood_with(apr, rpr):
-        forward = run_smoother(apr, rpr, True)[0]
+        forward = run(apr, rpr)[0]
         earlier = carried.log_likelihood(np.log(np.array(apr + rpr))) if carried is not None else 0.0
         return likelihood(forward, Z, scale_blocks(R, apr), threshold) + earlier
 
@@ -185,13 +192,14 @@ def learn_scales(
     elif fitted - likelihood_with(scales.apr, prior) < _LR_THRESHOLD:
         scales = scales._replace(rpr=prior)
     scales = scales._replace(apr_correlation=phi)
-    return _with_evidence(scales, run_smoother, inputs, ratios, carried) if keep_evidence else scales
+    return _with_evidence(scales, run(scales.apr, scales.rpr), inputs, ratios, carried) if keep_evidence else scales
 
 
-def _with_evidence(scales, run_smoother, inputs, ratios, carried):
-    """The fit with the evidence of its frames (and the ``carried`` of earlier ones) at its factors."""
+def _with_evidence(scales, passed, inputs, ratios, carried):
+    """The fit with the evidence of its frames (and the ``carried`` of earlier ones) at its factors, from
+    the gated pass (forward, Xs, Ps, C) at them."""
     Z, R, valid, U, Q = inputs
-    forward, Xs, Ps, C = run_smoother(scales.apr, scales.rpr, True)
+    forward, Xs, Ps, C = passed
     apr, rpr = ratios(Z, R, U, Q, Xs, Ps, C)
     steps = np.arange(valid.shape[1] - 1)[None, :] >= np.argmax(valid, axis=1)[:, None]
     before = carried if carried is not None else NO_EVIDENCE
