@@ -31,7 +31,7 @@ def main(out_dir="vkfpos-example-live", source=None):
     out.mkdir(parents=True, exist_ok=True)
     source = source if source is not None else demo_video(out / "room.avi")
     camera = cv2.VideoCapture(int(source) if source.isdigit() else source)
-    localizer = Localizer(load_models(DEMO_MODELS), lag=15, background_refits=True)  # a refit never stops a frame
+    localizer = Localizer(load_models(DEMO_MODELS), lag=15)  # learning runs on a thread: no frame waits for it
     ok, first = camera.read()
     if ok:
         localizer.warm_up(cv2.cvtColor(first, cv2.COLOR_BGR2RGB))  # compile or load the kernels now

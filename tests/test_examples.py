@@ -15,6 +15,8 @@ EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
 def test_example_runs(script, tmp_path):
     if "import torch" in script.read_text():  # the [train] extra's examples skip, saying so, without it
         pytest.importorskip("torch", reason=f"{script.name} needs the [train] extra (pip install -e '.[train]')")
+    if "Recorder(" in script.read_text():  # and the [viewer] extra's
+        pytest.importorskip("rerun", reason=f"{script.name} needs the [viewer] extra (pip install -e '.[viewer]')")
     result = subprocess.run(
         [sys.executable, str(script), str(tmp_path / "out")], capture_output=True, text=True, cwd=tmp_path, timeout=600
     )

@@ -22,15 +22,16 @@ from .methods import METHODS, comparison, label, run_methods
 from .metrics import nis_summary
 from .odometry import with_geometric_rpr
 from .onnx_models import load_models
+from .options import FilterOptions
 from .pipeline import predict
 from .plots import Matched, report_figure
 from .predictions import save_predictions
+from .recording import Recorder, is_url, record_sequence
 from .trajectory import Trajectory
 from .trajectory_io import write_trajectory
 
 if TYPE_CHECKING:
     from ._typing import PathLike
-    from .options import FilterOptions
 
 __all__ = ["DEMO_MODELS", "run_demo", "demo_sequence"]
 
@@ -59,7 +60,7 @@ GEOMETRIC_METHODS = ("rpr_only", "ekf", "smoother")
 
 def run_demo(
     out_dir: PathLike = "vkfpos-demo", *, models: PathLike | None = None, frames: int = 300, seed: int = 2026,
-    options: FilterOptions | None = None, progress: bool = True,
+    options: FilterOptions | None = None, progress: bool = True, rerun: PathLike | str | None = None,
 ) -> dict:  # fmt: skip
     """Run the demo and write its files; returns the report (also written as report.json).
 
@@ -71,7 +72,8 @@ def run_demo(
     ``ekf.npz`` (with covariances), ``demo.png`` and ``report.json`` whose ``methods`` hold, per method,
     the keys of ``vkfpos eval --json`` (with the NIS summary of the filtered ones), and ``consistency``
     the lines ``vkfpos demo -v`` prints about the uncertainty. ``options`` (a FilterOptions) default to
-    the library's.
+    the library's. ``rerun``: also record the run (:mod:`vkfpos_filter.recording`) into this ``.rrd`` file,
+    or stream it to this viewer URL.
     """
     folder = Path(models) if models is not None else DEMO_MODELS
     if not folder.is_dir():
@@ -85,6 +87,11 @@ def run_demo(
              "ground_truth.tum", "demo.png", *(f"{m}_geometric.tum" for m in GEOMETRIC_METHODS)]  # fmt: skip
     if out.is_dir():  # a new folder holds nothing to overwrite
         check_outputs([("--models", folder)], [("--out", out / name) for name in names + ["report.json"]])
+    recorder = None
+    if rerun is not None:
+        if not is_url(str(rerun)):
+            check_outputs([("--models", folder)] + [("--out", out / name) for name in names], [("--rerun", rerun)])
+        recorder = Recorder(rerun, application_id="vkfpos_demo")
     out.mkdir(parents=True, exist_ok=True)
     model_set = load_models(folder, spinning=True)
     size = model_set.image_spec.resize[1][::-1] if model_set.image_spec.resize[0] == "exact" else (128, 96)
@@ -93,7 +100,13 @@ def run_demo(
     save_predictions(out / "predictions.npz", predictions)
     trajectories = run_methods(predictions, options)
     gt = Trajectory(sequence.timestamps, cast(np.ndarray, sequence.poses))  # rendered: known
-    geometric = with_geometric_rpr(predictions, sequence, progress=progress)
+    width, t0 = sequence.read_image(0).shape[1], sequence.timestamps[0]
+
+    def on_pair(k, motion):  # the geometric RPR's tracks into frame k, recorded
+        recorder.tracks(k, sequence.timestamps[k] - t0, motion.tracks, width)
+
+    recorded = on_pair if recorder is not None else None
+    geometric = with_geometric_rpr(predictions, sequence, progress=progress, on_pair=recorded)
     save_predictions(out / "predictions_geometric.npz", geometric)
     trajectories.update({f"{m}_geometric": t for m, t in run_methods(geometric, options, GEOMETRIC_METHODS).items()})
     labelled = {label(name, options): result for name, result in zip(
@@ -120,6 +133,10 @@ def run_demo(
         for name, t in trajectories.items()
     ]
     report_figure(out / "demo.png", gt.poses, matched, title=f"demo: {sequence.name}")
+    if recorder is not None:
+        with recorder:
+            threshold = (options or FilterOptions()).threshold
+            record_sequence(recorder, trajectories, truth=gt, sequence=sequence, threshold=threshold)
     report = {
         "sequence": sequence.name,
         "frames": frames,

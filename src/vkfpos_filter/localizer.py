@@ -23,7 +23,6 @@ RPR runs on the pair (previous frame seen, new frame) and spans the gap.
 from __future__ import annotations
 
 import math
-import os
 from collections import deque
 from typing import TYPE_CHECKING
 
@@ -39,6 +38,7 @@ from .gaussian import column_factors
 from .inputs import apr_inputs, bridged_motion, rescaled, resolve_options, run_forward, vector_inputs
 from .noise import scale_blocks
 from .odometry import rgbd_motion
+from .online_arguments import WINDOW_BYTES_PER_FRAME, check_lag, rpr_source
 from .onnx_models import as_models
 from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
 from .preprocessing import Decoder, preprocess, same_preprocessing
@@ -47,44 +47,10 @@ if TYPE_CHECKING:
     from ._typing import ArrayLike, PathLike
     from .onnx_models import Models
     from .options import FilterOptions
+    from .recording import Recorder
     from .trajectory import Trajectory
 
 __all__ = ["Localizer", "Estimate", "check_lag", "WINDOW_BYTES_PER_FRAME"]
-
-
-#: Bytes of state the fixed-lag smoother keeps a frame of its window (the filter's pose, covariance,
-#: prediction, Jacobian, noise and gain, twice over in a mirrored ring, and the smoothed results).
-WINDOW_BYTES_PER_FRAME = 4096
-
-
-def check_lag(lag: object) -> None:
-    """An InputError unless ``lag`` is a whole number >= 0 whose fixed-lag window fits in the memory
-    available (with the figures)."""
-    if isinstance(lag, bool) or not isinstance(lag, int | float) or int(lag) != lag or lag < 0:
-        raise InputError(f"`lag` must be a whole number >= 0, got {lag!r}")
-    try:
-        available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):  # not told: no bound
-        return
-    need = (lag + 2) * WINDOW_BYTES_PER_FRAME
-    if need > available:
-        raise InputError(f"`lag` {lag} keeps a window of about {need / 2**30:.3g} GiB; {available / 2**30:.3g} GiB "
-                         "of memory are available")  # fmt: skip
-
-
-def _rpr_source(models, rpr, intrinsics):
-    """The Localizer's ``rpr`` and ``intrinsics`` checked: (rpr, K or None)."""
-    rpr = rpr or ("network" if models.has_rpr else "none")
-    if rpr not in ("network", "geometric", "none"):
-        raise InputError(f"`rpr` must be 'network', 'geometric' or 'none', got {rpr!r}")
-    if rpr == "network" and not models.has_rpr:
-        raise InputError("`rpr` is 'network' but the models have no RPR (rpr or rpr_head): use 'geometric' or 'none'")
-    if rpr != "geometric":
-        return rpr, None
-    K = np.asarray(intrinsics, dtype=float) if intrinsics is not None else None
-    if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
-        raise InputError(f"rpr='geometric' needs `intrinsics`, a finite (3, 3) K, got {intrinsics!r}")
-    return rpr, K
 
 
 class Localizer:
@@ -111,15 +77,20 @@ class Localizer:
         or none (the constant-velocity prior; the default for an APR alone).
     intrinsics : array_like of shape (3, 3), optional
         The camera's K (OpenCV's convention, undistorted images), for ``rpr="geometric"``.
+    recorder : vkfpos_filter.recording.Recorder, optional
+        Record each step into it (:meth:`~vkfpos_filter.recording.Recorder.step`: the image, the pose, its
+        ellipsoid, the NIS and the gate's decision; the geometric RPR's tracks).
     """
 
     def __init__(
         self, models: Models | PathLike, options: FilterOptions | None = None, *, lag: int = 0,
-        background_refits: bool = True, rpr: str | None = None, intrinsics: ArrayLike | None = None, **changes,
+        background_refits: bool = True, rpr: str | None = None, intrinsics: ArrayLike | None = None,
+        recorder: Recorder | None = None, **changes,
     ) -> None:  # fmt: skip
         self.models = models = as_models(models)
-        self.rpr, self.intrinsics = _rpr_source(models, rpr, intrinsics)
+        self.rpr, self.intrinsics = rpr_source(models, rpr, intrinsics)
         self.background_refits = bool(background_refits)
+        self.recorder = recorder
         self._worker = None  # the refit thread (a ThreadPoolExecutor), made at the first background refit
         self.options = resolve_options(options, changes)
         check_lag(lag)
@@ -229,7 +200,10 @@ class Localizer:
             self._adopt(learned)
         if k in self._refits[:1] and self.options.noise == "adaptive":
             self._refit(k)
-        return self._ekf_step(k) if self.rpr != "none" else self._cv_step(k)
+        estimate = self._ekf_step(k) if self.rpr != "none" else self._cv_step(k)
+        if self.recorder is not None:
+            self.recorder.step(estimate, image, start=times[0], threshold=self._threshold)
+        return estimate
 
     def predictions(self) -> Predictions:
         """The frames seen so far as :class:`~vkfpos_filter.predictions.Predictions`."""
@@ -276,6 +250,8 @@ class Localizer:
         elif self.rpr == "geometric":
             if self._previous_frame is not None:
                 motion = rgbd_motion(*self._previous_frame, image, self.intrinsics)
+                if self.recorder is not None:
+                    self.recorder.tracks(len(self) - 1, t - f["timestamps"][0], motion.tracks, image.shape[1])
                 f["rpr_pose"].append(motion.pose if motion.valid else np.zeros(6))
                 f["rpr_log_var"].append(np.clip(np.log(np.diag(motion.cov)), *log_var_bounds(6)) if motion.valid
                                         else np.zeros(6))  # fmt: skip

@@ -10,7 +10,8 @@ key                   label                         what
 ``smoother``          smoother (RTS)                the offline smoother (:func:`~.fusion.smooth_sequence`)
 ====================  ============================  =========================================
 
-With ``estimator="ukf"`` the filter's label is "temporal (UKF)".
+With ``estimator="ukf"`` the filter's label is "temporal (UKF)". Each method, and the ground truth, has one
+colour (:func:`colour`), in the matplotlib figures and in Rerun recordings alike.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ if TYPE_CHECKING:
     from .predictions import Predictions
     from .trajectory import Trajectory
 
-__all__ = ["METHODS", "label", "run_methods", "comparison"]
+__all__ = ["METHODS", "COLOURS", "label", "colour", "run_methods", "comparison"]
 
 METHODS = ("single_shot", "rpr_only", "ekf", "smoother")
 _LABELS = {
@@ -36,6 +37,19 @@ _LABELS = {
     "ekf_geometric": "EKF, APR + geometric RPR",
     "smoother_geometric": "smoother, APR + geometric RPR",
 }
+#: The colour (r, g, b) of each method key, and of the ground truth.
+COLOURS = {
+    "ground_truth": (40, 40, 40),
+    "single_shot": (31, 119, 180),
+    "rpr_only": (255, 127, 14),
+    "ekf": (214, 39, 40),
+    "smoother": (44, 160, 44),
+    "rpr_only_geometric": (148, 103, 189),
+    "ekf_geometric": (140, 86, 75),
+    "smoother_geometric": (227, 119, 194),
+}
+#: Colours of other names (estimates read from files), by their order.
+_OTHERS = ((23, 190, 207), (188, 189, 34), (127, 127, 127), (255, 187, 120), (152, 223, 138), (197, 176, 213))
 _RUN = {"single_shot": single_shot, "rpr_only": dead_reckoning, "ekf": filter_sequence, "smoother": smooth_sequence}
 
 
@@ -44,6 +58,15 @@ def label(method: str, options: FilterOptions | None = None) -> str:
     if method == "ekf" and options is not None and options.estimator == "ukf":
         return "temporal (UKF)"
     return _LABELS[method]
+
+
+def colour(name: str, index: int = 0) -> tuple[int, int, int]:
+    """The colour (r, g, b), 0-255, of a method key or label ("ekf", "temporal (EKF)"), or of the
+    ``index``-th other name."""
+    key = next((k for k, text in _LABELS.items() if text == name), name)
+    if key == "temporal (UKF)":
+        key = "ekf"
+    return COLOURS.get(key, _OTHERS[index % len(_OTHERS)])
 
 
 def run_methods(

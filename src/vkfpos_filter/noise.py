@@ -161,8 +161,9 @@ def learn_scales(
         nothing = (float("nan"), float("nan"))
         return NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)), 0, nothing, True)
     if max(phi) > CORRELATION_THRESHOLD:
-        if carried is not None:
-            return previous._replace(apr_correlation=phi, evidence=None)
+        if carried is not None:  # a refit on every frame must tell
+            kept = previous or NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)))
+            return kept._replace(apr_correlation=phi, evidence=None)
         if not correlation.resolved:
             return NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)), 0, phi, False)
         a = correlation.a if correlation.windows >= MIN_WINDOWS else apr_fallback

@@ -48,6 +48,8 @@ from .gaussian import pose_vector_covariance_from_tangent
 from .predictions import log_var_bounds
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from .datasets import Sequence
     from .predictions import Predictions
 
@@ -260,9 +262,11 @@ def rgbd_motion(
 
 
 def geometric_rpr(
-    sequence: Sequence, *, depth_noise: float = DEFAULT_DEPTH_NOISE, progress: bool = True
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`rgbd_motion` over every pair of consecutive frames of an RGB-D sequence.
+    sequence: Sequence, *, depth_noise: float = DEFAULT_DEPTH_NOISE, progress: bool = True,
+    on_pair: Callable[[int, PairMotion], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """:func:`rgbd_motion` over every pair of consecutive frames of an RGB-D sequence; ``on_pair(k, motion)``,
+    where given, sees each pair's :class:`PairMotion` into frame k (a recording of its tracks).
 
     Returns
     -------
@@ -284,15 +288,20 @@ def geometric_rpr(
     for k in tqdm(range(n - 1), desc=f"{sequence.name} geometry", unit="pair", disable=not progress):
         current = sequence.read_image(k + 1)
         motion = rgbd_motion(previous, depth, current, sequence.intrinsics, depth_noise=depth_noise)
+        if on_pair is not None:
+            on_pair(k + 1, motion)
         if motion.valid:
             pose[k], log_var[k], valid[k] = motion.pose, np.clip(np.log(np.diag(motion.cov)), *bounds), True
         previous, depth = current, sequence.read_depth(k + 1)
     return pose, log_var, valid
 
 
-def with_geometric_rpr(predictions: Predictions, sequence: Sequence, *, progress: bool = True) -> Predictions:
+def with_geometric_rpr(
+    predictions: Predictions, sequence: Sequence, *, progress: bool = True,
+    on_pair: Callable[[int, PairMotion], None] | None = None,
+) -> Predictions:  # fmt: skip
     """``predictions`` (of ``sequence``'s frames) with their RPR replaced by :func:`geometric_rpr`'s, the
     steps it cannot answer marked missing (``rpr_valid``; the filter bridges them)."""
-    pose, log_var, valid = geometric_rpr(sequence, progress=progress)
+    pose, log_var, valid = geometric_rpr(sequence, progress=progress, on_pair=on_pair)
     return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid,
                                source=f"{predictions.source} (geometric RPR)")  # fmt: skip

@@ -21,6 +21,7 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from . import _chi2  # noqa: E402
 from ._files import atomic_savefig  # noqa: E402
 from .errors import InputError  # noqa: E402
+from .methods import colour  # noqa: E402
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -176,11 +177,13 @@ def plot_errors_over_time(
     return ax
 
 
-def plot_error_cdf(ax: Axes, errors: dict[str, np.ndarray], *, xlabel: str = "error") -> Axes:
-    """Cumulative distribution of errors; ``errors`` maps a name to an array."""
+def plot_error_cdf(
+    ax: Axes, errors: dict[str, np.ndarray], *, xlabel: str = "error", colors: dict[str, str] | None = None
+) -> Axes:
+    """Cumulative distribution of errors; ``errors`` maps a name to an array (``colors`` a name to its colour)."""
     for name, values in errors.items():
         values = np.sort(np.asarray(values))
-        ax.plot(values, np.arange(1, len(values) + 1) / len(values), label=name)
+        ax.plot(values, np.arange(1, len(values) + 1) / len(values), label=name, color=(colors or {}).get(name))
     ax.set_xlabel(xlabel)
     ax.set_ylabel("fraction of frames")
     ax.set_ylim(0, 1)
@@ -189,7 +192,9 @@ def plot_error_cdf(ax: Axes, errors: dict[str, np.ndarray], *, xlabel: str = "er
     return ax
 
 
-def plot_calibration(ax: Axes, nees_values: np.ndarray, *, dof: int = 6, label: str = "observed") -> Axes:
+def plot_calibration(
+    ax: Axes, nees_values: np.ndarray, *, dof: int = 6, label: str = "observed", color: str | None = None
+) -> Axes:
     """Observed share of frames inside each confidence region against the ideal.
 
     For each probability p the observed share is the fraction of NEES values
@@ -200,7 +205,7 @@ def plot_calibration(ax: Axes, nees_values: np.ndarray, *, dof: int = 6, label: 
     observed = np.mean(np.asarray(nees_values)[:, None] <= _chi2.ppf(p, dof)[None, :], axis=0)
     if not any(line.get_label() == "ideal" for line in ax.lines):
         ax.plot([0, 1], [0, 1], "k--", lw=1.0, label="ideal")
-    ax.plot(p, observed, lw=1.5, label=f"{label} (mean NEES {np.mean(nees_values):.2f})")
+    ax.plot(p, observed, lw=1.5, label=f"{label} (mean NEES {np.mean(nees_values):.2f})", color=color)
     ax.set_xlabel("confidence level")
     ax.set_ylabel("share of frames inside")
     ax.set_xlim(0, 1)
@@ -252,8 +257,9 @@ def report_figure(
     start = min(e.timestamps[0] for e in estimates)
     fig, axes = plt.subplots(2, 2, figsize=(12, 9))
     calibrated = {}
+    colors = {e.name: "#{:02x}{:02x}{:02x}".format(*colour(e.name, k)) for k, e in enumerate(estimates)}
     for k, e in enumerate(estimates):
-        color = f"C{k % 10}"
+        color = colors[e.name]
         t_err = translation_errors(e.poses, e.reference)
         r_err = rotation_errors(e.poses, e.reference)
         plot_top_view(
@@ -270,10 +276,10 @@ def report_figure(
         plot_errors_over_time(axes[1, 0], e.timestamps, r_err, sigma=sigma_r, ylabel="rotation error (deg)", **common)
     if calibrated:
         for name, values in calibrated.items():
-            plot_calibration(axes[1, 1], values, label=name)
+            plot_calibration(axes[1, 1], values, label=name, color=colors[name])
     else:
         cdf = {e.name: translation_errors(e.poses, e.reference) for e in estimates}
-        plot_error_cdf(axes[1, 1], cdf, xlabel="translation error (m)")
+        plot_error_cdf(axes[1, 1], cdf, xlabel="translation error (m)", colors=colors)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -20,6 +20,7 @@ VERBS = (
     "calibrate",
     "eval",
     "plot",
+    "view",
     "compare",
     "synth",
     "run",

@@ -149,3 +149,26 @@ def with_camera(args, sequences):
 
         paths = sorted(by_name.values(), key=natural_key)
     return [sequence.with_depth(paths, args.depth_scale)]
+
+
+def add_rerun_option(parser, *, stream=False):
+    """--rerun: record the run for the Rerun viewer (the [viewer] extra)."""
+    where = " (or stream it to a running viewer: rerun+http://HOST:PORT/proxy)" if stream else ""
+    parser.add_argument(
+        "--rerun", metavar="PATH.rrd" + ("|URL" if stream else ""),
+        help=f"also record the run for the Rerun viewer into this .rrd file{where}; needs the [viewer] extra",
+    )  # fmt: skip
+
+
+def check_rerun(target, inputs, written=()):
+    """Before any work: the Rerun SDK is there (else one line naming the extra) and a --rerun ``target``
+    file obeys the output rule against the run's ``inputs`` and other outputs ``written`` ((flag, path)
+    pairs); nothing without a target."""
+    if target is None:
+        return
+    from .._files import check_outputs
+    from ..recording import is_url, require_rerun
+
+    require_rerun()
+    if not is_url(target):
+        check_outputs(inputs, [*written, ("--rerun", target)])

@@ -101,6 +101,11 @@ def run_camera(args, options):
     models = load_models(args.models, provider=args.provider)
     reader, live = open_source(args.camera, quiet=not args.verbose)
     localizer = Localizer(models, options, lag=args.lag)  # learning runs on a thread: no step waits for it
+    recorder = None
+    if args.rerun:
+        from ..recording import Recorder
+
+        recorder = Recorder(args.rerun, application_id="vkfpos_camera")
     latencies, frames, interrupted = [], 0, False
     start = None
 
@@ -119,6 +124,7 @@ def run_camera(args, options):
                           file=sys.stderr, flush=True)  # fmt: skip
                 localizer.warm_up(cv2.cvtColor(pending[0], cv2.COLOR_BGR2RGB))
                 pending = None if live else pending  # a live source's first frame is stale by now
+            localizer.recorder = recorder  # (the warm-up's frames are not recorded)
             while args.max_frames is None or frames < args.max_frames:
                 frame, pending = pending or reader.take(), None
                 if frame is None:
@@ -142,6 +148,8 @@ def run_camera(args, options):
                 t, q = se3.to_quaternion(pose, order="xyzw")
                 out.write(f"{tail.timestamps[k]:.9f} " + " ".join(f"{v:.9f}" for v in (*t, *q)) + "\n")
             out.flush()
+    if recorder is not None:
+        recorder.close()
     ms = np.asarray(latencies) * 1e3
     how = (
         "stopped by Ctrl-C"

@@ -1,6 +1,6 @@
 """`vkfpos demo`: the shipped networks on a held-out synthetic sequence."""
 
-from ._common import add_filter_options, announce_compilation, filter_options
+from ._common import add_filter_options, add_rerun_option, announce_compilation, check_rerun, filter_options
 
 
 def add_parser(subparsers):
@@ -17,6 +17,7 @@ def add_parser(subparsers):
     parser.add_argument("--seed", type=int, default=2026, metavar="S", help="trajectory seed (default 2026)")
     parser.add_argument("--models", metavar="DIR", help="models to use instead of the shipped ones")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_rerun_option(parser, stream=True)
     add_filter_options(parser)
     parser.set_defaults(run=run)
 
@@ -24,10 +25,11 @@ def add_parser(subparsers):
 def run(args):
     from ..demo import run_demo
 
+    check_rerun(args.rerun, [("--models", args.models)])
     announce_compilation()
     report = run_demo(
         args.out, models=args.models, frames=args.frames, seed=args.seed, options=filter_options(args),
-        progress=not args.quiet,
+        progress=not args.quiet, rerun=args.rerun,
     )  # fmt: skip
     if args.verbose:
         print("\n".join(report["consistency"]))
@@ -41,4 +43,6 @@ def run(args):
     if report["bridged"]:
         print(f"{report['bridged']} step(s) where geometry could not answer were bridged by the motion prior")
     print(f"\nwrote {args.out}/: {' '.join(report['files'])}")
+    if args.rerun:
+        print(f"recorded {args.rerun} (open it with `vkfpos view {args.rerun}`)")
     return 0

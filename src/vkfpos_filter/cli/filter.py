@@ -3,7 +3,7 @@
 import sys
 
 from .._files import check_outputs
-from ._common import add_filter_options, announce_compilation, filter_options
+from ._common import add_filter_options, add_rerun_option, announce_compilation, check_rerun, filter_options
 
 
 def add_parser(subparsers):
@@ -18,6 +18,7 @@ def add_parser(subparsers):
     parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write (TUM)")
     parser.add_argument("--smooth", action="store_true", help="write the smoothed trajectory instead of the filtered")
     parser.add_argument("--save-npz", metavar="OUT.npz", help="also write poses, covariances, NIS and acceptance")
+    add_rerun_option(parser)
     add_filter_options(parser)
     parser.set_defaults(run=run)
 
@@ -30,7 +31,9 @@ def run(args):
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
 
-    check_outputs([("PRED.npz", args.predictions)], [("-o", args.output), ("--save-npz", args.save_npz)])
+    written = [("-o", args.output), ("--save-npz", args.save_npz)]
+    check_outputs([("PRED.npz", args.predictions)], written)
+    check_rerun(args.rerun, [("PRED.npz", args.predictions)], written)
     predictions = load_predictions(args.predictions)
     announce_compilation()
     options = filter_options(args)
@@ -64,5 +67,20 @@ def run(args):
         trajectories.update(ekf=filtered, smoother=smoothed)
         print()
         print(paper_table(comparison(trajectories, gt, options)))
+    if args.rerun:
+        _record(args, predictions, options, filtered, smoothed, gt)
     sys.stdout.flush()
     return 0
+
+
+def _record(args, predictions, options, filtered, smoothed, gt):
+    from ..methods import run_methods
+    from ..recording import Recorder, record_sequence
+
+    methods = ("single_shot", "rpr_only") if predictions.has_rpr else ("single_shot",)
+    trajectories = {**run_methods(predictions, options, methods), "ekf": filtered}
+    if smoothed is not None:
+        trajectories["smoother"] = smoothed
+    with Recorder(args.rerun) as recorder:
+        record_sequence(recorder, trajectories, truth=gt, threshold=options.threshold)
+    print(f"recorded {args.rerun} (open it with `vkfpos view {args.rerun}`)")

@@ -2,6 +2,7 @@
 
 from .._files import check_outputs
 from ..errors import InputError
+from ._common import add_rerun_option, check_rerun
 from ._io_options import GT_HELP, add_association_options, read_inputs
 
 
@@ -32,6 +33,7 @@ def add_parser(subparsers):
     parser.add_argument("--color-error", action="store_true", help="colour the first path by its translation error")
     parser.add_argument("--cov", metavar="EST.npz", help="covariances of the first estimate (from `filter --save-npz`)")
     add_association_options(parser)
+    add_rerun_option(parser)
     parser.set_defaults(run=run)
 
 
@@ -65,10 +67,11 @@ def run(args):
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
     check_outputs(inputs, [("-o", args.output)])
     check_figure_path(args.output)
+    check_rerun(args.rerun, inputs, [("-o", args.output)])
     estimates, gt = read_inputs(args, estimates_paths, gt_path)
     if args.cov:
         estimates[0].covs = _covariances_of(args.cov, estimates[0])
-    matched = []
+    matched, frames = [], []
     for name, path, estimate in zip(names, estimates_paths, estimates, strict=True):
         i_gt, i_est = associate(
             gt, estimate, max_diff=args.t_max_diff, offset=args.t_offset, names=(f"GT {gt_path}", f"EST {path}")
@@ -76,7 +79,24 @@ def run(args):
         poses = align(estimate.poses[i_est], gt.poses[i_gt], args.align)
         covs = None if estimate.covs is None or args.align == "sim3" else estimate.covs[i_est]  # SE(3): unchanged
         matched.append(Matched(name, gt.timestamps[i_gt], poses, gt.poses[i_gt], covs))
+        frames.append(i_gt)
     report_figure(args.output, gt.poses, matched, plane=args.plane, color_error=args.color_error, title=None)
-    frames = ", ".join(f"{m.name} {len(m.timestamps)}" for m in matched)
-    print(f"wrote {args.output} (matched frames: {frames})")
+    counts = ", ".join(f"{m.name} {len(m.timestamps)}" for m in matched)
+    print(f"wrote {args.output} (matched frames: {counts})")
+    if args.rerun:
+        _record(args.rerun, gt, matched, frames)
     return 0
+
+
+def _record(target, gt, matched, frames):
+    """Each estimate on the ground truth's frames (as matched), and the ground truth."""
+    from ..recording import Recorder
+    from ..trajectory import Trajectory
+
+    start = gt.timestamps[0]
+    with Recorder(target) as recorder:
+        recorder.trajectory("ground_truth", gt, start=start)
+        for index, (m, i) in enumerate(zip(matched, frames, strict=True)):
+            estimate = Trajectory(m.timestamps, m.poses, m.covs)
+            recorder.trajectory(m.name, estimate, index, Trajectory(m.timestamps, m.reference), frames=i, start=start)
+    print(f"recorded {target} (open it with `vkfpos view {target}`)")

@@ -6,7 +6,15 @@ from pathlib import Path
 
 from .._files import check_outputs, derived_path
 from ..errors import InputError, VkfposError
-from ._common import add_camera_options, add_filter_options, announce_compilation, filter_options, with_camera
+from ._common import (
+    add_camera_options,
+    add_filter_options,
+    add_rerun_option,
+    announce_compilation,
+    check_rerun,
+    filter_options,
+    with_camera,
+)  # fmt: skip
 
 
 def add_parser(subparsers):
@@ -56,6 +64,7 @@ def add_parser(subparsers):
     )
     parser.add_argument("--skip-unreadable", action="store_true", help="skip images that do not decode (counted)")
     parser.add_argument("--split", choices=("train", "test"), help="only this split of the dataset")
+    add_rerun_option(parser, stream=True)
     parser.add_argument("--poses", metavar="FILE", help="poses file of an image folder or video (ground truth)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_filter_options(parser)
@@ -79,14 +88,20 @@ def _rpr_source(args, models, sequences):
     return source
 
 
-def _with_rpr(p, sequence, source, progress):
-    """The predictions with their relative poses from ``source`` (see --rpr)."""
+def _with_rpr(p, sequence, source, progress, recorder=None):
+    """The predictions with their relative poses from ``source`` (see --rpr); the geometric RPR's tracks
+    recorded into ``recorder``."""
     if source == "none":
         return dataclasses.replace(p, rpr_pose=None, rpr_log_var=None, rpr_valid=None)
     if source == "geometric":
         from ..odometry import with_geometric_rpr
 
-        return with_geometric_rpr(p, sequence, progress=progress)
+        width, t0 = sequence.read_image(0).shape[1], sequence.timestamps[0]
+
+        def on_pair(k, motion):
+            recorder.tracks(k, sequence.timestamps[k] - t0, motion.tracks, width)
+
+        return with_geometric_rpr(p, sequence, progress=progress, on_pair=on_pair if recorder else None)
     return p
 
 
@@ -103,6 +118,15 @@ def output_paths(path, names):
     return [derived_path(path, name) for name in clean]
 
 
+def _recording_targets(target, names):
+    """Where each sequence's recording goes: --rerun's file (one per sequence, named as -o's are), or its URL."""
+    from ..recording import is_url
+
+    if target is None:
+        return []
+    return [target] * len(names) if is_url(target) else output_paths(target, names)
+
+
 def ground_truth_path(path):
     """Where `run` writes the ground truth of the trajectory it writes to ``path``: PATH_STEM_gt<suffix>."""
     return derived_path(path, "gt")
@@ -117,6 +141,7 @@ def run(args):
         from .camera import run_camera
 
         check_outputs([("--camera", args.camera)], [("-o", args.output)])
+        check_rerun(args.rerun, [("--camera", args.camera), ("--models", args.models)], [("-o", args.output)])
         return run_camera(args, filter_options(args))
     return _run_offline(args)
 
@@ -128,6 +153,7 @@ def _run_offline(args):
     from ..onnx_models import load_models
     from ..pipeline import predict
     from ..predictions import save_predictions
+    from ..recording import Recorder, record_sequence
     from ..trajectory import Trajectory
     from ..trajectory_io import write_trajectory
 
@@ -140,9 +166,12 @@ def _run_offline(args):
     ]
     written = [("-o", path) for path in outputs] + [("--predictions", path) for path in prediction_paths or ()]
     written += [("ground truth", path) for path in gt_paths if path is not None]
+    recordings = _recording_targets(args.rerun, [s.name for s in sequences])
     intrinsics = args.intrinsics if args.intrinsics and Path(args.intrinsics).is_file() else None
     inputs = [("INPUT", args.input), ("--poses", args.poses), ("--models", args.models), ("--depth", args.depth)]
     check_outputs([*inputs, ("--intrinsics", intrinsics)], written)
+    for target in recordings if args.rerun else ():
+        check_rerun(target, [*inputs, ("--intrinsics", intrinsics)], written)
     sequences = with_camera(args, sequences)
     source = _rpr_source(args, models, sequences)
     options = filter_options(args)
@@ -152,7 +181,8 @@ def _run_offline(args):
         try:
             p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable,
                         progress=not args.quiet)  # fmt: skip
-            p = _with_rpr(p, sequence, source, not args.quiet)
+            recorder = Recorder(recordings[k], application_id="vkfpos_run") if args.rerun else None
+            p = _with_rpr(p, sequence, source, not args.quiet, recorder)
         except VkfposError as error:
             if k == 0:
                 raise
@@ -185,6 +215,10 @@ def _run_offline(args):
                 name = f"{sequence.name} {label(key, options)}"
                 lines = consistency_lines(name, trajectories[key], gt, smoother=key == "smoother")
                 print("\n".join(lines))
+        if recorder is not None:
+            with recorder:
+                record_sequence(recorder, trajectories, truth=gt, sequence=sequence, threshold=options.threshold)
+            print(f"{sequence.name}: recorded {recordings[k]} (open it with `vkfpos view {recordings[k]}`)")
         if gt is not None:
             results = comparison(trajectories, gt, options)
             tables.append((sequence.name, paper_table(results, written=label(chosen, options))))

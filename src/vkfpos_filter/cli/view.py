@@ -1,0 +1,37 @@
+"""`vkfpos view`: open a Rerun recording in the Rerun viewer."""
+
+from ..errors import InputError
+
+#: The first bytes of an .rrd file.
+RRD_MAGIC = b"RRF2"
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "view",
+        help="open a Rerun recording (.rrd, from --rerun) in the Rerun viewer",
+        description="Open a recording that `run`, `filter`, `demo` or `plot` wrote with --rerun in the Rerun "
+        "viewer (the `rerun` command of the [viewer] extra). The recording is read, nothing is written.",
+    )
+    parser.add_argument("recording", metavar="PATH.rrd", help="the recording to open")
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from ..recording import VIEWER_EXTRA, require_rerun
+
+    path = Path(args.recording)
+    if not path.is_file():
+        raise InputError(f"{path}: no such recording")
+    with open(path, "rb") as file:
+        if file.read(len(RRD_MAGIC)) != RRD_MAGIC:
+            raise InputError(f"{path}: not a Rerun recording (an .rrd file starts with {RRD_MAGIC!r})")
+    require_rerun()
+    viewer = shutil.which("rerun")
+    if viewer is None:
+        raise InputError(f"no Rerun viewer (the `rerun` command) on PATH: {VIEWER_EXTRA} installs one")
+    return subprocess.call([viewer, str(path)])
