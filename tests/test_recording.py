@@ -165,3 +165,56 @@ def test_the_figure_draws_each_method_in_its_colour(tmp_path):
     drawn = {line.get_color() for ax in figure.axes for line in ax.lines if line.get_label().startswith("temporal")}
     assert drawn == {"#{:02x}{:02x}{:02x}".format(*COLOURS["ekf"])}  # in every panel
     assert Path(tmp_path / "f.png").is_file()
+
+
+@needs_rerun
+def test_run_records_one_file_a_sequence_with_images_and_tracks(tmp_path, capsys):
+    from vkfpos_filter.datasets.synthetic import write_dataset
+
+    data = write_dataset(tmp_path / "data", frames=12, sequences=2, size=(128, 96), progress=False)
+    args = [
+        "run",
+        str(data),
+        "--models",
+        str(DEMO_MODELS),
+        "--quiet",
+        "--rpr",
+        "geometric",
+        "-o",
+        str(tmp_path / "o.tum"),
+    ]
+    assert main([*args, "--rerun", str(tmp_path / "run.rrd")]) == 0
+    out = capsys.readouterr().out
+    for name in ("run_seq-01.rrd", "run_seq-02.rrd"):  # named as -o's outputs are
+        assert f"recorded {tmp_path / name}" in out
+        rows, _ = _read(tmp_path / name)
+        assert rows["/world/ekf/camera/image", False] == 12 and rows["/world/ground_truth", False] == 12
+        assert rows["/world/ekf/camera/image/tracks", False] == 11 and rows["/world/ekf/covariance", False] == 12
+
+
+@needs_rerun
+def test_run_camera_records_each_frame(tmp_path):
+    import cv2
+
+    sequence = demo_sequence(20, 85, (128, 96))
+    video = tmp_path / "room.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (128, 96))
+    for i in range(20):
+        writer.write(cv2.cvtColor(sequence.read_image(i), cv2.COLOR_RGB2BGR))
+    writer.release()
+    rrd = tmp_path / "live.rrd"
+    assert main(["run", "--camera", str(video), "--models", str(DEMO_MODELS), "-o", str(tmp_path / "live.tum"),
+                 "--rerun", str(rrd)]) == 0  # fmt: skip
+    rows, _ = _read(rrd)
+    assert rows["/world/ekf", False] == 20 and rows["/world/ekf/camera/image", False] == 20  # not the warm-up's
+
+
+@needs_rerun
+def test_a_url_nobody_answers_is_one_error_naming_it():
+    from vkfpos_filter import InputError
+    from vkfpos_filter.recording import Recorder, is_url
+
+    assert is_url("rerun+http://127.0.0.1:9876/relay") and not is_url("run.rrd")
+    recorder = Recorder("rerun+http://127.0.0.1:9/relay")  # a port no viewer listens on
+    with pytest.raises(InputError, match=r"rerun\+http://127.0.0.1:9/relay: no Rerun viewer answered there"):
+        recorder.close()

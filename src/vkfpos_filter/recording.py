@@ -59,7 +59,7 @@ RERUN_RELEASES = ">=0.47,<0.48"
 IMAGE_WIDTH = 160
 #: Frustum depth (m) of each method's pose.
 FRUSTUM_DEPTH = 0.05
-_URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://", "http://", "https://")
+_URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 
 
 def require_rerun() -> ModuleType:
@@ -72,7 +72,7 @@ def require_rerun() -> ModuleType:
 
 
 def is_url(target: str) -> bool:
-    """Whether ``target`` names a running viewer (rerun+http://host:port/proxy) rather than a file."""
+    """Whether ``target`` names a running viewer (rerun+http://host:port/relay) rather than a file."""
     return str(target).startswith(_URL_SCHEMES)
 
 
@@ -93,7 +93,8 @@ class Recorder:
     Parameters
     ----------
     target : path or str
-        The ``.rrd`` file to write, or a viewer's URL (``rerun+http://127.0.0.1:9876/proxy``).
+        The ``.rrd`` file to write, or a viewer's URL (``rerun+http://127.0.0.1:9876/relay``, where
+        ``rerun`` listens by default).
     application_id : str
         The recording's application (the viewer groups recordings by it).
     """
@@ -124,9 +125,15 @@ class Recorder:
         )
 
     def close(self) -> None:
-        """Write out what is buffered (a file is complete after this)."""
-        self._stream.flush()
-        self._stream.disconnect()
+        """Write out what is buffered (a file is complete after this); an InputError where no viewer
+        answered at the URL."""
+        try:
+            self._stream.flush()
+        except RuntimeError as error:
+            why = f"no Rerun viewer answered there (start one with `rerun`): {error}"
+            raise InputError(f"{self.target}: {why}") from None
+        finally:
+            self._stream.disconnect()
 
     def __enter__(self) -> Recorder:
         return self

@@ -153,7 +153,7 @@ def with_camera(args, sequences):
 
 def add_rerun_option(parser, *, stream=False):
     """--rerun: record the run for the Rerun viewer (the [viewer] extra)."""
-    where = " (or stream it to a running viewer: rerun+http://HOST:PORT/proxy)" if stream else ""
+    where = " (or stream it to a running viewer: rerun+http://HOST:PORT/relay)" if stream else ""
     parser.add_argument(
         "--rerun", metavar="PATH.rrd" + ("|URL" if stream else ""),
         help=f"also record the run for the Rerun viewer into this .rrd file{where}; needs the [viewer] extra",
