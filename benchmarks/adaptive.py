@@ -274,9 +274,10 @@ def long_recording(data):
     print(f"\n{LONG_FRAMES} frames (simulated EuRoC V1_02 networks, honest variances), per frame:\n")
     print("| default filter | us a frame | x filterpy's EKF step |")
     print("|---|---:|---:|")
-    for label, seconds in (("filter_sequence", ours), ("`vkfpos filter` (whole process)", whole),
-                           ("fixed noise, filter_sequence", fixed), ("filterpy ExtendedKalmanFilter step", theirs)):
-        print(f"| {label} | {1e6 * seconds:.1f} | {seconds / theirs:.2f}x |")  # fmt: skip
+    rows = (("filter_sequence", ours), ("`vkfpos filter` (whole process)", whole),
+            ("fixed noise, filter_sequence", fixed), ("filterpy ExtendedKalmanFilter step", theirs))  # fmt: skip
+    for label, seconds in rows:
+        print(f"| {label} | {1e6 * seconds:.1f} | {seconds / theirs:.2f}x |")
 
 
 def demo(quick):
