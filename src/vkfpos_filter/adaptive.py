@@ -13,8 +13,9 @@ filter has to learn on a thread (:class:`vkfpos_filter.localizer.Localizer`) wit
 depending on when the thread finishes. Every estimate depends on earlier frames only. A refit waits while
 some sequence of a batch has no APR yet (:func:`causal_spans`).
 
-Refits are incremental (:func:`incremental`): each runs EM on the frames since the last one only, starting
-from its fit, with the evidence of the earlier frames carried as sufficient statistics
+Refits are incremental (:func:`incremental`): from the refit at 320 on (once the last fit's evidence spans
+``MIN_EVIDENCE_FRAMES``), each runs EM on the frames since the last one only, starting from its fit, with
+the evidence of the earlier frames carried as sufficient statistics
 (:class:`vkfpos_filter.em.Evidence`: their expected normalized squared residuals at their last E-step,
 incremental EM after Neal & Hinton 1998). Every frame's E-step runs in one refit, so all refits together
 cost about one fit on the whole sequence (a sequence of N frames, about 25 us a frame of E-steps: 4-7 EM
