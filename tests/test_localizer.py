@@ -311,3 +311,23 @@ def test_a_geometric_localizer_needs_intrinsics_and_depth():
     with pytest.raises(InputError, match="depth"):
         localizer.step(np.zeros((96, 128, 3), np.uint8), 0.0)
     assert len(localizer) == 0  # nothing was taken
+
+
+def test_a_take_up_filters_one_frame_again_in_its_step(demo, monkeypatch):
+    """The refit's thread filters frames 0 .. 39 again with what it learned, and each step after it ended
+    takes that state through the frame before it: the take-up step (frame 45) filters one frame again,
+    whatever the frames so far (before, it filtered all of them again)."""
+    models, sequence = demo
+    spans, advance = [], Localizer._advance_to
+
+    def recorded(self, state, k, end, scales):
+        spans.append((len(self) - 1, end - k))
+        return advance(self, state, k, end, scales)
+
+    monkeypatch.setattr(Localizer, "_advance_to", recorded)
+    localizer = Localizer(models, noise="adaptive")
+    for i in range(50):
+        if i == 41:
+            localizer.wait_for_refit()  # the thread has ended before frame 41 arrives
+        localizer.step(sequence.read_image(i), sequence.timestamps[i])
+    assert spans == [(41, 1), (42, 1), (43, 1), (44, 1), (45, 1)]  # each step the frame before it, to the take-up

@@ -132,3 +132,14 @@ def test_rotation_vectors_beyond_pi_are_read_as_the_same_rotation(tmp_path):
     q = Predictions(p.timestamps, raw, p.apr_log_var, p.rpr_pose, p.rpr_log_var, gt_pose=p.gt_pose)
     save_predictions(tmp_path / "p.npz", q)
     assert main(["filter", str(tmp_path / "p.npz"), "-o", str(tmp_path / "o.tum")]) == 0
+
+
+def test_head_keeps_the_first_frames_and_the_steps_between_them():
+    t, T = handheld_trajectory(20, seed=95)
+    p = simulate_predictions(t, T, seed=96, apr_every=2)
+    head = p.head(7)
+    assert len(head) == 7 and head.rpr_pose.shape == (6, 6) and head.rpr_log_var.shape[0] == 6
+    np.testing.assert_array_equal(head.apr_valid, p.apr_valid[:7])
+    np.testing.assert_array_equal(head.gt_pose, p.gt_pose[:7])
+    head.apr_pose[0] += 1.0  # a copy
+    assert not np.array_equal(head.apr_pose[0], p.apr_pose[0])

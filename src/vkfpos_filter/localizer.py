@@ -6,9 +6,9 @@ compiled EKF step, or the constant-velocity prior for an APR alone, with the sam
 modes. With ``noise="adaptive"`` it learns at the same frames as the offline causal filter, on the frames
 seen so far, on a thread, and takes what it learned up at the frame fixed in advance
 (:func:`vkfpos_filter.adaptive.take_up_frame`: an eighth of the frames later), so no step waits for
-learning unless the thread is still at work when that frame arrives, and the estimates do not depend on
-when it finishes. Given the same network outputs, ``step`` over a sequence gives the offline filter's
-poses (to 1e-9).
+learning unless the thread is still at work then, and the estimates do not depend on when it finishes (it
+also filters the frames before again, and each step takes that state one frame on: a take-up is one step).
+Given the same network outputs, ``step`` over a sequence gives the offline filter's poses (to 1e-9).
 
 With ``lag=L`` each step also returns the smoothed estimate of the frame L back (``Estimate.lagged``):
 the RTS smoother run backwards over the last L + 1 frames only, which is exactly what the smoother over
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -178,7 +179,7 @@ class Localizer:
         for t in range(3):
             self.step(image, float(t), depth)
         if self.options.noise == "adaptive":
-            self._learn(self._prefix(3), self._scales, self._noise, _backends.compiled_backend())
+            self._learn(self.predictions().head(3), self._scales, self._noise, _backends.compiled_backend())
         self.reset()
 
     def step(self, image: np.ndarray, timestamp: float, depth: np.ndarray | None = None) -> Estimate:
@@ -194,7 +195,9 @@ class Localizer:
                              f"got {None if depth is None else np.shape(depth)}")  # fmt: skip
         self._observe(image, t, depth)
         k = len(self) - 1
-        if self._pending is not None and self._pending[0] == k:  # waits only if the thread is still at work
+        if self._pending is not None and self.rpr != "none":
+            self._catch_up(wait=self._pending[0] == k)  # waits only if the thread is still at work at the take-up
+        if self._pending is not None and self._pending[0] == k:
             learned = self._pending[1].result() if hasattr(self._pending[1], "result") else self._pending[1]
             self._pending = None
             self._adopt(learned)
@@ -264,21 +267,22 @@ class Localizer:
         log_var = self._frames[f"{network}_log_var"][k]
         if log_var is None:
             log_var = self._prior[network]
-        if self._factors.get(network, (None,))[0] != scale:  # writeable arrays: one kernel type
-            self._factors[network] = (scale, np.array(column_factors(scale, 2)), np.array(column_factors(scale, 6)))
-        _, per_block, per_axis = self._factors[network]
+        key = (network, scale if np.isscalar(scale) else tuple(scale))  # (a refit thread asks with its own)
+        if key not in self._factors:  # writeable arrays: one kernel type
+            self._factors[key] = (np.array(column_factors(scale, 2)), np.array(column_factors(scale, 6)))
+        per_block, per_axis = self._factors[key]
         return log_var, (per_block if len(log_var) == 2 else per_axis)
 
-    def _motion(self, j):
-        """Step j's RPR as the compiled step takes it: (pose (6,), log-variances, factors on their variances);
-        a step without one bridged as :func:`vkfpos_filter.inputs.bridged_motion` bridges it offline."""
+    def _motion(self, j, scale):
+        """Step j's RPR as the compiled step takes it: (pose (6,), log-variances, factors ``scale`` on their
+        variances); a step without one bridged as :func:`vkfpos_filter.inputs.bridged_motion` bridges it."""
         f = self._frames
         if self.rpr != "geometric" or f["rpr_valid"][j]:
-            return (f["rpr_pose"][j], *self._log_var("rpr", j, self._scales[1]))
+            return (f["rpr_pose"][j], *self._log_var("rpr", j, scale))
         poses = np.array(f["rpr_pose"][: j + 1])
         variances = np.exp(np.array(f["rpr_log_var"][: j + 1]))  # the networks' (per axis), as offline
         pose, var = bridged_motion(poses, variances, np.array(f["rpr_valid"][: j + 1]))
-        return pose[j], np.log(var[j]), self._log_var("rpr", j, self._scales[1])[1]
+        return pose[j], np.log(var[j]), self._log_var("rpr", j, scale)[1]
 
     def _variances(self, network, k, scale):
         """Scaled variances of frame k's APR or step k's RPR (exp, then the per-column factors)."""
@@ -288,30 +292,33 @@ class Localizer:
     # the EKF with an RPR
 
     def _ekf_step(self, k):
-        from ._kernels.ekf import ekf_start_into, ekf_step_into
-
-        j = k % self._capacity
-        x, p, x_prior, p_prior, F, Q = self._slots[j]
-        f = self._frames
-        apr = (f["apr_pose"][k], *self._log_var("apr", k, self._scales[0]))  # pose, log-variances, factors
-        if k == 0:
-            ekf_start_into(*apr, x, p, self._scratch[2], self._scratch[3])
-            ok, nis = True, np.nan
-        else:
-            x_prev, p_prev = self._state
-            rpr = self._motion(k - 1)
-            ok, nis = ekf_step_into(
-                x_prev, p_prev, *rpr, *apr, self._threshold, self.options.iterations, x, p, x_prior, p_prior, F, Q,
-                *self._scratch,
-            )  # fmt: skip
-            self._rejections, reset = after_update(self._rejections, True, ok, self.options.reinit_after)
-            if reset:
-                ekf_start_into(*apr, x, p, self._scratch[2], self._scratch[3])
+        x, p = self._slots[k % self._capacity][:2]
+        state = (*self._state, self._rejections) if k else None
+        ok, nis, self._rejections = self._advance(state, k, self._scales, self._slots[k % self._capacity],
+                                                  self._scratch)  # fmt: skip
         self._state = (x, p)
-        estimate = Estimate(k, f["timestamps"][k], x.copy(), self._reported(p, k), bool(ok), float(nis))
+        estimate = Estimate(k, self._frames["timestamps"][k], x.copy(), self._reported(p, k), bool(ok), float(nis))
         if self.lag == 0:
             return estimate
         return self._with_smoothed(estimate, k)
+
+    def _advance(self, state, k, scales, outputs, scratch):
+        """Frame k's compiled EKF step from ``state`` (x, p, rejections) of frame k - 1 (None: the first frame)
+        with the factors ``scales``, into ``outputs`` (x, p, x_prior, p_prior, F, Q): (ok, nis, rejections)."""
+        from ._kernels.ekf import ekf_start_into, ekf_step_into
+
+        x, p, x_prior, p_prior, F, Q = outputs
+        apr = (self._frames["apr_pose"][k], *self._log_var("apr", k, scales[0]))  # pose, log-variances, factors
+        if state is None:
+            ekf_start_into(*apr, x, p, scratch[2], scratch[3])
+            return True, np.nan, 0
+        x_prev, p_prev, rejections = state
+        ok, nis = ekf_step_into(x_prev, p_prev, *self._motion(k - 1, scales[1]), *apr, self._threshold,
+                                self.options.iterations, x, p, x_prior, p_prior, F, Q, *scratch)  # fmt: skip
+        rejections, reset = after_update(rejections, True, ok, self.options.reinit_after)
+        if reset:
+            ekf_start_into(*apr, x, p, scratch[2], scratch[3])
+        return ok, nis, rejections
 
     def _reported(self, cov, k):
         """A copy of the covariance of frame k's estimate as the offline filter reports it: allowing for APR
@@ -368,25 +375,46 @@ class Localizer:
         """At refit frame k: learn on frames 0 .. k - 1 as the offline causal filter does (on a thread with
         ``background_refits``; here otherwise), to be taken up by :meth:`_adopt` at its take-up frame."""
         self._refits.pop(0)
-        inputs = (self._prefix(k), self._scales, self._noise)
+        inputs = (self.predictions().head(k), self._scales, self._noise)
+        job = self._learn_and_refilter if self.rpr != "none" else self._learn
         if not self.background_refits:
-            self._pending = (take_up_frame(k), self._learn(*inputs))
+            self._pending = (take_up_frame(k), job(*inputs))
             return
-        if self._worker is None:
-            from concurrent.futures import ThreadPoolExecutor
+        self._worker = self._worker or ThreadPoolExecutor(max_workers=1, thread_name_prefix="vkfpos-refit")
+        self._pending = (take_up_frame(k), self._worker.submit(job, *inputs))
 
-            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vkfpos-refit")
-        self._pending = (take_up_frame(k), self._worker.submit(self._learn, *inputs))
+    def _learn_and_refilter(self, prefix, scales, previous):
+        """A refit's work for the EKF, off the step: what it learns on ``prefix`` (frames 0 .. k - 1) and those
+        frames filtered again with it (one compiled pass): (NoiseScales, state (x, p, rejections) of frame
+        k - 1, k); :meth:`_catch_up` takes it through the frames since."""
+        learned = self._learn(prefix, scales, previous)
+        apr, valid, rpr = vector_inputs([prefix], 1.0, 1.0)
+        run = self.options.with_changes(apr_scale=learned.apr, rpr_scale=learned.rpr)
+        forward = run_forward(rescaled(apr, learned.apr), valid, rescaled(rpr, learned.rpr), run, False,
+                              _backends.online())  # fmt: skip
+        rejections = int(rejections_at_end(forward.accepted, valid, self.options.reinit_after)[0])
+        state = (np.ascontiguousarray(forward.X[0, -1]), np.ascontiguousarray(forward.P[0, -1]), rejections)
+        return learned, state, len(prefix)
 
-    def _prefix(self, k):
-        """Frames 0 .. k - 1 as Predictions (copies: a refit thread reads them while frames arrive)."""
-        p = self.predictions()
-        return Predictions(
-            p.timestamps[:k], p.apr_pose[:k], None if p.apr_log_var is None else p.apr_log_var[:k],
-            None if p.rpr_pose is None else p.rpr_pose[: k - 1],
-            None if p.rpr_log_var is None else p.rpr_log_var[: k - 1], source="Localizer",
-            rpr_valid=None if p.rpr_valid is None else p.rpr_valid[: k - 1],
-        )  # fmt: skip
+    def _catch_up(self, wait):
+        """A finished refit's state (or, with ``wait``, the refit's when it finishes) advanced through the
+        frames that came since, about one a step, so that its take-up frame has none left to filter."""
+        take_up, job = self._pending
+        if wait or not hasattr(job, "done") or job.done():
+            learned, state, j = job.result() if hasattr(job, "done") else job
+            state, j = self._advance_to(state, j, len(self) - 1, (learned.apr, learned.rpr))
+            self._pending = (take_up, (learned, state, j))
+
+    def _advance_to(self, state, k, end, scales):
+        """``state`` of frame k - 1 stepped through frames k .. end - 1 with the factors ``scales``, on buffers
+        of its own (the step's ring is left as it is): (the state of frame end - 1, end)."""
+        from ._kernels.ekf import step_scratch
+
+        outputs, scratch = tuple(np.zeros((n, n)) for n in (4, 6, 4, 6, 6, 6)), step_scratch()
+        for j in range(k, end):
+            _, _, rejections = self._advance(state, j, scales, outputs, scratch)
+            state = (outputs[0].copy(), outputs[1].copy(), rejections)
+        return state, max(end, k)
 
     def _learn(self, prefix, scales, previous, backend=None):
         """What a refit learns on ``prefix`` from the factors ``scales`` and the fit ``previous``: NoiseScales
@@ -401,26 +429,22 @@ class Localizer:
         return noise, tuple(column_factors(self.options.apr_scale, 2) * np.asarray(noise.apr))
 
     def _adopt(self, learned):
-        """Take up what a refit learned: re-filter every frame before this one with it, so that this frame
-        continues from the state the offline filter has there."""
-        p = self._prefix(len(self) - 1)
-        if self.rpr != "none":
-            self._noise = learned
-            self._scales = (learned.apr, learned.rpr)
-            apr, valid, rpr = vector_inputs([p], 1.0, 1.0)
-            run = self.options.with_changes(apr_scale=learned.apr, rpr_scale=learned.rpr)
-            scaled = rescaled(apr, learned.apr), valid, rescaled(rpr, learned.rpr)
-            forward = run_forward(*scaled, run, False, _backends.online())
-            self._state = (np.ascontiguousarray(forward.X[0, -1]), np.ascontiguousarray(forward.P[0, -1]))
-        else:
-            backend = _backends.compiled_backend()
-            noise, apr_factors = learned
-            apr, valid = apr_inputs([p], self.options.apr_scale)
-            Z, R = backend.pose_inputs(*apr)
-            self._acceleration = noise.acceleration
-            self._scales = (apr_factors, self._scales[1])
-            run = {"threshold": self._threshold, "reinit_after": self.options.reinit_after}
-            forward = backend.cv_forward(Z, scale_blocks(R, noise.apr), valid, np.diff(p.timestamps)[None],
-                                         noise.acceleration, **run)  # fmt: skip
-            self._state = (forward.X[:, -1], forward.v[:, -1], forward.P[:, -1])
+        """Take up what a refit learned at this frame: the state of the frame before, filtered from the first
+        frame with the new factors (the EKF's by its refit and :meth:`_catch_up`; the constant-velocity
+        prior's, whose learned acceleration applies to every frame, here), as the offline filter has it."""
+        if self.rpr != "none":  # (caught up to the frame before)
+            scales, (x, p, self._rejections), _ = learned
+            self._noise, self._scales, self._state = scales, (scales.apr, scales.rpr), (x, p)
+            return
+        p = self.predictions().head(len(self) - 1)
+        backend = _backends.compiled_backend()
+        noise, apr_factors = learned
+        apr, valid = apr_inputs([p], self.options.apr_scale)
+        Z, R = backend.pose_inputs(*apr)
+        self._acceleration = noise.acceleration
+        self._scales = (apr_factors, self._scales[1])
+        run = {"threshold": self._threshold, "reinit_after": self.options.reinit_after}
+        forward = backend.cv_forward(Z, scale_blocks(R, noise.apr), valid, np.diff(p.timestamps)[None],
+                                     noise.acceleration, **run)  # fmt: skip
+        self._state = (forward.X[:, -1], forward.v[:, -1], forward.P[:, -1])
         self._rejections = int(rejections_at_end(forward.accepted, valid, self.options.reinit_after)[0])

@@ -30,6 +30,7 @@ AtLoc as exported) leaves its log-variance out; the filter then learns the noise
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Union
@@ -142,6 +143,14 @@ class Predictions:
     def all_rpr_valid(self) -> bool:
         """Whether every step has its relative pose (none to bridge)."""
         return self.rpr_valid is None or bool(self.rpr_valid.all())
+
+    def head(self, n: int) -> Predictions:
+        """The first n frames (copies), with the n - 1 steps between them."""
+        frames = {"timestamps": n, "apr_pose": n, "apr_log_var": n, "apr_valid": n, "gt_pose": n}
+        steps = {"rpr_pose": n - 1, "rpr_log_var": n - 1, "rpr_valid": n - 1}
+        cut = {key: None if getattr(self, key) is None else getattr(self, key)[:rows].copy()
+               for key, rows in {**frames, **steps}.items()}  # fmt: skip
+        return dataclasses.replace(self, **cut)
 
     def to_dict(self) -> dict[str, np.ndarray]:
         """The arrays under their file keys (optional keys only when present; RPR rows NaN where
