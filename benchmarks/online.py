@@ -1,10 +1,11 @@
 """Online localization: what `Localizer.step` costs beyond the networks, and `vkfpos run --camera` end to end.
 
 Run: python benchmarks/online.py [--frames N] [--paced-frames N] [--data ../shared/data/trajectories]
-     [--adaptive-only]
+     [--adaptive-only] [--long-frames N]
 
 First, the default adaptive Localizer (learning on a thread, taken up at fixed frames) stepped back to back
-over 300 and 1000 frames of fresh demo sequences with the demo models: the step's median, p99 and max.
+over 300 and 1000 frames of fresh demo sequences with the demo models: the step's median, p99 and max;
+then over a 12000-frame simulated recording at 200 frames/s, the steps at the take-up frames.
 
 Per frame with the shipped demo models (128x96): the whole step, and inside the same step the time spent
 in onnxruntime and in preprocessing (timed around those calls); the overhead is the step less that time
@@ -135,6 +136,28 @@ def adaptive_latency(models, frames):
     return np.median(steps), np.percentile(steps, 99), steps.max(), [(k, steps[k]) for k in take_ups]
 
 
+def long_run(models, data, frames, rate):
+    """Step times (ms) of the default adaptive Localizer on a long simulated recording (EuRoC V1_02 at 200 Hz,
+    there and back) fed at ``rate`` frames/s: median, p99, and the steps at the take-up frames."""
+    from vkfpos_filter.adaptive import refit_frames, take_up_frame
+    from vkfpos_filter.simulation import simulate_predictions
+    from vkfpos_filter.trajectory_io import read_trajectory
+
+    truth = read_trajectory(data / "V102_groundtruth.csv")
+    there_and_back = np.concatenate([np.arange(len(truth.timestamps)), np.arange(len(truth.timestamps) - 2, -1, -1)])
+    index = there_and_back[:frames]
+    p = simulate_predictions(0.005 * np.arange(frames), truth.poses[index], apr_sigma=(0.2, 0.05),
+                             rpr_sigma=(0.01, 0.005), seed=1)  # fmt: skip
+    localizer, steps = SimulatedNetworks(p, models, noise="adaptive"), []
+    for k in range(frames):
+        began = time.perf_counter()
+        localizer.step(None, p.timestamps[k])
+        steps.append(time.perf_counter() - began)
+        time.sleep(max(0.0, 1.0 / rate - steps[-1]))
+    steps = 1e3 * np.asarray(steps)
+    return np.median(steps), np.percentile(steps, 99), [(c, steps[take_up_frame(c)]) for c in refit_frames(frames)]
+
+
 def frames_per_second(command, frames):
     began = time.perf_counter()
     subprocess.run(command, check=True, capture_output=True)
@@ -142,12 +165,15 @@ def frames_per_second(command, frames):
 
 
 def main():
+    from vkfpos_filter.adaptive import take_up_frame
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)
     parser.add_argument("--paced-frames", type=int, default=1300, help="frames of the paced refit part (0: skip)")
     shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
     parser.add_argument("--data", type=Path, default=shared, help="the shared trajectories (the paced refit part)")
     parser.add_argument("--adaptive-only", action="store_true", help="only the adaptive step latency")
+    parser.add_argument("--long-frames", type=int, default=12000, help="frames of the long adaptive run (0: skip)")
     args = parser.parse_args()
     models = load_models(DEMO_MODELS)
     print("| adaptive, frames | step median (ms) | p99 (ms) | max (ms) | steps at the take-up frames (ms) |")
@@ -156,6 +182,11 @@ def main():
         median, p99, longest, at = adaptive_latency(models, frames)
         cells = ", ".join(f"{k}: {v:.1f}" for k, v in at)
         print(f"| {frames} | {median:.2f} | {p99:.2f} | {longest:.1f} | {cells} |")
+    if args.long_frames and (args.data / "V102_groundtruth.csv").is_file():
+        median, p99, at = long_run(models, args.data, args.long_frames, rate=200.0)
+        cells = ", ".join(f"{take_up_frame(c)}: {v:.1f}" for c, v in at)
+        print(f"\n{args.long_frames} frames of simulated EuRoC V1_02 networks at 200 frames/s: step median "
+              f"{median:.2f} ms, p99 {p99:.2f} ms; the steps at the take-up frames (ms): {cells}")  # fmt: skip
     if args.adaptive_only:
         return
     sequence = demo_sequence(args.frames, seed=31, size=(128, 96))
