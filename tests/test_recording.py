@@ -47,7 +47,7 @@ def predictions(tmp_path_factory):
 
 @needs_rerun
 def test_the_demo_records_every_frame_of_every_method(tmp_path, capsys):
-    rrd = tmp_path / "demo.rrd"
+    rrd = tmp_path / "demo" / "demo.rrd"  # into the --out folder the demo makes
     assert main(["demo", "--out", str(tmp_path / "demo"), "--quiet", "--rerun", str(rrd)]) == 0
     assert f"recorded {rrd}" in capsys.readouterr().out
     rows, columns = _read(rrd)

@@ -87,12 +87,11 @@ def run_demo(
              "ground_truth.tum", "demo.png", *(f"{m}_geometric.tum" for m in GEOMETRIC_METHODS)]  # fmt: skip
     if out.is_dir():  # a new folder holds nothing to overwrite
         check_outputs([("--models", folder)], [("--out", out / name) for name in names + ["report.json"]])
-    recorder = None
-    if rerun is not None:
-        if not is_url(str(rerun)):
-            check_outputs([("--models", folder)] + [("--out", out / name) for name in names], [("--rerun", rerun)])
-        recorder = Recorder(rerun, application_id="vkfpos_demo")
+    into_out = rerun is not None and not is_url(str(rerun)) and Path(rerun).parent.resolve() == out.resolve()
+    if rerun is not None and not is_url(str(rerun)) and (out.is_dir() or not into_out):  # (a new --out: made)
+        check_outputs([("--models", folder)] + [("--out", out / name) for name in names], [("--rerun", rerun)])
     out.mkdir(parents=True, exist_ok=True)
+    recorder = Recorder(rerun, application_id="vkfpos_demo") if rerun is not None else None
     model_set = load_models(folder, spinning=True)
     size = model_set.image_spec.resize[1][::-1] if model_set.image_spec.resize[0] == "exact" else (128, 96)
     sequence = demo_sequence(frames, seed, size)

@@ -1,6 +1,6 @@
 """`vkfpos demo`: the shipped networks on a held-out synthetic sequence."""
 
-from ._common import add_filter_options, add_rerun_option, announce_compilation, check_rerun, filter_options
+from ._common import add_filter_options, add_rerun_option, announce_compilation, filter_options
 
 
 def add_parser(subparsers):
@@ -25,7 +25,10 @@ def add_parser(subparsers):
 def run(args):
     from ..demo import run_demo
 
-    check_rerun(args.rerun, [("--models", args.models)])
+    if args.rerun:  # the SDK before any work; run_demo checks the file against its outputs
+        from ..recording import require_rerun
+
+        require_rerun()
     announce_compilation()
     report = run_demo(
         args.out, models=args.models, frames=args.frames, seed=args.seed, options=filter_options(args),
