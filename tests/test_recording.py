@@ -210,6 +210,16 @@ def test_run_camera_records_each_frame(tmp_path):
 
 
 @needs_rerun
+def test_a_recorder_into_a_missing_folder_is_refused(tmp_path):
+    from vkfpos_filter import InputError
+    from vkfpos_filter.recording import Recorder
+
+    with pytest.raises(InputError, match=r"missing/r.rrd: the folder .*missing does not exist"):
+        Recorder(tmp_path / "missing" / "r.rrd")
+    assert not (tmp_path / "missing").exists()
+
+
+@needs_rerun
 def test_a_url_nobody_answers_is_one_error_naming_it():
     from vkfpos_filter import InputError
     from vkfpos_filter.recording import Recorder, is_url

@@ -105,6 +105,8 @@ class Recorder:
         self._stream = rr.RecordingStream(application_id)
         if is_url(str(target)):
             self._stream.connect_grpc(url=str(target))
+        elif not self.target.parent.is_dir():
+            raise InputError(f"{target}: the folder {self.target.parent} does not exist")
         else:
             self._stream.save(str(self.target))
         self._stream.send_blueprint(self._blueprint())
