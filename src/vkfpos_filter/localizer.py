@@ -68,8 +68,8 @@ class Localizer:
         Also return the smoothed estimate of the frame this many frames back (0: none).
     background_refits : bool
         With ``noise="adaptive"``: learn each refit on a thread while frames go on arriving (the default),
-        or in the step at the refit frame (which then waits for it: 0.26 s at frame 1280 where EM has work
-        to do, ``benchmarks/online.py``). Either way the factors are taken up at the same later frame, so
+        or in the step at the refit frame (which then waits for it: 40-120 ms where EM has work to do,
+        ``benchmarks/online.py``). Either way the factors are taken up at the same later frame, so
         the estimates are the same.
     rpr : {"network", "geometric", "none"}, optional
         Where the relative poses come from: the models' RPR (the default where they have one), the geometry

@@ -35,8 +35,8 @@ class FilterOptions:
     apr_scale, rpr_scale : float or (float, float)
         Factors on the networks' variances (see :func:`vkfpos_filter.calibration.calibrate`); two
         values scale the translation and rotation blocks separately. With ``noise="adaptive"`` they set
-        only the frames before the causal filter's first refit and the fallback where the noise cannot
-        be learned.
+        the frames before the causal filter's first take-up, the variances a refit keeps unless the
+        frames reject them, and the fallback where the noise cannot be learned.
     estimator : {"ekf", "ukf"}
         "ukf" runs the unscented filter of :mod:`vkfpos_filter.ukf` (slow; for comparison).
     noise : {"adaptive", "fixed"}
