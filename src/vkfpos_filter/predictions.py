@@ -33,7 +33,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Union
+from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
 
@@ -148,8 +148,8 @@ class Predictions:
         """The first n frames (copies), with the n - 1 steps between them."""
         frames = {"timestamps": n, "apr_pose": n, "apr_log_var": n, "apr_valid": n, "gt_pose": n}
         steps = {"rpr_pose": n - 1, "rpr_log_var": n - 1, "rpr_valid": n - 1}
-        cut = {key: None if getattr(self, key) is None else getattr(self, key)[:rows].copy()
-               for key, rows in {**frames, **steps}.items()}  # fmt: skip
+        cut: dict[str, Any] = {key: None if getattr(self, key) is None else getattr(self, key)[:rows].copy()
+                               for key, rows in {**frames, **steps}.items()}  # fmt: skip
         return dataclasses.replace(self, **cut)
 
     def to_dict(self) -> dict[str, np.ndarray]:

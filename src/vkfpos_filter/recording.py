@@ -42,6 +42,7 @@ from .methods import colour
 from .metrics import nees, rotation_errors, translation_errors
 
 if TYPE_CHECKING:
+    from pathlib import Path
     from types import ModuleType
 
     from ._typing import ArrayLike, PathLike
@@ -101,10 +102,10 @@ class Recorder:
 
     def __init__(self, target: PathLike | str, *, application_id: str = "vkfpos_filter") -> None:
         self._rr = rr = require_rerun()
-        self.target = str(target) if is_url(str(target)) else as_path(target, "target")
+        self.target: str | Path = str(target) if is_url(str(target)) else as_path(target, "target")
         self._stream = rr.RecordingStream(application_id)
-        if is_url(str(target)):
-            self._stream.connect_grpc(url=str(target))
+        if isinstance(self.target, str):
+            self._stream.connect_grpc(url=self.target)
         elif not self.target.parent.is_dir():
             raise InputError(f"{target}: the folder {self.target.parent} does not exist")
         else:
