@@ -156,17 +156,16 @@ def learn_scales(
     correlation = apr_correlation(Z, R, valid, U, start)
     phi = tuple(map(float, correlation.phi))
     apr_fixed = None
-    apr_fallback, rpr_fallback = (variance_scale(f)[[0, 3]] for f in fallback)
+    apr_given, rpr_given = (tuple(map(float, variance_scale(f)[[0, 3]])) for f in fallback)  # per block
+    given = (apr_given, rpr_given)
     if valid.sum(axis=1).min() < MIN_LEARNING_FRAMES:  # too few frames: nothing can be told
-        nothing = (float("nan"), float("nan"))
-        return NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)), 0, nothing, True)
+        return NoiseScales(apr_given, rpr_given, 0, (float("nan"), float("nan")), True)
     if max(phi) > CORRELATION_THRESHOLD:
         if carried is not None:  # a refit on every frame must tell
-            kept = previous or NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)))
-            return kept._replace(apr_correlation=phi, evidence=None)
+            return (previous or NoiseScales(apr_given, rpr_given))._replace(apr_correlation=phi, evidence=None)
         if not correlation.resolved:
-            return NoiseScales(tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback)), 0, phi, False)
-        a = correlation.a if correlation.windows >= MIN_WINDOWS else apr_fallback
+            return NoiseScales(apr_given, rpr_given, 0, phi, False)
+        a = correlation.a if correlation.windows >= MIN_WINDOWS else np.array(apr_given)
         apr_fixed = tuple(map(float, a * (1.0 + correlation.phi) / (1.0 - correlation.phi)))
     scales = estimate_scales(
         run_smoother, inputs, threshold, prior_ratio=prior_ratio, apr_fixed=apr_fixed, start=previous,
@@ -187,7 +186,6 @@ def learn_scales(
         return likelihood(forward, Z, scale_blocks(R, apr), threshold) + earlier
 
     fitted = likelihood_with(scales.apr, scales.rpr)
-    given = tuple(map(float, apr_fallback)), tuple(map(float, rpr_fallback))
     if apr_fixed is None and fitted - likelihood_with(*given) < _MOVE_THRESHOLD:  # the networks' stay
         scales = scales._replace(apr=given[0], rpr=given[1])
     elif fitted - likelihood_with(scales.apr, prior) < _LR_THRESHOLD:
