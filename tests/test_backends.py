@@ -133,6 +133,7 @@ def test_a_job_known_to_be_long_takes_the_kernels_at_once(monkeypatch):
     (a 20000-frame adaptive filter spent 1.5 s of it in its first refits' small passes); a short one
     keeps it."""
     looked = []
+    monkeypatch.setattr(_backends, "ANNOUNCE", None)  # (the command line sets it: it looks at the cache too)
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or False)
     monkeypatch.setattr(_backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
     assert _backends.choose(300).name == "auto" and _backends._process["numpy_left"] == 1500 and not looked
