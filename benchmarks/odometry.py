@@ -52,7 +52,7 @@ def speed(width, height, pairs=40):
     K = Scene.opencv_intrinsics(width, height)
     began = time.perf_counter()
     for k in range(pairs):
-        rgbd_motion(images[k], depths[k], images[k + 1], K)
+        rgbd_motion(images[k], depths[k], images[k + 1], K, depth_j=depths[k + 1])
     return pairs / (time.perf_counter() - began)
 
 

@@ -32,31 +32,43 @@ def _errors(motion, true):
     return np.linalg.norm(e[:3]), np.degrees(np.linalg.norm(e[3:])), e, tangent_covariance(motion.pose, motion.cov)
 
 
-def test_exact_depth_recovers_the_motion_to_millimetres(pairs):
+def test_exact_depth_recovers_the_motion_to_a_millimetre(pairs):
+    images, depths, truth, K = pairs
+    motions = [rgbd_motion(images[k], depths[k], images[k + 1], K, depth_j=depths[k + 1]) for k in range(len(truth))]
+    assert all(m.valid for m in motions) and min(m.inliers for m in motions) >= 15
+    errors = np.array([_errors(m, T)[:2] for m, T in zip(motions, truth, strict=True)])
+    rms_t, rms_r = np.sqrt(np.mean(errors**2, axis=0))
+    assert rms_t < 0.002 and rms_r < 0.08  # the issue's targets: 5 mm, 0.15 deg
+    assert motions[0].tracks.shape == (motions[0].inliers, 2, 2)
+
+
+def test_the_tracks_alone_recover_the_motion_to_millimetres(pairs):
+    """Without frame j's depth: PnP on the tracks, coarser."""
     images, depths, truth, K = pairs
     motions = [rgbd_motion(images[k], depths[k], images[k + 1], K) for k in range(len(truth))]
-    assert all(m.valid for m in motions) and min(m.inliers for m in motions) >= 15
     errors = np.array([_errors(m, T)[:2] for m, T in zip(motions, truth, strict=True)])
     steps = np.linalg.norm(truth[:, :3, 3], axis=1)
     rms_t, rms_r = np.sqrt(np.mean(errors**2, axis=0))
     assert rms_t < 0.5 * np.sqrt(np.mean(steps**2)) and rms_t < 0.008  # under half a step, under 8 mm
     assert rms_r < 0.25
-    assert motions[0].tracks.shape == (motions[0].inliers, 2, 2)
 
 
 def test_noisy_depth_still_recovers_the_motion(pairs):
     images, depths, truth, K = pairs
     rng = np.random.default_rng(5)
+
+    def noisy(z):
+        z = (z + rng.normal(0.0, 1.5e-3, z.shape) * z**2).astype(np.float32)
+        z[rng.random(z.shape) < 0.05] = 0.0  # holes
+        return z
+
     errors = []
     for k in range(0, len(truth), 2):
-        z = depths[k]
-        noisy = (z + rng.normal(0.0, 1.5e-3, z.shape) * z**2).astype(np.float32)
-        noisy[rng.random(z.shape) < 0.05] = 0.0  # holes
-        motion = rgbd_motion(images[k], noisy, images[k + 1], K)
+        motion = rgbd_motion(images[k], noisy(depths[k]), images[k + 1], K, depth_j=noisy(depths[k + 1]))
         assert motion.valid
         errors.append(_errors(motion, truth[k])[:2])
     rms_t, rms_r = np.sqrt(np.mean(np.square(errors), axis=0))
-    assert rms_t < 0.012 and rms_r < 0.35
+    assert rms_t < 0.006 and rms_r < 0.2  # the issue's targets with Kinect-like noise: 8 mm, 0.25 deg
 
 
 def test_a_textureless_wall_or_no_depth_gives_no_motion(pairs):
@@ -72,6 +84,8 @@ def test_depth_of_another_size_is_refused(pairs):
     images, depths, _, K = pairs
     with pytest.raises(InputError, match="registered"):
         rgbd_motion(images[0], depths[0][:-1], images[1], K)
+    with pytest.raises(InputError, match="registered"):
+        rgbd_motion(images[0], depths[0], images[1], K, depth_j=depths[1][:, :-1])
 
 
 def test_the_covariance_is_consistent_by_monte_carlo():

@@ -252,7 +252,7 @@ class Localizer:
             self._previous_code = rpr_code
         elif self.rpr == "geometric":
             if self._previous_frame is not None:
-                motion = rgbd_motion(*self._previous_frame, image, self.intrinsics)
+                motion = rgbd_motion(*self._previous_frame, image, self.intrinsics, depth_j=depth)
                 if self.recorder is not None:
                     self.recorder.tracks(len(self) - 1, t - f["timestamps"][0], motion.tracks, image.shape[1])
                 f["rpr_pose"].append(motion.pose if motion.valid else np.zeros(6))

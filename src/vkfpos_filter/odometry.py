@@ -10,27 +10,24 @@ where the backward track returns within :data:`MAX_TRACK_ERROR` pixels; their de
 depth image (bilinear, and only where the four depths around a corner agree: no depth edge); the points
 ``X_k = z_k b_k`` (``b_k = K^-1 (u_k, v_k, 1)``) matched to their pixels ``u'_k`` in frame i + 1 by PnP with
 RANSAC, then a Levenberg-Marquardt refinement on the inliers (``cv2.solvePnPRansac``, ``solvePnPRefineLM``).
+Where frame i + 1's depth is given too (:func:`geometric_rpr` always gives it), that motion is refined on
+the inlier tracks and a grid of frame i's depth against frame i + 1's depth together, by Gauss-Newton
+(:func:`vkfpos_filter.rgbd_alignment.align`, which derives both residuals and their Jacobians): the depth
+pins the motion across the room's surfaces, which the tracks' sub-pixel errors leave loose, as in dense
+RGB-D odometry with a geometric term (Kerl, Sturm & Cremers 2013; Open3D's hybrid term).
 
-Covariance. PnP finds ``U^-1`` (frame i's points in frame i + 1's coordinates:
-``Y_k = U^-1 X_k = R^T (X_k - t)``). The residual of inlier k is ``r_k = pi(Y_k) - u'_k`` with the pinhole
-``pi``. Perturbing ``U`` on the right, ``U Exp(delta)``, ``delta = (rho, theta)``, gives
-``Y_k -> Exp(-delta) Y_k = Y_k - rho + [Y_k]x theta`` to first order, so::
-
-    J_k = P_k [-I, [Y_k]x]                                 P_k = d pi / d Y (2 x 3) at Y_k
-    g_k = d r_k / d z_k = P_k R^T b_k                      the depth's effect on the residual
-    S_k = s^2 I_2 + sigma_z(z_k)^2 g_k g_k^T               sigma_z(z) = c z^2 (Kinect-like depth noise)
-    C   = (sum_k J_k^T S_k^-1 J_k)^-1                      Gauss-Newton: the covariance of delta
-
-The pixel noise s^2 is the residual scale, estimated on the inliers so that
-``sum_k r_k^T S_k^-1 r_k = 2 n - 6`` (fixed-point iterations from their mean square, at least
-:data:`MIN_PIXEL_STD` squared). That covariance takes the tracks' errors as independent; they are not:
-on the small motions between consecutive frames Lucas-Kanade's errors lean alike across the image
-(pixel locking, aliased textures), and what the residuals show is only their independent part. ``C``
-is therefore multiplied by :data:`COVARIANCE_INFLATION`, chosen so that the mean NEES of the motions is 6
-on selection trajectories of the demo room (seeds 100-109, which no result reports;
-``benchmarks/odometry.py`` measures it on fresh ones). ``C`` is then carried into the pose-vector chart
-(:func:`vkfpos_filter.gaussian.pose_vector_covariance_from_tangent`); the predictions file and the filter
-take its per-axis diagonal.
+Covariance: the Gauss-Newton covariance of the right perturbation ``delta = (rho, theta)`` of the motion,
+``C = (sum_k J_k^T S_k^-1 J_k + sum_m w_m J_m^T J_m / s_w^2)^-1`` over the tracks (pixel noise estimated,
+the depth's noise ``sigma_z = c z^2`` carried in) and the depth samples (scale estimated, Huber's weights),
+derived in :mod:`vkfpos_filter.rgbd_alignment`. That covariance takes the residuals' errors as independent;
+they are not: Lucas-Kanade's errors lean alike across the image (pixel locking, aliased textures) and the
+depth samples share the interpolation of frame i + 1's image, so what the residuals show is only their
+independent part. ``C`` is therefore multiplied by :data:`COVARIANCE_INFLATION` (by
+:data:`TRACKS_COVARIANCE_INFLATION` where the tracks alone answer), chosen so that the mean NEES of the
+motions is about 6 on selection trajectories of the demo room (seeds 100-109, exact and Kinect-like depth,
+which no result reports; ``benchmarks/odometry.py`` measures it on fresh ones). ``C`` is then carried
+into the pose-vector chart (:func:`vkfpos_filter.gaussian.pose_vector_covariance_from_tangent`); the
+predictions file and the filter take its per-axis diagonal.
 """
 
 from __future__ import annotations
@@ -42,10 +39,11 @@ from typing import TYPE_CHECKING, NamedTuple
 import cv2
 import numpy as np
 
-from . import _se3, _so3, se3
+from . import _se3, se3
 from .errors import InputError
 from .gaussian import pose_vector_covariance_from_tangent
 from .predictions import log_var_bounds
+from .rgbd_alignment import InverseDepth, Tracks, align
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -55,7 +53,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "PairMotion", "rgbd_motion", "geometric_rpr", "with_geometric_rpr", "read_intrinsics", "DEFAULT_DEPTH_NOISE",
-    "MIN_INLIERS", "MAX_TRACK_ERROR", "MIN_PIXEL_STD", "COVARIANCE_INFLATION",
+    "MIN_INLIERS", "MAX_TRACK_ERROR", "COVARIANCE_INFLATION", "TRACKS_COVARIANCE_INFLATION",
 ]  # fmt: skip
 
 #: sigma_z = c z^2 (m) of the depth: a Kinect's is about 1.4e-3 z^2 (Khoshelham & Elberink 2012).
@@ -68,10 +66,9 @@ MIN_INLIER_SHARE = 0.3
 MAX_TRACK_ERROR = 0.5
 #: RANSAC's reprojection threshold (pixels).
 RANSAC_THRESHOLD = 1.0
-#: The least pixel noise the covariance assumes (pixels).
-MIN_PIXEL_STD = 0.05
-#: Factor on the Gauss-Newton covariance for the tracks' correlated errors (module notes).
-COVARIANCE_INFLATION = 10.0
+#: Factor on the Gauss-Newton covariance for the residuals' correlated errors (module notes): with frame
+#: j's depth, and with the tracks alone.
+COVARIANCE_INFLATION, TRACKS_COVARIANCE_INFLATION = 8.0, 10.0
 #: Corners looked for in a frame, their least quality (relative) and spacing (pixels).
 MAX_CORNERS, CORNER_QUALITY, CORNER_SPACING = 400, 0.01, 3
 #: Lucas-Kanade: window (pixels) and pyramid levels.
@@ -143,36 +140,6 @@ def _depth_at(depth, pixels):
     return np.where(good, np.sum(corners * weights, axis=0), np.nan), good
 
 
-def _projection_jacobian(Y, K):
-    """d pi / d Y (n, 2, 3) of the pinhole at camera points Y (n, 3)."""
-    fx, fy = K[0, 0], K[1, 1]
-    x, y, z = Y.T
-    P = np.zeros((len(Y), 2, 3))
-    P[:, 0, 0], P[:, 0, 2] = fx / z, -fx * x / z**2
-    P[:, 1, 1], P[:, 1, 2] = fy / z, -fy * y / z**2
-    return P
-
-
-def _tangent_covariance(X, b, z, pixels, U, K, depth_noise):
-    """The Gauss-Newton covariance (6, 6) of the right perturbation of U (module notes)."""
-    R, t = U[:3, :3], U[:3, 3]
-    Y = (X - t) @ R  # R^T (X - t), row by row
-    P = _projection_jacobian(Y, K)
-    projected = (Y[:, :2] / Y[:, 2:]) * K[[0, 1], [0, 1]] + K[[0, 1], [2, 2]]
-    r = projected - pixels  # r_k = pi(Y_k) - u'_k
-    J = np.concatenate((-P, P @ _so3.hat(Y)), axis=2)  # J_k = P_k [-I, [Y_k]x]
-    g = np.einsum("kij,kj->ki", P, b @ R)  # g_k = P_k R^T b_k
-    depth_var = (depth_noise * z**2) ** 2  # sigma_z(z)^2
-    s2 = max(float(np.mean(r**2)), MIN_PIXEL_STD**2)
-    for _ in range(5):  # s^2 such that sum r^T S^-1 r = 2n - 6
-        S = s2 * np.eye(2) + depth_var[:, None, None] * g[:, :, None] * g[:, None, :]
-        chi2 = float(np.einsum("ki,ki->", r, np.linalg.solve(S, r[..., None])[..., 0]))
-        s2 = max(s2 * chi2 / max(2 * len(r) - 6, 1), MIN_PIXEL_STD**2)
-    S = s2 * np.eye(2) + depth_var[:, None, None] * g[:, :, None] * g[:, None, :]
-    information = np.einsum("kai,kab,kbj->ij", J, np.linalg.inv(S), J)  # sum J^T S^-1 J
-    return COVARIANCE_INFLATION * np.linalg.inv(information)
-
-
 def read_intrinsics(value: str) -> np.ndarray:
     """K (3, 3) from ``fx,fy,cx,cy`` or an OpenCV calibration file (YAML or XML with ``camera_matrix`` or
     ``K``). Distortion coefficients other than zero are refused: the geometric RPR takes undistorted images.
@@ -211,7 +178,7 @@ def read_intrinsics(value: str) -> np.ndarray:
 
 def rgbd_motion(
     image_i: np.ndarray, depth_i: np.ndarray, image_j: np.ndarray, K: np.ndarray, *,
-    depth_noise: float = DEFAULT_DEPTH_NOISE,
+    depth_j: np.ndarray | None = None, depth_noise: float = DEFAULT_DEPTH_NOISE,
 ) -> PairMotion:  # fmt: skip
     """The motion ``T_i^-1 T_j`` of a camera from frame i (with depth) to frame j (module notes).
 
@@ -219,8 +186,9 @@ def rgbd_motion(
     ----------
     image_i, image_j : ndarray of shape (H, W, 3) or (H, W)
         RGB (or grey) uint8 images.
-    depth_i : ndarray of shape (H, W)
-        Frame i's z-depth (m), registered to its image; 0 or NaN where unknown.
+    depth_i, depth_j : ndarray of shape (H, W)
+        The frames' z-depth (m), registered to their images; 0 or NaN where unknown. Without ``depth_j``
+        the motion rests on the tracks alone (PnP), about ten times less accurate.
     K : ndarray of shape (3, 3)
         Pinhole intrinsics, OpenCV's convention (pixel centres at whole coordinates); undistorted images.
     depth_noise : float
@@ -232,9 +200,10 @@ def rgbd_motion(
     """
     gray_i, gray_j = _gray(image_i), _gray(image_j)
     depth_i = np.asarray(depth_i, dtype=np.float64)
-    if depth_i.shape != gray_i.shape:
-        raise InputError(f"the depth image is {depth_i.shape[1]}x{depth_i.shape[0]}, its colour image "
-                         f"{gray_i.shape[1]}x{gray_i.shape[0]}: they must be registered, of one size")  # fmt: skip
+    for depth in (depth_i,) if depth_j is None else (depth_i, np.asarray(depth_j)):
+        if depth.shape != gray_i.shape:
+            raise InputError(f"the depth image is {depth.shape[1]}x{depth.shape[0]}, its colour image "
+                             f"{gray_i.shape[1]}x{gray_i.shape[0]}: they must be registered, of one size")  # fmt: skip
     u_i, u_j = _tracks(gray_i, gray_j)
     if len(u_i) < MIN_INLIERS:
         return _missing(f"{len(u_i)} tracked corners (a textureless view?)")
@@ -255,7 +224,13 @@ def rgbd_motion(
     U_inv = np.eye(4)
     U_inv[:3, :3], U_inv[:3, 3] = cv2.Rodrigues(rvec)[0], tvec[:, 0]
     U = _se3.inverse(U_inv)
-    C = _tangent_covariance(X[keep], b[keep], z[keep], u_j[keep], U, K, depth_noise)
+    tracks = Tracks(U, X[keep], b[keep], z[keep], u_j[keep], K, depth_noise)
+    if depth_j is None:
+        U, C = align(U, tracks)
+        C = TRACKS_COVARIANCE_INFLATION * C
+    else:
+        U, C = align(U, tracks, InverseDepth(depth_j), InverseDepth(depth_i).samples(K))
+        C = COVARIANCE_INFLATION * C
     pose = se3.to_pose_vector(U)
     cov = pose_vector_covariance_from_tangent(pose, 0.5 * (C + C.T))
     return PairMotion(pose, cov, True, count, np.stack((u_i[keep], u_j[keep]), axis=1))
@@ -286,13 +261,14 @@ def geometric_rpr(
     bounds = log_var_bounds(6)
     previous, depth = sequence.read_image(0), sequence.read_depth(0)
     for k in tqdm(range(n - 1), desc=f"{sequence.name} geometry", unit="pair", disable=not progress):
-        current = sequence.read_image(k + 1)
-        motion = rgbd_motion(previous, depth, current, sequence.intrinsics, depth_noise=depth_noise)
+        current, next_depth = sequence.read_image(k + 1), sequence.read_depth(k + 1)
+        motion = rgbd_motion(previous, depth, current, sequence.intrinsics, depth_j=next_depth,
+                             depth_noise=depth_noise)  # fmt: skip
         if on_pair is not None:
             on_pair(k + 1, motion)
         if motion.valid:
             pose[k], log_var[k], valid[k] = motion.pose, np.clip(np.log(np.diag(motion.cov)), *bounds), True
-        previous, depth = current, sequence.read_depth(k + 1)
+        previous, depth = current, next_depth
     return pose, log_var, valid
 
 
