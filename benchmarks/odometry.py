@@ -6,7 +6,7 @@ the shipped APR runs on it, and the filter (the default: adaptive noise) runs on
 and once with the geometric one. Seeds 8001-8010 are fresh: no choice of the odometry (its settings, its
 covariance factor, chosen on seeds 100-109) ever saw them.
 
-    python benchmarks/odometry.py [--seeds 8001 ... 8010] [--frames 300] [--depth-noise 1.5e-3]
+    python benchmarks/odometry.py [--seeds 8001 ... 8010] [--frames 300] [--depth-noise 1.5e-3] [--monocular]
 """
 
 import argparse
@@ -20,19 +20,21 @@ from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_traje
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
 from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.metrics import rotation_errors, translation_errors
+from vkfpos_filter.monocular import monocular_motion
 from vkfpos_filter.odometry import geometric_rpr, rgbd_motion
 from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import predict
 
 
-def motion_errors(sequence, pose, log_var, valid):
-    """RMS translation (mm) and rotation (deg) of the valid motions, their mean NEES (per-axis), and the RMS
-    errors over the RMS of the true motions (translation, rotation; 1 is predicting no motion)."""
+def motion_errors(sequence, pose, log_var, valid, axes=slice(None)):
+    """RMS translation (mm) and rotation (deg) of the valid motions, their mean NEES (per-axis, over the pose
+    vector's ``axes``), and the RMS errors over the RMS of the true motions (translation, rotation; 1 is
+    predicting no motion)."""
     true = se3.to_pose_vector(se3.inverse(sequence.poses[:-1]) @ sequence.poses[1:])
     e = se3.log(se3.inverse(se3.from_pose_vector(true[valid])) @ se3.from_pose_vector(pose[valid]))
     rms_t = 1e3 * np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1)))
     rms_r = np.degrees(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1))))
-    nees = np.mean(np.sum((pose[valid] - true[valid]) ** 2 / np.exp(log_var[valid]), axis=1))
+    nees = np.mean(np.sum(((pose[valid] - true[valid]) ** 2 / np.exp(log_var[valid]))[:, axes], axis=1))
     step = se3.log(se3.from_pose_vector(true[valid]))
     ratio = (rms_t / (1e3 * np.sqrt(np.mean(np.sum(step[:, :3] ** 2, axis=1)))),
              rms_r / np.degrees(np.sqrt(np.mean(np.sum(step[:, 3:] ** 2, axis=1)))))  # fmt: skip
@@ -43,8 +45,8 @@ def medians(trajectory, gt):
     return np.median(translation_errors(trajectory.poses, gt)), np.median(rotation_errors(trajectory.poses, gt))
 
 
-def speed(width, height, pairs=40):
-    """Pairs a second of rgbd_motion at a size (the demo room, one trajectory)."""
+def speed(width, height, pairs=40, monocular=False):
+    """Pairs a second of rgbd_motion (or monocular_motion) at a size (the demo room, one trajectory)."""
     scene = Scene.demo()
     _, poses = scene_trajectory(scene, pairs + 1, 5)
     images = list(render_sequence(scene, poses, width, height))
@@ -52,7 +54,10 @@ def speed(width, height, pairs=40):
     K = Scene.opencv_intrinsics(width, height)
     began = time.perf_counter()
     for k in range(pairs):
-        rgbd_motion(images[k], depths[k], images[k + 1], K, depth_j=depths[k + 1])
+        if monocular:
+            monocular_motion(images[k], images[k + 1], K, dt=1 / 30)
+        else:
+            rgbd_motion(images[k], depths[k], images[k + 1], K, depth_j=depths[k + 1])
     return pairs / (time.perf_counter() - began)
 
 
@@ -63,6 +68,7 @@ def main():
     parser.add_argument(
         "--depth-noise", type=float, default=0.0, help="Kinect-like depth c (sigma_z = c z^2); 0: exact"
     )
+    parser.add_argument("--monocular", action="store_true", help="no depth: the monocular RPR (NEES of its rotation)")
     args = parser.parse_args()
     models = load_models(DEMO_MODELS, spinning=True)
     print("| seed | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | learned RPR RMS (mm / deg; of the "
@@ -72,6 +78,8 @@ def main():
     rows = []
     for seed in args.seeds:
         sequence = demo_sequence(args.frames, seed, depth_noise=args.depth_noise)
+        if args.monocular:
+            sequence = dataclasses.replace(sequence, _depth_reader=None)
         learned = predict(sequence, models, progress=False)
         pose, log_var, valid = geometric_rpr(sequence, progress=False)
         geometric = dataclasses.replace(learned, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid)
@@ -80,7 +88,9 @@ def main():
         ekf_learned = medians(filter_sequence(learned), gt)
         ekf = medians(filter_sequence(geometric), gt)
         smoother = medians(smooth_sequence(geometric), gt)
-        g_t, g_r, g_nees, g_ratio = motion_errors(sequence, pose, log_var, valid)
+        g_t, g_r, g_nees, g_ratio = motion_errors(
+            sequence, pose, log_var, valid, slice(3, 6) if args.monocular else slice(None)
+        )
         l_t, l_r, _, l_ratio = motion_errors(sequence, learned.rpr_pose, learned.rpr_log_var, np.ones(len(valid), bool))
         ratios = [np.divide(x, apr) for x in (ekf_learned, ekf, smoother)]
         rows.append((g_t, g_r, g_nees, g_ratio, l_ratio, *ratios))
@@ -97,7 +107,11 @@ def main():
           f"(learned RPR: {np.median(ekf_learned[:, 0]):.2f} / {np.median(ekf_learned[:, 1]):.2f}), smoother/APR "
           f"{np.median(smoother[:, 0]):.2f} / {np.median(smoother[:, 1]):.2f}; EKF ahead of the APR in both medians "
           f"on {ahead} of {len(rows)}")  # fmt: skip
-    print(f"speed: {speed(128, 96):.0f} pairs/s at 128x96, {speed(640, 480):.0f} pairs/s at 640x480")
+    rotation_ahead = int(np.sum(ekf[:, 1] < 1))
+    print(f"EKF's rotation ahead of the APR's on {rotation_ahead} of {len(rows)}")
+    mono = args.monocular
+    print(f"speed: {speed(128, 96, monocular=mono):.0f} pairs/s at 128x96, "
+          f"{speed(640, 480, monocular=mono):.0f} pairs/s at 640x480")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vkfpos_filter import InputError
+from vkfpos_filter import InputError, se3
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
 from vkfpos_filter.fusion import filter_sequence, smooth_sequence
 from vkfpos_filter.localizer import Localizer
@@ -302,15 +302,30 @@ def test_a_geometric_localizer_equals_the_offline_filter_across_missing_steps(no
     assert np.abs(np.stack(poses) - offline.poses).max() <= 1e-9
 
 
-def test_a_geometric_localizer_needs_intrinsics_and_depth():
+def test_a_geometric_localizer_needs_intrinsics_and_depth_of_the_image_size():
     with pytest.raises(InputError, match="intrinsics"):
         Localizer(DEMO_MODELS, rpr="geometric")
     with pytest.raises(InputError, match="'network', 'geometric' or 'none'"):
         Localizer(DEMO_MODELS, rpr="flow")
     localizer = Localizer(DEMO_MODELS, rpr="geometric", intrinsics=np.eye(3))
     with pytest.raises(InputError, match="depth"):
-        localizer.step(np.zeros((96, 128, 3), np.uint8), 0.0)
+        localizer.step(np.zeros((96, 128, 3), np.uint8), 0.0, np.ones((96, 127)))
     assert len(localizer) == 0  # nothing was taken
+
+
+def test_a_geometric_localizer_without_depth_is_monocular():
+    """Steps without depth: the rotation from the images, the translation left to the motion prior; the
+    same as the offline filter of the same predictions."""
+    from vkfpos_filter.demo import demo_sequence
+
+    sequence = demo_sequence(30, 13)
+    localizer = Localizer(DEMO_MODELS, noise="fixed", rpr="geometric", intrinsics=sequence.intrinsics)
+    poses = [localizer.step(sequence.read_image(k), sequence.timestamps[k]).pose for k in range(len(sequence))]
+    p = localizer.predictions()
+    assert p.rpr_valid.all() and np.all(p.rpr_pose[:, :3] == 0.0)
+    true = se3.to_pose_vector(se3.inverse(sequence.poses[:-1]) @ sequence.poses[1:])
+    assert np.sqrt(np.mean(np.sum((p.rpr_pose[:, 3:] - true[:, 3:]) ** 2, axis=1))) < np.radians(0.5)
+    assert np.abs(np.stack(poses) - filter_sequence(p, noise="fixed").poses).max() <= 1e-9
 
 
 def test_a_take_up_filters_one_frame_again_in_its_step(demo, monkeypatch):

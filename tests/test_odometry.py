@@ -101,9 +101,9 @@ def test_the_covariance_is_consistent_by_monte_carlo():
     assert 3.0 <= np.mean(np.concatenate(values)) <= 12.0
 
 
-def test_a_sequence_without_depth_is_refused():
+def test_a_sequence_without_intrinsics_is_refused():
     sequence = dataclasses.replace(demo_sequence(3, 1), intrinsics=None)
-    with pytest.raises(InputError, match="depth and intrinsics"):
+    with pytest.raises(InputError, match="demo-seed1: the geometric RPR needs the camera's intrinsics"):
         geometric_rpr(sequence, progress=False)
 
 
@@ -123,10 +123,12 @@ def test_run_takes_the_geometric_rpr_from_a_dataset_with_depth(tmp_path, capsys)
     for k in (1, 2):
         (data / "seq-01" / f"frame-{k:06d}.depth.png").unlink()
     capsys.readouterr()
-    assert main([*args, "--rpr", "geometric", "-o", str(tmp_path / "none.tum")]) == 1
+    assert main([*args, "--rpr", "geometric", "-o", str(tmp_path / "mono.tum"),
+                 "--predictions", str(tmp_path / "mono.npz")]) == 0  # fmt: skip
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "depth" in err and "seq-01" in err
-    assert not (tmp_path / "none.tum").exists()
+    assert "seq-01: no depth image for every frame, so the geometric RPR is monocular" in err
+    p = load_predictions(tmp_path / "mono.npz")
+    assert p.rpr_valid.all() and np.all(p.rpr_pose[:, :3] == 0.0)
 
 
 def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_path, capsys):
@@ -160,8 +162,11 @@ def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_pa
         true = se3.to_pose_vector(se3.inverse(poses[:-1]) @ poses[1:])
         assert p.rpr_valid.all() and np.abs(p.rpr_pose[:, :3] - true[:, :3]).max() < 0.02
     capsys.readouterr()
-    assert main([*base, "--intrinsics", numbers, "-o", str(tmp_path / "x.tum")]) == 1  # no depth
-    assert "depth" in capsys.readouterr().err
+    assert main([*base, "--intrinsics", numbers, "-o", str(tmp_path / "m.tum")]) == 0  # no depth: monocular
+    assert "images: no depth image for every frame, so the geometric RPR is monocular" in capsys.readouterr().err
+    assert main([*base, "-o", str(tmp_path / "x.tum")]) == 1  # no intrinsics
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "images" in err and "intrinsics" in err
     calibration = cv2.FileStorage(str(tmp_path / "distorted.yaml"), cv2.FILE_STORAGE_WRITE)
     calibration.write("camera_matrix", K)
     calibration.write("distortion_coefficients", np.array([0.1, 0.0, 0.0, 0.0, 0.0]))

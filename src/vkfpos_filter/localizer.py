@@ -38,7 +38,7 @@ from .forward import after_update, rejections_at_end
 from .gaussian import column_factors
 from .inputs import apr_inputs, bridged_motion, rescaled, resolve_options, run_forward, vector_inputs
 from .noise import scale_blocks
-from .odometry import rgbd_motion
+from .odometry import pair_motion
 from .online_arguments import WINDOW_BYTES_PER_FRAME, check_lag, rpr_source
 from .onnx_models import as_models
 from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
@@ -73,8 +73,8 @@ class Localizer:
         the estimates are the same.
     rpr : {"network", "geometric", "none"}, optional
         Where the relative poses come from: the models' RPR (the default where they have one), the geometry
-        of each step's RGB-D pair (:func:`vkfpos_filter.odometry.rgbd_motion`: every :meth:`step` then takes
-        the frame's depth, and a step geometry cannot answer is bridged as the offline filter bridges it),
+        of each step's pair (:func:`vkfpos_filter.odometry.pair_motion`: RGB-D where :meth:`step` is given
+        the frames' depth, else monocular; a step geometry cannot answer is bridged as offline),
         or none (the constant-velocity prior; the default for an APR alone).
     intrinsics : array_like of shape (3, 3), optional
         The camera's K (OpenCV's convention, undistorted images), for ``rpr="geometric"``.
@@ -183,16 +183,16 @@ class Localizer:
         self.reset()
 
     def step(self, image: np.ndarray, timestamp: float, depth: np.ndarray | None = None) -> Estimate:
-        """Localize one RGB uint8 image (H, W, 3) taken at ``timestamp`` (s), with its z-depth (H, W) (m) for
-        ``rpr="geometric"``: the frame's :class:`Estimate`."""
+        """Localize one RGB uint8 image (H, W, 3) taken at ``timestamp`` (s), with its z-depth (H, W) (m) where
+        ``rpr="geometric"`` has one: the frame's :class:`Estimate`."""
         t = float(timestamp)
         times = self._frames["timestamps"]
         if not math.isfinite(t) or (times and t <= times[-1]):
             raise InputError(f"timestamp {t!r} must be finite and after the previous frame's {times[-1]!r}"
                              if times else f"timestamp {t!r} must be finite")  # fmt: skip
-        if self.rpr == "geometric" and (depth is None or np.shape(depth) != np.shape(image)[:2]):
-            raise InputError(f"with rpr='geometric' each step needs the frame's depth (H, W) of its image's size, "
-                             f"got {None if depth is None else np.shape(depth)}")  # fmt: skip
+        if self.rpr == "geometric" and depth is not None and np.shape(depth) != np.shape(image)[:2]:
+            raise InputError(f"with rpr='geometric' a step's depth must be (H, W) of its image's size, got "
+                             f"{np.shape(depth)}")  # fmt: skip
         self._observe(image, t, depth)
         k = len(self) - 1
         if self._pending is not None and self.rpr != "none":
@@ -252,7 +252,7 @@ class Localizer:
             self._previous_code = rpr_code
         elif self.rpr == "geometric":
             if self._previous_frame is not None:
-                motion = rgbd_motion(*self._previous_frame, image, self.intrinsics, depth_j=depth)
+                motion = pair_motion(*self._previous_frame, image, depth, self.intrinsics, t - f["timestamps"][-2])
                 if self.recorder is not None:
                     self.recorder.tracks(len(self) - 1, t - f["timestamps"][0], motion.tracks, image.shape[1])
                 f["rpr_pose"].append(motion.pose if motion.valid else np.zeros(6))

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -42,8 +42,17 @@ import numpy as np
 from . import _se3, se3
 from .errors import InputError
 from .gaussian import pose_vector_covariance_from_tangent
+from .monocular import monocular_motion
 from .predictions import log_var_bounds
 from .rgbd_alignment import InverseDepth, Tracks, align
+from .tracking import (
+    MAX_TRACK_ERROR,
+    TRACKS_COVARIANCE_INFLATION,
+    PairMotion,
+    gray,
+    missing_motion,
+    track_corners,
+)  # fmt: skip
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -52,8 +61,8 @@ if TYPE_CHECKING:
     from .predictions import Predictions
 
 __all__ = [
-    "PairMotion", "rgbd_motion", "geometric_rpr", "with_geometric_rpr", "read_intrinsics", "DEFAULT_DEPTH_NOISE",
-    "MIN_INLIERS", "MAX_TRACK_ERROR", "COVARIANCE_INFLATION", "TRACKS_COVARIANCE_INFLATION",
+    "PairMotion", "rgbd_motion", "pair_motion", "geometric_rpr", "with_geometric_rpr", "read_intrinsics",
+    "DEFAULT_DEPTH_NOISE", "MIN_INLIERS", "MAX_TRACK_ERROR", "COVARIANCE_INFLATION", "TRACKS_COVARIANCE_INFLATION",
 ]  # fmt: skip
 
 #: sigma_z = c z^2 (m) of the depth: a Kinect's is about 1.4e-3 z^2 (Khoshelham & Elberink 2012).
@@ -62,67 +71,11 @@ DEFAULT_DEPTH_NOISE = 1.5e-3
 MIN_INLIERS = 15
 #: Least share of the depth-backed tracks that PnP must keep as inliers.
 MIN_INLIER_SHARE = 0.3
-#: A track is kept where the backward track returns within this many pixels.
-MAX_TRACK_ERROR = 0.5
 #: RANSAC's reprojection threshold (pixels).
 RANSAC_THRESHOLD = 1.0
-#: Factor on the Gauss-Newton covariance for the residuals' correlated errors (module notes): with frame
-#: j's depth, and with the tracks alone.
-COVARIANCE_INFLATION, TRACKS_COVARIANCE_INFLATION = 8.0, 10.0
-#: Corners looked for in a frame, their least quality (relative) and spacing (pixels).
-MAX_CORNERS, CORNER_QUALITY, CORNER_SPACING = 400, 0.01, 3
-#: Lucas-Kanade: window (pixels) and pyramid levels.
-LK_WINDOW, LK_LEVELS = 15, 2
-_LK_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-
-
-class PairMotion(NamedTuple):
-    """The motion of one pair of frames.
-
-    Attributes
-    ----------
-    pose : ndarray of shape (6,)
-        Pose vector (t [m], phi [rad]) of ``T_i^-1 T_{i+1}`` (NaN where not valid).
-    cov : ndarray of shape (6, 6)
-        Its covariance in the pose-vector chart (NaN where not valid).
-    valid : bool
-    inliers : int
-        PnP inliers.
-    tracks : ndarray of shape (n, 2, 2)
-        The inlier tracks: pixel (x, y) in frame i, then in frame i + 1.
-    reason : str
-        Why the motion is not valid ("" where it is).
-    """
-
-    pose: np.ndarray
-    cov: np.ndarray
-    valid: bool
-    inliers: int
-    tracks: np.ndarray
-    reason: str = ""
-
-
-def _missing(reason, inliers=0):
-    nothing = np.full(6, np.nan)
-    return PairMotion(nothing, np.full((6, 6), np.nan), False, inliers, np.zeros((0, 2, 2)), reason)
-
-
-def _gray(image):
-    image = np.asarray(image)
-    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-
-
-def _tracks(gray_i, gray_j):
-    """Corners of frame i and where they are in frame j, (n, 2) each, checked forward and backward."""
-    corners = cv2.goodFeaturesToTrack(gray_i, MAX_CORNERS, CORNER_QUALITY, CORNER_SPACING, blockSize=3)
-    if corners is None:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    lk = {"winSize": (LK_WINDOW, LK_WINDOW), "maxLevel": LK_LEVELS, "criteria": _LK_CRITERIA}
-    ahead, found, _ = cv2.calcOpticalFlowPyrLK(gray_i, gray_j, corners, None, **lk)
-    back, returned, _ = cv2.calcOpticalFlowPyrLK(gray_j, gray_i, ahead, None, **lk)
-    error = np.linalg.norm((back - corners)[:, 0], axis=1)
-    kept = (found[:, 0] == 1) & (returned[:, 0] == 1) & (error < MAX_TRACK_ERROR)
-    return corners[kept, 0].astype(np.float64), ahead[kept, 0].astype(np.float64)
+#: Factor on the Gauss-Newton covariance for the residuals' correlated errors with frame j's depth (module
+#: notes; with the tracks alone, TRACKS_COVARIANCE_INFLATION).
+COVARIANCE_INFLATION = 8.0
 
 
 def _depth_at(depth, pixels):
@@ -198,18 +151,18 @@ def rgbd_motion(
     -------
     PairMotion
     """
-    gray_i, gray_j = _gray(image_i), _gray(image_j)
+    gray_i, gray_j = gray(image_i), gray(image_j)
     depth_i = np.asarray(depth_i, dtype=np.float64)
     for depth in (depth_i,) if depth_j is None else (depth_i, np.asarray(depth_j)):
         if depth.shape != gray_i.shape:
             raise InputError(f"the depth image is {depth.shape[1]}x{depth.shape[0]}, its colour image "
                              f"{gray_i.shape[1]}x{gray_i.shape[0]}: they must be registered, of one size")  # fmt: skip
-    u_i, u_j = _tracks(gray_i, gray_j)
+    u_i, u_j = track_corners(gray_i, gray_j)
     if len(u_i) < MIN_INLIERS:
-        return _missing(f"{len(u_i)} tracked corners (a textureless view?)")
+        return missing_motion(f"{len(u_i)} tracked corners (a textureless view?)")
     z, good = _depth_at(depth_i, u_i)
     if good.sum() < MIN_INLIERS:
-        return _missing(f"{int(good.sum())} tracked corners with depth")
+        return missing_motion(f"{int(good.sum())} tracked corners with depth")
     u_i, u_j, z = u_i[good], u_j[good], z[good]
     b = np.column_stack((u_i, np.ones(len(u_i)))) @ np.linalg.inv(K).T  # b_k = K^-1 (u, v, 1)
     X = b * z[:, None]
@@ -218,7 +171,7 @@ def rgbd_motion(
     )
     count = 0 if inliers is None else len(inliers)
     if not found or count < max(MIN_INLIERS, MIN_INLIER_SHARE * len(X)):
-        return _missing(f"{count} PnP inliers of {len(X)} tracks", count)
+        return missing_motion(f"{count} PnP inliers of {len(X)} tracks", count)
     keep = inliers[:, 0]
     rvec, tvec = cv2.solvePnPRefineLM(X[keep], u_j[keep], K, None, rvec, tvec)
     U_inv = np.eye(4)
@@ -233,15 +186,28 @@ def rgbd_motion(
         C = COVARIANCE_INFLATION * C
     pose = se3.to_pose_vector(U)
     cov = pose_vector_covariance_from_tangent(pose, 0.5 * (C + C.T))
-    return PairMotion(pose, cov, True, count, np.stack((u_i[keep], u_j[keep]), axis=1))
+    return PairMotion(pose, cov, True, count, np.stack((u_i[keep], u_j[keep]), axis=1), model="rgbd")
+
+
+def pair_motion(
+    image_i: np.ndarray, depth_i: np.ndarray | None, image_j: np.ndarray, depth_j: np.ndarray | None,
+    K: np.ndarray, dt: float, *, depth_noise: float = DEFAULT_DEPTH_NOISE,
+) -> PairMotion:  # fmt: skip
+    """The geometric motion of a pair ``dt`` seconds apart: :func:`rgbd_motion` where both frames have depth,
+    else :func:`vkfpos_filter.monocular.monocular_motion`."""
+    if depth_i is not None and depth_j is not None:
+        return rgbd_motion(image_i, depth_i, image_j, K, depth_j=depth_j, depth_noise=depth_noise)
+    return monocular_motion(image_i, image_j, K, dt=dt)
 
 
 def geometric_rpr(
     sequence: Sequence, *, depth_noise: float = DEFAULT_DEPTH_NOISE, progress: bool = True,
     on_pair: Callable[[int, PairMotion], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """:func:`rgbd_motion` over every pair of consecutive frames of an RGB-D sequence; ``on_pair(k, motion)``,
-    where given, sees each pair's :class:`PairMotion` into frame k (a recording of its tracks).
+    """The geometric RPR over every pair of consecutive frames: :func:`rgbd_motion` where the sequence has
+    depth, :func:`vkfpos_filter.monocular.monocular_motion` (the rotation; the translation left to the
+    motion prior) where it has none; ``on_pair(k, motion)``, where given, sees each pair's
+    :class:`PairMotion` into frame k (a recording of its tracks).
 
     Returns
     -------
@@ -254,16 +220,22 @@ def geometric_rpr(
     """
     from tqdm import tqdm
 
-    if sequence.intrinsics is None or not sequence.has_depth:
-        raise InputError(f"{sequence.name}: the geometric RPR needs depth and intrinsics, which it lacks")
-    n = len(sequence)
+    if sequence.intrinsics is None:
+        raise InputError(f"{sequence.name}: the geometric RPR needs the camera's intrinsics, which it lacks "
+                         "(--intrinsics fx,fy,cx,cy or an OpenCV calibration file)")  # fmt: skip
+    n, K, rgbd = len(sequence), sequence.intrinsics, sequence.has_depth
     pose, log_var, valid = np.full((n - 1, 6), np.nan), np.full((n - 1, 6), np.nan), np.zeros(n - 1, bool)
     bounds = log_var_bounds(6)
-    previous, depth = sequence.read_image(0), sequence.read_depth(0)
-    for k in tqdm(range(n - 1), desc=f"{sequence.name} geometry", unit="pair", disable=not progress):
-        current, next_depth = sequence.read_image(k + 1), sequence.read_depth(k + 1)
-        motion = rgbd_motion(previous, depth, current, sequence.intrinsics, depth_j=next_depth,
-                             depth_noise=depth_noise)  # fmt: skip
+    dt = np.diff(sequence.timestamps)
+    if not rgbd and not np.all(dt > 0):
+        k = int(np.argmax(~(dt > 0)))
+        raise InputError(f"{sequence.name}: frame {k + 1} is not later than frame {k}; the monocular RPR needs "
+                         "increasing timestamps (its motion prior is a speed)")  # fmt: skip
+    previous, depth = sequence.read_image(0), sequence.read_depth(0) if rgbd else None
+    mode = "RGB-D" if rgbd else "monocular"
+    for k in tqdm(range(n - 1), desc=f"{sequence.name} geometry ({mode})", unit="pair", disable=not progress):
+        current, next_depth = sequence.read_image(k + 1), sequence.read_depth(k + 1) if rgbd else None
+        motion = pair_motion(previous, depth, current, next_depth, K, float(dt[k]), depth_noise=depth_noise)
         if on_pair is not None:
             on_pair(k + 1, motion)
         if motion.valid:

@@ -2,6 +2,7 @@
 
 import dataclasses
 import re
+import sys
 from pathlib import Path
 
 from .._files import check_outputs, derived_path
@@ -51,9 +52,10 @@ def add_parser(subparsers):
     parser.add_argument(
         "--rpr",
         choices=RPR_SOURCES,
-        help="the relative poses: the models' RPR network (the default where they have one), the geometry of "
-        "the frames' depth (needs depth images and intrinsics: 7-Scenes-style frame-XXXXXX.depth.png, as "
-        "`vkfpos synth` writes), or none (the constant-velocity prior, the default for an APR alone)",
+        help="the relative poses: the models' RPR network (the default where they have one), the frames' "
+        "geometry (needs intrinsics; RGB-D with depth images, 7-Scenes-style frame-XXXXXX.depth.png as `vkfpos "
+        "synth` writes or --depth, else monocular: the rotation alone), or none (the constant-velocity prior, "
+        "the default for an APR alone)",
     )
     parser.add_argument("--batch", type=int, default=16, metavar="N", help="frames per inference call (default 16)")
     parser.add_argument(
@@ -81,10 +83,15 @@ def _rpr_source(args, models, sequences):
     if source == "network" and not models.has_rpr:
         raise InputError(f"{args.models}: the models have no RPR (rpr or rpr_head); use --rpr geometric or none")
     if source == "geometric":
-        lacking = next((s for s in sequences if not s.has_depth or s.intrinsics is None), None)
+        lacking = next((s for s in sequences if s.intrinsics is None), None)
         if lacking is not None:
-            raise InputError(f"{args.input}: the sequence {lacking.name} has no depth images or intrinsics; --rpr "
-                             "geometric needs both (frame-XXXXXX.depth.png beside each colour frame)")  # fmt: skip
+            raise InputError(f"{args.input}: the sequence {lacking.name} has no intrinsics; --rpr geometric needs "
+                             "them (--intrinsics fx,fy,cx,cy or an OpenCV calibration file)")  # fmt: skip
+        for sequence in sequences:
+            if not sequence.has_depth:
+                print(f"{sequence.name}: no depth image for every frame, so the geometric RPR is monocular: the "
+                      "rotation from the images, the translation from the APR and a motion prior",
+                      file=sys.stderr)  # fmt: skip
     return source
 
 

@@ -1,0 +1,84 @@
+"""The monocular RPR (vkfpos_filter.monocular) on rendered pairs of known motion: a pure rotation recovered,
+the essential matrix's rotation where the parallax resolves it, a textureless view missing, and its
+covariance consistent over fresh trajectories (the rotation's NEES; the translation's under 1)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from vkfpos_filter import se3, so3
+from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
+from vkfpos_filter.demo import demo_sequence
+from vkfpos_filter.errors import InputError
+from vkfpos_filter.monocular import MONOCULAR_SPEED, monocular_motion
+from vkfpos_filter.odometry import geometric_rpr
+
+
+def _pair(U, size=(128, 96), seed=61):
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 2, seed)
+    images = list(render_sequence(scene, np.stack([poses[0], poses[0] @ U]), *size))
+    return images, Scene.opencv_intrinsics(*size)
+
+
+def _rotation_error(motion, U):
+    """Degrees between the motion's rotation and U's, and the rotation's NEES."""
+    e = np.degrees(np.linalg.norm(so3.log(U[:3, :3].T @ so3.exp(motion.pose[3:]))))
+    d = motion.pose[3:] - se3.to_pose_vector(U)[3:]
+    return e, float(d @ np.linalg.solve(motion.cov[3:, 3:], d))
+
+
+def test_a_pure_rotation_is_recovered_by_the_rotation_alone():
+    U = se3.exp(np.array([0.0, 0.0, 0.0, 0.004, -0.012, 0.006]))
+    (a, b), K = _pair(U)
+    motion = monocular_motion(a, b, K, dt=1 / 30)
+    assert motion.valid and motion.model == "rotation" and motion.inliers > 100
+    error, nees = _rotation_error(motion, U)
+    assert error < 0.1 and nees < 12
+    assert np.all(motion.pose[:3] == 0.0)  # the translation is left to the motion prior
+    np.testing.assert_allclose(np.diag(motion.cov)[:3], (MONOCULAR_SPEED / 30) ** 2, rtol=1e-9)
+
+
+def test_the_essential_matrix_answers_where_the_parallax_resolves_the_translation(monkeypatch):
+    from vkfpos_filter import monocular
+
+    U = se3.exp(np.array([0.15, 0.02, 0.0, 0.002, -0.004, 0.001]))  # 15 cm sideways
+    (a, b), K = _pair(U, (320, 240))
+    motion = monocular_motion(a, b, K, dt=1 / 30)
+    assert motion.valid and motion.model == "essential"
+    error, nees = _rotation_error(motion, U)
+    monkeypatch.setattr(monocular, "MIN_PARALLAX", np.inf)
+    alone = monocular_motion(a, b, K, dt=1 / 30)
+    assert alone.model == "rotation" and _rotation_error(alone, U)[0] > 5 * error  # the turn the step reads as
+    assert error < 0.3 and nees < 20
+
+
+def test_a_textureless_view_gives_no_motion():
+    (a, _), K = _pair(np.eye(4))
+    wall = np.full_like(a, 128)
+    motion = monocular_motion(wall, wall, K, dt=1 / 30)
+    assert not motion.valid and np.isnan(motion.pose).all() and "corners" in motion.reason
+
+
+def test_the_covariance_is_consistent_by_monte_carlo():
+    """Over 3 x 40 pairs of trajectories no choice saw: the rotation's mean NEES (3 axes) in [1, 8]; the
+    translation's (zero, the motion prior's variance) under 1."""
+    rotation, translation = [], []
+    for seed in (51, 52, 53):
+        sequence = dataclasses.replace(demo_sequence(41, seed), _depth_reader=None)
+        pose, log_var, valid = geometric_rpr(sequence, progress=False)
+        true = se3.to_pose_vector(se3.inverse(sequence.poses[:-1]) @ sequence.poses[1:])
+        assert valid.all()
+        z = (pose - true) ** 2 / np.exp(log_var)
+        rotation.append(z[:, 3:].sum(axis=1))
+        translation.append(z[:, :3].sum(axis=1))
+    assert 1.0 <= np.mean(np.concatenate(rotation)) <= 8.0
+    assert np.mean(np.concatenate(translation)) < 1.0
+
+
+def test_monocular_frames_need_increasing_timestamps():
+    sequence = dataclasses.replace(demo_sequence(3, 1), _depth_reader=None)
+    sequence = dataclasses.replace(sequence, timestamps=np.array([0.0, 0.1, 0.1]))
+    with pytest.raises(InputError, match="frame 2 is not later than frame 1"):
+        geometric_rpr(sequence, progress=False)
