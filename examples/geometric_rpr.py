@@ -1,8 +1,9 @@
 """Your APR with relative poses from geometry: RGB-D frames to a filtered trajectory.
 
 Renders a short RGB-D sequence of the demo room (images, exact depth, intrinsics), runs the shipped APR
-on it, takes the relative poses from two-view geometry (vkfpos_filter.odometry) instead of a network, and
-filters: the same as ``vkfpos run DATA --models DIR --rpr geometric``. A live loop would call
+on it, takes the relative poses from two-view geometry (vkfpos_filter.odometry; without depth the
+monocular one, vkfpos_filter.monocular) instead of a network, and filters: the same as
+``vkfpos run DATA --models DIR --rpr geometric``. A live loop would call
 ``Localizer(models, rpr="geometric", intrinsics=K).step(rgb, t, depth)`` frame by frame.
 Run: python examples/geometric_rpr.py [OUT_DIR]
 """
@@ -24,7 +25,8 @@ def main(out_dir="vkfpos-example"):
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sequence = demo_sequence(120, seed=31)  # any Sequence with depth and intrinsics (7-Scenes, TUM RGB-D, ...)
-    motion = rgbd_motion(sequence.read_image(0), sequence.read_depth(0), sequence.read_image(1), sequence.intrinsics)
+    rgb_0, rgb_1, K = sequence.read_image(0), sequence.read_image(1), sequence.intrinsics
+    motion = rgbd_motion(rgb_0, sequence.read_depth(0), rgb_1, K, depth_j=sequence.read_depth(1))
     print(f"frame 0 -> 1: {motion.inliers} inliers, translation sigma {motion.cov.diagonal()[:3] ** 0.5} m")
 
     apr_only = predict(sequence, load_models(DEMO_MODELS), progress=False)  # your network's predictions
