@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from vkfpos_filter import InputError, se3
+from vkfpos_filter.datasets.synthetic import Scene
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
 from vkfpos_filter.fusion import filter_sequence, smooth_sequence
 from vkfpos_filter.localizer import Localizer
@@ -177,6 +178,23 @@ def test_camera_with_max_frames_and_lag(video, tmp_path, capsys):
     assert main(["run", "--models", str(DEMO_MODELS), "--camera", str(Path(video).with_name("none.avi")),
                  "-o", str(out)]) == 1  # fmt: skip
     assert "OpenCV cannot open it" in capsys.readouterr().err
+
+
+def test_camera_with_the_geometric_rpr_is_monocular_and_needs_intrinsics(video, tmp_path, capsys):
+    from vkfpos_filter.cli import main
+
+    out = tmp_path / "mono.tum"
+    K = Scene.opencv_intrinsics(128, 96)
+    base = ["run", "--models", str(DEMO_MODELS), "--camera", str(video), "--rpr", "geometric", "-o", str(out)]
+    intrinsics = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
+    assert main([*base, "--intrinsics", intrinsics, "--max-frames", "12", "--noise", "fixed"]) == 0
+    assert len(out.read_text().splitlines()[1:]) == 12
+    capsys.readouterr()
+    for extra, words in (([], "needs the camera's --intrinsics"), (["--depth", str(tmp_path)], "no depth images")):
+        assert main([*base, *extra, "-o", str(tmp_path / "x.tum")]) == 1
+        err = capsys.readouterr().err.strip()
+        assert err.splitlines() == [err] and words in err
+    assert not (tmp_path / "x.tum").exists()
 
 
 def test_recorded_frames_run_with_spinning_threads_and_live_ones_with_sleeping_ones(video, tmp_path, monkeypatch):

@@ -167,11 +167,11 @@ def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_pa
     assert main([*base, "-o", str(tmp_path / "x.tum")]) == 1  # no intrinsics
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "images" in err and "intrinsics" in err
-    calibration = cv2.FileStorage(str(tmp_path / "distorted.yaml"), cv2.FILE_STORAGE_WRITE)
+    calibration = cv2.FileStorage(str(tmp_path / "bad.yaml"), cv2.FILE_STORAGE_WRITE)
     calibration.write("camera_matrix", K)
-    calibration.write("distortion_coefficients", np.array([0.1, 0.0, 0.0, 0.0, 0.0]))
+    calibration.write("distortion_coefficients", np.array([0.1, 0.0, 0.0]))
     calibration.release()
-    for bad, word in (("1,2,3", "fx,fy,cx,cy"), (str(tmp_path / "distorted.yaml"), "distortion")):
+    for bad, word in (("1,2,3", "fx,fy,cx,cy"), (str(tmp_path / "bad.yaml"), "distortion coefficients")):
         args = [*base, "--depth", str(tmp_path / "depth"), "--intrinsics", bad, "-o", str(tmp_path / "x.tum")]
         assert main(args) == 1
         err = capsys.readouterr().err
@@ -201,3 +201,33 @@ def test_the_odometry_verb_joins_geometric_motions_to_an_apr_file(tmp_path, caps
                  str(tmp_path / "bad.npz")]) == 1  # fmt: skip
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "same frames" in err and not (tmp_path / "bad.npz").exists()
+
+
+def test_a_video_takes_its_depth_images_in_order(tmp_path, capsys):
+    import cv2
+
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.datasets.written import depth_millimetres
+    from vkfpos_filter.demo import DEMO_MODELS
+    from vkfpos_filter.predictions import load_predictions
+
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 8, 23)
+    (tmp_path / "depth").mkdir()
+    writer = cv2.VideoWriter(str(tmp_path / "room.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 30, (128, 96))
+    for k, image in enumerate(render_sequence(scene, poses, 128, 96)):
+        writer.write(image[..., ::-1])
+        cv2.imwrite(str(tmp_path / "depth" / f"d{k}.png"), depth_millimetres(scene.depth(poses[k], 128, 96)))
+    writer.release()
+    K = Scene.opencv_intrinsics(128, 96)
+    base = ["run", str(tmp_path / "room.avi"), "--models", str(DEMO_MODELS), "--quiet", "--rpr", "geometric",
+            "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", "--depth", str(tmp_path / "depth")]  # fmt: skip
+    assert main([*base, "-o", str(tmp_path / "o.tum"), "--predictions", str(tmp_path / "p.npz")]) == 0
+    p = load_predictions(tmp_path / "p.npz")
+    true = se3.to_pose_vector(se3.inverse(poses[:-1]) @ poses[1:])
+    assert p.rpr_valid.all() and np.abs(p.rpr_pose[:, :3] - true[:, :3]).max() < 0.005  # RGB-D, not monocular
+    (tmp_path / "depth" / "d7.png").unlink()
+    capsys.readouterr()
+    assert main([*base, "-o", str(tmp_path / "x.tum")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == [err] and "7 depth images for 8 frames" in err

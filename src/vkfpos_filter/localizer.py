@@ -76,8 +76,8 @@ class Localizer:
         of each step's pair (:func:`vkfpos_filter.odometry.pair_motion`: RGB-D where :meth:`step` is given
         the frames' depth, else monocular; a step geometry cannot answer is bridged as offline),
         or none (the constant-velocity prior; the default for an APR alone).
-    intrinsics : array_like of shape (3, 3), optional
-        The camera's K (OpenCV's convention, undistorted images), for ``rpr="geometric"``.
+    intrinsics : array_like of shape (3, 3) or vkfpos_filter.camera.Calibration, optional
+        The camera's K (OpenCV's convention), or K with its lens distortion, for ``rpr="geometric"``.
     recorder : vkfpos_filter.recording.Recorder, optional
         Record each step into it (:meth:`~vkfpos_filter.recording.Recorder.step`: the image, the pose, its
         ellipsoid, the NIS and the gate's decision; the geometric RPR's tracks).
@@ -89,7 +89,7 @@ class Localizer:
         recorder: Recorder | None = None, **changes,
     ) -> None:  # fmt: skip
         self.models = models = as_models(models)
-        self.rpr, self.intrinsics = rpr_source(models, rpr, intrinsics)
+        self.rpr, self.camera = rpr_source(models, rpr, intrinsics)  # camera: a Calibration (K, distortion)
         self.background_refits = bool(background_refits)
         self.recorder = recorder
         self._worker = None  # the refit thread (a ThreadPoolExecutor), made at the first background refit
@@ -252,7 +252,7 @@ class Localizer:
             self._previous_code = rpr_code
         elif self.rpr == "geometric":
             if self._previous_frame is not None:
-                motion = pair_motion(*self._previous_frame, image, depth, self.intrinsics, t - f["timestamps"][-2])
+                motion = pair_motion(*self._previous_frame, image, depth, self.camera, t - f["timestamps"][-2])
                 if self.recorder is not None:
                     self.recorder.tracks(len(self) - 1, t - f["timestamps"][0], motion.tracks, image.shape[1])
                 f["rpr_pose"].append(motion.pose if motion.valid else np.zeros(6))

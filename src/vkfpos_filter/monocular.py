@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 from . import _so3
+from .camera import undistort_pixels
 from .gaussian import pose_vector_covariance_from_tangent
 from .rgbd_alignment import projection_jacobian
 from .tracking import TRACKS_COVARIANCE_INFLATION, PairMotion, gray, missing_motion, track_corners
@@ -134,7 +135,9 @@ def _essential_rotation(u_i, u_j, K):
     return R_c.T, inliers, e, J
 
 
-def monocular_motion(image_i: np.ndarray, image_j: np.ndarray, K: np.ndarray, *, dt: float) -> PairMotion:
+def monocular_motion(
+    image_i: np.ndarray, image_j: np.ndarray, K: np.ndarray, *, dt: float, distortion: np.ndarray | None = None
+) -> PairMotion:
     """The motion ``T_i^-1 T_j`` of one camera from frame i to frame j, ``dt`` seconds apart: its rotation
     from the tracks, its translation zero with the motion prior's ``MONOCULAR_SPEED dt`` (m, an axis; module
     notes).
@@ -142,18 +145,20 @@ def monocular_motion(image_i: np.ndarray, image_j: np.ndarray, K: np.ndarray, *,
     Parameters
     ----------
     image_i, image_j : ndarray of shape (H, W, 3) or (H, W)
-        RGB (or grey) uint8 images, undistorted.
+        RGB (or grey) uint8 images.
     K : ndarray of shape (3, 3)
         Pinhole intrinsics, OpenCV's convention.
     dt : float
         Seconds from frame i to frame j (> 0).
+    distortion : ndarray, optional
+        OpenCV's distortion coefficients of the images (:mod:`vkfpos_filter.camera`); None: undistorted.
 
     Returns
     -------
     PairMotion
         ``model`` "rotation" or "essential".
     """
-    u_i, u_j = track_corners(gray(image_i), gray(image_j))
+    u_i, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(gray(image_i), gray(image_j)))
     if len(u_i) < MIN_INLIERS:
         return missing_motion(f"{len(u_i)} tracked corners (a textureless view?)")
     b_i = _bearings(u_i, K)

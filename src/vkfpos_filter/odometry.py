@@ -33,26 +33,19 @@ predictions file and the filter take its per-axis diagonal.
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from . import _se3, se3
+from .camera import Calibration, undistort_depth, undistort_pixels
 from .errors import InputError
 from .gaussian import pose_vector_covariance_from_tangent
 from .monocular import monocular_motion
 from .predictions import log_var_bounds
 from .rgbd_alignment import InverseDepth, Tracks, align
-from .tracking import (
-    MAX_TRACK_ERROR,
-    TRACKS_COVARIANCE_INFLATION,
-    PairMotion,
-    gray,
-    missing_motion,
-    track_corners,
-)  # fmt: skip
+from .tracking import MAX_TRACK_ERROR, TRACKS_COVARIANCE_INFLATION, PairMotion, gray, missing_motion, track_corners
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -61,8 +54,8 @@ if TYPE_CHECKING:
     from .predictions import Predictions
 
 __all__ = [
-    "PairMotion", "rgbd_motion", "pair_motion", "geometric_rpr", "with_geometric_rpr", "read_intrinsics",
-    "DEFAULT_DEPTH_NOISE", "MIN_INLIERS", "MAX_TRACK_ERROR", "COVARIANCE_INFLATION", "TRACKS_COVARIANCE_INFLATION",
+    "PairMotion", "rgbd_motion", "pair_motion", "geometric_rpr", "with_geometric_rpr", "DEFAULT_DEPTH_NOISE",
+    "MIN_INLIERS", "MAX_TRACK_ERROR", "COVARIANCE_INFLATION", "TRACKS_COVARIANCE_INFLATION",
 ]  # fmt: skip
 
 #: sigma_z = c z^2 (m) of the depth: a Kinect's is about 1.4e-3 z^2 (Khoshelham & Elberink 2012).
@@ -93,45 +86,10 @@ def _depth_at(depth, pixels):
     return np.where(good, np.sum(corners * weights, axis=0), np.nan), good
 
 
-def read_intrinsics(value: str) -> np.ndarray:
-    """K (3, 3) from ``fx,fy,cx,cy`` or an OpenCV calibration file (YAML or XML with ``camera_matrix`` or
-    ``K``). Distortion coefficients other than zero are refused: the geometric RPR takes undistorted images.
-
-    Raises
-    ------
-    InputError
-        Naming the value or the file and what was expected.
-    """
-    parts = value.split(",")
-    if len(parts) == 4:
-        try:
-            fx, fy, cx, cy = (float(x) for x in parts)
-        except ValueError as error:
-            raise InputError(f"--intrinsics {value!r}: expected four numbers fx,fy,cx,cy ({error})") from error
-        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    else:
-        storage = cv2.FileStorage(value, cv2.FILE_STORAGE_READ) if Path(value).is_file() else None
-        if storage is None or not storage.isOpened():
-            raise InputError(f"--intrinsics {value!r}: expected fx,fy,cx,cy or an OpenCV calibration file")
-        node = next((storage.getNode(n) for n in ("camera_matrix", "K") if not storage.getNode(n).empty()), None)
-        matrix = None if node is None else node.mat()
-        distortion = next((storage.getNode(n).mat() for n in ("distortion_coefficients", "D", "dist_coeffs")
-                           if not storage.getNode(n).empty()), None)  # fmt: skip
-        storage.release()
-        if matrix is None or np.shape(matrix) != (3, 3):
-            raise InputError(f"{value}: no 3x3 camera_matrix (or K) in the calibration file")
-        if distortion is not None and np.any(np.asarray(distortion) != 0):
-            raise InputError(f"{value}: distortion coefficients other than zero; the geometric RPR takes "
-                             "undistorted images (undistort them first, e.g. cv2.undistort)")  # fmt: skip
-        K = np.asarray(matrix, dtype=float)
-    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
-        raise InputError(f"--intrinsics {value!r}: the focal lengths must be positive and finite")
-    return K
-
-
 def rgbd_motion(
     image_i: np.ndarray, depth_i: np.ndarray, image_j: np.ndarray, K: np.ndarray, *,
     depth_j: np.ndarray | None = None, depth_noise: float = DEFAULT_DEPTH_NOISE,
+    distortion: np.ndarray | None = None,
 ) -> PairMotion:  # fmt: skip
     """The motion ``T_i^-1 T_j`` of a camera from frame i (with depth) to frame j (module notes).
 
@@ -143,9 +101,11 @@ def rgbd_motion(
         The frames' z-depth (m), registered to their images; 0 or NaN where unknown. Without ``depth_j``
         the motion rests on the tracks alone (PnP), about ten times less accurate.
     K : ndarray of shape (3, 3)
-        Pinhole intrinsics, OpenCV's convention (pixel centres at whole coordinates); undistorted images.
+        Pinhole intrinsics, OpenCV's convention (pixel centres at whole coordinates).
     depth_noise : float
         c of the depth's sigma_z = c z^2 (m).
+    distortion : ndarray, optional
+        OpenCV's distortion coefficients of the images (:mod:`vkfpos_filter.camera`); None: undistorted.
 
     Returns
     -------
@@ -157,7 +117,10 @@ def rgbd_motion(
         if depth.shape != gray_i.shape:
             raise InputError(f"the depth image is {depth.shape[1]}x{depth.shape[0]}, its colour image "
                              f"{gray_i.shape[1]}x{gray_i.shape[0]}: they must be registered, of one size")  # fmt: skip
-    u_i, u_j = track_corners(gray_i, gray_j)
+    if distortion is not None:  # into the undistorted pinhole (vkfpos_filter.camera)
+        depth_i = undistort_depth(depth_i, K, distortion).astype(np.float64)
+        depth_j = None if depth_j is None else undistort_depth(depth_j, K, distortion)
+    u_i, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(gray_i, gray_j))
     if len(u_i) < MIN_INLIERS:
         return missing_motion(f"{len(u_i)} tracked corners (a textureless view?)")
     z, good = _depth_at(depth_i, u_i)
@@ -191,13 +154,15 @@ def rgbd_motion(
 
 def pair_motion(
     image_i: np.ndarray, depth_i: np.ndarray | None, image_j: np.ndarray, depth_j: np.ndarray | None,
-    K: np.ndarray, dt: float, *, depth_noise: float = DEFAULT_DEPTH_NOISE,
+    camera: Calibration, dt: float, *, depth_noise: float = DEFAULT_DEPTH_NOISE,
 ) -> PairMotion:  # fmt: skip
-    """The geometric motion of a pair ``dt`` seconds apart: :func:`rgbd_motion` where both frames have depth,
-    else :func:`vkfpos_filter.monocular.monocular_motion`."""
+    """The geometric motion of a pair ``dt`` seconds apart seen by ``camera`` (K and its lens distortion):
+    :func:`rgbd_motion` where both frames have depth, else :func:`vkfpos_filter.monocular.monocular_motion`."""
+    K, distortion = camera
     if depth_i is not None and depth_j is not None:
-        return rgbd_motion(image_i, depth_i, image_j, K, depth_j=depth_j, depth_noise=depth_noise)
-    return monocular_motion(image_i, image_j, K, dt=dt)
+        return rgbd_motion(image_i, depth_i, image_j, K, depth_j=depth_j, depth_noise=depth_noise,
+                           distortion=distortion)  # fmt: skip
+    return monocular_motion(image_i, image_j, K, dt=dt, distortion=distortion)
 
 
 def geometric_rpr(
@@ -223,7 +188,7 @@ def geometric_rpr(
     if sequence.intrinsics is None:
         raise InputError(f"{sequence.name}: the geometric RPR needs the camera's intrinsics, which it lacks "
                          "(--intrinsics fx,fy,cx,cy or an OpenCV calibration file)")  # fmt: skip
-    n, K, rgbd = len(sequence), sequence.intrinsics, sequence.has_depth
+    n, camera, rgbd = len(sequence), Calibration(sequence.intrinsics, sequence.distortion), sequence.has_depth
     pose, log_var, valid = np.full((n - 1, 6), np.nan), np.full((n - 1, 6), np.nan), np.zeros(n - 1, bool)
     bounds = log_var_bounds(6)
     dt = np.diff(sequence.timestamps)
@@ -235,7 +200,7 @@ def geometric_rpr(
     mode = "RGB-D" if rgbd else "monocular"
     for k in tqdm(range(n - 1), desc=f"{sequence.name} geometry ({mode})", unit="pair", disable=not progress):
         current, next_depth = sequence.read_image(k + 1), sequence.read_depth(k + 1) if rgbd else None
-        motion = pair_motion(previous, depth, current, next_depth, K, float(dt[k]), depth_noise=depth_noise)
+        motion = pair_motion(previous, depth, current, next_depth, camera, float(dt[k]), depth_noise=depth_noise)
         if on_pair is not None:
             on_pair(k + 1, motion)
         if motion.valid:

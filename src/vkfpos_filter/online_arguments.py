@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .camera import Calibration
 from .errors import InputError
 
 if TYPE_CHECKING:
@@ -37,8 +38,11 @@ def check_lag(lag: object) -> None:
                          "of memory are available")  # fmt: skip
 
 
-def rpr_source(models: Models, rpr: str | None, intrinsics: ArrayLike | None) -> tuple[str, np.ndarray | None]:
-    """The Localizer's ``rpr`` and ``intrinsics`` checked: (rpr, K or None)."""
+def rpr_source(
+    models: Models, rpr: str | None, intrinsics: ArrayLike | Calibration | None
+) -> tuple[str, Calibration | None]:
+    """The Localizer's ``rpr`` and ``intrinsics`` (K, or a Calibration with the lens distortion) checked:
+    (rpr, the camera or None)."""
     rpr = rpr or ("network" if models.has_rpr else "none")
     if rpr not in ("network", "geometric", "none"):
         raise InputError(f"`rpr` must be 'network', 'geometric' or 'none', got {rpr!r}")
@@ -46,7 +50,9 @@ def rpr_source(models: Models, rpr: str | None, intrinsics: ArrayLike | None) ->
         raise InputError("`rpr` is 'network' but the models have no RPR (rpr or rpr_head): use 'geometric' or 'none'")
     if rpr != "geometric":
         return rpr, None
-    K = np.asarray(intrinsics, dtype=float) if intrinsics is not None else None
+    camera = intrinsics if isinstance(intrinsics, Calibration) else Calibration(intrinsics)  # type: ignore[arg-type]
+    K = np.asarray(camera.K, dtype=float) if camera.K is not None else None
     if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
         raise InputError(f"rpr='geometric' needs `intrinsics`, a finite (3, 3) K, got {intrinsics!r}")
-    return rpr, K
+    distortion = None if camera.distortion is None else np.asarray(camera.distortion, dtype=float).ravel()
+    return rpr, Calibration(K, distortion)

@@ -112,14 +112,15 @@ def add_camera_options(parser):
     parser.add_argument(
         "--intrinsics",
         metavar="FX,FY,CX,CY|FILE",
-        help="the camera's pinhole intrinsics (pixels), or an OpenCV calibration file, for --rpr geometric on "
-        "an image folder or a video (or to replace a dataset's)",
+        help="the camera's pinhole intrinsics (pixels), or an OpenCV calibration file (with the lens "
+        "distortion, which the geometric RPR takes out), for --rpr geometric on an image folder or a video (or "
+        "to replace a dataset's)",
     )
     parser.add_argument(
         "--depth",
         metavar="DIR",
-        help="an image folder's depth images (16-bit PNG, one a frame, matched by name or else in order), for "
-        "--rpr geometric",
+        help="an image folder's or a video's depth images (16-bit PNG, one a frame, matched by name or else in "
+        "order), for --rpr geometric",
     )
     parser.add_argument(
         "--depth-scale", type=float, default=1000.0, metavar="S",
@@ -130,21 +131,21 @@ def add_camera_options(parser):
 def with_camera(args, sequences):
     """The sequences with --intrinsics and --depth applied (checked before any work)."""
     if args.intrinsics is not None:
-        from ..odometry import read_intrinsics
+        from ..camera import read_calibration
 
-        K = read_intrinsics(args.intrinsics)
-        sequences = [dataclasses.replace(s, intrinsics=K) for s in sequences]
+        K, distortion = read_calibration(args.intrinsics)
+        sequences = [dataclasses.replace(s, intrinsics=K, distortion=distortion) for s in sequences]
     if args.depth is None:
         return sequences
     if not (math.isfinite(args.depth_scale) and args.depth_scale > 0):
         raise InputError(f"--depth-scale must be positive and finite, got {args.depth_scale}")
     folder = Path(args.depth)
-    if not folder.is_dir() or len(sequences) != 1 or sequences[0].image_paths is None:
-        raise InputError(f"--depth {folder}: expected the folder of an image folder's depth images")
+    if not folder.is_dir() or len(sequences) != 1:
+        raise InputError(f"--depth {folder}: expected the folder of an image folder's or a video's depth images")
     (sequence,) = sequences
     by_name = {p.name: p for p in folder.iterdir() if p.suffix.lower() == ".png"}
-    paths = [by_name.get(p.name) for p in sequence.image_paths]
-    if None in paths:
+    paths = [by_name.get(p.name) for p in sequence.image_paths] if sequence.image_paths else [None]
+    if None in paths:  # a video's frames, or names that differ: in order
         from ..datasets import natural_key
 
         paths = sorted(by_name.values(), key=natural_key)

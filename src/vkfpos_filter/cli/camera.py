@@ -87,6 +87,22 @@ def open_source(source, quiet=True):
     return (_Newest(capture) if live else _Sequential(capture)), live
 
 
+def live_camera(args):
+    """The camera (a Calibration) for ``--rpr geometric`` on a live source, from --intrinsics; None otherwise.
+    A live source has no depth images, so its geometric RPR is monocular."""
+    from ..camera import read_calibration
+
+    if args.depth is not None:
+        raise InputError(f"--depth {args.depth}: a --camera source has no depth images (its geometric RPR is "
+                         "monocular)")  # fmt: skip
+    if args.rpr != "geometric":
+        return None
+    if args.intrinsics is None:
+        raise InputError(f"--camera {args.camera}: --rpr geometric needs the camera's --intrinsics "
+                         "(fx,fy,cx,cy or an OpenCV calibration file)")  # fmt: skip
+    return read_calibration(args.intrinsics)
+
+
 def run_camera(args, options):
     """Localize until the source ends, --max-frames, or Ctrl-C; one flushed TUM line per estimate."""
     import sys
@@ -99,8 +115,10 @@ def run_camera(args, options):
 
     check_lag(args.lag)
     models = load_models(args.models, provider=args.provider)
+    camera = live_camera(args)
     reader, live = open_source(args.camera, quiet=not args.verbose)
-    localizer = Localizer(models, options, lag=args.lag)  # learning runs on a thread: no step waits for it
+    # learning runs on a thread: no step waits for it
+    localizer = Localizer(models, options, lag=args.lag, rpr=args.rpr, intrinsics=camera)
     recorder = None
     if args.rerun:
         from ..recording import Recorder

@@ -1,4 +1,5 @@
-"""`vkfpos odometry`: relative poses from the geometry of RGB-D frames, joined to your APR's predictions."""
+"""`vkfpos odometry`: relative poses from the frames' geometry (RGB-D, else monocular), joined to your APR's
+predictions."""
 
 from .._files import check_outputs
 from ..errors import InputError
@@ -8,13 +9,14 @@ from ._common import add_camera_options, with_camera
 def add_parser(subparsers):
     parser = subparsers.add_parser(
         "odometry",
-        help="relative poses from RGB-D geometry, joined to a predictions file of your APR",
-        description="Compute each step's relative pose from the depth and images of INPUT (one RGB-D sequence: "
-        "7-Scenes-style frame-XXXXXX.depth.png, TUM RGB-D's depth.txt, or an image folder with --depth) and "
-        "write --apr's predictions with those relative poses as the RPR (steps geometry cannot answer marked "
-        "missing: the filter bridges them). No network runs. Filter the result with `vkfpos filter`.",
+        help="relative poses from the frames' geometry, joined to a predictions file of your APR",
+        description="Compute each step's relative pose from the images of INPUT and their depth (one RGB-D "
+        "sequence: 7-Scenes-style frame-XXXXXX.depth.png, TUM RGB-D's depth.txt, or an image folder or video with "
+        "--depth; without depth, the monocular RPR: the rotation alone) and write --apr's predictions with "
+        "those relative poses as the RPR (steps geometry cannot answer marked missing: the filter bridges "
+        "them). No network runs. Filter the result with `vkfpos filter`.",
     )
-    parser.add_argument("input", metavar="INPUT", help="one RGB-D sequence (a dataset sequence or an image folder)")
+    parser.add_argument("input", metavar="INPUT", help="one sequence (a dataset sequence, an image folder, a video)")
     parser.add_argument("--apr", required=True, metavar="PRED.npz",
                         help="predictions of your APR on the same frames (timestamps in the same order)")  # fmt: skip
     parser.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="predictions file to write")
@@ -24,6 +26,7 @@ def add_parser(subparsers):
 
 
 def run(args):
+    import sys
 
     import numpy as np
 
@@ -35,8 +38,11 @@ def run(args):
     check_outputs(inputs, [("-o", args.output)])
     theirs = load_predictions(args.apr)
     (sequence,) = with_camera(args, [open_sequence(args.input)])
-    if not sequence.has_depth or sequence.intrinsics is None:
-        raise InputError(f"{args.input}: no depth images or intrinsics (see --depth and --intrinsics)")
+    if sequence.intrinsics is None:
+        raise InputError(f"{args.input}: no intrinsics (see --intrinsics)")
+    if not sequence.has_depth:
+        print(f"{sequence.name}: no depth image for every frame, so the geometric RPR is monocular: the rotation "
+              "from the images, the translation from the APR and a motion prior", file=sys.stderr)  # fmt: skip
     if len(sequence) != len(theirs) or not np.allclose(sequence.timestamps, theirs.timestamps, rtol=0, atol=1e-3):
         raise InputError(f"{args.apr}: {len(theirs)} frames whose timestamps are not the {len(sequence)} frames of "
                          f"{args.input}; the APR's predictions must be of the same frames, in order")  # fmt: skip

@@ -107,8 +107,11 @@ class Sequence:
         (m, from 7-Scenes' pose_stats.txt), ``pixel_mean``, ``pixel_std`` (RGB in
         [0, 1], from stats.txt, whose second row is a variance).
     intrinsics : ndarray of shape (3, 3) or None
-        Pinhole matrix K of the (undistorted) images, OpenCV's convention (pixel centres at whole
-        coordinates), where known.
+        Pinhole matrix K of the images, OpenCV's convention (pixel centres at whole coordinates), where
+        known.
+    distortion : ndarray or None
+        The images' lens distortion, OpenCV's coefficients (``vkfpos_filter.camera``); None where they are
+        undistorted (or taken as such).
     """
 
     name: str
@@ -119,6 +122,7 @@ class Sequence:
     _reader: object = field(default=None, repr=False)
     intrinsics: np.ndarray | None = None
     _depth_reader: object = field(default=None, repr=False)
+    distortion: np.ndarray | None = None
 
     def __repr__(self):
         poses = "with poses" if self.poses is not None else "no poses"

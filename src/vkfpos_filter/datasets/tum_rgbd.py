@@ -6,7 +6,9 @@ benchmark's associate.py); images without one are dropped. Without a
 groundtruth.txt the sequence has no poses. With a depth.txt, each image takes the nearest depth image
 within 0.02 s as the TUM tools associate them (images without one have no depth: the sequence then
 has none); the intrinsics are the published ones of the Freiburg camera the folder's name says (fr1,
-fr2, fr3; fr3's images are undistorted), fr1's distortion left uncorrected.
+fr2, fr3; fr3's images are undistorted), fr1's and fr2's distortion left uncorrected, as the dataset's
+authors recommend for its pre-registered depth (``--intrinsics FILE`` with the published coefficients
+takes it out: :mod:`vkfpos_filter.camera`).
 """
 
 from pathlib import Path
