@@ -7,6 +7,7 @@ and once with the geometric one. Seeds 8001-8010 are fresh: no choice of the odo
 covariance factor, chosen on seeds 100-109) ever saw them.
 
     python benchmarks/odometry.py [--seeds 8001 ... 8010] [--frames 300] [--depth-noise 1.5e-3] [--monocular]
+        [--depth-offset 0.025]
 """
 
 import argparse
@@ -69,6 +70,9 @@ def main():
         "--depth-noise", type=float, default=0.0, help="Kinect-like depth c (sigma_z = c z^2); 0: exact"
     )
     parser.add_argument("--monocular", action="store_true", help="no depth: the monocular RPR (NEES of its rotation)")
+    parser.add_argument(
+        "--depth-offset", type=float, default=0.0, help="the depth camera this far (m) along x, unregistered"
+    )
     args = parser.parse_args()
     models = load_models(DEMO_MODELS, spinning=True)
     print("| seed | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | learned RPR RMS (mm / deg; of the "
@@ -77,7 +81,7 @@ def main():
     print("|---|---|---:|---|---|---|---|---|---:|")
     rows = []
     for seed in args.seeds:
-        sequence = demo_sequence(args.frames, seed, depth_noise=args.depth_noise)
+        sequence = demo_sequence(args.frames, seed, depth_noise=args.depth_noise, depth_offset=args.depth_offset)
         if args.monocular:
             sequence = dataclasses.replace(sequence, _depth_reader=None)
         learned = predict(sequence, models, progress=False)

@@ -231,3 +231,38 @@ def test_a_video_takes_its_depth_images_in_order(tmp_path, capsys):
     assert main([*base, "-o", str(tmp_path / "x.tum")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.splitlines() == [err] and "7 depth images for 8 frames" in err
+
+
+def test_the_full_covariance_goes_into_the_predictions_file_and_back(tmp_path):
+    from vkfpos_filter.errors import FileFormatError
+    from vkfpos_filter.odometry import with_geometric_rpr
+    from vkfpos_filter.predictions import Predictions, load_predictions, save_predictions
+
+    sequence = demo_sequence(12, 14)
+    blank = np.full_like(sequence.read_image(5), 127)
+    images = [blank if k == 5 else sequence.read_image(k) for k in range(12)]
+    sequence = dataclasses.replace(sequence, _reader=lambda k: images[k])
+    true = se3.to_pose_vector(sequence.poses)
+    apr = Predictions(sequence.timestamps, true, None, None, None)
+    p = with_geometric_rpr(apr, sequence, progress=False)
+    assert list(np.flatnonzero(~p.rpr_valid)) == [4, 5]  # the steps into and out of the blank view
+    valid = p.rpr_valid
+    assert np.isnan(p.rpr_cov[~valid]).all()
+    np.testing.assert_allclose(np.log(np.diagonal(p.rpr_cov[valid], axis1=1, axis2=2)), p.rpr_log_var[valid])
+    assert np.abs(p.rpr_cov[valid][:, 0, 4]).max() > 0  # the translation and the rotation correlate
+    save_predictions(tmp_path / "p.npz", p)
+    q = load_predictions(tmp_path / "p.npz")
+    np.testing.assert_array_equal(q.rpr_cov[valid], p.rpr_cov[valid])
+    assert q.head(4).rpr_cov.shape == (3, 6, 6)
+    arrays = dict(np.load(tmp_path / "p.npz"))
+    bad = arrays["rpr_cov"].copy()
+    bad[0, 0, 1] += 1e-3  # no longer symmetric
+    cases = ((bad, "not symmetric at step 0"), (-arrays["rpr_cov"], "not positive definite at step 0"),
+             (2 * arrays["rpr_cov"], "diagonal whose logarithm is not `rpr_log_var` at step 0"))  # fmt: skip
+    for cov, message in cases:
+        np.savez(tmp_path / "bad.npz", **{**arrays, "rpr_cov": cov})
+        with pytest.raises(FileFormatError, match=message):
+            load_predictions(tmp_path / "bad.npz")
+    np.savez(tmp_path / "bad.npz", **{k: v for k, v in arrays.items() if k != "rpr_log_var"})
+    with pytest.raises(FileFormatError, match="rpr_cov.*needs"):
+        load_predictions(tmp_path / "bad.npz")

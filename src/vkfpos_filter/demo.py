@@ -40,16 +40,22 @@ DEMO_MODELS = Path(__file__).resolve().parent / "demo_models"
 
 
 def demo_sequence(
-    frames: int = 300, seed: int = 2026, size: tuple[int, int] = (128, 96), depth_noise: float = 0.0
-) -> Sequence:
+    frames: int = 300, seed: int = 2026, size: tuple[int, int] = (128, 96), depth_noise: float = 0.0,
+    depth_offset: float = 0.0,
+) -> Sequence:  # fmt: skip
     """A held-out sequence of the demo scene, rendered in memory with its depth (exact, or Kinect-like with
     ``depth_noise`` c: :meth:`~vkfpos_filter.datasets.synthetic.Scene.sensor_depth`) and intrinsics; poses in
-    the dataset frame."""
+    the dataset frame. ``depth_offset`` (m) puts the depth camera that far along the colour camera's x axis,
+    its depth left unregistered to the colour images (as 7-Scenes' Kinect depth is)."""
     scene = Scene.demo()
     timestamps, poses = scene_trajectory(scene, frames, int(np.random.default_rng([seed, 0]).integers(2**31)))
     images = list(render_sequence(scene, poses, *size))
     rng = np.random.default_rng([seed, 1])
-    depths = [scene.sensor_depth(T, *size, rng, depth_noise) if depth_noise else scene.depth(T, *size) for T in poses]
+    offset = np.eye(4)
+    offset[0, 3] = depth_offset
+    depth_poses = poses @ offset  # T_wd = T_wc T_cd
+    depths = [scene.sensor_depth(T, *size, rng, depth_noise) if depth_noise else scene.depth(T, *size)
+              for T in depth_poses]  # fmt: skip
     return Sequence(f"demo-seed{seed}", timestamps, DATASET_FROM_SCENE @ poses, None, _reader=lambda i: images[i],
                     intrinsics=Scene.opencv_intrinsics(*size), _depth_reader=lambda i: depths[i])  # fmt: skip
 

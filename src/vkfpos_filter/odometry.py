@@ -213,8 +213,20 @@ def with_geometric_rpr(
     predictions: Predictions, sequence: Sequence, *, progress: bool = True,
     on_pair: Callable[[int, PairMotion], None] | None = None,
 ) -> Predictions:  # fmt: skip
-    """``predictions`` (of ``sequence``'s frames) with their RPR replaced by :func:`geometric_rpr`'s, the
-    steps it cannot answer marked missing (``rpr_valid``; the filter bridges them)."""
-    pose, log_var, valid = geometric_rpr(sequence, progress=progress, on_pair=on_pair)
-    return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid,
+    """``predictions`` (of ``sequence``'s frames) with their RPR replaced by :func:`geometric_rpr`'s, its full
+    covariances (``rpr_cov``) with it, the steps it cannot answer marked missing (``rpr_valid``; the filter
+    bridges them)."""
+    cov = np.full((len(sequence) - 1, 6, 6), np.nan)
+
+    def seen(k, motion):
+        cov[k - 1] = motion.cov
+        if on_pair is not None:
+            on_pair(k, motion)
+
+    pose, log_var, valid = geometric_rpr(sequence, progress=progress, on_pair=seen)
+    low, high = log_var_bounds(6)
+    inside = np.exp(np.clip(np.log(np.diagonal(cov, axis1=1, axis2=2)), low, high))  # the diagonal rpr_log_var has
+    scale = np.sqrt(inside / np.diagonal(cov, axis1=1, axis2=2))
+    cov = np.where(valid[:, None, None], cov * scale[:, :, None] * scale[:, None, :], np.nan)
+    return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid, rpr_cov=cov,
                                source=f"{predictions.source} (geometric RPR)")  # fmt: skip

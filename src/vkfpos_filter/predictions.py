@@ -13,15 +13,18 @@ key                shape                 meaning
 ``rpr_log_var``    (N-1, 2) or (N-1, 6)  as above; optional
 ``apr_valid``      (N,) bool, optional   False where a frame has no absolute measurement
 ``rpr_valid``      (N-1,) bool, optional False where a step has no relative pose (geometry failed)
+``rpr_cov``        (N-1, 6, 6), optional the RPR's full covariance in the pose-vector chart (the geometric
+                                         RPR's); its diagonal is ``rpr_log_var``'s, which the filter takes
 ``gt_pose``        (N, 6), optional      ground-truth pose vectors, for evaluation
 ``format_version`` () int                2 (written; a file without it is version 1)
 =================  ====================  ===============================================
 
 Where ``apr_valid`` is False the APR rows are ignored and may be NaN; where ``rpr_valid`` is False the
-RPR rows are written as NaN (so that a reader that knows no ``rpr_valid`` refuses them rather than filters
-a placeholder) and the filter bridges the step (:func:`vkfpos_filter.inputs.bridged_motion`). Rotation
-vectors are charts of rotations: one of angle above pi is read as the equal rotation's of angle at most pi
-(:func:`wrap_rotation`), as the chart's Jacobian is singular at 2 pi. Translations must lie within
+RPR rows (``rpr_cov``'s too) are written as NaN (so that a reader that knows no ``rpr_valid`` refuses them
+rather than filters a placeholder) and the filter bridges the step
+(:func:`vkfpos_filter.inputs.bridged_motion`). Rotation vectors are charts of rotations: one of angle above
+pi is read as the equal rotation's of angle at most pi (:func:`wrap_rotation`), as the chart's Jacobian is
+singular at 2 pi. Translations must lie within
 :data:`MAX_TRANSLATION` of the origin on each axis, rotation angles within :data:`MAX_ANGLE`, and
 log-variances within :data:`LOG_VAR_RANGE`. A network without a variance output (PoseNet, MapNet,
 AtLoc as exported) leaves its log-variance out; the filter then learns the noise
@@ -74,7 +77,7 @@ PRIOR_LOG_VAR = {
     "rpr": (2 * np.log(0.02), 2 * np.log(np.deg2rad(1.0))),
 }
 _REQUIRED = ("timestamps", "apr_pose")
-_OPTIONAL = ("rpr_pose", "apr_log_var", "rpr_log_var", "apr_valid", "gt_pose", "rpr_valid")
+_OPTIONAL = ("rpr_pose", "apr_log_var", "rpr_log_var", "apr_valid", "gt_pose", "rpr_valid", "rpr_cov")
 #: The version :func:`save_predictions` writes; a file of a later one is refused.
 FORMAT_VERSION = 2
 
@@ -96,6 +99,7 @@ class Predictions:
     gt_pose: np.ndarray | None = None
     source: str = field(default="predictions", compare=False)
     rpr_valid: np.ndarray | None = None
+    rpr_cov: np.ndarray | None = None
 
     def __post_init__(self):
         _validate(self, self.source)
@@ -147,7 +151,7 @@ class Predictions:
     def head(self, n: int) -> Predictions:
         """The first n frames (copies), with the n - 1 steps between them."""
         frames = {"timestamps": n, "apr_pose": n, "apr_log_var": n, "apr_valid": n, "gt_pose": n}
-        steps = {"rpr_pose": n - 1, "rpr_log_var": n - 1, "rpr_valid": n - 1}
+        steps = {"rpr_pose": n - 1, "rpr_log_var": n - 1, "rpr_valid": n - 1, "rpr_cov": n - 1}
         cut: dict[str, Any] = {key: None if getattr(self, key) is None else getattr(self, key)[:rows].copy()
                                for key, rows in {**frames, **steps}.items()}  # fmt: skip
         return dataclasses.replace(self, **cut)
@@ -156,14 +160,15 @@ class Predictions:
         """The arrays under their file keys (optional keys only when present; RPR rows NaN where
         ``rpr_valid`` is False)."""
         arrays = {key: getattr(self, key) for key in _REQUIRED + ("apr_valid",)}
-        for key in ("rpr_pose", "apr_log_var", "rpr_log_var", "gt_pose"):
+        for key in ("rpr_pose", "apr_log_var", "rpr_log_var", "gt_pose", "rpr_cov"):
             if getattr(self, key) is not None:
                 arrays[key] = getattr(self, key)
         if self.rpr_valid is not None:
             arrays["rpr_valid"] = self.rpr_valid
-            for key in ("rpr_pose", "rpr_log_var"):
+            for key in ("rpr_pose", "rpr_log_var", "rpr_cov"):
                 if key in arrays:
-                    arrays[key] = np.where(self.rpr_valid[:, None], arrays[key], np.nan)
+                    valid = self.rpr_valid.reshape((-1,) + (1,) * (arrays[key].ndim - 1))
+                    arrays[key] = np.where(valid, arrays[key], np.nan)
         return arrays
 
 
@@ -285,6 +290,30 @@ def _validate(p, source):
                 "log-variance",
             )
         setattr(p, key, array)
+    if p.rpr_cov is not None:
+        p.rpr_cov = _rpr_cov(p, source, n, steps)
+
+
+def _rpr_cov(p, source, n, steps):
+    """``rpr_cov`` checked: of the steps, finite where required, symmetric positive definite, its diagonal
+    that of ``rpr_log_var`` (per axis, within :data:`LOG_VAR_RANGE`)."""
+    if p.rpr_pose is None or p.rpr_log_var is None or p.rpr_log_var.shape[-1] != 6:
+        _fail(source, "rpr_cov", "needs `rpr_pose` and a per-axis `rpr_log_var` (N-1, 6), its diagonal's logarithm")
+    cov = _check_array(source, "rpr_cov", p.rpr_cov, (n - 1, 6, 6), steps)
+    rows = np.flatnonzero(steps)
+    C = cov[rows]
+    asymmetric = np.abs(C - np.swapaxes(C, 1, 2)).max(axis=(1, 2)) > 1e-9 * np.abs(C).max(axis=(1, 2))
+    if asymmetric.any():
+        _fail(source, "rpr_cov", f"is not symmetric at step {rows[_first_bad_row(asymmetric)]}")
+    definite = np.linalg.eigvalsh(C)[:, 0] > 0 if len(C) else np.ones(0, bool)
+    if not definite.all():
+        _fail(source, "rpr_cov", f"is not positive definite at step {rows[_first_bad_row(~definite)]}")
+    diagonal = np.clip(np.log(np.diagonal(C, axis1=1, axis2=2)), *log_var_bounds(6))
+    differs = np.abs(diagonal - p.rpr_log_var[rows]).max(axis=1) > 1e-6 if len(C) else np.ones(0, bool)
+    if differs.any():
+        _fail(source, "rpr_cov", f"has a diagonal whose logarithm is not `rpr_log_var` at step "
+                                 f"{rows[_first_bad_row(differs)]} (the filter takes `rpr_log_var`)")  # fmt: skip
+    return cov
 
 
 def _rpr_valid(p, source, n):

@@ -69,17 +69,17 @@ def open_source(source, quiet=True):
     import os
 
     import cv2
-    from cv2.utils import logging as cv_logging
+
+    from .._opencv_log import errors_only
 
     live = not Path(source).is_file()
-    level, ffmpeg = cv_logging.getLogLevel(), os.environ.get("OPENCV_FFMPEG_LOGLEVEL")
+    ffmpeg = os.environ.get("OPENCV_FFMPEG_LOGLEVEL")
     if quiet:
-        cv_logging.setLogLevel(cv_logging.LOG_LEVEL_ERROR)
         os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # FFmpeg's AV_LOG_QUIET, unless the user set one
     try:
-        capture = cv2.VideoCapture(int(source) if source.isdigit() else source)
+        with errors_only(quiet, silent=True):  # a source that does not open is said in one line below
+            capture = cv2.VideoCapture(int(source) if source.isdigit() else source)
     finally:
-        cv_logging.setLogLevel(level)
         if ffmpeg is None:
             os.environ.pop("OPENCV_FFMPEG_LOGLEVEL", None)
     if not capture.isOpened():

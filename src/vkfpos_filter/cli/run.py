@@ -99,7 +99,7 @@ def _with_rpr(p, sequence, source, progress, recorder=None):
     """The predictions with their relative poses from ``source`` (see --rpr); the geometric RPR's tracks
     recorded into ``recorder``."""
     if source == "none":
-        return dataclasses.replace(p, rpr_pose=None, rpr_log_var=None, rpr_valid=None)
+        return dataclasses.replace(p, rpr_pose=None, rpr_log_var=None, rpr_valid=None, rpr_cov=None)
     if source == "geometric":
         from ..odometry import with_geometric_rpr
 

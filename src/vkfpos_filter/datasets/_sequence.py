@@ -8,9 +8,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from cv2.utils import logging as cv_logging
 
 from .._files import read_lines
+from .._opencv_log import errors_only
 from ..errors import FileFormatError
 from ..trajectory import time_span
 
@@ -63,15 +63,11 @@ def read_rgb(path):
     if not path.is_file():
         raise ImageReadError(f"{path}: image file not found")
     data = np.fromfile(path, dtype=np.uint8)
-    level = cv_logging.getLogLevel()
-    if not log.isEnabledFor(logging.DEBUG):  # OpenCV's own warnings on a corrupt file: the error says it
-        cv_logging.setLogLevel(cv_logging.LOG_LEVEL_ERROR)
-    try:
-        image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    try:  # OpenCV's own warnings on a corrupt file held back: the error says it
+        with errors_only(not log.isEnabledFor(logging.DEBUG)):
+            image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     except (cv2.error, MemoryError) as error:  # e.g. a header claiming a gigantic image
         raise ImageReadError(f"{path}: the image does not decode ({str(error).strip().splitlines()[-1]})") from error
-    finally:
-        cv_logging.setLogLevel(level)
     if image is None:
         raise ImageReadError(f"{path}: the image does not decode (corrupt or not an image)")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

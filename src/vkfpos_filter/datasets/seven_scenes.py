@@ -115,7 +115,9 @@ def scene_intrinsics(root):
     """The pinhole matrix (3, 3, OpenCV's convention) of a scene folder's images: a synthetic scene's own
     (``scene.json``), else the calibration the 7-Scenes literature uses for its 640x480 frames
     (:data:`SEVEN_SCENES_INTRINSICS`; the dataset's depth is not registered to its colour images, so depth
-    read at a colour pixel is off by the offset between the two cameras)."""
+    read at a colour pixel is off by the offset between the two cameras: on the synthetic room, a 25 mm
+    offset leaves the geometric RPR's accuracy nearly as it was but its covariance overconfident, NEES up to
+    about 29, ``benchmarks/RESULTS.md``)."""
     info = Path(root) / "scene.json"
     if info.is_file():
         try:
