@@ -321,8 +321,14 @@ def test_a_geometric_localizer_equals_the_offline_filter_across_missing_steps(no
 
 
 def test_a_geometric_localizer_needs_intrinsics_and_depth_of_the_image_size():
+    from vkfpos_filter.camera import Calibration
+
     with pytest.raises(InputError, match="intrinsics"):
         Localizer(DEMO_MODELS, rpr="geometric")
+    with pytest.raises(InputError, match="a finite \\(3, 3\\) K, got 'abc'"):
+        Localizer(DEMO_MODELS, rpr="geometric", intrinsics="abc")
+    with pytest.raises(InputError, match="distortion must be 4, 5 or 8"):
+        Localizer(DEMO_MODELS, rpr="geometric", intrinsics=Calibration(np.eye(3), np.ones(2)))
     with pytest.raises(InputError, match="'network', 'geometric' or 'none'"):
         Localizer(DEMO_MODELS, rpr="flow")
     localizer = Localizer(DEMO_MODELS, rpr="geometric", intrinsics=np.eye(3))
