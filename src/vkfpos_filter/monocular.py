@@ -26,12 +26,15 @@ What the filter is given: the rotation with the covariance ``s^2 (sum_k J_k^T J_
 translation leaves in a rotation fitted alone: a sideways step ``t`` reads as a turn of ``t mean(1/z)``,
 which the residuals cannot show, while the parallax they do show is ``t`` times the spread of ``1/z``
 over the tracks. So ``b = PARALLAX_BIAS p / f`` from the median parallax ``p`` (pixels; ``f`` the focal
-length), small for a pure rotation and growing with the step; the factor was chosen so that the rotations'
-NEES is about 3 on the demo room's selection trajectories (seeds 100-109). The essential matrix's
-rotation takes its residuals' term times :data:`~vkfpos_filter.tracking.TRACKS_COVARIANCE_INFLATION`, the
-factor for the tracks' correlated errors that PnP on the tracks alone takes too. The translation is left
-to the motion prior, a random walk of the position at that speed, and to the APR; its NEES is under 1
-wherever the camera moves slower than that (``tests/test_monocular.py``).
+length), small for a pure rotation and growing with the step. That bias persists from step to step while
+the camera moves the same way, and a filter that takes the steps as independent integrates it as if it
+averaged out; so the factor was chosen for the rotation integrated over 30 steps (a second at 30 Hz):
+its NEES is about 3 on the demo room's selection trajectories (seeds 100-109), a single step's about 0.1.
+The essential matrix's rotation takes its residuals' term times
+:data:`~vkfpos_filter.tracking.TRACKS_COVARIANCE_INFLATION`, the factor for the tracks' correlated errors
+that PnP on the tracks alone takes too. The translation is left to the motion prior, a random walk of the
+position at that speed, and to the APR; its NEES is under 1 wherever the camera moves slower than that
+(``tests/test_monocular.py``).
 """
 
 from __future__ import annotations
@@ -55,9 +58,9 @@ MIN_PARALLAX = 2.0
 MIN_INLIERS = 15
 #: Inliers: a residual under this many pixels, or three robust standard deviations if more.
 INLIER_THRESHOLD = 1.0
-#: The rotation's error an axis that the unmodelled translation leaves, per pixel of the median parallax
-#: (module notes).
-PARALLAX_BIAS = 1.35
+#: The rotation's error an axis that the unmodelled translation leaves, per pixel of the median parallax,
+#: as it adds up over 30 steps (module notes).
+PARALLAX_BIAS = 7.0
 
 
 def _bearings(pixels, K):
