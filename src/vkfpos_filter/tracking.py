@@ -44,7 +44,8 @@ class PairMotion(NamedTuple):
     inliers : int
         The tracks the motion rests on (PnP's or the rotation's inliers).
     tracks : ndarray of shape (n, 2, 2)
-        Those tracks: pixel (x, y) in frame i, then in frame i + 1.
+        Those tracks: pixel (x, y) in frame i, then in frame i + 1 (of the undistorted pinhole where the
+        images' distortion was given).
     reason : str
         Why the motion is not valid ("" where it is).
     model : str
