@@ -103,14 +103,18 @@ class Tracks:
         self.X, self.pixels, self.K = X, pixels, K
         r, _, P = self._at(U)
         g = np.einsum("kij,kj->ki", P, b @ U[:3, :3])  # g_k = P_k R^T b_k
+        g2 = np.einsum("ki,ki->k", g, g)
+        gr2 = np.divide(np.einsum("ki,ki->k", g, r) ** 2, g2, out=np.zeros(len(g)), where=g2 > 0)  # (g.r)^2/|g|^2
         depth_var = (depth_noise * z**2) ** 2  # sigma_z(z)^2
-        s2 = max(float(np.mean(r**2)), MIN_PIXEL_STD**2)
+        r2 = np.einsum("ki,ki->k", r, r)
+        s2 = max(float(np.mean(r2)) / 2, MIN_PIXEL_STD**2)
         for _ in range(5):  # s^2 such that sum r^T S^-1 r = 2n - 6
-            S = s2 * np.eye(2) + depth_var[:, None, None] * g[:, :, None] * g[:, None, :]
-            chi2 = float(np.einsum("ki,ki->", r, np.linalg.solve(S, r[..., None])[..., 0]))
+            a = depth_var * g2 / s2  # S_k = s^2 (I + a_k u u^T), u = g_k / |g_k|
+            chi2 = float(np.sum(r2 - a / (1 + a) * gr2)) / s2  # Sherman-Morrison
             s2 = max(s2 * chi2 / max(2 * len(r) - 6, 1), MIN_PIXEL_STD**2)
-        S = s2 * np.eye(2) + depth_var[:, None, None] * g[:, :, None] * g[:, None, :]
-        self.Lt = np.swapaxes(np.linalg.cholesky(np.linalg.inv(S)), 1, 2)  # L L^T = S^-1
+        a = depth_var * g2 / s2
+        shrink = np.divide(1 / np.sqrt(1 + a) - 1, g2, out=np.zeros(len(g)), where=g2 > 0)
+        self.W = (np.eye(2) + shrink[:, None, None] * g[:, :, None] * g[:, None, :]) / np.sqrt(s2)  # S_k^-1/2
         self.pixel_std = float(np.sqrt(s2))
 
     def _at(self, U):
@@ -120,9 +124,9 @@ class Tracks:
         return r, np.concatenate((-P, P @ _so3.hat(Y)), axis=2), P  # J_k = P_k [-I, [Y_k]x]
 
     def residuals(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The whitened residuals ``L_k^T r_k`` (2n,) and Jacobians ``L_k^T J_k`` (2n, 6) at U."""
+        """The whitened residuals ``S_k^-1/2 r_k`` (2n,) and Jacobians ``S_k^-1/2 J_k`` (2n, 6) at U."""
         r, J, _ = self._at(U)
-        return np.einsum("kab,kb->ka", self.Lt, r).reshape(-1), (self.Lt @ J).reshape(-1, 6)
+        return np.einsum("kab,kb->ka", self.W, r).reshape(-1), (self.W @ J).reshape(-1, 6)
 
 
 def _edges(inverse):
