@@ -316,6 +316,8 @@ def test_a_geometric_localizer_equals_the_offline_filter_across_missing_steps(no
         poses.append(localizer.step(image, sequence.timestamps[k], depth).pose)
     p = localizer.predictions()
     assert list(np.flatnonzero(~p.rpr_valid)) == [49, 50]
+    valid = p.rpr_valid  # the full covariances too, as `with_geometric_rpr` writes them
+    np.testing.assert_allclose(np.log(np.diagonal(p.rpr_cov[valid], axis1=1, axis2=2)), p.rpr_log_var[valid])
     offline = filter_sequence(p, noise=noise)
     assert np.abs(np.stack(poses) - offline.poses).max() <= 1e-9
 

@@ -38,10 +38,10 @@ from .forward import after_update, rejections_at_end
 from .gaussian import column_factors
 from .inputs import apr_inputs, bridged_motion, rescaled, resolve_options, run_forward, vector_inputs
 from .noise import scale_blocks
-from .odometry import pair_motion
+from .odometry import file_terms, pair_motion
 from .online_arguments import WINDOW_BYTES_PER_FRAME, check_lag, rpr_source
 from .onnx_models import as_models
-from .predictions import PRIOR_LOG_VAR, Predictions, log_var_bounds
+from .predictions import PRIOR_LOG_VAR, Predictions
 from .preprocessing import Decoder, preprocess, same_preprocessing
 
 if TYPE_CHECKING:
@@ -116,7 +116,7 @@ class Localizer:
     def reset(self) -> None:
         """Forget every frame: the next ``step`` starts a new sequence."""
         self._frames: dict[str, list] = {key: [] for key in ("timestamps", "apr_pose", "apr_log_var", "rpr_pose",
-                                                              "rpr_log_var", "rpr_valid")}  # fmt: skip
+                                                              "rpr_log_var", "rpr_valid", "rpr_cov")}  # fmt: skip
         self._previous_code = None
         self._previous_frame = None  # (image, depth) of the frame before, for the geometric RPR
         self._state = None
@@ -210,14 +210,14 @@ class Localizer:
 
     def predictions(self) -> Predictions:
         """The frames seen so far as :class:`~vkfpos_filter.predictions.Predictions`."""
-        f = self._frames
-        n = len(self)
+        f, n = self._frames, len(self)
         if n == 0:
             raise InputError("no frames yet")
         rpr = f["rpr_pose"] if self.rpr != "none" else None
         geometric = self.rpr == "geometric" and n > 1
         return Predictions(
             rpr_valid=np.array(f["rpr_valid"]) if geometric else None,
+            rpr_cov=np.array(f["rpr_cov"]) if geometric else None,
             timestamps=np.array(f["timestamps"]),
             apr_pose=np.array(f["apr_pose"]),
             apr_log_var=None if f["apr_log_var"][0] is None else np.array(f["apr_log_var"]),
@@ -255,9 +255,9 @@ class Localizer:
                 motion = pair_motion(*self._previous_frame, image, depth, self.camera, t - f["timestamps"][-2])
                 if self.recorder is not None:
                     self.recorder.tracks(len(self) - 1, t - f["timestamps"][0], motion.tracks, image.shape[1])
-                f["rpr_pose"].append(motion.pose if motion.valid else np.zeros(6))
-                f["rpr_log_var"].append(np.clip(np.log(np.diag(motion.cov)), *log_var_bounds(6)) if motion.valid
-                                        else np.zeros(6))  # fmt: skip
+                terms = file_terms(motion) if motion.valid else (np.zeros(6), np.zeros(6), np.zeros((6, 6)))
+                for key, value in zip(("rpr_pose", "rpr_log_var", "rpr_cov"), terms, strict=True):
+                    f[key].append(value)
                 f["rpr_valid"].append(motion.valid)
             self._previous_frame = (image, depth)
 

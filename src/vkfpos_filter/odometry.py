@@ -54,7 +54,8 @@ if TYPE_CHECKING:
     from .predictions import Predictions
 
 __all__ = [
-    "PairMotion", "rgbd_motion", "pair_motion", "geometric_rpr", "with_geometric_rpr", "DEFAULT_DEPTH_NOISE",
+    "PairMotion", "rgbd_motion", "pair_motion", "geometric_rpr", "with_geometric_rpr", "file_terms",
+    "DEFAULT_DEPTH_NOISE",
     "MIN_INLIERS", "MAX_TRACK_ERROR", "COVARIANCE_INFLATION", "TRACKS_COVARIANCE_INFLATION",
 ]  # fmt: skip
 
@@ -165,6 +166,16 @@ def pair_motion(
     return monocular_motion(image_i, image_j, K, dt=dt, distortion=distortion)
 
 
+def file_terms(motion: PairMotion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A valid motion in the predictions file's terms: its pose vector (6,), per-axis log-variances (6,) held
+    within :data:`~vkfpos_filter.predictions.LOG_VAR_RANGE`, and its covariance (6, 6) with that diagonal
+    (a variance held there scales its row and column, so the correlations stay)."""
+    variance = np.diag(motion.cov)
+    log_var = np.clip(np.log(variance), *log_var_bounds(6))
+    scale = np.sqrt(np.exp(log_var) / variance)
+    return motion.pose, log_var, motion.cov * scale[:, None] * scale[None, :]
+
+
 def geometric_rpr(
     sequence: Sequence, *, depth_noise: float = DEFAULT_DEPTH_NOISE, progress: bool = True,
     on_pair: Callable[[int, PairMotion], None] | None = None,
@@ -190,7 +201,6 @@ def geometric_rpr(
                          "(--intrinsics fx,fy,cx,cy or an OpenCV calibration file)")  # fmt: skip
     n, camera, rgbd = len(sequence), Calibration(sequence.intrinsics, sequence.distortion), sequence.has_depth
     pose, log_var, valid = np.full((n - 1, 6), np.nan), np.full((n - 1, 6), np.nan), np.zeros(n - 1, bool)
-    bounds = log_var_bounds(6)
     dt = np.diff(sequence.timestamps)
     if not rgbd and not np.all(dt > 0):
         k = int(np.argmax(~(dt > 0)))
@@ -204,7 +214,7 @@ def geometric_rpr(
         if on_pair is not None:
             on_pair(k + 1, motion)
         if motion.valid:
-            pose[k], log_var[k], valid[k] = motion.pose, np.clip(np.log(np.diag(motion.cov)), *bounds), True
+            (pose[k], log_var[k], _), valid[k] = file_terms(motion), True
         previous, depth = current, next_depth
     return pose, log_var, valid
 
@@ -219,14 +229,11 @@ def with_geometric_rpr(
     cov = np.full((len(sequence) - 1, 6, 6), np.nan)
 
     def seen(k, motion):
-        cov[k - 1] = motion.cov
+        if motion.valid:
+            cov[k - 1] = file_terms(motion)[2]
         if on_pair is not None:
             on_pair(k, motion)
 
     pose, log_var, valid = geometric_rpr(sequence, progress=progress, on_pair=seen)
-    low, high = log_var_bounds(6)
-    inside = np.exp(np.clip(np.log(np.diagonal(cov, axis1=1, axis2=2)), low, high))  # the diagonal rpr_log_var has
-    scale = np.sqrt(inside / np.diagonal(cov, axis1=1, axis2=2))
-    cov = np.where(valid[:, None, None], cov * scale[:, :, None] * scale[:, None, :], np.nan)
     return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid, rpr_cov=cov,
                                source=f"{predictions.source} (geometric RPR)")  # fmt: skip
