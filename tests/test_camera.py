@@ -60,7 +60,7 @@ def test_calibration_files_are_read_with_their_distortion(tmp_path):
     assert read_calibration(write("pinhole.yaml", np.zeros(5))).distortion is None
     numbers = read_calibration("100,101,50,40")
     assert isinstance(numbers, Calibration) and numbers.distortion is None and numbers.K[0, 2] == 50
-    with pytest.raises(InputError, match="4, 5 or 8 finite numbers"):
+    with pytest.raises(InputError, match="4, 5, 8, 12 or 14 finite numbers"):
         read_calibration(write("bad.yaml", [0.1, 0.2, 0.3]))
     with pytest.raises(InputError, match="fx,fy,cx,cy"):
         read_calibration("1,2,3")

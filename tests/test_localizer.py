@@ -329,7 +329,7 @@ def test_a_geometric_localizer_needs_intrinsics_and_depth_of_the_image_size():
         Localizer(DEMO_MODELS, rpr="geometric")
     with pytest.raises(InputError, match="a finite \\(3, 3\\) K, got 'abc'"):
         Localizer(DEMO_MODELS, rpr="geometric", intrinsics="abc")
-    with pytest.raises(InputError, match="distortion must be 4, 5 or 8"):
+    with pytest.raises(InputError, match="distortion coefficients must be 4, 5, 8, 12 or 14"):
         Localizer(DEMO_MODELS, rpr="geometric", intrinsics=Calibration(np.eye(3), np.ones(2)))
     with pytest.raises(InputError, match="'network', 'geometric' or 'none'"):
         Localizer(DEMO_MODELS, rpr="flow")

@@ -2,7 +2,8 @@
 distortion taken out of tracked pixels and depth images.
 
 A :class:`Calibration` is the pinhole ``K`` in OpenCV's convention (pixel centres at whole coordinates)
-with OpenCV's distortion coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6]])`` of the images, or None
+with OpenCV's distortion coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, tx, ty]]]])``
+of the images, or None
 where the images are undistorted. The geometric RPR works in the undistorted pinhole: tracked pixels
 are undistorted as points (``cv2.undistortPoints`` with ``P = K``: each pixel where an ideal pinhole with
 the same ``K`` would see it), and a depth image, registered to its distorted colour image, is resampled
@@ -20,10 +21,13 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Calibration", "read_calibration", "undistort_pixels", "undistort_depth", "EDGE_SHARE"]
+__all__ = ["Calibration", "read_calibration", "checked_distortion", "undistort_pixels", "undistort_depth",
+           "EDGE_SHARE", "DISTORTION_SIZES"]  # fmt: skip
 
 #: A depth edge: the inverse depths of a 2 x 2 block spread by more than this share of their value.
 EDGE_SHARE = 0.02
+#: How many distortion coefficients OpenCV takes.
+DISTORTION_SIZES = (4, 5, 8, 12, 14)
 #: The calibration file's names for the camera matrix and the distortion coefficients.
 MATRIX_NAMES, DISTORTION_NAMES = ("camera_matrix", "K"), ("distortion_coefficients", "D", "dist_coeffs")
 
@@ -40,10 +44,28 @@ def _node(storage, names):
     return None if node is None else node.mat()
 
 
+def checked_distortion(coefficients: object, where: str) -> np.ndarray | None:
+    """Distortion coefficients as a float array (n,), None where they are all zero.
+
+    Raises
+    ------
+    InputError
+        Naming ``where``, unless they are 4, 5, 8, 12 or 14 finite numbers (OpenCV's).
+    """
+    try:
+        distortion = np.asarray(coefficients, dtype=float).ravel()
+    except (TypeError, ValueError):
+        distortion = np.array([np.nan])
+    if distortion.size not in DISTORTION_SIZES or not np.isfinite(distortion).all():
+        raise InputError(f"{where}: the distortion coefficients must be 4, 5, 8, 12 or 14 finite numbers "
+                         f"(OpenCV's k1, k2, p1, p2[, k3[, ...]]), got {np.asarray(coefficients).ravel()}")  # fmt: skip
+    return distortion if np.any(distortion != 0) else None
+
+
 def read_calibration(value: str) -> Calibration:
     """The camera from ``fx,fy,cx,cy`` (undistorted images) or an OpenCV calibration file (YAML or XML with
     ``camera_matrix`` or ``K``, and ``distortion_coefficients``, ``D`` or ``dist_coeffs`` where the images
-    are distorted; coefficients all zero read as None).
+    are distorted: :func:`checked_distortion`).
 
     Raises
     ------
@@ -67,12 +89,7 @@ def read_calibration(value: str) -> Calibration:
         if matrix is None or np.shape(matrix) != (3, 3):
             raise InputError(f"{value}: no 3x3 camera_matrix (or K) in the calibration file")
         K = np.asarray(matrix, dtype=float)
-        if coefficients is not None:
-            distortion = np.asarray(coefficients, dtype=float).ravel()
-            if distortion.size not in (4, 5, 8) or not np.isfinite(distortion).all():
-                raise InputError(f"{value}: the distortion coefficients must be 4, 5 or 8 finite numbers "
-                                 f"(k1, k2, p1, p2[, k3[, k4, k5, k6]]), got {distortion.size}")  # fmt: skip
-            distortion = distortion if np.any(distortion != 0) else None
+        distortion = None if coefficients is None else checked_distortion(coefficients, value)
     if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
         raise InputError(f"--intrinsics {value!r}: the focal lengths must be positive and finite")
     return Calibration(K, distortion)

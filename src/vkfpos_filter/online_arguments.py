@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .camera import Calibration
+from .camera import Calibration, checked_distortion
 from .errors import InputError
 
 if TYPE_CHECKING:
@@ -51,15 +51,11 @@ def rpr_source(
     if rpr != "geometric":
         return rpr, None
     camera = intrinsics if isinstance(intrinsics, Calibration) else Calibration(intrinsics)  # type: ignore[arg-type]
-    K: np.ndarray | None = None
-    distortion: np.ndarray | None = None
     try:
         K = np.asarray(camera.K, dtype=float) if camera.K is not None else None
-        distortion = None if camera.distortion is None else np.asarray(camera.distortion, dtype=float).ravel()
     except (TypeError, ValueError):
         K = None
     if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
         raise InputError(f"rpr='geometric' needs `intrinsics`, a finite (3, 3) K, got {intrinsics!r}")
-    if distortion is not None and (distortion.size not in (4, 5, 8) or not np.isfinite(distortion).all()):
-        raise InputError(f"the camera's distortion must be 4, 5 or 8 finite numbers (OpenCV's), got {distortion}")
+    distortion = None if camera.distortion is None else checked_distortion(camera.distortion, "`intrinsics`")
     return rpr, Calibration(K, distortion)
