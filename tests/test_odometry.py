@@ -203,6 +203,23 @@ def test_the_odometry_verb_joins_geometric_motions_to_an_apr_file(tmp_path, caps
     assert len(err.strip().splitlines()) == 1 and "same frames" in err and not (tmp_path / "bad.npz").exists()
 
 
+def test_the_steps_geometry_cannot_answer_are_named_with_why(tmp_path, capsys):
+    import cv2
+
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.datasets.synthetic import write_dataset
+    from vkfpos_filter.demo import DEMO_MODELS
+
+    data = write_dataset(tmp_path / "data", frames=10, sequences=1, size=(128, 96), progress=False)
+    cv2.imwrite(str(data / "seq-01" / "frame-000004.color.png"), np.full((96, 128, 3), 127, np.uint8))
+    assert main(["run", str(data), "--models", str(DEMO_MODELS), "--rpr", "geometric", "--quiet", "--noise", "fixed",
+                 "-o", str(tmp_path / "o.tum")]) == 0  # fmt: skip
+    captured = capsys.readouterr()
+    line = next(x for x in captured.err.splitlines() if "without a geometric motion" in x)
+    assert "seq-01: 2 step(s)" in line and "3 (0 tracked corners (a textureless view?))" in line
+    assert "4 (0 tracked corners" in line and "2 step(s) without a geometric motion bridged" in captured.out
+
+
 def test_a_video_takes_its_depth_images_in_order(tmp_path, capsys):
     import cv2
 

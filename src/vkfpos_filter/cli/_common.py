@@ -128,6 +128,17 @@ def add_camera_options(parser):
     )  # fmt: skip
 
 
+def missing_steps_line(name, reasons, shown=5):
+    """One line naming the steps geometry could not answer and why (``reasons``: step k into frame k + 1 ->
+    reason), the first ``shown`` of them; "" where there are none."""
+    if not reasons:
+        return ""
+    steps = sorted(reasons)
+    listed = "; ".join(f"{k} ({reasons[k]})" for k in steps[:shown])
+    more = f"; and {len(steps) - shown} more" if len(steps) > shown else ""
+    return f"{name}: {len(steps)} step(s) without a geometric motion, bridged by the motion prior: {listed}{more}"
+
+
 def with_camera(args, sequences):
     """The sequences with --intrinsics and --depth applied (checked before any work)."""
     if args.intrinsics is not None:

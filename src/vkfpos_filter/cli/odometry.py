@@ -3,7 +3,7 @@ predictions."""
 
 from .._files import check_outputs
 from ..errors import InputError
-from ._common import add_camera_options, with_camera
+from ._common import add_camera_options, missing_steps_line, with_camera
 
 
 def add_parser(subparsers):
@@ -46,8 +46,16 @@ def run(args):
     if len(sequence) != len(theirs) or not np.allclose(sequence.timestamps, theirs.timestamps, rtol=0, atol=1e-3):
         raise InputError(f"{args.apr}: {len(theirs)} frames whose timestamps are not the {len(sequence)} frames of "
                          f"{args.input}; the APR's predictions must be of the same frames, in order")  # fmt: skip
-    joined = with_geometric_rpr(theirs, sequence, progress=not args.quiet)
+    reasons = {}
+
+    def seen(k, motion):
+        if not motion.valid:
+            reasons[k - 1] = motion.reason
+
+    joined = with_geometric_rpr(theirs, sequence, progress=not args.quiet, on_pair=seen)
     save_predictions(args.output, joined)
+    if reasons:
+        print(missing_steps_line(sequence.name, reasons), file=sys.stderr)
     valid = joined.rpr_valid
     missing = int((~valid).sum())
     print(f"{sequence.name}: {len(valid)} steps, {missing} without a geometric motion (the filter bridges them); "

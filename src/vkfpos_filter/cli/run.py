@@ -14,6 +14,7 @@ from ._common import (
     announce_compilation,
     check_rerun,
     filter_options,
+    missing_steps_line,
     with_camera,
 )  # fmt: skip
 
@@ -97,18 +98,25 @@ def _rpr_source(args, models, sequences):
 
 def _with_rpr(p, sequence, source, progress, recorder=None):
     """The predictions with their relative poses from ``source`` (see --rpr); the geometric RPR's tracks
-    recorded into ``recorder``."""
+    recorded into ``recorder``, and the steps it cannot answer said in one line, with why."""
     if source == "none":
         return dataclasses.replace(p, rpr_pose=None, rpr_log_var=None, rpr_valid=None, rpr_cov=None)
     if source == "geometric":
         from ..odometry import with_geometric_rpr
 
         width, t0 = sequence.read_image(0).shape[1], sequence.timestamps[0]
+        reasons = {}
 
         def on_pair(k, motion):
-            recorder.tracks(k, sequence.timestamps[k] - t0, motion.tracks, width)
+            if recorder is not None:
+                recorder.tracks(k, sequence.timestamps[k] - t0, motion.tracks, width)
+            if not motion.valid:
+                reasons[k - 1] = motion.reason
 
-        return with_geometric_rpr(p, sequence, progress=progress, on_pair=on_pair if recorder else None)
+        joined = with_geometric_rpr(p, sequence, progress=progress, on_pair=on_pair)
+        if reasons:
+            print(missing_steps_line(sequence.name, reasons), file=sys.stderr)
+        return joined
     return p
 
 
