@@ -84,7 +84,7 @@ def _rotation_residuals(R, b_i, u_j, K):
 
 
 def _fit_rotation(b_i, u_j, K):
-    """The rotation alone: R, its inliers (bool, n) and their residuals' scale s (pixels)."""
+    """The rotation alone: R, its inliers (bool, n), their pixel residuals (m, 2) and Jacobians (m, 2, 3)."""
     n_i = b_i / np.linalg.norm(b_i, axis=1, keepdims=True)
     n_j = _bearings(u_j, K)
     n_j /= np.linalg.norm(n_j, axis=1, keepdims=True)
@@ -97,8 +97,8 @@ def _fit_rotation(b_i, u_j, K):
         r, J = _rotation_residuals(R, b_i[inliers], u_j[inliers], K)
         H, g = np.einsum("kai,kaj->ij", J, J), np.einsum("kai,ka->i", J, r)
         R = R @ _so3.exp(-np.linalg.solve(H, g))
-    r, _ = _rotation_residuals(R, b_i[inliers], u_j[inliers], K)
-    return R, inliers, r
+    r, J = _rotation_residuals(R, b_i[inliers], u_j[inliers], K)
+    return R, inliers, r, J
 
 
 def _sampson(R_c, d, n_i, n_j, f):
@@ -165,12 +165,11 @@ def monocular_motion(
     if len(u_i) < MIN_INLIERS:
         return missing_motion(f"{len(u_i)} tracked corners (a textureless view?)")
     b_i = _bearings(u_i, K)
-    R, inliers, r = _fit_rotation(b_i, u_j, K)
+    R, inliers, r, J = _fit_rotation(b_i, u_j, K)
     if inliers.sum() < MIN_INLIERS:
         return missing_motion(f"{int(inliers.sum())} of {len(u_i)} tracks fit one rotation", int(inliers.sum()))
-    model, J = "rotation", _rotation_residuals(R, b_i[inliers], u_j[inliers], K)[1].reshape(-1, 3)
-    parallax = float(np.median(np.linalg.norm(r, axis=1)))
-    r = r.reshape(-1)
+    model, parallax = "rotation", float(np.median(np.linalg.norm(r, axis=1)))
+    r, J = r.reshape(-1), J.reshape(-1, 3)
     if parallax > MIN_PARALLAX:
         essential = _essential_rotation(u_i, u_j, K)
         if essential is not None:

@@ -194,6 +194,11 @@ def geometric_rpr(
         :data:`~vkfpos_filter.predictions.LOG_VAR_RANGE`; NaN where not valid).
     rpr_valid : ndarray of bool, shape (N - 1,)
     """
+    return _geometric_terms(sequence, depth_noise, progress, on_pair)[:3]
+
+
+def _geometric_terms(sequence, depth_noise, progress, on_pair):
+    """:func:`geometric_rpr`'s arrays and the motions' covariances (N - 1, 6, 6) (:func:`file_terms`)."""
     from tqdm import tqdm
 
     if sequence.intrinsics is None:
@@ -201,6 +206,7 @@ def geometric_rpr(
                          "(--intrinsics fx,fy,cx,cy or an OpenCV calibration file)")  # fmt: skip
     n, camera, rgbd = len(sequence), Calibration(sequence.intrinsics, sequence.distortion), sequence.has_depth
     pose, log_var, valid = np.full((n - 1, 6), np.nan), np.full((n - 1, 6), np.nan), np.zeros(n - 1, bool)
+    cov = np.full((n - 1, 6, 6), np.nan)
     dt = np.diff(sequence.timestamps)
     if not rgbd and not np.all(dt > 0):
         k = int(np.argmax(~(dt > 0)))
@@ -214,9 +220,9 @@ def geometric_rpr(
         if on_pair is not None:
             on_pair(k + 1, motion)
         if motion.valid:
-            (pose[k], log_var[k], _), valid[k] = file_terms(motion), True
+            (pose[k], log_var[k], cov[k]), valid[k] = file_terms(motion), True
         previous, depth = current, next_depth
-    return pose, log_var, valid
+    return pose, log_var, valid, cov
 
 
 def with_geometric_rpr(
@@ -226,14 +232,6 @@ def with_geometric_rpr(
     """``predictions`` (of ``sequence``'s frames) with their RPR replaced by :func:`geometric_rpr`'s, its full
     covariances (``rpr_cov``) with it, the steps it cannot answer marked missing (``rpr_valid``; the filter
     bridges them)."""
-    cov = np.full((len(sequence) - 1, 6, 6), np.nan)
-
-    def seen(k, motion):
-        if motion.valid:
-            cov[k - 1] = file_terms(motion)[2]
-        if on_pair is not None:
-            on_pair(k, motion)
-
-    pose, log_var, valid = geometric_rpr(sequence, progress=progress, on_pair=seen)
+    pose, log_var, valid, cov = _geometric_terms(sequence, DEFAULT_DEPTH_NOISE, progress, on_pair)
     return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid, rpr_cov=cov,
                                source=f"{predictions.source} (geometric RPR)")  # fmt: skip

@@ -128,6 +128,12 @@ def add_camera_options(parser):
     )  # fmt: skip
 
 
+def monocular_line(name):
+    """The line that says a sequence without depth gets the monocular geometric RPR."""
+    return (f"{name}: no depth image for every frame, so the geometric RPR is monocular: the rotation from the "
+            "images, the translation from the APR and a motion prior")  # fmt: skip
+
+
 def missing_steps_line(name, reasons, shown=5):
     """One line naming the steps geometry could not answer and why (``reasons``: step k into frame k + 1 ->
     reason), the first ``shown`` of them; "" where there are none."""

@@ -3,7 +3,7 @@ predictions."""
 
 from .._files import check_outputs
 from ..errors import InputError
-from ._common import add_camera_options, missing_steps_line, with_camera
+from ._common import add_camera_options, missing_steps_line, monocular_line, with_camera
 
 
 def add_parser(subparsers):
@@ -41,8 +41,7 @@ def run(args):
     if sequence.intrinsics is None:
         raise InputError(f"{args.input}: no intrinsics (see --intrinsics)")
     if not sequence.has_depth:
-        print(f"{sequence.name}: no depth image for every frame, so the geometric RPR is monocular: the rotation "
-              "from the images, the translation from the APR and a motion prior", file=sys.stderr)  # fmt: skip
+        print(monocular_line(sequence.name), file=sys.stderr)
     if len(sequence) != len(theirs) or not np.allclose(sequence.timestamps, theirs.timestamps, rtol=0, atol=1e-3):
         raise InputError(f"{args.apr}: {len(theirs)} frames whose timestamps are not the {len(sequence)} frames of "
                          f"{args.input}; the APR's predictions must be of the same frames, in order")  # fmt: skip

@@ -15,6 +15,7 @@ from ._common import (
     check_rerun,
     filter_options,
     missing_steps_line,
+    monocular_line,
     with_camera,
 )  # fmt: skip
 
@@ -90,9 +91,7 @@ def _rpr_source(args, models, sequences):
                              "them (--intrinsics fx,fy,cx,cy or an OpenCV calibration file)")  # fmt: skip
         for sequence in sequences:
             if not sequence.has_depth:
-                print(f"{sequence.name}: no depth image for every frame, so the geometric RPR is monocular: the "
-                      "rotation from the images, the translation from the APR and a motion prior",
-                      file=sys.stderr)  # fmt: skip
+                print(monocular_line(sequence.name), file=sys.stderr)
     return source
 
 
