@@ -17,6 +17,7 @@ import numpy as np
 from vkfpos_filter import filter_sequence, load_models, predict, single_shot
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
 from vkfpos_filter.metrics import translation_errors
+from vkfpos_filter.monocular import monocular_motion
 from vkfpos_filter.odometry import geometric_rpr, rgbd_motion
 from vkfpos_filter.predictions import save_predictions
 
@@ -38,6 +39,10 @@ def main(out_dir="vkfpos-example"):
         error = np.median(translation_errors(trajectory.poses, sequence.poses))  # every frame has an APR here
         print(f"{name}: median translation error {error:.3f} m")
     print(f"{int((~valid).sum())} of {len(valid)} steps missing (bridged); wrote {out / 'geometric.npz'}")
+
+    one_camera = monocular_motion(rgb_0, rgb_1, K, dt=sequence.timestamps[1] - sequence.timestamps[0])  # no depth
+    print(f"one camera, frame 0 -> 1: the rotation alone ({one_camera.model}), "
+          f"{np.degrees(np.linalg.norm(one_camera.pose[3:])):.3f} deg; the translation is left to the APR")  # fmt: skip
 
 
 if __name__ == "__main__":
