@@ -8,11 +8,19 @@ import numpy as np
 import pytest
 
 from vkfpos_filter import se3, so3
+from vkfpos_filter.camera import Calibration
 from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
 from vkfpos_filter.demo import demo_sequence
 from vkfpos_filter.errors import InputError
-from vkfpos_filter.monocular import MONOCULAR_SPEED, monocular_motion
-from vkfpos_filter.odometry import geometric_rpr
+from vkfpos_filter.monocular import (
+    BIAS_EVERY,
+    BIAS_MEASUREMENTS,
+    BIAS_WINDOW,
+    MONOCULAR_SPEED,
+    monocular_motion,
+    window_bias,
+)
+from vkfpos_filter.odometry import FrameOdometry, geometric_rpr
 
 
 def _pair(U, size=(128, 96), seed=61):
@@ -86,3 +94,39 @@ def test_monocular_frames_need_increasing_timestamps():
     sequence = dataclasses.replace(sequence, timestamps=np.array([0.0, 0.1, 0.1]))
     with pytest.raises(InputError, match="frame 2 is not later than frame 1"):
         geometric_rpr(sequence, progress=False)
+
+
+def _sideways_frames(steps, size=(128, 96), seed=61):
+    """Frames 0 .. steps of a camera moving 16 mm sideways a frame while it turns slowly, and its step U."""
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 2, seed)
+    U = se3.exp(np.array([0.016, 0.002, 0.0, 0.0005, 0.001, 0.0]))
+    frames = np.stack([poses[0] @ np.linalg.matrix_power(U, k) for k in range(steps + 1)])
+    return list(render_sequence(scene, frames, *size)), Scene.opencv_intrinsics(*size), U
+
+
+@pytest.mark.parametrize("seed", [61, 64, 66])
+def test_the_window_measures_the_turn_a_sideways_step_reads_as(seed):
+    images, K, U = _sideways_frames(10, seed=seed)
+    alone = monocular_motion(images[-2], images[-1], K, dt=1 / 30)
+    bias = window_bias(images[0], images[-1], K, steps=10)
+    windowed = monocular_motion(images[-2], images[-1], K, dt=1 / 30, bias=bias)
+    assert alone.model == "rotation" and windowed.model == "windowed"
+    assert _rotation_error(windowed, U)[0] < 0.3 * _rotation_error(alone, U)[0]
+    assert windowed.cov[3, 3] < alone.cov[3, 3]  # less of the bias left to allow for
+
+
+def test_frame_odometry_takes_out_the_mean_of_its_last_measurements():
+    images, K, U = _sideways_frames(12)
+    odometry = FrameOdometry(Calibration(K, None))
+    assert odometry.step(images[0], None, 0.0) is None
+    motions = [odometry.step(image, None, 1 / 30) for image in images[1:]]
+    assert all(m.valid for m in motions) and motions[0].model == "rotation" and motions[-1].model == "windowed"
+    measured = [  # at every BIAS_EVERY-th step j, over the window of the BIAS_WINDOW steps (or all) before it
+        window_bias(images[max(0, j - BIAS_WINDOW)], images[j], K, steps=min(j, BIAS_WINDOW))
+        for j in range(BIAS_EVERY, 13, BIAS_EVERY)
+    ]
+    bias = np.mean([b for b in measured if b is not None][-BIAS_MEASUREMENTS:], axis=0)
+    last = monocular_motion(images[-2], images[-1], K, dt=1 / 30, bias=bias)
+    np.testing.assert_array_equal(motions[-1].pose, last.pose)
+    assert _rotation_error(motions[-1], U)[0] < 0.5 * _rotation_error(motions[0], U)[0]

@@ -38,7 +38,7 @@ from .forward import after_update, rejections_at_end
 from .gaussian import column_factors
 from .inputs import apr_inputs, bridged_motion, rescaled, resolve_options, run_forward, vector_inputs
 from .noise import scale_blocks
-from .odometry import file_terms, pair_motion
+from .odometry import FrameOdometry, file_terms
 from .online_arguments import WINDOW_BYTES_PER_FRAME, check_lag, rpr_source
 from .onnx_models import as_models
 from .predictions import PRIOR_LOG_VAR, Predictions
@@ -118,7 +118,7 @@ class Localizer:
         self._frames: dict[str, list] = {key: [] for key in ("timestamps", "apr_pose", "apr_log_var", "rpr_pose",
                                                               "rpr_log_var", "rpr_valid", "rpr_cov")}  # fmt: skip
         self._previous_code = None
-        self._previous_frame = None  # (image, depth) of the frame before, for the geometric RPR
+        self._odometry = FrameOdometry(self.camera) if self.camera is not None else None  # rpr="geometric"
         self._state = None
         self._window: deque[tuple] = deque(maxlen=self.lag + 1)  # the constant-velocity prior's
         if self.rpr != "none":
@@ -250,16 +250,15 @@ class Localizer:
                 f["rpr_pose"].append(rpose)
                 f["rpr_log_var"].append(rlog)
             self._previous_code = rpr_code
-        elif self.rpr == "geometric":
-            if self._previous_frame is not None:
-                motion = pair_motion(*self._previous_frame, image, depth, self.camera, t - f["timestamps"][-2])
+        elif self._odometry is not None:
+            motion = self._odometry.step(image, depth, t - f["timestamps"][-2] if len(f["timestamps"]) > 1 else 0.0)
+            if motion is not None:
                 if self.recorder is not None:
                     self.recorder.tracks(len(self) - 1, t - f["timestamps"][0], motion.tracks, image.shape[1])
                 terms = file_terms(motion) if motion.valid else (np.zeros(6), np.zeros(6), np.zeros((6, 6)))
                 for key, value in zip(("rpr_pose", "rpr_log_var", "rpr_cov"), terms, strict=True):
                     f[key].append(value)
                 f["rpr_valid"].append(motion.valid)
-            self._previous_frame = (image, depth)
 
     def _log_var(self, network, k, scale):
         """Frame k's APR or step k's RPR log-variances (PRIOR_LOG_VAR for a model without) and the per-column

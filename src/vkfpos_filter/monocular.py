@@ -30,6 +30,21 @@ length), small for a pure rotation and growing with the step. That bias persists
 the camera moves the same way, and a filter that takes the steps as independent integrates it as if it
 averaged out; so the factor was chosen for the rotation integrated over 30 steps (a second at 30 Hz):
 its NEES is about 3 on the demo room's selection trajectories (seeds 100-109), a single step's about 0.1.
+
+Where the caller gives it (:func:`window_bias` on an image :data:`BIAS_WINDOW` steps back), that bias is
+measured, not only allowed for. Over the window the parallax is several steps' worth, and where its median
+exceeds :data:`MIN_WINDOW_PARALLAX` the essential matrix resolves it: on the window's tracks the rotation
+alone and the essential matrix's differ by the turn the window's translation reads as, ``beta_w = Log(R_E^T
+R_alone)``. To first order that turn is linear in the translation (``A t``, ``A`` set by the scene's inverse
+depths), so where the camera's velocity holds over the window a step's is ``beta_w / steps``, and the step's
+rotation is taken as ``R Exp(-beta_w / steps)`` (model "windowed"); a correction beyond ``3 b`` (an essential
+matrix that flipped) is refused. A stream (:class:`vkfpos_filter.odometry.FrameOdometry`) measures it every
+:data:`BIAS_EVERY` steps and takes the mean of its last :data:`BIAS_MEASUREMENTS` measurements, which costs
+half the tracking and averages the essential matrices' errors. What is left (the velocity's change over the
+window, the essential matrix's own error shared among the steps) takes ``b`` with :data:`WINDOWED_BIAS` for
+:data:`PARALLAX_BIAS`, chosen by the same criterion (the 30-step NEES 3.1 on seeds 100-109, a step's 0.12). On
+those seeds the rotation's error fell from 0.274 to 0.218 deg RMS a frame (median of the ten).
+
 The essential matrix's rotation takes its residuals' term times
 :data:`~vkfpos_filter.tracking.TRACKS_COVARIANCE_INFLATION`, the factor for the tracks' correlated errors
 that PnP on the tracks alone takes too. The translation is left to the motion prior, a random walk of the
@@ -48,7 +63,10 @@ from .gaussian import pose_vector_covariance_from_tangent
 from .rgbd_alignment import projection_jacobian
 from .tracking import TRACKS_COVARIANCE_INFLATION, PairMotion, gray, missing_motion, track_corners
 
-__all__ = ["monocular_motion", "rotation_from_bearings", "MONOCULAR_SPEED", "MIN_PARALLAX", "PARALLAX_BIAS"]
+__all__ = [
+    "monocular_motion", "window_bias", "rotation_from_bearings", "MONOCULAR_SPEED", "MIN_PARALLAX", "PARALLAX_BIAS",
+    "BIAS_WINDOW", "MIN_WINDOW_PARALLAX", "WINDOWED_BIAS", "BIAS_EVERY", "BIAS_MEASUREMENTS",
+]  # fmt: skip
 
 #: The motion prior's speed (m/s, an axis) that the translation of a monocular step is left to.
 MONOCULAR_SPEED = 1.0
@@ -61,6 +79,14 @@ INLIER_THRESHOLD = 1.0
 #: The rotation's error an axis that the unmodelled translation leaves, per pixel of the median parallax,
 #: as it adds up over 30 steps (module notes).
 PARALLAX_BIAS = 7.0
+#: Steps of the window over which the bias of a rotation fitted alone is measured (module notes).
+BIAS_WINDOW = 10
+#: A stream measures that bias every this many steps, and takes the mean of its last BIAS_MEASUREMENTS.
+BIAS_EVERY, BIAS_MEASUREMENTS = 2, 3
+#: The median parallax (pixels) a window needs for its essential matrix to measure that bias.
+MIN_WINDOW_PARALLAX = 1.0
+#: PARALLAX_BIAS for what is left of the bias once measured over the window.
+WINDOWED_BIAS = 4.5
 
 
 def _bearings(pixels, K):
@@ -93,6 +119,8 @@ def _fit_rotation(b_i, u_j, K):
         R = rotation_from_bearings(n_i[inliers], n_j[inliers])
         error = np.linalg.norm(_rotation_residuals(R, b_i, u_j, K)[0], axis=1)
         inliers = error < max(INLIER_THRESHOLD, 3.0 * 1.4826 * float(np.median(error)))
+        if inliers.sum() < MIN_INLIERS:  # too few for a rotation (the caller says so)
+            return R, inliers, *_rotation_residuals(R, b_i[inliers], u_j[inliers], K)
     for _ in range(3):  # Gauss-Newton on the pixel residuals of the inliers
         r, J = _rotation_residuals(R, b_i[inliers], u_j[inliers], K)
         H, g = np.einsum("kai,kaj->ij", J, J), np.einsum("kai,ka->i", J, r)
@@ -138,9 +166,28 @@ def _essential_rotation(u_i, u_j, K):
     return R_c.T, inliers, e, J
 
 
+def window_bias(
+    image_w: np.ndarray, image_j: np.ndarray, K: np.ndarray, *, steps: int, distortion: np.ndarray | None = None
+) -> np.ndarray | None:
+    """The turn (3,) (rad, frame j's axes) a rotation fitted alone carries a step, measured over the window
+    from frame w to frame j, ``steps`` (>= 2) steps later: ``Log(R_E^T R_alone) / steps`` on the window's
+    tracks (module notes); None where the window's parallax or its essential matrix does not resolve it."""
+    if steps < 2:
+        return None
+    u_w, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(gray(image_w), gray(image_j)))
+    if len(u_w) < MIN_INLIERS:
+        return None
+    R_alone, inliers, r, _ = _fit_rotation(_bearings(u_w, K), u_j, K)
+    if inliers.sum() < MIN_INLIERS or np.median(np.linalg.norm(r, axis=1)) <= MIN_WINDOW_PARALLAX:
+        return None
+    essential = _essential_rotation(u_w, u_j, K)
+    return None if essential is None else _so3.log(essential[0].T @ R_alone) / steps
+
+
 def monocular_motion(
-    image_i: np.ndarray, image_j: np.ndarray, K: np.ndarray, *, dt: float, distortion: np.ndarray | None = None
-) -> PairMotion:
+    image_i: np.ndarray, image_j: np.ndarray, K: np.ndarray, *, dt: float, distortion: np.ndarray | None = None,
+    bias: np.ndarray | None = None,
+) -> PairMotion:  # fmt: skip
     """The motion ``T_i^-1 T_j`` of one camera from frame i to frame j, ``dt`` seconds apart: its rotation
     from the tracks, its translation zero with the motion prior's ``MONOCULAR_SPEED dt`` (m, an axis; module
     notes).
@@ -155,11 +202,14 @@ def monocular_motion(
         Seconds from frame i to frame j (> 0).
     distortion : ndarray, optional
         OpenCV's distortion coefficients of the images (:mod:`vkfpos_filter.camera`); None: undistorted.
+    bias : ndarray of shape (3,), optional
+        The turn a rotation fitted alone carries a step, measured over a window (:func:`window_bias`),
+        taken out where the step is fitted by the rotation alone (module notes). None: only allowed for.
 
     Returns
     -------
     PairMotion
-        ``model`` "rotation" or "essential".
+        ``model`` "rotation", "windowed" (the rotation alone, ``bias`` taken out) or "essential".
     """
     u_i, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(gray(image_i), gray(image_j)))
     if len(u_i) < MIN_INLIERS:
@@ -174,10 +224,13 @@ def monocular_motion(
         essential = _essential_rotation(u_i, u_j, K)
         if essential is not None:
             model, (R, inliers, r, J) = "essential", essential
+    bias_scale = PARALLAX_BIAS * parallax / K[0, 0]  # b
+    if model == "rotation" and bias is not None and np.linalg.norm(bias) < 3.0 * bias_scale:  # more: a flip
+        model, R, bias_scale = "windowed", R @ _so3.exp(-bias), WINDOWED_BIAS * parallax / K[0, 0]
     s2 = float(r @ r) / max(len(r) - J.shape[1], 1)  # the residuals' scale
     C_theta = s2 * np.linalg.inv(J.T @ J)[:3, :3]  # theta's, the direction marginalized
-    if model == "rotation":
-        C_theta = C_theta + (PARALLAX_BIAS * parallax / K[0, 0]) ** 2 * np.eye(3)  # + b^2 I
+    if model != "essential":
+        C_theta = C_theta + bias_scale**2 * np.eye(3)  # + b^2 I
     else:
         C_theta = TRACKS_COVARIANCE_INFLATION * C_theta
     C = np.zeros((6, 6))

@@ -33,6 +33,7 @@ predictions file and the filter take its per-axis diagonal.
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
 from typing import TYPE_CHECKING
 
 import cv2
@@ -42,7 +43,7 @@ from . import _se3, se3
 from .camera import Calibration, undistort_depth, undistort_pixels
 from .errors import InputError
 from .gaussian import pose_vector_covariance_from_tangent
-from .monocular import monocular_motion
+from .monocular import BIAS_EVERY, BIAS_MEASUREMENTS, BIAS_WINDOW, monocular_motion, window_bias
 from .predictions import log_var_bounds
 from .rgbd_alignment import InverseDepth, Tracks, align
 from .tracking import MAX_TRACK_ERROR, TRACKS_COVARIANCE_INFLATION, PairMotion, gray, missing_motion, track_corners
@@ -54,8 +55,8 @@ if TYPE_CHECKING:
     from .predictions import Predictions
 
 __all__ = [
-    "PairMotion", "rgbd_motion", "pair_motion", "geometric_rpr", "with_geometric_rpr", "file_terms",
-    "DEFAULT_DEPTH_NOISE",
+    "PairMotion", "rgbd_motion", "pair_motion", "FrameOdometry", "geometric_rpr", "with_geometric_rpr",
+    "file_terms", "DEFAULT_DEPTH_NOISE",
     "MIN_INLIERS", "MAX_TRACK_ERROR", "COVARIANCE_INFLATION", "TRACKS_COVARIANCE_INFLATION",
 ]  # fmt: skip
 
@@ -156,14 +157,53 @@ def rgbd_motion(
 def pair_motion(
     image_i: np.ndarray, depth_i: np.ndarray | None, image_j: np.ndarray, depth_j: np.ndarray | None,
     camera: Calibration, dt: float, *, depth_noise: float = DEFAULT_DEPTH_NOISE,
+    bias: np.ndarray | None = None,
 ) -> PairMotion:  # fmt: skip
     """The geometric motion of a pair ``dt`` seconds apart seen by ``camera`` (K and its lens distortion):
-    :func:`rgbd_motion` where both frames have depth, else :func:`vkfpos_filter.monocular.monocular_motion`."""
+    :func:`rgbd_motion` where both frames have depth, else :func:`vkfpos_filter.monocular.monocular_motion`
+    (with its ``bias``, measured over a window: :func:`vkfpos_filter.monocular.window_bias`)."""
     K, distortion = camera
     if depth_i is not None and depth_j is not None:
         return rgbd_motion(image_i, depth_i, image_j, K, depth_j=depth_j, depth_noise=depth_noise,
                            distortion=distortion)  # fmt: skip
-    return monocular_motion(image_i, image_j, K, dt=dt, distortion=distortion)
+    return monocular_motion(image_i, image_j, K, dt=dt, distortion=distortion, bias=bias)
+
+
+class FrameOdometry:
+    """The geometric RPR frame by frame: each frame's motion from the one before (:func:`pair_motion`); for
+    a monocular step, the bias of its rotation measured over the last
+    :data:`~vkfpos_filter.monocular.BIAS_WINDOW` steps every :data:`~vkfpos_filter.monocular.BIAS_EVERY`
+    steps, the mean of the last :data:`~vkfpos_filter.monocular.BIAS_MEASUREMENTS` taken out.
+
+    >>> odometry = FrameOdometry(Calibration(K, None))
+    >>> odometry.step(image_0, None, 0.0)  # None: the first frame has no motion
+    >>> motion = odometry.step(image_1, None, 1 / 30)
+    """
+
+    def __init__(self, camera: Calibration, *, depth_noise: float = DEFAULT_DEPTH_NOISE) -> None:
+        self.camera, self.depth_noise = camera, depth_noise
+        self._images: deque[np.ndarray] = deque(maxlen=BIAS_WINDOW + 1)  # the window's, the latest last
+        self._depth: np.ndarray | None = None  # the latest frame's
+        self._biases: deque[np.ndarray] = deque(maxlen=BIAS_MEASUREMENTS)
+        self._steps = 0
+
+    def step(self, image: np.ndarray, depth: np.ndarray | None, dt: float) -> PairMotion | None:
+        """The motion from the frame before to ``image`` (with its ``depth`` or None), ``dt`` seconds later;
+        None for the first frame."""
+        self._images.append(image)
+        depth_i, self._depth = self._depth, depth
+        if len(self._images) == 1:
+            return None
+        image_i, self._steps = self._images[-2], self._steps + 1
+        if depth is None and self._steps % BIAS_EVERY == 0:
+            steps = len(self._images) - 1
+            measured = window_bias(self._images[0], image, self.camera.K, steps=steps,
+                                   distortion=self.camera.distortion)  # fmt: skip
+            if measured is not None:
+                self._biases.append(measured)
+        bias = np.mean(self._biases, axis=0) if self._biases and depth is None else None
+        return pair_motion(image_i, depth_i, image, depth, self.camera, dt, depth_noise=self.depth_noise,
+                           bias=bias)  # fmt: skip
 
 
 def file_terms(motion: PairMotion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -212,16 +252,16 @@ def _geometric_terms(sequence, depth_noise, progress, on_pair):
         k = int(np.argmax(~(dt > 0)))
         raise InputError(f"{sequence.name}: frame {k + 1} is not later than frame {k}; the monocular RPR needs "
                          "increasing timestamps (its motion prior is a speed)")  # fmt: skip
-    previous, depth = sequence.read_image(0), sequence.read_depth(0) if rgbd else None
+    odometry = FrameOdometry(camera, depth_noise=depth_noise)
+    odometry.step(sequence.read_image(0), sequence.read_depth(0) if rgbd else None, 0.0)
     mode = "RGB-D" if rgbd else "monocular"
     for k in tqdm(range(n - 1), desc=f"{sequence.name} geometry ({mode})", unit="pair", disable=not progress):
-        current, next_depth = sequence.read_image(k + 1), sequence.read_depth(k + 1) if rgbd else None
-        motion = pair_motion(previous, depth, current, next_depth, camera, float(dt[k]), depth_noise=depth_noise)
+        motion = odometry.step(sequence.read_image(k + 1), sequence.read_depth(k + 1) if rgbd else None, float(dt[k]))
+        assert motion is not None  # every frame after the first has one
         if on_pair is not None:
             on_pair(k + 1, motion)
         if motion.valid:
             (pose[k], log_var[k], cov[k]), valid[k] = file_terms(motion), True
-        previous, depth = current, next_depth
     return pose, log_var, valid, cov
 
 
