@@ -7,7 +7,10 @@ and once with the geometric one. Seeds 8001-8010 are fresh: no choice of the odo
 covariance factor, chosen on seeds 100-109) ever saw them.
 
     python benchmarks/odometry.py [--seeds 8001 ... 8010] [--frames 300] [--depth-noise 1.5e-3] [--monocular]
-        [--depth-offset 0.025]
+        [--depth-offset 0.025] [--path ../shared/data/trajectories/freiburg1_xyz-groundtruth.txt]
+
+``--path`` renders a real camera path in the demo room instead (`path_in_scene`: its first pose at the
+room's centre, its motion its own), in consecutive windows of ``--frames`` frames at 30 Hz.
 """
 
 import argparse
@@ -17,14 +20,15 @@ import time
 import numpy as np
 
 from vkfpos_filter import se3
-from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.camera import Calibration
+from vkfpos_filter.datasets.synthetic import Scene, path_in_scene, render_sequence, scene_trajectory
+from vkfpos_filter.demo import DEMO_MODELS, demo_sequence, rendered_sequence
 from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.metrics import rotation_errors, translation_errors
-from vkfpos_filter.monocular import monocular_motion
-from vkfpos_filter.odometry import geometric_rpr, rgbd_motion
+from vkfpos_filter.odometry import FrameOdometry, geometric_rpr
 from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import predict
+from vkfpos_filter.trajectory_io import read_trajectory
 
 
 def motion_errors(sequence, pose, log_var, valid, axes=slice(None)):
@@ -47,19 +51,34 @@ def medians(trajectory, gt):
 
 
 def speed(width, height, pairs=40, monocular=False):
-    """Pairs a second of rgbd_motion (or monocular_motion) at a size (the demo room, one trajectory)."""
+    """Pairs a second of the geometric RPR frame by frame (`FrameOdometry`: rgbd_motion, or monocular_motion
+    with its window) at a size (the demo room, one trajectory)."""
     scene = Scene.demo()
     _, poses = scene_trajectory(scene, pairs + 1, 5)
     images = list(render_sequence(scene, poses, width, height))
-    depths = [scene.depth(T, width, height) for T in poses]
-    K = Scene.opencv_intrinsics(width, height)
+    depths = [None if monocular else scene.depth(T, width, height) for T in poses]
+    odometry = FrameOdometry(Calibration(Scene.opencv_intrinsics(width, height), None))
+    odometry.step(images[0], depths[0], 0.0)
     began = time.perf_counter()
-    for k in range(pairs):
-        if monocular:
-            monocular_motion(images[k], images[k + 1], K, dt=1 / 30)
-        else:
-            rgbd_motion(images[k], depths[k], images[k + 1], K, depth_j=depths[k + 1])
+    for k in range(1, pairs + 1):
+        odometry.step(images[k], depths[k], 1 / 30)
     return pairs / (time.perf_counter() - began)
+
+
+def path_windows(path, frames, depth_noise, depth_offset, rate=30.0):
+    """Consecutive windows of ``frames`` frames of a real path at ``rate`` Hz (the poses nearest those
+    times), each rendered in the demo room from its own first pose at the centre: (label, Sequence)."""
+    trajectory = read_trajectory(path)
+    t = trajectory.timestamps
+    nearest = np.unique(np.searchsorted(t, np.arange(t[0], t[-1], 1 / rate)).clip(0, len(t) - 1))
+    windows = []
+    for lo in range(0, len(nearest) - frames + 1, frames):
+        index = nearest[lo : lo + frames]
+        label = f"frames {lo}-{lo + frames - 1}"
+        poses = path_in_scene(Scene.demo(), trajectory.poses[index], f"{path} ({label})")
+        windows.append((label, rendered_sequence(label, t[index] - t[index[0]], poses, depth_noise=depth_noise,
+                                                 depth_offset=depth_offset)))  # fmt: skip
+    return windows
 
 
 def main():
@@ -73,15 +92,20 @@ def main():
     parser.add_argument(
         "--depth-offset", type=float, default=0.0, help="the depth camera this far (m) along x, unregistered"
     )
+    parser.add_argument("--path", help="a real camera path (TUM, EuRoC, ...) rendered in the room, in windows")
     args = parser.parse_args()
     models = load_models(DEMO_MODELS, spinning=True)
-    print("| seed | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | learned RPR RMS (mm / deg; of the "
-          "motion) | APR alone (m / deg) | "
+    print(f"| {'window' if args.path else 'seed'} | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | "
+          "learned RPR RMS (mm / deg; of the motion) | APR alone (m / deg) | "
           "EKF/APR learned RPR | EKF/APR geometric | smoother/APR geometric | bridged |")  # fmt: skip
     print("|---|---|---:|---|---|---|---|---|---:|")
     rows = []
-    for seed in args.seeds:
-        sequence = demo_sequence(args.frames, seed, depth_noise=args.depth_noise, depth_offset=args.depth_offset)
+    if args.path:
+        sequences = path_windows(args.path, args.frames, args.depth_noise, args.depth_offset)
+    else:
+        sequences = ((seed, demo_sequence(args.frames, seed, depth_noise=args.depth_noise,
+                                          depth_offset=args.depth_offset)) for seed in args.seeds)  # fmt: skip
+    for seed, sequence in sequences:
         if args.monocular:
             sequence = dataclasses.replace(sequence, _depth_reader=None)
         learned = predict(sequence, models, progress=False)

@@ -15,9 +15,11 @@ from vkfpos_filter.datasets.synthetic import (
     WALL_MARGIN,
     Augmentation,
     Scene,
+    path_in_scene,
     render_sequence,
     scene_trajectory,
 )
+from vkfpos_filter.errors import InputError
 
 LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera z along world +x, y down
 
@@ -184,3 +186,18 @@ def test_a_kinect_like_depth_is_noisy_quantized_and_holed_where_a_sensor_would_b
     depth = open_dataset(tmp_path / "d")[0].read_depth(0)
     assert (depth == 0).any() and depth.max() > 0.3
     assert main(["synth", str(tmp_path / "e"), "--depth-noise", "-1"]) == 1
+
+
+def test_a_real_path_is_placed_in_the_room_with_its_own_motion():
+    scene = Scene.demo()
+    rng = np.random.default_rng(3)
+    tau = np.column_stack((rng.uniform(-0.3, 0.3, (20, 3)), rng.uniform(-0.2, 0.2, (20, 3))))
+    path = se3.exp(np.array([5.0, -3.0, 40.0, 0.3, 1.0, -2.0])) @ se3.exp(tau)  # anywhere in its own world
+    placed = path_in_scene(scene, path)
+    W, D, _ = scene.size
+    np.testing.assert_allclose(placed[0][:3, 3], [W / 2, D / 2, 1.4], atol=1e-12)
+    np.testing.assert_allclose(se3.inverse(placed[:-1]) @ placed[1:], se3.inverse(path[:-1]) @ path[1:], atol=1e-9)
+    far = path.copy()
+    far[7] = path[0] @ se3.exp(np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0]))  # 5 m ahead of its start
+    with pytest.raises(InputError, match="the path leaves the 4 x 4 x 2.6 m room at pose 7"):
+        path_in_scene(scene, far)

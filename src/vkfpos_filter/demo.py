@@ -33,7 +33,7 @@ from .trajectory_io import write_trajectory
 if TYPE_CHECKING:
     from ._typing import PathLike
 
-__all__ = ["DEMO_MODELS", "run_demo", "demo_sequence"]
+__all__ = ["DEMO_MODELS", "run_demo", "demo_sequence", "rendered_sequence"]
 
 #: The shipped demo models: installed with the package, so `vkfpos demo` runs from any install.
 DEMO_MODELS = Path(__file__).resolve().parent / "demo_models"
@@ -47,8 +47,19 @@ def demo_sequence(
     ``depth_noise`` c: :meth:`~vkfpos_filter.datasets.synthetic.Scene.sensor_depth`) and intrinsics; poses in
     the dataset frame. ``depth_offset`` (m) puts the depth camera that far along the colour camera's x axis,
     its depth left unregistered to the colour images (as 7-Scenes' Kinect depth is)."""
+    timestamps, poses = scene_trajectory(Scene.demo(), frames, int(np.random.default_rng([seed, 0]).integers(2**31)))
+    return rendered_sequence(f"demo-seed{seed}", timestamps, poses, size=size, depth_noise=depth_noise,
+                             depth_offset=depth_offset, seed=seed)  # fmt: skip
+
+
+def rendered_sequence(
+    name: str, timestamps: np.ndarray, poses: np.ndarray, *, size: tuple[int, int] = (128, 96),
+    depth_noise: float = 0.0, depth_offset: float = 0.0, seed: int = 0,
+) -> Sequence:  # fmt: skip
+    """The demo scene rendered in memory along scene-frame poses (N, 4, 4) at ``timestamps`` (N,), with depth
+    and intrinsics as :func:`demo_sequence`'s (``seed`` draws the depth's noise); poses in the dataset
+    frame. A real path goes in with :func:`vkfpos_filter.datasets.synthetic.path_in_scene`."""
     scene = Scene.demo()
-    timestamps, poses = scene_trajectory(scene, frames, int(np.random.default_rng([seed, 0]).integers(2**31)))
     images = list(render_sequence(scene, poses, *size))
     rng = np.random.default_rng([seed, 1])
     offset = np.eye(4)
@@ -56,8 +67,9 @@ def demo_sequence(
     depth_poses = poses @ offset  # T_wd = T_wc T_cd
     depths = [scene.sensor_depth(T, *size, rng, depth_noise) if depth_noise else scene.depth(T, *size)
               for T in depth_poses]  # fmt: skip
-    return Sequence(f"demo-seed{seed}", timestamps, DATASET_FROM_SCENE @ poses, None, _reader=lambda i: images[i],
-                    intrinsics=Scene.opencv_intrinsics(*size), _depth_reader=lambda i: depths[i])  # fmt: skip
+    return Sequence(name, np.asarray(timestamps, float), DATASET_FROM_SCENE @ poses, None,
+                    _reader=lambda i: images[i], intrinsics=Scene.opencv_intrinsics(*size),
+                    _depth_reader=lambda i: depths[i])  # fmt: skip
 
 
 #: The methods the demo runs on the learned APR with the geometric RPR.

@@ -45,6 +45,7 @@ __all__ = [
     "DATASET_FROM_SCENE",
     "render_sequence",
     "scene_trajectory",
+    "path_in_scene",
     "write_dataset",
 ]
 
@@ -275,6 +276,22 @@ def scene_trajectory(scene: Scene, frames: int, seed: int, fps: float = 30.0) ->
         bounds=(W / 2 - WALL_MARGIN, D / 2 - WALL_MARGIN, min(1.4, H - 1.4) - WALL_MARGIN),
         seed=int(rng.integers(2**31)),
     )
+
+
+def path_in_scene(scene: Scene, poses: np.ndarray, name: str = "the path") -> FloatArray:
+    """A real camera path (T_wc (N, 4, 4), OpenCV's camera axes) placed in the scene: its first pose at the
+    room's centre at 1.4 m, looking along +x, and every later one moved with it (``T_start T_0^-1 T_k``), so
+    that its motion is the path's own. An InputError naming ``name`` where it leaves the room (closer than
+    :data:`WALL_MARGIN` to a wall, the floor or the ceiling)."""
+    W, D, H = scene.size
+    start = se3.from_rotation_translation(R_LOOK_ALONG_X, np.array([W / 2, D / 2, 1.4]))
+    placed = start @ se3.inverse(poses[0]) @ poses
+    c = placed[:, :3, 3]
+    outside = np.any((c < WALL_MARGIN) | (c > np.array(scene.size) - WALL_MARGIN), axis=1)
+    if outside.any():
+        raise InputError(f"{name} leaves the {W:g} x {D:g} x {H:g} m room at pose {int(np.argmax(outside))} "
+                         "when its first pose is at the centre: it does not fit")  # fmt: skip
+    return placed
 
 
 def render_sequence(
