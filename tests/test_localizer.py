@@ -1,6 +1,7 @@
 """Online localization: `Localizer.step` against the offline filter and smoother, an APR alone, gaps, and
 `vkfpos run --camera` on a video file (flushed lines, Ctrl-C)."""
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ from vkfpos_filter.datasets.synthetic import Scene
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
 from vkfpos_filter.fusion import filter_sequence, smooth_sequence
 from vkfpos_filter.localizer import Localizer
+from vkfpos_filter.odometry import geometric_rpr
 from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import predict
 from vkfpos_filter.predictions import Predictions
@@ -49,22 +51,26 @@ def test_step_by_step_equals_the_offline_filter(demo, noise):
     assert arrays and all(t.mutable for t in arrays)
 
 
-def test_fixed_lag_equals_the_smoother_over_the_frames_seen_so_far(demo):
+@pytest.mark.parametrize("policy", [{}, {"apr_scale": 0.01, "rpr_scale": 1e-3, "reinit_after": 2}])  # restarts
+def test_fixed_lag_equals_the_smoother_over_the_frames_seen_so_far(demo, policy):
     models, sequence = demo
-    localizer = Localizer(models, noise="fixed", lag=12)
+    localizer = Localizer(models, noise="fixed", lag=12, **policy)
     estimates = _steps(localizer, sequence, range(60))
     assert all(e.lagged is None for e in estimates[:12]) and localizer.window == 13  # a bounded window
     p = localizer.predictions()
-    for k in (12, 35, 59):
+    for k in range(12, 60) if policy else (12, 35, 59):
         seen = Predictions(p.timestamps[: k + 1], p.apr_pose[: k + 1], p.apr_log_var[: k + 1], p.rpr_pose[:k],
                            p.rpr_log_var[:k])  # fmt: skip
-        smoothed = smooth_sequence(seen, noise="fixed")
+        smoothed = smooth_sequence(seen, noise="fixed", **policy)
         lagged = estimates[k].lagged
         assert lagged.index == k - 12 and lagged.timestamp == p.timestamps[k - 12]
         assert np.abs(lagged.pose - smoothed.poses[k - 12]).max() <= 1e-9
         assert np.abs(lagged.cov - smoothed.covs[k - 12]).max() <= 1e-9
     whole = localizer.finish()
-    assert np.abs(whole.poses - smooth_sequence(p, noise="fixed").poses).max() == 0.0
+    assert np.abs(whole.poses - smooth_sequence(p, noise="fixed", **policy).poses).max() == 0.0
+    filtered = filter_sequence(p, noise="fixed", **policy)
+    at_apr = np.abs(filtered.poses - se3.from_pose_vector(p.apr_pose)).max(axis=(1, 2)) < 1e-12
+    assert np.sum(at_apr[1:] & ~filtered.accepted[1:]) >= (3 if policy else 0)  # restarts, where the chain breaks
 
 
 @pytest.mark.parametrize("form, log_var", [("full", "block"), ("full", "axis"), ("shared", "none"), ("full", "none")])
@@ -116,6 +122,15 @@ def test_an_apr_alone_runs_the_constant_velocity_prior_online(tmp_path, demo, no
     estimates = _steps(Localizer(models, noise=noise, lag=5), sequence)
     assert np.abs(np.stack([e.pose for e in estimates]) - offline.poses).max() <= 1e-9
     assert estimates[-1].lagged.index == 94
+    if noise == "fixed":  # the lagged estimate is the smoother's over the frames so far, across restarts too
+        policy = {"apr_scale": 1e-4, "acceleration": (1e-4, 1e-4), "reinit_after": 2}  # restarts at 3 of 60
+        localizer = Localizer(models, noise="fixed", lag=5, **policy)
+        estimates = _steps(localizer, sequence, range(60))
+        p = localizer.predictions()
+        for k in range(5, 60):
+            seen = Predictions(p.timestamps[: k + 1], p.apr_pose[: k + 1], p.apr_log_var[: k + 1], None, None)
+            smoothed = smooth_sequence(seen, noise="fixed", **policy)
+            assert np.abs(estimates[k].lagged.pose - smoothed.poses[k - 5]).max() <= 1e-9
 
 
 @pytest.fixture(scope="module")
@@ -352,6 +367,8 @@ def test_a_geometric_localizer_without_depth_is_monocular():
     true = se3.to_pose_vector(se3.inverse(sequence.poses[:-1]) @ sequence.poses[1:])
     assert np.sqrt(np.mean(np.sum((p.rpr_pose[:, 3:] - true[:, 3:]) ** 2, axis=1))) < np.radians(0.5)
     assert np.abs(np.stack(poses) - filter_sequence(p, noise="fixed").poses).max() <= 1e-9
+    offline, _, _ = geometric_rpr(dataclasses.replace(sequence, _depth_reader=None), progress=False)
+    np.testing.assert_array_equal(p.rpr_pose, offline)  # the bias measured over the same windows
 
 
 def test_a_take_up_filters_one_frame_again_in_its_step(demo, monkeypatch):

@@ -1,13 +1,17 @@
 """The SE(3) RTS smoother against the batch maximum-a-posteriori solution of the same chain."""
 
+import dataclasses
+
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
 from vkfpos_filter import se3
+from vkfpos_filter.forward import restarted
 from vkfpos_filter.fusion import filter_sequence, smooth_sequence
 from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
 from vkfpos_filter.metrics import translation_errors
+from vkfpos_filter.predictions import Predictions
 from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
 
 
@@ -55,3 +59,49 @@ def test_smoother_comes_close_to_batch_map():
     # and it is essentially the same trajectory: far closer to the optimum than to the truth
     gap = translation_errors(smoothed.poses, optimum).mean()
     assert gap < 0.1 * map_error
+
+
+def _restarting(seed):
+    """Predictions whose APR jumps 1 m aside from frame 80 on: the gate rejects it ten times in a row and the
+    filter restarts from it at frame 89; and that frame."""
+    t, T = handheld_trajectory(160, seed=seed)
+    p = simulate_predictions(t, T, seed=seed + 1)
+    p.apr_pose[80:, 0] += 1.0
+    restart = 89
+    return p, restart
+
+
+def _cut(p, lo, hi):
+    return Predictions(p.timestamps[lo:hi], p.apr_pose[lo:hi], p.apr_log_var[lo:hi], p.rpr_pose[lo : hi - 1],
+                       p.rpr_log_var[lo : hi - 1])  # fmt: skip
+
+
+def test_a_restart_breaks_the_smoothers_chain():
+    """Where the filter restarts from the APR (it judged its own state wrong), the smoother does not carry
+    the jump backwards: the frames before are smoothed as the prefix alone, those after as a sequence that
+    starts there."""
+    p, k = _restarting(31)
+    filtered = filter_sequence(p, noise="fixed")
+    assert (
+        not filtered.accepted[80:k].any()
+        and np.abs(filtered.poses[k] - se3.from_pose_vector(p.apr_pose[k])).max() < 1e-12
+    )
+    assert restarted(filtered.accepted[None], filtered.poses[None], filtered.poses[None]).sum() == 0  # needs priors
+    smoothed = smooth_sequence(p, noise="fixed")
+    np.testing.assert_allclose(smoothed.poses[:k], smooth_sequence(_cut(p, 0, k), noise="fixed").poses, atol=1e-12)
+    np.testing.assert_allclose(smoothed.poses[k:], smooth_sequence(_cut(p, k, len(p)), noise="fixed").poses, atol=1e-9)
+    before = translation_errors(smoothed.poses[60:80], se3.from_pose_vector(p.gt_pose[60:80])).mean()
+    assert before < 0.1  # the 1 m jump is not spread into the frames before it
+
+
+def test_an_apr_alone_restarts_break_its_smoothers_chain():
+    """The constant-velocity prior's smoother breaks at a restart too (here after three rejections)."""
+    p, _ = _restarting(41)
+    alone = dataclasses.replace(p, rpr_pose=None, rpr_log_var=None)
+    filtered = filter_sequence(alone, noise="fixed", reinit_after=3)
+    at_apr = np.abs(filtered.poses - se3.from_pose_vector(alone.apr_pose)).max(axis=(1, 2)) < 1e-12
+    k = int(np.flatnonzero(at_apr & ~filtered.accepted)[0])  # the restart: the APR taken, not accepted
+    assert 80 < k < 90
+    smoothed = smooth_sequence(alone, noise="fixed", reinit_after=3)
+    prefix = dataclasses.replace(_cut(p, 0, k), rpr_pose=None, rpr_log_var=None)
+    np.testing.assert_allclose(smoothed.poses[:k], smooth_sequence(prefix, noise="fixed").poses, atol=1e-9)

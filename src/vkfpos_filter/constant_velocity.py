@@ -247,6 +247,7 @@ def cv_step(
         x, vel = Z.copy(), np.zeros((1, 6))
         cov = initial_covariance(1)
         cov[:, :6, :6] = R
+        F = np.zeros_like(F)  # the smoother's chain breaks at a restart (forward.without_restarted_motions)
     row = (x[0], vel[0], cov[0], x_prior[0], v_prior[0], p_prior[0], F[0], Q[0])
     return (x, vel, cov), row, float(nis[0]), bool(ok[0]), int(count)
 

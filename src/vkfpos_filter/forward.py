@@ -27,8 +27,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ForwardPass", "CVPass", "forward_pass", "gate_threshold", "check_gate", "check_count", "check_policy",
-    "after_update", "rejections_at_end", "initial_covariance", "DEFAULT_GATE", "DEFAULT_REINIT_AFTER",
-    "ITERATION_TOL", "INITIAL_STD",
+    "after_update", "restarted", "without_restarted_motions", "rejections_at_end", "initial_covariance",
+    "DEFAULT_GATE", "DEFAULT_REINIT_AFTER", "ITERATION_TOL", "INITIAL_STD",
 ]  # fmt: skip
 
 #: Default chi-square gate probability. A consistent APR is rejected on 0.1 % of
@@ -106,6 +106,18 @@ def after_update(
         return rejections, np.zeros_like(accepted)
     reset = rejections >= reinit_after
     return np.where(reset, 0, rejections), reset
+
+
+def restarted(accepted: np.ndarray, X: np.ndarray, X_prior: np.ndarray) -> np.ndarray:
+    """The frames (B, N) at which a forward pass restarted from the APR (:func:`after_update`'s reset): its
+    update not accepted, yet the state is not the prediction (a rejected update leaves the prediction)."""
+    return ~accepted & np.any(X != X_prior, axis=(-1, -2))
+
+
+def without_restarted_motions(F: np.ndarray, accepted: np.ndarray, X: np.ndarray, X_prior: np.ndarray) -> np.ndarray:
+    """The smoother's ``F`` (B, N, n, n) with the motion into each restarted frame (:func:`restarted`) taken
+    out, which breaks the smoother's chain there (:mod:`vkfpos_filter.smoother`)."""
+    return np.where(restarted(accepted, X, X_prior)[..., None, None], 0.0, F)
 
 
 def rejections_at_end(accepted: np.ndarray, valid: np.ndarray, reinit_after: int | None) -> np.ndarray:

@@ -27,6 +27,7 @@ from ._backends import choose
 from .adaptive import adaptive_forward, causal_spans, learned_motion, learned_scales, with_persistent_apr
 from .constant_velocity import MotionNoise, cv_smooth
 from .errors import InputError
+from .forward import without_restarted_motions
 from .gaussian import pose_vector_covariance, tangent_covariance
 from .inputs import (
     apr_inputs,
@@ -117,7 +118,8 @@ def _run_motion_prior(batch, is_batch, options, *, smooth):
             )
         forward = joined(pieces, [lo for lo, _, _ in spans] + [spans[-1][1]])
     if smooth:
-        X, _, P = cv_smooth(forward)
+        X, _, P = cv_smooth(forward._replace(F=without_restarted_motions(forward.F, forward.accepted, forward.X,
+                                                                         forward.X_prior)))  # fmt: skip
     else:
         X, P = forward.X, forward.P
     times = np.stack([p.timestamps for p in batch])

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import _se3
 from .errors import InputError
-from .forward import CVPass, ForwardPass, forward_pass
+from .forward import CVPass, ForwardPass, forward_pass, without_restarted_motions
 from .gaussian import column_factors
 from .options import FilterOptions
 from .predictions import Predictions
@@ -238,8 +238,10 @@ def motion_terms(rpr: Inputs, backend: Backend) -> tuple[np.ndarray, np.ndarray]
 
 
 def smoothed(forward: ForwardPass, rpr: Inputs, backend: Backend) -> ForwardPass:
-    """The forward pass with X, P replaced by the RTS smoother's."""
+    """The forward pass with X, P replaced by the RTS smoother's, its chain broken where the pass restarted."""
     F, Q = motion_terms(rpr, backend)
+    assert forward.X_prior is not None  # a pass to be smoothed keeps its priors
+    F = without_restarted_motions(F, forward.accepted, forward.X, forward.X_prior)
     Xs, Ps = backend.rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
     return forward._replace(X=Xs, P=Ps)
 

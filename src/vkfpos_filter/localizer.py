@@ -317,6 +317,7 @@ class Localizer:
         rejections, reset = after_update(rejections, True, ok, self.options.reinit_after)
         if reset:
             ekf_start_into(*apr, x, p, scratch[2], scratch[3])
+            F[:] = 0.0  # the smoother's chain breaks at a restart (forward.without_restarted_motions)
         return ok, nis, rejections
 
     def _reported(self, cov, k):

@@ -31,7 +31,18 @@ without bound, although in exact Gaussian smoothing ``Ps_k <= Jr(d_k) P_k Jr(d_k
 ``Ps_k`` is kept only while it and ``GROWTH_BOUND Jr(d_k) P_k Jr(d_k)^T - Ps_k`` are positive
 definite; otherwise frame k takes the filtered covariance carried to ``Xs_k`` (or ``P_k`` itself
 where ``Jr(d_k)`` is singular, at ``|d_k|`` = 2 pi), which bounds the recursion. The healthy runs
-of the test suite never reach the bound. The gains depend only on the forward pass, so they
+of the test suite never reach the bound.
+
+A restart breaks the chain. Where the forward pass restarted from the APR at frame k + 1 (it rejected
+``reinit_after`` APRs in a row and judged its own state wrong: :func:`vkfpos_filter.forward.after_update`),
+the sequence functions take the motion into that frame out, ``F_{k+1} = 0``
+(:func:`vkfpos_filter.forward.without_restarted_motions`; the Localizer's fixed-lag window and the
+constant-velocity smoother do the same). Then ``G_k = 0``, so ``Xs_k = X_k`` and ``Ps_k = P_k``: the frames
+before are smoothed as the sequence that ends at frame k, and the jump the restart makes is not carried
+back through the chain the filter gave up on. (The EM passes of :mod:`vkfpos_filter.noise` smooth the
+chain whole.)
+
+The gains depend only on the forward pass, so they
 are computed for every frame at once; only the mean and the covariance
 recursions run frame by frame; :mod:`vkfpos_filter._kernels.smoother` is the compiled twin of
 :func:`rts_smooth` that the sequence functions use.
