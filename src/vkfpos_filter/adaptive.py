@@ -130,7 +130,7 @@ def learned_scales(
         return run_forward(rescaled(apr, apr_scale), valid, rescaled(rpr, rpr_scale), run_options, True, backend)
 
     def smoothed_pass(passed, rpr_scale):
-        return smoothed(passed, rescaled(rpr, rpr_scale), backend)
+        return smoothed(passed, rescaled(rpr, rpr_scale), backend, breaks=False)
 
     inputs = (*backend.pose_inputs(*apr), valid, *backend.pose_inputs(*rpr))
     F = motion_terms(rpr, backend)[0]

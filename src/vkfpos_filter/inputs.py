@@ -237,11 +237,13 @@ def motion_terms(rpr: Inputs, backend: Backend) -> tuple[np.ndarray, np.ndarray]
     return np.concatenate((first, backend.adjoint_inverse(U)), axis=1), np.concatenate((first, Q), axis=1)
 
 
-def smoothed(forward: ForwardPass, rpr: Inputs, backend: Backend) -> ForwardPass:
-    """The forward pass with X, P replaced by the RTS smoother's, its chain broken where the pass restarted."""
+def smoothed(forward: ForwardPass, rpr: Inputs, backend: Backend, *, breaks: bool = True) -> ForwardPass:
+    """The forward pass with X, P replaced by the RTS smoother's, its chain broken where the pass restarted
+    (``breaks``; EM's E-step smooths it whole, as its cross-covariances take it)."""
     F, Q = motion_terms(rpr, backend)
     assert forward.X_prior is not None  # a pass to be smoothed keeps its priors
-    F = without_restarted_motions(F, forward.accepted, forward.X, forward.X_prior)
+    if breaks:
+        F = without_restarted_motions(F, forward.accepted, forward.X, forward.X_prior)
     Xs, Ps = backend.rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
     return forward._replace(X=Xs, P=Ps)
 
