@@ -49,8 +49,9 @@ class PairMotion(NamedTuple):
     reason : str
         Why the motion is not valid ("" where it is).
     model : str
-        What gave it: "rgbd" (PnP and depth), "rotation" (one camera, the tracks' rotation alone) or
-        "essential" (one camera, the essential matrix); "" where not valid.
+        What gave it: "rgbd" (PnP and depth), "rotation" (one camera, the tracks' rotation alone),
+        "windowed" (that rotation with its bias, measured over a window, taken out) or "essential" (one
+        camera, the essential matrix); "" where not valid.
     """
 
     pose: np.ndarray
