@@ -21,6 +21,7 @@ from vkfpos_filter.monocular import (
     window_bias,
 )
 from vkfpos_filter.odometry import FrameOdometry, geometric_rpr
+from vkfpos_filter.tracking import gray
 
 
 def _pair(U, size=(128, 96), seed=61):
@@ -130,3 +131,14 @@ def test_frame_odometry_takes_out_the_mean_of_its_last_measurements():
     last = monocular_motion(images[-2], images[-1], K, dt=1 / 30, bias=bias)
     np.testing.assert_array_equal(motions[-1].pose, last.pose)
     assert _rotation_error(motions[-1], U)[0] < 0.5 * _rotation_error(motions[0], U)[0]
+
+
+def test_frame_odometry_keeps_its_own_copies_of_a_reused_buffer():
+    images, K, _ = _sideways_frames(6)
+    images = [gray(image) for image in images]  # grey frames: nothing converted, so nothing copied on the way
+    fresh, reused = FrameOdometry(Calibration(K, None)), FrameOdometry(Calibration(K, None))
+    buffer = np.empty_like(images[0])
+    for k, image in enumerate(images):
+        buffer[...] = image  # a camera loop that reads every frame into one array
+        a, b = fresh.step(image.copy(), None, 1 / 30 if k else 0.0), reused.step(buffer, None, 1 / 30 if k else 0.0)
+        assert (a is None and b is None) or np.array_equal(a.pose, b.pose)

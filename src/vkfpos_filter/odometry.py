@@ -189,9 +189,10 @@ class FrameOdometry:
 
     def step(self, image: np.ndarray, depth: np.ndarray | None, dt: float) -> PairMotion | None:
         """The motion from the frame before to ``image`` (with its ``depth`` or None), ``dt`` seconds later;
-        None for the first frame."""
+        None for the first frame. Both are copied: a caller may reuse its buffers."""
+        image = np.array(gray(image))
         self._images.append(image)
-        depth_i, self._depth = self._depth, depth
+        depth_i, self._depth = self._depth, None if depth is None else np.array(depth)
         if len(self._images) == 1:
             return None
         image_i, self._steps = self._images[-2], self._steps + 1
