@@ -42,8 +42,8 @@ matrix that flipped) is refused. A stream (:class:`vkfpos_filter.odometry.FrameO
 :data:`BIAS_EVERY` steps and takes the mean of its last :data:`BIAS_MEASUREMENTS` measurements, which costs
 half the tracking and averages the essential matrices' errors. What is left (the velocity's change over the
 window, the essential matrix's own error shared among the steps) takes ``b`` with :data:`WINDOWED_BIAS` for
-:data:`PARALLAX_BIAS`, chosen by the same criterion (the 30-step NEES 3.1 on seeds 100-109, a step's 0.12). On
-those seeds the rotation's error fell from 0.274 to 0.218 deg RMS a frame (median of the ten).
+:data:`PARALLAX_BIAS`, chosen by the same criterion (the 30-step NEES 2.9 on seeds 100-109, a step's 0.12). On
+those seeds the rotation's error fell from 0.274 to 0.191 deg RMS a frame (median of the ten).
 
 The essential matrix's rotation takes its residuals' term times
 :data:`~vkfpos_filter.tracking.TRACKS_COVARIANCE_INFLATION`, the factor for the tracks' correlated errors
@@ -84,7 +84,7 @@ BIAS_WINDOW = 10
 #: A stream measures that bias every this many steps, and takes the mean of its last BIAS_MEASUREMENTS.
 BIAS_EVERY, BIAS_MEASUREMENTS = 2, 3
 #: The median parallax (pixels) a window needs for its essential matrix to measure that bias.
-MIN_WINDOW_PARALLAX = 1.0
+MIN_WINDOW_PARALLAX = 0.5
 #: PARALLAX_BIAS for what is left of the bias once measured over the window.
 WINDOWED_BIAS = 4.5
 
