@@ -166,19 +166,30 @@ def _essential_rotation(u_i, u_j, K):
     return R_c.T, inliers, e, J
 
 
+def _tracked_rotation(image_i, image_j, K, distortion):
+    """The corners of frame i tracked into frame j (undistorted pixels, (n, 2) each) and the rotation alone
+    fitted to them (:func:`_fit_rotation`): (u_i, u_j, R, inliers, r, J), or the missing PairMotion saying
+    why where too few tracks fit one rotation."""
+    u_i, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(gray(image_i), gray(image_j)))
+    if len(u_i) < MIN_INLIERS:
+        return missing_motion(f"{len(u_i)} tracked corners (a textureless view?)")
+    R, inliers, r, J = _fit_rotation(_bearings(u_i, K), u_j, K)
+    if inliers.sum() < MIN_INLIERS:
+        return missing_motion(f"{int(inliers.sum())} of {len(u_i)} tracks fit one rotation", int(inliers.sum()))
+    return u_i, u_j, R, inliers, r, J
+
+
 def window_bias(
     image_w: np.ndarray, image_j: np.ndarray, K: np.ndarray, *, steps: int, distortion: np.ndarray | None = None
 ) -> np.ndarray | None:
     """The turn (3,) (rad, frame j's axes) a rotation fitted alone carries a step, measured over the window
     from frame w to frame j, ``steps`` (>= 2) steps later: ``Log(R_E^T R_alone) / steps`` on the window's
     tracks (module notes); None where the window's parallax or its essential matrix does not resolve it."""
-    if steps < 2:
+    fit = _tracked_rotation(image_w, image_j, K, distortion) if steps >= 2 else None
+    if not isinstance(fit, tuple):
         return None
-    u_w, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(gray(image_w), gray(image_j)))
-    if len(u_w) < MIN_INLIERS:
-        return None
-    R_alone, inliers, r, _ = _fit_rotation(_bearings(u_w, K), u_j, K)
-    if inliers.sum() < MIN_INLIERS or np.median(np.linalg.norm(r, axis=1)) <= MIN_WINDOW_PARALLAX:
+    u_w, u_j, R_alone, _, r, _ = fit
+    if np.median(np.linalg.norm(r, axis=1)) <= MIN_WINDOW_PARALLAX:
         return None
     essential = _essential_rotation(u_w, u_j, K)
     return None if essential is None else _so3.log(essential[0].T @ R_alone) / steps
@@ -211,13 +222,10 @@ def monocular_motion(
     PairMotion
         ``model`` "rotation", "windowed" (the rotation alone, ``bias`` taken out) or "essential".
     """
-    u_i, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(gray(image_i), gray(image_j)))
-    if len(u_i) < MIN_INLIERS:
-        return missing_motion(f"{len(u_i)} tracked corners (a textureless view?)")
-    b_i = _bearings(u_i, K)
-    R, inliers, r, J = _fit_rotation(b_i, u_j, K)
-    if inliers.sum() < MIN_INLIERS:
-        return missing_motion(f"{int(inliers.sum())} of {len(u_i)} tracks fit one rotation", int(inliers.sum()))
+    fit = _tracked_rotation(image_i, image_j, K, distortion)
+    if not isinstance(fit, tuple):
+        return fit
+    u_i, u_j, R, inliers, r, J = fit
     model, parallax = "rotation", float(np.median(np.linalg.norm(r, axis=1)))
     r, J = r.reshape(-1), J.reshape(-1, 3)
     if parallax > MIN_PARALLAX:

@@ -190,7 +190,8 @@ class FrameOdometry:
     def step(self, image: np.ndarray, depth: np.ndarray | None, dt: float) -> PairMotion | None:
         """The motion from the frame before to ``image`` (with its ``depth`` or None), ``dt`` seconds later;
         None for the first frame. Both are copied: a caller may reuse its buffers."""
-        image = np.array(gray(image))
+        grey = gray(image)
+        image = grey.copy() if grey is image else grey  # (gray converts a colour image into a new array)
         self._images.append(image)
         depth_i, self._depth = self._depth, None if depth is None else np.array(depth)
         if len(self._images) == 1:
