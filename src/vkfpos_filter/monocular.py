@@ -186,7 +186,7 @@ def window_bias(
     from frame w to frame j, ``steps`` (>= 2) steps later: ``Log(R_E^T R_alone) / steps`` on the window's
     tracks (module notes); None where the window's parallax or its essential matrix does not resolve it."""
     fit = _tracked_rotation(image_w, image_j, K, distortion) if steps >= 2 else None
-    if not isinstance(fit, tuple):
+    if fit is None or isinstance(fit, PairMotion):  # a missing motion: too few tracks
         return None
     u_w, u_j, R_alone, _, r, _ = fit
     if np.median(np.linalg.norm(r, axis=1)) <= MIN_WINDOW_PARALLAX:
@@ -223,7 +223,7 @@ def monocular_motion(
         ``model`` "rotation", "windowed" (the rotation alone, ``bias`` taken out) or "essential".
     """
     fit = _tracked_rotation(image_i, image_j, K, distortion)
-    if not isinstance(fit, tuple):
+    if isinstance(fit, PairMotion):  # missing, with its reason
         return fit
     u_i, u_j, R, inliers, r, J = fit
     model, parallax = "rotation", float(np.median(np.linalg.norm(r, axis=1)))
