@@ -16,7 +16,9 @@ from vkfpos_filter.monocular import (
     BIAS_EVERY,
     BIAS_MEASUREMENTS,
     BIAS_WINDOW,
+    MIN_INLIERS,
     MONOCULAR_SPEED,
+    essential_rotation,
     monocular_motion,
     window_bias,
 )
@@ -61,6 +63,20 @@ def test_the_essential_matrix_answers_where_the_parallax_resolves_the_translatio
     alone = monocular_motion(a, b, K, dt=1 / 30)
     assert alone.model == "rotation" and _rotation_error(alone, U)[0] > 5 * error  # the turn the step reads as
     assert error < 0.3 and nees < 20
+
+
+def test_the_essential_rotation_of_exact_correspondences_is_the_motions():
+    rng = np.random.default_rng(5)
+    K = Scene.opencv_intrinsics(128, 96)
+    U = se3.exp(np.array([0.08, -0.02, 0.03, 0.01, -0.03, 0.02]))
+    X = np.column_stack((rng.uniform(-1.5, 1.5, (80, 2)), rng.uniform(2.0, 5.0, 80)))  # frame i
+    Y = (X - U[:3, 3]) @ U[:3, :3]  # frame j: R^T (X - t)
+    u_i, u_j = ((P @ K.T)[:, :2] / P[:, 2:] for P in (X, Y))
+    R, inliers, residuals, J = essential_rotation(u_i, u_j, K)
+    assert np.degrees(np.linalg.norm(so3.log(U[:3, :3].T @ R))) < 1e-4
+    assert inliers.mean() > 0.8 and J.shape == (inliers.sum(), 5)  # (recoverPose drops points it puts far)
+    assert np.abs(residuals).max() < 1e-6
+    assert essential_rotation(u_i[: MIN_INLIERS - 1], u_j[: MIN_INLIERS - 1], K) is None  # too few to trust
 
 
 def test_a_textureless_view_gives_no_motion():

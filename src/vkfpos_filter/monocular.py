@@ -64,7 +64,8 @@ from .rgbd_alignment import projection_jacobian
 from .tracking import TRACKS_COVARIANCE_INFLATION, PairMotion, gray, missing_motion, track_corners
 
 __all__ = [
-    "monocular_motion", "window_bias", "rotation_from_bearings", "MONOCULAR_SPEED", "MIN_PARALLAX", "PARALLAX_BIAS",
+    "monocular_motion", "window_bias", "rotation_from_bearings", "essential_rotation", "MONOCULAR_SPEED",
+    "MIN_PARALLAX", "PARALLAX_BIAS",
     "BIAS_WINDOW", "MIN_WINDOW_PARALLAX", "WINDOWED_BIAS", "BIAS_EVERY", "BIAS_MEASUREMENTS",
 ]  # fmt: skip
 
@@ -143,9 +144,12 @@ def _sampson(R_c, d, n_i, n_j, f):
     return e * scale, np.column_stack((J_theta, J_d)) * scale[:, None], across
 
 
-def _essential_rotation(u_i, u_j, K):
-    """The essential matrix's rotation R, refined with its direction by Gauss-Newton on the inliers' Sampson
-    residuals; its inliers, those residuals (pixels) and their Jacobians (n, 5); None where RANSAC finds no
+def essential_rotation(
+    u_i: np.ndarray, u_j: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The rotation (3, 3) of ``T_i^-1 T_j`` that the essential matrix of matched undistorted pixels u_i, u_j
+    (n, 2; float64) gives, refined with its direction by Gauss-Newton on the inliers' Sampson residuals; its
+    inliers (bool, n), those residuals (m,; pixels) and their Jacobians (m, 5); None where RANSAC finds no
     matrix with MIN_INLIERS inliers."""
     E, mask = cv2.findEssentialMat(u_i, u_j, K, cv2.RANSAC, 0.999, INLIER_THRESHOLD)
     if E is None or E.shape != (3, 3):
@@ -191,7 +195,7 @@ def window_bias(
     u_w, u_j, R_alone, _, r, _ = fit
     if np.median(np.linalg.norm(r, axis=1)) <= MIN_WINDOW_PARALLAX:
         return None
-    essential = _essential_rotation(u_w, u_j, K)
+    essential = essential_rotation(u_w, u_j, K)
     return None if essential is None else _so3.log(essential[0].T @ R_alone) / steps
 
 
@@ -229,7 +233,7 @@ def monocular_motion(
     model, parallax = "rotation", float(np.median(np.linalg.norm(r, axis=1)))
     r, J = r.reshape(-1), J.reshape(-1, 3)
     if parallax > MIN_PARALLAX:
-        essential = _essential_rotation(u_i, u_j, K)
+        essential = essential_rotation(u_i, u_j, K)
         if essential is not None:
             model, (R, inliers, r, J) = "essential", essential
     bias_scale = PARALLAX_BIAS * parallax / K[0, 0]  # b
