@@ -8,9 +8,15 @@ covariance factor, chosen on seeds 100-109) ever saw them.
 
     python benchmarks/odometry.py [--seeds 8001 ... 8010] [--frames 300] [--depth-noise 1.5e-3] [--monocular]
         [--depth-offset 0.025] [--path ../shared/data/trajectories/freiburg1_xyz-groundtruth.txt]
+        [--true-motion 0.5 0.02]
 
 ``--path`` renders a real camera path in the demo room instead (`path_in_scene`: its first pose at the
 room's centre, its motion its own), in consecutive windows of ``--frames`` frames at 30 Hz.
+
+``--true-motion MM DEG`` puts in the geometric RPR's place the true motion with white noise of that many
+millimetres and degrees an axis, and those variances: what an RPR that good and that honest gains this
+APR, the ceiling of what any RPR can bring it (with ``--monocular``, the rotation alone: the translation
+stays left to the motion prior, and MM is not used).
 """
 
 import argparse
@@ -25,6 +31,7 @@ from vkfpos_filter.datasets.synthetic import Scene, path_in_scene, render_sequen
 from vkfpos_filter.demo import DEMO_MODELS, demo_sequence, rendered_sequence
 from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.metrics import rotation_errors, translation_errors
+from vkfpos_filter.monocular import MONOCULAR_SPEED
 from vkfpos_filter.odometry import FrameOdometry, geometric_rpr
 from vkfpos_filter.onnx_models import load_models
 from vkfpos_filter.pipeline import predict
@@ -44,6 +51,18 @@ def motion_errors(sequence, pose, log_var, valid, axes=slice(None)):
     ratio = (rms_t / (1e3 * np.sqrt(np.mean(np.sum(step[:, :3] ** 2, axis=1)))),
              rms_r / np.degrees(np.sqrt(np.mean(np.sum(step[:, 3:] ** 2, axis=1)))))  # fmt: skip
     return rms_t, rms_r, nees, ratio
+
+
+def true_motion(sequence, sigma, rng, rotation_only=False):
+    """The true motions (N - 1, 6) with white noise of ``sigma`` (metres, radians an axis; both > 0), their
+    log-variances and validity; with ``rotation_only`` the translation is the monocular RPR's (zero, left to
+    the motion prior), so only the rotation is the truth's."""
+    true = se3.to_pose_vector(se3.inverse(sequence.poses[:-1]) @ sequence.poses[1:])
+    sd = np.repeat(sigma, 3)
+    pose, log_var = true + rng.standard_normal(true.shape) * sd, np.tile(2 * np.log(sd), (len(true), 1))
+    if rotation_only:  # the monocular RPR's translation: zero, at the prior's speed
+        pose[:, :3], log_var[:, :3] = 0.0, 2 * np.log(MONOCULAR_SPEED * np.diff(sequence.timestamps))[:, None]
+    return pose, log_var, np.ones(len(true), bool)
 
 
 def medians(trajectory, gt):
@@ -93,6 +112,9 @@ def main():
         "--depth-offset", type=float, default=0.0, help="the depth camera this far (m) along x, unregistered"
     )
     parser.add_argument("--path", help="a real camera path (TUM, EuRoC, ...) rendered in the room, in windows")
+    parser.add_argument(
+        "--true-motion", type=float, nargs=2, metavar=("MM", "DEG"), help="the true motion, this noise an axis"
+    )
     args = parser.parse_args()
     models = load_models(DEMO_MODELS, spinning=True)
     print(f"| {'window' if args.path else 'seed'} | geometric RPR RMS (mm / deg; of the motion t, r) | its NEES | "
@@ -105,11 +127,16 @@ def main():
     else:
         sequences = ((seed, demo_sequence(args.frames, seed, depth_noise=args.depth_noise,
                                           depth_offset=args.depth_offset)) for seed in args.seeds)  # fmt: skip
+    rng = np.random.default_rng(2026)  # the --true-motion noise
     for seed, sequence in sequences:
         if args.monocular:
             sequence = dataclasses.replace(sequence, _depth_reader=None)
         learned = predict(sequence, models, progress=False)
-        pose, log_var, valid = geometric_rpr(sequence, progress=False)
+        if args.true_motion:
+            sigma = (args.true_motion[0] * 1e-3, np.radians(args.true_motion[1]))
+            pose, log_var, valid = true_motion(sequence, sigma, rng, args.monocular)
+        else:
+            pose, log_var, valid = geometric_rpr(sequence, progress=False)
         geometric = dataclasses.replace(learned, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid)
         gt = sequence.poses
         apr = medians(single_shot(learned), gt)
@@ -138,8 +165,9 @@ def main():
     rotation_ahead = int(np.sum(ekf[:, 1] < 1))
     print(f"EKF's rotation ahead of the APR's on {rotation_ahead} of {len(rows)}")
     mono = args.monocular
-    print(f"speed: {speed(128, 96, monocular=mono):.0f} pairs/s at 128x96, "
-          f"{speed(640, 480, monocular=mono):.0f} pairs/s at 640x480")  # fmt: skip
+    if not args.true_motion:
+        print(f"speed: {speed(128, 96, monocular=mono):.0f} pairs/s at 128x96, "
+              f"{speed(640, 480, monocular=mono):.0f} pairs/s at 640x480")  # fmt: skip
 
 
 if __name__ == "__main__":
