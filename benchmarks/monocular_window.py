@@ -12,7 +12,8 @@ sizes added. Each set of correspondences goes through the RPR's essential matrix
 the table gives, median over the windows, the angle (deg) between the rotation found and the true one,
 and the tracks' pixel error against the exact projections. The rotation alone (the bearings' best
 rotation) on the tracks is the last column: the turn the window's translation reads as, which the
-essential matrix is there to measure. Seeds 8401 on were used for nothing else.
+essential matrix is there to measure. Windows with fewer than MIN_INLIERS tracks are left out. Seeds 8401
+on were used for nothing else.
 """
 
 import argparse
@@ -22,7 +23,7 @@ import numpy as np
 
 from vkfpos_filter import se3, so3
 from vkfpos_filter.demo import demo_sequence
-from vkfpos_filter.monocular import essential_rotation, rotation_from_bearings
+from vkfpos_filter.monocular import MIN_INLIERS, essential_rotation, rotation_from_bearings
 from vkfpos_filter.tracking import gray, track_corners
 
 NOISE = (0.0, 0.05, 0.1, 0.2, 0.3)  # pixels
@@ -62,6 +63,8 @@ def main():
             j = w + args.steps
             U = se3.inverse(poses[w]) @ poses[j]
             u_i, u_j = track_corners(gray(sequence.read_image(w)), gray(sequence.read_image(j)))
+            if len(u_i) < MIN_INLIERS:  # the window's view changed too much: nothing to fit
+                continue
             exact, ok = exact_projections(u_i, sequence.read_depth(w), U, K)
             pixel_error.append(np.median(np.linalg.norm(u_j[ok] - exact[ok], axis=1)))
             for key, (a, b) in [("tracks", (u_i, u_j))] + [
