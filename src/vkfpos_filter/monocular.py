@@ -9,11 +9,11 @@ the parallax resolves it; its length never. :func:`monocular_motion` fits two mo
   the bearings' SVD (Kabsch), the inliers kept by their pixel residual, then Gauss-Newton on the residuals
   ``r_k = pi(R^T n_i,k) - u_j,k`` with ``J_k = P_k [Y_k]x`` (``Y_k = R^T n_i,k``; the right perturbation
   ``U Exp((0, theta))``, as in :mod:`vkfpos_filter.rgbd_alignment`);
-- **essential matrix** (five points in RANSAC, ``cv2.findEssentialMat`` and ``cv2.recoverPose``): the
-  rotation and the direction of translation ``d`` (frame j), with the Sampson residuals ``e_k / |grad e_k|``
-  of ``e_k = n_j,k^T [d]x R^T n_i,k`` and their Jacobians on ``theta``, ``n_j^T [d]x [R^T n_i]x``, and on
-  the direction across ``d``, ``(R^T n_i x n_j)^T``; the rotation's covariance is the theta block of the
-  inverse information, the direction marginalized.
+- **essential matrix** (:func:`essential_rotation`: five points in RANSAC, ``cv2.findEssentialMat`` and
+  ``cv2.recoverPose``): the rotation and the direction of translation ``d`` (frame j), with the Sampson
+  residuals ``e_k / |grad e_k|`` of ``e_k = n_j,k^T [d]x R^T n_i,k`` and their Jacobians on ``theta``,
+  ``n_j^T [d]x [R^T n_i]x``, and on the direction across ``d``, ``(R^T n_i x n_j)^T``; the rotation's
+  covariance is the theta block of the inverse information, the direction marginalized.
 
 The criterion, per pair: the rotation alone explains the tracks when the median pixel residual it leaves
 (the parallax the translation causes) is under :data:`MIN_PARALLAX`; then it is the answer, since a
@@ -149,7 +149,7 @@ def essential_rotation(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """The rotation (3, 3) of ``T_i^-1 T_j`` that the essential matrix of matched undistorted pixels u_i, u_j
     (n, 2; float64) gives, refined with its direction by Gauss-Newton on the inliers' Sampson residuals; its
-    inliers (bool, n), those residuals (m,; pixels) and their Jacobians (m, 5); None where RANSAC finds no
+    inliers (bool, n), those residuals (m,) in pixels and their Jacobians (m, 5); None where RANSAC finds no
     matrix with MIN_INLIERS inliers."""
     E, mask = cv2.findEssentialMat(u_i, u_j, K, cv2.RANSAC, 0.999, INLIER_THRESHOLD)
     if E is None or E.shape != (3, 3):
