@@ -41,14 +41,15 @@ from pathlib import Path
 import numpy as np
 from filter import best, filterpy_step_time  # benchmarks/filter.py
 
-from vkfpos_filter import EKF, se3
-from vkfpos_filter.adaptive import FIRST_TAKE_UP
-from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
-from vkfpos_filter.gaussian import tangent_covariance, variances_from_log_var
-from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
-from vkfpos_filter.noise import scale_blocks
-from vkfpos_filter.simulation import simulate_predictions
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter import EKF
+from vkfpos_filter.data.trajectory_io import read_trajectory
+from vkfpos_filter.datasets.simulation import simulate_predictions
+from vkfpos_filter.evaluation.metrics import nees, rotation_errors, translation_errors
+from vkfpos_filter.fusion.adaptive import FIRST_TAKE_UP
+from vkfpos_filter.fusion.sequences import filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.lie import se3
+from vkfpos_filter.lie.gaussian import tangent_covariance, variances_from_log_var
+from vkfpos_filter.noise.scales import scale_blocks
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
 SEEDS = (101, 102, 103)
@@ -252,7 +253,7 @@ def long_recording(data):
     import sys
     import tempfile
 
-    from vkfpos_filter.predictions import save_predictions
+    from vkfpos_filter.data.predictions import save_predictions
 
     truth = read_trajectory(data / "V102_groundtruth.csv")
     back = np.arange(len(truth.timestamps) - 2, -1, -1)
@@ -281,9 +282,9 @@ def long_recording(data):
 
 
 def demo(quick):
-    from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
-    from vkfpos_filter.onnx_models import load_models
-    from vkfpos_filter.pipeline import predict
+    from vkfpos_filter.localization.pipeline import predict
+    from vkfpos_filter.networks.onnx_models import load_models
+    from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
     print("\n## Demo scene, shipped models, fresh trajectories\n")
     models = load_models(DEMO_MODELS)

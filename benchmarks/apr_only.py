@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
-from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
-from vkfpos_filter.simulation import simulate_predictions
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.data.trajectory_io import read_trajectory
+from vkfpos_filter.datasets.simulation import simulate_predictions
+from vkfpos_filter.evaluation.metrics import nees, rotation_errors, translation_errors
+from vkfpos_filter.fusion.sequences import filter_sequence, single_shot, smooth_sequence
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
 SEEDS = (201, 202, 203)

@@ -16,12 +16,12 @@ EKF's mean (``python -m vkfpos_models.rescale``); its fresh trajectories (7001-7
 import argparse
 import tempfile
 
-from vkfpos_filter.calibration import search_rpr_scale
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import Augmentation, Scene, write_dataset
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.pipeline import predict
+from vkfpos_filter.localization.pipeline import predict
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.workflows.calibration import search_rpr_scale
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 TUNING_SEEDS = tuple(range(100, 110))
 #: Factors on the RPR's translation and rotation variances.

@@ -27,12 +27,12 @@ import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from vkfpos_filter.fusion import dead_reckoning, single_shot
-from vkfpos_filter.fusion import filter_sequence as _filter_sequence
-from vkfpos_filter.fusion import smooth_sequence as _smooth_sequence
-from vkfpos_filter.metrics import rotation_errors, translation_errors
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.data.trajectory_io import read_trajectory
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.evaluation.metrics import rotation_errors, translation_errors
+from vkfpos_filter.fusion.sequences import dead_reckoning, single_shot
+from vkfpos_filter.fusion.sequences import filter_sequence as _filter_sequence
+from vkfpos_filter.fusion.sequences import smooth_sequence as _smooth_sequence
 
 
 def filter_sequence(p, **changes):

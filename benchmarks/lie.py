@@ -10,7 +10,7 @@ import timeit
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from vkfpos_filter import se3
+from vkfpos_filter.lie import se3
 
 
 def best_time(f, repeat):

@@ -5,10 +5,10 @@ Run: python benchmarks/monocular_window.py [--seeds 8401 8402 8403] [--steps 10]
 
 For windows of ``--steps`` steps (frame w to frame w + steps, one every ``--every`` frames) of fresh
 demo-room trajectories (`demo_sequence`), the corners of frame w are tracked into frame w + steps
-(`vkfpos_filter.tracking.track_corners`, as `vkfpos_filter.monocular.window_bias` tracks them) and, apart,
+(`vkfpos_filter.vision.tracking.track_corners`, as `vkfpos_filter.vision.monocular.window_bias` tracks them) and, apart,
 projected there exactly through frame w's depth and the true motion, with white pixel noise of a few
 sizes added. Each set of correspondences goes through the RPR's essential matrix (five-point RANSAC,
-`cv2.recoverPose`, Gauss-Newton on the Sampson residuals: `vkfpos_filter.monocular.essential_rotation`);
+`cv2.recoverPose`, Gauss-Newton on the Sampson residuals: `vkfpos_filter.vision.monocular.essential_rotation`);
 the table gives, median over the windows, the angle (deg) between the rotation found and the true one,
 and the tracks' pixel error against the exact projections. The rotation alone (the bearings' best
 rotation) on the tracks is the last column: the turn the window's translation reads as, which the
@@ -27,11 +27,11 @@ import dataclasses
 import cv2
 import numpy as np
 
-from vkfpos_filter import se3, so3
-from vkfpos_filter.demo import demo_sequence
-from vkfpos_filter.monocular import MIN_INLIERS, essential_rotation, rotation_from_bearings
-from vkfpos_filter.odometry import geometric_rpr
-from vkfpos_filter.tracking import gray, track_corners
+from vkfpos_filter.lie import se3, so3
+from vkfpos_filter.vision.monocular import MIN_INLIERS, essential_rotation, rotation_from_bearings
+from vkfpos_filter.vision.odometry import geometric_rpr
+from vkfpos_filter.vision.tracking import gray, track_corners
+from vkfpos_filter.workflows.demo import demo_sequence
 
 NOISE = (0.0, 0.05, 0.1, 0.2, 0.3)  # pixels
 

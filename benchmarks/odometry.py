@@ -1,7 +1,7 @@
-"""The geometric RPR (vkfpos_filter.odometry) on fresh demo-room trajectories: its accuracy, consistency and
+"""The geometric RPR (vkfpos_filter.vision.odometry) on fresh demo-room trajectories: its accuracy, consistency and
 speed, and what it gains the EKF and the smoother over the APR alone, against the learned RPR.
 
-Each trajectory is rendered at the demo models' 128x96 with its exact depth (`vkfpos_filter.demo.demo_sequence`);
+Each trajectory is rendered at the demo models' 128x96 with its exact depth (`vkfpos_filter.workflows.demo.demo_sequence`);
 the shipped APR runs on it, and the filter (the default: adaptive noise) runs once with the learned RPR
 and once with the geometric one. Seeds 8001-8010 are fresh: no choice of the odometry (its settings, its
 covariance factor, chosen on seeds 100-109) ever saw them.
@@ -25,17 +25,17 @@ import time
 
 import numpy as np
 
-from vkfpos_filter import se3
-from vkfpos_filter.camera import Calibration
+from vkfpos_filter.data.trajectory_io import read_trajectory
 from vkfpos_filter.datasets.synthetic import Scene, path_in_scene, render_sequence, scene_trajectory
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence, rendered_sequence
-from vkfpos_filter.fusion import filter_sequence, single_shot, smooth_sequence
-from vkfpos_filter.metrics import rotation_errors, translation_errors
-from vkfpos_filter.monocular import MONOCULAR_SPEED
-from vkfpos_filter.odometry import FrameOdometry, geometric_rpr
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.pipeline import predict
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.evaluation.metrics import rotation_errors, translation_errors
+from vkfpos_filter.fusion.sequences import filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.lie import se3
+from vkfpos_filter.localization.pipeline import predict
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.vision.camera import Calibration
+from vkfpos_filter.vision.monocular import MONOCULAR_SPEED
+from vkfpos_filter.vision.odometry import FrameOdometry, geometric_rpr
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence, rendered_sequence
 
 
 def motion_errors(sequence, pose, log_var, valid, axes=slice(None)):

@@ -28,12 +28,12 @@ import cv2
 import numpy as np
 
 from vkfpos_filter import Localizer, load_models
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 
 def overheads(models, images, times, lag):
     """Step times and, inside the same steps, the time in the networks (onnxruntime) and preprocessing."""
-    from vkfpos_filter import localizer as module
+    from vkfpos_filter.localization import localizer as module
 
     inside = [0.0]
 
@@ -96,8 +96,8 @@ class SimulatedNetworks(Localizer):
 def paced_refits(models, data, frames, rate=30.0):
     """Step times (ms) at 30 frames/s of the adaptive Localizer on simulated EuRoC V1_02 networks (where EM
     has work, unlike with the demo networks), refitting in the step and on a thread."""
-    from vkfpos_filter.simulation import simulate_predictions
-    from vkfpos_filter.trajectory_io import read_trajectory
+    from vkfpos_filter.data.trajectory_io import read_trajectory
+    from vkfpos_filter.datasets.simulation import simulate_predictions
 
     truth = read_trajectory(data / "V102_groundtruth.csv")
     keep = slice(0, 7 * frames, 7)  # 1/7 of the 200 Hz ground truth, as benchmarks/adaptive.py
@@ -120,7 +120,7 @@ def paced_refits(models, data, frames, rate=30.0):
 def adaptive_latency(models, frames):
     """Step times (ms) of the default adaptive Localizer (learning on a thread), called back to back over
     ``frames`` frames of a fresh demo sequence: median, p99, max, and the steps at the take-up frames."""
-    from vkfpos_filter.adaptive import refit_frames, take_up_frame
+    from vkfpos_filter.fusion.adaptive import refit_frames, take_up_frame
 
     sequence = demo_sequence(frames, seed=32, size=(128, 96))
     images = [sequence.read_image(i) for i in range(frames)]
@@ -139,9 +139,9 @@ def adaptive_latency(models, frames):
 def long_run(models, data, frames, rate):
     """Step times (ms) of the default adaptive Localizer on a long simulated recording (EuRoC V1_02 at 200 Hz,
     there and back) fed at ``rate`` frames/s: median, p99, and the steps at the take-up frames."""
-    from vkfpos_filter.adaptive import refit_frames, take_up_frame
-    from vkfpos_filter.simulation import simulate_predictions
-    from vkfpos_filter.trajectory_io import read_trajectory
+    from vkfpos_filter.data.trajectory_io import read_trajectory
+    from vkfpos_filter.datasets.simulation import simulate_predictions
+    from vkfpos_filter.fusion.adaptive import refit_frames, take_up_frame
 
     truth = read_trajectory(data / "V102_groundtruth.csv")
     there_and_back = np.concatenate([np.arange(len(truth.timestamps)), np.arange(len(truth.timestamps) - 2, -1, -1)])
@@ -165,7 +165,7 @@ def frames_per_second(command, frames):
 
 
 def main():
-    from vkfpos_filter.adaptive import take_up_frame
+    from vkfpos_filter.fusion.adaptive import take_up_frame
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)

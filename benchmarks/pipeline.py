@@ -24,10 +24,10 @@ import numpy as np
 
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.pipeline import localize
-from vkfpos_filter.preprocessing import preprocess
-from vkfpos_filter.quantization import quantize_models
+from vkfpos_filter.localization.pipeline import localize
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.networks.preprocessing import preprocess
+from vkfpos_filter.workflows.quantization import quantize_models
 
 
 def export(folder, full):

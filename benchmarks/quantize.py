@@ -5,7 +5,7 @@ Run: python benchmarks/quantize.py [--frames N]   (needs torch, for the export)
 Encoders exported by the project's own code (random weights: speed and agreement, not accuracy) at the
 input sizes they are used at: ResNet34 at 256x341 (the paper's), a plain stack of eight 3x3 convolutions
 (64-512 channels) at 128x171, and the shipped demo encoder at 96x128; each quantized with
-`vkfpos_filter.quantization.quantize_models` (u8 activations, s8 per-channel weights; the convolutional
+`vkfpos_filter.workflows.quantization.quantize_models` (u8 activations, s8 per-channel weights; the convolutional
 trunk as QOperator with asymmetric weights, the default, and as QDQ with symmetric ones, and every
 operator) calibrated on N frames of the synthetic room (spread over a 300-frame trajectory for the demo
 models) preprocessed as the model declares, then timed one frame a call, fp32 and int8 in the same run.
@@ -28,15 +28,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
 from vkfpos_models.export import export_models  # noqa: E402
 from vkfpos_models.networks import VKFPosNet  # noqa: E402
 
-from vkfpos_filter import filter_sequence, se3  # noqa: E402
+from vkfpos_filter import filter_sequence
 from vkfpos_filter.datasets import open_dataset  # noqa: E402
 from vkfpos_filter.datasets.synthetic import Scene, write_dataset  # noqa: E402
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence  # noqa: E402
-from vkfpos_filter.metrics import translation_errors  # noqa: E402
-from vkfpos_filter.onnx_models import load_model, load_models  # noqa: E402
-from vkfpos_filter.pipeline import predict  # noqa: E402
-from vkfpos_filter.preprocessing import preprocess  # noqa: E402
-from vkfpos_filter.quantization import quantize_models  # noqa: E402
+from vkfpos_filter.evaluation.metrics import translation_errors  # noqa: E402
+from vkfpos_filter.lie import se3  # noqa: E402
+from vkfpos_filter.localization.pipeline import predict  # noqa: E402
+from vkfpos_filter.networks.onnx_models import load_model, load_models  # noqa: E402
+from vkfpos_filter.networks.preprocessing import preprocess  # noqa: E402
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence  # noqa: E402
+from vkfpos_filter.workflows.quantization import quantize_models  # noqa: E402
 
 
 class ConvStack(nn.Module):

@@ -19,10 +19,11 @@ import argparse
 import cv2
 import numpy as np
 
-from vkfpos_filter import load_models, predict, se3
+from vkfpos_filter import load_models, predict
 from vkfpos_filter.datasets import Sequence
 from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
-from vkfpos_filter.demo import DEMO_MODELS
+from vkfpos_filter.lie import se3
+from vkfpos_filter.workflows.demo import DEMO_MODELS
 
 SIZES = ((128, 96), (256, 192), (512, 384))
 FIRST_SEED = 530

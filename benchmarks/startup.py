@@ -3,7 +3,7 @@
 Run: python benchmarks/startup.py [--frames 300]
 
 In one run: a cold `vkfpos demo` (an empty numba cache of its own), as it runs (the numpy references,
-vkfpos_filter._backends) and with the kernels compiled at once (VKFPOS_KERNELS=compiled, a cache of its
+vkfpos_filter.fusion.backends) and with the kernels compiled at once (VKFPOS_KERNELS=compiled, a cache of its
 own), and a warm one on the cache that left; a warm `vkfpos run` over the demo frames written as PNG
 files, against `predict` on the same frames in this process (after a warm-up: the networks, decoding and
 preprocessing only), and the same `run` loading the cached kernels at once (VKFPOS_KERNELS=compiled)
@@ -23,7 +23,7 @@ import cv2
 
 from vkfpos_filter import load_models, predict
 from vkfpos_filter.datasets import open_dataset
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 VKFPOS = [sys.executable, "-m", "vkfpos_filter"]
 

@@ -2,7 +2,7 @@
 
 A stand-in "network" (replace it with yours) is exported to ONNX as an APR and an
 RPR full model, its metadata is built with ModelSpec.build and written with
-vkfpos_filter.onnx_models.write_metadata
+vkfpos_filter.networks.onnx_models.write_metadata
 (the same as `vkfpos annotate`), and the pipeline runs it. Needs torch.
 Run: python examples/export_own_network.py [OUT_DIR]
 """
@@ -13,9 +13,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from vkfpos_filter.demo import demo_sequence
-from vkfpos_filter.onnx_models import ModelSpec, load_models, write_metadata
-from vkfpos_filter.pipeline import localize
+from vkfpos_filter.localization.pipeline import localize
+from vkfpos_filter.networks.onnx_models import ModelSpec, load_models, write_metadata
+from vkfpos_filter.workflows.demo import demo_sequence
 
 
 class MyAPR(nn.Module):

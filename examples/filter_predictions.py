@@ -8,12 +8,12 @@ smooths and evaluates them. Run: python examples/filter_predictions.py [OUT_DIR]
 import sys
 from pathlib import Path
 
-from vkfpos_filter.evaluation import paper_table
-from vkfpos_filter.methods import comparison, run_methods
-from vkfpos_filter.predictions import load_predictions, save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.trajectory import Trajectory
-from vkfpos_filter.trajectory_io import write_trajectory
+from vkfpos_filter.data.predictions import load_predictions, save_predictions
+from vkfpos_filter.data.trajectory import Trajectory
+from vkfpos_filter.data.trajectory_io import write_trajectory
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.evaluation.methods import comparison, run_methods
+from vkfpos_filter.evaluation.reports import paper_table
 
 
 def main(out_dir="vkfpos-example"):

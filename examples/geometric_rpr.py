@@ -1,8 +1,8 @@
 """Your APR with relative poses from geometry: RGB-D frames to a filtered trajectory.
 
 Renders a short RGB-D sequence of the demo room (images, exact depth, intrinsics), runs the shipped APR
-on it, takes the relative poses from two-view geometry (vkfpos_filter.odometry; without depth the
-monocular one, vkfpos_filter.monocular) instead of a network, and filters: the same as
+on it, takes the relative poses from two-view geometry (vkfpos_filter.vision.odometry; without depth the
+monocular one, vkfpos_filter.vision.monocular) instead of a network, and filters: the same as
 ``vkfpos run DATA --models DIR --rpr geometric``. A live loop would call
 ``Localizer(models, rpr="geometric", intrinsics=K).step(rgb, t, depth)`` frame by frame.
 Run: python examples/geometric_rpr.py [OUT_DIR]
@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from vkfpos_filter import filter_sequence, load_models, predict, single_shot
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
-from vkfpos_filter.metrics import translation_errors
-from vkfpos_filter.monocular import monocular_motion
-from vkfpos_filter.odometry import geometric_rpr, rgbd_motion
-from vkfpos_filter.predictions import save_predictions
+from vkfpos_filter.data.predictions import save_predictions
+from vkfpos_filter.evaluation.metrics import translation_errors
+from vkfpos_filter.vision.monocular import monocular_motion
+from vkfpos_filter.vision.odometry import geometric_rpr, rgbd_motion
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 
 def main(out_dir="vkfpos-example"):

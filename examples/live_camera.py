@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from vkfpos_filter import Localizer, load_models
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 
 def demo_video(path, frames=150):

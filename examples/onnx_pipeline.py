@@ -10,10 +10,10 @@ from pathlib import Path
 
 import cv2
 
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.pipeline import localize
-from vkfpos_filter.trajectory_io import write_trajectory
+from vkfpos_filter.data.trajectory_io import write_trajectory
+from vkfpos_filter.localization.pipeline import localize
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 
 def main(out_dir="vkfpos-example-onnx"):

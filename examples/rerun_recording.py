@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 
 from vkfpos_filter import Localizer, load_models
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
-from vkfpos_filter.methods import run_methods
-from vkfpos_filter.pipeline import predict
-from vkfpos_filter.recording import Recorder, record_sequence
-from vkfpos_filter.trajectory import Trajectory
+from vkfpos_filter.data.trajectory import Trajectory
+from vkfpos_filter.evaluation.methods import run_methods
+from vkfpos_filter.evaluation.recording import Recorder, record_sequence
+from vkfpos_filter.localization.pipeline import predict
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 
 def main(out_dir="vkfpos-example-rerun"):

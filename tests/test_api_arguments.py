@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import vkfpos_filter as v
-from vkfpos_filter.demo import DEMO_MODELS
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.errors import InputError
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.workflows.demo import DEMO_MODELS
 
 WRONG = [None, 42, np.zeros((3, 5))]
 

@@ -10,14 +10,15 @@ import numpy as np
 import pytest
 
 import vkfpos_filter._kernels as kernels
-from vkfpos_filter import InputError, _backends
-from vkfpos_filter.adaptive import learn_noise
+from vkfpos_filter import InputError
 from vkfpos_filter.cli import main
-from vkfpos_filter.fusion import dead_reckoning, filter_sequence, smooth_sequence
-from vkfpos_filter.inputs import vector_inputs
-from vkfpos_filter.predictions import save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.data.predictions import save_predictions
+from vkfpos_filter.data.trajectory_io import read_trajectory
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.fusion import backends
+from vkfpos_filter.fusion.adaptive import learn_noise
+from vkfpos_filter.fusion.inputs import vector_inputs
+from vkfpos_filter.fusion.sequences import dead_reckoning, filter_sequence, smooth_sequence
 
 
 def _batch(n=130):
@@ -46,7 +47,7 @@ def test_the_numpy_references_and_the_kernels_give_the_same_results(monkeypatch,
     results = {}
     for choice in ("numpy", "compiled"):
         monkeypatch.setenv("VKFPOS_KERNELS", choice)
-        assert _backends.choose().name == choice
+        assert backends.choose().name == choice
         options = {"noise": noise, "em_iterations": 4}  # a few EM steps: numpy takes about 0.1 s each here
         results[choice] = (filter_sequence(batch, **options), smooth_sequence(batch, **options),
                            dead_reckoning(batch))  # fmt: skip
@@ -67,7 +68,7 @@ def test_the_numpy_references_and_the_kernels_give_the_same_results(monkeypatch,
 
 def test_the_adaptive_ekf_class_refits_alike_on_either(monkeypatch):
     from vkfpos_filter._kernels.lie import pose_inputs
-    from vkfpos_filter.adaptive import EKF
+    from vkfpos_filter.fusion.adaptive import EKF
 
     apr, valid, rpr = vector_inputs(_batch(90), 1.0, 1.0)
     valid[1, :5] = True  # the class starts at the first frame
@@ -87,45 +88,45 @@ def test_the_adaptive_ekf_class_refits_alike_on_either(monkeypatch):
 
 
 def test_a_process_runs_numpy_first_then_looks_at_the_cache_and_says_once_that_it_compiles(monkeypatch):
-    from vkfpos_filter.options import FilterOptions
+    from vkfpos_filter.fusion.options import FilterOptions
 
     monkeypatch.delenv("VKFPOS_KERNELS", raising=False)
-    monkeypatch.setattr(_backends, "WARM_BUDGET", 300)
-    monkeypatch.setattr(_backends, "NUMPY_BUDGET", 700)
+    monkeypatch.setattr(backends, "WARM_BUDGET", 300)
+    monkeypatch.setattr(backends, "NUMPY_BUDGET", 700)
     looked, said = [], []
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or True)
-    monkeypatch.setattr(_backends, "ANNOUNCE", lambda: said.append(1))
-    monkeypatch.setattr(_backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
+    monkeypatch.setattr(backends, "ANNOUNCE", lambda: said.append(1))
+    monkeypatch.setattr(backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
     apr, valid, rpr = vector_inputs(_batch(100), 1.0, 1.0)  # 200 sequence-steps
-    backend = _backends.choose()
+    backend = backends.choose()
     assert backend.name == "auto"
     passed = backend.vector_forward(apr, valid, rpr, FilterOptions(), True)
-    assert _backends._process["numpy_left"] == 100 and not looked  # numpy, within the first budget
+    assert backends._process["numpy_left"] == 100 and not looked  # numpy, within the first budget
     F = np.concatenate(
         (np.broadcast_to(np.eye(6), (2, 1, 6, 6)), backend.adjoint_inverse(backend.pose_inputs(*rpr)[0])), 1
     )
     backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)  # over it: the kernels are cold
-    assert looked == [1] and _backends._process["numpy_left"] == 300 and not said  # so numpy up to NUMPY_BUDGET
+    assert looked == [1] and backends._process["numpy_left"] == 300 and not said  # so numpy up to NUMPY_BUDGET
     backend.vector_forward(apr, valid, rpr, FilterOptions(), False)
     backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)  # over that: compiles
-    assert _backends._process["numpy_left"] == 0 and said == [1] and looked == [1, 1]
+    assert backends._process["numpy_left"] == 0 and said == [1] and looked == [1, 1]
     backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)
-    assert _backends.choose().name == "compiled" and said == [1]  # once a process
+    assert backends.choose().name == "compiled" and said == [1]  # once a process
 
     looked.clear(), said.clear()
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or False)
-    monkeypatch.setattr(_backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
-    backend = _backends.choose()
+    monkeypatch.setattr(backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
+    backend = backends.choose()
     backend.vector_forward(apr, valid, rpr, FilterOptions(), False)
-    assert _backends._process["numpy_left"] == 100 and not looked
+    assert backends._process["numpy_left"] == 100 and not looked
     backend.vector_forward(apr, valid, rpr, FilterOptions(), False)  # over it, compiled already: the kernels
-    assert looked and _backends._process["numpy_left"] == 0 and not said
-    assert _backends.choose().name == "compiled"
+    assert looked and backends._process["numpy_left"] == 0 and not said
+    assert backends.choose().name == "compiled"
     monkeypatch.setenv("VKFPOS_KERNELS", "numpy")
-    assert _backends.choose().name == "numpy"
+    assert backends.choose().name == "numpy"
     monkeypatch.setenv("VKFPOS_KERNELS", "fast")
     with pytest.raises(InputError, match=r"VKFPOS_KERNELS='fast': expected one of auto, compiled, numpy"):
-        _backends.choose()
+        backends.choose()
 
 
 def test_a_job_known_to_be_long_takes_the_kernels_at_once(monkeypatch):
@@ -133,16 +134,16 @@ def test_a_job_known_to_be_long_takes_the_kernels_at_once(monkeypatch):
     (a 20000-frame adaptive filter spent 1.5 s of it in its first refits' small passes); a short one
     keeps it."""
     looked = []
-    monkeypatch.setattr(_backends, "ANNOUNCE", None)  # (the command line sets it: it looks at the cache too)
+    monkeypatch.setattr(backends, "ANNOUNCE", None)  # (the command line sets it: it looks at the cache too)
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or False)
-    monkeypatch.setattr(_backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
-    assert _backends.choose(300).name == "auto" and _backends._process["numpy_left"] == 1500 and not looked
-    assert _backends.choose(20000).name == "compiled" and _backends._process["numpy_left"] == 0 and looked == [1]
+    monkeypatch.setattr(backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
+    assert backends.choose(300).name == "auto" and backends._process["numpy_left"] == 1500 and not looked
+    assert backends.choose(20000).name == "compiled" and backends._process["numpy_left"] == 0 and looked == [1]
     looked.clear()
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or True)  # no compiled copy: the larger budget
-    monkeypatch.setattr(_backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
-    assert _backends.choose(3000).name == "auto" and _backends._process["numpy_left"] == 4000
-    assert _backends.choose(5000).name == "compiled" and looked == [1]
+    monkeypatch.setattr(backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
+    assert backends.choose(3000).name == "auto" and backends._process["numpy_left"] == 4000
+    assert backends.choose(5000).name == "compiled" and looked == [1]
 
 
 def test_a_short_job_does_not_import_numba(tmp_path):

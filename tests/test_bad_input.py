@@ -12,18 +12,20 @@ import onnx
 import pytest
 from onnx import TensorProto, helper
 
-from vkfpos_filter import FileFormatError, InputError, ModelError, inputs, smoother
+from vkfpos_filter import FileFormatError, InputError, ModelError
 from vkfpos_filter._files import TEMPORARY_TAG
 from vkfpos_filter.cli import main
+from vkfpos_filter.data.predictions import LOG_VAR_RANGE, Predictions, save_predictions
+from vkfpos_filter.data.trajectory import Trajectory
+from vkfpos_filter.data.trajectory_io import read_trajectory, write_trajectory
 from vkfpos_filter.datasets import open_dataset, synthetic
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.datasets.synthetic import Augmentation, write_dataset
-from vkfpos_filter.fusion import filter_sequence, smooth_sequence
-from vkfpos_filter.onnx_models import load_model, load_models
-from vkfpos_filter.pipeline import predict
-from vkfpos_filter.predictions import LOG_VAR_RANGE, Predictions, save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.trajectory import Trajectory
-from vkfpos_filter.trajectory_io import read_trajectory, write_trajectory
+from vkfpos_filter.filtering import smoother
+from vkfpos_filter.fusion import inputs
+from vkfpos_filter.fusion.sequences import filter_sequence, smooth_sequence
+from vkfpos_filter.localization.pipeline import predict
+from vkfpos_filter.networks.onnx_models import load_model, load_models
 
 
 @pytest.fixture(scope="module")
@@ -345,9 +347,9 @@ def test_the_smoother_bound_holds_where_the_transports_fail_and_is_idle_elsewher
     largest = np.linalg.eigvalsh(filtered.covs)[:, -1].max()
     assert np.linalg.eigvalsh(smoothed.covs)[:, -1].max() <= 1.5 * smoother.GROWTH_BOUND * largest
     # on a healthy run the compiled smoother (with the bound) equals the numpy one without it
-    from vkfpos_filter._backends import compiled_backend
     from vkfpos_filter._kernels.smoother import rts_smooth as compiled_rts_smooth
-    from vkfpos_filter.options import FilterOptions
+    from vkfpos_filter.fusion.backends import compiled_backend
+    from vkfpos_filter.fusion.options import FilterOptions
 
     apr, valid, rpr = inputs.vector_inputs([p], 1.0, 1.0)
     forward = inputs.run_forward(apr, valid, rpr, FilterOptions(noise="fixed"), True, compiled_backend())

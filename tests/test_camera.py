@@ -1,4 +1,4 @@
-"""The camera's calibration (vkfpos_filter.camera) and the geometric RPR on distorted images: calibration files
+"""The camera's calibration (vkfpos_filter.vision.camera) and the geometric RPR on distorted images: calibration files
 read with their distortion (or refused in one line), distorted pixels and depth taken back to the pinhole,
 and the motion of a distorted RGB-D pair or one camera's pair recovered as from undistorted images."""
 
@@ -6,12 +6,12 @@ import cv2
 import numpy as np
 import pytest
 
-from vkfpos_filter import se3, so3
-from vkfpos_filter.camera import Calibration, read_calibration, undistort_depth, undistort_pixels
 from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
 from vkfpos_filter.errors import InputError
-from vkfpos_filter.monocular import monocular_motion
-from vkfpos_filter.odometry import rgbd_motion
+from vkfpos_filter.lie import se3, so3
+from vkfpos_filter.vision.camera import Calibration, read_calibration, undistort_depth, undistort_pixels
+from vkfpos_filter.vision.monocular import monocular_motion
+from vkfpos_filter.vision.odometry import rgbd_motion
 
 SIZE = (160, 120)
 K = Scene.opencv_intrinsics(*SIZE)

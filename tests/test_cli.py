@@ -29,8 +29,8 @@ def test_library_imports_without_torch():
 def test_a_closed_pipe_ends_quietly(tmp_path, capsys, monkeypatch):
     """`vkfpos ... | head -1`: once the reader has gone, the verb stops with 141 (as a Unix tool killed by
     SIGPIPE) and no "Broken pipe" error."""
-    from vkfpos_filter.predictions import save_predictions
-    from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+    from vkfpos_filter.data.predictions import save_predictions
+    from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 
     t, T = handheld_trajectory(100, seed=0)
     save_predictions(tmp_path / "p.npz", simulate_predictions(t, T, seed=1))

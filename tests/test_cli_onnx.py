@@ -5,10 +5,10 @@ import numpy as np
 import onnx
 
 from vkfpos_filter.cli import main
+from vkfpos_filter.data.predictions import load_predictions
+from vkfpos_filter.data.trajectory_io import read_trajectory
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.fusion import smooth_sequence
-from vkfpos_filter.predictions import load_predictions
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.fusion.sequences import smooth_sequence
 
 
 def test_run_writes_one_trajectory_per_sequence(tmp_path, capsys):
@@ -172,7 +172,7 @@ def test_annotate_reads_the_log_variance_layout_from_the_outputs(tmp_path, capsy
 
 
 def test_run_smooths_only_what_it_writes_or_compares(tmp_path, monkeypatch):
-    from vkfpos_filter import methods
+    from vkfpos_filter.evaluation import methods
 
     data = write_dataset(tmp_path / "data", frames=6, sequences=1, seed=3, size=(32, 24), progress=False)
     folder = tmp_path / "images"

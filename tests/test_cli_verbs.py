@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from vkfpos_filter.cli import main
-from vkfpos_filter.predictions import save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.trajectory import Trajectory
-from vkfpos_filter.trajectory_io import read_trajectory, write_trajectory
+from vkfpos_filter.data.predictions import save_predictions
+from vkfpos_filter.data.trajectory import Trajectory
+from vkfpos_filter.data.trajectory_io import read_trajectory, write_trajectory
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 
 
 @pytest.fixture
@@ -262,9 +262,13 @@ def test_a_first_run_says_it_compiles(files, capsys, monkeypatch):
     main(["filter", str(files / "pred.npz"), "-o", str(files / "warm2.tum"), "--noise", "fixed"])
     assert "compiling the filter kernels" not in capsys.readouterr().err
     monkeypatch.setattr(kernels, "cold", lambda: True)
-    monkeypatch.setattr("vkfpos_filter._backends._process", {"numpy_left": 10**6, "checked": True, "announced": False})
+    monkeypatch.setattr(
+        "vkfpos_filter.fusion.backends._process", {"numpy_left": 10**6, "checked": True, "announced": False}
+    )
     assert main(["filter", str(files / "pred.npz"), "-o", str(files / "small.tum"), "--noise", "fixed"]) == 0
     assert "compiling" not in capsys.readouterr().err  # within the budget: the numpy references run
-    monkeypatch.setattr("vkfpos_filter._backends._process", {"numpy_left": 100, "checked": True, "announced": False})
+    monkeypatch.setattr(
+        "vkfpos_filter.fusion.backends._process", {"numpy_left": 100, "checked": True, "announced": False}
+    )
     assert main(["filter", str(files / "pred.npz"), "-o", str(files / "cold.tum"), "--noise", "fixed"]) == 0
     assert capsys.readouterr().err.count("compiling the filter kernels once") == 1

@@ -10,18 +10,19 @@ import numpy as np
 import pytest
 from _helpers import numerical_jacobian
 
-from vkfpos_filter import InputError, _se3
+from vkfpos_filter import InputError
 from vkfpos_filter._kernels.constant_velocity import cv_forward as compiled_forward
 from vkfpos_filter._kernels.lie import pose_inputs
 from vkfpos_filter.cli import main
-from vkfpos_filter.constant_velocity import MotionNoise, cv_forward, cv_smooth
+from vkfpos_filter.data.predictions import Predictions, load_predictions, save_predictions
+from vkfpos_filter.data.trajectory_io import read_trajectory
+from vkfpos_filter.datasets.simulation import simulate_predictions
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.forward import gate_threshold
-from vkfpos_filter.fusion import dead_reckoning, filter_sequence, single_shot, smooth_sequence
-from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
-from vkfpos_filter.predictions import Predictions, load_predictions, save_predictions
-from vkfpos_filter.simulation import simulate_predictions
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.evaluation.metrics import nees, rotation_errors, translation_errors
+from vkfpos_filter.filtering.constant_velocity import MotionNoise, cv_forward, cv_smooth
+from vkfpos_filter.filtering.forward import gate_threshold
+from vkfpos_filter.fusion.sequences import dead_reckoning, filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.lie import _se3
 
 EXCERPT = Path(__file__).parent / "data" / "freiburg1_xyz-groundtruth-first400.txt"
 

@@ -6,10 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from vkfpos_filter import FileFormatError, InputError, se3, so3
+from vkfpos_filter import FileFormatError, InputError
+from vkfpos_filter.data.trajectory import Trajectory
+from vkfpos_filter.data.trajectory_io import write_trajectory
 from vkfpos_filter.datasets import ImageReadError, open_dataset
-from vkfpos_filter.trajectory import Trajectory
-from vkfpos_filter.trajectory_io import write_trajectory
+from vkfpos_filter.lie import se3, so3
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "7scenes_stats"
 needs_shared_data = pytest.mark.skipif(

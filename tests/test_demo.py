@@ -7,9 +7,9 @@ import re
 from pathlib import Path
 
 from vkfpos_filter.cli import main
-from vkfpos_filter.demo import DEMO_MODELS
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.data.trajectory_io import read_trajectory
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.workflows.demo import DEMO_MODELS
 
 EVAL_KEYS = {
     "frames",

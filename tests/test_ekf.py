@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from _helpers import numerical_jacobian, random_tangent, relative_error
 
-from vkfpos_filter import InputError, se3
-from vkfpos_filter.ekf import EKF, predict, update
-from vkfpos_filter.forward import gate_threshold
+from vkfpos_filter import InputError
+from vkfpos_filter.filtering.ekf import EKF, predict, update
+from vkfpos_filter.filtering.forward import gate_threshold
+from vkfpos_filter.lie import se3
 
 
 def _random_covariance(rng, scale=0.1):

@@ -8,14 +8,14 @@ import onnx
 import pytest
 from onnx import TensorProto, helper
 
-from vkfpos_filter import se3
 from vkfpos_filter.cli import main
+from vkfpos_filter.data.trajectory_io import read_trajectory
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.pipeline import predict
-from vkfpos_filter.preprocessing import preprocess
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.lie import se3
+from vkfpos_filter.localization.pipeline import predict
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.networks.preprocessing import preprocess
 
 A = build.A_APR
 B = np.array([0.5, -0.5, 1.0, 0.01, 0.02, 0.03])

@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from vkfpos_filter import InputError, se3
-from vkfpos_filter.calibration import calibrate
-from vkfpos_filter.fusion import dead_reckoning, filter_sequence, single_shot, smooth_sequence
-from vkfpos_filter.metrics import nees, rotation_errors, translation_errors
-from vkfpos_filter.predictions import Predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter import InputError
+from vkfpos_filter.data.predictions import Predictions
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.evaluation.metrics import nees, rotation_errors, translation_errors
+from vkfpos_filter.fusion.sequences import dead_reckoning, filter_sequence, single_shot, smooth_sequence
+from vkfpos_filter.lie import se3
+from vkfpos_filter.workflows.calibration import calibrate
 
 RUNS = 200
 FRAMES = 80

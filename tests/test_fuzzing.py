@@ -17,12 +17,12 @@ from hypothesis import strategies as st
 
 from vkfpos_filter import VkfposError
 from vkfpos_filter.cli import main
-from vkfpos_filter.fusion import filter_sequence, smooth_sequence
-from vkfpos_filter.onnx_models import load_model
-from vkfpos_filter.predictions import load_predictions, save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.trajectory import Trajectory
-from vkfpos_filter.trajectory_io import read_trajectory, write_trajectory
+from vkfpos_filter.data.predictions import load_predictions, save_predictions
+from vkfpos_filter.data.trajectory import Trajectory
+from vkfpos_filter.data.trajectory_io import read_trajectory, write_trajectory
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.fusion.sequences import filter_sequence, smooth_sequence
+from vkfpos_filter.networks.onnx_models import load_model
 
 #: A numpy warning (overflow, invalid value) on corrupted input is a failure too: it means arithmetic ran
 #: on values that should have been refused.

@@ -5,17 +5,17 @@ import numpy as np
 import pytest
 from _helpers import random_tangent
 
-from vkfpos_filter import se3
 from vkfpos_filter._kernels import ekf as ekf_kernels
 from vkfpos_filter._kernels import lie as lie_kernels
 from vkfpos_filter._kernels import memory
 from vkfpos_filter._kernels import noise as noise_kernels
 from vkfpos_filter._kernels import smoother as smoother_kernels
-from vkfpos_filter.ekf import EKF
-from vkfpos_filter.forward import forward_pass, gate_threshold
-from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance, variance_scale
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.smoother import rts_smooth
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.filtering.ekf import EKF
+from vkfpos_filter.filtering.forward import forward_pass, gate_threshold
+from vkfpos_filter.filtering.smoother import rts_smooth
+from vkfpos_filter.lie import se3
+from vkfpos_filter.lie.gaussian import pose_vector_covariance, tangent_covariance, variance_scale
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 0.015, 0.025, 1.0, np.pi - 1e-6])
@@ -186,7 +186,7 @@ def test_rts_kernel_matches_the_numpy_smoother():
 
 
 def test_the_e_step_kernels_match_the_numpy_e_step():
-    from vkfpos_filter import noise
+    from vkfpos_filter.noise import residuals
 
     rng = np.random.default_rng(8)
     apr_pose, apr_var, valid, rpr_pose, rpr_var = _policy_inputs(rng, 3, 60)
@@ -198,14 +198,14 @@ def test_the_e_step_kernels_match_the_numpy_e_step():
     F = np.concatenate((first, lie_kernels.adjoint_inverse(U)), axis=1)
     Xs, Ps = rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, np.concatenate((first, Q), axis=1))
     smoothed = (passed.X, Xs, Ps, passed.X_prior, passed.P, passed.P_prior, F)
-    C = noise.cross_covariances(*smoothed)
+    C = residuals.cross_covariances(*smoothed)
     assert np.abs(noise_kernels.cross_covariances(*smoothed) - C).max() <= 1e-10 * np.abs(C).max()
     for ours, theirs in zip(noise_kernels.residual_ratios(Z, R, U, Q, Xs, Ps, C),
-                            noise.residual_ratios(Z, R, U, Q, Xs, Ps, C), strict=True):  # fmt: skip
+                            residuals.residual_ratios(Z, R, U, Q, Xs, Ps, C), strict=True):  # fmt: skip
         assert ours.shape == theirs.shape and np.abs(ours - theirs).max() <= 1e-10 * np.abs(theirs).max()
     assert np.isnan(passed.nis).any() and (~passed.accepted & valid).any()  # frames without and rejected
     for gate in (threshold, np.inf):
-        ours, theirs = noise_kernels.log_likelihood(passed, Z, R, gate), noise.log_likelihood(passed, Z, R, gate)
+        ours, theirs = noise_kernels.log_likelihood(passed, Z, R, gate), residuals.log_likelihood(passed, Z, R, gate)
         assert abs(ours - theirs) <= 1e-10 * abs(theirs)
 
 
@@ -241,8 +241,8 @@ def test_the_fixed_lag_window_kernel_matches_the_numpy_smoother_over_each_window
 )
 def test_the_row_decoder_equals_decode_outputs_bit_for_bit(rotation, log_var, std):
     from vkfpos_filter.errors import ModelError
-    from vkfpos_filter.onnx_models import ModelSpec
-    from vkfpos_filter.preprocessing import Decoder
+    from vkfpos_filter.networks.onnx_models import ModelSpec
+    from vkfpos_filter.networks.preprocessing import Decoder
 
     spec = ModelSpec(role="rpr_head", rotation=rotation, log_var=log_var, translation_mean=np.array([1.0, -2.0, 0.5]),
                      translation_std=np.array(std))  # fmt: skip

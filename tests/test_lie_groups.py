@@ -14,8 +14,8 @@ from _helpers import numerical_jacobian
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vkfpos_filter import se3, so3
-from vkfpos_filter.so3 import SMALL_ANGLE
+from vkfpos_filter.lie import se3, so3
+from vkfpos_filter.lie.so3 import SMALL_ANGLE
 
 
 @dataclass(frozen=True)

@@ -14,15 +14,16 @@ import cv2
 import numpy as np
 import pytest
 
-from vkfpos_filter import InputError, se3
+from vkfpos_filter import InputError
+from vkfpos_filter.data.predictions import Predictions
 from vkfpos_filter.datasets.synthetic import Scene
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
-from vkfpos_filter.fusion import filter_sequence, smooth_sequence
-from vkfpos_filter.localizer import Localizer
-from vkfpos_filter.odometry import geometric_rpr
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.pipeline import predict
-from vkfpos_filter.predictions import Predictions
+from vkfpos_filter.fusion.sequences import filter_sequence, smooth_sequence
+from vkfpos_filter.lie import se3
+from vkfpos_filter.localization.localizer import Localizer
+from vkfpos_filter.localization.pipeline import predict
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.vision.odometry import geometric_rpr
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 
 @pytest.fixture(scope="module")
@@ -213,9 +214,9 @@ def test_camera_with_the_geometric_rpr_is_monocular_and_needs_intrinsics(video, 
 
 
 def test_recorded_frames_run_with_spinning_threads_and_live_ones_with_sleeping_ones(video, tmp_path, monkeypatch):
-    from vkfpos_filter import onnx_models
     from vkfpos_filter.cli import main
     from vkfpos_filter.datasets.synthetic import write_dataset
+    from vkfpos_filter.networks import onnx_models
 
     spinning = []
     session = onnx_models._session
@@ -303,23 +304,23 @@ def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_at_a_fixed_fr
 
 def test_an_adaptive_warm_up_compiles_the_refit_kernels_too(demo, monkeypatch):
     import vkfpos_filter._kernels as kernels
-    from vkfpos_filter import _backends
+    from vkfpos_filter.fusion import backends
 
     models, sequence = demo
     monkeypatch.setattr(kernels, "cold", lambda given=None: given is None)  # only the filter and smoother passes
     assert Localizer(models, noise="adaptive").needs_compiling()
     assert not Localizer(models, noise="fixed").needs_compiling()
-    used, compiled = [], _backends.compiled_backend
-    monkeypatch.setattr(_backends, "compiled_backend", lambda: used.append(1) or compiled())
+    used, compiled = [], backends.compiled_backend
+    monkeypatch.setattr(backends, "compiled_backend", lambda: used.append(1) or compiled())
     cold_process = {"numpy_left": 10**9, "checked": True, "announced": False}  # a cold process's choice
-    monkeypatch.setattr(_backends, "_process", cold_process)
+    monkeypatch.setattr(backends, "_process", cold_process)
     Localizer(models, noise="adaptive").warm_up(sequence.read_image(0))
     assert used  # the refit's EM ran compiled: a live run's first refit has nothing left to compile
 
 
 @pytest.mark.parametrize("noise", ["fixed", "adaptive"])
 def test_a_geometric_localizer_equals_the_offline_filter_across_missing_steps(noise):
-    from vkfpos_filter.demo import demo_sequence
+    from vkfpos_filter.workflows.demo import demo_sequence
 
     sequence = demo_sequence(90, 12)
     localizer = Localizer(DEMO_MODELS, noise=noise, rpr="geometric", intrinsics=sequence.intrinsics)
@@ -338,7 +339,7 @@ def test_a_geometric_localizer_equals_the_offline_filter_across_missing_steps(no
 
 
 def test_a_geometric_localizer_needs_intrinsics_and_depth_of_the_image_size():
-    from vkfpos_filter.camera import Calibration
+    from vkfpos_filter.vision.camera import Calibration
 
     with pytest.raises(InputError, match="intrinsics"):
         Localizer(DEMO_MODELS, rpr="geometric")
@@ -357,7 +358,7 @@ def test_a_geometric_localizer_needs_intrinsics_and_depth_of_the_image_size():
 def test_a_geometric_localizer_without_depth_is_monocular():
     """Steps without depth: the rotation from the images, the translation left to the motion prior; the
     same as the offline filter of the same predictions."""
-    from vkfpos_filter.demo import demo_sequence
+    from vkfpos_filter.workflows.demo import demo_sequence
 
     sequence = demo_sequence(30, 13)
     localizer = Localizer(DEMO_MODELS, noise="fixed", rpr="geometric", intrinsics=sequence.intrinsics)

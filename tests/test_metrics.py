@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vkfpos_filter import InputError, se3
-from vkfpos_filter.metrics import (
+from vkfpos_filter import InputError
+from vkfpos_filter.datasets.simulation import handheld_trajectory
+from vkfpos_filter.evaluation.metrics import (
     align,
     ate,
     calibration_summary,
@@ -18,7 +19,7 @@ from vkfpos_filter.metrics import (
     translation_errors,
     umeyama,
 )
-from vkfpos_filter.simulation import handheld_trajectory
+from vkfpos_filter.lie import se3
 
 
 def _noisy(T, rng, t_sigma=0.05, r_sigma=0.02):

@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from vkfpos_filter.data.predictions import load_predictions, save_predictions
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.errors import FileFormatError
-from vkfpos_filter.fusion import dead_reckoning, filter_sequence, smooth_sequence
-from vkfpos_filter.inputs import VAGUE_MOTION_VAR, bridged_motion
-from vkfpos_filter.metrics import nees
-from vkfpos_filter.predictions import load_predictions, save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.evaluation.metrics import nees
+from vkfpos_filter.fusion.inputs import VAGUE_MOTION_VAR, bridged_motion
+from vkfpos_filter.fusion.sequences import dead_reckoning, filter_sequence, smooth_sequence
 
 
 def _with_gaps(p, seed, share=0.15):

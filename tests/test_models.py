@@ -15,7 +15,7 @@ from vkfpos_models.train import main as train_main  # noqa: E402
 
 from vkfpos_filter.cli import main  # noqa: E402
 from vkfpos_filter.datasets.synthetic import write_dataset  # noqa: E402
-from vkfpos_filter.onnx_models import load_models  # noqa: E402
+from vkfpos_filter.networks.onnx_models import load_models  # noqa: E402
 
 
 def test_losses_equal_a_hand_computation():
@@ -261,8 +261,8 @@ def test_training_on_views_rendered_afresh(tmp_path):
 def test_synthetic_pairs_move_like_a_handheld_camera_under_one_light():
     from vkfpos_models.data import SyntheticPairs, image_spec
 
-    from vkfpos_filter import se3
     from vkfpos_filter.datasets.synthetic import Scene, scene_trajectory
+    from vkfpos_filter.lie import se3
 
     spec = image_spec(("exact", (24, 32)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
     pairs = SyntheticPairs(Scene(3), spec, size=(32, 24), max_skip=2, seed=1, noise=0.0)
@@ -282,9 +282,9 @@ def test_synthetic_pairs_move_like_a_handheld_camera_under_one_light():
 def test_time_reversal_plays_motions_backwards(tmp_path):
     from vkfpos_models.data import PairDataset, SyntheticPairs, image_spec, translation_stats
 
-    from vkfpos_filter import se3
     from vkfpos_filter.datasets import open_dataset
     from vkfpos_filter.datasets.synthetic import Scene
+    from vkfpos_filter.lie import se3
 
     spec = image_spec(("exact", (24, 32)), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25))
     forward = SyntheticPairs(Scene(3), spec, size=(32, 24), max_skip=2, seed=1).motions
@@ -309,9 +309,9 @@ def test_time_reversal_plays_motions_backwards(tmp_path):
 def test_chained_rpr_calibration_sees_a_bias():
     from vkfpos_models.train import _chained_nees
 
-    from vkfpos_filter import se3
-    from vkfpos_filter.calibration import CHI2_MEDIAN
     from vkfpos_filter.datasets.synthetic import Scene, scene_trajectory
+    from vkfpos_filter.lie import se3
+    from vkfpos_filter.workflows.calibration import CHI2_MEDIAN
 
     _, poses = scene_trajectory(Scene(3), 3000, 7)
     truth = se3.to_pose_vector(se3.inverse(poses[:-1]) @ poses[1:])

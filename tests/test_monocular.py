@@ -1,4 +1,4 @@
-"""The monocular RPR (vkfpos_filter.monocular) on rendered pairs of known motion: a pure rotation recovered,
+"""The monocular RPR (vkfpos_filter.vision.monocular) on rendered pairs of known motion: a pure rotation recovered,
 the essential matrix's rotation where the parallax resolves it, a textureless view missing, and its
 covariance consistent over fresh trajectories (the rotation's NEES over 30 steps; the translation's under 1)."""
 
@@ -7,12 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from vkfpos_filter import se3, so3
-from vkfpos_filter.camera import Calibration
 from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
-from vkfpos_filter.demo import demo_sequence
 from vkfpos_filter.errors import InputError
-from vkfpos_filter.monocular import (
+from vkfpos_filter.lie import se3, so3
+from vkfpos_filter.vision.camera import Calibration
+from vkfpos_filter.vision.monocular import (
     BIAS_EVERY,
     BIAS_MEASUREMENTS,
     BIAS_WINDOW,
@@ -22,8 +21,9 @@ from vkfpos_filter.monocular import (
     monocular_motion,
     window_bias,
 )
-from vkfpos_filter.odometry import FrameOdometry, geometric_rpr
-from vkfpos_filter.tracking import gray
+from vkfpos_filter.vision.odometry import FrameOdometry, geometric_rpr
+from vkfpos_filter.vision.tracking import gray
+from vkfpos_filter.workflows.demo import demo_sequence
 
 
 def _pair(U, size=(128, 96), seed=61):
@@ -52,7 +52,7 @@ def test_a_pure_rotation_is_recovered_by_the_rotation_alone():
 
 
 def test_the_essential_matrix_answers_where_the_parallax_resolves_the_translation(monkeypatch):
-    from vkfpos_filter import monocular
+    from vkfpos_filter.vision import monocular
 
     U = se3.exp(np.array([0.15, 0.02, 0.0, 0.002, -0.004, 0.001]))  # 15 cm sideways
     (a, b), K = _pair(U, (320, 240))

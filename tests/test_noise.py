@@ -6,18 +6,19 @@ import dataclasses
 import numpy as np
 import pytest
 
-from vkfpos_filter import InputError, se3
+from vkfpos_filter import InputError
 from vkfpos_filter._chi2 import mean_band
-from vkfpos_filter.adaptive import FIRST_TAKE_UP, learn_noise
 from vkfpos_filter.cli import main
-from vkfpos_filter.fusion import filter_sequence, smooth_sequence
-from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
-from vkfpos_filter.inputs import vector_inputs
-from vkfpos_filter.metrics import nees, translation_errors
-from vkfpos_filter.noise import cross_covariances, map_log_factors
-from vkfpos_filter.persistence import persistent_covariance
-from vkfpos_filter.predictions import save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.data.predictions import save_predictions
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.evaluation.metrics import nees, translation_errors
+from vkfpos_filter.fusion.adaptive import FIRST_TAKE_UP, learn_noise
+from vkfpos_filter.fusion.inputs import vector_inputs
+from vkfpos_filter.fusion.sequences import filter_sequence, smooth_sequence
+from vkfpos_filter.lie import se3
+from vkfpos_filter.lie.gaussian import pose_vector_covariance, tangent_covariance
+from vkfpos_filter.noise.persistent_errors import persistent_covariance
+from vkfpos_filter.noise.scales import cross_covariances, map_log_factors
 
 
 def _misreported(p, apr_factor, rpr_factor):
@@ -172,7 +173,7 @@ def test_refits_that_keep_the_factors_share_one_forward_pass(monkeypatch):
     """The causal filter runs one pass for each stretch of refits with the same factors: one in all where
     the APR's persistence is unresolved at every refit (the factors given stay), one a refit where each
     finds new ones (and before the first refit, the factors given)."""
-    import vkfpos_filter.adaptive as adaptive
+    import vkfpos_filter.fusion.adaptive as adaptive
 
     ends = []
     forward = adaptive.run_forward
@@ -227,9 +228,9 @@ def test_cross_covariances_match_the_joint_posterior():
     p = simulate_predictions(t, T, seed=72)
     n = len(p)
     apr, valid, rpr = vector_inputs([p], 1.0, 1.0)
-    from vkfpos_filter._backends import compiled_backend
-    from vkfpos_filter.inputs import motion_terms, run_forward, smoothed
-    from vkfpos_filter.options import FilterOptions
+    from vkfpos_filter.fusion.backends import compiled_backend
+    from vkfpos_filter.fusion.inputs import motion_terms, run_forward, smoothed
+    from vkfpos_filter.fusion.options import FilterOptions
 
     backend = compiled_backend()
     forward = run_forward(apr, valid, rpr, FilterOptions(gate=None, noise="fixed"), True, backend)

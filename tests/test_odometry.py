@@ -1,4 +1,4 @@
-"""The geometric RPR (vkfpos_filter.odometry) on rendered pairs of known motion: accurate with exact and noisy
+"""The geometric RPR (vkfpos_filter.vision.odometry) on rendered pairs of known motion: accurate with exact and noisy
 depth, missing (never made up) where geometry cannot answer, refusing depth of the wrong size, and
 consistent (its covariance's NEES by Monte Carlo over many pairs)."""
 
@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from vkfpos_filter import se3
 from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
-from vkfpos_filter.demo import demo_sequence
 from vkfpos_filter.errors import InputError
-from vkfpos_filter.gaussian import tangent_covariance
-from vkfpos_filter.odometry import geometric_rpr, rgbd_motion
+from vkfpos_filter.lie import se3
+from vkfpos_filter.lie.gaussian import tangent_covariance
+from vkfpos_filter.vision.odometry import geometric_rpr, rgbd_motion
+from vkfpos_filter.workflows.demo import demo_sequence
 
 
 @pytest.fixture(scope="module")
@@ -110,13 +110,13 @@ def test_a_sequence_without_intrinsics_is_refused():
 def test_run_takes_the_geometric_rpr_from_a_dataset_with_depth(tmp_path, capsys):
     from vkfpos_filter.cli import main
     from vkfpos_filter.datasets.synthetic import write_dataset
-    from vkfpos_filter.demo import DEMO_MODELS
+    from vkfpos_filter.workflows.demo import DEMO_MODELS
 
     data = write_dataset(tmp_path / "data", frames=12, sequences=1, size=(128, 96), progress=False)
     args = ["run", str(data), "--models", str(DEMO_MODELS), "--quiet", "--noise", "fixed"]
     assert main([*args, "--rpr", "geometric", "-o", str(tmp_path / "geo.tum"),
                  "--predictions", str(tmp_path / "geo.npz")]) == 0  # fmt: skip
-    from vkfpos_filter.predictions import load_predictions
+    from vkfpos_filter.data.predictions import load_predictions
 
     p = load_predictions(tmp_path / "geo.npz")
     assert p.rpr_valid is not None and p.rpr_valid.all() and p.rpr_log_var.shape == (11, 6)
@@ -136,7 +136,7 @@ def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_pa
 
     from vkfpos_filter.cli import main
     from vkfpos_filter.datasets.written import depth_millimetres
-    from vkfpos_filter.demo import DEMO_MODELS
+    from vkfpos_filter.workflows.demo import DEMO_MODELS
 
     scene = Scene.demo()
     _, poses = scene_trajectory(scene, 8, 21)
@@ -156,7 +156,7 @@ def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_pa
         out = tmp_path / "out.npz"
         assert main([*base, "--depth", str(tmp_path / "depth"), "--intrinsics", intrinsics, "-o",
                      str(tmp_path / "o.tum"), "--predictions", str(out)]) == 0  # fmt: skip
-        from vkfpos_filter.predictions import load_predictions
+        from vkfpos_filter.data.predictions import load_predictions
 
         p = load_predictions(out)
         true = se3.to_pose_vector(se3.inverse(poses[:-1]) @ poses[1:])
@@ -181,9 +181,9 @@ def test_an_image_folder_takes_depth_and_intrinsics_from_the_command_line(tmp_pa
 
 def test_the_odometry_verb_joins_geometric_motions_to_an_apr_file(tmp_path, capsys):
     from vkfpos_filter.cli import main
+    from vkfpos_filter.data.predictions import load_predictions
     from vkfpos_filter.datasets.synthetic import write_dataset
-    from vkfpos_filter.demo import DEMO_MODELS
-    from vkfpos_filter.predictions import load_predictions
+    from vkfpos_filter.workflows.demo import DEMO_MODELS
 
     data = write_dataset(tmp_path / "data", frames=10, sequences=1, size=(128, 96), progress=False)
     assert main(["run", str(data), "--models", str(DEMO_MODELS), "--rpr", "none", "--quiet", "-o",
@@ -208,7 +208,7 @@ def test_the_steps_geometry_cannot_answer_are_named_with_why(tmp_path, capsys):
 
     from vkfpos_filter.cli import main
     from vkfpos_filter.datasets.synthetic import write_dataset
-    from vkfpos_filter.demo import DEMO_MODELS
+    from vkfpos_filter.workflows.demo import DEMO_MODELS
 
     data = write_dataset(tmp_path / "data", frames=10, sequences=1, size=(128, 96), progress=False)
     cv2.imwrite(str(data / "seq-01" / "frame-000004.color.png"), np.full((96, 128, 3), 127, np.uint8))
@@ -224,9 +224,9 @@ def test_a_video_takes_its_depth_images_in_order(tmp_path, capsys):
     import cv2
 
     from vkfpos_filter.cli import main
+    from vkfpos_filter.data.predictions import load_predictions
     from vkfpos_filter.datasets.written import depth_millimetres
-    from vkfpos_filter.demo import DEMO_MODELS
-    from vkfpos_filter.predictions import load_predictions
+    from vkfpos_filter.workflows.demo import DEMO_MODELS
 
     scene = Scene.demo()
     _, poses = scene_trajectory(scene, 8, 23)
@@ -251,9 +251,9 @@ def test_a_video_takes_its_depth_images_in_order(tmp_path, capsys):
 
 
 def test_the_full_covariance_goes_into_the_predictions_file_and_back(tmp_path):
+    from vkfpos_filter.data.predictions import Predictions, load_predictions, save_predictions
     from vkfpos_filter.errors import FileFormatError
-    from vkfpos_filter.odometry import with_geometric_rpr
-    from vkfpos_filter.predictions import Predictions, load_predictions, save_predictions
+    from vkfpos_filter.vision.odometry import with_geometric_rpr
 
     sequence = demo_sequence(12, 14)
     blank = np.full_like(sequence.read_image(5), 127)

@@ -7,13 +7,14 @@ import cv2
 import numpy as np
 import pytest
 
-from vkfpos_filter import InputError, ModelError, se3
+from vkfpos_filter import InputError, ModelError
 from vkfpos_filter.datasets import ImageReadError, open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.onnx_models import ModelSpec, load_model, load_models
-from vkfpos_filter.options import FilterOptions
-from vkfpos_filter.pipeline import localize, predict
-from vkfpos_filter.preprocessing import decode_outputs, preprocess
+from vkfpos_filter.fusion.options import FilterOptions
+from vkfpos_filter.lie import se3
+from vkfpos_filter.localization.pipeline import localize, predict
+from vkfpos_filter.networks.onnx_models import ModelSpec, load_model, load_models
+from vkfpos_filter.networks.preprocessing import decode_outputs, preprocess
 
 
 @pytest.fixture(scope="module")

@@ -9,12 +9,12 @@ import stat
 import pytest
 
 from vkfpos_filter.cli import main
+from vkfpos_filter.data.predictions import save_predictions
+from vkfpos_filter.data.trajectory import Trajectory
+from vkfpos_filter.data.trajectory_io import write_trajectory
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.demo import DEMO_MODELS
-from vkfpos_filter.predictions import save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.trajectory import Trajectory
-from vkfpos_filter.trajectory_io import write_trajectory
+from vkfpos_filter.workflows.demo import DEMO_MODELS
 
 
 def _tree(folder):

@@ -4,8 +4,8 @@ import pytest
 from matplotlib.patches import Ellipse
 
 from vkfpos_filter import InputError
-from vkfpos_filter.fusion import filter_sequence
-from vkfpos_filter.plots import (
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.evaluation.plots import (
     Matched,
     auto_plane,
     plot_calibration,
@@ -15,7 +15,7 @@ from vkfpos_filter.plots import (
     position_covariances,
     report_figure,
 )
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.fusion.sequences import filter_sequence
 
 
 @pytest.fixture(scope="module")
@@ -82,8 +82,8 @@ def test_several_estimates_one_line_each_ellipses_where_covariances(tmp_path, fi
 
 
 def test_auto_plane_looks_down_the_cameras_vertical_or_the_least_spread():
-    from vkfpos_filter import se3
     from vkfpos_filter.datasets.synthetic import DATASET_FROM_SCENE, Scene, scene_trajectory
+    from vkfpos_filter.lie import se3
 
     _, T = scene_trajectory(Scene.demo(), 300, seed=3)
     assert auto_plane(DATASET_FROM_SCENE @ T) == "xz"  # the demo's dataset frame: y down

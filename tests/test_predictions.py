@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from vkfpos_filter import FileFormatError
-from vkfpos_filter.predictions import Predictions, load_predictions, save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.data.predictions import Predictions, load_predictions, save_predictions
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 
 
 @pytest.fixture
@@ -115,9 +115,9 @@ def test_failed_write_leaves_no_partial_file(tmp_path, arrays, monkeypatch):
 
 def test_rotation_vectors_beyond_pi_are_read_as_the_same_rotation(tmp_path):
     """A rotation vector of norm 2 pi (the identity) made Jr singular and the ground-truth table crash."""
-    from vkfpos_filter import se3
     from vkfpos_filter.cli import main
-    from vkfpos_filter.predictions import wrap_rotation
+    from vkfpos_filter.data.predictions import wrap_rotation
+    from vkfpos_filter.lie import se3
 
     t, T = handheld_trajectory(60, seed=3)
     p = simulate_predictions(t, T, seed=4)

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 
 import vkfpos_filter
-from vkfpos_filter.predictions import save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.data.predictions import save_predictions
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 
 
 def test_the_entry_points_import_from_the_top_level():
@@ -39,13 +39,13 @@ def _modules_after(code):
 
 def test_importing_the_package_loads_no_heavy_module():
     loaded = _modules_after("import vkfpos_filter")
-    assert not {"vkfpos_filter.fusion", "numba", "onnxruntime", "matplotlib", "scipy.stats", "cv2"} & loaded
+    assert not {"vkfpos_filter.fusion.sequences", "numba", "onnxruntime", "matplotlib", "scipy.stats", "cv2"} & loaded
 
 
 def test_building_the_command_line_imports_no_scipy_numba_or_onnxruntime():
     loaded = _modules_after("from vkfpos_filter.cli import build_parser; build_parser()")
-    assert "vkfpos_filter.options" in loaded  # the filter options' defaults were read
-    assert not {"scipy", "numba", "onnxruntime", "matplotlib", "cv2", "vkfpos_filter.fusion"} & loaded
+    assert "vkfpos_filter.fusion.options" in loaded  # the filter options' defaults were read
+    assert not {"scipy", "numba", "onnxruntime", "matplotlib", "cv2", "vkfpos_filter.fusion.sequences"} & loaded
 
 
 def test_the_filter_verb_imports_neither_scipy_stats_nor_matplotlib(tmp_path):
@@ -55,7 +55,7 @@ def test_the_filter_verb_imports_neither_scipy_stats_nor_matplotlib(tmp_path):
         f"from vkfpos_filter.cli import main; main(['filter', {str(tmp_path / 'p.npz')!r}, '-o', "
         f"{str(tmp_path / 'o.tum')!r}, '--noise', 'fixed'])"
     )
-    assert "vkfpos_filter.fusion" in loaded  # it did run
+    assert "vkfpos_filter.fusion.sequences" in loaded  # it did run
     assert not {"scipy.stats", "matplotlib", "torch"} & loaded
 
 

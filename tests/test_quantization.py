@@ -10,12 +10,12 @@ import pytest
 from onnx import TensorProto, helper
 
 from vkfpos_filter.cli import main
+from vkfpos_filter.data.trajectory_io import read_trajectory
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import write_dataset
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.pipeline import predict
-from vkfpos_filter.quantization import calibration_frames, quantize_models, trunk_nodes
-from vkfpos_filter.trajectory_io import read_trajectory
+from vkfpos_filter.localization.pipeline import predict
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.workflows.quantization import calibration_frames, quantize_models, trunk_nodes
 
 
 def _conv_encoder(path):
@@ -153,7 +153,7 @@ def test_quantize_warns_where_int8_ran_slower(setup, capsys, monkeypatch):
     report = {"models": {"encoder.onnx": {**timing, "int8_ms_per_frame": 1.25, "speedup": 0.8},
                          "apr_head.onnx": {**timing, "int8_ms_per_frame": 0.5, "speedup": 2.0}},
               "report_frames": 24, "apr_change_m": 0.01, "apr_change_deg": 0.1}  # fmt: skip
-    monkeypatch.setattr("vkfpos_filter.quantization.quantize_models", lambda *args, **kwargs: report)
+    monkeypatch.setattr("vkfpos_filter.workflows.quantization.quantize_models", lambda *args, **kwargs: report)
     assert main(["quantize", str(models), "-o", str(root / "slow"), "--calibration", str(data)]) == 0
     warnings = [line for line in capsys.readouterr().out.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1 and warnings[0].startswith("warning: encoder.onnx: int8 ran slower than fp32")

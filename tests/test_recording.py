@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from vkfpos_filter.cli import main
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
-from vkfpos_filter.methods import COLOURS, colour
-from vkfpos_filter.predictions import save_predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.data.predictions import save_predictions
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.evaluation.methods import COLOURS, colour
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 try:
     import rerun  # noqa: F401
@@ -89,8 +89,8 @@ def test_filter_records_the_methods_against_the_truth_and_sends_nothing_elsewher
 
 @needs_rerun
 def test_a_localizer_records_each_step(tmp_path):
-    from vkfpos_filter.localizer import Localizer
-    from vkfpos_filter.recording import Recorder
+    from vkfpos_filter.evaluation.recording import Recorder
+    from vkfpos_filter.localization.localizer import Localizer
 
     sequence = demo_sequence(8, seed=83, size=(128, 96))
     with Recorder(tmp_path / "live.rrd") as recorder:
@@ -158,7 +158,7 @@ def test_each_method_has_one_colour_in_figures_and_recordings():
 
 
 def test_the_figure_draws_each_method_in_its_colour(tmp_path):
-    from vkfpos_filter.plots import Matched, report_figure
+    from vkfpos_filter.evaluation.plots import Matched, report_figure
 
     t, T = handheld_trajectory(30, seed=84)
     figure = report_figure(tmp_path / "f.png", T, [Matched("temporal (EKF)", t, T, T), Matched("mine", t, T, T)])
@@ -212,7 +212,7 @@ def test_run_camera_records_each_frame(tmp_path):
 @needs_rerun
 def test_a_recorder_into_a_missing_folder_is_refused(tmp_path):
     from vkfpos_filter import InputError
-    from vkfpos_filter.recording import Recorder
+    from vkfpos_filter.evaluation.recording import Recorder
 
     with pytest.raises(InputError, match=r"missing/r.rrd: the folder .*missing does not exist"):
         Recorder(tmp_path / "missing" / "r.rrd")
@@ -222,7 +222,7 @@ def test_a_recorder_into_a_missing_folder_is_refused(tmp_path):
 @needs_rerun
 def test_a_url_nobody_answers_is_one_error_naming_it():
     from vkfpos_filter import InputError
-    from vkfpos_filter.recording import Recorder, is_url
+    from vkfpos_filter.evaluation.recording import Recorder, is_url
 
     assert is_url("rerun+http://127.0.0.1:9876/relay") and not is_url("run.rrd")
     recorder = Recorder("rerun+http://127.0.0.1:9/relay")  # a port no viewer listens on

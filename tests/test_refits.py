@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vkfpos_filter._backends import choose
-from vkfpos_filter.adaptive import (
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.fusion.adaptive import (
     FIRST_REFIT,
     FIRST_TAKE_UP,
     causal_spans,
@@ -19,11 +19,11 @@ from vkfpos_filter.adaptive import (
     take_up_frame,
     taken_up_at,
 )
-from vkfpos_filter.em import NO_EVIDENCE, map_log_factors
-from vkfpos_filter.fusion import filter_sequence
-from vkfpos_filter.inputs import prefix, vector_inputs
-from vkfpos_filter.options import FilterOptions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.fusion.backends import choose
+from vkfpos_filter.fusion.inputs import prefix, vector_inputs
+from vkfpos_filter.fusion.options import FilterOptions
+from vkfpos_filter.fusion.sequences import filter_sequence
+from vkfpos_filter.noise.em import NO_EVIDENCE, map_log_factors
 
 
 @given(st.integers(1, 5000))
@@ -133,7 +133,7 @@ def test_an_incremental_refit_learns_what_a_refit_on_every_frame_learns():
 def test_a_refit_whose_new_frames_persist_refits_on_every_frame(monkeypatch):
     """Where the new frames' APR errors look persistent, the refit goes back to every frame (the AR(1)
     inflation needs the variogram over all of them)."""
-    import vkfpos_filter.adaptive as adaptive
+    import vkfpos_filter.fusion.adaptive as adaptive
 
     t, T = handheld_trajectory(320, seed=221)
     white = simulate_predictions(t[:160], T[:160], seed=222)

@@ -5,10 +5,10 @@ import pytest
 from vkfpos_models.rescale import main as rescale_main
 from vkfpos_models.rescale import rescale_models
 
-from vkfpos_filter.demo import DEMO_MODELS, demo_sequence
 from vkfpos_filter.errors import InputError
-from vkfpos_filter.onnx_models import load_models
-from vkfpos_filter.pipeline import predict
+from vkfpos_filter.localization.pipeline import predict
+from vkfpos_filter.networks.onnx_models import load_models
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 
 def test_rescaled_heads_change_only_the_log_variances(tmp_path):

@@ -1,11 +1,11 @@
-"""The residuals of vkfpos_filter.rgbd_alignment: their Jacobians against finite differences on the right
+"""The residuals of vkfpos_filter.vision.rgbd_alignment: their Jacobians against finite differences on the right
 perturbation U Exp(delta), and the depth residual exact (zero) on a plane at the true motion."""
 
 import numpy as np
 import pytest
 
-from vkfpos_filter import se3
-from vkfpos_filter.rgbd_alignment import InverseDepth, Tracks, align
+from vkfpos_filter.lie import se3
+from vkfpos_filter.vision.rgbd_alignment import InverseDepth, Tracks, align
 
 K = np.array([[115.2, 0.0, 63.5], [0.0, 115.2, 47.5], [0.0, 0.0, 1.0]])
 U_TRUE = se3.exp(np.array([0.012, -0.006, 0.01, 0.004, -0.01, 0.003]))

@@ -3,7 +3,8 @@ import pytest
 from _helpers import numerical_jacobian, random_rotvec, random_tangent, relative_error
 from scipy.spatial.transform import Rotation
 
-from vkfpos_filter import InputError, se3, so3
+from vkfpos_filter import InputError
+from vkfpos_filter.lie import se3, so3
 
 KNOWN_EXP = np.array(
     [
@@ -196,7 +197,11 @@ def test_rotation_error_matches_quaternion_formula():
 
 
 def test_network_covariance_round_trip():
-    from vkfpos_filter.gaussian import pose_vector_covariance, pose_vector_covariance_from_tangent, tangent_covariance
+    from vkfpos_filter.lie.gaussian import (
+        pose_vector_covariance,
+        pose_vector_covariance_from_tangent,
+        tangent_covariance,
+    )
 
     p = np.array([0.5, 1.0, -0.2, 0.9, -1.4, 0.6])
     Sigma_p = pose_vector_covariance(np.array([-3.0, -6.0]), scale=(2.0, 0.5))

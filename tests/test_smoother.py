@@ -6,13 +6,13 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
-from vkfpos_filter import se3
-from vkfpos_filter.forward import restarted
-from vkfpos_filter.fusion import filter_sequence, smooth_sequence
-from vkfpos_filter.gaussian import pose_vector_covariance, tangent_covariance
-from vkfpos_filter.metrics import translation_errors
-from vkfpos_filter.predictions import Predictions
-from vkfpos_filter.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.data.predictions import Predictions
+from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+from vkfpos_filter.evaluation.metrics import translation_errors
+from vkfpos_filter.filtering.forward import restarted
+from vkfpos_filter.fusion.sequences import filter_sequence, smooth_sequence
+from vkfpos_filter.lie import se3
+from vkfpos_filter.lie.gaussian import pose_vector_covariance, tangent_covariance
 
 
 def _whitening(covs):

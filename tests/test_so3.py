@@ -3,7 +3,8 @@ import pytest
 from _helpers import random_rotvec
 from scipy.spatial.transform import Rotation
 
-from vkfpos_filter import InputError, so3
+from vkfpos_filter import InputError
+from vkfpos_filter.lie import so3
 
 
 def test_exactly_pi_gives_rotation_vector_of_norm_pi():

@@ -10,7 +10,7 @@ from pathlib import Path
 import vkfpos_filter
 
 PACKAGE = Path(vkfpos_filter.__file__).parent
-PRIVATE_OK = {"vkfpos_filter._so3", "vkfpos_filter._se3"}
+PRIVATE_OK = {"vkfpos_filter.lie._so3", "vkfpos_filter.lie._se3"}
 
 
 def _modules():
@@ -98,7 +98,7 @@ def _loaded(code):
 
 def test_start_up_loads_only_what_it_needs():
     heavy = {"numba", "scipy", "onnxruntime", "onnx", "matplotlib", "cv2", "filterpy", "tqdm", "torch"}
-    assert not (heavy | {"vkfpos_filter.fusion"}) & _loaded("import vkfpos_filter")
+    assert not (heavy | {"vkfpos_filter.fusion.sequences"}) & _loaded("import vkfpos_filter")
     helped = _loaded("from vkfpos_filter.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass")
     assert "vkfpos_filter.cli.run" in helped  # every verb's parser was built
-    assert not (heavy | {"vkfpos_filter.fusion", "vkfpos_filter.adaptive"}) & helped
+    assert not (heavy | {"vkfpos_filter.fusion.sequences", "vkfpos_filter.fusion.adaptive"}) & helped

@@ -7,7 +7,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vkfpos_filter import se3
 from vkfpos_filter.cli import main
 from vkfpos_filter.datasets import open_dataset
 from vkfpos_filter.datasets.synthetic import (
@@ -20,6 +19,7 @@ from vkfpos_filter.datasets.synthetic import (
     scene_trajectory,
 )
 from vkfpos_filter.errors import InputError
+from vkfpos_filter.lie import se3
 
 LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera z along world +x, y down
 

@@ -5,11 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vkfpos_filter import FileFormatError, InputError, se3
-from vkfpos_filter.evaluation import evaluate
-from vkfpos_filter.simulation import handheld_trajectory
-from vkfpos_filter.trajectory import Trajectory
-from vkfpos_filter.trajectory_io import associate, detect_format, read_trajectory, write_trajectory
+from vkfpos_filter import FileFormatError, InputError
+from vkfpos_filter.data.trajectory import Trajectory
+from vkfpos_filter.data.trajectory_io import associate, detect_format, read_trajectory, write_trajectory
+from vkfpos_filter.datasets.simulation import handheld_trajectory
+from vkfpos_filter.evaluation.reports import evaluate
+from vkfpos_filter.lie import se3
 
 EXCERPT = Path(__file__).parent / "data" / "freiburg1_xyz-groundtruth-first400.txt"
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"

@@ -1,7 +1,7 @@
 """Training data: frame pairs from any dataset `vkfpos_filter.datasets.open_dataset` reads.
 
 Images go through the same preprocessing as at inference
-(:func:`vkfpos_filter.preprocessing.preprocess`), so the exported models see
+(:func:`vkfpos_filter.networks.preprocessing.preprocess`), so the exported models see
 exactly what they were trained on. Targets are pose vectors (t, phi): of T_wc
 for the APR (translation normalized with the training statistics) and of
 T_i^-1 T_j for the RPR, with j - i drawn from 1..max_skip.
@@ -14,9 +14,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vkfpos_filter import se3
-from vkfpos_filter.onnx_models import ModelSpec
-from vkfpos_filter.preprocessing import preprocess
+from vkfpos_filter.lie import se3
+from vkfpos_filter.networks.onnx_models import ModelSpec
+from vkfpos_filter.networks.preprocessing import preprocess
 
 MOTION_TRAJECTORIES = 60
 """Handheld trajectories (300 frames each) whose frame-to-frame motions the synthetic RPR pairs draw from."""
@@ -149,8 +149,8 @@ class SyntheticPairs(torch.utils.data.Dataset):
         return self.pairs
 
     def sample_pose(self, rng):
-        from vkfpos_filter import so3
-        from vkfpos_filter.simulation import R_LOOK_ALONG_X
+        from vkfpos_filter.datasets.simulation import R_LOOK_ALONG_X
+        from vkfpos_filter.lie import so3
 
         W, D, _ = self.scene.size
         position = rng.uniform([0.9, 0.9, 1.1], [W - 0.9, D - 0.9, 1.7])

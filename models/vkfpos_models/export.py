@@ -17,8 +17,8 @@ import onnxruntime as ort
 import torch
 from torch import nn
 
-from vkfpos_filter.contract import IMAGE_ROLES, POSE_ROLES, ModelSpec
-from vkfpos_filter.onnx_models import write_metadata
+from vkfpos_filter.networks.contract import IMAGE_ROLES, POSE_ROLES, ModelSpec
+from vkfpos_filter.networks.onnx_models import write_metadata
 
 PARITY_TOL = 1e-4
 

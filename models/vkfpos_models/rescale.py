@@ -22,7 +22,7 @@ import onnxruntime as ort
 from onnx import numpy_helper
 
 from vkfpos_filter.errors import InputError
-from vkfpos_filter.onnx_models import load_model
+from vkfpos_filter.networks.onnx_models import load_model
 
 #: The bias initializers of the two log-variance layers, in block order (translation, rotation).
 BIASES = ("head.log_var_translation.bias", "head.log_var_rotation.bias")

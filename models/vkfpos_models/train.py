@@ -22,10 +22,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vkfpos_filter.calibration import CHI2_MEDIAN
 from vkfpos_filter.datasets import open_dataset
-from vkfpos_filter.metrics import rotation_errors, translation_errors
-from vkfpos_filter.preprocessing import preprocess
+from vkfpos_filter.evaluation.metrics import rotation_errors, translation_errors
+from vkfpos_filter.networks.preprocessing import preprocess
+from vkfpos_filter.workflows.calibration import CHI2_MEDIAN
 
 from . import networks
 from .data import PairDataset, SyntheticPairs, image_spec, translation_stats
@@ -161,7 +161,7 @@ def validate(net, sequences, spec, stats):
     std = np.asarray(stats["apr_translation_std"])
     r_mean = np.asarray(stats["rpr_translation_mean"])
     r_std = np.asarray(stats["rpr_translation_std"])
-    from vkfpos_filter import se3
+    from vkfpos_filter.lie import se3
 
     t_errors, r_errors, rpr_errors, motions = [], [], [], []
     with torch.no_grad():
@@ -372,7 +372,7 @@ def _chained_nees(pose, log_var, poses, r_mean, r_std, horizon):
     covariance is the sum of the steps' (block-isotropic, so rotation-invariant)
     covariances; the error is that of the composed relative pose.
     """
-    from vkfpos_filter import se3
+    from vkfpos_filter.lie import se3
 
     metric = pose.astype(np.float64)
     metric[:, :3] = r_mean + r_std * metric[:, :3]
@@ -409,7 +409,7 @@ def calibrate_heads(net, sequences, spec, stats, *, rpr_horizon=1):
     a_mean, a_std = np.asarray(stats["apr_translation_mean"]), np.asarray(stats["apr_translation_std"])
     r_mean, r_std = np.asarray(stats["rpr_translation_mean"]), np.asarray(stats["rpr_translation_std"])
     apr, rpr, chained = [], [], []
-    from vkfpos_filter import se3
+    from vkfpos_filter.lie import se3
 
     with torch.no_grad():
         for s in sequences:

@@ -15,43 +15,83 @@ Conventions (used everywhere in the library)
 
 The main entry points import from here (``from vkfpos_filter import Localizer, filter_sequence``); they
 load their modules on first use, so that ``import vkfpos_filter`` stays light.
+
+The package is laid out in wings, each a subpackage whose ``__init__`` says what it holds and what it may
+import (README, "Layout"). Four modules users import by their old names are served as lazy aliases of
+their wing's module: ``vkfpos_filter.so3`` and ``vkfpos_filter.se3`` (:mod:`vkfpos_filter.lie`),
+``vkfpos_filter.odometry`` and ``vkfpos_filter.monocular`` (:mod:`vkfpos_filter.vision`). Both
+``from vkfpos_filter import odometry`` and ``import vkfpos_filter.odometry`` give the wing's module
+itself, loaded on first use.
 """
 
 import importlib
+import importlib.abc
+import importlib.util
+import sys
 
-from . import se3, so3
 from .errors import FileFormatError, InputError, ModelError, VkfposError
 
 __version__ = "0.1.0"
 
 #: Public name -> the module that defines it (imported on first access).
 _ENTRY_POINTS = {
-    "Localizer": "localizer",
-    "Estimate": "estimate",
-    "EKF": "adaptive",
-    "FilterOptions": "options",
-    "filter_sequence": "fusion",
-    "smooth_sequence": "fusion",
-    "learn_noise": "adaptive",
-    "single_shot": "fusion",
-    "dead_reckoning": "fusion",
-    "localize": "pipeline",
-    "predict": "pipeline",
-    "load_models": "onnx_models",
-    "Predictions": "predictions",
-    "load_predictions": "predictions",
-    "save_predictions": "predictions",
+    "Localizer": "localization.localizer",
+    "Estimate": "data.estimate",
+    "EKF": "fusion.adaptive",
+    "FilterOptions": "fusion.options",
+    "filter_sequence": "fusion.sequences",
+    "smooth_sequence": "fusion.sequences",
+    "learn_noise": "fusion.adaptive",
+    "single_shot": "fusion.sequences",
+    "dead_reckoning": "fusion.sequences",
+    "localize": "localization.pipeline",
+    "predict": "localization.pipeline",
+    "load_models": "networks.onnx_models",
+    "Predictions": "data.predictions",
+    "load_predictions": "data.predictions",
+    "save_predictions": "data.predictions",
     "open_dataset": "datasets",
-    "evaluate": "evaluation",
-    "Trajectory": "trajectory",
-    "read_trajectory": "trajectory_io",
-    "write_trajectory": "trajectory_io",
+    "evaluate": "evaluation.reports",
+    "Trajectory": "data.trajectory",
+    "read_trajectory": "data.trajectory_io",
+    "write_trajectory": "data.trajectory_io",
 }
+
+#: Module alias -> the module it names (imported on first access, by attribute or by an import statement).
+MODULE_ALIASES = {"so3": "lie.so3", "se3": "lie.se3", "odometry": "vision.odometry", "monocular": "vision.monocular"}
 
 __all__ = ["so3", "se3", "VkfposError", "InputError", "FileFormatError", "ModelError", "__version__", *_ENTRY_POINTS]
 
 
+class _AliasLoader(importlib.abc.Loader):
+    """Loads ``vkfpos_filter.<alias>`` as the module it names: the same object, under both names."""
+
+    def __init__(self, target):
+        self.target = target
+
+    def create_module(self, spec):
+        return importlib.import_module(f".{self.target}", __name__)
+
+    def exec_module(self, module):
+        pass  # the target module ran when it was imported
+
+
+class _AliasFinder(importlib.abc.MetaPathFinder):
+    """Finds the module aliases (``import vkfpos_filter.so3``)."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        package, _, alias = fullname.rpartition(".")
+        if package != __name__ or alias not in MODULE_ALIASES:
+            return None
+        return importlib.util.spec_from_loader(fullname, _AliasLoader(MODULE_ALIASES[alias]))
+
+
+sys.meta_path.insert(0, _AliasFinder())
+
+
 def __getattr__(name):
+    if name in MODULE_ALIASES:
+        return importlib.import_module(f".{name}", __name__)
     if name in _ENTRY_POINTS:
         value = getattr(importlib.import_module(f".{_ENTRY_POINTS[name]}", __name__), name)
         globals()[name] = value

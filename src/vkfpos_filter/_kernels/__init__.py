@@ -7,17 +7,17 @@ kernel mirrors a numpy reference, named in its docstring, and has a parity test 
 
 - :mod:`.memory`: views without reference counts (:func:`.memory.unmanaged`), plain copies;
 - :mod:`.linalg`: fixed-size products that skip the zero blocks of SE(3) Jacobians, a 6x6 Cholesky;
-- :mod:`.lie`: SE(3) maps of :mod:`vkfpos_filter._se3` and the pose-vector conversion of
-  :mod:`vkfpos_filter.gaussian`, in place;
-- :mod:`.ekf`: the forward pass of :mod:`vkfpos_filter.ekf` with the sequence policy of
-  :mod:`vkfpos_filter.forward`;
-- :mod:`.smoother`: the recursions of :mod:`vkfpos_filter.smoother`, and the fixed-lag window of
-  :class:`vkfpos_filter.localizer.Localizer`;
-- :mod:`.noise`: the E-step of :mod:`vkfpos_filter.noise` (lag-one covariances, residual ratios, the
+- :mod:`.lie`: SE(3) maps of :mod:`vkfpos_filter.lie._se3` and the pose-vector conversion of
+  :mod:`vkfpos_filter.lie.gaussian`, in place;
+- :mod:`.ekf`: the forward pass of :mod:`vkfpos_filter.filtering.ekf` with the sequence policy of
+  :mod:`vkfpos_filter.filtering.forward`;
+- :mod:`.smoother`: the recursions of :mod:`vkfpos_filter.filtering.smoother`, and the fixed-lag window of
+  :class:`vkfpos_filter.localization.localizer.Localizer`;
+- :mod:`.noise`: the E-step of :mod:`vkfpos_filter.noise.scales` (lag-one covariances, residual ratios, the
   log-likelihood);
-- :mod:`.constant_velocity`: the constant-velocity EKF of :mod:`vkfpos_filter.constant_velocity` (an
+- :mod:`.constant_velocity`: the constant-velocity EKF of :mod:`vkfpos_filter.filtering.constant_velocity` (an
   APR alone);
-- :mod:`.decoding`: one row of :class:`vkfpos_filter.preprocessing.Decoder` (the Localizer's frames).
+- :mod:`.decoding`: one row of :class:`vkfpos_filter.networks.preprocessing.Decoder` (the Localizer's frames).
 
 ``benchmarks/RESULTS.md`` tells what each of the EKF step's choices bought.
 """

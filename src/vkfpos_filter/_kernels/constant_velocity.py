@@ -1,4 +1,4 @@
-"""The constant-velocity EKF compiled: the mirror of :func:`vkfpos_filter.constant_velocity.cv_forward`.
+"""The constant-velocity EKF compiled: the mirror of :func:`vkfpos_filter.filtering.constant_velocity.cv_forward`.
 
 Same equations, one a line, per sequence of the batch; ``tests/test_constant_velocity.py`` checks it
 against the numpy reference to 1e-9.
@@ -7,7 +7,7 @@ against the numpy reference to 1e-9.
 import numpy as np
 from numba import njit
 
-from ..forward import CVPass, initial_covariance
+from ..filtering.forward import CVPass, initial_covariance
 from .lie import adjoint_inv_into, exp, inverse, jl_inv, jr, log
 from .linalg import mm, mv
 
@@ -41,7 +41,7 @@ def _white_acceleration(q_t, q_r, dt):
 
 @njit(cache=True)
 def cv_forward_kernel(Z, R, valid, dt, q, threshold, reinit_after, initial):
-    """Arguments as :func:`~vkfpos_filter.constant_velocity.cv_forward` (q (B, 2), reinit_after 0 for
+    """Arguments as :func:`~vkfpos_filter.filtering.constant_velocity.cv_forward` (q (B, 2), reinit_after 0 for
     never, ``initial`` the vague start (12, 12)); returns the arrays of its CVPass in order."""
     B, N = valid.shape
     X, v, P = np.empty((B, N, 4, 4)), np.zeros((B, N, 6)), np.empty((B, N, 12, 12))
@@ -106,7 +106,7 @@ def cv_forward_kernel(Z, R, valid, dt, q, threshold, reinit_after, initial):
 
 
 def cv_forward(Z, R, valid, dt, acceleration, *, threshold=np.inf, reinit_after=None):
-    """:func:`vkfpos_filter.constant_velocity.cv_forward` (same arguments and CVPass), compiled."""
+    """:func:`vkfpos_filter.filtering.constant_velocity.cv_forward` (same arguments and CVPass), compiled."""
     B = valid.shape[0]
     q = np.ascontiguousarray(np.broadcast_to(np.asarray(acceleration, float), (B, 2)))
     arrays = cv_forward_kernel(

@@ -1,7 +1,7 @@
-"""The EKF forward pass over whole sequences: the compiled mirror of :mod:`vkfpos_filter.ekf`.
+"""The EKF forward pass over whole sequences: the compiled mirror of :mod:`vkfpos_filter.filtering.ekf`.
 
-Each step runs the equations of :func:`vkfpos_filter.ekf.predict` and :func:`vkfpos_filter.ekf.update`
-and the sequence policy of :func:`vkfpos_filter.forward.forward_pass` (start at the first APR, gate,
+Each step runs the equations of :func:`vkfpos_filter.filtering.ekf.predict` and :func:`vkfpos_filter.filtering.ekf.update`
+and the sequence policy of :func:`vkfpos_filter.filtering.forward.forward_pass` (start at the first APR, gate,
 count rejections, re-initialize) inline; ``tests/test_kernels.py`` pins both to the numpy reference to
 1e-10.
 """
@@ -9,7 +9,7 @@ count rejections, re-initialize) inline; ``tests/test_kernels.py`` pins both to 
 import numpy as np
 from numba import njit
 
-from ..forward import ITERATION_TOL, ForwardPass
+from ..filtering.forward import ITERATION_TOL, ForwardPass
 from .lie import (
     adjoint_inv_into,
     compose_into,
@@ -69,7 +69,7 @@ def _gain_into(P, Rm, H, HP, S, L, d, KT, K):
 
 @njit(cache=True)
 def _predict_into(x_prev, p_prev, U, Q, F, x, p, m6):
-    """X^- = X U, P^- = F P F^T + Q (vkfpos_filter.ekf.predict), from x_prev, p_prev into x, p; m6 is (2, 6, 6)
+    """X^- = X U, P^- = F P F^T + Q (vkfpos_filter.filtering.ekf.predict), from x_prev, p_prev into x, p; m6 is (2, 6, 6)
     scratch."""
     compose_into(x_prev, U, x)
     sandwich_block(F, p_prev, m6[0], m6[1])
@@ -80,7 +80,7 @@ def _predict_into(x_prev, p_prev, U, Q, F, x, p, m6):
 
 @njit(cache=True)
 def _update_into(x, p, Z, Rm, block_diagonal, threshold, iterations, m6, v6, m4, m3):
-    """One correction of x, p in place (vkfpos_filter.ekf.update); returns accepted, nis. ``block_diagonal``:
+    """One correction of x, p in place (vkfpos_filter.filtering.ekf.update); returns accepted, nis. ``block_diagonal``:
     Rm has no translation-rotation terms (as from a pose vector's variances), which the Joseph form skips.
 
     Scratch: m6 (10, 6, 6), v6 (5, 6), m4 (4, 4, 4) (m4[2] unused: the caller's Z), m3 (4, 3, 3), passed as
@@ -206,7 +206,7 @@ def _tangent_forward_into(
     start,
 ):  # fmt: skip
     """:func:`forward_into` on inputs already in the tangent space: APR poses and covariances Z, R
-    (B, N, 4, 4), (B, N, 6, 6) and RPR motions U, Q (B, N - 1, ...), as vkfpos_filter.forward.forward_pass
+    (B, N, 4, 4), (B, N, 6, 6) and RPR motions U, Q (B, N - 1, ...), as vkfpos_filter.filtering.forward.forward_pass
     takes them, with covariances of any structure; keeps the priors."""
     B, N = valid.shape
     rejections = np.zeros(B, np.int64)
@@ -243,7 +243,7 @@ def ekf_forward(
     the RPR), and valid (B, N), all C-contiguous.
 
     reinit_after < 0 means never. Returns X, P, nis, accepted, X_prior, P_prior (batch-major: (B, N, ...))
-    and start, the fields of vkfpos_filter.forward.ForwardPass. Each step converts its own APR and RPR into
+    and start, the fields of vkfpos_filter.filtering.forward.ForwardPass. Each step converts its own APR and RPR into
     the tangent space (Z, R, U, Q, F), so nothing of size (N, B, 6, 6) goes through memory but the
     results; the batch is cut into ``blocks`` that run on numba's thread count, each in place on scratch
     arrays (at 6x6, allocating temporaries costs more than the arithmetic) through views of unmanaged
@@ -284,7 +284,7 @@ def ekf_forward(
 @njit(cache=True)
 def scaled_variances(log_var, factor):
     """Variances exp(log_var) * factor (w,) of log-variances and per-column factors (w,): the network's, as
-    :func:`vkfpos_filter.fusion.filter_sequence` scales them."""
+    :func:`vkfpos_filter.fusion.sequences.filter_sequence` scales them."""
     var = np.empty(log_var.shape[0])
     for i in range(log_var.shape[0]):
         var[i] = np.exp(log_var[i]) * factor[i]
@@ -323,7 +323,7 @@ def step_scratch():
 
 
 def tangent_forward(Z, R, valid, U, Q, threshold, reinit_after, iterations):
-    """The compiled :func:`vkfpos_filter.forward.forward_pass` of the EKF (gate ``threshold``,
+    """The compiled :func:`vkfpos_filter.filtering.forward.forward_pass` of the EKF (gate ``threshold``,
     ``reinit_after`` < 0 for never) on tangent inputs (B, N, ...), C-contiguous float64: a ForwardPass with
     the priors."""
     B, N = valid.shape
@@ -336,8 +336,8 @@ def tangent_forward(Z, R, valid, U, Q, threshold, reinit_after, iterations):
 
 
 def compiled_forward_pass(apr, valid, rpr, options, keep_priors):
-    """:func:`ekf_forward` on the inputs of vkfpos_filter.fusion (pose vectors and scaled variances,
-    batch-major) under ``options`` (a FilterOptions): a vkfpos_filter.forward.ForwardPass."""
+    """:func:`ekf_forward` on the inputs of vkfpos_filter.fusion.sequences (pose vectors and scaled variances,
+    batch-major) under ``options`` (a FilterOptions): a vkfpos_filter.filtering.forward.ForwardPass."""
     from numba import get_num_threads
 
     reinit_after = -1 if options.reinit_after is None else int(options.reinit_after)

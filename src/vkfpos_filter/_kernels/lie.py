@@ -1,12 +1,12 @@
-"""SE(3) in compiled form: the maps of :mod:`vkfpos_filter._se3` one element at a time, written into
+"""SE(3) in compiled form: the maps of :mod:`vkfpos_filter.lie._se3` one element at a time, written into
 arrays they are given (``*_into``), and the conversion of the networks' pose vectors and variances into
-poses and tangent covariances (:func:`vkfpos_filter.gaussian.tangent_covariance`). The allocating
+poses and tangent covariances (:func:`vkfpos_filter.lie.gaussian.tangent_covariance`). The allocating
 wrappers (:func:`exp`, :func:`log`, :func:`jr`...) are what the parity tests compare with numpy."""
 
 import numpy as np
 from numba import njit
 
-from .._so3 import SMALL_ANGLE, SMALL_QUATERNION
+from ..lie._so3 import SMALL_ANGLE, SMALL_QUATERNION
 from .linalg import matmul3
 
 
@@ -314,7 +314,7 @@ def _pose_vector_into(p, T, Jr):
 
 @njit(cache=True)
 def _tangent_covariance_into(T, Jr, var, C):
-    """C = G diag(var) G^T with G = blockdiag(R^T, Jr(phi)) (see vkfpos_filter.gaussian.tangent_covariance)."""
+    """C = G diag(var) G^T with G = blockdiag(R^T, Jr(phi)) (see vkfpos_filter.lie.gaussian.tangent_covariance)."""
     for i in range(3):
         for j in range(3):
             ct, cr = 0.0, 0.0
@@ -365,7 +365,7 @@ def measurement_into(pose, variances, Z, R, Jr, var):
 @njit(cache=True)
 def pose_inputs(pose, variances):
     """Poses T(p) (M, L, 4, 4) and tangent covariances G diag(var) G^T (M, L, 6, 6) of pose vectors
-    (M, L, 6) with block or per-axis variances (M, L, 2 | 6) (vkfpos_filter.gaussian.tangent_covariance)."""
+    (M, L, 6) with block or per-axis variances (M, L, 2 | 6) (vkfpos_filter.lie.gaussian.tangent_covariance)."""
     N, B = pose.shape[0], pose.shape[1]
     T, C = np.empty((N, B, 4, 4)), np.empty((N, B, 6, 6))
     Jr, var = np.empty((3, 3)), np.empty(6)

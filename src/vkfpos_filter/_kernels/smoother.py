@@ -1,22 +1,22 @@
-"""The RTS recursions compiled: the mirror of :func:`vkfpos_filter.smoother.rts_smooth`.
+"""The RTS recursions compiled: the mirror of :func:`vkfpos_filter.filtering.smoother.rts_smooth`.
 
 The gains depend only on the forward pass and are computed for all frames at once in numpy
-(:func:`vkfpos_filter.smoother.gains`); the mean and covariance recursions run here, frame by frame.
+(:func:`vkfpos_filter.filtering.smoother.gains`); the mean and covariance recursions run here, frame by frame.
 ``tests/test_kernels.py`` checks the result against the numpy smoother to 1e-10.
 """
 
 import numpy as np
 from numba import njit
 
-from .. import _se3
-from ..smoother import GROWTH_BOUND, gains
+from ..filtering.smoother import GROWTH_BOUND, gains
+from ..lie import _se3
 from .lie import compose_into, exp_into, inverse_into, jr_into, jr_inv_into, log_into
 from .linalg import dot, is_positive_definite, matmul6, matmul6_transposed
 from .memory import copy_into
 
 
 def rts_smooth(X, P, X_prior, P_prior, F, Q):
-    """:func:`vkfpos_filter.smoother.rts_smooth` (same arguments and results), compiled."""
+    """:func:`vkfpos_filter.filtering.smoother.rts_smooth` (same arguments and results), compiled."""
     N = X.shape[-3]
     if N < 2:
         return X.copy(), P.copy()
@@ -93,7 +93,7 @@ def backward_into(X, P, X_prior_inv, G, F, Q, Xs, Ps):
                 T1[i, j] = GROWTH_BOUND * U[i, j] - Ps_k[i, j]
         if is_positive_definite(Ps_k) and is_positive_definite(T1):
             copy_into(Ps_k, Ps[k])
-        elif is_positive_definite(U):  # the transports failed (see vkfpos_filter.smoother): the filtered
+        elif is_positive_definite(U):  # the transports failed (see vkfpos_filter.filtering.smoother): the filtered
             copy_into(U, Ps[k])  # covariance, carried to Xs_k
         else:
             copy_into(P[k], Ps[k])
@@ -101,9 +101,9 @@ def backward_into(X, P, X_prior_inv, G, F, Q, Xs, Ps):
 
 @njit(cache=True)
 def window_into(X, P, X_prior, P_prior, F, Q, X_prior_inv, G, k, lag, Xs, Ps):
-    """One step of the fixed-lag smoother of :class:`vkfpos_filter.localizer.Localizer`, over mirrored rings
+    """One step of the fixed-lag smoother of :class:`vkfpos_filter.localization.localizer.Localizer`, over mirrored rings
     (2C, ...) whose slot j = k % C holds frame k, just filtered: mirror it to j + C (so that any C consecutive
-    slots hold C consecutive frames), keep the gain G_{k-1} of :func:`vkfpos_filter.smoother.gains` and the
+    slots hold C consecutive frames), keep the gain G_{k-1} of :func:`vkfpos_filter.filtering.smoother.gains` and the
     inverse prior of the step into frame k at its slots, and for k >= lag run :func:`backward_into` over
     frames k - lag .. k into Xs, Ps (lag + 1, ...)."""
     C = X.shape[0] // 2

@@ -5,7 +5,7 @@ import math
 from pathlib import Path
 
 from ..errors import InputError
-from ..options import ESTIMATORS, NOISE_MODES, FilterOptions
+from ..fusion.options import ESTIMATORS, NOISE_MODES, FilterOptions
 
 
 def add_filter_options(parser):
@@ -98,13 +98,13 @@ def announce_compilation():
     """Print one line on stderr when the filter kernels are about to compile (then cached), once."""
     import sys
 
-    from .. import _backends
+    from ..fusion import backends
 
     def announce():
         print("compiling the filter kernels once (15-30 s by the CPU; later runs load them)", file=sys.stderr,
               flush=True)  # fmt: skip
 
-    _backends.ANNOUNCE = announce
+    backends.ANNOUNCE = announce
 
 
 def add_camera_options(parser):
@@ -148,7 +148,7 @@ def missing_steps_line(name, reasons, shown=5):
 def with_camera(args, sequences):
     """The sequences with --intrinsics and --depth applied (checked before any work)."""
     if args.intrinsics is not None:
-        from ..camera import read_calibration
+        from ..vision.camera import read_calibration
 
         K, distortion = read_calibration(args.intrinsics)
         sequences = [dataclasses.replace(s, intrinsics=K, distortion=distortion) for s in sequences]
@@ -185,7 +185,7 @@ def check_rerun(target, inputs, written=()):
     if target is None:
         return
     from .._files import check_outputs
-    from ..recording import is_url, require_rerun
+    from ..evaluation.recording import is_url, require_rerun
 
     require_rerun()
     if not is_url(target):

@@ -1,6 +1,6 @@
 """Trajectory input options shared by `eval`, `plot` and `compare`."""
 
-from ..trajectory_io import FORMATS
+from ..data.trajectory_io import FORMATS
 
 GT_HELP = "ground truth: a trajectory file, a predictions file (its gt_pose) or a dataset sequence folder"
 
@@ -22,8 +22,8 @@ def add_association_options(parser):
 def read_inputs(args, estimate_paths, gt_path):
     """The estimates (trajectory files) and the ground truth (a trajectory file, a predictions file's
     ``gt_pose`` or a dataset sequence folder)."""
-    from ..evaluation import read_reference
-    from ..trajectory_io import read_trajectory
+    from ..data.trajectory_io import read_trajectory
+    from ..evaluation.reports import read_reference
 
     gt = read_reference(gt_path, args.gt_format, times=args.gt_times)
     estimates = [read_trajectory(path, args.format, times=args.est_times) for path in estimate_paths]

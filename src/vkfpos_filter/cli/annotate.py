@@ -2,7 +2,7 @@
 
 from .._files import check_outputs
 from ..errors import InputError, ModelError
-from ..onnx_graph import graph_io, map_names, random_nodes, rename_tensors
+from ..networks.onnx_graph import graph_io, map_names, random_nodes, rename_tensors
 
 
 def add_parser(subparsers):
@@ -82,9 +82,9 @@ def run(args):
     import onnxruntime as ort
 
     from .._files import atomic_open
-    from ..contract import IMAGE_ROLES, IO, POSE_ROLES, ModelSpec
     from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
-    from ..onnx_models import contract_problems
+    from ..networks.contract import IMAGE_ROLES, IO, POSE_ROLES, ModelSpec
+    from ..networks.onnx_models import contract_problems
 
     check_outputs([("MODEL.onnx", args.model)], [("-o", args.output)])
     try:

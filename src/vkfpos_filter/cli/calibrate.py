@@ -5,7 +5,7 @@ from ._common import table
 
 
 def add_parser(subparsers):
-    from ..calibration import DEFAULT_HORIZON
+    from ..workflows.calibration import DEFAULT_HORIZON
 
     parser = subparsers.add_parser(
         "calibrate",
@@ -43,8 +43,8 @@ def _scale_text(scale):
 def run(args):
     import json
 
-    from ..calibration import calibrate
-    from ..predictions import load_predictions
+    from ..data.predictions import load_predictions
+    from ..workflows.calibration import calibrate
 
     if args.search_rpr:
         return _search(args)
@@ -101,8 +101,8 @@ SEARCH_ROWS = 5
 def _search(args):
     import json
 
-    from ..calibration import search_rpr_scale
-    from ..predictions import load_predictions
+    from ..data.predictions import load_predictions
+    from ..workflows.calibration import search_rpr_scale
 
     ranked = search_rpr_scale([load_predictions(path) for path in args.predictions])
     given = next(row for row in ranked if row.rpr_scale == (1.0, 1.0))

@@ -90,7 +90,7 @@ def open_source(source, quiet=True):
 def live_camera(args):
     """The camera (a Calibration) for ``--rpr geometric`` on a live source, from --intrinsics; None otherwise.
     A live source has no depth images, so its geometric RPR is monocular."""
-    from ..camera import read_calibration
+    from ..vision.camera import read_calibration
 
     if args.depth is not None:
         raise InputError(f"--depth {args.depth}: a --camera source has no depth images (its geometric RPR is "
@@ -109,9 +109,9 @@ def run_camera(args, options):
 
     import cv2
 
-    from .. import se3
-    from ..localizer import Localizer, check_lag
-    from ..onnx_models import load_models
+    from ..lie import se3
+    from ..localization.localizer import Localizer, check_lag
+    from ..networks.onnx_models import load_models
 
     check_lag(args.lag)
     models = load_models(args.models, provider=args.provider)
@@ -121,7 +121,7 @@ def run_camera(args, options):
     localizer = Localizer(models, options, lag=args.lag, rpr=args.rpr, intrinsics=camera)
     recorder = None
     if args.rerun:
-        from ..recording import Recorder
+        from ..evaluation.recording import Recorder
 
         recorder = Recorder(args.rerun, application_id="vkfpos_camera")
     latencies, frames, interrupted = [], 0, False

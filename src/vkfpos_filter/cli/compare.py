@@ -30,7 +30,7 @@ def add_parser(subparsers):
 
 def _split_paths(args):
     """(ground truth path or None, estimate paths) of the two command forms."""
-    from ..evaluation import saved_results
+    from ..evaluation.reports import saved_results
 
     if args.gt:
         return args.gt, args.paths
@@ -43,8 +43,8 @@ def _split_paths(args):
 
 def run(args):
     from .._files import write_json
-    from ..evaluation import comparison_table, evaluate, read_reference, saved_results
-    from ..trajectory_io import read_trajectory
+    from ..data.trajectory_io import read_trajectory
+    from ..evaluation.reports import comparison_table, evaluate, read_reference, saved_results
 
     gt_path, paths = _split_paths(args)
     names = args.names or [Path(p).stem for p in paths]
@@ -53,7 +53,7 @@ def run(args):
     inputs = [("GT", gt_path)] + [("EST", p) for p in paths] + [("--gt-times", args.gt_times)]
     check_outputs(inputs + [("--est-times", args.est_times)], [("--json", args.json), ("--plot", args.plot)])
     if args.plot:
-        from ..plots import check_figure_path
+        from ..evaluation.plots import check_figure_path
 
         check_figure_path(args.plot)
     gt = None if gt_path is None else read_reference(gt_path, args.gt_format, times=args.gt_times)
@@ -75,7 +75,7 @@ def run(args):
         write_json(args.json, summary)
         print(f"wrote {args.json}")
     if args.plot:
-        from ..plots import error_distributions_figure
+        from ..evaluation.plots import error_distributions_figure
 
         error_distributions_figure(args.plot, results)
         print(f"wrote {args.plot}")

@@ -23,10 +23,10 @@ def add_parser(subparsers):
 
 
 def run(args):
-    from ..demo import run_demo
+    from ..workflows.demo import run_demo
 
     if args.rerun:  # the SDK before any work; run_demo checks the file against its outputs
-        from ..recording import require_rerun
+        from ..evaluation.recording import require_rerun
 
         require_rerun()
     announce_compilation()

@@ -37,7 +37,7 @@ def run(args):
     from pathlib import Path
 
     from .._files import write_json
-    from ..evaluation import evaluate, save_results
+    from ..evaluation.reports import evaluate, save_results
 
     inputs = [("EST", args.estimate), ("GT", args.ground_truth)]
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]

@@ -24,12 +24,12 @@ def add_parser(subparsers):
 
 
 def run(args):
-    from ..evaluation import apr_consistency_lines, consistency_lines, paper_table
-    from ..fusion import filter_sequence, single_shot, smooth_sequence
-    from ..methods import comparison, run_methods
-    from ..predictions import load_predictions
-    from ..trajectory import Trajectory
-    from ..trajectory_io import write_trajectory
+    from ..data.predictions import load_predictions
+    from ..data.trajectory import Trajectory
+    from ..data.trajectory_io import write_trajectory
+    from ..evaluation.methods import comparison, run_methods
+    from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
+    from ..fusion.sequences import filter_sequence, single_shot, smooth_sequence
 
     written = [("-o", args.output), ("--save-npz", args.save_npz)]
     check_outputs([("PRED.npz", args.predictions)], written)
@@ -74,8 +74,8 @@ def run(args):
 
 
 def _record(args, predictions, options, filtered, smoothed, gt):
-    from ..methods import run_methods
-    from ..recording import Recorder, record_sequence
+    from ..evaluation.methods import run_methods
+    from ..evaluation.recording import Recorder, record_sequence
 
     methods = ("single_shot", "rpr_only") if predictions.has_rpr else ("single_shot",)
     trajectories = {**run_methods(predictions, options, methods), "ekf": filtered}

@@ -3,7 +3,7 @@
 from pathlib import Path
 
 from ..errors import ModelError
-from ..onnx_graph import random_nodes
+from ..networks.onnx_graph import random_nodes
 
 
 def add_parser(subparsers):
@@ -22,8 +22,8 @@ def run(args):
     import onnx
     import onnxruntime as ort
 
-    from ..contract import ModelSpec
-    from ..onnx_models import contract_problems, load_models
+    from ..networks.contract import ModelSpec
+    from ..networks.onnx_models import contract_problems, load_models
 
     path = Path(args.path)
     files = sorted(path.glob("*.onnx")) if path.is_dir() else [path]

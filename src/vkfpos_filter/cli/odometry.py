@@ -30,9 +30,9 @@ def run(args):
 
     import numpy as np
 
+    from ..data.predictions import load_predictions, save_predictions
     from ..datasets import open_sequence
-    from ..odometry import with_geometric_rpr
-    from ..predictions import load_predictions, save_predictions
+    from ..vision.odometry import with_geometric_rpr
 
     inputs = [("INPUT", args.input), ("--apr", args.apr), ("--depth", args.depth)]
     check_outputs(inputs, [("-o", args.output)])

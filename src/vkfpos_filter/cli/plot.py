@@ -39,7 +39,7 @@ def add_parser(subparsers):
 
 def _covariances_of(path, estimate):
     """The `cov` of an .npz trajectory on the estimate's timestamps."""
-    from ..trajectory_io import associate, read_trajectory
+    from ..data.trajectory_io import associate, read_trajectory
 
     with_cov = read_trajectory(path, "npz")
     if with_cov.covs is None:
@@ -53,9 +53,9 @@ def _covariances_of(path, estimate):
 def run(args):
     from pathlib import Path
 
-    from ..metrics import align
-    from ..plots import Matched, check_figure_path, report_figure
-    from ..trajectory_io import associate
+    from ..data.trajectory_io import associate
+    from ..evaluation.metrics import align
+    from ..evaluation.plots import Matched, check_figure_path, report_figure
 
     estimates_paths, gt_path = (args.paths, args.gt) if args.gt else (args.paths[:-1], args.paths[-1])
     if not estimates_paths:
@@ -90,8 +90,8 @@ def run(args):
 
 def _record(target, gt, matched, frames):
     """Each estimate on the ground truth's frames (as matched), and the ground truth."""
-    from ..recording import Recorder
-    from ..trajectory import Trajectory
+    from ..data.trajectory import Trajectory
+    from ..evaluation.recording import Recorder
 
     start = gt.timestamps[0]
     with Recorder(target) as recorder:

@@ -53,7 +53,7 @@ def add_parser(subparsers):
 def run(args):
     from .._files import write_json
     from ..datasets import open_dataset
-    from ..quantization import quantize_models
+    from ..workflows.quantization import quantize_models
 
     check_outputs([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
     sequences = open_dataset(args.calibration, args.split)

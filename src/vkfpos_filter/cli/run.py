@@ -101,7 +101,7 @@ def _with_rpr(p, sequence, source, progress, recorder=None):
     if source == "none":
         return dataclasses.replace(p, rpr_pose=None, rpr_log_var=None, rpr_valid=None, rpr_cov=None)
     if source == "geometric":
-        from ..odometry import with_geometric_rpr
+        from ..vision.odometry import with_geometric_rpr
 
         width, t0 = sequence.read_image(0).shape[1], sequence.timestamps[0]
         reasons = {}
@@ -134,7 +134,7 @@ def output_paths(path, names):
 
 def _recording_targets(target, names):
     """Where each sequence's recording goes: --rerun's file (one per sequence, named as -o's are), or its URL."""
-    from ..recording import is_url
+    from ..evaluation.recording import is_url
 
     if target is None:
         return []
@@ -161,15 +161,15 @@ def run(args):
 
 
 def _run_offline(args):
+    from ..data.predictions import save_predictions
+    from ..data.trajectory import Trajectory
+    from ..data.trajectory_io import write_trajectory
     from ..datasets import open_dataset
-    from ..evaluation import apr_consistency_lines, consistency_lines, paper_table
-    from ..methods import comparison, label, run_methods
-    from ..onnx_models import load_models
-    from ..pipeline import predict
-    from ..predictions import save_predictions
-    from ..recording import Recorder, record_sequence
-    from ..trajectory import Trajectory
-    from ..trajectory_io import write_trajectory
+    from ..evaluation.methods import comparison, label, run_methods
+    from ..evaluation.recording import Recorder, record_sequence
+    from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
+    from ..localization.pipeline import predict
+    from ..networks.onnx_models import load_models
 
     models = load_models(args.models, provider=args.provider, spinning=True)  # recorded frames: throughput
     sequences = open_dataset(args.input, args.split, poses=args.poses)

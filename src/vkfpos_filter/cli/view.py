@@ -22,7 +22,7 @@ def run(args):
     import subprocess
     from pathlib import Path
 
-    from ..recording import VIEWER_EXTRA, require_rerun
+    from ..evaluation.recording import VIEWER_EXTRA, require_rerun
 
     path = Path(args.recording)
     if not path.is_file():

@@ -11,8 +11,8 @@ import numpy as np
 
 from .._files import read_lines
 from .._opencv_log import errors_only
+from ..data.trajectory import time_span
 from ..errors import FileFormatError
-from ..trajectory import time_span
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +106,7 @@ class Sequence:
         Pinhole matrix K of the images, OpenCV's convention (pixel centres at whole coordinates), where
         known.
     distortion : ndarray or None
-        The images' lens distortion, OpenCV's coefficients (``vkfpos_filter.camera``); None where they are
+        The images' lens distortion, OpenCV's coefficients (``vkfpos_filter.vision.camera``); None where they are
         undistorted (or taken as such).
     """
 

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import se3, so3
 from .._files import read_lines
 from ..errors import FileFormatError
+from ..lie import se3, so3
 from ._sequence import Sequence, listed_file, natural_key
 
 FPS = 30.0

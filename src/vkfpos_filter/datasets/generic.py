@@ -2,7 +2,7 @@
 
 Poses come from ``poses=`` or, when present in the folder, a file named
 poses.txt, poses.tum, poses.csv, groundtruth.txt, groundtruth.csv or
-trajectory.txt, in any format :mod:`vkfpos_filter.trajectory_io` reads. With as
+trajectory.txt, in any format :mod:`vkfpos_filter.data.trajectory_io` reads. With as
 many poses as images they pair in order (and give the timestamps); otherwise
 numeric file names are taken as timestamps and matched within 0.02 s.
 """
@@ -13,9 +13,9 @@ import cv2
 import numpy as np
 
 from .._files import IMAGE_SUFFIXES
+from ..data.trajectory import Trajectory
+from ..data.trajectory_io import associate, detect_format, read_trajectory
 from ..errors import FileFormatError
-from ..trajectory import Trajectory
-from ..trajectory_io import associate, detect_format, read_trajectory
 from ._sequence import ImageReadError, Sequence, natural_key
 
 FPS = 30.0

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import so3
 from .._files import read_lines
 from ..errors import FileFormatError
+from ..lie import so3
 from ._sequence import Sequence, natural_key, number_rows, read_depth_png
 
 FPS = 30.0

@@ -27,9 +27,9 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from .. import se3
 from ..errors import InputError
-from ..simulation import R_LOOK_ALONG_X, handheld_trajectory
+from ..lie import se3
+from .simulation import R_LOOK_ALONG_X, handheld_trajectory
 from .textures import TEXTURE_SIZE, make_texture
 from .written import check_size, depth_millimetres, prepare_folder
 

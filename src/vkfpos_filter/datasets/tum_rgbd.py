@@ -8,7 +8,7 @@ within 0.02 s as the TUM tools associate them (images without one have no depth:
 has none); the intrinsics are the published ones of the Freiburg camera the folder's name says (fr1,
 fr2, fr3; fr3's images are undistorted), fr1's and fr2's distortion left uncorrected, as the dataset's
 authors recommend for its pre-registered depth (``--intrinsics FILE`` with the published coefficients
-takes it out: :mod:`vkfpos_filter.camera`).
+takes it out: :mod:`vkfpos_filter.vision.camera`).
 """
 
 from pathlib import Path
@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from .._files import read_lines
+from ..data.trajectory import Trajectory
+from ..data.trajectory_io import associate, read_trajectory
 from ..errors import FileFormatError, InputError
-from ..trajectory import Trajectory
-from ..trajectory_io import associate, read_trajectory
 from ._sequence import Sequence, listed_file, read_depth_png
 
 MAX_DIFF = 0.02

@@ -1,0 +1,61 @@
+"""The :class:`vkfpos_filter.localization.localizer.Localizer`'s arguments, checked before any frame: the fixed-lag
+window's memory and where the relative poses come from."""
+
+from __future__ import annotations
+
+import os
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..errors import InputError
+from ..vision.camera import Calibration, checked_distortion
+
+if TYPE_CHECKING:
+    from .._typing import ArrayLike
+    from ..networks.onnx_models import Models
+
+__all__ = ["check_lag", "rpr_source", "WINDOW_BYTES_PER_FRAME"]
+
+
+#: Bytes of state the fixed-lag smoother keeps a frame of its window (the filter's pose, covariance,
+#: prediction, Jacobian, noise and gain, twice over in a mirrored ring, and the smoothed results).
+WINDOW_BYTES_PER_FRAME = 4096
+
+
+def check_lag(lag: object) -> None:
+    """An InputError unless ``lag`` is a whole number >= 0 whose fixed-lag window fits in the memory
+    available (with the figures)."""
+    if isinstance(lag, bool) or not isinstance(lag, int | float) or int(lag) != lag or lag < 0:
+        raise InputError(f"`lag` must be a whole number >= 0, got {lag!r}")
+    try:
+        available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not told: no bound
+        return
+    need = (lag + 2) * WINDOW_BYTES_PER_FRAME
+    if need > available:
+        raise InputError(f"`lag` {lag} keeps a window of about {need / 2**30:.3g} GiB; {available / 2**30:.3g} GiB "
+                         "of memory are available")  # fmt: skip
+
+
+def rpr_source(
+    models: Models, rpr: str | None, intrinsics: ArrayLike | Calibration | None
+) -> tuple[str, Calibration | None]:
+    """The Localizer's ``rpr`` and ``intrinsics`` (K, or a Calibration with the lens distortion) checked:
+    (rpr, the camera or None)."""
+    rpr = rpr or ("network" if models.has_rpr else "none")
+    if rpr not in ("network", "geometric", "none"):
+        raise InputError(f"`rpr` must be 'network', 'geometric' or 'none', got {rpr!r}")
+    if rpr == "network" and not models.has_rpr:
+        raise InputError("`rpr` is 'network' but the models have no RPR (rpr or rpr_head): use 'geometric' or 'none'")
+    if rpr != "geometric":
+        return rpr, None
+    camera = intrinsics if isinstance(intrinsics, Calibration) else Calibration(intrinsics)  # type: ignore[arg-type]
+    try:
+        K = np.asarray(camera.K, dtype=float) if camera.K is not None else None
+    except (TypeError, ValueError):
+        K = None
+    if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
+        raise InputError(f"rpr='geometric' needs `intrinsics`, a finite (3, 3) K, got {intrinsics!r}")
+    distortion = None if camera.distortion is None else checked_distortion(camera.distortion, "`intrinsics`")
+    return rpr, Calibration(K, distortion)
