@@ -48,8 +48,7 @@ from vkfpos_filter.evaluation.metrics import nees, rotation_errors, translation_
 from vkfpos_filter.fusion.adaptive import FIRST_TAKE_UP
 from vkfpos_filter.fusion.sequences import filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.lie import se3
-from vkfpos_filter.lie.gaussian import tangent_covariance, variances_from_log_var
-from vkfpos_filter.noise.scales import scale_blocks
+from vkfpos_filter.lie.gaussian import scale_blocks, tangent_covariance, variances_from_log_var
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
 SEEDS = (101, 102, 103)

@@ -1,7 +1,8 @@
 """The geometric RPR (vkfpos_filter.vision.odometry) on fresh demo-room trajectories: its accuracy, consistency and
 speed, and what it gains the EKF and the smoother over the APR alone, against the learned RPR.
 
-Each trajectory is rendered at the demo models' 128x96 with its exact depth (`vkfpos_filter.workflows.demo.demo_sequence`);
+Each trajectory is rendered at the demo models' 128x96 with its exact depth
+(`vkfpos_filter.workflows.demo.demo_sequence`);
 the shipped APR runs on it, and the filter (the default: adaptive noise) runs once with the learned RPR
 and once with the geometric one. Seeds 8001-8010 are fresh: no choice of the odometry (its settings, its
 covariance factor, chosen on seeds 100-109) ever saw them.
@@ -32,7 +33,7 @@ from vkfpos_filter.fusion.sequences import filter_sequence, single_shot, smooth_
 from vkfpos_filter.lie import se3
 from vkfpos_filter.localization.pipeline import predict
 from vkfpos_filter.networks.onnx_models import load_models
-from vkfpos_filter.vision.camera import Calibration
+from vkfpos_filter.vision.camera import Camera
 from vkfpos_filter.vision.monocular import MONOCULAR_SPEED
 from vkfpos_filter.vision.odometry import FrameOdometry, geometric_rpr
 from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence, rendered_sequence
@@ -76,7 +77,7 @@ def speed(width, height, pairs=40, monocular=False):
     _, poses = scene_trajectory(scene, pairs + 1, 5)
     images = list(render_sequence(scene, poses, width, height))
     depths = [None if monocular else scene.depth(T, width, height) for T in poses]
-    odometry = FrameOdometry(Calibration(Scene.opencv_intrinsics(width, height), None))
+    odometry = FrameOdometry(Camera(Scene.opencv_intrinsics(width, height), None))
     odometry.step(images[0], depths[0], 0.0)
     began = time.perf_counter()
     for k in range(1, pairs + 1):

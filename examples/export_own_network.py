@@ -14,7 +14,8 @@ import torch
 from torch import nn
 
 from vkfpos_filter.localization.pipeline import localize
-from vkfpos_filter.networks.onnx_models import ModelSpec, load_models, write_metadata
+from vkfpos_filter.networks.contract import ModelSpec
+from vkfpos_filter.networks.onnx_models import load_models, write_metadata
 from vkfpos_filter.workflows.demo import demo_sequence
 
 

@@ -96,31 +96,31 @@ def test_a_process_runs_numpy_first_then_looks_at_the_cache_and_says_once_that_i
     looked, said = [], []
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or True)
     monkeypatch.setattr(backends, "ANNOUNCE", lambda: said.append(1))
-    monkeypatch.setattr(backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
+    monkeypatch.setattr(backends, "PROCESS", backends.ProcessBudget(300, False))
     apr, valid, rpr = vector_inputs(_batch(100), 1.0, 1.0)  # 200 sequence-steps
     backend = backends.choose()
     assert backend.name == "auto"
     passed = backend.vector_forward(apr, valid, rpr, FilterOptions(), True)
-    assert backends._process["numpy_left"] == 100 and not looked  # numpy, within the first budget
+    assert backends.PROCESS.numpy_left == 100 and not looked  # numpy, within the first budget
     F = np.concatenate(
         (np.broadcast_to(np.eye(6), (2, 1, 6, 6)), backend.adjoint_inverse(backend.pose_inputs(*rpr)[0])), 1
     )
     backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)  # over it: the kernels are cold
-    assert looked == [1] and backends._process["numpy_left"] == 300 and not said  # so numpy up to NUMPY_BUDGET
+    assert looked == [1] and backends.PROCESS.numpy_left == 300 and not said  # so numpy up to NUMPY_BUDGET
     backend.vector_forward(apr, valid, rpr, FilterOptions(), False)
     backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)  # over that: compiles
-    assert backends._process["numpy_left"] == 0 and said == [1] and looked == [1, 1]
+    assert backends.PROCESS.numpy_left == 0 and said == [1] and looked == [1, 1]
     backend.rts_smooth(passed.X, passed.P, passed.X_prior, passed.P_prior, F, F)
     assert backends.choose().name == "compiled" and said == [1]  # once a process
 
     looked.clear(), said.clear()
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or False)
-    monkeypatch.setattr(backends, "_process", {"numpy_left": 300, "checked": False, "announced": False})
+    monkeypatch.setattr(backends, "PROCESS", backends.ProcessBudget(300, False))
     backend = backends.choose()
     backend.vector_forward(apr, valid, rpr, FilterOptions(), False)
-    assert backends._process["numpy_left"] == 100 and not looked
+    assert backends.PROCESS.numpy_left == 100 and not looked
     backend.vector_forward(apr, valid, rpr, FilterOptions(), False)  # over it, compiled already: the kernels
-    assert looked and backends._process["numpy_left"] == 0 and not said
+    assert looked and backends.PROCESS.numpy_left == 0 and not said
     assert backends.choose().name == "compiled"
     monkeypatch.setenv("VKFPOS_KERNELS", "numpy")
     assert backends.choose().name == "numpy"
@@ -136,13 +136,13 @@ def test_a_job_known_to_be_long_takes_the_kernels_at_once(monkeypatch):
     looked = []
     monkeypatch.setattr(backends, "ANNOUNCE", None)  # (the command line sets it: it looks at the cache too)
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or False)
-    monkeypatch.setattr(backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
-    assert backends.choose(300).name == "auto" and backends._process["numpy_left"] == 1500 and not looked
-    assert backends.choose(20000).name == "compiled" and backends._process["numpy_left"] == 0 and looked == [1]
+    monkeypatch.setattr(backends, "PROCESS", backends.ProcessBudget(1500, False))
+    assert backends.choose(300).name == "auto" and backends.PROCESS.numpy_left == 1500 and not looked
+    assert backends.choose(20000).name == "compiled" and backends.PROCESS.numpy_left == 0 and looked == [1]
     looked.clear()
     monkeypatch.setattr(kernels, "cold", lambda: looked.append(1) or True)  # no compiled copy: the larger budget
-    monkeypatch.setattr(backends, "_process", {"numpy_left": 1500, "checked": False, "announced": False})
-    assert backends.choose(3000).name == "auto" and backends._process["numpy_left"] == 4000
+    monkeypatch.setattr(backends, "PROCESS", backends.ProcessBudget(1500, False))
+    assert backends.choose(3000).name == "auto" and backends.PROCESS.numpy_left == 4000
     assert backends.choose(5000).name == "compiled" and looked == [1]
 
 

@@ -9,7 +9,7 @@ import pytest
 from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
 from vkfpos_filter.errors import InputError
 from vkfpos_filter.lie import se3, so3
-from vkfpos_filter.vision.camera import Calibration, read_calibration, undistort_depth, undistort_pixels
+from vkfpos_filter.vision.camera import Camera, read_calibration, undistort_depth, undistort_pixels
 from vkfpos_filter.vision.monocular import monocular_motion
 from vkfpos_filter.vision.odometry import rgbd_motion
 
@@ -59,7 +59,7 @@ def test_calibration_files_are_read_with_their_distortion(tmp_path):
     np.testing.assert_allclose(camera.distortion, DISTORTION)
     assert read_calibration(write("pinhole.yaml", np.zeros(5))).distortion is None
     numbers = read_calibration("100,101,50,40")
-    assert isinstance(numbers, Calibration) and numbers.distortion is None and numbers.K[0, 2] == 50
+    assert isinstance(numbers, Camera) and numbers.distortion is None and numbers.K[0, 2] == 50
     with pytest.raises(InputError, match="4, 5, 8, 12 or 14 finite numbers"):
         read_calibration(write("bad.yaml", [0.1, 0.2, 0.3]))
     with pytest.raises(InputError, match="fx,fy,cx,cy"):

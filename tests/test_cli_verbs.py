@@ -255,6 +255,7 @@ def test_no_verb_writes_over_its_inputs(files, capsys, argv, victim):
 
 def test_a_first_run_says_it_compiles(files, capsys, monkeypatch):
     import vkfpos_filter._kernels as kernels
+    from vkfpos_filter.fusion import backends
 
     main(["filter", str(files / "pred.npz"), "-o", str(files / "warm.tum"), "--noise", "fixed"])
     capsys.readouterr()
@@ -262,13 +263,9 @@ def test_a_first_run_says_it_compiles(files, capsys, monkeypatch):
     main(["filter", str(files / "pred.npz"), "-o", str(files / "warm2.tum"), "--noise", "fixed"])
     assert "compiling the filter kernels" not in capsys.readouterr().err
     monkeypatch.setattr(kernels, "cold", lambda: True)
-    monkeypatch.setattr(
-        "vkfpos_filter.fusion.backends._process", {"numpy_left": 10**6, "checked": True, "announced": False}
-    )
+    monkeypatch.setattr(backends, "PROCESS", backends.ProcessBudget(10**6, True))
     assert main(["filter", str(files / "pred.npz"), "-o", str(files / "small.tum"), "--noise", "fixed"]) == 0
     assert "compiling" not in capsys.readouterr().err  # within the budget: the numpy references run
-    monkeypatch.setattr(
-        "vkfpos_filter.fusion.backends._process", {"numpy_left": 100, "checked": True, "announced": False}
-    )
+    monkeypatch.setattr(backends, "PROCESS", backends.ProcessBudget(100, True))
     assert main(["filter", str(files / "pred.npz"), "-o", str(files / "cold.tum"), "--noise", "fixed"]) == 0
     assert capsys.readouterr().err.count("compiling the filter kernels once") == 1

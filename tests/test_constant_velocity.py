@@ -19,10 +19,11 @@ from vkfpos_filter.data.trajectory_io import read_trajectory
 from vkfpos_filter.datasets.simulation import simulate_predictions
 from vkfpos_filter.datasets.synthetic import write_dataset
 from vkfpos_filter.evaluation.metrics import nees, rotation_errors, translation_errors
-from vkfpos_filter.filtering.constant_velocity import MotionNoise, cv_forward, cv_smooth
+from vkfpos_filter.filtering.constant_velocity import cv_forward, cv_smooth
 from vkfpos_filter.filtering.forward import gate_threshold
 from vkfpos_filter.fusion.sequences import dead_reckoning, filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.lie import _se3
+from vkfpos_filter.noise.motion import MotionNoise
 
 EXCERPT = Path(__file__).parent / "data" / "freiburg1_xyz-groundtruth-first400.txt"
 

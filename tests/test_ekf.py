@@ -5,7 +5,7 @@ import pytest
 from _helpers import numerical_jacobian, random_tangent, relative_error
 
 from vkfpos_filter import InputError
-from vkfpos_filter.filtering.ekf import EKF, predict, update
+from vkfpos_filter.filtering.ekf import FixedNoiseEKF, predict, update
 from vkfpos_filter.filtering.forward import gate_threshold
 from vkfpos_filter.lie import se3
 
@@ -128,7 +128,7 @@ def test_gate_threshold_values():
 
 
 def test_reinitializes_after_consecutive_rejections():
-    ekf = EKF(reinit_after=3)
+    ekf = FixedNoiseEKF(reinit_after=3)
     ekf.initialize(np.eye(4), 1e-4 * np.eye(6))
     Z = se3.exp(np.array([5.0, 0, 0, 0, 0, 0]))
     flags = []
@@ -141,7 +141,7 @@ def test_reinitializes_after_consecutive_rejections():
 
 
 def test_missing_measurement_is_prediction_only():
-    ekf = EKF()
+    ekf = FixedNoiseEKF()
     ekf.initialize(np.eye(4), 0.01 * np.eye(6))
     ekf.predict(se3.exp(np.array([0.1, 0, 0, 0, 0, 0.1])), 0.001 * np.eye(6))
     pose, cov = ekf.pose.copy(), ekf.cov.copy()
@@ -158,7 +158,7 @@ def test_batched_filter_equals_single_runs():
     Zs = se3.exp(rng.normal(size=(steps, B, 6)))
     valid = rng.random((steps, B)) > 0.2
     Q, R = 0.01 * np.eye(6), 0.5 * np.eye(6)
-    batched = EKF(iterations=2)
+    batched = FixedNoiseEKF(iterations=2)
     batched.initialize(Z0, R)
     poses, infos = [], []
     for k in range(steps):
@@ -166,7 +166,7 @@ def test_batched_filter_equals_single_runs():
         infos.append(batched.update(Zs[k], R, valid=valid[k]))
         poses.append((batched.pose.copy(), batched.cov.copy()))
     for b in range(B):
-        single = EKF(iterations=2)
+        single = FixedNoiseEKF(iterations=2)
         single.initialize(Z0[b], R)
         for k in range(steps):
             single.predict(Us[k, b], Q)
@@ -181,7 +181,7 @@ def test_batched_filter_equals_single_runs():
 def test_covariance_stays_symmetric_positive_definite(apr_var, rpr_var):
     rng = np.random.default_rng(8)
     steps, B = 100_000, 1
-    ekf = EKF(gate=None)
+    ekf = FixedNoiseEKF(gate=None)
     ekf.initialize(np.eye(4), apr_var * np.eye(6))
     Q = rpr_var * np.diag([1.0, 2.0, 3.0, 0.5, 0.1, 1.0])
     R = apr_var * np.diag([1.0, 1.0, 1.0, 0.01, 0.01, 0.01])
@@ -201,7 +201,7 @@ def test_covariance_stays_symmetric_positive_definite(apr_var, rpr_var):
 
 
 def test_bad_inputs_are_named():
-    ekf = EKF()
+    ekf = FixedNoiseEKF()
     with pytest.raises(InputError, match="not initialized"):
         ekf.predict(np.eye(4), np.eye(6))
     ekf.initialize(np.eye(4), np.eye(6))
@@ -210,7 +210,7 @@ def test_bad_inputs_are_named():
     with pytest.raises(InputError, match="`U` is not a rigid transform"):
         ekf.predict(2 * np.eye(4), np.eye(6))
     with pytest.raises(InputError, match="`iterations`"):
-        EKF(iterations=0)
+        FixedNoiseEKF(iterations=0)
     with pytest.raises(InputError, match="symmetric"):
         update(np.eye(4), np.eye(6), np.eye(4), np.triu(np.ones((6, 6))) + 5 * np.eye(6))
 

@@ -11,7 +11,7 @@ from vkfpos_filter._kernels import memory
 from vkfpos_filter._kernels import noise as noise_kernels
 from vkfpos_filter._kernels import smoother as smoother_kernels
 from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.filtering.ekf import EKF
+from vkfpos_filter.filtering.ekf import FixedNoiseEKF
 from vkfpos_filter.filtering.forward import forward_pass, gate_threshold
 from vkfpos_filter.filtering.smoother import rts_smooth
 from vkfpos_filter.lie import se3
@@ -53,7 +53,7 @@ def test_forward_kernel_matches_the_numpy_filter(iterations, reinit_after):
     Z = se3.from_pose_vector(apr_pose)
     R = tangent_covariance(apr_pose, pose_vector_covariance(apr_log_var, (2.0, 0.5)))
     U, Q = se3.from_pose_vector(rpr_pose), tangent_covariance(rpr_pose, pose_vector_covariance(rpr_log_var, 3.0))
-    ekf = EKF(reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
+    ekf = FixedNoiseEKF(reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
     ekf.initialize(Z[0], R[0])
     for k in range(1, N):
         ekf.predict(U[k - 1], Q[k - 1])
@@ -132,7 +132,7 @@ def test_forward_kernel_follows_the_sequence_policy_of_the_numpy_driver(iteratio
     U, Q = lie_kernels.pose_inputs(rpr_pose, rpr_var)
 
     def make_filter():
-        return EKF(gate=0.99, reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
+        return FixedNoiseEKF(gate=0.99, reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
 
     reference = forward_pass(make_filter, Z, R, valid, U, Q)
     assert np.array_equal(compiled[6], reference.start) and reference.start[1] == 4
@@ -157,7 +157,7 @@ def test_tangent_forward_kernel_follows_the_numpy_driver_with_full_covariances(i
     compiled = ekf_kernels.tangent_forward(Z, R, valid, U, Q, threshold, reinit_after, iterations)
 
     def make_filter():
-        return EKF(gate=0.99, reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
+        return FixedNoiseEKF(gate=0.99, reinit_after=None if reinit_after < 0 else reinit_after, iterations=iterations)
 
     reference = forward_pass(make_filter, Z, R, valid, U, Q)
     assert np.array_equal(compiled.start, reference.start) and reference.start[1] == 4
@@ -241,7 +241,7 @@ def test_the_fixed_lag_window_kernel_matches_the_numpy_smoother_over_each_window
 )
 def test_the_row_decoder_equals_decode_outputs_bit_for_bit(rotation, log_var, std):
     from vkfpos_filter.errors import ModelError
-    from vkfpos_filter.networks.onnx_models import ModelSpec
+    from vkfpos_filter.networks.contract import ModelSpec
     from vkfpos_filter.networks.preprocessing import Decoder
 
     spec = ModelSpec(role="rpr_head", rotation=rotation, log_var=log_var, translation_mean=np.array([1.0, -2.0, 0.5]),

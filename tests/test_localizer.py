@@ -312,8 +312,8 @@ def test_an_adaptive_warm_up_compiles_the_refit_kernels_too(demo, monkeypatch):
     assert not Localizer(models, noise="fixed").needs_compiling()
     used, compiled = [], backends.compiled_backend
     monkeypatch.setattr(backends, "compiled_backend", lambda: used.append(1) or compiled())
-    cold_process = {"numpy_left": 10**9, "checked": True, "announced": False}  # a cold process's choice
-    monkeypatch.setattr(backends, "_process", cold_process)
+    cold_process = backends.ProcessBudget(10**9, True)  # a cold process's choice
+    monkeypatch.setattr(backends, "PROCESS", cold_process)
     Localizer(models, noise="adaptive").warm_up(sequence.read_image(0))
     assert used  # the refit's EM ran compiled: a live run's first refit has nothing left to compile
 
@@ -339,14 +339,14 @@ def test_a_geometric_localizer_equals_the_offline_filter_across_missing_steps(no
 
 
 def test_a_geometric_localizer_needs_intrinsics_and_depth_of_the_image_size():
-    from vkfpos_filter.vision.camera import Calibration
+    from vkfpos_filter.vision.camera import Camera
 
     with pytest.raises(InputError, match="intrinsics"):
         Localizer(DEMO_MODELS, rpr="geometric")
     with pytest.raises(InputError, match="a finite \\(3, 3\\) K, got 'abc'"):
         Localizer(DEMO_MODELS, rpr="geometric", intrinsics="abc")
     with pytest.raises(InputError, match="distortion coefficients must be 4, 5, 8, 12 or 14"):
-        Localizer(DEMO_MODELS, rpr="geometric", intrinsics=Calibration(np.eye(3), np.ones(2)))
+        Localizer(DEMO_MODELS, rpr="geometric", intrinsics=Camera(np.eye(3), np.ones(2)))
     with pytest.raises(InputError, match="'network', 'geometric' or 'none'"):
         Localizer(DEMO_MODELS, rpr="flow")
     localizer = Localizer(DEMO_MODELS, rpr="geometric", intrinsics=np.eye(3))

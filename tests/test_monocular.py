@@ -10,7 +10,7 @@ import pytest
 from vkfpos_filter.datasets.synthetic import Scene, render_sequence, scene_trajectory
 from vkfpos_filter.errors import InputError
 from vkfpos_filter.lie import se3, so3
-from vkfpos_filter.vision.camera import Calibration
+from vkfpos_filter.vision.camera import Camera
 from vkfpos_filter.vision.monocular import (
     BIAS_EVERY,
     BIAS_MEASUREMENTS,
@@ -135,7 +135,7 @@ def test_the_window_measures_the_turn_a_sideways_step_reads_as(seed):
 
 def test_frame_odometry_takes_out_the_mean_of_its_last_measurements():
     images, K, U = _sideways_frames(12)
-    odometry = FrameOdometry(Calibration(K, None))
+    odometry = FrameOdometry(Camera(K, None))
     assert odometry.step(images[0], None, 0.0) is None
     motions = [odometry.step(image, None, 1 / 30) for image in images[1:]]
     assert all(m.valid for m in motions) and motions[0].model == "rotation" and motions[-1].model == "windowed"
@@ -152,7 +152,7 @@ def test_frame_odometry_takes_out_the_mean_of_its_last_measurements():
 def test_frame_odometry_keeps_its_own_copies_of_a_reused_buffer():
     images, K, _ = _sideways_frames(6)
     images = [gray(image) for image in images]  # grey frames: nothing converted, so nothing copied on the way
-    fresh, reused = FrameOdometry(Calibration(K, None)), FrameOdometry(Calibration(K, None))
+    fresh, reused = FrameOdometry(Camera(K, None)), FrameOdometry(Camera(K, None))
     buffer = np.empty_like(images[0])
     for k, image in enumerate(images):
         buffer[...] = image  # a camera loop that reads every frame into one array

@@ -17,8 +17,9 @@ from vkfpos_filter.fusion.inputs import vector_inputs
 from vkfpos_filter.fusion.sequences import filter_sequence, smooth_sequence
 from vkfpos_filter.lie import se3
 from vkfpos_filter.lie.gaussian import pose_vector_covariance, tangent_covariance
+from vkfpos_filter.noise.em import map_log_factors
 from vkfpos_filter.noise.persistent_errors import persistent_covariance
-from vkfpos_filter.noise.scales import cross_covariances, map_log_factors
+from vkfpos_filter.noise.residuals import cross_covariances
 
 
 def _misreported(p, apr_factor, rpr_factor):

@@ -13,7 +13,8 @@ from vkfpos_filter.datasets.synthetic import write_dataset
 from vkfpos_filter.fusion.options import FilterOptions
 from vkfpos_filter.lie import se3
 from vkfpos_filter.localization.pipeline import localize, predict
-from vkfpos_filter.networks.onnx_models import ModelSpec, load_model, load_models
+from vkfpos_filter.networks.contract import ModelSpec
+from vkfpos_filter.networks.onnx_models import load_model, load_models
 from vkfpos_filter.networks.preprocessing import decode_outputs, preprocess
 
 

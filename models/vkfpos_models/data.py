@@ -15,7 +15,7 @@ import torch
 from tqdm import tqdm
 
 from vkfpos_filter.lie import se3
-from vkfpos_filter.networks.onnx_models import ModelSpec
+from vkfpos_filter.networks.contract import ModelSpec
 from vkfpos_filter.networks.preprocessing import preprocess
 
 MOTION_TRAJECTORIES = 60

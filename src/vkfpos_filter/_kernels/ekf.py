@@ -1,6 +1,7 @@
 """The EKF forward pass over whole sequences: the compiled mirror of :mod:`vkfpos_filter.filtering.ekf`.
 
-Each step runs the equations of :func:`vkfpos_filter.filtering.ekf.predict` and :func:`vkfpos_filter.filtering.ekf.update`
+Each step runs the equations of :func:`vkfpos_filter.filtering.ekf.predict` and
+:func:`vkfpos_filter.filtering.ekf.update`
 and the sequence policy of :func:`vkfpos_filter.filtering.forward.forward_pass` (start at the first APR, gate,
 count rejections, re-initialize) inline; ``tests/test_kernels.py`` pins both to the numpy reference to
 1e-10.
@@ -69,8 +70,8 @@ def _gain_into(P, Rm, H, HP, S, L, d, KT, K):
 
 @njit(cache=True)
 def _predict_into(x_prev, p_prev, U, Q, F, x, p, m6):
-    """X^- = X U, P^- = F P F^T + Q (vkfpos_filter.filtering.ekf.predict), from x_prev, p_prev into x, p; m6 is (2, 6, 6)
-    scratch."""
+    """X^- = X U, P^- = F P F^T + Q (vkfpos_filter.filtering.ekf.predict), from x_prev, p_prev into x, p; m6 is
+    (2, 6, 6) scratch."""
     compose_into(x_prev, U, x)
     sandwich_block(F, p_prev, m6[0], m6[1])
     for i in range(6):

@@ -1,5 +1,6 @@
-"""The E-step of the learned noise compiled: the mirrors of :func:`vkfpos_filter.noise.scales.cross_covariances`,
-:func:`~vkfpos_filter.noise.scales.residual_ratios` and :func:`~vkfpos_filter.noise.scales.log_likelihood` (same arguments
+"""The E-step of the learned noise compiled: the mirrors of :func:`vkfpos_filter.noise.residuals.cross_covariances`,
+:func:`~vkfpos_filter.noise.residuals.residual_ratios` and :func:`~vkfpos_filter.noise.residuals.log_likelihood`
+(same arguments
 and results; ``tests/test_kernels.py`` checks them against those to 1e-10). In numpy they took three
 quarters of an adaptive run's time beside the compiled filter and smoother passes.
 """
@@ -21,7 +22,7 @@ def _batch(a):
 
 
 def cross_covariances(X, Xs, Ps, X_prior, P, P_prior, F):
-    """:func:`vkfpos_filter.noise.scales.cross_covariances`, compiled: (..., N - 1, 6, 6)."""
+    """:func:`vkfpos_filter.noise.residuals.cross_covariances`, compiled: (..., N - 1, 6, 6)."""
     B, N = _batch(X), X.shape[-3]
     C = np.empty((B, N - 1, 6, 6))
     arrays = (X, Xs, Ps, X_prior, P, P_prior, F)
@@ -31,8 +32,9 @@ def cross_covariances(X, Xs, Ps, X_prior, P, P_prior, F):
 
 @njit(cache=True, nogil=True)
 def _cross_covariances_into(X, Xs, Ps, X_prior, P, P_prior, F, C):
-    """C_k = Ps_{k+1} A_k^T, A_k = Jr(d_k) G_k Jr^-1(Delta_k), G_k = P_k F_{k+1}^T (P^-_{k+1})^-1 (the
-    smoother's gain, :func:`vkfpos_filter.filtering.smoother.gains`), over (B, N, ...) arrays, into C (B, N - 1, 6, 6)."""
+    """C_k = Ps_{k+1} A_k^T, A_k = Jr(d_k) G_k Jr^-1(Delta_k), G_k = P_k F_{k+1}^T (P^-_{k+1})^-1
+    (the smoother's gain, :func:`vkfpos_filter.filtering.smoother.gains`), over (B, N, ...) arrays, into C
+    (B, N - 1, 6, 6)."""
     m4, m6, v6, m3 = np.empty((2, 4, 4)), np.empty((6, 6, 6)), np.empty((3, 6)), np.empty((4, 3, 3))
     T_inv, E = m4[0], m4[1]
     Jr_d, Jr_inv, T1, A, G, L = m6[0], m6[1], m6[2], m6[3], m6[4], m6[5]
@@ -59,7 +61,7 @@ def _cross_covariances_into(X, Xs, Ps, X_prior, P, P_prior, F, C):
 
 
 def residual_ratios(Z, R, U, Q, Xs, Ps, C):
-    """:func:`vkfpos_filter.noise.scales.residual_ratios`, compiled: apr (B, N, 2), rpr (B, N - 1, 2)."""
+    """:func:`vkfpos_filter.noise.residuals.residual_ratios`, compiled: apr (B, N, 2), rpr (B, N - 1, 2)."""
     B, N = Z.shape[:2]
     apr, rpr = np.empty((B, N, 2)), np.empty((B, N - 1, 2))
     arrays = (Z, R, U, Q, Xs, Ps, C)
@@ -139,7 +141,7 @@ def _residual_ratios_into(Z, R, U, Q, Xs, Ps, C, apr, rpr):
 
 
 def log_likelihood(forward, Z, R, threshold):
-    """:func:`vkfpos_filter.noise.scales.log_likelihood`, compiled."""
+    """:func:`vkfpos_filter.noise.residuals.log_likelihood`, compiled."""
     arrays = (forward.nis, forward.X_prior, forward.P_prior, Z, R)
     return float(_log_likelihood(*(np.ascontiguousarray(a, dtype=np.float64) for a in arrays), float(threshold)))
 

@@ -101,7 +101,8 @@ def backward_into(X, P, X_prior_inv, G, F, Q, Xs, Ps):
 
 @njit(cache=True)
 def window_into(X, P, X_prior, P_prior, F, Q, X_prior_inv, G, k, lag, Xs, Ps):
-    """One step of the fixed-lag smoother of :class:`vkfpos_filter.localization.localizer.Localizer`, over mirrored rings
+    """One step of the fixed-lag smoother of :class:`vkfpos_filter.localization.localizer.Localizer`, over
+    mirrored rings
     (2C, ...) whose slot j = k % C holds frame k, just filtered: mirror it to j + C (so that any C consecutive
     slots hold C consecutive frames), keep the gain G_{k-1} of :func:`vkfpos_filter.filtering.smoother.gains` and the
     inverse prior of the step into frame k at its slots, and for k >= lag run :func:`backward_into` over

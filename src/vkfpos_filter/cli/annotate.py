@@ -82,8 +82,7 @@ def run(args):
     import onnxruntime as ort
 
     from .._files import atomic_open
-    from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
-    from ..networks.contract import IMAGE_ROLES, IO, POSE_ROLES, ModelSpec
+    from ..networks.contract import IO
     from ..networks.onnx_models import contract_problems
 
     check_outputs([("MODEL.onnx", args.model)], [("-o", args.output)])
@@ -96,21 +95,7 @@ def run(args):
     inputs, outputs = graph_io(model)
     given_inputs = args.inputs.split(",") if args.inputs else None
     given_outputs = args.outputs.split(",") if args.outputs else None
-    values = {}
-    if args.role in IMAGE_ROLES:
-        mean, std = list(IMAGENET_MEAN), list(IMAGENET_STD)
-        if args.pixel_stats:
-            mean, std = (values.tolist() for values in read_pixel_stats(args.pixel_stats))
-        mean = _triple(args.pixel_mean, "--pixel-mean") if args.pixel_mean else mean
-        std = _triple(args.pixel_std, "--pixel-std") if args.pixel_std else std
-        values.update(resize=args.resize, crop=args.crop, pixel_mean=mean, pixel_std=std)
-    if args.role in POSE_ROLES:
-        values.update(rotation=args.rotation, log_var=args.log_var or _log_var_layout(outputs, given_outputs))
-        if args.pose_stats:
-            values["translation_mean"], values["translation_std"] = read_pose_stats(args.pose_stats)
-    elif args.pose_stats:
-        raise InputError(f"--pose-stats applies to pose models, not to role {args.role!r}")
-    spec = ModelSpec.build(args.role, source="the command line", **values)
+    spec = _spec(args, outputs, given_outputs)
     renamed_inputs, problems = map_names(inputs, IO[args.role][0], given_inputs, "input")
     renamed_outputs, output_problems = map_names(outputs, spec.outputs, given_outputs, "output")
     problems += output_problems
@@ -139,3 +124,25 @@ def run(args):
         print(f"renamed {old} -> {new}")
     print(f"wrote {args.output} with {len(spec.to_metadata())} vkfpos metadata keys")
     return 0
+
+
+def _spec(args, outputs, given_outputs):
+    """The ModelSpec the flags state for this role (pixel and pose statistics read where given)."""
+    from ..datasets.seven_scenes import read_pixel_stats, read_pose_stats
+    from ..networks.contract import IMAGE_ROLES, POSE_ROLES, ModelSpec
+
+    values = {}
+    if args.role in IMAGE_ROLES:
+        mean, std = list(IMAGENET_MEAN), list(IMAGENET_STD)
+        if args.pixel_stats:
+            mean, std = (values.tolist() for values in read_pixel_stats(args.pixel_stats))
+        mean = _triple(args.pixel_mean, "--pixel-mean") if args.pixel_mean else mean
+        std = _triple(args.pixel_std, "--pixel-std") if args.pixel_std else std
+        values.update(resize=args.resize, crop=args.crop, pixel_mean=mean, pixel_std=std)
+    if args.role in POSE_ROLES:
+        values.update(rotation=args.rotation, log_var=args.log_var or _log_var_layout(outputs, given_outputs))
+        if args.pose_stats:
+            values["translation_mean"], values["translation_std"] = read_pose_stats(args.pose_stats)
+    elif args.pose_stats:
+        raise InputError(f"--pose-stats applies to pose models, not to role {args.role!r}")
+    return ModelSpec.build(args.role, source="the command line", **values)

@@ -88,8 +88,8 @@ def open_source(source, quiet=True):
 
 
 def live_camera(args):
-    """The camera (a Calibration) for ``--rpr geometric`` on a live source, from --intrinsics; None otherwise.
-    A live source has no depth images, so its geometric RPR is monocular."""
+    """The camera (a Camera: K and distortion) for ``--rpr geometric`` on a live source, from --intrinsics;
+    None otherwise. A live source has no depth images, so its geometric RPR is monocular."""
     from ..vision.camera import read_calibration
 
     if args.depth is not None:
@@ -105,12 +105,8 @@ def live_camera(args):
 
 def run_camera(args, options):
     """Localize until the source ends, --max-frames, or Ctrl-C; one flushed TUM line per estimate."""
-    import sys
-
-    import cv2
-
-    from ..lie import se3
-    from ..localization.localizer import Localizer, check_lag
+    from ..localization.localizer import Localizer
+    from ..localization.online_arguments import check_lag
     from ..networks.onnx_models import load_models
 
     check_lag(args.lag)
@@ -124,47 +120,14 @@ def run_camera(args, options):
         from ..evaluation.recording import Recorder
 
         recorder = Recorder(args.rerun, application_id="vkfpos_camera")
-    latencies, frames, interrupted = [], 0, False
-    start = None
-
-    def line(estimate):
-        t, q = se3.to_quaternion(estimate.pose, order="xyzw")
-        return f"{estimate.timestamp:.9f} " + " ".join(f"{v:.9f}" for v in (*t, *q)) + "\n"
-
     with open(args.output, "w") as out:
         out.write("# timestamp tx ty tz qx qy qz qw\n")
         out.flush()
-        try:
-            pending = reader.take()
-            if pending is not None:  # compile or load the kernels before the first frame is timed
-                if localizer.needs_compiling():
-                    print("compiling the live filter kernels once (15-40 s by the CPU; later runs load them)",
-                          file=sys.stderr, flush=True)  # fmt: skip
-                localizer.warm_up(cv2.cvtColor(pending[0], cv2.COLOR_BGR2RGB))
-                pending = None if live else pending  # a live source's first frame is stale by now
-            localizer.recorder = recorder  # (the warm-up's frames are not recorded)
-            while args.max_frames is None or frames < args.max_frames:
-                frame, pending = pending or reader.take(), None
-                if frame is None:
-                    break
-                image, stamp = frame
-                start = stamp if start is None else start
-                began = time.perf_counter()
-                estimate = localizer.step(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), stamp - start if live else stamp)
-                written = estimate.lagged if args.lag else estimate
-                if written is not None:
-                    out.write(line(written))
-                    out.flush()
-                latencies.append(time.perf_counter() - began)  # networks, filter and the written line
-                frames += 1
-        except KeyboardInterrupt:
-            interrupted = True
+        latencies, frames, interrupted = _localize_frames(localizer, reader, live, recorder, args, out)
         if args.lag and frames:  # the last frames, smoothed to the end
             tail = localizer.finish()
             for k in range(max(0, frames - args.lag), frames):
-                pose = tail.poses[k]
-                t, q = se3.to_quaternion(pose, order="xyzw")
-                out.write(f"{tail.timestamps[k]:.9f} " + " ".join(f"{v:.9f}" for v in (*t, *q)) + "\n")
+                out.write(_tum_line(tail.timestamps[k], tail.poses[k]))
             out.flush()
     if recorder is not None:
         recorder.close()
@@ -182,3 +145,47 @@ def run_camera(args, options):
     if len(ms):
         print(f"latency per frame: median {np.median(ms):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms")
     return 0
+
+
+def _tum_line(timestamp, pose):
+    """One TUM line (timestamp tx ty tz qx qy qz qw) of a pose (4, 4)."""
+    from ..lie import se3
+
+    t, q = se3.to_quaternion(pose, order="xyzw")
+    return f"{timestamp:.9f} " + " ".join(f"{v:.9f}" for v in (*t, *q)) + "\n"
+
+
+def _localize_frames(localizer, reader, live, recorder, args, out):
+    """Step the Localizer over the source's frames, writing a line an estimate: (latencies s, frames,
+    whether Ctrl-C stopped it)."""
+    import sys
+
+    import cv2
+
+    latencies, frames, start = [], 0, None
+    try:
+        pending = reader.take()
+        if pending is not None:  # compile or load the kernels before the first frame is timed
+            if localizer.needs_compiling():
+                print("compiling the live filter kernels once (15-40 s by the CPU; later runs load them)",
+                      file=sys.stderr, flush=True)  # fmt: skip
+            localizer.warm_up(cv2.cvtColor(pending[0], cv2.COLOR_BGR2RGB))
+            pending = None if live else pending  # a live source's first frame is stale by now
+        localizer.recorder = recorder  # (the warm-up's frames are not recorded)
+        while args.max_frames is None or frames < args.max_frames:
+            frame, pending = pending or reader.take(), None
+            if frame is None:
+                break
+            image, stamp = frame
+            start = stamp if start is None else start
+            began = time.perf_counter()
+            estimate = localizer.step(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), stamp - start if live else stamp)
+            written = estimate.lagged if args.lag else estimate
+            if written is not None:
+                out.write(_tum_line(written.timestamp, written.pose))
+                out.flush()
+            latencies.append(time.perf_counter() - began)  # networks, filter and the written line
+            frames += 1
+    except KeyboardInterrupt:
+        return latencies, frames, True
+    return latencies, frames, False

@@ -161,31 +161,14 @@ def run(args):
 
 
 def _run_offline(args):
-    from ..data.predictions import save_predictions
-    from ..data.trajectory import Trajectory
-    from ..data.trajectory_io import write_trajectory
     from ..datasets import open_dataset
-    from ..evaluation.methods import comparison, label, run_methods
-    from ..evaluation.recording import Recorder, record_sequence
-    from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
+    from ..evaluation.recording import Recorder
     from ..localization.pipeline import predict
     from ..networks.onnx_models import load_models
 
     models = load_models(args.models, provider=args.provider, spinning=True)  # recorded frames: throughput
     sequences = open_dataset(args.input, args.split, poses=args.poses)
-    outputs = output_paths(args.output, [s.name for s in sequences])
-    prediction_paths = output_paths(args.predictions, [s.name for s in sequences]) if args.predictions else None
-    gt_paths = [
-        ground_truth_path(out) if s.poses is not None else None for out, s in zip(outputs, sequences, strict=True)
-    ]
-    written = [("-o", path) for path in outputs] + [("--predictions", path) for path in prediction_paths or ()]
-    written += [("ground truth", path) for path in gt_paths if path is not None]
-    recordings = _recording_targets(args.rerun, [s.name for s in sequences])
-    intrinsics = args.intrinsics if args.intrinsics and Path(args.intrinsics).is_file() else None
-    inputs = [("INPUT", args.input), ("--poses", args.poses), ("--models", args.models), ("--depth", args.depth)]
-    check_outputs([*inputs, ("--intrinsics", intrinsics)], written)
-    for target in recordings if args.rerun else ():
-        check_rerun(target, [*inputs, ("--intrinsics", intrinsics)], written)
+    outputs, prediction_paths, gt_paths, recordings = _checked_outputs(args, sequences)
     sequences = with_camera(args, sequences)
     source = _rpr_source(args, models, sequences)
     options = filter_options(args)
@@ -202,40 +185,76 @@ def _run_offline(args):
                 raise
             done = ", ".join(str(path) for path in outputs[:k])
             raise type(error)(f"{error} (the sequences before it are finished and kept: {done})") from error
-        bridged = 0 if p.rpr_valid is None else int((~p.rpr_valid).sum())
-        skipped = int((~p.apr_valid).sum())
-        chosen = {"single": "single_shot", "filter": "ekf", "smooth": "smoother"}[args.mode]
-        smoothed = chosen == "smoother" or sequence.poses is not None  # written, or compared with the truth
-        methods = ("single_shot", "ekf") + (("smoother",) if smoothed else ()) if len(p) > 1 else ("single_shot",)
-        trajectories = run_methods(p, options, methods)
-        result = trajectories.get(chosen, trajectories["single_shot"])
-        write_trajectory(outputs[k], result, "tum")
-        if prediction_paths:
-            save_predictions(prediction_paths[k], p)
-        note = f", {skipped} unreadable image(s) skipped" if skipped else ""
-        note += f", {bridged} step(s) without a geometric motion bridged by the motion prior" if bridged else ""
-        gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
-        also = ""
-        if gt is not None:
-            write_trajectory(gt_paths[k], gt, "tum")
-            also = f" and its ground truth {gt_paths[k]}"
-        print(f"{sequence.name}: {len(p)} frames{note}; wrote {outputs[k]} ({label(chosen, options)}){also}")
-        if gt is not None and "ekf" in trajectories:
-            name = f"{sequence.name} {label('single_shot', options)}"
-            apr = apr_consistency_lines(trajectories["single_shot"], gt, name)
-            print("\n".join(apr), end="\n" if apr else "")
-        for key in ("ekf", "smoother"):
-            if key in trajectories and (key == "ekf" or gt is not None):
-                name = f"{sequence.name} {label(key, options)}"
-                lines = consistency_lines(name, trajectories[key], gt, smoother=key == "smoother")
-                print("\n".join(lines))
-        if recorder is not None:
-            with recorder:
-                record_sequence(recorder, trajectories, truth=gt, sequence=sequence, threshold=options.threshold)
-            print(f"{sequence.name}: recorded {recordings[k]} (open it with `vkfpos view {recordings[k]}`)")
-        if gt is not None:
-            results = comparison(trajectories, gt, options)
-            tables.append((sequence.name, paper_table(results, written=label(chosen, options))))
+        paths = (outputs[k], prediction_paths[k] if prediction_paths else None, gt_paths[k])
+        table = _filter_and_write(args, sequence, p, options, paths, recorder, recordings[k] if args.rerun else None)
+        if table is not None:
+            tables.append((sequence.name, table))
     for name, text in tables:
         print(f"\n{name}:\n{text}")
     return 0
+
+
+def _checked_outputs(args, sequences):
+    """(-o's, --predictions' (or None), the ground truths' and the recordings' paths), a sequence each,
+    checked against every input."""
+    outputs = output_paths(args.output, [s.name for s in sequences])
+    prediction_paths = output_paths(args.predictions, [s.name for s in sequences]) if args.predictions else None
+    gt_paths = [
+        ground_truth_path(out) if s.poses is not None else None for out, s in zip(outputs, sequences, strict=True)
+    ]
+    written = [("-o", path) for path in outputs] + [("--predictions", path) for path in prediction_paths or ()]
+    written += [("ground truth", path) for path in gt_paths if path is not None]
+    recordings = _recording_targets(args.rerun, [s.name for s in sequences])
+    intrinsics = args.intrinsics if args.intrinsics and Path(args.intrinsics).is_file() else None
+    inputs = [("INPUT", args.input), ("--poses", args.poses), ("--models", args.models), ("--depth", args.depth)]
+    check_outputs([*inputs, ("--intrinsics", intrinsics)], written)
+    for target in recordings if args.rerun else ():
+        check_rerun(target, [*inputs, ("--intrinsics", intrinsics)], written)
+    return outputs, prediction_paths, gt_paths, recordings
+
+
+def _filter_and_write(args, sequence, p, options, paths, recorder, recording):
+    """Filter one sequence's predictions, write its files and print what it did; its error table (str), or
+    None without ground truth."""
+    from ..data.predictions import save_predictions
+    from ..data.trajectory import Trajectory
+    from ..data.trajectory_io import write_trajectory
+    from ..evaluation.methods import comparison, label, run_methods
+    from ..evaluation.recording import record_sequence
+    from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
+
+    output, prediction_path, gt_path = paths
+    bridged = 0 if p.rpr_valid is None else int((~p.rpr_valid).sum())
+    skipped = int((~p.apr_valid).sum())
+    chosen = {"single": "single_shot", "filter": "ekf", "smooth": "smoother"}[args.mode]
+    smoothed = chosen == "smoother" or sequence.poses is not None  # written, or compared with the truth
+    methods = ("single_shot", "ekf") + (("smoother",) if smoothed else ()) if len(p) > 1 else ("single_shot",)
+    trajectories = run_methods(p, options, methods)
+    result = trajectories.get(chosen, trajectories["single_shot"])
+    write_trajectory(output, result, "tum")
+    if prediction_path is not None:
+        save_predictions(prediction_path, p)
+    note = f", {skipped} unreadable image(s) skipped" if skipped else ""
+    note += f", {bridged} step(s) without a geometric motion bridged by the motion prior" if bridged else ""
+    gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
+    also = ""
+    if gt is not None:
+        write_trajectory(gt_path, gt, "tum")
+        also = f" and its ground truth {gt_path}"
+    print(f"{sequence.name}: {len(p)} frames{note}; wrote {output} ({label(chosen, options)}){also}")
+    if gt is not None and "ekf" in trajectories:
+        name = f"{sequence.name} {label('single_shot', options)}"
+        apr = apr_consistency_lines(trajectories["single_shot"], gt, name)
+        print("\n".join(apr), end="\n" if apr else "")
+    for key in ("ekf", "smoother"):
+        if key in trajectories and (key == "ekf" or gt is not None):
+            name = f"{sequence.name} {label(key, options)}"
+            lines = consistency_lines(name, trajectories[key], gt, smoother=key == "smoother")
+            print("\n".join(lines))
+    if recorder is not None:
+        with recorder:
+            record_sequence(recorder, trajectories, truth=gt, sequence=sequence, threshold=options.threshold)
+        print(f"{sequence.name}: recorded {recording} (open it with `vkfpos view {recording}`)")
+    if gt is None:
+        return None
+    return paper_table(comparison(trajectories, gt, options), written=label(chosen, options))

@@ -38,7 +38,7 @@ class Trajectory:
         NIS of each frame's APR update (NaN where there was none).
     accepted : ndarray of bool, shape (N,)
         Whether each frame's APR update was applied.
-    noise : vkfpos_filter.noise.scales.NoiseScales or None
+    noise : vkfpos_filter.noise.em.NoiseScales or None
         The factors on the networks' covariances learned with ``noise="adaptive"`` (for a causal filter,
         those learned last).
     """

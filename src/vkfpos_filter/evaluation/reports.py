@@ -15,9 +15,9 @@ from ..data.trajectory import Trajectory
 from ..data.trajectory_io import associate, detect_format, read_trajectory
 from ..datasets import open_sequence
 from ..errors import FileFormatError, InputError, VkfposError
-from ..filtering.constant_velocity import MotionNoise
 from ..fusion.adaptive import FIRST_TAKE_UP
 from ..lie import se3
+from ..noise.motion import MotionNoise
 from ..noise.scales import MIN_LEARNING_FRAMES
 from . import metrics
 from .metrics import calibration_summary, nees, nis_summary

@@ -26,25 +26,21 @@ and re-initialization. The smoother is the SE(3) RTS of :mod:`vkfpos_filter.filt
 The filter starts at frame 0 from the first APR pose with a vague prior
 (:data:`vkfpos_filter.filtering.forward.INITIAL_STD`), so frames before the first measurement carry wide
 covariances in the filter and are recovered by the smoother. With ``noise="adaptive"`` the densities
-``q`` and factors on the APR covariances are those that maximize the likelihood of the innovations (the
-prediction-error decomposition, each NIS cut at the gate so that outliers do not pass for noise), under
-the same log-normal prior as :mod:`vkfpos_filter.noise.scales`; the causal filter refits them on the frames
-seen so far, at the same frames as the RPR filter (:mod:`vkfpos_filter.fusion.adaptive`).
+``q`` and factors on the APR covariances are learned by :mod:`vkfpos_filter.noise.motion`; the causal
+filter refits them on the frames seen so far, at the same frames as the RPR filter
+(:mod:`vkfpos_filter.fusion.adaptive`).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..lie import _se3
-from ..noise.scales import PRIOR_SPREAD
 from .forward import CVPass, after_update, initial_covariance
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
-
     from .._typing import ArrayLike, FloatArray
 
 __all__ = [
@@ -54,23 +50,12 @@ __all__ = [
     "cv_smooth",
     "cv_step",
     "cv_window_smoothed",
-    "learn_motion_noise",
     "DEFAULT_ACCELERATION",
-    "MotionNoise",
 ]
 
 #: Default acceleration spectral densities (q_t m^2/s^3, q_r rad^2/s^3): handheld motion.
 DEFAULT_ACCELERATION = (1.0, 1.0)
 _LOG_2PI = float(np.log(2.0 * np.pi))
-
-
-class MotionNoise(NamedTuple):
-    """The noise of a constant-velocity run: acceleration densities (q_t, q_r) and factors on the APR's
-    covariances (translation, rotation); ``learned`` False where they are the given ones."""
-
-    acceleration: tuple
-    apr: tuple
-    learned: bool
 
 
 def _transpose(A):
@@ -288,50 +273,3 @@ def cv_smooth(forward: CVPass, growth_bound: float = 2.0) -> tuple[FloatArray, F
         kept = (np.linalg.eigvalsh(Ps)[:, 0] > 0) & (np.linalg.eigvalsh(growth_bound * U - Ps)[:, 0] > 0)
         P[:, k] = np.where(kept[:, None, None], Ps, U)
     return X, v, P
-
-
-def learn_motion_noise(
-    Z: FloatArray, R: FloatArray, valid: np.ndarray, dt: FloatArray, start: tuple = DEFAULT_ACCELERATION,
-    apr_start: tuple = (1.0, 1.0), *, threshold: float = np.inf, max_evaluations: int = 200,
-    forward: Callable[..., CVPass] | None = None,
-) -> MotionNoise:  # fmt: skip
-    """The acceleration densities and APR factors that maximize the innovations' likelihood.
-
-    Parameters
-    ----------
-    Z, R, valid, dt
-        As :func:`cv_forward` (R unscaled).
-    start, apr_start : (float, float)
-        Where the search starts, and the centre of the log-normal prior on the factors.
-    threshold : float
-        The gate: a rejected measurement counts with its NIS cut at the gate (a trimmed likelihood, so
-        that gross outliers do not pass for noise).
-    forward : callable, optional
-        The forward pass each evaluation runs, :func:`cv_forward` by default (the compiled one is
-        ``vkfpos_filter.fusion.backends.choose().cv_forward``).
-
-    Returns
-    -------
-    MotionNoise
-    """
-    from scipy.optimize import minimize
-
-    forward = cv_forward if forward is None else forward
-    centre = np.log(np.concatenate((start, apr_start)))
-    if valid.sum() < 10:
-        return MotionNoise(tuple(start), tuple(apr_start), False)
-
-    def cost(log_theta):
-        log_theta = np.clip(log_theta, -20.0, 20.0)
-        q, a = np.exp(log_theta[:2]), np.exp(log_theta[2:])
-        scale = np.repeat(a, 3)
-        R_scaled = R * np.sqrt(scale[:, None] * scale[None, :])
-        loglik = forward(Z, R_scaled, valid, dt, q, threshold=threshold).loglik.sum()
-        prior = 0.5 * np.sum(((log_theta - centre) / PRIOR_SPREAD) ** 2)
-        return -loglik + prior
-
-    result = minimize(
-        cost, centre, method="Nelder-Mead", options={"maxfev": max_evaluations, "xatol": 0.02, "fatol": 1e-3}
-    )
-    theta = np.exp(np.clip(result.x, -20.0, 20.0))
-    return MotionNoise(tuple(theta[:2]), tuple(theta[2:]), True)

@@ -55,7 +55,7 @@ from ..lie import _se3
 from ..lie._arrays import as_float_array, as_pose
 from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ITERATION_TOL, after_update, check_policy, gate_threshold
 
-__all__ = ["EKF", "UpdateInfo", "predict", "update", "as_covariance"]
+__all__ = ["FixedNoiseEKF", "UpdateInfo", "predict", "update", "as_covariance"]
 
 
 @dataclass(frozen=True)
@@ -202,7 +202,7 @@ def update(
     return X_post, P_post, UpdateInfo(accepted, nis, r, np.zeros_like(accepted))
 
 
-class EKF:
+class FixedNoiseEKF:
     """SE(3) error-state EKF with fixed noise: RPR as control, APR as measurement (see module notes).
 
     :class:`vkfpos_filter.EKF` (:mod:`vkfpos_filter.fusion.adaptive`) is this filter with ``noise="adaptive"``
@@ -228,7 +228,7 @@ class EKF:
 
     Examples
     --------
-    >>> ekf = EKF()
+    >>> ekf = FixedNoiseEKF()
     >>> ekf.initialize(Z0, R0)
     >>> ekf.predict(U1, Q1)
     >>> info = ekf.update(Z1, R1)

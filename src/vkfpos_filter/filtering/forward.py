@@ -4,7 +4,7 @@ The policy: each sequence starts at its first frame with an APR (frames before i
 back-filled later by dead-reckoning); every later frame is predicted with the RPR (or the
 constant-velocity prior) and, where it has an APR, corrected, subject to the chi-square gate
 (:func:`gate_threshold`); after ``reinit_after`` consecutive rejections the filter restarts from the APR
-(:func:`after_update`). :func:`forward_pass` runs any filter of the :class:`~vkfpos_filter.filtering.ekf.EKF`
+(:func:`after_update`). :func:`forward_pass` runs any filter of the :class:`~vkfpos_filter.filtering.ekf.FixedNoiseEKF`
 interface under it (the numpy EKF, the UKF); the EKF, the constant-velocity filter and the
 :class:`~vkfpos_filter.localization.localizer.Localizer` count rejections with :func:`after_update`, and the compiled
 kernels (:mod:`vkfpos_filter._kernels`) run the same policy inline and are tested against the numpy
@@ -188,7 +188,8 @@ def forward_pass(
     ----------
     make_filter : callable
         Returns a fresh filter with ``initialize``, ``predict``, ``update``, ``pose``, ``cov``
-        (:class:`~vkfpos_filter.filtering.ekf.EKF` or :class:`~vkfpos_filter.filtering.ukf.UnscentedSE3Filter`).
+        (:class:`~vkfpos_filter.filtering.ekf.FixedNoiseEKF` or
+        :class:`~vkfpos_filter.filtering.ukf.UnscentedSE3Filter`).
     Z, R : ndarray of shape (B, N, 4, 4), (B, N, 6, 6)
         APR poses and tangent covariances (ignored where not valid).
     valid : ndarray of bool, shape (B, N)

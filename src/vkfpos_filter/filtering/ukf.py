@@ -28,7 +28,7 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from ..lie import _se3
-from .ekf import EKF
+from .ekf import FixedNoiseEKF
 from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER
 
 __all__ = ["UnscentedSE3Filter"]
@@ -63,14 +63,14 @@ def _hx(delta, Z_inv_X):
     return _se3.log(Z_inv_X @ _se3.exp(delta))
 
 
-class UnscentedSE3Filter(EKF):
-    """Error-state UKF on SE(3) with the model and the policy of :class:`vkfpos_filter.filtering.ekf.EKF`.
+class UnscentedSE3Filter(FixedNoiseEKF):
+    """Error-state UKF on SE(3) with the model and the policy of :class:`vkfpos_filter.filtering.ekf.FixedNoiseEKF`.
 
     One sequence at a time (no batch axes).
 
     Parameters
     ----------
-    gate, reinit_after : as for :class:`~vkfpos_filter.filtering.ekf.EKF`.
+    gate, reinit_after : as for :class:`~vkfpos_filter.filtering.ekf.FixedNoiseEKF`.
     alpha, beta, kappa : float
         Van der Merwe's sigma-point parameters. The default alpha = 1 gives
         non-negative weights and points at sqrt(6) sigma.

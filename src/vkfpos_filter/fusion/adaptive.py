@@ -1,7 +1,7 @@
 """Learning the noise: the refit schedule, the causal refits, the EM drivers and an adaptive step filter.
 
 With ``noise="adaptive"`` the networks' covariances are scaled by factors learned from the predictions
-(:mod:`vkfpos_filter.noise.scales`: EM on the RTS smoother; :func:`vkfpos_filter.filtering.constant_velocity.learn_motion_noise`
+(:mod:`vkfpos_filter.noise.scales`: EM on the RTS smoother; :func:`vkfpos_filter.noise.motion.learn_motion_noise`
 for an APR alone). The offline smoother learns them on the whole sequence (:func:`learn_noise`). The
 causal filter cannot look ahead, so it refits them on the frames before each refit frame c of
 :func:`refit_frames` (40, 80, 160, ...) and takes the factors up at the fixed later frame
@@ -28,8 +28,15 @@ leaves the APR's persistence unresolved, the covariances allow for it
 (:func:`vkfpos_filter.noise.persistent_errors.persistent_covariance`).
 
 :func:`adaptive_forward` (whole sequences), :class:`EKF` (a predict and an update a frame) and
-:class:`vkfpos_filter.localization.localizer.Localizer` (images) all follow this schedule and give the same estimates on
-the same inputs.
+:class:`vkfpos_filter.localization.localizer.Localizer` (images) all follow this schedule and give the same
+estimates on the same inputs.
+
+Two step filters, two names: :class:`vkfpos_filter.filtering.ekf.FixedNoiseEKF` is the textbook filter, a
+predict and an update with the Q and R it is given and no memory of the frames before; :class:`EKF`
+(``vkfpos_filter.EKF``) is that filter with a noise policy, ``"fixed"`` or ``"adaptive"``, which keeps the
+inputs so far, refits on them and refilters them. The policy needs the sequence, the textbook step does
+not, so the learning lives here in the wing that owns the schedule and the equations stay in
+:mod:`vkfpos_filter.filtering`, which imports nothing of the noise learning.
 """
 
 from __future__ import annotations
@@ -40,15 +47,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
-from ..filtering import ekf
-from ..filtering.constant_velocity import learn_motion_noise
-from ..filtering.ekf import UpdateInfo, as_covariance
+from ..filtering.ekf import FixedNoiseEKF, UpdateInfo, as_covariance
 from ..filtering.forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ForwardPass, check_count, rejections_at_end
 from ..lie import _se3
 from ..lie._arrays import as_pose
-from ..lie.gaussian import variance_scale
+from ..lie.gaussian import scale_blocks, variance_scale
+from ..noise.em import DEFAULT_EM_ITERATIONS, NoiseScales
+from ..noise.motion import learn_motion_noise
 from ..noise.persistent_errors import persistent_covariance
-from ..noise.scales import DEFAULT_EM_ITERATIONS, NoiseScales, learn_scales, scale_blocks
+from ..noise.scales import learn_scales
 from .backends import choose
 from .inputs import (
     as_batch,
@@ -68,8 +75,8 @@ if TYPE_CHECKING:
 
     from .._typing import ArrayLike
     from ..data.predictions import PredictionsBatch
-    from ..filtering.constant_velocity import MotionNoise
     from ..noise.em import Evidence
+    from ..noise.motion import MotionNoise
     from .backends import Backend
     from .inputs import Inputs
 
@@ -198,7 +205,7 @@ def learn_noise(predictions: PredictionsBatch, options: FilterOptions | None = N
 
     Returns
     -------
-    vkfpos_filter.noise.scales.NoiseScales
+    vkfpos_filter.noise.em.NoiseScales
         Factors (translation, rotation) to pass as ``apr_scale`` and ``rpr_scale``.
     """
     options = resolve_options(options, changes)
@@ -305,13 +312,13 @@ def with_persistent_apr(forward: ForwardPass, apr: Inputs, valid: np.ndarray, ba
     return forward._replace(P=persistent_covariance(forward.P, R, valid))
 
 
-class EKF(ekf.EKF):
-    """The SE(3) EKF of :class:`vkfpos_filter.filtering.ekf.EKF`, with fixed or learned noise.
+class EKF(FixedNoiseEKF):
+    """The SE(3) EKF of :class:`vkfpos_filter.filtering.ekf.FixedNoiseEKF`, with fixed or learned noise.
 
     Parameters
     ----------
     gate, reinit_after, iterations
-        As :class:`vkfpos_filter.filtering.ekf.EKF`.
+        As :class:`vkfpos_filter.filtering.ekf.FixedNoiseEKF`.
     noise : {"fixed", "adaptive"}
         "fixed" takes every Q and R as given (the textbook filter). "adaptive" learns factors on their
         translation and rotation blocks as :func:`vkfpos_filter.fusion.sequences.filter_sequence` does with
@@ -328,8 +335,8 @@ class EKF(ekf.EKF):
     Attributes
     ----------
     pose, cov
-        As :class:`vkfpos_filter.filtering.ekf.EKF`.
-    scales : vkfpos_filter.noise.scales.NoiseScales or None
+        As :class:`vkfpos_filter.filtering.ekf.FixedNoiseEKF`.
+    scales : vkfpos_filter.noise.em.NoiseScales or None
         The factors of the last refit (``noise="adaptive"``; None before the first).
     """
 
@@ -373,7 +380,7 @@ class EKF(ekf.EKF):
 
     def update(self, Z: ArrayLike, cov: ArrayLike, valid: ArrayLike | None = None) -> UpdateInfo:
         """Correct with the absolute pose Z (..., 4, 4), covariance cov (..., 6, 6); ``valid`` as
-        :meth:`vkfpos_filter.filtering.ekf.EKF.update`."""
+        :meth:`vkfpos_filter.filtering.ekf.FixedNoiseEKF.update`."""
         Z, cov, has = self._measurement(Z, cov, valid)
         if self._history is None:
             return self._update(Z, cov, has)

@@ -22,6 +22,7 @@ them before a live loop starts).
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -29,7 +30,7 @@ import numpy as np
 from .. import _kernels
 from ..errors import InputError
 from ..filtering import constant_velocity
-from ..filtering.ekf import EKF
+from ..filtering.ekf import FixedNoiseEKF
 from ..filtering.forward import forward_pass
 from ..filtering.smoother import rts_smooth
 from ..lie import _se3
@@ -41,8 +42,8 @@ if TYPE_CHECKING:
 
     from .options import FilterOptions
 
-__all__ = ["Backend", "choose", "online", "compiled_backend", "numpy_backend", "WARM_BUDGET", "NUMPY_BUDGET", "CHOICES",
-           "ANNOUNCE"]  # fmt: skip
+__all__ = ["Backend", "choose", "online", "compiled_backend", "numpy_backend", "ProcessBudget", "PROCESS",
+           "WARM_BUDGET", "NUMPY_BUDGET", "CHOICES", "ANNOUNCE"]  # fmt: skip
 
 #: Sequence-steps of forward passes and smoothing that a process runs in numpy before it looks at the
 #: kernels (about 0.8 s in numpy: what importing numba and loading the cached kernels cost).
@@ -124,7 +125,7 @@ def _numpy_adjoint_inverse(U):
 
 def _numpy_tangent_forward(Z, R, valid, U, Q, options):
     def make_filter():
-        return EKF(gate=options.gate, reinit_after=options.reinit_after, iterations=options.iterations)
+        return FixedNoiseEKF(gate=options.gate, reinit_after=options.reinit_after, iterations=options.iterations)
 
     return forward_pass(make_filter, Z, R, valid, U, Q)
 
@@ -148,16 +149,35 @@ def _forced() -> str:
     return choice
 
 
-#: This process's state: sequence-steps the numpy references may still run, whether it has looked at the
-#: kernels' cache (the budget then grows to NUMPY_BUDGET where they are cold), and whether ANNOUNCE was
-#: called.
-_process = {"numpy_left": WARM_BUDGET, "checked": False, "announced": False}
+@dataclass
+class ProcessBudget:
+    """A process's state in the choice (the module's docstring): the sequence-steps the numpy references may
+    still run, whether it has looked at the kernels' cache, and whether ANNOUNCE was called.
+
+    :data:`PROCESS` is this process's; a test or an embedding application may set it to another (a
+    process that has spent its budget: ``ProcessBudget(numpy_left=0, checked=True)``)."""
+
+    numpy_left: int = WARM_BUDGET
+    checked: bool = False
+    announced: bool = False
+
+    def look(self, steps: int) -> None:
+        """Where ``steps`` exceed what is left, look at the kernels' cache once: where they are cold, the
+        budget grows to NUMPY_BUDGET."""
+        if steps > self.numpy_left and not self.checked:
+            self.checked = True
+            if _kernels.cold():
+                self.numpy_left += NUMPY_BUDGET - WARM_BUDGET
+
+
+#: This process's budget (:class:`ProcessBudget`).
+PROCESS = ProcessBudget()
 
 
 def _compiled_now() -> Backend:
     """The kernels, with ANNOUNCE called first if they are about to compile (once a process)."""
-    if ANNOUNCE is not None and not _process["announced"] and _kernels.cold():
-        _process["announced"] = True
+    if ANNOUNCE is not None and not PROCESS.announced and _kernels.cold():
+        PROCESS.announced = True
         ANNOUNCE()
     return compiled_backend()
 
@@ -168,14 +188,11 @@ def _tiered() -> Backend:
     numpy = numpy_backend()
 
     def pick(steps):
-        if steps > _process["numpy_left"] and not _process["checked"]:
-            _process["checked"] = True
-            if _kernels.cold():
-                _process["numpy_left"] += NUMPY_BUDGET - WARM_BUDGET
-        if steps <= _process["numpy_left"]:
-            _process["numpy_left"] -= steps
+        PROCESS.look(steps)
+        if steps <= PROCESS.numpy_left:
+            PROCESS.numpy_left -= steps
             return numpy
-        _process["numpy_left"] = 0
+        PROCESS.numpy_left = 0
         return _compiled_now()
 
     def vector_forward(apr, valid, rpr, options, keep_priors):
@@ -191,7 +208,7 @@ def _tiered() -> Backend:
         return pick(valid.size).cv_forward(Z, R, valid, dt, acceleration, **run)
 
     def e_step():  # vectorized in numpy (microseconds a frame there): costs no budget
-        return numpy if _process["numpy_left"] else compiled_backend()
+        return numpy if PROCESS.numpy_left else compiled_backend()
 
     def cross_covariances(*args):
         return e_step().cross_covariances(*args)
@@ -214,13 +231,10 @@ def choose(steps: int = 0) -> Backend:
     choice = _forced()
     if choice == "numpy":
         return numpy_backend()
-    if steps > _process["numpy_left"] and not _process["checked"]:
-        _process["checked"] = True
-        if _kernels.cold():
-            _process["numpy_left"] += NUMPY_BUDGET - WARM_BUDGET
-    if steps > _process["numpy_left"]:
-        _process["numpy_left"] = 0
-    if choice == "compiled" or not _process["numpy_left"]:
+    PROCESS.look(steps)
+    if steps > PROCESS.numpy_left:
+        PROCESS.numpy_left = 0
+    if choice == "compiled" or not PROCESS.numpy_left:
         return _compiled_now()
     return _tiered()
 

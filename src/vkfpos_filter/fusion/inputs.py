@@ -29,7 +29,7 @@ from .options import FilterOptions
 
 if TYPE_CHECKING:
     from ..data.predictions import PredictionsBatch
-    from ..noise.scales import NoiseScales
+    from ..noise.em import NoiseScales
     from .backends import Backend
 
 __all__ = [

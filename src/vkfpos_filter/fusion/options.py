@@ -10,7 +10,7 @@ from ..errors import InputError
 from ..filtering.constant_velocity import DEFAULT_ACCELERATION
 from ..filtering.forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, check_count, check_policy, gate_threshold
 from ..lie.gaussian import variance_scale
-from ..noise.scales import DEFAULT_EM_ITERATIONS
+from ..noise.em import DEFAULT_EM_ITERATIONS
 
 __all__ = ["FilterOptions", "ESTIMATORS", "NOISE_MODES"]
 

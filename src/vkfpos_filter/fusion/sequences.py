@@ -2,7 +2,8 @@
 
 The functions here take :class:`~vkfpos_filter.data.predictions.Predictions` (one, or a list of equally long
 ones that then run as one batch) and :class:`~vkfpos_filter.fusion.options.FilterOptions`, run the forward pass
-(:mod:`vkfpos_filter.filtering.forward`: the EKF, compiled or its numpy reference as :mod:`vkfpos_filter.fusion.backends`
+(:mod:`vkfpos_filter.filtering.forward`: the EKF, compiled or its numpy reference as
+:mod:`vkfpos_filter.fusion.backends`
 chooses, or the UKF) and, for smoothing, the RTS pass (:mod:`vkfpos_filter.filtering.smoother`) backward. With
 ``noise="adaptive"`` the factors on the networks' covariances are learned as :mod:`vkfpos_filter.fusion.adaptive`
 says; :mod:`vkfpos_filter.fusion.inputs` turns the predictions into the filter's inputs.
@@ -25,11 +26,11 @@ import numpy as np
 from ..data.predictions import Predictions
 from ..data.trajectory import Trajectory
 from ..errors import InputError
-from ..filtering.constant_velocity import MotionNoise, cv_smooth
+from ..filtering.constant_velocity import cv_smooth
 from ..filtering.forward import without_restarted_motions
 from ..lie import _se3
-from ..lie.gaussian import pose_vector_covariance, tangent_covariance
-from ..noise.scales import scale_blocks
+from ..lie.gaussian import pose_vector_covariance, scale_blocks, tangent_covariance
+from ..noise.motion import MotionNoise
 from .adaptive import adaptive_forward, causal_spans, learned_motion, learned_scales, with_persistent_apr
 from .backends import choose
 from .inputs import (

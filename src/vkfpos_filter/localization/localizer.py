@@ -39,12 +39,11 @@ from ..fusion import backends
 from ..fusion.adaptive import learned_motion, refit_frames, refit_scales, take_up_frame
 from ..fusion.inputs import apr_inputs, bridged_motion, rescaled, resolve_options, run_forward, vector_inputs
 from ..fusion.sequences import smooth_sequence
-from ..lie.gaussian import column_factors
+from ..lie.gaussian import column_factors, scale_blocks
 from ..networks.onnx_models import as_models
 from ..networks.preprocessing import Decoder, preprocess, same_preprocessing
-from ..noise.scales import scale_blocks
 from ..vision.odometry import FrameOdometry, file_terms
-from .online_arguments import WINDOW_BYTES_PER_FRAME, check_lag, rpr_source
+from .online_arguments import check_lag, rpr_source
 
 if TYPE_CHECKING:
     from .._typing import ArrayLike, PathLike
@@ -53,7 +52,9 @@ if TYPE_CHECKING:
     from ..fusion.options import FilterOptions
     from ..networks.onnx_models import Models
 
-__all__ = ["Localizer", "Estimate", "check_lag", "WINDOW_BYTES_PER_FRAME"]
+__all__ = [
+    "Localizer",
+]
 
 
 class Localizer:
@@ -78,7 +79,7 @@ class Localizer:
         of each step's pair (:func:`vkfpos_filter.vision.odometry.pair_motion`: RGB-D where :meth:`step` is given
         the frames' depth, else monocular; a step geometry cannot answer is bridged as offline),
         or none (the constant-velocity prior; the default for an APR alone).
-    intrinsics : array_like of shape (3, 3) or vkfpos_filter.vision.camera.Calibration, optional
+    intrinsics : array_like of shape (3, 3) or vkfpos_filter.vision.camera.Camera, optional
         The camera's K (OpenCV's convention), or K with its lens distortion, for ``rpr="geometric"``.
     recorder : vkfpos_filter.evaluation.recording.Recorder, optional
         Record each step into it (:meth:`~vkfpos_filter.evaluation.recording.Recorder.step`: the image, the pose, its
@@ -91,7 +92,7 @@ class Localizer:
         recorder: Recorder | None = None, **changes,
     ) -> None:  # fmt: skip
         self.models = models = as_models(models)
-        self.rpr, self.camera = rpr_source(models, rpr, intrinsics)  # camera: a Calibration (K, distortion)
+        self.rpr, self.camera = rpr_source(models, rpr, intrinsics)  # camera: a Camera (K, distortion)
         self.background_refits = bool(background_refits)
         self.recorder = recorder
         self._worker = None  # the refit thread (a ThreadPoolExecutor), made at the first background refit
@@ -229,7 +230,8 @@ class Localizer:
         )
 
     def finish(self) -> Trajectory:
-        """The whole sequence so far, smoothed (:func:`~vkfpos_filter.fusion.sequences.smooth_sequence`): a Trajectory."""
+        """The whole sequence so far, smoothed (:func:`~vkfpos_filter.fusion.sequences.smooth_sequence`): a
+        Trajectory."""
         return smooth_sequence(self.predictions(), self.options)
 
     # the networks

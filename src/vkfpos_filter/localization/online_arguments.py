@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
-from ..vision.camera import Calibration, checked_distortion
+from ..vision.camera import Camera, checked_distortion
 
 if TYPE_CHECKING:
     from .._typing import ArrayLike
@@ -38,10 +38,8 @@ def check_lag(lag: object) -> None:
                          "of memory are available")  # fmt: skip
 
 
-def rpr_source(
-    models: Models, rpr: str | None, intrinsics: ArrayLike | Calibration | None
-) -> tuple[str, Calibration | None]:
-    """The Localizer's ``rpr`` and ``intrinsics`` (K, or a Calibration with the lens distortion) checked:
+def rpr_source(models: Models, rpr: str | None, intrinsics: ArrayLike | Camera | None) -> tuple[str, Camera | None]:
+    """The Localizer's ``rpr`` and ``intrinsics`` (K, or a Camera with the lens distortion) checked:
     (rpr, the camera or None)."""
     rpr = rpr or ("network" if models.has_rpr else "none")
     if rpr not in ("network", "geometric", "none"):
@@ -50,7 +48,7 @@ def rpr_source(
         raise InputError("`rpr` is 'network' but the models have no RPR (rpr or rpr_head): use 'geometric' or 'none'")
     if rpr != "geometric":
         return rpr, None
-    camera = intrinsics if isinstance(intrinsics, Calibration) else Calibration(intrinsics)  # type: ignore[arg-type]
+    camera = intrinsics if isinstance(intrinsics, Camera) else Camera(intrinsics)  # type: ignore[arg-type]
     try:
         K = np.asarray(camera.K, dtype=float) if camera.K is not None else None
     except (TypeError, ValueError):
@@ -58,4 +56,4 @@ def rpr_source(
     if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
         raise InputError(f"rpr='geometric' needs `intrinsics`, a finite (3, 3) K, got {intrinsics!r}")
     distortion = None if camera.distortion is None else checked_distortion(camera.distortion, "`intrinsics`")
-    return rpr, Calibration(K, distortion)
+    return rpr, Camera(K, distortion)

@@ -69,6 +69,67 @@ def _floats(text, key, source):
     return values
 
 
+def _needed(meta, key, role, source):
+    """The metadata value ``vkfpos.<key>``, which a model of this role must have."""
+    if key not in meta:
+        raise ModelError(f"{source}: {article(role)} model needs metadata {PREFIX}{key}")
+    return meta[key]
+
+
+def _resize(meta, role, source):
+    """The ``resize`` field from ``vkfpos.resize``: ("shorter_side", N) or ("exact", (H, W))."""
+    resize = _needed(meta, "resize", role, source).strip().lower()
+    if resize.startswith("shorter_side="):
+        try:
+            side = int(resize.split("=", 1)[1])
+        except ValueError as error:
+            raise ModelError(f"{source}: metadata {PREFIX}resize={resize!r}: expected shorter_side=N") from error
+        if not 1 <= side <= MAX_SIDE:
+            raise ModelError(
+                f"{source}: metadata {PREFIX}resize={resize!r}: the side must be in [1, {MAX_SIDE}] pixels"
+            )
+        return ("shorter_side", side)
+    if resize.startswith("exact="):
+        return ("exact", _size(resize.split("=", 1)[1], "resize", source))
+    raise ModelError(f"{source}: metadata {PREFIX}resize={resize!r}: expected shorter_side=N or exact=HxW")
+
+
+def _image_fields(meta, role, source):
+    """The fields of a model that takes images: resize, crop, pixel_mean, pixel_std."""
+    fields: dict[str, Any] = {"resize": _resize(meta, role, source)}
+    crop = meta.get("crop", "none").strip().lower()
+    if crop == "none":
+        fields["crop"] = None
+    elif crop.startswith("center="):
+        fields["crop"] = _size(crop.split("=", 1)[1], "crop", source)
+    else:
+        raise ModelError(f"{source}: metadata {PREFIX}crop={crop!r}: expected none or center=HxW")
+    fields["pixel_mean"] = _floats(_needed(meta, "pixel_mean", role, source), "pixel_mean", source)
+    fields["pixel_std"] = _floats(_needed(meta, "pixel_std", role, source), "pixel_std", source)
+    if np.any(fields["pixel_std"] <= 0):
+        raise ModelError(f"{source}: metadata {PREFIX}pixel_std must be positive")
+    return fields
+
+
+def _pose_fields(meta, role, source):
+    """The fields of a model that outputs poses: rotation, log_var, translation_mean, translation_std."""
+    fields: dict[str, Any] = {"rotation": _needed(meta, "rotation", role, source)}
+    if fields["rotation"] not in ("rotvec", "logq"):
+        raise ModelError(f"{source}: metadata {PREFIX}rotation must be rotvec or logq, got {fields['rotation']!r}")
+    fields["log_var"] = _needed(meta, "log_var", role, source)
+    if fields["log_var"] not in LOG_VAR_LAYOUTS:
+        raise ModelError(
+            f"{source}: metadata {PREFIX}log_var must be one of {', '.join(LOG_VAR_LAYOUTS)}, got {fields['log_var']!r}"
+        )
+    mean = meta.get("translation_mean", "0 0 0")
+    std = meta.get("translation_std", "1 1 1")
+    fields["translation_mean"] = _floats(mean, "translation_mean", source)
+    fields["translation_std"] = _floats(std, "translation_std", source)
+    if np.any(fields["translation_std"] <= 0):
+        raise ModelError(f"{source}: metadata {PREFIX}translation_std must be positive")
+    return fields
+
+
 def _size(text, key, source):
     try:
         height, width = (int(x) for x in text.lower().split("x"))
@@ -114,11 +175,6 @@ class ModelSpec:
             found = f"{role!r}" if role is not None else "none"
             raise ModelError(f"{source}: metadata {PREFIX}role must be one of {', '.join(ROLES)}, found {found}")
 
-        def need(key):
-            if key not in meta:
-                raise ModelError(f"{source}: {article(role)} model needs metadata {PREFIX}{key}")
-            return meta[key]
-
         version = meta.get("version", CONTRACT_VERSION)
         if version != CONTRACT_VERSION:
             raise ModelError(
@@ -126,52 +182,9 @@ class ModelSpec:
             )
         fields = {"role": role}
         if role in IMAGE_ROLES:
-            resize = need("resize").strip().lower()
-            if resize.startswith("shorter_side="):
-                try:
-                    side = int(resize.split("=", 1)[1])
-                except ValueError as error:
-                    raise ModelError(
-                        f"{source}: metadata {PREFIX}resize={resize!r}: expected shorter_side=N"
-                    ) from error
-                if not 1 <= side <= MAX_SIDE:
-                    raise ModelError(
-                        f"{source}: metadata {PREFIX}resize={resize!r}: the side must be in [1, {MAX_SIDE}] pixels"
-                    )
-                fields["resize"] = ("shorter_side", side)
-            elif resize.startswith("exact="):
-                fields["resize"] = ("exact", _size(resize.split("=", 1)[1], "resize", source))
-            else:
-                raise ModelError(f"{source}: metadata {PREFIX}resize={resize!r}: expected shorter_side=N or exact=HxW")
-            crop = meta.get("crop", "none").strip().lower()
-            if crop == "none":
-                fields["crop"] = None
-            elif crop.startswith("center="):
-                fields["crop"] = _size(crop.split("=", 1)[1], "crop", source)
-            else:
-                raise ModelError(f"{source}: metadata {PREFIX}crop={crop!r}: expected none or center=HxW")
-            fields["pixel_mean"] = _floats(need("pixel_mean"), "pixel_mean", source)
-            fields["pixel_std"] = _floats(need("pixel_std"), "pixel_std", source)
-            if np.any(fields["pixel_std"] <= 0):
-                raise ModelError(f"{source}: metadata {PREFIX}pixel_std must be positive")
+            fields.update(_image_fields(meta, role, source))
         if role in POSE_ROLES:
-            fields["rotation"] = need("rotation")
-            if fields["rotation"] not in ("rotvec", "logq"):
-                raise ModelError(
-                    f"{source}: metadata {PREFIX}rotation must be rotvec or logq, got {fields['rotation']!r}"
-                )
-            fields["log_var"] = need("log_var")
-            if fields["log_var"] not in LOG_VAR_LAYOUTS:
-                raise ModelError(
-                    f"{source}: metadata {PREFIX}log_var must be one of {', '.join(LOG_VAR_LAYOUTS)}, "
-                    f"got {fields['log_var']!r}"
-                )
-            mean = meta.get("translation_mean", "0 0 0")
-            std = meta.get("translation_std", "1 1 1")
-            fields["translation_mean"] = _floats(mean, "translation_mean", source)
-            fields["translation_std"] = _floats(std, "translation_std", source)
-            if np.any(fields["translation_std"] <= 0):
-                raise ModelError(f"{source}: metadata {PREFIX}translation_std must be positive")
+            fields.update(_pose_fields(meta, role, source))
         return cls(**fields)
 
     @classmethod

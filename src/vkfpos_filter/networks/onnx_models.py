@@ -14,7 +14,7 @@ import numpy as np
 
 from .._files import as_path, atomic_open
 from ..errors import InputError, ModelError
-from .contract import INPUT_RANKS, IO, PREFIX, ROLES, ModelSpec, article
+from .contract import INPUT_RANKS, IO, PREFIX, ModelSpec, article
 
 if TYPE_CHECKING:
     from .._typing import PathLike
@@ -22,7 +22,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ModelSpec",
     "OnnxModel",
     "Models",
     "load_model",
@@ -30,7 +29,6 @@ __all__ = [
     "as_models",
     "write_metadata",
     "contract_problems",
-    "ROLES",
 ]
 
 

@@ -188,70 +188,86 @@ def estimate_scales(
     """
     if int(iterations) < 1:
         raise InputError(f"`iterations` must be >= 1, got {iterations}")
-    Z, R, valid, U, Q = inputs
-    N = valid.shape[1]
-    steps = np.arange(N - 1)[None, :] >= np.argmax(valid, axis=1)[:, None]  # RPR steps inside the pass
-    calls, mu = 0, None
-
-    def em_step(log_theta, gated=True):
-        """(next log factors, log posterior at log_theta)."""
-        nonlocal calls
-        calls += 1
-        theta = np.exp(log_theta)
-        forward, Xs, Ps, C = run_smoother(tuple(theta[:2]), tuple(theta[2:]), gated)
-        apr, rpr = ratios(Z, R, U, Q, Xs, Ps, C)
-        kept = valid & forward.accepted
-        if not gated:
-            robust = np.concatenate((_robust_mean(apr, kept), _robust_mean(rpr, steps) if N > 1 else theta[2:]))
-            robust = np.where(np.isfinite(robust), robust, theta)
-            return np.clip(robust, np.exp(-_LOG_BOUND), np.exp(_LOG_BOUND)), None
-        new_apr = map_log_factors(apr, kept, mu[:2], before[0]) if apr_fixed is None else log_theta[:2]
-        new_rpr = map_log_factors(rpr, steps, mu[2:], before[1]) if N > 1 else log_theta[2:]
-        posterior = likelihood(forward, Z, scale_blocks(R, theta[:2]), threshold) + _log_prior(log_theta, mu)
-        posterior += carried.log_likelihood(log_theta) if carried is not None else 0.0
-        fitted = np.clip(np.concatenate((new_apr, new_rpr)), -_LOG_BOUND, _LOG_BOUND)
-        if not (np.isfinite(fitted).all() and np.isfinite(posterior)):  # a pass that broke down: stay
-            return log_theta, -np.inf
-        return fitted, posterior
-
-    def squarem(log_theta, budget):
-        """Run from log_theta for about ``budget`` EM steps: (log factors, log posterior, converged)."""
-        used, posterior = 0, -np.inf
-        while used < budget:
-            theta_1, posterior = em_step(log_theta)
-            used += 1
-            if np.max(np.abs(np.expm1(theta_1 - log_theta))) < tol:
-                return theta_1, posterior, True
-            theta_2, _ = em_step(theta_1)
-            r, v = theta_1 - log_theta, theta_2 - 2.0 * theta_1 + log_theta
-            alpha = -np.linalg.norm(r) / max(np.linalg.norm(v), 1e-300)
-            alpha = min(-1.0, max(alpha, -_MAX_EXTRAPOLATION))
-            log_theta, _ = em_step(log_theta - 2.0 * alpha * r + alpha**2 * v)
-            used += 2
-        return log_theta, posterior, False
-
-    none = (np.zeros(2), 0)
-    before = ((carried.apr_sum, carried.apr_count), (carried.rpr_sum, carried.rpr_count)) if carried else (none, none)
+    run = _EMRun(run_smoother, inputs, threshold, apr_fixed, tol, ratios, likelihood, carried)
     if carried is not None and start is not None and apr_fixed is None:
-        mu = np.log(np.array(tuple(start.apr) + tuple(start.rpr)))
-        log_theta, _, _ = squarem(mu.copy(), int(iterations))
-        scales = np.exp(log_theta)
-        return NoiseScales(tuple(map(float, scales[:2])), tuple(map(float, scales[2:])), calls)
+        run.mu = np.log(np.array(tuple(start.apr) + tuple(start.rpr)))
+        log_theta, _, _ = run.squarem(run.mu.copy(), int(iterations))
+        return _scales(log_theta, run.calls)
     fixed = np.zeros(2) if apr_fixed is None else np.log(np.asarray(apr_fixed, dtype=np.float64))
-    first, _ = em_step(np.concatenate((fixed, fixed)), gated=False)
+    first, _ = run.step(np.concatenate((fixed, fixed)), gated=False)
     first = np.log(first)
     if apr_fixed is not None:
         first[:2] = fixed
-    mu = np.concatenate((first[:2], first[:2] + np.log(np.asarray(prior_ratio, dtype=np.float64))))
+    run.mu = np.concatenate((first[:2], first[:2] + np.log(np.asarray(prior_ratio, dtype=np.float64))))
     if start is None:
         starts = [first] + [np.concatenate((first[:2], first[:2] + np.log(ratio))) for ratio in _START_RATIOS]
     else:
         starts = [first, np.log(np.array(tuple(start.apr) + tuple(start.rpr)))]
         if apr_fixed is not None:
             starts[1][:2] = fixed
-    runs = [squarem(start, _START_STEPS) for start in starts]
-    log_theta, _, converged = max(runs, key=lambda run: run[1])
+    runs = [run.squarem(start, _START_STEPS) for start in starts]
+    log_theta, _, converged = max(runs, key=lambda result: result[1])
     if not converged:
-        log_theta, _, _ = squarem(log_theta, max(0, int(iterations) - calls))
+        log_theta, _, _ = run.squarem(log_theta, max(0, int(iterations) - run.calls))
+    return _scales(log_theta, run.calls)
+
+
+def _scales(log_theta, calls):
+    """NoiseScales from the log factors (APR translation, rotation, RPR translation, rotation)."""
     scales = np.exp(log_theta)
     return NoiseScales(tuple(map(float, scales[:2])), tuple(map(float, scales[2:])), calls)
+
+
+class _EMRun:
+    """One run of :func:`estimate_scales`: its inputs, the prior's centre ``mu`` (set once the robust step
+    has run) and the count of E-steps."""
+
+    def __init__(self, run_smoother, inputs, threshold, apr_fixed, tol, ratios, likelihood, carried):
+        self.run_smoother, self.inputs, self.threshold, self.apr_fixed = run_smoother, inputs, threshold, apr_fixed
+        self.tol, self.ratios, self.likelihood, self.carried = tol, ratios, likelihood, carried
+        valid = inputs[2]
+        self.N = valid.shape[1]
+        self.steps = np.arange(self.N - 1)[None, :] >= np.argmax(valid, axis=1)[:, None]  # RPR steps in the pass
+        none = (np.zeros(2), 0)
+        c = carried
+        self.before = ((c.apr_sum, c.apr_count), (c.rpr_sum, c.rpr_count)) if c else (none, none)
+        self.calls, self.mu = 0, None
+
+    def step(self, log_theta, gated=True):
+        """One EM step: (next log factors, log posterior at log_theta)."""
+        Z, R, valid, U, Q = self.inputs
+        self.calls += 1
+        theta = np.exp(log_theta)
+        forward, Xs, Ps, C = self.run_smoother(tuple(theta[:2]), tuple(theta[2:]), gated)
+        apr, rpr = self.ratios(Z, R, U, Q, Xs, Ps, C)
+        kept = valid & forward.accepted
+        if not gated:
+            robust_rpr = _robust_mean(rpr, self.steps) if self.N > 1 else theta[2:]
+            robust = np.concatenate((_robust_mean(apr, kept), robust_rpr))
+            robust = np.where(np.isfinite(robust), robust, theta)
+            return np.clip(robust, np.exp(-_LOG_BOUND), np.exp(_LOG_BOUND)), None
+        mu, before = self.mu, self.before
+        new_apr = map_log_factors(apr, kept, mu[:2], before[0]) if self.apr_fixed is None else log_theta[:2]
+        new_rpr = map_log_factors(rpr, self.steps, mu[2:], before[1]) if self.N > 1 else log_theta[2:]
+        posterior = self.likelihood(forward, Z, scale_blocks(R, theta[:2]), self.threshold) + _log_prior(log_theta, mu)
+        posterior += self.carried.log_likelihood(log_theta) if self.carried is not None else 0.0
+        fitted = np.clip(np.concatenate((new_apr, new_rpr)), -_LOG_BOUND, _LOG_BOUND)
+        if not (np.isfinite(fitted).all() and np.isfinite(posterior)):  # a pass that broke down: stay
+            return log_theta, -np.inf
+        return fitted, posterior
+
+    def squarem(self, log_theta, budget):
+        """Run from log_theta for about ``budget`` EM steps: (log factors, log posterior, converged)."""
+        used, posterior = 0, -np.inf
+        while used < budget:
+            theta_1, posterior = self.step(log_theta)
+            used += 1
+            if np.max(np.abs(np.expm1(theta_1 - log_theta))) < self.tol:
+                return theta_1, posterior, True
+            theta_2, _ = self.step(theta_1)
+            r, v = theta_1 - log_theta, theta_2 - 2.0 * theta_1 + log_theta
+            alpha = -np.linalg.norm(r) / max(np.linalg.norm(v), 1e-300)
+            alpha = min(-1.0, max(alpha, -_MAX_EXTRAPOLATION))
+            log_theta, _ = self.step(log_theta - 2.0 * alpha * r + alpha**2 * v)
+            used += 2
+        return log_theta, posterior, False

@@ -6,7 +6,8 @@ Consecutive images give nearly the same APR error. A variogram of the APR agains
 APR error of AR(1) coefficient phi and an RPR drift c a step (:func:`apr_correlation` fits it). Where
 the fit resolves phi, :mod:`vkfpos_filter.noise.scales` learns the factors with the persistence allowed for.
 
-Where the APR's errors persist beyond what the predictions resolve (:func:`vkfpos_filter.noise.scales.learn_scales` returns
+Where the APR's errors persist beyond what the predictions resolve
+(:func:`vkfpos_filter.noise.scales.learn_scales` returns
 ``identified=False``), the networks' factors are kept and the filter's covariance is that of white APR
 errors: it shrinks with every update, while an APR error ``b`` that persists over the filter's whole
 averaging window is not averaged out. With h the identity the filter's steady-state gain to a constant

@@ -48,33 +48,20 @@ import numpy as np
 from ..lie.gaussian import scale_blocks, variance_scale
 from .em import (
     DEFAULT_EM_ITERATIONS,
-    EM_TOL,
     NO_EVIDENCE,
-    PRIOR_SPREAD,
     Evidence,
     NoiseScales,
     estimate_scales,
-    map_log_factors,
 )  # fmt: skip
 from .persistent_errors import CORRELATION_THRESHOLD, MIN_WINDOWS, apr_correlation
-from .residuals import cross_covariances, log_likelihood, residual_ratios
+from .residuals import log_likelihood, residual_ratios
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
 __all__ = [
-    "NoiseScales",
-    "estimate_scales",
     "learn_scales",
-    "cross_covariances",
-    "residual_ratios",
-    "log_likelihood",
-    "scale_blocks",
-    "DEFAULT_EM_ITERATIONS",
-    "EM_TOL",
-    "PRIOR_SPREAD",
     "MIN_LEARNING_FRAMES",
-    "map_log_factors",
 ]
 
 #: Fewest frames with an APR a sequence needs before anything is learned (learn_scales).

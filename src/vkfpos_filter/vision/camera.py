@@ -1,7 +1,7 @@
 """The camera of the geometric RPR: its calibration read from the command line or a file, and its lens
 distortion taken out of tracked pixels and depth images.
 
-A :class:`Calibration` is the pinhole ``K`` in OpenCV's convention (pixel centres at whole coordinates)
+A :class:`Camera` is the pinhole ``K`` in OpenCV's convention (pixel centres at whole coordinates)
 with OpenCV's distortion coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, tx, ty]]]])``
 of the images, or None
 where the images are undistorted. The geometric RPR works in the undistorted pinhole: tracked pixels
@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["Calibration", "read_calibration", "checked_distortion", "undistort_pixels", "undistort_depth",
+__all__ = ["Camera", "read_calibration", "checked_distortion", "undistort_pixels", "undistort_depth",
            "EDGE_SHARE", "DISTORTION_SIZES"]  # fmt: skip
 
 #: A depth edge: the inverse depths of a 2 x 2 block spread by more than this share of their value.
@@ -32,7 +32,7 @@ DISTORTION_SIZES = (4, 5, 8, 12, 14)
 MATRIX_NAMES, DISTORTION_NAMES = ("camera_matrix", "K"), ("distortion_coefficients", "D", "dist_coeffs")
 
 
-class Calibration(NamedTuple):
+class Camera(NamedTuple):
     """A camera: K (3, 3) and its distortion coefficients (n,), or None for undistorted images."""
 
     K: np.ndarray
@@ -62,7 +62,7 @@ def checked_distortion(coefficients: object, where: str) -> np.ndarray | None:
     return distortion if np.any(distortion != 0) else None
 
 
-def read_calibration(value: str) -> Calibration:
+def read_calibration(value: str) -> Camera:
     """The camera from ``fx,fy,cx,cy`` (undistorted images) or an OpenCV calibration file (YAML or XML with
     ``camera_matrix`` or ``K``, and ``distortion_coefficients``, ``D`` or ``dist_coeffs`` where the images
     are distorted: :func:`checked_distortion`).
@@ -92,7 +92,7 @@ def read_calibration(value: str) -> Calibration:
         distortion = None if coefficients is None else checked_distortion(coefficients, value)
     if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
         raise InputError(f"--intrinsics {value!r}: the focal lengths must be positive and finite")
-    return Calibration(K, distortion)
+    return Camera(K, distortion)
 
 
 def undistort_pixels(pixels: np.ndarray, K: np.ndarray, distortion: np.ndarray | None) -> np.ndarray:

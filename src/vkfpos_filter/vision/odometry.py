@@ -43,7 +43,7 @@ from ..data.predictions import log_var_bounds
 from ..errors import InputError
 from ..lie import _se3, se3
 from ..lie.gaussian import pose_vector_covariance_from_tangent
-from .camera import Calibration, undistort_depth, undistort_pixels
+from .camera import Camera, undistort_depth, undistort_pixels
 from .monocular import BIAS_EVERY, BIAS_MEASUREMENTS, BIAS_WINDOW, monocular_motion, window_bias
 from .rgbd_alignment import InverseDepth, Tracks, align
 from .tracking import MAX_TRACK_ERROR, TRACKS_COVARIANCE_INFLATION, PairMotion, gray, missing_motion, track_corners
@@ -156,7 +156,7 @@ def rgbd_motion(
 
 def pair_motion(
     image_i: np.ndarray, depth_i: np.ndarray | None, image_j: np.ndarray, depth_j: np.ndarray | None,
-    camera: Calibration, dt: float, *, depth_noise: float = DEFAULT_DEPTH_NOISE,
+    camera: Camera, dt: float, *, depth_noise: float = DEFAULT_DEPTH_NOISE,
     bias: np.ndarray | None = None,
 ) -> PairMotion:  # fmt: skip
     """The geometric motion of a pair ``dt`` seconds apart seen by ``camera`` (K and its lens distortion):
@@ -175,12 +175,12 @@ class FrameOdometry:
     :data:`~vkfpos_filter.vision.monocular.BIAS_WINDOW` steps every :data:`~vkfpos_filter.vision.monocular.BIAS_EVERY`
     steps, the mean of the last :data:`~vkfpos_filter.vision.monocular.BIAS_MEASUREMENTS` taken out.
 
-    >>> odometry = FrameOdometry(Calibration(K, None))
+    >>> odometry = FrameOdometry(Camera(K, None))
     >>> odometry.step(image_0, None, 0.0)  # None: the first frame has no motion
     >>> motion = odometry.step(image_1, None, 1 / 30)
     """
 
-    def __init__(self, camera: Calibration, *, depth_noise: float = DEFAULT_DEPTH_NOISE) -> None:
+    def __init__(self, camera: Camera, *, depth_noise: float = DEFAULT_DEPTH_NOISE) -> None:
         self.camera, self.depth_noise = camera, depth_noise
         self._images: deque[np.ndarray] = deque(maxlen=BIAS_WINDOW + 1)  # the window's, the latest last
         self._depth: np.ndarray | None = None  # the latest frame's
@@ -246,7 +246,7 @@ def _geometric_terms(sequence, depth_noise, progress, on_pair):
     if sequence.intrinsics is None:
         raise InputError(f"{sequence.name}: the geometric RPR needs the camera's intrinsics, which it lacks "
                          "(--intrinsics fx,fy,cx,cy or an OpenCV calibration file)")  # fmt: skip
-    n, camera, rgbd = len(sequence), Calibration(sequence.intrinsics, sequence.distortion), sequence.has_depth
+    n, camera, rgbd = len(sequence), Camera(sequence.intrinsics, sequence.distortion), sequence.has_depth
     pose, log_var, valid = np.full((n - 1, 6), np.nan), np.full((n - 1, 6), np.nan), np.zeros(n - 1, bool)
     cov = np.full((n - 1, 6, 6), np.nan)
     dt = np.diff(sequence.timestamps)

@@ -10,8 +10,7 @@ import numpy as np
 from ..errors import InputError
 from ..filtering.forward import DEFAULT_GATE
 from ..lie import _se3
-from ..lie.gaussian import pose_vector_covariance, tangent_covariance
-from ..noise.scales import scale_blocks
+from ..lie.gaussian import pose_vector_covariance, scale_blocks, tangent_covariance
 
 if TYPE_CHECKING:
     from .._typing import FloatArray
@@ -21,7 +20,7 @@ __all__ = [
     "calibrate",
     "chained_errors",
     "search_rpr_scale",
-    "Calibration",
+    "VarianceCalibration",
     "ScaleScore",
     "CHI2_MEDIAN",
     "DEFAULT_HORIZON",
@@ -42,7 +41,7 @@ SEARCH_ROTATION = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0)
 
 
 @dataclass(frozen=True)
-class Calibration:
+class VarianceCalibration:
     """Variance scale factors fitted against ground truth, and what they do to the EKF.
 
     ``*_scale`` multiply the predicted variances (one number, or (translation, rotation) when fitted per
@@ -126,7 +125,7 @@ def chained_errors(U: FloatArray, Q: FloatArray, gt: FloatArray, horizon: int) -
 
 def calibrate(
     predictions: Predictions, *, per_block: bool = False, horizon: int = DEFAULT_HORIZON, gate: float = DEFAULT_GATE
-) -> Calibration:
+) -> VarianceCalibration:
     """Fit APR and RPR variance scales against ``gt_pose`` and report what they do to the EKF.
 
     The APR error of frame k is ``Log(Z_k^-1 T_k)`` in the tangent at ``Z_k``; the RPR is fitted on its
@@ -134,7 +133,7 @@ def calibrate(
     fitted frame by frame (``horizon=1``), an RPR whose errors persist from frame to frame comes out
     overconfident once chained. Each scale is the median NEES over the frames divided by the chi-square
     median, which ignores the gross errors that a mean would chase. The EKF (noise fixed) then runs with
-    the original and the fitted scales; :attr:`Calibration.helps` says whether the fit improved it.
+    the original and the fitted scales; :attr:`VarianceCalibration.helps` says whether the fit improved it.
 
     Parameters
     ----------
@@ -147,7 +146,7 @@ def calibrate(
 
     Returns
     -------
-    Calibration
+    VarianceCalibration
     """
     from ..evaluation.metrics import rotation_errors, translation_errors
     from ..fusion.sequences import filter_sequence  # (here: the command line reads this module's defaults at start-up)
@@ -191,7 +190,7 @@ def calibrate(
         return nees, errors
 
     (nees_before, error_before), (nees_after, error_after) = filtered(1.0, 1.0), filtered(apr_scale, rpr_scale)
-    return Calibration(
+    return VarianceCalibration(
         apr_scale=apr_scale,
         rpr_scale=rpr_scale,
         horizon=horizon,

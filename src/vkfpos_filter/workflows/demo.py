@@ -93,21 +93,7 @@ def run_demo(
     the library's. ``rerun``: also record the run (:mod:`vkfpos_filter.evaluation.recording`) into this ``.rrd`` file,
     or stream it to this viewer URL.
     """
-    folder = Path(models) if models is not None else DEMO_MODELS
-    if not folder.is_dir():
-        raise InputError(f"{folder}: the demo models are not there; pass --models DIR")
-    if frames < 2:
-        raise InputError(f"the demo needs at least 2 frames, got {frames}")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out} (--out) is not a folder; the demo writes its files into one")
-    names = ["predictions.npz", "predictions_geometric.npz", *(f"{m}.tum" for m in METHODS), "ekf.npz",
-             "ground_truth.tum", "demo.png", *(f"{m}_geometric.tum" for m in GEOMETRIC_METHODS)]  # fmt: skip
-    if out.is_dir():  # a new folder holds nothing to overwrite
-        check_outputs([("--models", folder)], [("--out", out / name) for name in names + ["report.json"]])
-    into_out = rerun is not None and not is_url(str(rerun)) and Path(rerun).parent.resolve() == out.resolve()
-    if rerun is not None and not is_url(str(rerun)) and (out.is_dir() or not into_out):  # (a new --out: made)
-        check_outputs([("--models", folder)] + [("--out", out / name) for name in names], [("--rerun", rerun)])
+    folder, out = _checked_demo_arguments(out_dir, models, frames, rerun)
     out.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(rerun, application_id="vkfpos_demo") if rerun is not None else None
     model_set = load_models(folder, spinning=True)
@@ -126,30 +112,8 @@ def run_demo(
     geometric = with_geometric_rpr(predictions, sequence, progress=progress, on_pair=recorded)
     save_predictions(out / "predictions_geometric.npz", geometric)
     trajectories.update({f"{m}_geometric": t for m, t in run_methods(geometric, options, GEOMETRIC_METHODS).items()})
-    labelled = {label(name, options): result for name, result in zip(
-        trajectories, comparison(trajectories, gt, options).values(), strict=True)}  # fmt: skip
-    results = dict(zip(trajectories, labelled.values(), strict=True))
-    for name in ("ekf", "smoother", "ekf_geometric", "smoother_geometric"):
-        results[name]["nis"] = nis_summary(trajectories[name].nis, trajectories[name].accepted)
-    consistency = apr_consistency_lines(trajectories["single_shot"], gt)
-    consistency += consistency_lines("EKF", trajectories["ekf"], gt)
-    consistency += consistency_lines("smoother", trajectories["smoother"], gt, smoother=True)
-    consistency += consistency_lines("EKF, geometric RPR", trajectories["ekf_geometric"], gt)
-    for name, trajectory in trajectories.items():
-        write_trajectory(out / f"{name}.tum", trajectory)
-    trajectories["ekf"].save_npz(out / "ekf.npz")
-    write_trajectory(out / "ground_truth.tum", gt)
-    matched = [
-        Matched(
-            label(name, options),
-            t.timestamps,
-            t.poses,
-            gt.poses,
-            t.covs if name.startswith(("ekf", "smoother")) else None,
-        )
-        for name, t in trajectories.items()
-    ]
-    report_figure(out / "demo.png", gt.poses, matched, title=f"demo: {sequence.name}")
+    labelled, results, consistency = _demo_results(trajectories, gt, options)
+    _write_demo_files(out, trajectories, gt, sequence.name, options)
     if recorder is not None:
         with recorder:
             threshold = (options or FilterOptions()).threshold
@@ -168,3 +132,57 @@ def run_demo(
     report["files"] = written + ["demo.png", "report.json"]
     write_json(out / "report.json", report)
     return report
+
+
+def _checked_demo_arguments(out_dir, models, frames, rerun):
+    """(the models' folder, the output folder) of :func:`run_demo`, checked: nothing of the user's is
+    overwritten, and the recording goes to neither."""
+    folder = Path(models) if models is not None else DEMO_MODELS
+    if not folder.is_dir():
+        raise InputError(f"{folder}: the demo models are not there; pass --models DIR")
+    if frames < 2:
+        raise InputError(f"the demo needs at least 2 frames, got {frames}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} (--out) is not a folder; the demo writes its files into one")
+    names = ["predictions.npz", "predictions_geometric.npz", *(f"{m}.tum" for m in METHODS), "ekf.npz",
+             "ground_truth.tum", "demo.png", *(f"{m}_geometric.tum" for m in GEOMETRIC_METHODS)]  # fmt: skip
+    if out.is_dir():  # a new folder holds nothing to overwrite
+        check_outputs([("--models", folder)], [("--out", out / name) for name in names + ["report.json"]])
+    into_out = rerun is not None and not is_url(str(rerun)) and Path(rerun).parent.resolve() == out.resolve()
+    if rerun is not None and not is_url(str(rerun)) and (out.is_dir() or not into_out):  # (a new --out: made)
+        check_outputs([("--models", folder)] + [("--out", out / name) for name in names], [("--rerun", rerun)])
+    return folder, out
+
+
+def _demo_results(trajectories, gt, options):
+    """(results by label, results by method key with the filters' NIS, the consistency lines)."""
+    labelled = {label(name, options): result for name, result in zip(
+        trajectories, comparison(trajectories, gt, options).values(), strict=True)}  # fmt: skip
+    results = dict(zip(trajectories, labelled.values(), strict=True))
+    for name in ("ekf", "smoother", "ekf_geometric", "smoother_geometric"):
+        results[name]["nis"] = nis_summary(trajectories[name].nis, trajectories[name].accepted)
+    consistency = apr_consistency_lines(trajectories["single_shot"], gt)
+    consistency += consistency_lines("EKF", trajectories["ekf"], gt)
+    consistency += consistency_lines("smoother", trajectories["smoother"], gt, smoother=True)
+    consistency += consistency_lines("EKF, geometric RPR", trajectories["ekf_geometric"], gt)
+    return labelled, results, consistency
+
+
+def _write_demo_files(out, trajectories, gt, name, options):
+    """Each method's ``.tum``, the EKF's ``.npz``, the ground truth and ``demo.png`` into ``out``."""
+    for method, trajectory in trajectories.items():
+        write_trajectory(out / f"{method}.tum", trajectory)
+    trajectories["ekf"].save_npz(out / "ekf.npz")
+    write_trajectory(out / "ground_truth.tum", gt)
+    matched = [
+        Matched(
+            label(method, options),
+            t.timestamps,
+            t.poses,
+            gt.poses,
+            t.covs if method.startswith(("ekf", "smoother")) else None,
+        )
+        for method, t in trajectories.items()
+    ]
+    report_figure(out / "demo.png", gt.poses, matched, title=f"demo: {name}")

@@ -77,7 +77,7 @@ def calibration_frames(length: int, count: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0.0, length - 1.0, count)).astype(int))
 
 
-class _Frames:
+class _CalibrationFeeds:
     """onnxruntime's CalibrationDataReader protocol over preprocessed frames: ``get_next`` -> feed dict."""
 
     def __init__(self, feeds):
@@ -146,7 +146,8 @@ def _quantize(model, images, target, per_channel, operators, format):
         quantized = Path(scratch) / "quantized.onnx"
         quant_format, symmetric = FORMATS[format]
         quantize_static(
-            str(prepared), str(quantized), _Frames(_feeds(model, images)), quant_format=QuantFormat[quant_format],
+            str(prepared), str(quantized), _CalibrationFeeds(_feeds(model, images)),
+            quant_format=QuantFormat[quant_format],
             activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
             nodes_to_quantize=chosen, extra_options={"WeightSymmetric": symmetric},
         )  # fmt: skip
@@ -213,23 +214,12 @@ def quantize_models(
         against the median step) and, where the sequence has poses, the median errors of the APR and of the
         EKF (fixed noise) with both sets.
     """
-    from ..evaluation.metrics import rotation_errors, translation_errors
-    from ..fusion.sequences import filter_sequence
-    from ..localization.pipeline import predict
-
     source, target = Path(source), Path(target)
     _check_arguments(source, target, frames, operators, format)
     models = load_models(source, provider="CPUExecutionProvider", spinning=True)
     sequences = [sequences] if isinstance(sequences, Sequence) else list(sequences)
-    starts = np.cumsum([0] + [len(q) for q in sequences])
-    count = min(frames, int(starts[-1]))
-    if count < MIN_CALIBRATION_FRAMES:
-        names = ", ".join(q.name for q in sequences)
-        raise InputError(f"{names}: {starts[-1]} frames; calibration needs at least {MIN_CALIBRATION_FRAMES}")
-    chosen = calibration_frames(int(starts[-1]), count)
-    owner = np.searchsorted(starts, chosen, side="right") - 1  # the sequence of each chosen frame
-    images = [sequences[s].read_image(int(i - starts[s])) for s, i in zip(owner, chosen, strict=True)]
-    sequence = sequences[0]
+    images = _calibration_images(sequences, frames)
+    count = len(images)
     target.mkdir(parents=True, exist_ok=True)
     files = [m for m in (models.encoder, models.apr_head, models.rpr_head, models.apr, models.rpr) if m is not None]
     for model in files:
@@ -238,24 +228,51 @@ def quantize_models(
         else:
             shutil.copyfile(model.path, target / model.path.name)
     quantized = load_models(target, provider="CPUExecutionProvider", spinning=True)
-    shown = min(len(sequence), max(count, REPORT_FRAMES))
+    shown = min(len(sequences[0]), max(count, REPORT_FRAMES))
     report: dict[str, Any] = {
         "frames": count, "report_frames": shown, "per_channel": per_channel, "operators": operators,
         "format": format, "models": {},
     }  # fmt: skip
     for model in files:
-        if model.spec.role not in IMAGE_ROLES:
-            continue
-        twin = getattr(quantized, model.spec.role)
-        feeds = _feeds(model, images)
-        fp32, int8 = _per_frame_ms(model, feeds), _per_frame_ms(twin, feeds)
-        entry = {"fp32_ms_per_frame": fp32, "int8_ms_per_frame": int8, "speedup": fp32 / int8}
-        if model.spec.role == "encoder":
-            a = np.concatenate([model(**f)["feature"] for f in feeds])
-            b = np.concatenate([twin(**f)["feature"] for f in feeds])
-            cosine = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-30)
-            entry["feature_cosine"] = float(np.mean(cosine))
-        report["models"][model.path.name] = entry
+        if model.spec.role in IMAGE_ROLES:
+            report["models"][model.path.name] = _speed_entry(model, getattr(quantized, model.spec.role), images)
+    report.update(_pose_changes(sequences[0], shown, models, quantized, progress))
+    return report
+
+
+def _calibration_images(sequences, frames):
+    """The calibration images: ``frames`` (at most) spread over the sequences' frames end to end."""
+    starts = np.cumsum([0] + [len(q) for q in sequences])
+    count = min(frames, int(starts[-1]))
+    if count < MIN_CALIBRATION_FRAMES:
+        names = ", ".join(q.name for q in sequences)
+        raise InputError(f"{names}: {starts[-1]} frames; calibration needs at least {MIN_CALIBRATION_FRAMES}")
+    chosen = calibration_frames(int(starts[-1]), count)
+    owner = np.searchsorted(starts, chosen, side="right") - 1  # the sequence of each chosen frame
+    return [sequences[s].read_image(int(i - starts[s])) for s, i in zip(owner, chosen, strict=True)]
+
+
+def _speed_entry(model, twin, images):
+    """One quantized model's report: per-frame times of both, the speed-up, an encoder's feature cosine."""
+    feeds = _feeds(model, images)
+    fp32, int8 = _per_frame_ms(model, feeds), _per_frame_ms(twin, feeds)
+    entry = {"fp32_ms_per_frame": fp32, "int8_ms_per_frame": int8, "speedup": fp32 / int8}
+    if model.spec.role == "encoder":
+        a = np.concatenate([model(**f)["feature"] for f in feeds])
+        b = np.concatenate([twin(**f)["feature"] for f in feeds])
+        cosine = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-30)
+        entry["feature_cosine"] = float(np.mean(cosine))
+    return entry
+
+
+def _pose_changes(sequence, shown, models, quantized, progress):
+    """What the int8 set changes on the first ``shown`` frames of ``sequence``: the APR's and the RPR's
+    poses against fp32's, and the APR's and the EKF's errors where the sequence has poses."""
+    from ..evaluation.metrics import rotation_errors, translation_errors
+    from ..fusion.sequences import filter_sequence
+    from ..localization.pipeline import predict
+
+    report: dict[str, Any] = {}
     stretch = dataclasses.replace(
         sequence,
         timestamps=sequence.timestamps[:shown],
