@@ -1,6 +1,14 @@
-"""Shared test helpers: manifold finite differences and random samples."""
+"""Shared test helpers: where the repository's files are, manifold finite differences and random samples."""
+
+from pathlib import Path
 
 import numpy as np
+
+#: The repository's root; the excerpts the tests ship (fixtures/README.md); the shared data beside the
+#: repository, where it is (the tests that need it skip, naming it, where it is not).
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = ROOT / "tests" / "fixtures"
+SHARED_DATA = ROOT.parent / "shared" / "data"
 
 
 def numerical_jacobian(f, x, *, eps=1e-6):

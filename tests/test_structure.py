@@ -1,8 +1,10 @@
 """The package's shape: no import circle (function-level imports counted, TYPE_CHECKING-only ones left out),
-no module using another module's private names (the Lie core and the kernels' own package aside), and
-the start-up promise of what `import vkfpos_filter` and `vkfpos --help` load."""
+no module using another module's private names (the Lie core and the kernels' own package aside), the
+wings (subpackages by concern: a small root, no wing importing one that imports it back, each saying what
+it holds), and the start-up promise of what `import vkfpos_filter` and `vkfpos --help` load."""
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -102,3 +104,59 @@ def test_start_up_loads_only_what_it_needs():
     helped = _loaded("from vkfpos_filter.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass")
     assert "vkfpos_filter.cli.run" in helped  # every verb's parser was built
     assert not (heavy | {"vkfpos_filter.fusion.sequences", "vkfpos_filter.fusion.adaptive"}) & helped
+
+
+def _wing(module):
+    """The wing a module belongs to: its subpackage, "root" for the root's helpers, None for the package's
+    own __init__ and __main__ (which may import any wing)."""
+    parts = module.split(".")
+    if module in ("vkfpos_filter", "vkfpos_filter.__main__"):
+        return None
+    return parts[1] if (PACKAGE / parts[1] / "__init__.py").exists() else "root"
+
+
+def _wing_graph():
+    graph = {}
+    for m, found in _imports(_modules()).items():
+        for target, _ in found:
+            a, b = _wing(m), _wing(target)
+            if a is not None and b is not None and a != b:
+                graph.setdefault(a, set()).add(b)
+    return graph
+
+
+def test_the_root_is_small_and_the_wings_many():
+    root = [p.name for p in PACKAGE.glob("*.py") if p.name not in ("__init__.py", "__main__.py")]
+    wings = [p.parent.name for p in PACKAGE.glob("*/__init__.py")]
+    assert len(root) <= 12, root
+    assert len(wings) >= 7, wings
+
+
+def test_no_wing_imports_one_that_imports_it_back_and_the_root_imports_none():
+    graph = _wing_graph()
+    assert not graph.get("root"), f"the root's helpers import wings: {graph.get('root')}"
+    depth = {}
+
+    def level(wing, path):  # the longest chain of wing imports from here; a wing met again is a circle
+        assert wing not in path, "wing circle: " + " -> ".join(path[path.index(wing) :] + [wing])
+        if wing not in depth:
+            depth[wing] = 1 + max((level(t, path + [wing]) for t in graph.get(wing, ())), default=0)
+        return depth[wing]
+
+    assert max(level(w, []) for w in graph) <= 10
+
+
+def test_each_wing_says_what_it_holds_and_what_it_may_import():
+    for init in PACKAGE.glob("*/__init__.py"):
+        doc = ast.get_docstring(ast.parse(init.read_text()))
+        assert doc and len(doc.splitlines()) >= 3, f"{init}: a docstring of what the wing holds"
+        assert "May import" in doc, f"{init}: say what the wing may import"
+
+
+def test_no_test_patches_a_private_name():
+    patched = []
+    for path in Path(__file__).parent.rglob("*.py"):
+        text = path.read_text()
+        patched += [f"{path.name}: {n}" for n in re.findall(r"setattr\([^,\n]+,\s*[\"'](_[a-zA-Z]\w*)", text)]
+        patched += [f"{path.name}: {n}" for n in re.findall(r"setattr\([\"']vkfpos_filter[\w.]*\.(_[a-zA-Z]\w*)", text)]
+    assert not patched, patched

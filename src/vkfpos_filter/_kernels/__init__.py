@@ -3,7 +3,7 @@
 The filter and the RTS recursions are sequential in time, so numpy cannot vectorize them over frames,
 and on 4x4 / 6x6 arrays numpy's per-call overhead dominates (hundreds of microseconds a step). Each
 kernel mirrors a numpy reference, named in its docstring, and has a parity test against it
-(``tests/test_kernels.py``, to 1e-10). The layers:
+(``tests/kernels/test_kernels.py``, to 1e-10). The layers:
 
 - :mod:`.memory`: views without reference counts (:func:`.memory.unmanaged`), plain copies;
 - :mod:`.linalg`: fixed-size products that skip the zero blocks of SE(3) Jacobians, a 6x6 Cholesky;
@@ -20,6 +20,9 @@ kernel mirrors a numpy reference, named in its docstring, and has a parity test 
 - :mod:`.decoding`: one row of :class:`vkfpos_filter.networks.preprocessing.Decoder` (the Localizer's frames).
 
 ``benchmarks/RESULTS.md`` tells what each of the EKF step's choices bought.
+
+May import: :mod:`vkfpos_filter.filtering` (the policies the passes mirror), :mod:`vkfpos_filter.lie`
+and the root's helpers.
 """
 
 import os

@@ -1,6 +1,6 @@
 """The constant-velocity EKF compiled: the mirror of :func:`vkfpos_filter.filtering.constant_velocity.cv_forward`.
 
-Same equations, one a line, per sequence of the batch; ``tests/test_constant_velocity.py`` checks it
+Same equations, one a line, per sequence of the batch; ``tests/filtering/test_constant_velocity.py`` checks it
 against the numpy reference to 1e-9.
 """
 

@@ -3,7 +3,7 @@
 Each step runs the equations of :func:`vkfpos_filter.filtering.ekf.predict` and
 :func:`vkfpos_filter.filtering.ekf.update`
 and the sequence policy of :func:`vkfpos_filter.filtering.forward.forward_pass` (start at the first APR, gate,
-count rejections, re-initialize) inline; ``tests/test_kernels.py`` pins both to the numpy reference to
+count rejections, re-initialize) inline; ``tests/kernels/test_kernels.py`` pins both to the numpy reference to
 1e-10.
 """
 

@@ -1,7 +1,7 @@
 """The E-step of the learned noise compiled: the mirrors of :func:`vkfpos_filter.noise.residuals.cross_covariances`,
 :func:`~vkfpos_filter.noise.residuals.residual_ratios` and :func:`~vkfpos_filter.noise.residuals.log_likelihood`
 (same arguments
-and results; ``tests/test_kernels.py`` checks them against those to 1e-10). In numpy they took three
+and results; ``tests/kernels/test_kernels.py`` checks them against those to 1e-10). In numpy they took three
 quarters of an adaptive run's time beside the compiled filter and smoother passes.
 """
 

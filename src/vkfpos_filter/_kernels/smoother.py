@@ -2,7 +2,7 @@
 
 The gains depend only on the forward pass and are computed for all frames at once in numpy
 (:func:`vkfpos_filter.filtering.smoother.gains`); the mean and covariance recursions run here, frame by frame.
-``tests/test_kernels.py`` checks the result against the numpy smoother to 1e-10.
+``tests/kernels/test_kernels.py`` checks the result against the numpy smoother to 1e-10.
 """
 
 import numpy as np

@@ -2,6 +2,8 @@
 
 Each verb module has ``add_parser(subparsers)`` and ``run(args) -> int``; heavy
 imports happen inside ``run`` so that ``vkfpos --help`` stays fast.
+
+May import: every wing (lazily, inside each verb's ``run``).
 """
 
 import argparse

@@ -64,7 +64,7 @@ __all__ = [
 
 #: Accepted log-variances per block, (low, high): translation std 45 um to 400 m, rotation std 45 urad
 #: to pi (a wider rotation variance means nothing). Within these every input gives finite, symmetric
-#: positive definite covariances in double precision (tests/test_fusion.py tries the corners).
+#: positive definite covariances in double precision (tests/fusion/test_fusion.py tries the corners).
 #: The largest translation component (m) a pose vector may hold: beyond any map, far from float64's limits.
 MAX_TRANSLATION = 1e8
 #: The largest rotation-vector norm (rad) read (and wrapped into [0, pi]): beyond it the wrap loses precision.

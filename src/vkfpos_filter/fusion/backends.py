@@ -1,7 +1,7 @@
 """The two implementations of the sequence loops, and which one a call runs.
 
 Each compiled kernel (:mod:`vkfpos_filter._kernels`) mirrors a numpy reference and is tested against
-it to 1e-10 (``tests/test_kernels.py``). numba compiles the kernels the first time they run, about
+it to 1e-10 (``tests/kernels/test_kernels.py``). numba compiles the kernels the first time they run, about
 14 s on two cores, and caches them for later processes; even cached, a process pays about 0.8 s to
 import numba and load them, while the references take about 0.5 ms a sequence-step forward and 0.4 ms a
 frame smoothed. Both costs are paid once and the work is not known in advance, so a process follows the

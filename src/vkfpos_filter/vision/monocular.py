@@ -49,7 +49,7 @@ The essential matrix's rotation takes its residuals' term times
 :data:`~vkfpos_filter.vision.tracking.TRACKS_COVARIANCE_INFLATION`, the factor for the tracks' correlated errors
 that PnP on the tracks alone takes too. The translation is left to the motion prior, a random walk of the
 position at that speed, and to the APR; its NEES is under 1 wherever the camera moves slower than that
-(``tests/test_monocular.py``).
+(``tests/vision/test_monocular.py``).
 """
 
 from __future__ import annotations

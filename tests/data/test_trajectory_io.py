@@ -1,9 +1,8 @@
 """Trajectory files: round trips of every format, real files, association, malformed rows."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from _helpers import FIXTURES, SHARED_DATA
 
 from vkfpos_filter import FileFormatError, InputError
 from vkfpos_filter.data.trajectory import Trajectory
@@ -12,8 +11,8 @@ from vkfpos_filter.datasets.simulation import handheld_trajectory
 from vkfpos_filter.evaluation.reports import evaluate
 from vkfpos_filter.lie import se3
 
-EXCERPT = Path(__file__).parent / "data" / "freiburg1_xyz-groundtruth-first400.txt"
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajectories"
+EXCERPT = FIXTURES / "freiburg1_xyz-groundtruth-first400.txt"
+DATA = SHARED_DATA / "trajectories"
 needs_shared_data = pytest.mark.skipif(
     not DATA.is_dir(), reason=f"needs {DATA}: the shared data beside the repository (CI has it)"
 )
@@ -49,7 +48,7 @@ def test_kitti_round_trip_with_times(tmp_path, trajectory):
     assert np.array_equal(read_trajectory(tmp_path / "poses.txt").timestamps, np.arange(50))
 
 
-EXCERPTS = Path(__file__).resolve().parent / "data"
+EXCERPTS = FIXTURES
 
 
 def test_real_tum_excerpt():

@@ -4,7 +4,8 @@ import ast
 import fnmatch
 import json
 import re
-from pathlib import Path
+
+from _helpers import ROOT
 
 from vkfpos_filter.cli import main
 from vkfpos_filter.data.trajectory_io import read_trajectory
@@ -31,7 +32,7 @@ def test_shipped_models_fit_the_contract():
 
 def test_the_shipped_models_are_package_data():
     """A plain `pip install` carries every file of the demo models' folder (pyproject's package-data)."""
-    pyproject = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    pyproject = (ROOT / "pyproject.toml").read_text()
     patterns = ast.literal_eval(re.search(r"(?m)^vkfpos_filter = (\[.*\])$", pyproject).group(1))
     package = DEMO_MODELS.parent
     files = [path.relative_to(package).as_posix() for path in DEMO_MODELS.iterdir()]

@@ -1,10 +1,9 @@
 """Dataset layouts built in tmp_path, including the awkward real-world cases."""
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
+from _helpers import SHARED_DATA
 
 from vkfpos_filter import FileFormatError, InputError
 from vkfpos_filter.data.trajectory import Trajectory
@@ -12,7 +11,7 @@ from vkfpos_filter.data.trajectory_io import write_trajectory
 from vkfpos_filter.datasets import ImageReadError, open_dataset
 from vkfpos_filter.lie import se3, so3
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "7scenes_stats"
+SHARED = SHARED_DATA / "7scenes_stats"
 needs_shared_data = pytest.mark.skipif(
     not SHARED.is_dir(), reason=f"needs {SHARED}: the shared data beside the repository (CI has it)"
 )

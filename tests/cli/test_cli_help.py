@@ -3,13 +3,13 @@ command summary checked against the parsers."""
 
 import argparse
 import re
-from pathlib import Path
 
 import pytest
+from _helpers import ROOT
 
 from vkfpos_filter.cli import VERBS, build_parser, main
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+README = ROOT / "README.md"
 
 
 def _verb_parsers():

@@ -3,12 +3,11 @@ reference, consistency by Monte Carlo, accuracy on a real path, and the way in f
 the command line."""
 
 import dataclasses
-from pathlib import Path
 
 import _onnx_models as build
 import numpy as np
 import pytest
-from _helpers import numerical_jacobian
+from _helpers import FIXTURES, numerical_jacobian
 
 from vkfpos_filter import InputError
 from vkfpos_filter._kernels.constant_velocity import cv_forward as compiled_forward
@@ -25,7 +24,7 @@ from vkfpos_filter.fusion.sequences import dead_reckoning, filter_sequence, sing
 from vkfpos_filter.lie import _se3
 from vkfpos_filter.noise.motion import MotionNoise
 
-EXCERPT = Path(__file__).parent / "data" / "freiburg1_xyz-groundtruth-first400.txt"
+EXCERPT = FIXTURES / "freiburg1_xyz-groundtruth-first400.txt"
 
 
 def _apr_only(p):
