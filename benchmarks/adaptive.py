@@ -45,7 +45,7 @@ from vkfpos_filter import EKF
 from vkfpos_filter.data.trajectory_io import read_trajectory
 from vkfpos_filter.datasets.simulation import simulate_predictions
 from vkfpos_filter.evaluation.metrics import nees, rotation_errors, translation_errors
-from vkfpos_filter.fusion.adaptive import FIRST_TAKE_UP
+from vkfpos_filter.fusion.refit_schedule import FIRST_TAKE_UP
 from vkfpos_filter.fusion.sequences import filter_sequence, single_shot, smooth_sequence
 from vkfpos_filter.lie import se3
 from vkfpos_filter.lie.gaussian import scale_blocks, tangent_covariance, variances_from_log_var

@@ -120,7 +120,7 @@ def paced_refits(models, data, frames, rate=30.0):
 def adaptive_latency(models, frames):
     """Step times (ms) of the default adaptive Localizer (learning on a thread), called back to back over
     ``frames`` frames of a fresh demo sequence: median, p99, max, and the steps at the take-up frames."""
-    from vkfpos_filter.fusion.adaptive import refit_frames, take_up_frame
+    from vkfpos_filter.fusion.refit_schedule import refit_frames, take_up_frame
 
     sequence = demo_sequence(frames, seed=32, size=(128, 96))
     images = [sequence.read_image(i) for i in range(frames)]
@@ -141,7 +141,7 @@ def long_run(models, data, frames, rate):
     there and back) fed at ``rate`` frames/s: median, p99, and the steps at the take-up frames."""
     from vkfpos_filter.data.trajectory_io import read_trajectory
     from vkfpos_filter.datasets.simulation import simulate_predictions
-    from vkfpos_filter.fusion.adaptive import refit_frames, take_up_frame
+    from vkfpos_filter.fusion.refit_schedule import refit_frames, take_up_frame
 
     truth = read_trajectory(data / "V102_groundtruth.csv")
     there_and_back = np.concatenate([np.arange(len(truth.timestamps)), np.arange(len(truth.timestamps) - 2, -1, -1)])
@@ -165,7 +165,7 @@ def frames_per_second(command, frames):
 
 
 def main():
-    from vkfpos_filter.fusion.adaptive import take_up_frame
+    from vkfpos_filter.fusion.refit_schedule import take_up_frame
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)

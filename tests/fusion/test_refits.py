@@ -9,19 +9,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.fusion.adaptive import (
-    FIRST_REFIT,
-    FIRST_TAKE_UP,
-    causal_spans,
-    learned_scales,
-    refit_frames,
-    refit_scales,
-    take_up_frame,
-    taken_up_at,
-)
+from vkfpos_filter.fusion.adaptive import learned_scales, refit_scales
 from vkfpos_filter.fusion.backends import choose
 from vkfpos_filter.fusion.inputs import prefix, vector_inputs
 from vkfpos_filter.fusion.options import FilterOptions
+from vkfpos_filter.fusion.refit_schedule import (
+    FIRST_REFIT,
+    FIRST_TAKE_UP,
+    causal_spans,
+    refit_frames,
+    take_up_frame,
+    taken_up_at,
+)
 from vkfpos_filter.fusion.sequences import filter_sequence
 from vkfpos_filter.noise.em import NO_EVIDENCE, map_log_factors
 

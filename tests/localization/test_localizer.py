@@ -219,13 +219,13 @@ def test_recorded_frames_run_with_spinning_threads_and_live_ones_with_sleeping_o
     from vkfpos_filter.networks import onnx_models
 
     spinning = []
-    session = onnx_models._session
+    session = onnx_models.new_session
 
     def recording(path, provider=None, threads=None, spinning_threads=False):
         spinning.append(spinning_threads)
         return session(path, provider, threads, spinning_threads)
 
-    monkeypatch.setattr(onnx_models, "_session", recording)
+    monkeypatch.setattr(onnx_models, "new_session", recording)
     data = write_dataset(tmp_path / "data", frames=6, sequences=1, size=(128, 96), progress=False)
     assert main(["run", "--models", str(DEMO_MODELS), str(data), "-o", str(tmp_path / "files.tum"), "--quiet",
                  "--noise", "fixed"]) == 0  # fmt: skip
@@ -268,7 +268,7 @@ def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_at_a_fixed_fr
 
     models, sequence = demo
     done = threading.Event()
-    learn = Localizer._learn
+    learn = Localizer.learn
 
     def changed(self, *args):  # the demo networks' noise is not identified: make the refit move the factors
         learned = learn(self, *args)
@@ -289,9 +289,9 @@ def test_a_background_refit_does_not_stop_the_step_and_is_taken_up_at_a_fixed_fr
             seconds.append(time.perf_counter() - began)
         return np.stack(poses), seconds, localizer.predictions()
 
-    monkeypatch.setattr(Localizer, "_learn", changed)
+    monkeypatch.setattr(Localizer, "learn", changed)
     in_step, _, p = run(False)
-    monkeypatch.setattr(Localizer, "_learn", slow)
+    monkeypatch.setattr(Localizer, "learn", slow)
     for at in (41, 44):
         done.clear()
         poses, seconds, _ = run(True, at=at)
@@ -377,13 +377,15 @@ def test_a_take_up_filters_one_frame_again_in_its_step(demo, monkeypatch):
     takes that state through the frame before it: the take-up step (frame 45) filters one frame again,
     whatever the frames so far (before, it filtered all of them again)."""
     models, sequence = demo
-    spans, advance = [], Localizer._advance_to
+    from vkfpos_filter.localization.online_filters import OnlineEKF
+
+    spans, advance = [], OnlineEKF.advance_to
 
     def recorded(self, state, k, end, scales):
-        spans.append((len(self) - 1, end - k))
+        spans.append((len(self.frames) - 1, end - k))
         return advance(self, state, k, end, scales)
 
-    monkeypatch.setattr(Localizer, "_advance_to", recorded)
+    monkeypatch.setattr(OnlineEKF, "advance_to", recorded)
     localizer = Localizer(models, noise="adaptive")
     for i in range(50):
         if i == 41:

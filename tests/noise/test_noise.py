@@ -12,8 +12,9 @@ from vkfpos_filter.cli import main
 from vkfpos_filter.data.predictions import save_predictions
 from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.evaluation.metrics import nees, translation_errors
-from vkfpos_filter.fusion.adaptive import FIRST_TAKE_UP, learn_noise
+from vkfpos_filter.fusion.adaptive import learn_noise
 from vkfpos_filter.fusion.inputs import vector_inputs
+from vkfpos_filter.fusion.refit_schedule import FIRST_TAKE_UP
 from vkfpos_filter.fusion.sequences import filter_sequence, smooth_sequence
 from vkfpos_filter.lie import se3
 from vkfpos_filter.lie.gaussian import pose_vector_covariance, tangent_covariance

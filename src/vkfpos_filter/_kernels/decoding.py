@@ -1,5 +1,6 @@
 """The decoding of one frame's network outputs, compiled: the mirror of
-:class:`vkfpos_filter.networks.preprocessing.Decoder` (``tests/kernels/test_kernels.py`` checks it against it bit for bit)."""
+:class:`vkfpos_filter.networks.preprocessing.Decoder` (``tests/kernels/test_kernels.py`` checks it against it
+bit for bit)."""
 
 import numpy as np
 from numba import njit

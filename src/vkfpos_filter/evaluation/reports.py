@@ -15,7 +15,7 @@ from ..data.trajectory import Trajectory
 from ..data.trajectory_io import associate, detect_format, read_trajectory
 from ..datasets import open_sequence
 from ..errors import FileFormatError, InputError, VkfposError
-from ..fusion.adaptive import FIRST_TAKE_UP
+from ..fusion.refit_schedule import FIRST_TAKE_UP
 from ..lie import se3
 from ..noise.motion import MotionNoise
 from ..noise.scales import MIN_LEARNING_FRAMES

@@ -4,14 +4,16 @@ With ``noise="adaptive"`` the networks' covariances are scaled by factors learne
 (:mod:`vkfpos_filter.noise.scales`: EM on the RTS smoother; :func:`vkfpos_filter.noise.motion.learn_motion_noise`
 for an APR alone). The offline smoother learns them on the whole sequence (:func:`learn_noise`). The
 causal filter cannot look ahead, so it refits them on the frames before each refit frame c of
-:func:`refit_frames` (40, 80, 160, ...) and takes the factors up at the fixed later frame
-:func:`take_up_frame` (c + c / 8: 45, 90, 180, ...): frames before the first take-up use the options'
-factors, and frames from one take-up on (to the next) those learned on frames 0 .. c - 1, as a filter
-run with them from the first frame gives them (the frames so far are filtered again: one compiled pass,
-about 3 us a frame). The c / 8 frames between a refit frame and its take-up is the time an online
-filter has to learn on a thread (:class:`vkfpos_filter.localization.localizer.Localizer`) without its estimates
-depending on when the thread finishes. Every estimate depends on earlier frames only. A refit waits while
-some sequence of a batch has no APR yet (:func:`causal_spans`).
+:func:`~vkfpos_filter.fusion.refit_schedule.refit_frames` (40, 80, 160, ...) and takes the factors up at
+the fixed later frame :func:`~vkfpos_filter.fusion.refit_schedule.take_up_frame` (c + c / 8: 45, 90, 180,
+...): frames before the first take-up use the options' factors, and frames from one take-up on (to the
+next) those learned on frames 0 .. c - 1, as a filter run with them from the first frame gives them (the
+frames so far are filtered again: one compiled pass, about 3 us a frame). The c / 8 frames between a refit
+frame and its take-up is the time an online filter has to learn on a thread
+(:class:`vkfpos_filter.localization.localizer.Localizer`) without its estimates depending on when the
+thread finishes. Every estimate depends on earlier frames only. A refit waits while some sequence of a
+batch has no APR yet (:func:`~vkfpos_filter.fusion.refit_schedule.causal_spans`). The schedule itself is
+written once, in :mod:`vkfpos_filter.fusion.refit_schedule`.
 
 Refits are incremental (:func:`incremental`): from the refit at 320 on (once the last fit's evidence spans
 ``MIN_EVIDENCE_FRAMES``), each runs EM on the frames since the last one only, starting from its fit, with
@@ -69,6 +71,7 @@ from .inputs import (
     vector_inputs,
 )
 from .options import FilterOptions
+from .refit_schedule import CausalRefits, causal_spans
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -81,50 +84,12 @@ if TYPE_CHECKING:
     from .inputs import Inputs
 
 __all__ = [
-    "EKF", "learn_noise", "refit_frames", "take_up_frame", "taken_up_at", "causal_spans", "learned_scales",
-    "learned_tangent_scales", "refit_scales", "incremental", "learned_motion", "adaptive_forward",
-    "with_persistent_apr", "FIRST_REFIT", "FIRST_TAKE_UP", "MIN_EVIDENCE_FRAMES",
+    "EKF", "learn_noise", "learned_scales", "learned_tangent_scales", "refit_scales", "incremental",
+    "learned_motion", "adaptive_forward", "with_persistent_apr", "MIN_EVIDENCE_FRAMES",
 ]  # fmt: skip
 
-#: The causal adaptive filter first learns its noise factors after this many frames (then at 2x, 4x, ...).
-FIRST_REFIT = 40
 #: Refits learn on their new frames only once the last fit's evidence spans this many frames (:func:`incremental`).
 MIN_EVIDENCE_FRAMES = 160
-
-
-def refit_frames(N: int) -> list[int]:
-    """The frames c at which the causal adaptive filter learns its factors anew, on frames 0 .. c - 1:
-    40, 80, 160, ... whose take-up (:func:`take_up_frame`) is a frame of the N."""
-    frames: list[int] = []
-    while take_up_frame(frames[-1] * 2 if frames else FIRST_REFIT) < N:
-        frames.append(frames[-1] * 2 if frames else FIRST_REFIT)
-    return frames
-
-
-def take_up_frame(c: int) -> int:
-    """The frame from which the factors learned on frames 0 .. c - 1 are used: c + c // 8."""
-    return c + c // 8
-
-
-#: The first frame filtered with learned factors.
-FIRST_TAKE_UP = take_up_frame(FIRST_REFIT)
-
-
-def taken_up_at(k: int) -> int | None:
-    """The refit frame c whose factors frame k takes up (:func:`take_up_frame`), or None."""
-    frames = refit_frames(k + 1)
-    return frames[-1] if frames and take_up_frame(frames[-1]) == k else None
-
-
-def causal_spans(valid: np.ndarray) -> list[tuple[int, int, int]]:
-    """The causal schedule of a batch whose APR valid is (B, N): (lo, hi, c) for each span of frames
-    lo .. hi - 1, filtered with what a refit on frames 0 .. c - 1 learns (c = 0: with the factors before,
-    at the start or while some sequence has no APR in frames 0 .. c - 1)."""
-    N = valid.shape[1]
-    refits = refit_frames(N)
-    bounds = [0] + [take_up_frame(c) for c in refits] + [N]
-    learned = [0] + [c if valid[:, :c].any(axis=1).all() else 0 for c in refits]
-    return list(zip(bounds[:-1], bounds[1:], learned, strict=True))
 
 
 def learned_scales(
@@ -322,9 +287,10 @@ class EKF(FixedNoiseEKF):
     noise : {"fixed", "adaptive"}
         "fixed" takes every Q and R as given (the textbook filter). "adaptive" learns factors on their
         translation and rotation blocks as :func:`vkfpos_filter.fusion.sequences.filter_sequence` does with
-        ``noise="adaptive"``: at frames 45, 90, 180, ... (:func:`take_up_frame`) it fits them on the frames
-        before 40, 80, 160, ..., refilters the frames so far with them and goes on; its estimates then equal
-        that function's on the same inputs. A frame
+        ``noise="adaptive"``: at frames 40, 80, 160, ... it fits them on the frames before, and at their
+        take-up frames 45, 90, 180, ... (:class:`~vkfpos_filter.fusion.refit_schedule.CausalRefits`) it
+        refilters the frames so far with them and goes on; its estimates then equal that function's on the
+        same inputs. A frame
         is a ``predict`` and an ``update`` (``valid`` False or a second ``predict`` where it has no APR); the
         inputs so far are kept. Where a refit leaves the APR's persistence unresolved
         (``scales.identified`` False), ``cov`` stays the filter's own; that function reports it widened
@@ -361,6 +327,7 @@ class EKF(FixedNoiseEKF):
         super().initialize(Z, cov)
         self.scales = None
         self._history = _History(self.pose, self.cov) if self.noise == "adaptive" else None
+        self._refits = CausalRefits(self._learn) if self.noise == "adaptive" else None
 
     def predict(self, U: ArrayLike, cov: ArrayLike) -> None:
         """Propagate with the relative pose U (..., 4, 4) of covariance cov (..., 6, 6)."""
@@ -372,9 +339,9 @@ class EKF(FixedNoiseEKF):
         if self._history.needs_update:  # the frame before had no APR
             no_apr = np.zeros(pose.shape[:-2], bool)
             self._history.add_measurement(pose, np.broadcast_to(np.eye(6), cov.shape), no_apr)
-        c = taken_up_at(self._history.frames)
-        if c is not None:
-            self._refit(c)
+        learned = self._refits.frame(self._history.frames)
+        if learned is not None:
+            self._take_up(learned)
         self._history.add_motion(U, cov)
         self._predict(U, _se3.adjoint(_se3.inverse(U)), scale_blocks(cov, self._history.factors[1]))
 
@@ -389,23 +356,29 @@ class EKF(FixedNoiseEKF):
         self._history.add_measurement(Z, cov, has)
         return self._update(Z, scale_blocks(np.asarray(cov), self._history.factors[0]), has)
 
-    def _refit(self, c):
-        """Learn the factors on frames 0 .. c - 1 (as filter_sequence's causal refits), refilter every frame
-        so far with them and take up the state of the last."""
-        history, batch = self._history, self.pose.shape[:-2]
-        options = FilterOptions(gate=self.gate, reinit_after=self.reinit_after, iterations=self.iterations,
-                                em_iterations=self.em_iterations)  # fmt: skip
-        backend = choose()
+    def _options(self):
+        return FilterOptions(gate=self.gate, reinit_after=self.reinit_after, iterations=self.iterations,
+                             em_iterations=self.em_iterations)  # fmt: skip
+
+    def _learn(self, c):
+        """The factors learned on frames 0 .. c - 1, as filter_sequence's causal refits learn them."""
+        history, options, backend = self._history, self._options(), choose()
 
         def learn(lo, previous, carried):
             window = [np.ascontiguousarray(a[:, lo:]) for a in history.arrays(c)]
             return learned_tangent_scales(*window, options, backend, previous, carried, keep_evidence=True)
 
-        self.scales = incremental(learn, self.scales, history.arrays(c)[2])
+        return incremental(learn, self.scales, history.arrays(c)[2])
+
+    def _take_up(self, scales):
+        """Take up the factors ``scales``: refilter every frame so far with them and take up the state of the
+        last."""
+        history, batch, backend = self._history, self.pose.shape[:-2], choose()
+        self.scales = scales
         history.factors = (self.scales.apr, self.scales.rpr)
         Z, R, valid, U, Q = history.arrays(history.frames)
         passed = backend.tangent_forward(Z, scale_blocks(R, self.scales.apr), valid, U,
-                                         scale_blocks(Q, self.scales.rpr), options)  # fmt: skip
+                                         scale_blocks(Q, self.scales.rpr), self._options())  # fmt: skip
         self.pose = passed.X[:, -1].reshape(batch + (4, 4))
         self.cov = passed.P[:, -1].reshape(batch + (6, 6))
         self.rejections = rejections_at_end(passed.accepted, valid, self.reinit_after).reshape(batch)

@@ -31,7 +31,7 @@ from ..filtering.forward import without_restarted_motions
 from ..lie import _se3
 from ..lie.gaussian import pose_vector_covariance, scale_blocks, tangent_covariance
 from ..noise.motion import MotionNoise
-from .adaptive import adaptive_forward, causal_spans, learned_motion, learned_scales, with_persistent_apr
+from .adaptive import adaptive_forward, learned_motion, learned_scales, with_persistent_apr
 from .backends import choose
 from .inputs import (
     apr_inputs,
@@ -48,6 +48,7 @@ from .inputs import (
     vector_inputs,
 )  # fmt: skip
 from .options import FilterOptions
+from .refit_schedule import causal_spans
 
 if TYPE_CHECKING:
     from ..data.predictions import PredictionsBatch

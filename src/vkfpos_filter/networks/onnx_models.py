@@ -8,7 +8,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,7 @@ __all__ = [
     "as_models",
     "write_metadata",
     "contract_problems",
+    "new_session",
 ]
 
 
@@ -51,7 +52,11 @@ def write_metadata(source: PathLike, target: PathLike, metadata: dict[str, str])
         file.write(model.SerializeToString())
 
 
-def _session(path, provider=None, threads=None, spinning=False):
+def new_session(path: PathLike, provider: str | None = None, threads: int | None = None, spinning: bool = False) -> Any:
+    """The onnxruntime ``InferenceSession`` an :class:`OnnxModel` runs: every graph optimization, ``threads``
+    intra-op threads (all cores by default), spinning threads only where ``spinning`` (recorded frames at
+    full throughput; a live source's frames sleep between them), ``provider`` (CUDA where available, then
+    CPU, by default). A ModelError where onnxruntime cannot load the file."""
     import onnxruntime as ort
 
     options = ort.SessionOptions()
@@ -89,7 +94,7 @@ class OnnxModel:
         self, path: PathLike, *, provider: str | None = None, threads: int | None = None, spinning: bool = False
     ) -> None:
         self.path = Path(path)
-        self.session = _session(self.path, provider, threads, spinning)
+        self.session = new_session(self.path, provider, threads, spinning)
         try:
             metadata = dict(self.session.get_modelmeta().custom_metadata_map)
             self.spec = ModelSpec.from_metadata(metadata, self.path)
