@@ -147,6 +147,18 @@ def test_unreadable_image_fails_or_is_skipped(tmp_path):
     assert len(trajectory) == 8 and not trajectory.accepted[3]
 
 
+def test_a_step_no_readable_pair_covers_is_missing_and_bridged_as_any_missing_step(tmp_path):
+    root = tmp_path / "d"
+    write_dataset(root, frames=8, sequences=1, seed=1, size=(32, 24), progress=False)
+    for k in (0, 7):  # the first and the last frames: no pair of readable frames spans steps 0 and 6
+        (root / "seq-01" / f"frame-00000{k}.color.png").write_bytes(b"broken")
+    models = load_models(build.shared_set(tmp_path / "m"))
+    p = predict(open_dataset(root)[0], models, progress=False, skip_unreadable=True)
+    assert p.rpr_valid is not None and list(np.flatnonzero(~p.rpr_valid)) == [0, 6]
+    trajectory, _ = localize(open_dataset(root)[0], models, "smooth", progress=False, skip_unreadable=True)
+    assert len(trajectory) == 8 and np.isfinite(trajectory.poses).all() and np.isfinite(trajectory.covs).all()
+
+
 @pytest.mark.parametrize(
     "make, message",
     [

@@ -81,9 +81,9 @@ RPR_SOURCES = ("network", "geometric", "none")
 
 def _rpr_source(args, models, sequences):
     """The --rpr choice, checked against the models and the sequences before any work."""
-    source = args.rpr or ("network" if models.has_rpr else "none")
-    if source == "network" and not models.has_rpr:
-        raise InputError(f"{args.models}: the models have no RPR (rpr or rpr_head); use --rpr geometric or none")
+    from ..localization.online_arguments import chosen_rpr
+
+    source = chosen_rpr(models, args.rpr, flag="--rpr", source=str(args.models))
     if source == "geometric":
         lacking = next((s for s in sequences if s.intrinsics is None), None)
         if lacking is not None:

@@ -12,7 +12,7 @@ key                shape                 meaning
                                          the filter uses a constant-velocity motion prior
 ``rpr_log_var``    (N-1, 2) or (N-1, 6)  as above; optional
 ``apr_valid``      (N,) bool, optional   False where a frame has no absolute measurement
-``rpr_valid``      (N-1,) bool, optional False where a step has no relative pose (geometry failed)
+``rpr_valid``      (N-1,) bool, optional False where a step has no relative pose (geometry failed, no readable pair)
 ``rpr_cov``        (N-1, 6, 6), optional the RPR's full covariance in the pose-vector chart (the geometric
                                          RPR's); its diagonal is ``rpr_log_var``'s, which the filter takes
 ``gt_pose``        (N, 6), optional      ground-truth pose vectors, for evaluation

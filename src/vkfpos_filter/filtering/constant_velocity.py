@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..lie import _se3
+from ..lie._arrays import symmetric, transpose
 from .forward import CVPass, after_update, initial_covariance
 
 if TYPE_CHECKING:
@@ -56,14 +57,6 @@ __all__ = [
 #: Default acceleration spectral densities (q_t m^2/s^3, q_r rad^2/s^3): handheld motion.
 DEFAULT_ACCELERATION = (1.0, 1.0)
 _LOG_2PI = float(np.log(2.0 * np.pi))
-
-
-def _transpose(A):
-    return np.swapaxes(A, -1, -2)
-
-
-def _symmetric(P):
-    return 0.5 * (P + _transpose(P))
 
 
 def _blockdiag(A, B):
@@ -157,8 +150,8 @@ def cv_predict(
     F[:, :6, :6] = _se3.adjoint(_se3.inverse(U))  # Ad(U^-1)
     F[:, :6, 6:] = J * dt[:, None, None]  # Jr(xi) dt
     M = _blockdiag(J, np.tile(np.eye(6), (B, 1, 1)))
-    Q = M @ _white_acceleration(q, dt) @ _transpose(M)  # Q = M Qc M^T
-    return x @ U, _symmetric(F @ cov @ _transpose(F) + Q), F, Q  # X^- = X U, P^- = F P F^T + Q
+    Q = M @ _white_acceleration(q, dt) @ transpose(M)  # Q = M Qc M^T
+    return x @ U, symmetric(F @ cov @ transpose(F) + Q), F, Q  # X^- = X U, P^- = F P F^T + Q
 
 
 def cv_update(
@@ -173,8 +166,8 @@ def cv_update(
     r = _se3.log(_se3.inverse(x) @ safe_Z)  # r = Log((X^-)^-1 Z)
     H = np.zeros((B, 6, 12))
     H[:, :, :6] = _se3.jl_inv(r)  # H = [Jl^-1(r), 0]
-    S = _symmetric(H @ cov @ _transpose(H) + safe_R)  # S = H P^- H^T + R
-    K = _transpose(np.linalg.solve(S, H @ cov))  # K = P^- H^T S^-1
+    S = symmetric(H @ cov @ transpose(H) + safe_R)  # S = H P^- H^T + R
+    K = transpose(np.linalg.solve(S, H @ cov))  # K = P^- H^T S^-1
     Sr = np.linalg.solve(S, r[..., None])[..., 0]
     nis = np.einsum("bi,bi->b", r, Sr)  # r^T S^-1 r
     _, logdet = np.linalg.slogdet(S)
@@ -182,9 +175,9 @@ def cv_update(
     ok = measured & (nis <= threshold)
     delta = np.einsum("bij,bj->bi", K, r)  # delta = K r
     I_KH = np.eye(12) - K @ H
-    posterior = I_KH @ cov @ _transpose(I_KH) + K @ safe_R @ _transpose(K)  # Joseph form
+    posterior = I_KH @ cov @ transpose(I_KH) + K @ safe_R @ transpose(K)  # Joseph form
     reset = _blockdiag(_se3.jr(delta[:, :6]), np.tile(np.eye(6), (B, 1, 1)))
-    posterior = _symmetric(reset @ posterior @ _transpose(reset))  # to the chart of the corrected pose
+    posterior = symmetric(reset @ posterior @ transpose(reset))  # to the chart of the corrected pose
     x = np.where(ok[:, None, None], x @ _se3.exp(delta[:, :6]), x)  # X = X^- Exp(delta_x)
     vel = np.where(ok[:, None], vel + delta[:, 6:], vel)  # v = v^- + delta_v
     cov = np.where(ok[:, None, None], posterior, cov)
@@ -256,7 +249,7 @@ def cv_smooth(forward: CVPass, growth_bound: float = 2.0) -> tuple[FloatArray, F
     for k in range(N - 2, -1, -1):
         F, Q, P_prior = forward.F[:, k + 1], forward.Q[:, k + 1], forward.P_prior[:, k + 1]
         Pk = forward.P[:, k]
-        G = _transpose(np.linalg.solve(P_prior, F @ Pk))  # G = P F^T (P^-)^-1
+        G = transpose(np.linalg.solve(P_prior, F @ Pk))  # G = P F^T (P^-)^-1
         Delta = np.concatenate(
             (_se3.log(_se3.inverse(forward.X_prior[:, k + 1]) @ X[:, k + 1]), v[:, k + 1] - forward.v_prior[:, k + 1]),
             axis=-1,
@@ -267,9 +260,9 @@ def cv_smooth(forward: CVPass, growth_bound: float = 2.0) -> tuple[FloatArray, F
         Jd = _blockdiag(_se3.jr(d[:, :6]), eye6)
         A = Jd @ G @ _blockdiag(_se3.jr_inv(Delta[:, :6]), eye6)
         I_GF = np.eye(12) - G @ F
-        conditional = I_GF @ Pk @ _transpose(I_GF) + G @ Q @ _transpose(G)  # Joseph form
-        Ps = _symmetric(A @ P[:, k + 1] @ _transpose(A) + Jd @ conditional @ _transpose(Jd))
-        U = _symmetric(Jd @ Pk @ _transpose(Jd))  # the filtered covariance at Xs_k
+        conditional = I_GF @ Pk @ transpose(I_GF) + G @ Q @ transpose(G)  # Joseph form
+        Ps = symmetric(A @ P[:, k + 1] @ transpose(A) + Jd @ conditional @ transpose(Jd))
+        U = symmetric(Jd @ Pk @ transpose(Jd))  # the filtered covariance at Xs_k
         kept = (np.linalg.eigvalsh(Ps)[:, 0] > 0) & (np.linalg.eigvalsh(growth_bound * U - Ps)[:, 0] > 0)
         P[:, k] = np.where(kept[:, None, None], Ps, U)
     return X, v, P

@@ -52,7 +52,7 @@ import numpy as np
 from .._typing import ArrayLike, FloatArray
 from ..errors import InputError
 from ..lie import _se3
-from ..lie._arrays import as_float_array, as_pose
+from ..lie._arrays import as_float_array, as_pose, symmetric, transpose
 from .forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, ITERATION_TOL, after_update, check_policy, gate_threshold
 
 __all__ = ["FixedNoiseEKF", "UpdateInfo", "predict", "update", "as_covariance"]
@@ -80,23 +80,15 @@ class UpdateInfo:
     reinitialized: np.ndarray
 
 
-def _transpose(A):
-    return np.swapaxes(A, -1, -2)
-
-
-def _symmetric(P):
-    return 0.5 * (P + _transpose(P))
-
-
 def _predict(X, P, U, F, Q):
     X_prior = X @ U  # X^- = X U
-    P_prior = F @ P @ _transpose(F) + Q  # P^- = F P F^T + Q
-    return X_prior, _symmetric(P_prior)
+    P_prior = F @ P @ transpose(F) + Q  # P^- = F P F^T + Q
+    return X_prior, symmetric(P_prior)
 
 
 def _gain(P, H, R):
-    S = H @ P @ _transpose(H) + R  # S = H P H^T + R
-    K = _transpose(np.linalg.solve(S, H @ P))  # K = P H^T S^-1  (S, P symmetric)
+    S = H @ P @ transpose(H) + R  # S = H P H^T + R
+    K = transpose(np.linalg.solve(S, H @ P))  # K = P H^T S^-1  (S, P symmetric)
     return S, K
 
 
@@ -120,9 +112,9 @@ def _update(X, P, Z, R, threshold, iterations):
         if converged:
             break
     I_KH = np.eye(6) - K @ H
-    P_post = I_KH @ P @ _transpose(I_KH) + K @ R @ _transpose(K)  # Joseph form
+    P_post = I_KH @ P @ transpose(I_KH) + K @ R @ transpose(K)  # Joseph form
     J = _se3.jr(delta)  # Jr(delta)
-    P_post = _symmetric(J @ P_post @ _transpose(J))  # reset to the chart of X^- Exp(delta)
+    P_post = symmetric(J @ P_post @ transpose(J))  # reset to the chart of X^- Exp(delta)
     X_post = X @ _se3.exp(delta)  # X = X^- Exp(delta)
     X_out = np.where(accepted[..., None, None], X_post, X)
     P_out = np.where(accepted[..., None, None], P_post, P)
@@ -133,7 +125,7 @@ def as_covariance(C: ArrayLike, name: str) -> FloatArray:
     """``C`` as a float array (..., 6, 6), checked symmetric and positive definite (an InputError naming
     ``name`` otherwise)."""
     C = as_float_array(C, name, (6, 6))
-    if np.abs(C - _transpose(C)).max(initial=0.0) > 1e-9 * max(1.0, np.abs(C).max(initial=0.0)):
+    if np.abs(C - transpose(C)).max(initial=0.0) > 1e-9 * max(1.0, np.abs(C).max(initial=0.0)):
         raise InputError(f"`{name}` must be symmetric")
     try:
         np.linalg.cholesky(C)

@@ -54,15 +54,12 @@ import numpy as np
 
 from .._typing import FloatArray
 from ..lie import _se3
+from ..lie._arrays import transpose
 
 __all__ = ["rts_smooth", "gains", "GROWTH_BOUND"]
 
 #: How far (a factor on the filtered covariance) the smoothed covariance may exceed the filtered one.
 GROWTH_BOUND = 2.0
-
-
-def _transpose(A):
-    return np.swapaxes(A, -1, -2)
 
 
 def _smallest_eigenvalue(S):
@@ -74,13 +71,13 @@ def gains(P: FloatArray, P_prior: FloatArray, F: FloatArray) -> FloatArray:
 
     Solved as ((P^-_{k+1})^-1 F_{k+1} P_k)^T (P and P^- are symmetric).
     """
-    return _transpose(np.linalg.solve(P_prior[..., 1:, :, :], F[..., 1:, :, :] @ P[..., :-1, :, :]))
+    return transpose(np.linalg.solve(P_prior[..., 1:, :, :], F[..., 1:, :, :] @ P[..., :-1, :, :]))
 
 
 def _backward_conditional(P, G, F, Q):
     """B = (I - G F) P (I - G F)^T + G Q G^T = P - G P^- G^T (Joseph form)."""
     I_GF = np.eye(6) - G @ F
-    return I_GF @ P @ _transpose(I_GF) + G @ Q @ _transpose(G)
+    return I_GF @ P @ transpose(I_GF) + G @ Q @ transpose(G)
 
 
 def rts_smooth(
@@ -121,11 +118,11 @@ def rts_smooth(
         Jr_d = _se3.jr(d)
         A = Jr_d @ G[..., k, :, :] @ _se3.jr_inv(Delta)  # Jr(d_k) G_k Jr^-1(Delta)
         B = Jr_d @ _backward_conditional(P[..., k, :, :], G[..., k, :, :], F[..., k + 1, :, :], Q[..., k + 1, :, :])
-        B = B @ _transpose(Jr_d)  # Jr(d_k) B_k Jr(d_k)^T
-        Ps_k = A @ Ps[..., k + 1, :, :] @ _transpose(A) + B
-        Ps_k = 0.5 * (Ps_k + _transpose(Ps_k))
-        U = Jr_d @ P[..., k, :, :] @ _transpose(Jr_d)  # the filtered covariance at Xs_k
-        U = 0.5 * (U + _transpose(U))
+        B = B @ transpose(Jr_d)  # Jr(d_k) B_k Jr(d_k)^T
+        Ps_k = A @ Ps[..., k + 1, :, :] @ transpose(A) + B
+        Ps_k = 0.5 * (Ps_k + transpose(Ps_k))
+        U = Jr_d @ P[..., k, :, :] @ transpose(Jr_d)  # the filtered covariance at Xs_k
+        U = 0.5 * (U + transpose(U))
         kept = (_smallest_eigenvalue(Ps_k) > 0) & (_smallest_eigenvalue(GROWTH_BOUND * U - Ps_k) > 0)
         fallback = np.where((_smallest_eigenvalue(U) > 0)[..., None, None], U, P[..., k, :, :])
         Ps[..., k, :, :] = np.where(kept[..., None, None], Ps_k, fallback)

@@ -327,7 +327,7 @@ class EKF(FixedNoiseEKF):
         super().initialize(Z, cov)
         self.scales = None
         self._history = _History(self.pose, self.cov) if self.noise == "adaptive" else None
-        self._refits = CausalRefits(self._learn) if self.noise == "adaptive" else None
+        self._refits = CausalRefits(self._learn)  # (run with noise="adaptive" only)
 
     def predict(self, U: ArrayLike, cov: ArrayLike) -> None:
         """Propagate with the relative pose U (..., 4, 4) of covariance cov (..., 6, 6)."""

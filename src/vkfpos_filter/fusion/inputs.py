@@ -24,7 +24,7 @@ from ..data.trajectory import Trajectory
 from ..errors import InputError
 from ..filtering.forward import CVPass, ForwardPass, forward_pass, without_restarted_motions
 from ..lie import _se3
-from ..lie.gaussian import column_factors
+from ..lie.gaussian import column_factors, scaled_variances
 from .options import FilterOptions
 
 if TYPE_CHECKING:
@@ -193,9 +193,7 @@ def _variances(log_vars, scale):
     the two is expanded per axis); see gaussian.pose_vector_covariance."""
     if len({v.shape[-1] for v in log_vars}) > 1:
         log_vars = [np.repeat(v, 3, axis=-1) if v.shape[-1] == 2 else v for v in log_vars]
-    var = np.exp(_stack(log_vars))
-    var *= column_factors(scale, var.shape[-1])
-    return var
+    return scaled_variances(_stack(log_vars), scale)
 
 
 def rescaled(inputs: Inputs, scale: float | tuple) -> Inputs:

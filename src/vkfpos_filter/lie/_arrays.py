@@ -1,4 +1,4 @@
-"""Input checks shared by the numeric modules."""
+"""Input checks shared by the numeric modules, and the batched matrix helpers their equations use."""
 
 from __future__ import annotations
 
@@ -89,3 +89,13 @@ def as_pose(T: ArrayLike, name: str = "T", tol: float | None = None) -> FloatArr
             f"(|R^T R - I| <= {tol:g}, det +1); use se3.from_rotation_translation(so3.project(R), t) to repair it"
         )
     return T
+
+
+def transpose(A: np.ndarray) -> np.ndarray:
+    """A^T of each matrix of a batch (..., n, m): a view."""
+    return np.swapaxes(A, -1, -2)
+
+
+def symmetric(P: np.ndarray) -> np.ndarray:
+    """(P + P^T) / 2 of each matrix of a batch (..., n, n)."""
+    return 0.5 * (P + transpose(P))

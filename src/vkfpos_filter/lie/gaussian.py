@@ -28,6 +28,7 @@ __all__ = [
     "pose_vector_covariance",
     "tangent_covariance",
     "pose_vector_covariance_from_tangent",
+    "scaled_variances",
 ]
 
 
@@ -97,6 +98,13 @@ def column_factors(scale: float | tuple[float, float] | ArrayLike, columns: int)
     rotation) where ``columns`` is 2, (6,) per axis otherwise."""
     per_axis = variance_scale(scale)
     return per_axis[[0, 3]] if columns == 2 else per_axis
+
+
+def scaled_variances(log_var: ArrayLike, scale: float | tuple[float, float] | ArrayLike = 1.0) -> FloatArray:
+    """The variances ``exp(log_var) * factors`` (..., 2 | 6) of block (..., 2) or per-axis (..., 6)
+    log-variances, scaled by ``scale`` (:func:`column_factors`): in the columns they came in."""
+    var = np.exp(np.asarray(log_var, dtype=np.float64))
+    return var * column_factors(scale, var.shape[-1])
 
 
 def tangent_covariance(p: ArrayLike, Sigma_p: ArrayLike) -> FloatArray:

@@ -211,7 +211,8 @@ class Localizer:
         backend = backend or backends.compiled_backend()
         apr, valid = apr_inputs([prefix], self.options.apr_scale)
         dt = np.diff(prefix.timestamps)[None]
-        noise, _ = learned_motion(*backend.pose_inputs(*apr), valid, dt, self.options, backend)
+        Z, R = backend.pose_inputs(*apr)
+        noise, _ = learned_motion(Z, R, valid, dt, self.options, backend)
         return noise, tuple(column_factors(self.options.apr_scale, 2) * np.asarray(noise.apr))
 
     # adaptive noise: the offline filter's causal refits, taken up at their frames

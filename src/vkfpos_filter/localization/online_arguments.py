@@ -15,7 +15,11 @@ if TYPE_CHECKING:
     from .._typing import ArrayLike
     from ..networks.onnx_models import Models
 
-__all__ = ["check_lag", "rpr_source", "WINDOW_BYTES_PER_FRAME"]
+__all__ = ["check_lag", "chosen_rpr", "rpr_source", "RPR_SOURCES", "WINDOW_BYTES_PER_FRAME"]
+
+#: Where relative poses can come from: the models' RPR, the geometry of each pair, or none (the
+#: constant-velocity prior).
+RPR_SOURCES = ("network", "geometric", "none")
 
 
 #: Bytes of state the fixed-lag smoother keeps a frame of its window (the filter's pose, covariance,
@@ -38,14 +42,24 @@ def check_lag(lag: object) -> None:
                          "of memory are available")  # fmt: skip
 
 
+def chosen_rpr(models: Models, rpr: str | None, *, flag: str = "`rpr`", source: str = "the models") -> str:
+    """Where the relative poses come from, the rule every entry point follows: ``rpr`` where given (one of
+    RPR_SOURCES), else the models' RPR where they have one and none (the constant-velocity prior) where
+    they do not. An InputError naming ``flag`` (the argument as the caller spells it) and ``source`` (the
+    models) for another value, or for "network" with models that have no RPR."""
+    choice = rpr or ("network" if models.has_rpr else "none")
+    if choice not in RPR_SOURCES:
+        raise InputError(f"{flag} must be 'network', 'geometric' or 'none', got {rpr!r}")
+    if choice == "network" and not models.has_rpr:
+        raise InputError(f"{source}: {flag} is 'network' but the models have no RPR (rpr or rpr_head): use "
+                         "'geometric' or 'none'")  # fmt: skip
+    return choice
+
+
 def rpr_source(models: Models, rpr: str | None, intrinsics: ArrayLike | Camera | None) -> tuple[str, Camera | None]:
-    """The Localizer's ``rpr`` and ``intrinsics`` (K, or a Camera with the lens distortion) checked:
-    (rpr, the camera or None)."""
-    rpr = rpr or ("network" if models.has_rpr else "none")
-    if rpr not in ("network", "geometric", "none"):
-        raise InputError(f"`rpr` must be 'network', 'geometric' or 'none', got {rpr!r}")
-    if rpr == "network" and not models.has_rpr:
-        raise InputError("`rpr` is 'network' but the models have no RPR (rpr or rpr_head): use 'geometric' or 'none'")
+    """The Localizer's ``rpr`` (:func:`chosen_rpr`) and ``intrinsics`` (K, or a Camera with the lens
+    distortion) checked: (rpr, the camera or None)."""
+    rpr = chosen_rpr(models, rpr)
     if rpr != "geometric":
         return rpr, None
     camera = intrinsics if isinstance(intrinsics, Camera) else Camera(intrinsics)  # type: ignore[arg-type]

@@ -58,7 +58,7 @@ class OnlineEKF:
         """Frame k's estimate (with the smoothed one of frame k - lag), with the factors ``scales`` (APR's,
         RPR's) and the last fit ``noise``."""
         x, p = self._slots[k % self.capacity][:2]
-        state = (*self.state, self.rejections) if k else None
+        state = (*self.state, self.rejections) if k and self.state is not None else None
         ok, nis, self.rejections = self.advance(state, k, scales, self._slots[k % self.capacity], self._scratch)
         self.state = (x, p)
         t = self.frames.timestamps[k]

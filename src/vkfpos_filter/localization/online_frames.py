@@ -11,20 +11,20 @@ variances, and a step without a geometric motion bridged as
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from ..data.predictions import PRIOR_LOG_VAR, Predictions
 from ..errors import InputError
 from ..fusion.inputs import bridged_motion
-from ..lie.gaussian import column_factors
+from ..lie.gaussian import column_factors, scaled_variances
 from ..networks.preprocessing import Decoder, preprocess, same_preprocessing
 from ..vision.odometry import FrameOdometry, file_terms
 
 if TYPE_CHECKING:
     from ..evaluation.recording import Recorder
-    from ..networks.onnx_models import Models
+    from ..networks.onnx_models import Models, OnnxModel
     from ..vision.camera import Camera
 
 __all__ = ["OnlineFrames"]
@@ -49,12 +49,12 @@ class OnlineFrames:
     def __init__(self, models: Models, rpr: str, camera: Camera | None) -> None:
         self.models, self.rpr, self.camera = models, rpr, camera
         self._encoder = models.encoder if models.shared else None  # the models a step runs, and their decoders
-        self._apr = models.apr_head if models.shared else models.apr
+        self._apr = cast("OnnxModel", models.apr_head if models.shared else models.apr)  # a set has an APR
         self._rpr = (models.rpr_head if models.shared else models.rpr) if rpr == "network" else None
         self._decode_apr = Decoder(models.apr_spec)
         shared, full = ("feature", "feature_prev", "feature_curr"), ("image", "image_prev", "image_curr")
         self._inputs = shared if models.shared else full  # the APR's input, the RPR's two
-        self._decode_rpr = Decoder(models.rpr_spec) if models.has_rpr else None
+        self._decode_rpr = Decoder(models.rpr_spec) if models.has_rpr else None  # (with self._rpr)
         self._own_rpr = (
             models.rpr is not None and not models.shared and not same_preprocessing(models.image_spec, models.rpr.spec)
         )
@@ -65,7 +65,7 @@ class OnlineFrames:
     def reset(self) -> None:
         """Forget every frame."""
         self.rows: dict[str, list] = {key: [] for key in ROWS}
-        self._previous_code = None
+        self._previous_code: np.ndarray | None = None
         self._odometry = FrameOdometry(self.camera) if self.camera is not None else None  # rpr="geometric"
 
     def __len__(self) -> int:
@@ -91,7 +91,8 @@ class OnlineFrames:
             if self._previous_code is not None:
                 feed = {self._inputs[1]: self._previous_code, self._inputs[2]: rpr_code}
                 rpr = self._rpr.run_checked(feed, finite=False)
-                rpose, rlog = self._decode_rpr.row(rpr[0][0], rpr[1][0] if len(rpr) > 1 else None, self._rpr.path)
+                decode = cast(Decoder, self._decode_rpr)
+                rpose, rlog = decode.row(rpr[0][0], rpr[1][0] if len(rpr) > 1 else None, self._rpr.path)
                 f["rpr_pose"].append(rpose)
                 f["rpr_log_var"].append(rlog)
             self._previous_code = rpr_code
@@ -130,7 +131,7 @@ class OnlineFrames:
         log_var = self.rows[f"{network}_log_var"][k]
         if log_var is None:
             log_var = self._prior[network]
-        key = (network, scale if np.isscalar(scale) else tuple(scale))  # (a refit thread asks with its own)
+        key = (network, scale if np.isscalar(scale) else tuple(np.ravel(scale)))  # (a refit thread asks with its own)
         if key not in self._factors:  # writeable arrays: one kernel type
             self._factors[key] = (np.array(column_factors(scale, 2)), np.array(column_factors(scale, 6)))
         per_block, per_axis = self._factors[key]
@@ -150,5 +151,5 @@ class OnlineFrames:
 
     def variances(self, network: str, k: int, scale: float | tuple) -> np.ndarray:
         """Scaled variances of frame k's APR or step k's RPR (exp, then the per-column factors)."""
-        log_var, factor = self.log_var(network, k, scale)
-        return np.exp(log_var) * factor
+        log_var = self.rows[f"{network}_log_var"][k]
+        return scaled_variances(self._prior[network] if log_var is None else log_var, scale)

@@ -101,37 +101,36 @@ def _stack(images):
     return np.stack(images).astype(np.float32, copy=False)
 
 
-def _rpr_from_bridges(n, readable, run_pair, spec):
-    """RPR pose vectors and log-variances for all n-1 steps, bridging unreadable frames.
+def _rpr_across_gaps(n, readable, run_pair, spec):
+    """RPR pose vectors, log-variances and validity for all n-1 steps, across unreadable frames.
 
-    A pose-only RPR gives no log-variances (None), unless some steps are covered by no readable pair:
-    then the covered ones get PRIOR_LOG_VAR and the others the widest, so that the filter ignores them.
+    The RPR runs on each pair of consecutive readable frames; a pair that spans unreadable frames gives
+    each step it covers an equal share of its motion and of its variance. A step no readable pair covers
+    (before the first readable frame, after the last) has no relative pose: it is missing (``rpr_valid``
+    False), and the filter bridges it as any missing step (:func:`vkfpos_filter.fusion.inputs.bridged_motion`).
+    A pose-only RPR gives no log-variances (None) where every step has its own pair; PRIOR_LOG_VAR
+    otherwise, as the filter would take it.
     """
     good = np.flatnonzero(readable)
-    pose = np.zeros((n - 1, 6))
-    width = None
-    log_var = None
+    pose, valid = np.zeros((n - 1, 6)), np.zeros(n - 1, bool)
     pairs = [(a, b) for a, b in zip(good[:-1], good[1:], strict=True)]
-    if pairs:
-        p, lv = run_pair(np.array(pairs))
-        p, lv = decode_outputs(p, lv, spec)
-        if lv is None and len(pairs) == n - 1:
-            return p, None
-        if lv is None:
-            lv = np.tile(PRIOR_LOG_VAR["rpr"], (len(pairs), 1))
-        width = lv.shape[1]
-        log_var = np.tile(log_var_bounds(width)[1], (n - 1, 1))  # steps no readable pair covers: the widest
-        for (a, b), pv, v in zip(pairs, p, lv, strict=True):
-            steps = b - a
-            if steps == 1:
-                pose[a], log_var[a] = pv, v
-            else:
-                step = se3.to_pose_vector(se3.exp(se3.log(se3.from_pose_vector(pv)) / steps))
-                pose[a:b] = step
-                log_var[a:b] = np.maximum(v - np.log(steps), log_var_bounds(width)[0])  # its share, in range
-    if log_var is None:
-        log_var = np.tile(log_var_bounds(2)[1], (n - 1, 1))
-    return pose, log_var
+    p, lv = decode_outputs(*run_pair(np.array(pairs)), spec) if pairs else (np.zeros((0, 6)), None)
+    if lv is None and len(pairs) == n - 1:
+        return p, None, None
+    if lv is None:
+        lv = np.tile(PRIOR_LOG_VAR["rpr"], (len(pairs), 1))
+    width = lv.shape[1]
+    log_var = np.tile(PRIOR_LOG_VAR["rpr"] if width == 2 else np.repeat(PRIOR_LOG_VAR["rpr"], 3), (n - 1, 1))
+    for (a, b), pv, v in zip(pairs, p, lv, strict=True):
+        steps = b - a
+        valid[a:b] = True
+        if steps == 1:
+            pose[a], log_var[a] = pv, v
+        else:
+            step = se3.to_pose_vector(se3.exp(se3.log(se3.from_pose_vector(pv)) / steps))
+            pose[a:b] = step
+            log_var[a:b] = np.maximum(v - np.log(steps), log_var_bounds(width)[0])  # its share, in range
+    return pose, log_var, None if valid.all() else valid
 
 
 def _absolute_pass(sequence, models, batch, workers, skip_unreadable, progress):
@@ -210,10 +209,11 @@ def predict(
         log_vars = [log_var for _, log_var in outputs]
         return np.concatenate([pose for pose, _ in outputs]), None if log_vars[0] is None else np.concatenate(log_vars)
 
+    rpr_valid = None
     if not models.has_rpr:  # an APR alone: the filter uses a constant-velocity prior
         rpr_pose, rpr_log_var = None, None
     elif n > 1:
-        rpr_pose, rpr_log_var = _rpr_from_bridges(n, readable, run_pairs, models.rpr_spec)
+        rpr_pose, rpr_log_var, rpr_valid = _rpr_across_gaps(n, readable, run_pairs, models.rpr_spec)
     else:
         rpr_pose, rpr_log_var = np.zeros((0, 6)), np.zeros((0, 2))
     gt = None if sequence.poses is None else se3.to_pose_vector(sequence.poses)
@@ -224,6 +224,7 @@ def predict(
         rpr_pose=rpr_pose,
         rpr_log_var=rpr_log_var,
         apr_valid=readable,
+        rpr_valid=rpr_valid,
         gt_pose=gt,
         source=sequence.name,
     )

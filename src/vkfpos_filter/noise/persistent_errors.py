@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from ..lie import _se3
+from ..lie._arrays import transpose
 from ..lie.gaussian import CHI2_3_MEDIAN_OVER_MEAN, block_ratios
 
 if TYPE_CHECKING:
@@ -49,10 +50,6 @@ CORRELATION_THRESHOLD = 0.2
 MAX_CORRELATION = 0.97
 #: Correlation lengths the frames must span for persistence to count as resolved.
 MIN_WINDOWS = 10
-
-
-def _transpose(A):
-    return np.swapaxes(A, -1, -2)
 
 
 def _chains(U):
@@ -94,7 +91,7 @@ def variogram(
         chain = _se3.inverse(W[:, :-L][pairs]) @ W[:, L:][pairs]
         D = _se3.log(_se3.inverse(Z[:, :-L][pairs] @ chain) @ Z[:, L:][pairs])
         Ad = _se3.adjoint(_se3.inverse(chain))
-        C = Ad @ R[:, :-L][pairs] @ _transpose(Ad) + R[:, L:][pairs]
+        C = Ad @ R[:, :-L][pairs] @ transpose(Ad) + R[:, L:][pairs]
         ratios = block_ratios(D[..., :, None] * D[..., None, :], C)
         rows.append(np.median(ratios, axis=0) / CHI2_3_MEDIAN_OVER_MEAN)
         kept.append((L, pairs.sum()))

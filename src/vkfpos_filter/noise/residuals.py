@@ -10,6 +10,7 @@ import numpy as np
 
 from ..filtering.smoother import gains
 from ..lie import _se3
+from ..lie._arrays import transpose
 from ..lie.gaussian import block_ratios
 
 if TYPE_CHECKING:
@@ -17,10 +18,6 @@ if TYPE_CHECKING:
     from ..filtering.forward import ForwardPass
 
 __all__ = ["cross_covariances", "residual_ratios", "log_likelihood"]
-
-
-def _transpose(A):
-    return np.swapaxes(A, -1, -2)
 
 
 def cross_covariances(
@@ -43,7 +40,7 @@ def cross_covariances(
     d = _se3.log(_se3.inverse(X[..., :-1, :, :]) @ Xs[..., :-1, :, :])
     Delta = _se3.log(_se3.inverse(X_prior[..., 1:, :, :]) @ Xs[..., 1:, :, :])
     A = _se3.jr(d) @ G @ _se3.jr_inv(Delta)
-    return Ps[..., 1:, :, :] @ _transpose(A)
+    return Ps[..., 1:, :, :] @ transpose(A)
 
 
 def residual_ratios(
@@ -71,14 +68,14 @@ def residual_ratios(
     """
     e = _se3.log(_se3.inverse(Z) @ Xs)
     Jv = _se3.jr_inv(e)
-    Ev = e[..., :, None] * e[..., None, :] + Jv @ Ps @ _transpose(Jv)
+    Ev = e[..., :, None] * e[..., None, :] + Jv @ Ps @ transpose(Jv)
     M = _se3.inverse(Xs[..., :-1, :, :]) @ Xs[..., 1:, :, :]
     m = _se3.log(_se3.inverse(U) @ M)
     Jw = _se3.jr_inv(m)
     D = _se3.adjoint(_se3.inverse(M))
-    CDt = C @ _transpose(D)
-    eta = Ps[..., 1:, :, :] + D @ Ps[..., :-1, :, :] @ _transpose(D) - CDt - _transpose(CDt)
-    Ew = m[..., :, None] * m[..., None, :] + Jw @ eta @ _transpose(Jw)
+    CDt = C @ transpose(D)
+    eta = Ps[..., 1:, :, :] + D @ Ps[..., :-1, :, :] @ transpose(D) - CDt - transpose(CDt)
+    Ew = m[..., :, None] * m[..., None, :] + Jw @ eta @ transpose(Jw)
     return block_ratios(Ev, R), block_ratios(Ew, Q)
 
 
@@ -94,6 +91,6 @@ def log_likelihood(forward: ForwardPass, Z: FloatArray, R: FloatArray, threshold
     X_prior, P_prior = np.asarray(forward.X_prior), np.asarray(forward.P_prior)  # a pass that kept them
     r = _se3.log(_se3.inverse(X_prior[tried]) @ Z[tried])
     H = _se3.jl_inv(r)
-    S = H @ P_prior[tried] @ _transpose(H) + R[tried]
+    S = H @ P_prior[tried] @ transpose(H) + R[tried]
     _, log_det = np.linalg.slogdet(S)
     return float(-0.5 * np.sum(np.minimum(forward.nis[tried], threshold) + log_det))
