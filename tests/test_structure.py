@@ -104,6 +104,8 @@ def test_start_up_loads_only_what_it_needs():
     helped = _loaded("from vkfpos_filter.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass")
     assert "vkfpos_filter.cli.run" in helped  # every verb's parser was built
     assert not (heavy | {"vkfpos_filter.fusion.sequences", "vkfpos_filter.fusion.adaptive"}) & helped
+    figures = _loaded("import vkfpos_filter.evaluation.plots, vkfpos_filter.evaluation.labels")
+    assert not {"vkfpos_filter.fusion.sequences", "vkfpos_filter.filtering.ekf"} & figures  # no filter stack
 
 
 def _wing(module):

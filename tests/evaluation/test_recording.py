@@ -12,7 +12,7 @@ import pytest
 from vkfpos_filter.cli import main
 from vkfpos_filter.data.predictions import save_predictions
 from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.evaluation.methods import COLOURS, colour
+from vkfpos_filter.evaluation.labels import COLOURS, colour
 from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 try:

@@ -219,7 +219,8 @@ def _filter_and_write(args, sequence, p, options, paths, recorder, recording):
     from ..data.predictions import save_predictions
     from ..data.trajectory import Trajectory
     from ..data.trajectory_io import write_trajectory
-    from ..evaluation.methods import comparison, label, run_methods
+    from ..evaluation.labels import label
+    from ..evaluation.methods import comparison, run_methods
     from ..evaluation.recording import record_sequence
     from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
 

@@ -21,7 +21,7 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from .. import _chi2  # noqa: E402
 from .._files import atomic_savefig  # noqa: E402
 from ..errors import InputError  # noqa: E402
-from .methods import colour  # noqa: E402
+from .labels import colour  # noqa: E402
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

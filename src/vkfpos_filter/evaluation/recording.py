@@ -38,7 +38,7 @@ import numpy as np
 from .._files import as_path
 from ..errors import InputError
 from ..lie import so3
-from .methods import colour
+from .labels import colour
 from .metrics import nees, rotation_errors, translation_errors
 
 if TYPE_CHECKING:

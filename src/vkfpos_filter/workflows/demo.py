@@ -20,7 +20,8 @@ from ..data.trajectory_io import write_trajectory
 from ..datasets import Sequence
 from ..datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory
 from ..errors import InputError
-from ..evaluation.methods import METHODS, comparison, label, run_methods
+from ..evaluation.labels import METHODS, label
+from ..evaluation.methods import comparison, run_methods
 from ..evaluation.metrics import nis_summary
 from ..evaluation.plots import Matched, report_figure
 from ..evaluation.recording import Recorder, is_url, record_sequence
