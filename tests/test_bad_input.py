@@ -22,7 +22,7 @@ from vkfpos_filter.datasets import open_dataset, synthetic
 from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.datasets.synthetic import Augmentation, write_dataset
 from vkfpos_filter.filtering import smoother
-from vkfpos_filter.fusion import inputs
+from vkfpos_filter.fusion import inputs, passes
 from vkfpos_filter.fusion.sequences import filter_sequence, smooth_sequence
 from vkfpos_filter.localization.pipeline import predict
 from vkfpos_filter.networks.onnx_models import load_model, load_models
@@ -352,12 +352,12 @@ def test_the_smoother_bound_holds_where_the_transports_fail_and_is_idle_elsewher
     from vkfpos_filter.fusion.options import FilterOptions
 
     apr, valid, rpr = inputs.vector_inputs([p], 1.0, 1.0)
-    forward = inputs.run_forward(apr, valid, rpr, FilterOptions(noise="fixed"), True, compiled_backend())
-    F, Q = inputs.motion_terms(rpr, compiled_backend())
-    passes = (forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
-    _, bounded = compiled_rts_smooth(*passes)
+    forward = passes.run_forward(apr, valid, rpr, FilterOptions(noise="fixed"), True, compiled_backend())
+    F, Q = passes.motion_terms(rpr, compiled_backend())
+    arrays = (forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
+    _, bounded = compiled_rts_smooth(*arrays)
     monkeypatch.setattr(smoother, "GROWTH_BOUND", 1e300)
-    _, unbounded = smoother.rts_smooth(*passes)
+    _, unbounded = smoother.rts_smooth(*arrays)
     assert np.abs(bounded - unbounded).max() <= 1e-9 * np.abs(unbounded).max()
 
 
@@ -365,7 +365,7 @@ def test_fixed_noise_batches_run_in_chunks_with_the_same_results(sequence, monke
     p, _, _ = sequence
     batch = [p, dataclasses.replace(p, apr_pose=p.apr_pose + 0.01), dataclasses.replace(p, rpr_pose=p.rpr_pose * 1.1)]
     whole = smooth_sequence(batch, noise="fixed")
-    monkeypatch.setattr(inputs, "WORKING_MEMORY", 1)  # one sequence a chunk
+    monkeypatch.setattr(passes, "WORKING_MEMORY", 1)  # one sequence a chunk
     chunked = smooth_sequence(batch, noise="fixed")
     for a, b in zip(whole, chunked, strict=True):
         assert np.array_equal(a.poses, b.poses) and np.array_equal(a.covs, b.covs)

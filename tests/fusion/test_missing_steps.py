@@ -1,5 +1,5 @@
 """Steps without a relative pose (``rpr_valid`` False): the file round trip, and the bridge of the filter,
-the smoother and dead-reckoning (inputs.bridged_motion), consistent by Monte Carlo, alike in numpy and
+the smoother and dead-reckoning (bridging.bridged_motion), consistent by Monte Carlo, alike in numpy and
 compiled."""
 
 import dataclasses
@@ -11,7 +11,7 @@ from vkfpos_filter.data.predictions import load_predictions, save_predictions
 from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
 from vkfpos_filter.errors import FileFormatError
 from vkfpos_filter.evaluation.metrics import nees
-from vkfpos_filter.fusion.inputs import VAGUE_MOTION_VAR, bridged_motion
+from vkfpos_filter.fusion.bridging import VAGUE_MOTION_VAR, bridged_motion
 from vkfpos_filter.fusion.sequences import dead_reckoning, filter_sequence, smooth_sequence
 
 

@@ -231,8 +231,8 @@ def test_cross_covariances_match_the_joint_posterior():
     n = len(p)
     apr, valid, rpr = vector_inputs([p], 1.0, 1.0)
     from vkfpos_filter.fusion.backends import compiled_backend
-    from vkfpos_filter.fusion.inputs import motion_terms, run_forward, smoothed
     from vkfpos_filter.fusion.options import FilterOptions
+    from vkfpos_filter.fusion.passes import motion_terms, run_forward, smoothed
 
     backend = compiled_backend()
     forward = run_forward(apr, valid, rpr, FilterOptions(gate=None, noise="fixed"), True, backend)

@@ -22,7 +22,7 @@ key                shape                 meaning
 Where ``apr_valid`` is False the APR rows are ignored and may be NaN; where ``rpr_valid`` is False the
 RPR rows (``rpr_cov``'s too) are written as NaN (so that a reader that knows no ``rpr_valid`` refuses them
 rather than filters a placeholder) and the filter bridges the step
-(:func:`vkfpos_filter.fusion.inputs.bridged_motion`). Rotation vectors are charts of rotations: one of angle above
+(:func:`vkfpos_filter.fusion.bridging.bridged_motion`). Rotation vectors are charts of rotations: one of angle above
 pi is read as the equal rotation's of angle at most pi (:func:`wrap_rotation`), as the chart's Jacobian is
 singular at 2 pi. Translations must lie within
 :data:`MAX_TRANSLATION` of the origin on each axis, rotation angles within :data:`MAX_ANGLE`, and

@@ -59,19 +59,10 @@ from ..noise.motion import learn_motion_noise
 from ..noise.persistent_errors import persistent_covariance
 from ..noise.scales import learn_scales
 from .backends import choose
-from .inputs import (
-    as_batch,
-    motion_terms,
-    prefix,
-    rescaled,
-    resolve_options,
-    rows,
-    run_forward,
-    smoothed,
-    vector_inputs,
-)
+from .inputs import as_batch, prefix, rescaled, resolve_options, rows, vector_inputs
 from .options import FilterOptions
-from .refit_schedule import CausalRefits, causal_spans
+from .passes import motion_terms, run_forward, smoothed
+from .refit_schedule import CausalRefits, scheduled_fits
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -232,17 +223,19 @@ def adaptive_forward(
 ) -> tuple[ForwardPass, NoiseScales | None]:
     """The causal adaptive filter on unscaled inputs: (ForwardPass, NoiseScales or None).
 
-    Each span of :func:`causal_spans` is filtered with the factors of its refit, from the first frame on.
+    Each span of :func:`~vkfpos_filter.fusion.refit_schedule.scheduled_fits` is filtered with the factors of its
+    refit, from the first frame on.
     The refits read the inputs only, so they all run first; the filter then runs one pass for each stretch
     of consecutive spans that found the same factors (it is causal: a pass to a later frame agrees with a
     shorter one on the frames they share).
     """
-    factors, scales = (options.apr_scale, options.rpr_scale), None
-    schedule = []  # (lo, hi, factors, persistent): frames lo .. hi - 1 and how they are filtered
-    for lo, hi, c in causal_spans(valid):
-        if c:
-            scales = refit_scales(prefix(apr, c), valid[:, :c], prefix(rpr, c - 1), options, backend, scales)
-            factors = (scales.apr, scales.rpr)
+
+    def learn(c, scales):
+        return refit_scales(prefix(apr, c), valid[:, :c], prefix(rpr, c - 1), options, backend, scales)
+
+    scales, schedule = None, []  # (lo, hi, factors, persistent): frames lo .. hi - 1 and how they are filtered
+    for lo, hi, scales in scheduled_fits(valid, learn, None):
+        factors = (options.apr_scale, options.rpr_scale) if scales is None else (scales.apr, scales.rpr)
         schedule.append((lo, hi, factors, scales is not None and not scales.identified))
     pieces = []
     for stretch in _stretches(schedule):

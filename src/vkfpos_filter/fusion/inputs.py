@@ -1,16 +1,14 @@
-"""Predictions turned into filter inputs, and a forward pass turned back into trajectories.
+"""Predictions turned into the filter's inputs: the user's objects checked, and batch-major arrays made.
 
 Internal API shared by :mod:`vkfpos_filter.fusion.sequences`, :mod:`vkfpos_filter.fusion.adaptive` and
-:mod:`vkfpos_filter.localization.localizer`: the functions here take inputs their callers have checked and check
+:mod:`vkfpos_filter.localization`: the functions here take inputs their callers have checked and check
 nothing themselves, except where they meet the user's objects (:func:`as_batch`, :func:`resolve_options`,
 :func:`require_variances`).
 
 The kernels take batch-major pose vectors and their variances (:class:`Inputs`); the networks'
 covariances are converted into the tangent space inside the compiled step
-(:mod:`vkfpos_filter.lie.gaussian` is the reference). Memory, measured per sequence-step (``tracemalloc``,
-200-frame sequences): the results take about 440 B (pose, covariance, NIS); the fixed-noise filter peaks
-at about 0.6 KB and the smoother at about 2.7 KB (:data:`WORKING_BYTES_PER_STEP`), and a fixed-noise
-batch is run in chunks of sequences that keep the working arrays under :data:`WORKING_MEMORY`.
+(:mod:`vkfpos_filter.lie.gaussian` is the reference). Steps without a relative pose are bridged
+(:mod:`vkfpos_filter.fusion.bridging`); the passes over these inputs are :mod:`vkfpos_filter.fusion.passes`.
 """
 
 from __future__ import annotations
@@ -20,28 +18,16 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from ..data.predictions import Predictions
-from ..data.trajectory import Trajectory
 from ..errors import InputError
-from ..filtering.forward import CVPass, ForwardPass, forward_pass, without_restarted_motions
-from ..lie import _se3
 from ..lie.gaussian import column_factors, scaled_variances
+from .bridging import bridged_motion
 from .options import FilterOptions
 
 if TYPE_CHECKING:
     from ..data.predictions import PredictionsBatch
-    from ..noise.em import NoiseScales
-    from .backends import Backend
 
-__all__ = [
-    "Inputs", "as_batch", "chunk_size", "apr_inputs", "resolve_options", "require_variances", "vector_inputs",
-    "rescaled", "prefix", "rows", "bridged_motion", "run_forward", "motion_terms", "smoothed", "backfill",
-    "trajectories", "joined", "WORKING_MEMORY", "WORKING_BYTES_PER_STEP", "VAGUE_MOTION_VAR",
-]  # fmt: skip
-
-#: Bytes of working arrays a fixed-noise batch may take at once (about 2.7 KB a sequence-step smoothed).
-WORKING_MEMORY = 512 * 2**20
-#: Peak working bytes a sequence-step, filtered (False) or smoothed (True).
-WORKING_BYTES_PER_STEP = {False: 600, True: 2700}
+__all__ = ["Inputs", "as_batch", "apr_inputs", "resolve_options", "require_variances", "vector_inputs", "rescaled",
+           "prefix", "rows"]  # fmt: skip
 
 
 class Inputs(NamedTuple):
@@ -75,11 +61,6 @@ def resolve_options(options: FilterOptions | None, changes: dict) -> FilterOptio
     elif not isinstance(options, FilterOptions):
         raise InputError(f"`options` must be a FilterOptions, got {type(options).__name__}")
     return options.with_changes(**changes)
-
-
-def chunk_size(frames: int, smooth: bool) -> int:
-    """How many fixed-noise sequences of ``frames`` frames run at once within :data:`WORKING_MEMORY`."""
-    return max(1, WORKING_MEMORY // (WORKING_BYTES_PER_STEP[smooth] * frames))
 
 
 def require_variances(batch: list[Predictions], options: FilterOptions, networks: tuple = ("apr", "rpr")) -> None:
@@ -125,64 +106,6 @@ def vector_inputs(
     return apr, valid, Inputs(pose, var * column_factors(rpr_scale, 6))  # bridged on the networks' variances
 
 
-#: Per-axis variances (m^2, rad^2) of a step bridged before any relative pose was seen: vague, so that the
-#: APR carries those frames.
-VAGUE_MOTION_VAR = 1.0
-#: Consecutive valid steps a bridge needs before it estimates how fast the motion changes.
-MIN_BRIDGE_PAIRS = 5
-#: The least share of the steps' spread of change taken as true change (bridged_motion).
-MIN_CHANGE_SHARE = 0.25
-_CHI2_1_MEDIAN = 0.45493642311957283
-
-
-def bridged_motion(pose: np.ndarray, var: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The motions of one sequence with each step that has no relative pose bridged.
-
-    The RPR filter has no velocity state, so a missing step k takes the motion a constant-velocity prior
-    gives from the steps before it. Per axis of the pose vector, let the per-step motion be a random walk,
-    ``u_{i+1} = u_i + a_i`` with ``a_i ~ N(0, D)``; from the last valid step j (motion u_j, variance V_j)::
-
-        u_k ~ N(u_j, V_j + (k - j) D)
-
-    D is estimated on the valid consecutive steps before k, robustly, net of the steps' own noise:
-    ``D = max(s - median(V_i + V_{i+1}), MIN_CHANGE_SHARE s)``, ``s = median((u_{i+1} - u_i)^2) / chi2_1
-    median`` (the floor keeps a bridge from trusting the last motion where the steps' noise hides the
-    change). Before any valid
-    step (or with fewer than MIN_BRIDGE_PAIRS pairs to estimate D) the step is zero motion with
-    VAGUE_MOTION_VAR. Every bridged step depends on earlier steps only (the causal filter stays causal).
-
-    Parameters
-    ----------
-    pose : ndarray of shape (M, 6)
-        Pose vectors of the steps (any value where not valid).
-    var : ndarray of shape (M, 6)
-        Their per-axis variances (scaled).
-    valid : ndarray of bool, shape (M,)
-
-    Returns
-    -------
-    pose, var : ndarray of shape (M, 6)
-    """
-    pose, var = pose.copy(), var.copy()
-    pairs = valid[:-1] & valid[1:]
-    change = np.diff(pose, axis=0) ** 2
-    noise = var[:-1] + var[1:]
-    last = -1
-    for k in range(len(valid)):
-        if valid[k]:
-            last = k
-            continue
-        before = np.flatnonzero(pairs[: max(last, 0)])
-        if last < 0 or len(before) < MIN_BRIDGE_PAIRS:
-            pose[k], var[k] = 0.0, VAGUE_MOTION_VAR
-            continue
-        spread = np.median(change[before], axis=0) / _CHI2_1_MEDIAN  # of (u_{i+1} - u_i), noise included
-        D = np.maximum(spread - np.median(noise[before], axis=0), MIN_CHANGE_SHARE * spread)
-        pose[k] = pose[last]
-        var[k] = var[last] + (k - last) * D
-    return pose, var
-
-
 def _stack(arrays):
     """One float64 array (B, ...) of equally shaped arrays."""
     return np.array(list(arrays), dtype=np.float64)
@@ -209,63 +132,3 @@ def prefix(inputs: Inputs, n: int) -> Inputs:
 def rows(inputs: Inputs, lo: int, hi: int) -> Inputs:
     """Rows lo .. hi - 1 of each sequence's inputs, contiguous."""
     return Inputs(np.ascontiguousarray(inputs.pose[:, lo:hi]), np.ascontiguousarray(inputs.var[:, lo:hi]))
-
-
-def run_forward(
-    apr: Inputs, valid: np.ndarray, rpr: Inputs, options: FilterOptions, keep_priors: bool, backend: Backend
-) -> ForwardPass:
-    """The forward pass of ``options.estimator`` over batch-major inputs: a ForwardPass."""
-    if options.estimator == "ekf":
-        return backend.vector_forward(apr, valid, rpr, options, keep_priors)
-    from ..filtering.ukf import UnscentedSE3Filter
-
-    def make_filter():
-        return UnscentedSE3Filter(gate=options.gate, reinit_after=options.reinit_after)
-
-    Z, R = backend.pose_inputs(*apr)
-    U, Q = backend.pose_inputs(*rpr)
-    return forward_pass(make_filter, Z, R, valid, U, Q)
-
-
-def motion_terms(rpr: Inputs, backend: Backend) -> tuple[np.ndarray, np.ndarray]:
-    """F_k = Ad(U_k^-1) and the motions' covariances Q_k, (B, N, 6, 6) each, as the smoother indexes them
-    (index 0 unused)."""
-    U, Q = backend.pose_inputs(*rpr)
-    first = np.broadcast_to(np.eye(6), (U.shape[0], 1, 6, 6))
-    return np.concatenate((first, backend.adjoint_inverse(U)), axis=1), np.concatenate((first, Q), axis=1)
-
-
-def smoothed(forward: ForwardPass, rpr: Inputs, backend: Backend, *, breaks: bool = True) -> ForwardPass:
-    """The forward pass with X, P replaced by the RTS smoother's, its chain broken where the pass restarted
-    (``breaks``; EM's E-step smooths it whole, as its cross-covariances take it)."""
-    F, Q = motion_terms(rpr, backend)
-    assert forward.X_prior is not None  # a pass to be smoothed keeps its priors
-    if breaks:
-        F = without_restarted_motions(F, forward.accepted, forward.X, forward.X_prior)
-    Xs, Ps = backend.rts_smooth(forward.X, forward.P, forward.X_prior, forward.P_prior, F, Q)
-    return forward._replace(X=Xs, P=Ps)
-
-
-def backfill(forward: ForwardPass, rpr: Inputs, backend: Backend) -> None:
-    """Dead-reckon frames before each sequence's first APR backwards: X_k = X_{k+1} U_k^-1, in place."""
-    X, P, start = forward.X, forward.P, forward.start
-    for b in np.flatnonzero(start > 0):
-        U, Q = backend.pose_inputs(rpr.pose[b : b + 1, : start[b]], rpr.var[b : b + 1, : start[b]])
-        for k in range(start[b] - 1, -1, -1):
-            Ad = _se3.adjoint(U[0, k])
-            X[b, k] = X[b, k + 1] @ _se3.inverse(U[0, k])
-            P[b, k] = Ad @ (P[b, k + 1] + Q[0, k]) @ Ad.T  # X_k Exp(Ad(U)(e - w)) to first order
-
-
-def trajectories(batch: list[Predictions], forward: ForwardPass, noise: NoiseScales | None = None) -> list[Trajectory]:
-    """Trajectories of a batch-major pass, each a contiguous block of its own."""
-    X, P, nis, accepted = (np.ascontiguousarray(a) for a in forward[:4])
-    times = np.stack([p.timestamps for p in batch])
-    return [Trajectory(times[b], X[b], P[b], nis[b], accepted[b], noise) for b in range(len(batch))]
-
-
-def joined(pieces: list, bounds: list[int]) -> CVPass:
-    """One pass of causal pieces: frames bounds[i] .. bounds[i+1] - 1 from pieces[i] (passes of one type)."""
-    spans = list(zip(pieces, bounds[:-1], bounds[1:], strict=True))
-    keys = ("X", "P", "nis", "accepted")
-    return pieces[-1]._replace(**{k: np.concatenate([getattr(p, k)[:, lo:hi] for p, lo, hi in spans], 1) for k in keys})

@@ -5,8 +5,8 @@ factors are used from the take-up frame c + c / 8 on (:func:`take_up_frame`: 45,
 next take-up. The schedule is written here once and driven in two forms:
 
 - whole sequences (:func:`vkfpos_filter.fusion.adaptive.adaptive_forward` and the constant-velocity path of
-  :mod:`vkfpos_filter.fusion.sequences`) read it as spans of frames and the refit each span uses
-  (:func:`causal_spans`);
+  :mod:`vkfpos_filter.fusion.sequences`) run it through :func:`scheduled_fits`: spans of frames
+  (:func:`causal_spans`) and the fit each span uses;
 - step filters (:class:`vkfpos_filter.fusion.adaptive.EKF` and
   :class:`vkfpos_filter.localization.localizer.Localizer`) meet it a frame at a time through
   :class:`CausalRefits`, which starts each refit at its refit frame, in the step or on a thread, and hands
@@ -26,8 +26,8 @@ import numpy as np
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-__all__ = ["refit_frames", "take_up_frame", "taken_up_at", "causal_spans", "CausalRefits", "FIRST_REFIT",
-           "FIRST_TAKE_UP"]  # fmt: skip
+__all__ = ["refit_frames", "take_up_frame", "taken_up_at", "causal_spans", "scheduled_fits", "CausalRefits",
+           "FIRST_REFIT", "FIRST_TAKE_UP"]  # fmt: skip
 
 #: The causal adaptive filter first learns its noise factors after this many frames (then at 2x, 4x, ...).
 FIRST_REFIT = 40
@@ -66,6 +66,18 @@ def causal_spans(valid: np.ndarray) -> list[tuple[int, int, int]]:
     bounds = [0] + [take_up_frame(c) for c in refits] + [N]
     learned = [0] + [c if valid[:, :c].any(axis=1).all() else 0 for c in refits]
     return list(zip(bounds[:-1], bounds[1:], learned, strict=True))
+
+
+def scheduled_fits(valid: np.ndarray, learn: Callable[[int, Any], Any], fit: Any) -> list[tuple[int, int, Any]]:
+    """The schedule of a whole batch (APR valid (B, N)) run: (lo, hi, the fit frames lo .. hi - 1 use) for
+    each span of :func:`causal_spans`, ``learn(c, last fit)`` at each refit frame c, ``fit`` before the first
+    (the refits read the inputs only, so they all run before any pass)."""
+    fits = []
+    for lo, hi, c in causal_spans(valid):
+        if c:
+            fit = learn(c, fit)
+        fits.append((lo, hi, fit))
+    return fits
 
 
 class CausalRefits:

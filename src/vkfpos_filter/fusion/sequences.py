@@ -11,7 +11,7 @@ says; :mod:`vkfpos_filter.fusion.inputs` turns the predictions into the filter's
 Each sequence starts at its first frame with an absolute measurement; frames before it are
 dead-reckoned backwards from there through the RPR.
 
-Memory: a fixed-noise batch runs in chunks of sequences (:data:`vkfpos_filter.fusion.inputs.WORKING_MEMORY`). The
+Memory: a fixed-noise batch runs in chunks of sequences (:data:`vkfpos_filter.fusion.passes.WORKING_MEMORY`). The
 adaptive filter and smoother peak at about 5.6 KB a sequence-step: their factors are shared by the whole
 batch, so it runs at once.
 """
@@ -33,22 +33,10 @@ from ..lie.gaussian import pose_vector_covariance, scale_blocks, tangent_covaria
 from ..noise.motion import MotionNoise
 from .adaptive import adaptive_forward, learned_motion, learned_scales, with_persistent_apr
 from .backends import choose
-from .inputs import (
-    apr_inputs,
-    as_batch,
-    backfill,
-    chunk_size,
-    joined,
-    require_variances,
-    rescaled,
-    resolve_options,
-    run_forward,
-    smoothed,
-    trajectories,
-    vector_inputs,
-)  # fmt: skip
+from .inputs import apr_inputs, as_batch, require_variances, rescaled, resolve_options, vector_inputs
 from .options import FilterOptions
-from .refit_schedule import causal_spans
+from .passes import backfill, chunk_size, joined, run_forward, smoothed, trajectories  # fmt: skip
+from .refit_schedule import scheduled_fits
 
 if TYPE_CHECKING:
     from ..data.predictions import PredictionsBatch
@@ -111,14 +99,12 @@ def _run_motion_prior(batch, is_batch, options, *, smooth):
         noise, R_learned = learned(valid.shape[1])
         forward = backend.cv_forward(Z, R_learned, valid, dt, noise.acceleration, **run)
     else:  # causal: frames from each take-up on use what the frames before its refit gave
-        spans, pieces, R_now = causal_spans(valid), [], R
-        for _, hi, c in spans:
-            if c:
-                noise, R_now = learned(c)
+        fits, pieces = scheduled_fits(valid, lambda c, _: learned(c), (noise, R)), []
+        for _, hi, (noise, R_now) in fits:
             pieces.append(
                 backend.cv_forward(Z[:, :hi], R_now[:, :hi], valid[:, :hi], dt[:, : hi - 1], noise.acceleration, **run)
             )
-        forward = joined(pieces, [lo for lo, _, _ in spans] + [spans[-1][1]])
+        forward = joined(pieces, [lo for lo, _, _ in fits] + [fits[-1][1]])
     if smooth:
         X, _, P = cv_smooth(forward._replace(F=without_restarted_motions(forward.F, forward.accepted, forward.X,
                                                                          forward.X_prior)))  # fmt: skip

@@ -23,7 +23,8 @@ from ..data.estimate import Estimate
 from ..filtering.constant_velocity import cv_step, cv_window_smoothed
 from ..filtering.forward import after_update, rejections_at_end
 from ..fusion import backends
-from ..fusion.inputs import apr_inputs, rescaled, run_forward, vector_inputs
+from ..fusion.inputs import apr_inputs, rescaled, vector_inputs
+from ..fusion.passes import run_forward
 from ..lie.gaussian import scale_blocks
 
 if TYPE_CHECKING:

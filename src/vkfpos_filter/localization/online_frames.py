@@ -6,7 +6,7 @@ APR and RPR heads, or the geometric RPR of :class:`vkfpos_filter.vision.odometry
 the filter each frame's inputs as the offline filter takes them from a predictions file: the log-variances
 (:data:`vkfpos_filter.data.predictions.PRIOR_LOG_VAR` for a model without), the factors on their
 variances, and a step without a geometric motion bridged as
-:func:`vkfpos_filter.fusion.inputs.bridged_motion` bridges it.
+:func:`vkfpos_filter.fusion.bridging.bridged_motion` bridges it.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from ..data.predictions import PRIOR_LOG_VAR, Predictions
 from ..errors import InputError
-from ..fusion.inputs import bridged_motion
+from ..fusion.bridging import bridged_motion
 from ..lie.gaussian import column_factors, scaled_variances
 from ..networks.preprocessing import Decoder, preprocess, same_preprocessing
 from ..vision.odometry import FrameOdometry, file_terms
@@ -139,7 +139,7 @@ class OnlineFrames:
 
     def motion(self, j: int, scale: float | tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Step j's RPR as the compiled step takes it: (pose (6,), log-variances, factors ``scale`` on their
-        variances); a step without one bridged as :func:`vkfpos_filter.fusion.inputs.bridged_motion` bridges
+        variances); a step without one bridged as :func:`vkfpos_filter.fusion.bridging.bridged_motion` bridges
         it."""
         f = self.rows
         if self.rpr != "geometric" or f["rpr_valid"][j]:

@@ -107,7 +107,7 @@ def _rpr_across_gaps(n, readable, run_pair, spec):
     The RPR runs on each pair of consecutive readable frames; a pair that spans unreadable frames gives
     each step it covers an equal share of its motion and of its variance. A step no readable pair covers
     (before the first readable frame, after the last) has no relative pose: it is missing (``rpr_valid``
-    False), and the filter bridges it as any missing step (:func:`vkfpos_filter.fusion.inputs.bridged_motion`).
+    False), and the filter bridges it as any missing step (:func:`vkfpos_filter.fusion.bridging.bridged_motion`).
     A pose-only RPR gives no log-variances (None) where every step has its own pair; PRIOR_LOG_VAR
     otherwise, as the filter would take it.
     """
