@@ -13,7 +13,7 @@ from vkfpos_filter.data.predictions import save_predictions
 from vkfpos_filter.data.trajectory import Trajectory
 from vkfpos_filter.data.trajectory_io import write_trajectory
 from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
-from vkfpos_filter.datasets.synthetic import write_dataset
+from vkfpos_filter.datasets.synthetic import Scene, write_dataset
 from vkfpos_filter.workflows.demo import DEMO_MODELS
 
 
@@ -178,7 +178,7 @@ def test_max_frames_must_be_positive(frames, capsys):
 
 def test_a_corrupt_frame_in_a_later_sequence_keeps_and_names_the_finished_ones(files, tmp_path, capsys):
     data = tmp_path / "data"
-    write_dataset(data, frames=3, sequences=2, size=(32, 24), progress=False)
+    write_dataset(data, frames=3, sequences=2, size=(128, 96), scene=Scene.demo(), progress=False)  # what they know
     (data / "seq-02" / "frame-000001.color.png").write_bytes(b"not a png")
     out = tmp_path / "out" / "est.tum"
     out.parent.mkdir()

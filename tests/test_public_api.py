@@ -109,3 +109,20 @@ def test_every_public_signature_has_type_hints():
         ):
             missing.append(label)
     assert len(list(_public_callables())) > 150 and not missing, missing
+
+
+def test_the_old_module_names_are_aliases_of_the_wings_modules():
+    code = (
+        "import sys, vkfpos_filter\n"
+        "assert 'vkfpos_filter.vision.odometry' not in sys.modules  # loaded on first use\n"
+        "import vkfpos_filter.so3, vkfpos_filter.se3\n"
+        "from vkfpos_filter import odometry\n"
+        "from vkfpos_filter.monocular import monocular_motion\n"
+        "from vkfpos_filter.lie import se3, so3\n"
+        "from vkfpos_filter.vision import monocular, odometry as wing_odometry\n"
+        "assert vkfpos_filter.so3 is so3 and vkfpos_filter.se3 is se3 and odometry is wing_odometry\n"
+        "assert monocular_motion is monocular.monocular_motion\n"
+        "print('ok')\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr

@@ -21,11 +21,49 @@ kernel mirrors a numpy reference, named in its docstring, and has a parity test 
 
 ``benchmarks/RESULTS.md`` tells what each of the EKF step's choices bought.
 
+numba caches the compiled kernels in a per-user folder, never in the package (which may be read-only):
+``NUMBA_CACHE_DIR`` where the user set it, else ``$XDG_CACHE_HOME/vkfpos_filter/numba`` (``~/.cache``
+without it), else a folder of this user's under the temporary folder (:func:`cache_dir`).
+
 May import: :mod:`vkfpos_filter.filtering` (the policies the passes mirror), :mod:`vkfpos_filter.lie`
 and the root's helpers.
 """
 
 import os
+import sys
+import tempfile
+from pathlib import Path
+
+
+def cache_dir() -> str:
+    """The folder numba caches the kernels in (the module notes): the user's NUMBA_CACHE_DIR, else the first
+    of the per-user cache folder and a folder under the temporary one that can be written."""
+    given = os.environ.get("NUMBA_CACHE_DIR")
+    if given:
+        return given
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    user = getattr(os, "getuid", lambda: "user")()
+    for folder in (Path(base) / "vkfpos_filter" / "numba", Path(tempfile.gettempdir()) / f"vkfpos_filter-{user}"):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if os.access(folder, os.W_OK):
+                return str(folder)
+        except OSError:
+            continue
+    return str(Path(tempfile.mkdtemp(prefix="vkfpos_filter-numba-")))
+
+
+def _use_cache_dir() -> None:
+    """Point numba's cache at :func:`cache_dir` before the kernels are defined (once, at import)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    folder = cache_dir()
+    os.environ["NUMBA_CACHE_DIR"] = folder  # read by numba at its import, and by child processes
+    if "numba" in sys.modules:  # numba already read its configuration: tell it
+        sys.modules["numba"].core.config.CACHE_DIR = folder
+
+
+_use_cache_dir()
 
 
 def cold(kernels=None):

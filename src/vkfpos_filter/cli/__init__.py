@@ -33,9 +33,46 @@ VERBS = (
 )
 
 
+#: One or two commands a verb, shown at the end of its --help.
+EXAMPLES = {
+    "demo": ("vkfpos demo", "vkfpos demo --out my-demo --frames 200 --rerun demo.rrd"),
+    "filter": ("vkfpos filter predictions.npz -o ekf.tum", "vkfpos filter predictions.npz --smooth -o smoother.tum"),
+    "calibrate": ("vkfpos calibrate vkfpos-demo/predictions.npz", "vkfpos calibrate a.npz b.npz --per-block --json"),
+    "eval": (
+        "vkfpos eval vkfpos-demo/ekf.tum vkfpos-demo/ground_truth.tum",
+        "vkfpos eval ekf.tum --gt gt.tum --align se3 --json report.json",
+    ),
+    "plot": ("vkfpos plot vkfpos-demo/ekf.npz --gt vkfpos-demo/ground_truth.tum -o ekf.png",),
+    "view": ("vkfpos view demo.rrd",),
+    "compare": ("vkfpos compare vkfpos-demo/single_shot.tum vkfpos-demo/ekf.tum --gt vkfpos-demo/ground_truth.tum",),
+    "synth": ("vkfpos synth room --scene demo --size 128x96", "vkfpos synth room2 --sequences 2 --frames 100"),
+    "run": ("vkfpos run room --models demo -o room.tum", "vkfpos run --camera 0 --models demo -o live.tum"),
+    "odometry": ("vkfpos odometry room/seq-01 --apr predictions.npz -o geometric.npz",),
+    "inspect": ("vkfpos inspect demo", "vkfpos inspect my_models/apr.onnx"),
+    "annotate": ("vkfpos annotate posenet.onnx --role apr --rotation logq -o posenet_vkfpos.onnx",),
+    "quantize": ("vkfpos quantize demo --calibration room -o demo_int8",),
+}
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, with the examples section kept line by line."""
+
+    def _fill_text(self, text, width, indent):
+        if text.startswith("examples:"):
+            return text
+        return super()._fill_text(text, width, indent)
+
+
+class _VerbParser(argparse.ArgumentParser):
+    """A parser whose usage error is two lines: where to look, then what is wrong."""
+
+    def error(self, message):
+        self.exit(2, f"usage: {self.prog} ... (see {self.prog} --help)\n{self.prog}: error: {message}\n")
+
+
 def build_parser():
     """The argument parser with every registered verb."""
-    parser = argparse.ArgumentParser(
+    parser = _VerbParser(
         prog="vkfpos",
         description="Camera localization from absolute and relative pose networks fused on SE(3).",
     )
@@ -46,11 +83,17 @@ def build_parser():
         "--verbose",
         action="count",
         default=0,
-        help="more messages on stderr (-v: what is read and matched; -vv: debug)",
+        help="more messages on stderr (-v: what is read and matched; -vv: debug); also after the verb",
     )
-    subparsers = parser.add_subparsers(dest="verb", metavar="VERB")
+    subparsers = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_VerbParser)
     for verb in VERBS:
         importlib.import_module(f".{verb}", __name__).add_parser(subparsers)
+        verb_parser = subparsers.choices[verb]
+        verb_parser.formatter_class = _HelpFormatter
+        verb_parser.epilog = "examples:\n" + "\n".join(f"  {command}" for command in EXAMPLES[verb])
+        verb_parser.add_argument(
+            "-v", "--verbose", action="count", default=argparse.SUPPRESS, help=argparse.SUPPRESS
+        )  # as `vkfpos -v VERB` (shown in `vkfpos --help`)
     return parser
 
 

@@ -69,6 +69,18 @@ def filter_options(args):
     )
 
 
+def models_argument(text):
+    """--models' value: a file or folder of ONNX models, or the short name of a shipped set ("demo")."""
+    from ..networks.onnx_models import models_path
+
+    return str(models_path(text))
+
+
+#: The metavar and help of a --models flag.
+MODELS_METAVAR = "DIR|demo"
+MODELS_HELP = "a folder of .onnx models (or one model), or 'demo' for the shipped demo-room models"
+
+
 def scale_value(text):
     """'2' -> 2.0 and '2,3' -> (2.0, 3.0) (translation, rotation)."""
     import argparse

@@ -33,6 +33,7 @@ def add_parser(subparsers):
         help=f"frames the RPR is chained over for its fit (1: frame by frame; default {DEFAULT_HORIZON})",
     )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    parser.add_argument("--quiet", action="store_true", help="print the table alone, without the suggestion")
     parser.set_defaults(run=run)
 
 
@@ -77,6 +78,8 @@ def run(args):
     ]
     headers = ("", "variance scale", "mean NEES before", "mean NEES after (ideal 6)", "EKF median error")
     print(table(headers, rows))
+    if args.quiet:
+        return 0
     if result.helps:
         print(
             f"\nvkfpos filter {args.predictions[0]} -o OUT.tum --noise fixed "
@@ -117,6 +120,8 @@ def _search(args):
     ]
     headers = ("RPR variance factors", "mean worse log ratio to the APR", "both medians ahead", "largest ratios")
     print(table(headers, rows))
+    if args.quiet:
+        return 0
     if best.score < given.score:
         print(f"\nvkfpos filter PRED.npz -o OUT.tum --noise fixed --rpr-scale {_scale_text(best.rpr_scale)}")
         print(f"(chosen on these {n} file(s): judge it on others)")

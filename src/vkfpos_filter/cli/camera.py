@@ -162,6 +162,8 @@ def _localize_frames(localizer, reader, live, recorder, args, out):
 
     import cv2
 
+    from ..fusion import backends
+
     latencies, frames, start = [], 0, None
     try:
         pending = reader.take()
@@ -169,6 +171,7 @@ def _localize_frames(localizer, reader, live, recorder, args, out):
             if localizer.needs_compiling():
                 print("compiling the live filter kernels once (15-40 s by the CPU; later runs load them)",
                       file=sys.stderr, flush=True)  # fmt: skip
+                backends.PROCESS.announced = True
             localizer.warm_up(cv2.cvtColor(pending[0], cv2.COLOR_BGR2RGB))
             pending = None if live else pending  # a live source's first frame is stale by now
         localizer.recorder = recorder  # (the warm-up's frames are not recorded)

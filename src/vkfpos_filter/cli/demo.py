@@ -1,6 +1,14 @@
 """`vkfpos demo`: the shipped networks on a held-out synthetic sequence."""
 
-from ._common import add_filter_options, add_rerun_option, announce_compilation, filter_options
+from ._common import (
+    MODELS_HELP,
+    MODELS_METAVAR,
+    add_filter_options,
+    add_rerun_option,
+    announce_compilation,
+    filter_options,
+    models_argument,
+)
 
 
 def add_parser(subparsers):
@@ -15,7 +23,8 @@ def add_parser(subparsers):
     parser.add_argument("--out", default="vkfpos-demo", metavar="DIR", help="output folder (default ./vkfpos-demo)")
     parser.add_argument("--frames", type=int, default=300, metavar="N", help="frames to render (default 300)")
     parser.add_argument("--seed", type=int, default=2026, metavar="S", help="trajectory seed (default 2026)")
-    parser.add_argument("--models", metavar="DIR", help="models to use instead of the shipped ones")
+    parser.add_argument("--models", type=models_argument, metavar=MODELS_METAVAR,
+                        help="models to use instead of the shipped demo-room ones (" + MODELS_HELP + ")")  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_rerun_option(parser, stream=True)
     add_filter_options(parser)

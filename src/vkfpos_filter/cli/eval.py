@@ -14,7 +14,8 @@ def add_parser(subparsers):
         "them, ATE, RPE and success rates, with the definitions of evo's APE (trans_part, angle_deg) and RPE.",
     )
     parser.add_argument("estimate", metavar="EST", help="estimated trajectory (TUM, KITTI, EuRoC, CSV or .npz)")
-    parser.add_argument("ground_truth", metavar="GT", help=GT_HELP)
+    parser.add_argument("ground_truth", metavar="GT", nargs="?", help=GT_HELP + " (or --gt GT)")
+    parser.add_argument("--gt", dest="gt_flag", metavar="GT", help="the ground truth, as the positional GT")
     parser.add_argument("--align", choices=("none", "se3", "sim3"), default="none", help="alignment (default none)")
     parser.add_argument("--n-align", type=int, metavar="N", help="align on the first N matched poses only")
     parser.add_argument("--rpe-delta", type=float, default=1, metavar="N", help="RPE pair spacing (default 1)")
@@ -39,6 +40,9 @@ def run(args):
     from .._files import write_json
     from ..evaluation.reports import evaluate, save_results
 
+    if (args.ground_truth is None) == (args.gt_flag is None):
+        raise InputError("give the ground truth once: `vkfpos eval EST GT` or `vkfpos eval EST --gt GT`")
+    args.ground_truth = args.ground_truth or args.gt_flag
     inputs = [("EST", args.estimate), ("GT", args.ground_truth)]
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
     check_outputs(inputs, [("--json", args.json), ("--save-results", args.save_results)])
@@ -58,6 +62,23 @@ def run(args):
         n_align=args.n_align,
         per_frame=bool(args.save_results),
     )
+    _print_report(result, estimate, gt, args)
+    summary = {k: v for k, v in result.items() if k not in ("per_frame", "alignment_transform", "aligned_estimate")}
+    if args.json:
+        write_json(args.json, summary)
+        print(f"wrote {args.json}")
+    if args.save_results:
+        settings = {k: getattr(args, k) for k in ("estimate", "ground_truth", "align", "n_align", "rpe_delta")}
+        settings.update(rpe_unit=args.rpe_unit, t_max_diff=args.t_max_diff, t_offset=args.t_offset)
+        save_results(args.save_results, result, settings)
+        print(f"wrote {args.save_results}")
+    return 0
+
+
+def _print_report(result, estimate, gt, args):
+    """The report's tables and lines: the errors, ATE, RPE, success rates and the calibration."""
+    import math
+
     t, r = result["translation_m"], result["rotation_deg"]
     print(
         f"{result['frames']} matched frames (of {len(estimate)} estimated, {len(gt)} ground truth), align {args.align}"
@@ -81,13 +102,3 @@ def run(args):
         print(f"calibration: mean NEES {c['mean_nees']:.2f} (ideal 6); inside {regions}")
     elif args.align == "sim3" and estimate.covs is not None:
         print("calibration: not computed, the covariances do not carry over a scale alignment (use se3)")
-    summary = {k: v for k, v in result.items() if k not in ("per_frame", "alignment_transform", "aligned_estimate")}
-    if args.json:
-        write_json(args.json, summary)
-        print(f"wrote {args.json}")
-    if args.save_results:
-        settings = {k: getattr(args, k) for k in ("estimate", "ground_truth", "align", "n_align", "rpe_delta")}
-        settings.update(rpe_unit=args.rpe_unit, t_max_diff=args.t_max_diff, t_offset=args.t_offset)
-        save_results(args.save_results, result, settings)
-        print(f"wrote {args.save_results}")
-    return 0

@@ -18,6 +18,8 @@ def add_parser(subparsers):
     parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write (TUM)")
     parser.add_argument("--smooth", action="store_true", help="write the smoothed trajectory instead of the filtered")
     parser.add_argument("--save-npz", metavar="OUT.npz", help="also write poses, covariances, NIS and acceptance")
+    parser.add_argument("--quiet", action="store_true",
+                        help="print only what was written and, with ground truth, the error table")  # fmt: skip
     add_rerun_option(parser)
     add_filter_options(parser)
     parser.set_defaults(run=run)
@@ -47,18 +49,19 @@ def run(args):
     updates = int(valid.sum()) - 1
     rejected = int((valid & ~filtered.accepted).sum())
     gt = Trajectory(predictions.timestamps, predictions.gt_T) if predictions.gt_pose is not None else None
-    print(f"{args.predictions}: {len(predictions)} frames, {updates + 1} with an APR")
-    print(f"APR updates rejected by the gate: {rejected} of {updates}")
-    if not predictions.all_rpr_valid:
-        missing = int((~predictions.rpr_valid).sum())
-        print(f"{missing} of {len(predictions) - 1} steps without a relative pose (rpr_valid False): bridged by the "
-              "constant-velocity prior of the steps before")  # fmt: skip
-    if gt is not None:
-        apr = apr_consistency_lines(single_shot(predictions, options), gt)
-        print("\n".join(apr), end="\n" if apr else "")
-    for name, trajectory in (("EKF", filtered), ("smoother", smoothed)):
-        if trajectory is not None and (name == "EKF" or gt is not None):
-            print("\n".join(consistency_lines(name, trajectory, gt, smoother=name == "smoother")))
+    if not args.quiet:
+        print(f"{args.predictions}: {len(predictions)} frames, {updates + 1} with an APR")
+        print(f"APR updates rejected by the gate: {rejected} of {updates}")
+        if not predictions.all_rpr_valid:
+            missing = int((~predictions.rpr_valid).sum())
+            print(f"{missing} of {len(predictions) - 1} steps without a relative pose (rpr_valid False): bridged by "
+                  "the constant-velocity prior of the steps before")  # fmt: skip
+        if gt is not None:
+            apr = apr_consistency_lines(single_shot(predictions, options), gt)
+            print("\n".join(apr), end="\n" if apr else "")
+        for name, trajectory in (("EKF", filtered), ("smoother", smoothed)):
+            if trajectory is not None and (name == "EKF" or gt is not None):
+                print("\n".join(consistency_lines(name, trajectory, gt, smoother=name == "smoother")))
     print(f"wrote {args.output}" + (f" and {args.save_npz}" if args.save_npz else ""))
     if gt is not None:
         trajectories = run_methods(

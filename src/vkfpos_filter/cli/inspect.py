@@ -4,6 +4,7 @@ from pathlib import Path
 
 from ..errors import ModelError
 from ..networks.onnx_graph import random_nodes
+from ._common import models_argument
 
 
 def add_parser(subparsers):
@@ -14,7 +15,8 @@ def add_parser(subparsers):
         "contract (all of them at once), including nodes that make the outputs random (a Dropout left in training "
         "mode).",
     )
-    parser.add_argument("path", metavar="MODEL.onnx|DIR", help="a model file or a folder of models")
+    parser.add_argument("path", type=models_argument, metavar="MODEL.onnx|DIR|demo",
+                        help="a model file or a folder of models, or 'demo' for the shipped ones")  # fmt: skip
     parser.set_defaults(run=run)
 
 

@@ -1,6 +1,7 @@
 """`vkfpos quantize`: static int8 quantization of a model set's image networks."""
 
 from .._files import check_outputs
+from ._common import MODELS_HELP, models_argument
 
 
 def add_parser(subparsers):
@@ -14,7 +15,7 @@ def add_parser(subparsers):
         "per frame, the feature cosine, the change in the APR's poses and the RPR's steps (and the APR's and "
         "the EKF's errors, with ground truth).",
     )
-    parser.add_argument("models", metavar="MODELS", help="a folder of .onnx models")
+    parser.add_argument("models", type=models_argument, metavar="MODELS", help=MODELS_HELP)
     parser.add_argument("-o", "--output", required=True, metavar="OUT", help="folder to write (new or empty)")
     parser.add_argument(
         "--calibration", required=True, metavar="DATASET", help="frames to calibrate on: anything open_dataset reads"
@@ -47,6 +48,7 @@ def add_parser(subparsers):
         "or qdq (QuantizeLinear/DequantizeLinear pairs, symmetric weights: for TensorRT or OpenVINO)",
     )  # fmt: skip
     parser.add_argument("--json", metavar="REPORT.json", help="also write the report as JSON")
+    parser.add_argument("--quiet", action="store_true", help="print only warnings and what was written")
     parser.set_defaults(run=run)
 
 
@@ -60,28 +62,29 @@ def run(args):
     what = f"{'the convolutional trunk' if args.operators == 'trunk' else 'every operator'}, {args.format}"
     over = sequences[0].name if len(sequences) == 1 else f"{len(sequences)} sequences of {args.calibration}"
     count = min(args.frames, sum(len(q) for q in sequences))
-    print(f"quantizing the image models of {args.models} ({what}) on {count} frames spread over {over} "
-          "(a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
+    say = (lambda *_, **__: None) if args.quiet else print
+    say(f"quantizing the image models of {args.models} ({what}) on {count} frames spread over {over} "
+        "(a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
     report = quantize_models(args.models, args.output, sequences, frames=args.frames, per_channel=args.per_channel,
                              operators=args.operators, format=args.format)  # fmt: skip
     for name, entry in report["models"].items():
         cosine = f", feature cosine {entry['feature_cosine']:.5f}" if "feature_cosine" in entry else ""
-        print(
+        say(
             f"{name}: {entry['fp32_ms_per_frame']:.2f} -> {entry['int8_ms_per_frame']:.2f} ms a frame "
             f"({entry['speedup']:.2f}x){cosine}"
         )
         if entry["speedup"] < 1.0:
             print(f"warning: {name}: int8 ran slower than fp32 on this CPU; keep the float model here (int8 pays on "
                   "larger networks, and most on CPUs with VNNI int8 dot products)")  # fmt: skip
-    print(f"on the first {report['report_frames']} frames of {sequences[0].name}:")
-    print(f"APR poses change by {report['apr_change_m']:.4f} m / {report['apr_change_deg']:.3f} deg (medians)")
+    say(f"on the first {report['report_frames']} frames of {sequences[0].name}:")
+    say(f"APR poses change by {report['apr_change_m']:.4f} m / {report['apr_change_deg']:.3f} deg (medians)")
     if "rpr_change_m" in report:
-        print(f"RPR steps change by {report['rpr_change_m']:.5f} m / {report['rpr_change_deg']:.4f} deg (medians; "
+        say(f"RPR steps change by {report['rpr_change_m']:.5f} m / {report['rpr_change_deg']:.4f} deg (medians; "
               f"{100 * report['rpr_change_of_step']:.1f} % of the median step)")  # fmt: skip
     for key, what in (("apr_median_error_m", "APR"), ("ekf_median_error_m", "EKF")):
         if key in report:
             e = report[key]
-            print(f"{what} median error: {e['fp32']:.4f} m (fp32), {e['int8']:.4f} m (int8)")
+            say(f"{what} median error: {e['fp32']:.4f} m (fp32), {e['int8']:.4f} m (int8)")
     if args.json:
         write_json(args.json, report)
     print(f"wrote {args.output}")

@@ -7,7 +7,9 @@ from pathlib import Path
 
 from .._files import check_outputs, derived_path
 from ..errors import InputError, VkfposError
-from ._common import (
+from ._common import (  # fmt: skip
+    MODELS_HELP,
+    MODELS_METAVAR,
     add_camera_options,
     add_filter_options,
     add_rerun_option,
@@ -15,9 +17,10 @@ from ._common import (
     check_rerun,
     filter_options,
     missing_steps_line,
+    models_argument,
     monocular_line,
     with_camera,
-)  # fmt: skip
+)
 
 
 def add_parser(subparsers):
@@ -44,7 +47,7 @@ def add_parser(subparsers):
         metavar="L",
         help="with --camera: write each frame smoothed over L more (default 0)",
     )
-    parser.add_argument("--models", required=True, metavar="DIR", help="a folder of .onnx models (or one model)")
+    parser.add_argument("--models", required=True, type=models_argument, metavar=MODELS_METAVAR, help=MODELS_HELP)
     parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write")
     parser.add_argument(
         "--mode", choices=("single", "filter", "smooth"), default="filter", help="what -o gets (default filter)"
@@ -164,11 +167,15 @@ def _run_offline(args):
     from ..datasets import open_dataset
     from ..evaluation.recording import Recorder
     from ..localization.pipeline import predict
+    from ..localization.trained_on import training_mismatches
     from ..networks.onnx_models import load_models
 
     models = load_models(args.models, provider=args.provider, spinning=True)  # recorded frames: throughput
     sequences = open_dataset(args.input, args.split, poses=args.poses)
     outputs, prediction_paths, gt_paths, recordings = _checked_outputs(args, sequences)
+    mismatch = training_mismatches(models, sequences, args.input)
+    if mismatch is not None:
+        print(f"vkfpos run: warning: {mismatch}", file=sys.stderr)
     sequences = with_camera(args, sequences)
     source = _rpr_source(args, models, sequences)
     options = filter_options(args)

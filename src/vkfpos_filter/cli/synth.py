@@ -50,6 +50,7 @@ def add_parser(subparsers):
     parser.add_argument(
         "--overwrite", action="store_true", help="replace an earlier synthetic dataset in OUT_DIR (nothing else)"
     )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
 
@@ -76,6 +77,7 @@ def run(args):
         augmentation=augmentation,
         overwrite=args.overwrite,
         depth_noise=args.depth_noise,
+        progress=not args.quiet,
     )
     kind = "sequence" if args.sequences == 1 else "sequences"
     print(f"wrote {args.sequences} {kind} of {args.frames} frames ({args.size[0]}x{args.size[1]}) to {out}")

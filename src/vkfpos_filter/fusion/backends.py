@@ -21,6 +21,7 @@ them before a live loop starts).
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
@@ -43,7 +44,7 @@ if TYPE_CHECKING:
     from .options import FilterOptions
 
 __all__ = ["Backend", "choose", "online", "compiled_backend", "numpy_backend", "ProcessBudget", "PROCESS",
-           "WARM_BUDGET", "NUMPY_BUDGET", "CHOICES", "ANNOUNCE"]  # fmt: skip
+           "announce", "log_compiling", "WARM_BUDGET", "NUMPY_BUDGET", "CHOICES", "ANNOUNCE"]  # fmt: skip
 
 #: Sequence-steps of forward passes and smoothing that a process runs in numpy before it looks at the
 #: kernels (about 0.8 s in numpy: what importing numba and loading the cached kernels cost).
@@ -53,8 +54,19 @@ WARM_BUDGET = 1500
 NUMPY_BUDGET = 4000
 #: Values of VKFPOS_KERNELS.
 CHOICES = ("auto", "compiled", "numpy")
-#: Called with no arguments just before a call compiles the kernels (the command line prints a line).
-ANNOUNCE: Callable[[], None] | None = None
+
+
+def log_compiling() -> None:
+    """The library's notice that the kernels are about to compile: one warning of the ``vkfpos_filter``
+    logger (on stderr where the application configured no logging)."""
+    logging.getLogger("vkfpos_filter").warning(
+        "compiling the filter kernels once (15-40 s by the CPU; cached in %s for later runs)", _kernels.cache_dir()
+    )
+
+
+#: Called with no arguments just before a call compiles the kernels, once a process (:func:`log_compiling`
+#: by default; the command line prints its own line; None says nothing).
+ANNOUNCE: Callable[[], None] | None = log_compiling
 
 
 class Backend(NamedTuple):
@@ -174,11 +186,17 @@ class ProcessBudget:
 PROCESS = ProcessBudget()
 
 
-def _compiled_now() -> Backend:
-    """The kernels, with ANNOUNCE called first if they are about to compile (once a process)."""
-    if ANNOUNCE is not None and not PROCESS.announced and _kernels.cold():
+def announce(cold: Callable[[], bool] | None = None) -> None:
+    """Call ANNOUNCE where ``cold()`` (:func:`vkfpos_filter._kernels.cold` by default) says that kernels are
+    about to compile, once a process."""
+    if ANNOUNCE is not None and not PROCESS.announced and (cold or _kernels.cold)():
         PROCESS.announced = True
         ANNOUNCE()
+
+
+def _compiled_now() -> Backend:
+    """The kernels, with ANNOUNCE called first if they are about to compile (once a process)."""
+    announce()
     return compiled_backend()
 
 

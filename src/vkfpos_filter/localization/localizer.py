@@ -173,6 +173,8 @@ class Localizer:
         if self.rpr == "geometric" and depth is not None and np.shape(depth) != np.shape(image)[:2]:
             raise InputError(f"with rpr='geometric' a step's depth must be (H, W) of its image's size, got "
                              f"{np.shape(depth)}")  # fmt: skip
+        if not times:  # the first frame compiles the step's kernels where they are not cached: say so, once
+            backends.announce(self.needs_compiling)
         self.frames.observe(image, t, depth, self.recorder)
         k = len(self) - 1
         if self._refits is not None:

@@ -30,7 +30,23 @@ __all__ = [
     "write_metadata",
     "contract_problems",
     "new_session",
+    "models_path",
+    "SHIPPED_MODELS",
 ]
+
+
+#: The model sets installed with the package, by the short name every entry point takes for them
+#: (``load_models("demo")``, ``vkfpos run --models demo``): the demo room's networks.
+SHIPPED_MODELS = {"demo": Path(__file__).resolve().parents[1] / "demo_models"}
+
+
+def models_path(path: PathLike) -> Path:
+    """The path of a model file or folder: ``path``, or the shipped set a short name of SHIPPED_MODELS names
+    where no file or folder of that name exists here."""
+    given = as_path(path, "path")
+    if str(path) in SHIPPED_MODELS and not given.exists():
+        return SHIPPED_MODELS[str(path)]
+    return given
 
 
 def write_metadata(source: PathLike, target: PathLike, metadata: dict[str, str]) -> None:
@@ -299,7 +315,8 @@ class Models:
 def load_models(
     path: PathLike, *, provider: str | None = None, threads: int | None = None, spinning: bool = False
 ) -> Models:
-    """Load a model file or a folder of them and check that they form a usable set.
+    """Load a model file or a folder of them and check that they form a usable set. ``path`` may also be the
+    short name of a set installed with the package (:data:`SHIPPED_MODELS`: ``"demo"``).
 
     A folder must hold either ``encoder`` and ``apr_head`` models (and an
     ``rpr_head`` for filtering) or an ``apr`` model (and an ``rpr``), recognized
@@ -319,7 +336,7 @@ def load_models(
     ModelError
         Naming the file and what does not fit.
     """
-    path = as_path(path, "path")
+    path = models_path(path)
     if path.is_dir():
         files = sorted(path.glob("*.onnx"))
         if not files:

@@ -28,7 +28,7 @@ from ..evaluation.recording import Recorder, is_url, record_sequence
 from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
 from ..fusion.options import FilterOptions
 from ..localization.pipeline import predict
-from ..networks.onnx_models import load_models
+from ..networks.onnx_models import SHIPPED_MODELS, load_models
 from ..vision.odometry import with_geometric_rpr
 
 if TYPE_CHECKING:
@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 __all__ = ["DEMO_MODELS", "run_demo", "demo_sequence", "rendered_sequence"]
 
 #: The shipped demo models: installed with the package, so `vkfpos demo` runs from any install.
-DEMO_MODELS = Path(__file__).resolve().parents[1] / "demo_models"
+DEMO_MODELS = SHIPPED_MODELS["demo"]
 
 
 def demo_sequence(

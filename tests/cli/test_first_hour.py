@@ -1,0 +1,91 @@
+"""A newcomer's first commands: the shipped models by their short name, a warning where the images are not
+what the models know, and the compiled kernels cached outside the package."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import vkfpos_filter
+from vkfpos_filter.cli import main
+from vkfpos_filter.datasets.synthetic import Scene, write_dataset
+from vkfpos_filter.networks.onnx_models import SHIPPED_MODELS, load_models, models_path
+
+
+def test_the_shipped_models_have_a_short_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert models_path("demo") == SHIPPED_MODELS["demo"] and load_models("demo").has_rpr
+    (tmp_path / "demo").mkdir()  # a folder of that name here is the user's: it wins
+    assert models_path("demo") == Path("demo")
+
+
+def test_run_warns_in_one_line_where_the_images_are_not_what_the_models_know(tmp_path, capsys):
+    other = write_dataset(tmp_path / "room", frames=4, sequences=1, size=(32, 24), progress=False)
+    assert main(["run", str(other), "--models", "demo", "-o", str(tmp_path / "a.tum"), "--quiet", "--noise",
+                 "fixed"]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    warnings = [line for line in err.splitlines() if "not what the models were trained on" in line]
+    assert len(warnings) == 1, err
+    assert "synthetic scene 0" in warnings[0] and "images of 32x24" in warnings[0]
+    assert "vkfpos synth --scene demo --size 128x96" in warnings[0]
+    known = write_dataset(tmp_path / "demo-room", frames=4, sequences=1, size=(128, 96), scene=Scene.demo(),
+                          progress=False)  # fmt: skip
+    assert main(["run", str(known), "--models", "demo", "-o", str(tmp_path / "b.tum"), "--quiet", "--noise",
+                 "fixed"]) == 0  # fmt: skip
+    assert "not what the models were trained on" not in capsys.readouterr().err
+
+
+def _index_path(env):
+    code = "from vkfpos_filter._kernels.ekf import forward_into; print(forward_into._cache._cache_file._index_path)"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"} | env
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    return Path(result.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("given", [False, True])
+def test_the_compiled_kernels_are_cached_per_user_never_in_the_package(tmp_path, given):
+    package = Path(vkfpos_filter.__file__).resolve().parent
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "mine")} if given else {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    index = _index_path(env).resolve()
+    assert package not in index.parents
+    assert (tmp_path / ("mine" if given else "cache/vkfpos_filter/numba")).resolve() in index.parents
+
+
+def test_a_usage_error_is_two_lines_and_every_verb_shows_examples(capsys):
+    from vkfpos_filter.cli import VERBS, build_parser
+
+    for argv in (["run"], ["eval", "a.tum", "b.tum", "--no-such-option"], ["no-such-verb"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 2 and err[0].startswith("usage: vkfpos") and "--help" in err[0], err
+        assert "error:" in err[1]
+    parser = build_parser()
+    for verb in VERBS:
+        with pytest.raises(SystemExit):
+            parser.parse_args([verb, "--help"])
+        text = capsys.readouterr().out
+        assert "examples:\n  vkfpos " + verb in text, verb
+
+
+def test_the_verbs_speak_alike(tmp_path, capsys):
+    from vkfpos_filter.cli import build_parser
+    from vkfpos_filter.data.trajectory import Trajectory
+    from vkfpos_filter.data.trajectory_io import write_trajectory
+    from vkfpos_filter.datasets.simulation import handheld_trajectory
+
+    times, poses = handheld_trajectory(20)
+    write_trajectory(tmp_path / "gt.tum", Trajectory(times, poses))
+    assert main(["eval", str(tmp_path / "gt.tum"), "--gt", str(tmp_path / "gt.tum")]) == 0
+    assert "20 matched frames" in capsys.readouterr().out
+    assert main(["eval", str(tmp_path / "gt.tum")]) == 1
+    assert "give the ground truth once" in capsys.readouterr().err
+    parser = build_parser()
+    for verb in ("demo", "synth", "run", "odometry", "quantize", "filter", "calibrate"):
+        with pytest.raises(SystemExit):
+            parser.parse_args([verb, "--help"])
+        assert "--quiet" in capsys.readouterr().out, verb
+    assert parser.parse_args(["view", "x.rrd", "-vv"]).verbose == 2  # -v after the verb too
+    assert parser.parse_args(["-v", "view", "x.rrd"]).verbose == 1
