@@ -28,12 +28,13 @@ import cv2
 import numpy as np
 
 from vkfpos_filter import Localizer, load_models
+from vkfpos_filter.localization.online_frames import OnlineFrames
 from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
 
 
 def overheads(models, images, times, lag):
     """Step times and, inside the same steps, the time in the networks (onnxruntime) and preprocessing."""
-    from vkfpos_filter.localization import localizer as module
+    from vkfpos_filter.localization import online_frames as module
 
     inside = [0.0]
 
@@ -54,7 +55,7 @@ def overheads(models, images, times, lag):
     module.preprocess = timed(real_preprocess)
     localizer = Localizer(models, noise="fixed", lag=lag)
     decoding = [0.0]
-    for decoder in (localizer._decode_apr, localizer._decode_rpr):  # the output decoding, timed apart
+    for decoder in (localizer.frames._decode_apr, localizer.frames._decode_rpr):  # the output decoding, timed apart
         decoder.row = timed(decoder.row, decoding)
     step, pieces, decoded = [], [], []
     try:
@@ -76,21 +77,30 @@ def overheads(models, images, times, lag):
             np.median(decoded) * 1e6, np.median(beyond), np.percentile(beyond, 99))  # fmt: skip
 
 
-class SimulatedNetworks(Localizer):
-    """The Localizer's filter fed with simulated network outputs (a Predictions) in place of the networks."""
+class SimulatedFrames(OnlineFrames):
+    """The frames of simulated network outputs (a Predictions) in place of the networks' on the images."""
 
-    def __init__(self, predictions, *args, **kwargs):
+    def __init__(self, predictions, *args):
         self.simulated = predictions
-        super().__init__(*args, **kwargs)
+        super().__init__(*args)
 
-    def _observe(self, image, t, depth=None):
-        k, f, p = len(self), self._frames, self.simulated
+    def observe(self, image, t, depth=None, recorder=None):
+        k, f, p = len(self), self.rows, self.simulated
         f["timestamps"].append(t)
         f["apr_pose"].append(p.apr_pose[k])
         f["apr_log_var"].append(p.apr_log_var[k])
         if k > 0:
             f["rpr_pose"].append(p.rpr_pose[k - 1])
             f["rpr_log_var"].append(p.rpr_log_var[k - 1])
+
+
+class SimulatedNetworks(Localizer):
+    """The Localizer's filter fed with simulated network outputs (a Predictions) in place of the networks."""
+
+    def __init__(self, predictions, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.frames = SimulatedFrames(predictions, self.models, self.rpr, self.camera)
+        self.reset()
 
 
 def paced_refits(models, data, frames, rate=30.0):

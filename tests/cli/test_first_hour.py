@@ -89,3 +89,25 @@ def test_the_verbs_speak_alike(tmp_path, capsys):
         assert "--quiet" in capsys.readouterr().out, verb
     assert parser.parse_args(["view", "x.rrd", "-vv"]).verbose == 2  # -v after the verb too
     assert parser.parse_args(["-v", "view", "x.rrd"]).verbose == 1
+
+
+def test_consistency_shows_with_v_and_its_warnings_go_merged_to_stderr(tmp_path, capsys):
+    data = write_dataset(tmp_path / "d", frames=60, sequences=2, size=(128, 96), scene=Scene.demo(), progress=False)
+    args = ["run", str(data), "--models", "demo", "-o", str(tmp_path / "a.tum"), "--quiet", "--noise", "fixed"]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    assert "mean NEES" not in captured.out and "warning" not in captured.out  # the tables and the files alone
+    warnings = captured.err.strip().splitlines()
+    assert warnings and all(line.startswith("vkfpos run: warning: ") and line.endswith("(see -v)") for line in warnings)
+    assert len(warnings) == len(set(line.split(": ", 3)[-1] for line in warnings))  # one line a kind
+    assert main([*args, "-v"]) == 0
+    captured = capsys.readouterr()
+    assert "mean NEES" in captured.out and "warning" not in captured.out
+    assert "(see -v)" not in captured.err
+
+
+def test_run_says_which_geometric_rpr_each_sequence_got(tmp_path, capsys):
+    data = write_dataset(tmp_path / "d", frames=8, sequences=1, size=(128, 96), scene=Scene.demo(), progress=False)
+    args = ["run", str(data), "--models", "demo", "--rpr", "geometric", "--quiet", "--noise", "fixed"]
+    assert main([*args, "-o", str(tmp_path / "a.tum")]) == 0
+    assert "geometric RPR: RGB-D" in capsys.readouterr().out

@@ -203,7 +203,7 @@ def test_an_apr_alone_runs_in_all_three_modes_from_the_command_line(tmp_path, ca
     build.apr_head(models / "apr_head.onnx", log_var="none")  # pose-only, no RPR at all
     for mode in ("single", "filter", "smooth"):
         out = tmp_path / f"{mode}.tum"
-        assert main(["run", "--models", str(models), str(data), "-o", str(out), "--mode", mode, "--quiet",
+        assert main(["run", "--models", str(models), str(data), "-o", str(out), "--mode", mode, "--quiet", "-v",
                      "--predictions", str(tmp_path / f"{mode}.npz")]) == 0  # fmt: skip
         assert len(read_trajectory(out)) == 12
     printed = capsys.readouterr().out

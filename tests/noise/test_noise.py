@@ -217,7 +217,7 @@ def test_predictions_without_variances(sequence, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bare.npz: no `apr_log_var`" in err and "--noise adaptive" in err and "Traceback" not in err
     assert not (tmp_path / "x.tum").exists()
-    assert main(["filter", str(tmp_path / "bare.npz"), "-o", str(tmp_path / "x.tum")]) == 0
+    assert main(["filter", str(tmp_path / "bare.npz"), "-o", str(tmp_path / "x.tum"), "-v"]) == 0
     out = capsys.readouterr().out
     assert "learned noise factors" in out and "mean NIS" in out and "mean NEES" in out
     assert "single-shot (APR): mean NEES" not in out  # no variances: no APR consistency to report

@@ -58,7 +58,7 @@ def test_demo_writes_report_and_files(tmp_path, capsys):
     assert report["consistency"][0].startswith("single-shot (APR): mean NEES")  # what the filter's rests on
     assert any("the covariances add the APR's" in line for line in report["consistency"])  # unresolved persistence
     ekf = next(line for line in report["consistency"] if line.startswith("EKF: mean NEES"))
-    assert "from the first learned factors on (frame 45)" in ekf  # the causal filter: what it knew from there on
+    assert "from the first refit's frame on (frame 45)" in ekf  # the causal filter: what it knew from there on
 
 
 def test_demo_fusion_and_drift(tmp_path, capsys):

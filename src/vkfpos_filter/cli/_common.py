@@ -119,25 +119,58 @@ def announce_compilation():
     backends.ANNOUNCE = announce
 
 
-def add_camera_options(parser):
-    """--intrinsics, --depth and --depth-scale: what the geometric RPR needs of an image folder or a video."""
+def add_camera_options(parser, use="for --rpr geometric"):
+    """--intrinsics, --depth and --depth-scale: what the geometric RPR needs of an image folder or a video
+    (``use``: what the help says they are for, in the verb's own flags)."""
     parser.add_argument(
         "--intrinsics",
         metavar="FX,FY,CX,CY|FILE",
         help="the camera's pinhole intrinsics (pixels), or an OpenCV calibration file (with the lens "
-        "distortion, which the geometric RPR takes out), for --rpr geometric on an image folder or a video (or "
-        "to replace a dataset's)",
+        f"distortion, which the geometric RPR takes out), {use} on an image folder or a video (or to replace a "
+        "dataset's)",
     )
     parser.add_argument(
         "--depth",
         metavar="DIR",
         help="an image folder's or a video's depth images (16-bit PNG, one a frame, matched by name or else in "
-        "order), for --rpr geometric",
+        f"order), {use}",
     )
     parser.add_argument(
         "--depth-scale", type=float, default=1000.0, metavar="S",
         help="depth image values per metre (default 1000: millimetres; TUM RGB-D's are 5000)",
     )  # fmt: skip
+
+
+class ConsistencyReport:
+    """The consistency lines of a verb's trajectories (:func:`vkfpos_filter.evaluation.reports.consistency_lines`):
+    with -v each line, the warnings on stderr; without, only the warnings, merged by kind, one short line each
+    on stderr (:meth:`close`)."""
+
+    def __init__(self, verb, verbose):
+        self.verb, self.verbose, self.warnings = verb, verbose, {}
+
+    def add(self, lines):
+        import sys
+
+        for line in lines:
+            if not line.startswith("warning: "):
+                if self.verbose:
+                    print(line)
+                continue
+            label, _, text = line[len("warning: ") :].partition(": ")
+            self.warnings.setdefault(text, []).append(label)
+            if self.verbose:
+                print(f"vkfpos {self.verb}: {line}", file=sys.stderr)
+
+    def close(self):
+        """The merged warnings, one line a kind (where -v did not show each)."""
+        import sys
+
+        if self.verbose:
+            return
+        for text, labels in self.warnings.items():
+            who = labels[0] if len(labels) == 1 else f"{labels[0]} and {len(labels) - 1} more"
+            print(f"vkfpos {self.verb}: warning: {who}: {text} (see -v)", file=sys.stderr)
 
 
 def monocular_line(name):

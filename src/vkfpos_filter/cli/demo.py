@@ -3,6 +3,7 @@
 from ._common import (
     MODELS_HELP,
     MODELS_METAVAR,
+    ConsistencyReport,
     add_filter_options,
     add_rerun_option,
     announce_compilation,
@@ -43,8 +44,10 @@ def run(args):
         args.out, models=args.models, frames=args.frames, seed=args.seed, options=filter_options(args),
         progress=not args.quiet, rerun=args.rerun,
     )  # fmt: skip
+    consistency = ConsistencyReport("demo", args.verbose)
+    consistency.add(report["consistency"])
+    consistency.close()
     if args.verbose:
-        print("\n".join(report["consistency"]))
         print()
     print(report["table"])
     methods = report["methods"]
@@ -52,6 +55,8 @@ def run(args):
     for name, what in (("ekf", "the paper's system (learned RPR)"), ("ekf_geometric", "the geometric RPR")):
         t, r = (methods[name][k]["median"] / apr[k]["median"] for k in ("translation_m", "rotation_deg"))
         print(f"EKF with {what}: {t:.2f} x the APR alone's median translation error, {r:.2f} x its rotation")
+    print(f"(on this one trajectory of {args.frames} frames, seed {args.seed}; the README's figures are medians over "
+          "ten fresh ones: benchmarks/RESULTS.md)")  # fmt: skip
     if report["bridged"]:
         print(f"{report['bridged']} step(s) where geometry could not answer were bridged by the motion prior")
     print(f"\nwrote {args.out}/: {' '.join(report['files'])}")

@@ -3,7 +3,14 @@
 import sys
 
 from .._files import check_outputs
-from ._common import add_filter_options, add_rerun_option, announce_compilation, check_rerun, filter_options
+from ._common import (
+    ConsistencyReport,
+    add_filter_options,
+    add_rerun_option,
+    announce_compilation,
+    check_rerun,
+    filter_options,
+)
 
 
 def add_parser(subparsers):
@@ -56,12 +63,13 @@ def run(args):
             missing = int((~predictions.rpr_valid).sum())
             print(f"{missing} of {len(predictions) - 1} steps without a relative pose (rpr_valid False): bridged by "
                   "the constant-velocity prior of the steps before")  # fmt: skip
-        if gt is not None:
-            apr = apr_consistency_lines(single_shot(predictions, options), gt)
-            print("\n".join(apr), end="\n" if apr else "")
-        for name, trajectory in (("EKF", filtered), ("smoother", smoothed)):
-            if trajectory is not None and (name == "EKF" or gt is not None):
-                print("\n".join(consistency_lines(name, trajectory, gt, smoother=name == "smoother")))
+    consistency = ConsistencyReport("filter", args.verbose)
+    if gt is not None:
+        consistency.add(apr_consistency_lines(single_shot(predictions, options), gt))
+    for name, trajectory in (("EKF", filtered), ("smoother", smoothed)):
+        if trajectory is not None and (name == "EKF" or gt is not None):
+            consistency.add(consistency_lines(name, trajectory, gt, smoother=name == "smoother"))
+    consistency.close()
     print(f"wrote {args.output}" + (f" and {args.save_npz}" if args.save_npz else ""))
     if gt is not None:
         trajectories = run_methods(

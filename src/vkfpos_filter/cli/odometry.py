@@ -21,7 +21,7 @@ def add_parser(subparsers):
                         help="predictions of your APR on the same frames (timestamps in the same order)")  # fmt: skip
     parser.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="predictions file to write")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_camera_options(parser)
+    add_camera_options(parser, use="for the geometric RPR")
     parser.set_defaults(run=run)
 
 

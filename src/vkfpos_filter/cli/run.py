@@ -7,9 +7,10 @@ from pathlib import Path
 
 from .._files import check_outputs, derived_path
 from ..errors import InputError, VkfposError
-from ._common import (  # fmt: skip
+from ._common import (
     MODELS_HELP,
     MODELS_METAVAR,
+    ConsistencyReport,
     add_camera_options,
     add_filter_options,
     add_rerun_option,
@@ -180,7 +181,7 @@ def _run_offline(args):
     source = _rpr_source(args, models, sequences)
     options = filter_options(args)
     announce_compilation()
-    tables = []
+    tables, consistency = [], ConsistencyReport("run", args.verbose)
     for k, sequence in enumerate(sequences):
         try:
             p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable,
@@ -193,9 +194,11 @@ def _run_offline(args):
             done = ", ".join(str(path) for path in outputs[:k])
             raise type(error)(f"{error} (the sequences before it are finished and kept: {done})") from error
         paths = (outputs[k], prediction_paths[k] if prediction_paths else None, gt_paths[k])
-        table = _filter_and_write(args, sequence, p, options, paths, recorder, recordings[k] if args.rerun else None)
+        recording = recordings[k] if args.rerun else None
+        table = _filter_and_write(args, sequence, p, options, paths, (recorder, recording), consistency)
         if table is not None:
             tables.append((sequence.name, table))
+    consistency.close()
     for name, text in tables:
         print(f"\n{name}:\n{text}")
     return 0
@@ -220,9 +223,10 @@ def _checked_outputs(args, sequences):
     return outputs, prediction_paths, gt_paths, recordings
 
 
-def _filter_and_write(args, sequence, p, options, paths, recorder, recording):
-    """Filter one sequence's predictions, write its files and print what it did; its error table (str), or
-    None without ground truth."""
+def _filter_and_write(args, sequence, p, options, paths, recording, consistency):
+    """Filter one sequence's predictions, write its files (``paths``: -o's, --predictions' or None, the
+    ground truth's; ``recording``: (Recorder or None, its target)) and print what it did, its consistency
+    lines into ``consistency`` (a ConsistencyReport); its error table (str), or None without ground truth."""
     from ..data.predictions import save_predictions
     from ..data.trajectory import Trajectory
     from ..data.trajectory_io import write_trajectory
@@ -232,6 +236,7 @@ def _filter_and_write(args, sequence, p, options, paths, recorder, recording):
     from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
 
     output, prediction_path, gt_path = paths
+    recorder, recording = recording
     bridged = 0 if p.rpr_valid is None else int((~p.rpr_valid).sum())
     skipped = int((~p.apr_valid).sum())
     chosen = {"single": "single_shot", "filter": "ekf", "smooth": "smoother"}[args.mode]
@@ -244,6 +249,8 @@ def _filter_and_write(args, sequence, p, options, paths, recorder, recording):
         save_predictions(prediction_path, p)
     note = f", {skipped} unreadable image(s) skipped" if skipped else ""
     note += f", {bridged} step(s) without a geometric motion bridged by the motion prior" if bridged else ""
+    if p.rpr_cov is not None:  # the geometric RPR's: say which
+        note += ", geometric RPR: " + ("RGB-D" if sequence.has_depth else "monocular")
     gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
     also = ""
     if gt is not None:
@@ -252,13 +259,11 @@ def _filter_and_write(args, sequence, p, options, paths, recorder, recording):
     print(f"{sequence.name}: {len(p)} frames{note}; wrote {output} ({label(chosen, options)}){also}")
     if gt is not None and "ekf" in trajectories:
         name = f"{sequence.name} {label('single_shot', options)}"
-        apr = apr_consistency_lines(trajectories["single_shot"], gt, name)
-        print("\n".join(apr), end="\n" if apr else "")
+        consistency.add(apr_consistency_lines(trajectories["single_shot"], gt, name))
     for key in ("ekf", "smoother"):
         if key in trajectories and (key == "ekf" or gt is not None):
             name = f"{sequence.name} {label(key, options)}"
-            lines = consistency_lines(name, trajectories[key], gt, smoother=key == "smoother")
-            print("\n".join(lines))
+            consistency.add(consistency_lines(name, trajectories[key], gt, smoother=key == "smoother"))
     if recorder is not None:
         with recorder:
             record_sequence(recorder, trajectories, truth=gt, sequence=sequence, threshold=options.threshold)

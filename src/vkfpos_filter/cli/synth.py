@@ -18,8 +18,10 @@ def add_parser(subparsers):
         "synth",
         help="render a synthetic room dataset (7-Scenes layout)",
         description="Render handheld-like sequences through a procedurally textured room into OUT_DIR in the "
-        "7-Scenes layout (seq-XX/frame-XXXXXX.color.png and .pose.txt, TrainSplit.txt, TestSplit.txt). The same "
-        "seed gives the same bytes.",
+        "7-Scenes layout: seq-XX/frame-XXXXXX.color.png (the image), .depth.png (its z-depth, 16-bit "
+        "millimetres) and .pose.txt (the camera-to-world pose), TrainSplit.txt and TestSplit.txt, pose_stats.txt "
+        "(the poses' mean and spread) and scene.json (the scene, the size and the intrinsics). The same seed "
+        "gives the same bytes.",
     )
     parser.add_argument("out_dir", metavar="OUT_DIR", help="folder to write")
     parser.add_argument("--frames", type=int, default=300, metavar="N", help="frames per sequence (default 300)")

@@ -173,7 +173,7 @@ def consistency_lines(
     """What a user should know about a filtered trajectory's uncertainty, as printed lines: the learned
     noise factors (or why none could be learned), the mean NIS against its 95 % band and, with ground
     truth (a Trajectory on the same timestamps), the mean NEES and the shares inside 1/2/3 sigma (for a
-    causal filter with learned noise also the mean NEES from its first learned factors on), with a plain warning
+    causal filter with learned noise also the mean NEES from its first refit's frame on), with a plain warning
     where a mean leaves its band (``smoother=True``: no NIS, they are the forward pass's, and no second
     warning about unresolved persistence)."""
 
@@ -198,10 +198,13 @@ def consistency_lines(
         lines.append(line + " (translation, rotation)")
     elif noise is not None and not smoother:
         lines.append(
-            f"warning: {label}: the APR's errors persist over more frames than the RPR chain can resolve (AR(1) "
-            f"{max(noise.apr_correlation):.2f}); nothing could be learned without ground truth, so the networks' "
-            "variances are kept and the covariances add the APR's (its error may persist throughout): they are as "
-            "honest as the APR's variances, which `vkfpos calibrate` fits against ground truth"
+            f"warning: {label}: the APR's errors persist beyond what the RPR chain resolves (AR(1) "
+            f"{max(noise.apr_correlation):.2f}): the networks' variances are kept"
+        )
+        lines.append(
+            f"{label}: without ground truth nothing could be learned of the noise, so the covariances add the "
+            "APR's (its error may persist throughout): they are as honest as the APR's variances, which `vkfpos "
+            "calibrate` fits against ground truth"
         )
     nis = nis_summary(trajectory.nis, trajectory.accepted)
     if not smoother and nis["updates"]:
@@ -227,7 +230,7 @@ def consistency_lines(
         )
         if trajectory.noise is not None and not smoother and len(values) > FIRST_TAKE_UP:  # causal learned noise
             first = FIRST_TAKE_UP
-            line += f"; from the first learned factors on (frame {first}) {np.mean(values[first:]):.2f}"
+            line += f"; from the first refit's frame on (frame {first}) {np.mean(values[first:]):.2f}"
         lines.append(line)
         if not summary["consistent"]:
             kind = "overconfident" if summary["mean_nees"] > hi else "underconfident"
