@@ -111,3 +111,17 @@ def test_run_says_which_geometric_rpr_each_sequence_got(tmp_path, capsys):
     args = ["run", str(data), "--models", "demo", "--rpr", "geometric", "--quiet", "--noise", "fixed"]
     assert main([*args, "-o", str(tmp_path / "a.tum")]) == 0
     assert "geometric RPR: RGB-D" in capsys.readouterr().out
+
+
+def test_view_without_a_display_says_so_in_one_line_and_starts_nothing(tmp_path, capsys, monkeypatch):
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the display check is X11's and Wayland's")
+    recording = tmp_path / "run.rrd"
+    recording.write_bytes(b"RRF2" + bytes(16))
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert main(["view", str(recording)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no display here" in err[0] and "rerun run.rrd" in err[0]
+    assert not (tmp_path / "home").exists()  # nothing written in the user's configuration

@@ -133,6 +133,7 @@ def test_view_opens_a_viewer_or_says_how_to_get_one(tmp_path, monkeypatch, capsy
     assert "not a Rerun recording" in capsys.readouterr().err
     rrd = tmp_path / "r.rrd"
     rrd.write_bytes(b"RRF2" + bytes(16))
+    monkeypatch.setenv("DISPLAY", ":0")  # (without one, view says so first: tests/cli/test_first_hour.py)
     monkeypatch.setitem(sys.modules, "rerun", None)
     assert main(["view", str(rrd)]) == 1
     assert "pip install 'vkfpos-filter[viewer]'" in capsys.readouterr().err
@@ -141,10 +142,10 @@ def test_view_opens_a_viewer_or_says_how_to_get_one(tmp_path, monkeypatch, capsy
         return
     bin_dir, seen = tmp_path / "bin", tmp_path / "seen.txt"
     bin_dir.mkdir()
-    (bin_dir / "rerun").write_text(f'#!/bin/sh\necho "$@" > {seen}\n')
+    (bin_dir / "rerun").write_text(f'#!/bin/sh\necho "$RERUN_ANALYTICS_ENABLED $@" > {seen}\n')
     (bin_dir / "rerun").chmod(0o755)
     monkeypatch.setenv("PATH", str(bin_dir))
-    assert main(["view", str(rrd)]) == 0 and seen.read_text().strip() == str(rrd)
+    assert main(["view", str(rrd)]) == 0 and seen.read_text().strip() == f"false {rrd}"  # analytics asked off
     monkeypatch.setenv("PATH", str(tmp_path / "nowhere"))
     assert main(["view", str(rrd)]) == 1
     assert "no Rerun viewer" in capsys.readouterr().err
