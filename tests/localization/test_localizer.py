@@ -392,3 +392,74 @@ def test_a_take_up_filters_one_frame_again_in_its_step(demo, monkeypatch):
             localizer.wait_for_refit()  # the thread has ended before frame 41 arrives
         localizer.step(sequence.read_image(i), sequence.timestamps[i])
     assert spans == [(41, 1), (42, 1), (43, 1), (44, 1), (45, 1)]  # each step the frame before it, to the take-up
+
+
+def _bad_frames(sequence):
+    """(frame index, what goes wrong, the bad step's arguments): each kind of failure a step can meet."""
+    image = sequence.read_image(20)
+    return [
+        ("float image", (image.astype(np.float64), sequence.timestamps[20])),
+        ("NaN image", (np.full(image.shape, np.nan), sequence.timestamps[20])),
+        ("no image", (None, sequence.timestamps[20])),
+        ("late frame", (image, sequence.timestamps[5])),
+        ("NaN time", (image, float("nan"))),
+    ]
+
+
+@pytest.mark.parametrize("rpr", ["network", "geometric"])
+def test_a_failed_step_leaves_the_localizer_as_before_it(demo, rpr, monkeypatch):
+    models, _ = demo
+    sequence = demo_sequence(40, 12)
+    kwargs = {"noise": "fixed", "rpr": rpr, "intrinsics": sequence.intrinsics if rpr == "geometric" else None}
+
+    def frame(k):
+        return (sequence.read_image(k), sequence.timestamps[k]) + ((sequence.read_depth(k),) if rpr == "geometric"
+                                                                   else ())  # fmt: skip
+
+    clean = Localizer(models, **kwargs)
+    expected = [clean.step(*frame(k)).pose for k in range(40)]
+    tested = Localizer(models, **kwargs)
+    failures = _bad_frames(sequence)
+    if rpr == "geometric":  # a frame of another size: the tracker would fail deep inside OpenCV
+        failures.append(("another size", (np.zeros((48, 64, 3), np.uint8), sequence.timestamps[20])))
+    poses = [tested.step(*frame(k)).pose for k in range(20)]
+    for _what, arguments in failures:
+        with pytest.raises(InputError):
+            tested.step(*arguments)
+    encoder = models.encoder
+    monkeypatch.setattr(encoder, "run_checked", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("a network")))
+    with pytest.raises(RuntimeError):  # a network raising inside the step, after the checks
+        tested.step(*frame(20))
+    monkeypatch.undo()
+    poses += [tested.step(*frame(k)).pose for k in range(20, 40)]
+    assert len(tested) == 40
+    assert np.array_equal(np.stack(poses), np.stack(expected))  # as if the bad frames had never come
+
+
+def test_grey_and_rgba_images_are_converted_and_float_ones_refused(demo):
+    models, sequence = demo
+    image = sequence.read_image(0)
+    grey = image[:, :, 1].copy()
+    rgb_of_grey, rgba = (
+        np.repeat(grey[:, :, None], 3, axis=2),
+        np.dstack([image, np.full(image.shape[:2], 255, np.uint8)]),
+    )
+    a, b = Localizer(models, noise="fixed"), Localizer(models, noise="fixed")
+    assert np.array_equal(a.step(grey, 0.0).pose, b.step(rgb_of_grey, 0.0).pose)
+    assert np.array_equal(a.step(rgba, 0.1).pose, b.step(image, 0.1).pose)
+    with pytest.raises(InputError, match="`image` must be RGB uint8"):
+        a.step(image / 255.0, 0.2)
+
+
+def test_a_localizer_that_will_compile_says_so_once_at_its_first_frame(demo, monkeypatch, caplog):
+    from vkfpos_filter.fusion import backends
+
+    models, sequence = demo
+    monkeypatch.setattr(backends, "PROCESS", backends.ProcessBudget())
+    monkeypatch.setattr(backends, "ANNOUNCE", backends.log_compiling)
+    monkeypatch.setattr(Localizer, "needs_compiling", lambda self: True)
+    with caplog.at_level("WARNING", logger="vkfpos_filter"):
+        for localizer in (Localizer(models, noise="fixed"), Localizer(models, noise="fixed")):
+            _steps(localizer, sequence, range(3))
+    said = [r.getMessage() for r in caplog.records if "compiling the filter kernels once" in r.getMessage()]
+    assert len(said) == 1 and "cached in" in said[0]

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
+from .._images import checked_rgb
 from ..data.predictions import PRIOR_LOG_VAR, Predictions
 from ..errors import InputError
 from ..fusion.bridging import bridged_motion
@@ -66,6 +67,7 @@ class OnlineFrames:
         """Forget every frame."""
         self.rows: dict[str, list] = {key: [] for key in ROWS}
         self._previous_code: np.ndarray | None = None
+        self._first_shape: tuple | None = None  # (H, W) of the first frame
         self._odometry = FrameOdometry(self.camera) if self.camera is not None else None  # rpr="geometric"
 
     def __len__(self) -> int:
@@ -77,7 +79,28 @@ class OnlineFrames:
         return self.rows["timestamps"]
 
     def observe(self, image: np.ndarray, t: float, depth: np.ndarray | None, recorder: Recorder | None) -> None:
-        """Run the networks (or the geometry) on frame ``image`` taken at ``t`` and keep their outputs."""
+        """Run the networks (or the geometry) on frame ``image`` (RGB uint8; grey and RGBA converted, see
+        :func:`vkfpos_filter._images.checked_rgb`) taken at ``t`` and keep their outputs. A frame that fails
+        (bad input, or a network or the geometry raising) leaves the frames as they were before it."""
+        image = checked_rgb(image)
+        first = self._first_shape if len(self) else None
+        if self.rpr == "geometric" and first and image.shape[:2] != first:
+            raise InputError(f"`image` is {image.shape[1]}x{image.shape[0]}, but the frames before are "
+                             f"{first[1]}x{first[0]}: the geometric RPR tracks frames of one size")  # fmt: skip
+        lengths = {key: len(rows) for key, rows in self.rows.items()}
+        code, odometry = self._previous_code, self._odometry.snapshot() if self._odometry is not None else None
+        try:
+            self._observe(image, t, depth, recorder)
+        except BaseException:
+            for key, n in lengths.items():
+                del self.rows[key][n:]
+            self._previous_code = code
+            if self._odometry is not None and odometry is not None:
+                self._odometry.restore(odometry)
+            raise
+        self._first_shape = self._first_shape or image.shape[:2]
+
+    def _observe(self, image, t, depth, recorder):
         x = preprocess(image, self.models.image_spec)[None]
         code = self._encoder.run_checked({"image": x})[0] if self._encoder is not None else x
         apr = self._apr.run_checked({self._inputs[0]: code}, finite=False)  # the decoder checks

@@ -187,6 +187,16 @@ class FrameOdometry:
         self._biases: deque[np.ndarray] = deque(maxlen=BIAS_MEASUREMENTS)
         self._steps = 0
 
+    def snapshot(self) -> tuple:
+        """The stream's state, for :meth:`restore` (the frames are not copied: the stream never changes one)."""
+        return list(self._images), self._depth, list(self._biases), self._steps
+
+    def restore(self, snapshot: tuple) -> None:
+        """Put the stream back as it was when :meth:`snapshot` gave ``snapshot`` (a failed step undone)."""
+        images, self._depth, biases, self._steps = snapshot
+        self._images = deque(images, maxlen=self._images.maxlen)
+        self._biases = deque(biases, maxlen=self._biases.maxlen)
+
     def step(self, image: np.ndarray, depth: np.ndarray | None, dt: float) -> PairMotion | None:
         """The motion from the frame before to ``image`` (with its ``depth`` or None), ``dt`` seconds later;
         None for the first frame. Both are copied: a caller may reuse its buffers."""
