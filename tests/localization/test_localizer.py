@@ -420,8 +420,11 @@ def test_a_failed_step_leaves_the_localizer_as_before_it(demo, rpr, monkeypatch)
     expected = [clean.step(*frame(k)).pose for k in range(40)]
     tested = Localizer(models, **kwargs)
     failures = _bad_frames(sequence)
-    if rpr == "geometric":  # a frame of another size: the tracker would fail deep inside OpenCV
+    if rpr == "geometric":  # a frame of another size (the tracker would fail inside OpenCV); depth in millimetres
         failures.append(("another size", (np.zeros((48, 64, 3), np.uint8), sequence.timestamps[20])))
+        failures.append(
+            ("millimetres", (sequence.read_image(20), sequence.timestamps[20], 1000 * sequence.read_depth(20)))
+        )
     poses = [tested.step(*frame(k)).pose for k in range(20)]
     for _what, arguments in failures:
         with pytest.raises(InputError):

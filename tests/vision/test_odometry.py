@@ -283,3 +283,17 @@ def test_the_full_covariance_goes_into_the_predictions_file_and_back(tmp_path):
     np.savez(tmp_path / "bad.npz", **{k: v for k, v in arrays.items() if k != "rpr_log_var"})
     with pytest.raises(FileFormatError, match="rpr_cov.*needs"):
         load_predictions(tmp_path / "bad.npz")
+
+
+def test_a_depth_in_another_unit_is_refused_with_the_figure_seen():
+    from vkfpos_filter.vision.odometry import checked_depth, rgbd_motion
+    from vkfpos_filter.workflows.demo import demo_sequence
+
+    sequence = demo_sequence(2, 5)
+    image_i, image_j = sequence.read_image(0), sequence.read_image(1)
+    depth = sequence.read_depth(0)
+    checked_depth(depth)  # metres: a camera's
+    for wrong in (1000 * depth, depth / 1000):  # millimetres read as metres, and the other way
+        with pytest.raises(InputError, match=r"`depth`: the valid depths' median is .* m.*--depth-scale"):
+            rgbd_motion(image_i, wrong, image_j, sequence.intrinsics)
+    checked_depth(np.zeros_like(depth))  # no valid depth: not a unit question (the step is missing)

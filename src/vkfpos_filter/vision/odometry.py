@@ -56,12 +56,15 @@ if TYPE_CHECKING:
 
 __all__ = [
     "PairMotion", "rgbd_motion", "pair_motion", "FrameOdometry", "geometric_rpr", "with_geometric_rpr",
-    "file_terms", "DEFAULT_DEPTH_NOISE",
+    "file_terms", "checked_depth", "DEFAULT_DEPTH_NOISE", "DEPTH_MEDIAN_RANGE",
     "MIN_INLIERS", "MAX_TRACK_ERROR", "COVARIANCE_INFLATION", "TRACKS_COVARIANCE_INFLATION",
 ]  # fmt: skip
 
 #: sigma_z = c z^2 (m) of the depth: a Kinect's is about 1.4e-3 z^2 (Khoshelham & Elberink 2012).
 DEFAULT_DEPTH_NOISE = 1.5e-3
+#: The range (m) a camera's depth image's median valid depth lies in; outside it the depth is in another
+#: unit (raw millimetres read as metres: a median of about 1000-5000 "m"; or metres read as millimetres).
+DEPTH_MEDIAN_RANGE = (0.05, 50.0)
 #: Fewest PnP inliers (and corners, and tracks) a motion needs.
 MIN_INLIERS = 15
 #: Least share of the depth-backed tracks that PnP must keep as inliers.
@@ -119,6 +122,7 @@ def rgbd_motion(
         if depth.shape != gray_i.shape:
             raise InputError(f"the depth image is {depth.shape[1]}x{depth.shape[0]}, its colour image "
                              f"{gray_i.shape[1]}x{gray_i.shape[0]}: they must be registered, of one size")  # fmt: skip
+        checked_depth(depth)
     if distortion is not None:  # into the undistorted pinhole (vkfpos_filter.vision.camera)
         depth_i = undistort_depth(depth_i, K, distortion).astype(np.float64)
         depth_j = None if depth_j is None else undistort_depth(depth_j, K, distortion)
@@ -198,8 +202,9 @@ class FrameOdometry:
         self._biases = deque(biases, maxlen=self._biases.maxlen)
 
     def step(self, image: np.ndarray, depth: np.ndarray | None, dt: float) -> PairMotion | None:
-        """The motion from the frame before to ``image`` (with its ``depth`` or None), ``dt`` seconds later;
-        None for the first frame. Both are copied: a caller may reuse its buffers."""
+        """The motion from the frame before to ``image`` (with its ``depth`` (m) or None), ``dt`` seconds
+        later; None for the first frame. Both are copied: a caller may reuse its buffers. A depth whose valid
+        values do not look like a camera's (:func:`checked_depth`) is an InputError."""
         grey = gray(image)
         image = grey.copy() if grey is image else grey  # (gray converts a colour image into a new array)
         self._images.append(image)
@@ -216,6 +221,22 @@ class FrameOdometry:
         bias = np.mean(self._biases, axis=0) if self._biases and depth is None else None
         return pair_motion(image_i, depth_i, image, depth, self.camera, dt, depth_noise=self.depth_noise,
                            bias=bias)  # fmt: skip
+
+
+def checked_depth(depth: np.ndarray, name: str = "depth") -> None:
+    """An InputError naming ``name`` and the figure seen unless the valid (finite, positive) depths of
+    ``depth`` (H, W) have their median in DEPTH_MEDIAN_RANGE metres: a depth in another unit would be
+    filtered as if right (millimetres read as metres move the camera by metres a frame)."""
+    values = np.asarray(depth, dtype=np.float64)
+    valid = values[np.isfinite(values) & (values > 0)]
+    if valid.size == 0:
+        return  # no valid depth: the step is missing, with its reason
+    median = float(np.median(valid))
+    lo, hi = DEPTH_MEDIAN_RANGE
+    if not lo <= median <= hi:
+        raise InputError(f"`{name}`: the valid depths' median is {median:.4g} m, not a camera's ({lo:g}-{hi:g} m): "
+                         "a depth in another unit? (metres are expected: millimetres / 1000; a depth image's "
+                         "values per metre are --depth-scale)")  # fmt: skip
 
 
 def file_terms(motion: PairMotion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
