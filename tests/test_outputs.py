@@ -254,3 +254,40 @@ def test_check_outputs_in_python(tmp_path):
         check_outputs([], [("-o", tmp_path / "missing" / "b.tum")])
     check_outputs([("IN", tmp_path)], [("-o", tmp_path / "ekf.tum")])  # not a name a reader takes
     assert derived_path(tmp_path / "o.tum", "gt") == tmp_path / "o_gt.tum"
+
+
+def test_an_outputs_format_follows_its_extension_or_the_name_is_refused(files, tmp_path, capsys):
+    import numpy as np
+
+    from vkfpos_filter.data.trajectory_io import read_trajectory
+
+    data = write_dataset(tmp_path / "room", frames=6, sequences=1, size=(128, 96), scene=Scene.demo(), progress=False)
+    base = ["run", str(data), "--models", "demo", "--quiet", "--noise", "fixed"]
+    assert main([*base, "-o", str(tmp_path / "est.npz")]) == 0  # poses and covariances, not TUM text
+    with np.load(tmp_path / "est.npz") as written:
+        assert written["pose"].shape == (6, 4, 4) and written["cov"].shape == (6, 6, 6)
+    assert main([*base, "-o", str(tmp_path / "est.kitti")]) == 0
+    assert len((tmp_path / "est.kitti").read_text().split("\n")[0].split()) == 12
+    assert np.allclose(
+        read_trajectory(tmp_path / "est.kitti", "kitti").poses, read_trajectory(tmp_path / "est.npz").poses
+    )
+    capsys.readouterr()
+    for argv, words in (
+        ([*base, "-o", str(tmp_path / "est.foo")], ("est.foo (-o)", ".npz")),
+        ([*base, "-o", str(tmp_path / "a.tum"), "--predictions", str(tmp_path / "p.tum")], ("p.tum (--predictions)",)),
+        (["filter", str(files / "pred.npz"), "-o", str(tmp_path / "b.foo")], ("b.foo (-o)",)),
+        (["filter", str(files / "pred.npz"), "-o", str(tmp_path / "c.tum"), "--save-npz", str(tmp_path / "c.tum2")],
+         ("c.tum2 (--save-npz)",)),
+        (["odometry", str(data / "seq-01"), "--apr", str(files / "pred.npz"), "-o", str(tmp_path / "j.tum")],
+         ("j.tum (-o)", ".npz")),
+        (["run", "--camera", str(tmp_path / "none.avi"), "--models", "demo", "-o", str(tmp_path / "live.npz")],
+         ("live.npz (-o)", "TUM")),
+    ):  # fmt: skip
+        assert main(argv) == 1
+        _one_line(capsys, *words)
+    assert not [
+        p.name for p in tmp_path.iterdir() if p.suffix in (".foo", ".tum2") or p.name.startswith(("j.", "live"))
+    ]
+    assert main(["filter", str(files / "pred.npz"), "-o", str(tmp_path / "f.npz"), "--noise", "fixed"]) == 0
+    with np.load(tmp_path / "f.npz") as written:
+        assert written["cov"].shape == (40, 6, 6)

@@ -34,7 +34,7 @@ from .linalg import (
     sandwich_block,
     symmetric_product_block,
 )
-from .memory import copy_into, copy_vector_into, unmanaged
+from .memory import copy_into, copy_vector_into, keep_alive, unmanaged
 
 
 @njit(cache=True)
@@ -156,13 +156,13 @@ def forward_into(
         start[b] = 0
         while not valid[b, start[b]]:
             start[b] += 1
-    m6, m4, m3, v6 = np.empty((13, 6, 6)), np.empty((4, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
+    scratch = (np.empty((13, 6, 6)), np.empty((4, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6)))
     # unmanaged views (see unmanaged) of the arrays the loop takes views of, all of which outlive it:
     # arguments, results, and scratch the loop itself indexes
     apr_pose, apr_var = unmanaged(apr_pose), unmanaged(apr_var)
     rpr_pose, rpr_var = unmanaged(rpr_pose), unmanaged(rpr_var)
     X, P, X_prior, P_prior = unmanaged(out_X), unmanaged(out_P), unmanaged(out_X_prior), unmanaged(out_P_prior)
-    m6, m4, m3, v6 = unmanaged(m6), unmanaged(m4), unmanaged(m3), unmanaged(v6)
+    m6, m4, m3, v6 = unmanaged(scratch[0]), unmanaged(scratch[1]), unmanaged(scratch[2]), unmanaged(scratch[3])
     Z, R, U, Q, F = m4[2], m6[10], m4[1], m6[11], m6[12]
     var = v6[5]
     for k in range(N):
@@ -184,6 +184,7 @@ def forward_into(
                 accepted[b, k] = _correct_into(
                     x, p, Z, R, True, threshold, iterations, reinit_after, rejections, b, nis[b], k, m6, v6, m4, m3
                 )
+    keep_alive(scratch)  # the scratch outlives its unmanaged views
 
 
 @njit(cache=True)
@@ -211,10 +212,10 @@ def _tangent_forward_into(
     takes them, with covariances of any structure; keeps the priors."""
     B, N = valid.shape
     rejections = np.zeros(B, np.int64)
-    m6, m4, m3, v6 = np.empty((13, 6, 6)), np.empty((4, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6))
+    scratch = (np.empty((13, 6, 6)), np.empty((4, 4, 4)), np.empty((4, 3, 3)), np.empty((6, 6)))
     Z, R, U, Q = unmanaged(Z), unmanaged(R), unmanaged(U), unmanaged(Q)
     X, P, X_prior, P_prior = unmanaged(out_X), unmanaged(out_P), unmanaged(out_X_prior), unmanaged(out_P_prior)
-    m6, m4, m3, v6 = unmanaged(m6), unmanaged(m4), unmanaged(m3), unmanaged(v6)
+    m6, m4, m3, v6 = unmanaged(scratch[0]), unmanaged(scratch[1]), unmanaged(scratch[2]), unmanaged(scratch[3])
     F = m6[12]
     for b in range(B):
         start[b] = 0
@@ -235,6 +236,7 @@ def _tangent_forward_into(
             if k > k0 and valid[b, k]:
                 accepted[b, k] = _correct_into(x, p, Z[b, k], R[b, k], False, threshold, iterations, reinit_after,
                                                rejections, b, nis[b], k, m6, v6, m4, m3)  # fmt: skip
+    keep_alive(scratch)  # the scratch outlives its unmanaged views
 
 
 def ekf_forward(

@@ -30,6 +30,15 @@ def unmanaged(a):
     return numba.carray(_data_pointer(a), a.shape)
 
 
+@njit(cache=True, nogil=True)
+def keep_alive(arrays):
+    """Nothing: a use of ``arrays`` (a tuple) after the code that takes unmanaged views of them, so that
+    numba, which frees an array after its last use, frees them only here. A kernel that makes its own
+    scratch and takes unmanaged views of it must keep the scratch so: its name rebound to a view, the
+    array's memory would be freed under the view (and reused by another thread: a crash there)."""
+    return len(arrays)
+
+
 @njit(cache=True)
 def copy_into(src, dst):
     """dst[...] = src for small 2-D arrays of one shape (a loop: numba's slice assignment checks for

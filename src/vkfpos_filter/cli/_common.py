@@ -141,6 +141,14 @@ def add_camera_options(parser, use="for --rpr geometric"):
     )  # fmt: skip
 
 
+def require_npz(path, flag, what):
+    """An InputError unless ``path`` (given as ``flag``) is an .npz name (or a device or a pipe, written in
+    place): ``what`` is an .npz file, and its name says so."""
+    target = Path(path)
+    if target.suffix.lower() != ".npz" and not (target.exists() and not target.is_file()):
+        raise InputError(f"{path} ({flag}): {what} is an .npz file; give a name ending in .npz")
+
+
 class ConsistencyReport:
     """The consistency lines of a verb's trajectories (:func:`vkfpos_filter.evaluation.reports.consistency_lines`):
     with -v each line, the warnings on stderr; without, only the warnings, merged by kind, one short line each

@@ -10,6 +10,7 @@ from ._common import (
     announce_compilation,
     check_rerun,
     filter_options,
+    require_npz,
 )
 
 
@@ -22,7 +23,9 @@ def add_parser(subparsers):
         "the errors of APR alone, RPR dead-reckoning, the EKF and the smoother.",
     )
     parser.add_argument("predictions", metavar="PRED.npz", help="predictions file (see the README)")
-    parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write (TUM)")
+    parser.add_argument("-o", "--output", required=True, metavar="OUT.tum",
+                        help="trajectory to write, in the format of its extension: .tum or .txt (TUM), .kitti, "
+                        ".euroc, .csv, or .npz (poses and covariances)")  # fmt: skip
     parser.add_argument("--smooth", action="store_true", help="write the smoothed trajectory instead of the filtered")
     parser.add_argument("--save-npz", metavar="OUT.npz", help="also write poses, covariances, NIS and acceptance")
     parser.add_argument("--quiet", action="store_true",
@@ -35,13 +38,16 @@ def add_parser(subparsers):
 def run(args):
     from ..data.predictions import load_predictions
     from ..data.trajectory import Trajectory
-    from ..data.trajectory_io import write_trajectory
+    from ..data.trajectory_io import output_format, write_trajectory
     from ..evaluation.methods import comparison, run_methods
     from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
     from ..fusion.sequences import filter_sequence, single_shot, smooth_sequence
 
     written = [("-o", args.output), ("--save-npz", args.save_npz)]
     check_outputs([("PRED.npz", args.predictions)], written)
+    output_format(args.output)  # a name whose extension names a format, before any work
+    if args.save_npz:
+        require_npz(args.save_npz, "--save-npz", "the poses and covariances file")
     check_rerun(args.rerun, [("PRED.npz", args.predictions)], written)
     predictions = load_predictions(args.predictions)
     announce_compilation()
@@ -49,7 +55,7 @@ def run(args):
     filtered = filter_sequence(predictions, options)
     smoothed = smooth_sequence(predictions, options) if args.smooth or predictions.gt_pose is not None else None
     result = smoothed if args.smooth else filtered
-    write_trajectory(args.output, result, "tum")
+    write_trajectory(args.output, result)  # in the format of its extension
     if args.save_npz:
         result.save_npz(args.save_npz)
     valid = predictions.apr_valid

@@ -3,7 +3,7 @@ predictions."""
 
 from .._files import check_outputs
 from ..errors import InputError
-from ._common import add_camera_options, missing_steps_line, monocular_line, with_camera
+from ._common import add_camera_options, missing_steps_line, monocular_line, require_npz, with_camera
 
 
 def add_parser(subparsers):
@@ -36,6 +36,7 @@ def run(args):
 
     inputs = [("INPUT", args.input), ("--apr", args.apr), ("--depth", args.depth)]
     check_outputs(inputs, [("-o", args.output)])
+    require_npz(args.output, "-o", "the joined predictions file")
     theirs = load_predictions(args.apr)
     (sequence,) = with_camera(args, [open_sequence(args.input)])
     if sequence.intrinsics is None:

@@ -20,6 +20,7 @@ from ._common import (
     missing_steps_line,
     models_argument,
     monocular_line,
+    require_npz,
     with_camera,
 )
 
@@ -49,7 +50,9 @@ def add_parser(subparsers):
         help="with --camera: write each frame smoothed over L more (default 0)",
     )
     parser.add_argument("--models", required=True, type=models_argument, metavar=MODELS_METAVAR, help=MODELS_HELP)
-    parser.add_argument("-o", "--output", required=True, metavar="OUT.tum", help="trajectory to write")
+    parser.add_argument("-o", "--output", required=True, metavar="OUT.tum",
+                        help="trajectory to write, in the format of its extension: .tum or .txt (TUM), .kitti, "
+                        ".euroc, .csv, or .npz (poses and covariances)")  # fmt: skip
     parser.add_argument(
         "--mode", choices=("single", "filter", "smooth"), default="filter", help="what -o gets (default filter)"
     )
@@ -156,9 +159,13 @@ def run(args):
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames must be >= 1, got {args.max_frames}")
     if args.camera is not None:
+        from ..data.trajectory_io import output_format
         from .camera import run_camera
 
         check_outputs([("--camera", args.camera)], [("-o", args.output)])
+        if output_format(args.output) != "tum":
+            raise InputError(f"{args.output} (-o): --camera writes a TUM line a frame as they come; give a .tum or "
+                             ".txt name")  # fmt: skip
         check_rerun(args.rerun, [("--camera", args.camera), ("--models", args.models)], [("-o", args.output)])
         return run_camera(args, filter_options(args))
     return _run_offline(args)
@@ -206,7 +213,9 @@ def _run_offline(args):
 
 def _checked_outputs(args, sequences):
     """(-o's, --predictions' (or None), the ground truths' and the recordings' paths), a sequence each,
-    checked against every input."""
+    checked against every input, and their names against their formats."""
+    from ..data.trajectory_io import output_format
+
     outputs = output_paths(args.output, [s.name for s in sequences])
     prediction_paths = output_paths(args.predictions, [s.name for s in sequences]) if args.predictions else None
     gt_paths = [
@@ -218,6 +227,9 @@ def _checked_outputs(args, sequences):
     intrinsics = args.intrinsics if args.intrinsics and Path(args.intrinsics).is_file() else None
     inputs = [("INPUT", args.input), ("--poses", args.poses), ("--models", args.models), ("--depth", args.depth)]
     check_outputs([*inputs, ("--intrinsics", intrinsics)], written)
+    output_format(args.output)  # an extension that names a format (the rule above first: nothing over an input)
+    if args.predictions:
+        require_npz(args.predictions, "--predictions", "a predictions file")
     for target in recordings if args.rerun else ():
         check_rerun(target, [*inputs, ("--intrinsics", intrinsics)], written)
     return outputs, prediction_paths, gt_paths, recordings
@@ -244,7 +256,7 @@ def _filter_and_write(args, sequence, p, options, paths, recording, consistency)
     methods = ("single_shot", "ekf") + (("smoother",) if smoothed else ()) if len(p) > 1 else ("single_shot",)
     trajectories = run_methods(p, options, methods)
     result = trajectories.get(chosen, trajectories["single_shot"])
-    write_trajectory(output, result, "tum")
+    write_trajectory(output, result)  # in the format of its extension
     if prediction_path is not None:
         save_predictions(prediction_path, p)
     note = f", {skipped} unreadable image(s) skipped" if skipped else ""
@@ -254,7 +266,7 @@ def _filter_and_write(args, sequence, p, options, paths, recording, consistency)
     gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
     also = ""
     if gt is not None:
-        write_trajectory(gt_path, gt, "tum")
+        write_trajectory(gt_path, gt)
         also = f" and its ground truth {gt_path}"
     print(f"{sequence.name}: {len(p)} frames{note}; wrote {output} ({label(chosen, options)}){also}")
     if gt is not None and "ekf" in trajectories:

@@ -38,7 +38,8 @@ from .trajectory import Trajectory
 if TYPE_CHECKING:
     from .._typing import PathLike
 
-__all__ = ["read_trajectory", "write_trajectory", "detect_format", "associate", "FORMATS"]
+__all__ = ["read_trajectory", "write_trajectory", "output_format", "detect_format", "associate", "FORMATS",
+           "OUTPUT_EXTENSIONS"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
@@ -334,6 +335,24 @@ def _format_rows(rows, fmt):
     return "".join(" ".join(fmt % x for x in row) + "\n" for row in rows)
 
 
+#: Output extensions -> trajectory formats (no extension, a device or a pipe: TUM).
+OUTPUT_EXTENSIONS = {"": "tum", ".tum": "tum", ".txt": "tum", ".kitti": "kitti", ".euroc": "euroc", ".csv": "csv",
+                     ".npz": "npz"}  # fmt: skip
+
+
+def output_format(path: PathLike, flag: str = "-o") -> str:
+    """The trajectory format a file name asks for (OUTPUT_EXTENSIONS), or an InputError naming the file and
+    ``flag`` where its extension names none: checked before any work, so that no file is written in one
+    format under another's name."""
+    path = as_path(path, flag)
+    suffix = path.suffix.lower()
+    if suffix not in OUTPUT_EXTENSIONS:
+        raise InputError(f"{path} ({flag}): a trajectory is written as TUM (.tum, .txt), KITTI (.kitti), "
+                         "EuRoC (.euroc), CSV (.csv) or .npz (poses and covariances); give one of those "
+                         "extensions")  # fmt: skip
+    return OUTPUT_EXTENSIONS[suffix]
+
+
 def write_trajectory(path: PathLike, trajectory: Trajectory, format: str | None = None) -> None:
     """Write a trajectory atomically; format from the extension (.tum, .txt -> TUM) unless given.
 
@@ -344,8 +363,8 @@ def write_trajectory(path: PathLike, trajectory: Trajectory, format: str | None 
         raise InputError(f"`trajectory` must be a Trajectory, got {type(trajectory).__name__}")
     path = as_path(path, "path")
     if format is None:
-        suffix = path.suffix.lower().lstrip(".")
-        format = {"txt": "tum", "": "tum"}.get(suffix, suffix)
+        suffix = path.suffix.lower()
+        format = OUTPUT_EXTENSIONS.get(suffix, suffix.lstrip("."))
     if format not in FORMATS:
         raise InputError(f"unknown trajectory format {format!r}; choose one of {', '.join(FORMATS)}")
     if format == "npz":
