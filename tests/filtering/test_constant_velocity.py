@@ -21,7 +21,7 @@ from vkfpos_filter.evaluation.metrics import nees, rotation_errors, translation_
 from vkfpos_filter.filtering.constant_velocity import cv_forward, cv_smooth
 from vkfpos_filter.filtering.forward import gate_threshold
 from vkfpos_filter.fusion.sequences import dead_reckoning, filter_sequence, single_shot, smooth_sequence
-from vkfpos_filter.lie import _se3
+from vkfpos_filter.lie import se3
 from vkfpos_filter.noise.motion import MotionNoise
 
 EXCERPT = FIXTURES / "freiburg1_xyz-groundtruth-first400.txt"
@@ -46,20 +46,20 @@ def _inputs(p):
 
 def test_the_motion_jacobian_matches_finite_differences():
     rng = np.random.default_rng(0)
-    X, v, dt = _se3.exp(rng.normal(size=6)), rng.normal(size=6), 0.2
+    X, v, dt = se3.exp(rng.normal(size=6)), rng.normal(size=6), 0.2
 
     def propagate(e):  # the error after the motion, as a function of the error before: (dx, dv) -> (dx', dv')
-        X_true, v_true = X @ _se3.exp(e[:6]), v + e[6:]
-        X_next = X @ _se3.exp(v * dt)
-        return np.concatenate((_se3.log(_se3.inverse(X_next) @ X_true @ _se3.exp(v_true * dt)), v_true - v))
+        X_true, v_true = X @ se3.exp(e[:6]), v + e[6:]
+        X_next = X @ se3.exp(v * dt)
+        return np.concatenate((se3.log(se3.inverse(X_next) @ X_true @ se3.exp(v_true * dt)), v_true - v))
 
     xi = v * dt
     F = np.eye(12)
-    F[:6, :6] = _se3.adjoint(_se3.inverse(_se3.exp(xi)))
-    F[:6, 6:] = _se3.jr(xi) * dt
+    F[:6, :6] = se3.adjoint(se3.inverse(se3.exp(xi)))
+    F[:6, 6:] = se3.right_jacobian(xi) * dt
     assert np.allclose(numerical_jacobian(propagate, np.zeros(12)), F, atol=1e-7)
     # and the pass itself builds this F (index 1: the motion into frame 1)
-    Z = np.stack([X, X @ _se3.exp(xi)])[None]
+    Z = np.stack([X, X @ se3.exp(xi)])[None]
     forward = cv_forward(Z, np.tile(np.eye(6) * 1e-4, (1, 2, 1, 1)), np.ones((1, 2), bool), np.array([[dt]]), (1, 1))
     assert forward.F.shape == (1, 2, 12, 12) and np.allclose(forward.F[0, 1, 6:, 6:], np.eye(6))
 
@@ -96,7 +96,7 @@ def _constant_velocity_truth(rng, n, dt, q):
     poses = [X]
     for _ in range(n - 1):
         a_b = L @ rng.normal(size=12)
-        X = X @ _se3.exp(v * dt + a_b[:6])
+        X = X @ se3.exp(v * dt + a_b[:6])
         v = v + a_b[6:]
         poses.append(X)
     return np.stack(poses)
