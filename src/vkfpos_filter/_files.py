@@ -177,8 +177,8 @@ def atomic_savefig(figure, path, **options):
         figure.savefig(file, format=path.suffix.lstrip(".").lower(), **options)
 
 
-def write_json(path, data):
-    """Write JSON atomically (NaN written as null)."""
+def json_text(data):
+    """``data`` as indented JSON text ending in a newline, NaN and infinities written as null (strict JSON)."""
 
     def clean(value):
         if isinstance(value, float) and not math.isfinite(value):
@@ -189,9 +189,13 @@ def write_json(path, data):
             return [clean(v) for v in value]
         return value
 
+    return json.dumps(clean(data), indent=2) + "\n"
+
+
+def write_json(path, data):
+    """Write :func:`json_text` atomically."""
     with atomic_open(Path(path), "w") as file:
-        json.dump(clean(data), file, indent=2)
-        file.write("\n")
+        file.write(json_text(data))
 
 
 def read_lines(path):

@@ -192,7 +192,8 @@ def test_saved_results_round_trip_into_compare(files, capsys):
     main(["filter", str(files / "pred.npz"), "-o", str(files / "rts.tum"), "--smooth"])
     for name, suffix in (("ekf", ".json"), ("rts", ".npz")):
         source = files / ("ekf.npz" if name == "ekf" else "rts.tum")
-        assert main(["eval", str(source), str(files / "gt.tum"), "--align", "se3", "--save-results",
+        flag = "-o" if name == "ekf" else "--save-results"  # the older spelling stays an alias
+        assert main(["eval", str(source), str(files / "gt.tum"), "--align", "se3", flag,
                      str(files / f"{name}_res{suffix}")]) == 0  # fmt: skip
     out = capsys.readouterr().out
     assert "calibration: mean NEES" in out  # kept under a rigid alignment
@@ -203,7 +204,7 @@ def test_saved_results_round_trip_into_compare(files, capsys):
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
     # the saved results compare without the ground truth, and equal a fresh comparison of the trajectories
     assert main(["compare", str(files / "ekf_res.json"), str(files / "rts_res.npz"), "--names", "EKF", "RTS",
-                 "--json", str(files / "cmp.json"), "--plot", str(files / "cmp.png")]) == 0  # fmt: skip
+                 "--json", str(files / "cmp.json"), "-o", str(files / "cmp.png")]) == 0  # fmt: skip
     from_saved = json.loads((files / "cmp.json").read_text())
     assert main(["compare", str(files / "ekf.npz"), str(files / "rts.tum"), "--gt", str(files / "gt.tum"),
                  "--align", "se3", "--names", "EKF", "RTS", "--json", str(files / "fresh.json")]) == 0  # fmt: skip

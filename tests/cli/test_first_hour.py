@@ -91,6 +91,40 @@ def test_the_verbs_speak_alike(tmp_path, capsys):
     assert parser.parse_args(["-v", "view", "x.rrd"]).verbose == 1
 
 
+def test_json_is_a_file_or_stdout_alike_on_every_verb_and_o_names_the_main_output(tmp_path, capsys):
+    """`--json FILE` writes a file on eval, compare and calibrate; `--json -` and the bare flag print JSON
+    alone on stdout (the tables and the notes kept off it); `-o` is eval's saved results and compare's
+    figure, whose older spellings still work."""
+    import json
+
+    from vkfpos_filter.data.predictions import save_predictions
+    from vkfpos_filter.data.trajectory import Trajectory
+    from vkfpos_filter.data.trajectory_io import write_trajectory
+    from vkfpos_filter.datasets.simulation import handheld_trajectory, simulate_predictions
+
+    times, poses = handheld_trajectory(60)
+    gt, est = tmp_path / "gt.tum", tmp_path / "est.tum"
+    write_trajectory(gt, Trajectory(times, poses))
+    moved = poses.copy()
+    moved[:, :3, 3] += 0.05
+    write_trajectory(est, Trajectory(times, moved))
+    save_predictions(tmp_path / "p.npz", simulate_predictions(times, poses, seed=1))
+    assert main(["eval", str(est), "--gt", str(gt), "--json", "-", "-o", str(tmp_path / "res.json")]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["frames"] == 60  # nothing but the JSON on stdout
+    assert "wrote" in captured.err and (tmp_path / "res.json").is_file()
+    assert main(["compare", str(tmp_path / "res.json"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["res"]["frames"] == 60
+    assert main(["calibrate", str(tmp_path / "p.npz"), "--json", str(tmp_path / "fit.json")]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {tmp_path / 'fit.json'}"
+    assert "apr_scale" in json.loads((tmp_path / "fit.json").read_text())
+    assert main(["calibrate", str(tmp_path / "p.npz"), "--json", str(tmp_path / "p.npz")]) == 1  # the output rule
+    assert "p.npz (--json)" in capsys.readouterr().err
+    assert main(["compare", str(tmp_path / "res.json"), "--plot", str(tmp_path / "a.png")]) == 0
+    assert main(["compare", str(tmp_path / "res.json"), "-o", str(tmp_path / "b.png")]) == 0
+    assert (tmp_path / "a.png").read_bytes()[:4] == (tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_consistency_shows_with_v_and_its_warnings_go_merged_to_stderr(tmp_path, capsys):
     data = write_dataset(tmp_path / "d", frames=60, sequences=2, size=(128, 96), scene=Scene.demo(), progress=False)
     args = ["run", str(data), "--models", "demo", "-o", str(tmp_path / "a.tum"), "--quiet", "--noise", "fixed"]

@@ -79,6 +79,15 @@ def test_several_estimates_one_line_each_ellipses_where_covariances(tmp_path, fi
     assert sum(1 for line in over_time.lines if line.get_label() in ("EKF", "APR")) == 2
     assert {line.get_label() for line in top.lines} >= {"start", "end"}
     assert (tmp_path / "two.svg").read_bytes().lstrip().startswith(b"<?xml")
+    # the error panels' one legend lies outside both of them, naming each estimate once
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    (legend,) = fig.legends
+    box = legend.get_window_extent(renderer)
+    for ax in (fig.axes[1], fig.axes[2]):
+        assert ax.get_legend() is None and not box.overlaps(ax.get_window_extent(renderer))
+    assert [text.get_text() for text in legend.get_texts()].count("APR") == 1
 
 
 def test_auto_plane_looks_down_the_cameras_vertical_or_the_least_spread():

@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import sys
 from pathlib import Path
 
 from ..errors import InputError
@@ -243,3 +244,40 @@ def check_rerun(target, inputs, written=()):
     require_rerun()
     if not is_url(target):
         check_outputs(inputs, [*written, ("--rerun", target)])
+
+
+#: The file name that sends ``--json`` to stdout.
+STDOUT = "-"
+
+
+def add_json_option(parser, what):
+    """``--json [FILE]``: write ``what`` as JSON to FILE; ``-`` (or the bare flag) prints it on stdout in
+    place of the tables."""
+    parser.add_argument(
+        "--json",
+        nargs="?",
+        const=STDOUT,
+        metavar="FILE",
+        help=f"write {what} as JSON to FILE ('-', or --json alone: print it on stdout in place of the tables)",
+    )
+
+
+def json_file(path):
+    """The file ``--json`` writes, for the output rule (None for stdout or none)."""
+    return None if path == STDOUT else path
+
+
+def json_to_stdout(args):
+    """Whether ``--json`` prints on stdout, so that the tables and notes stay off it."""
+    return getattr(args, "json", None) == STDOUT
+
+
+def emit_json(path, data):
+    """Print ``data`` as JSON (``path`` ``-``) or write it to ``path`` and say so."""
+    from .._files import json_text, write_json
+
+    if path == STDOUT:
+        sys.stdout.write(json_text(data))
+    else:
+        write_json(path, data)
+        print(f"wrote {path}")

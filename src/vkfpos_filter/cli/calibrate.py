@@ -1,7 +1,8 @@
 """`vkfpos calibrate`: fit variance scales of the networks against ground truth."""
 
+from .._files import check_outputs
 from ..errors import InputError
-from ._common import table
+from ._common import add_json_option, emit_json, json_file, table
 
 
 def add_parser(subparsers):
@@ -32,7 +33,7 @@ def add_parser(subparsers):
         metavar="H",
         help=f"frames the RPR is chained over for its fit (1: frame by frame; default {DEFAULT_HORIZON})",
     )
-    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    add_json_option(parser, "the fit")
     parser.add_argument("--quiet", action="store_true", help="print the table alone, without the suggestion")
     parser.set_defaults(run=run)
 
@@ -42,18 +43,17 @@ def _scale_text(scale):
 
 
 def run(args):
-    import json
-
     from ..data.predictions import load_predictions
     from ..workflows.calibration import calibrate
 
+    check_outputs([("PRED.npz", path) for path in args.predictions], [("--json", json_file(args.json))])
     if args.search_rpr:
         return _search(args)
     if len(args.predictions) > 1:
         raise InputError(f"calibrate fits one file, got {len(args.predictions)}; --search-rpr takes several")
     result = calibrate(load_predictions(args.predictions[0]), per_block=args.per_block, horizon=args.horizon)
     if args.json:
-        print(json.dumps(result.as_dict(), indent=2))
+        emit_json(args.json, result.as_dict())
         return 0
 
     def errors(e):
@@ -102,8 +102,6 @@ SEARCH_ROWS = 5
 
 
 def _search(args):
-    import json
-
     from ..data.predictions import load_predictions
     from ..workflows.calibration import search_rpr_scale
 
@@ -111,7 +109,7 @@ def _search(args):
     given = next(row for row in ranked if row.rpr_scale == (1.0, 1.0))
     best = ranked[0]
     if args.json:
-        print(json.dumps({"ranked": [row._asdict() for row in ranked], "best": best._asdict()}, indent=2))
+        emit_json(args.json, {"ranked": [row._asdict() for row in ranked], "best": best._asdict()})
         return 0
     n = len(args.predictions)
     rows = [

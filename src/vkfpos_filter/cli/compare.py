@@ -4,6 +4,7 @@ from pathlib import Path
 
 from .._files import check_outputs
 from ..errors import InputError
+from ._common import add_json_option, emit_json, json_file, json_to_stdout
 from ._io_options import GT_HELP, add_association_options
 
 
@@ -13,7 +14,7 @@ def add_parser(subparsers):
         help="tables (and a figure) of several estimates or saved results",
         description="Translation (m) and rotation (deg) errors of each estimate against the ground truth — "
         "median, mean, RMSE, max — with ATE, RPE and success rates, as Markdown tables. Each EST is a "
-        "trajectory or results saved by `vkfpos eval --save-results` (which need no GT). "
+        "trajectory or results saved by `vkfpos eval -o RES.json` (which need no GT). "
         "`vkfpos compare GT EST [EST ...]` and `vkfpos compare EST [EST ...] --gt GT` both work.",
     )
     parser.add_argument("paths", metavar="EST", nargs="+", help="[GT] then estimates or saved results")
@@ -22,8 +23,16 @@ def add_parser(subparsers):
     parser.add_argument(
         "--align", choices=("none", "se3", "sim3"), default="none", help="alignment of trajectories (default none)"
     )
-    parser.add_argument("--json", metavar="OUT.json", help="also write the table's numbers as JSON")
-    parser.add_argument("--plot", metavar="FIG", help="also draw the error distributions side by side")
+    add_json_option(parser, "the tables' numbers")
+    parser.add_argument(
+        "-o",
+        "--output",
+        "--plot",
+        dest="plot",
+        metavar="FIG",
+        help="also draw the error distributions side by side (.png, .pdf, .svg; --plot: the older spelling, "
+        "kept as an alias)",
+    )
     add_association_options(parser)
     parser.set_defaults(run=run)
 
@@ -42,7 +51,6 @@ def _split_paths(args):
 
 
 def run(args):
-    from .._files import write_json
     from ..data.trajectory_io import read_trajectory
     from ..evaluation.reports import comparison_table, evaluate, read_reference, saved_results
 
@@ -51,7 +59,7 @@ def run(args):
     if len(names) != len(paths):
         raise InputError(f"--names gives {len(names)} names for {len(paths)} estimates")
     inputs = [("GT", gt_path)] + [("EST", p) for p in paths] + [("--gt-times", args.gt_times)]
-    check_outputs(inputs + [("--est-times", args.est_times)], [("--json", args.json), ("--plot", args.plot)])
+    check_outputs(inputs + [("--est-times", args.est_times)], [("--json", json_file(args.json)), ("-o", args.plot)])
     if args.plot:
         from ..evaluation.plots import check_figure_path
 
@@ -70,10 +78,10 @@ def run(args):
             estimate, gt, align=args.align, max_diff=args.t_max_diff, offset=args.t_offset, per_frame=True
         )
     errors_table, rates_table, summary = comparison_table(results)
-    print(errors_table + "\n\n" + rates_table)
+    if not json_to_stdout(args):
+        print(errors_table + "\n\n" + rates_table)
     if args.json:
-        write_json(args.json, summary)
-        print(f"wrote {args.json}")
+        emit_json(args.json, summary)
     if args.plot:
         from ..evaluation.plots import error_distributions_figure
 

@@ -2,7 +2,7 @@
 
 from .._files import check_outputs
 from ..errors import InputError
-from ._common import table
+from ._common import add_json_option, emit_json, json_file, json_to_stdout, table
 from ._io_options import GT_HELP, add_association_options, read_inputs
 
 
@@ -22,12 +22,15 @@ def add_parser(subparsers):
     parser.add_argument(
         "--rpe-unit", choices=("frames", "m"), default="frames", help="unit of --rpe-delta (default frames)"
     )
-    parser.add_argument("--json", metavar="OUT.json", help="also write the summary as JSON")
+    add_json_option(parser, "the summary")
     parser.add_argument(
+        "-o",
+        "--output",
         "--save-results",
+        dest="save_results",
         metavar="RES.json|RES.npz",
         help="write everything for `vkfpos compare`: per-frame errors, the aligned estimate, the alignment, "
-        "the settings and the version",
+        "the settings and the version (--save-results: the older spelling, kept as an alias)",
     )
     add_association_options(parser)
     parser.set_defaults(run=run)
@@ -35,9 +38,9 @@ def add_parser(subparsers):
 
 def run(args):
     import math
+    import sys
     from pathlib import Path
 
-    from .._files import write_json
     from ..evaluation.reports import evaluate, save_results
 
     if (args.ground_truth is None) == (args.gt_flag is None):
@@ -45,9 +48,9 @@ def run(args):
     args.ground_truth = args.ground_truth or args.gt_flag
     inputs = [("EST", args.estimate), ("GT", args.ground_truth)]
     inputs += [("--gt-times", args.gt_times), ("--est-times", args.est_times)]
-    check_outputs(inputs, [("--json", args.json), ("--save-results", args.save_results)])
+    check_outputs(inputs, [("--json", json_file(args.json)), ("-o", args.save_results)])
     if args.save_results and Path(args.save_results).suffix.lower() not in (".json", ".npz"):
-        raise InputError(f"{args.save_results} (--save-results): saved results are .json or .npz")
+        raise InputError(f"{args.save_results} (-o): saved results are .json or .npz")
     (estimate,), gt = read_inputs(args, [args.estimate], args.ground_truth)
     whole = args.rpe_unit == "frames" and math.isfinite(args.rpe_delta) and args.rpe_delta == int(args.rpe_delta)
     delta = int(args.rpe_delta) if whole else args.rpe_delta
@@ -62,16 +65,16 @@ def run(args):
         n_align=args.n_align,
         per_frame=bool(args.save_results),
     )
-    _print_report(result, estimate, gt, args)
+    if not json_to_stdout(args):
+        _print_report(result, estimate, gt, args)
     summary = {k: v for k, v in result.items() if k not in ("per_frame", "alignment_transform", "aligned_estimate")}
-    if args.json:
-        write_json(args.json, summary)
-        print(f"wrote {args.json}")
     if args.save_results:
         settings = {k: getattr(args, k) for k in ("estimate", "ground_truth", "align", "n_align", "rpe_delta")}
         settings.update(rpe_unit=args.rpe_unit, t_max_diff=args.t_max_diff, t_offset=args.t_offset)
         save_results(args.save_results, result, settings)
-        print(f"wrote {args.save_results}")
+        print(f"wrote {args.save_results}", file=sys.stderr if json_to_stdout(args) else sys.stdout)
+    if args.json:
+        emit_json(args.json, summary)
     return 0
 
 

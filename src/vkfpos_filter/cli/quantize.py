@@ -1,7 +1,9 @@
 """`vkfpos quantize`: static int8 quantization of a model set's image networks."""
 
+import sys
+
 from .._files import check_outputs
-from ._common import MODELS_HELP, models_argument
+from ._common import MODELS_HELP, add_json_option, emit_json, json_file, json_to_stdout, models_argument
 
 
 def add_parser(subparsers):
@@ -47,22 +49,21 @@ def add_parser(subparsers):
         help="qoperator (default: QLinearConv with asymmetric weights, the faster form on CPUs with VNNI) "
         "or qdq (QuantizeLinear/DequantizeLinear pairs, symmetric weights: for TensorRT or OpenVINO)",
     )  # fmt: skip
-    parser.add_argument("--json", metavar="REPORT.json", help="also write the report as JSON")
+    add_json_option(parser, "the report")
     parser.add_argument("--quiet", action="store_true", help="print only warnings and what was written")
     parser.set_defaults(run=run)
 
 
 def run(args):
-    from .._files import write_json
     from ..datasets import open_dataset
     from ..workflows.quantization import quantize_models
 
-    check_outputs([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", args.json)])
+    check_outputs([("MODELS", args.models), ("--calibration", args.calibration)], [("--json", json_file(args.json))])
     sequences = open_dataset(args.calibration, args.split)
     what = f"{'the convolutional trunk' if args.operators == 'trunk' else 'every operator'}, {args.format}"
     over = sequences[0].name if len(sequences) == 1 else f"{len(sequences)} sequences of {args.calibration}"
     count = min(args.frames, sum(len(q) for q in sequences))
-    say = (lambda *_, **__: None) if args.quiet else print
+    say = (lambda *_, **__: None) if args.quiet or json_to_stdout(args) else print
     say(f"quantizing the image models of {args.models} ({what}) on {count} frames spread over {over} "
         "(a paper-size encoder takes about a minute)", flush=True)  # fmt: skip
     report = quantize_models(args.models, args.output, sequences, frames=args.frames, per_channel=args.per_channel,
@@ -85,7 +86,7 @@ def run(args):
         if key in report:
             e = report[key]
             say(f"{what} median error: {e['fp32']:.4f} m (fp32), {e['int8']:.4f} m (int8)")
+    print(f"wrote {args.output}", file=sys.stderr if json_to_stdout(args) else sys.stdout)
     if args.json:
-        write_json(args.json, report)
-    print(f"wrote {args.output}")
+        emit_json(args.json, report)
     return 0

@@ -158,12 +158,14 @@ def plot_top_view(
 
 def plot_errors_over_time(
     ax: Axes, timestamps: np.ndarray, errors: np.ndarray, *, sigma: np.ndarray | None = None, ylabel: str = "error",
-    label: str = "error", color: str = "C0", start: float | None = None,
+    label: str = "error", color: str = "C0", start: float | None = None, legend: bool = True,
 ) -> Axes:  # fmt: skip
     """An error over time, with the predicted standard error as a shaded band.
 
     ``sigma`` (N,) is drawn from 0 to sigma and 2 sigma, e.g. sqrt(trace) of
     the translation block of the covariance. Time counts from ``start`` (default the first timestamp).
+    ``legend=False`` leaves the legend to the caller (:func:`report_figure` draws one for both panels,
+    outside them).
     """
     t = np.asarray(timestamps) - (timestamps[0] if start is None else start)
     if sigma is not None:
@@ -173,7 +175,8 @@ def plot_errors_over_time(
     ax.set_xlabel("time (s)")
     ax.set_ylabel(ylabel)
     ax.set_ylim(bottom=0)
-    ax.legend(loc="upper right", fontsize="small")
+    if legend:
+        ax.legend(loc="upper right", fontsize="small")
     return ax
 
 
@@ -271,7 +274,7 @@ def report_figure(
             sigma_t = np.sqrt(np.trace(position_covariances(e.poses, e.covs), axis1=1, axis2=2))
             sigma_r = np.degrees(np.sqrt(np.trace(e.covs[:, 3:, 3:], axis1=1, axis2=2)))
             calibrated[e.name] = nees(e.poses, e.covs, e.reference)
-        common = {"label": e.name, "color": color, "start": start}
+        common = {"label": e.name, "color": color, "start": start, "legend": False}
         plot_errors_over_time(axes[0, 1], e.timestamps, t_err, sigma=sigma_t, ylabel="translation error (m)", **common)
         plot_errors_over_time(axes[1, 0], e.timestamps, r_err, sigma=sigma_r, ylabel="rotation error (deg)", **common)
     if calibrated:
@@ -282,7 +285,11 @@ def report_figure(
         plot_error_cdf(axes[1, 1], cdf, xlabel="translation error (m)", colors=colors)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    # one legend for both error panels, below the figure: over them it would hide the errors it names
+    handles, labels = axes[0, 1].get_legend_handles_labels()
+    rows = 1 + (len(labels) - 1) // 3
+    fig.legend(handles, labels, loc="lower center", ncol=min(3, len(labels)), fontsize="small", frameon=False)
+    fig.tight_layout(rect=(0.0, 0.025 * rows + 0.01, 1.0, 1.0))
     atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
     return fig

@@ -312,7 +312,7 @@ def load_results(path: PathLike) -> dict:
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise FileFormatError(f"{path}: not saved results ({error})") from error
     if not isinstance(document, dict) or document.get("kind") != RESULTS_KIND or "per_frame" not in document:
-        raise FileFormatError(f"{path}: not saved results of `vkfpos eval --save-results`")
+        raise FileFormatError(f"{path}: not saved results of `vkfpos eval -o`")
     return document
 
 
