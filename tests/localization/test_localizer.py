@@ -343,8 +343,10 @@ def test_a_geometric_localizer_needs_intrinsics_and_depth_of_the_image_size():
 
     with pytest.raises(InputError, match="intrinsics"):
         Localizer(DEMO_MODELS, rpr="geometric")
-    with pytest.raises(InputError, match="a finite \\(3, 3\\) K, got 'abc'"):
+    with pytest.raises(InputError, match="`intrinsics`: the camera matrix must be 3x3 numbers, got str"):
         Localizer(DEMO_MODELS, rpr="geometric", intrinsics="abc")
+    with pytest.raises(InputError, match="`intrinsics`: the focal length must be positive"):
+        Localizer(DEMO_MODELS, rpr="geometric", intrinsics=np.diag([-100.0, 100.0, 1.0]))
     with pytest.raises(InputError, match="distortion coefficients must be 4, 5, 8, 12 or 14"):
         Localizer(DEMO_MODELS, rpr="geometric", intrinsics=Camera(np.eye(3), np.ones(2)))
     with pytest.raises(InputError, match="'network', 'geometric' or 'none'"):

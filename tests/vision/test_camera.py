@@ -100,3 +100,62 @@ def test_a_distorted_monocular_pair_gives_the_pinhole_rotation(pairs):
         motion = monocular_motion(distorted[k], distorted[k + 1], K, dt=1 / 30, distortion=DISTORTION)
         errors.append(np.degrees(np.linalg.norm(so3.log(truth[k][:3, :3].T @ so3.exp(motion.pose[3:])))))
     assert np.sqrt(np.mean(np.square(errors))) < 0.5
+
+
+def test_calibration_files_that_opencv_cannot_parse_or_plain_yaml(tmp_path):
+    """An empty or random file is one line naming it; plain YAML {rows, cols, data} (and a plain list of
+    coefficients) is read as OpenCV's own matrices are; a missing file is said to be missing."""
+    (tmp_path / "empty.yaml").write_bytes(b"")
+    (tmp_path / "random.yaml").write_bytes(np.random.default_rng(0).integers(0, 256, 300, dtype=np.uint8).tobytes())
+    for name in ("empty.yaml", "random.yaml"):
+        with pytest.raises(InputError, match=f"{name}: not a calibration file OpenCV can parse"):
+            read_calibration(str(tmp_path / name))
+    rows = ", ".join(f"{x:.10g}" for x in K.ravel())
+    (tmp_path / "plain.yaml").write_text(f"camera_matrix:\n  rows: 3\n  cols: 3\n  data: [{rows}]\n"
+                                         "D: [-0.25, 0.08, 0.001, -0.0005, 0.0]\n")  # fmt: skip
+    camera = read_calibration(str(tmp_path / "plain.yaml"))
+    np.testing.assert_allclose(camera.K, K)
+    np.testing.assert_allclose(camera.distortion, DISTORTION)
+    with pytest.raises(InputError, match="no such calibration file"):
+        read_calibration(str(tmp_path / "missing.yaml"))
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("-115.2,115.2,64,47.5", "the focal length must be positive"),
+        ("115.2,nan,64,47.5", "the focal length must be positive"),
+        ("115.2,115.2,nan,47.5", "the principal point must be finite"),
+        ("115.2,115.2,64", "expected four numbers fx,fy,cx,cy, got 3"),
+    ],
+)
+def test_intrinsics_name_what_is_wrong(value, message):
+    with pytest.raises(InputError, match=message):
+        read_calibration(value)
+
+
+def test_the_geometry_api_checks_its_arguments(pairs):
+    """A 2x3 K, a focal length below zero, a principal point outside the image, float images, a pair of two
+    sizes and a dt that is not a positive number are InputErrors naming the argument; grey and RGBA are
+    converted."""
+    images, depths, *_ = pairs
+    a, b = images[0], images[1]
+    outside = K.copy()
+    outside[0, 2] = -500.0
+    cases = [
+        (lambda: monocular_motion(a, b, K[:2], dt=0.1), "K: the camera matrix must be 3x3"),
+        (lambda: rgbd_motion(a, depths[0], b, np.diag([-1.0, 1.0, 1.0])), "K: the focal length"),
+        (lambda: monocular_motion(a, b, outside, dt=0.1), r"principal point \(-500, 59.5\) lies outside the 160x120"),
+        (lambda: monocular_motion(a / 255.0, b, K, dt=0.1), "`image_i` must be RGB or grey uint8, got dtype float64"),
+        (lambda: monocular_motion(a, b[:60], K, dt=0.1), "`image_j` is 160x60 and `image_i` 160x120"),
+        (lambda: monocular_motion(a, b, K, dt=0.0), "`dt` must be positive and finite"),
+        (lambda: monocular_motion(a, b, K, dt=float("nan")), "`dt` must be positive and finite"),
+        (lambda: monocular_motion(a, b, K, dt=-0.1), "`dt` must be positive and finite"),
+    ]
+    for call, message in cases:
+        with pytest.raises(InputError, match=message):
+            call()
+    grey, rgba = cv2.cvtColor(b, cv2.COLOR_RGB2GRAY), np.dstack((b, np.full(b.shape[:2], 255, np.uint8)))
+    reference = monocular_motion(a, b, K, dt=1 / 30).pose
+    for converted in (grey, rgba):
+        np.testing.assert_allclose(monocular_motion(a, converted, K, dt=1 / 30).pose, reference, atol=1e-9)

@@ -297,3 +297,40 @@ def test_a_depth_in_another_unit_is_refused_with_the_figure_seen():
         with pytest.raises(InputError, match=r"`depth`: the valid depths' median is .* m.*--depth-scale"):
             rgbd_motion(image_i, wrong, image_j, sequence.intrinsics)
     checked_depth(np.zeros_like(depth))  # no valid depth: not a unit question (the step is missing)
+
+
+def test_the_geometric_inputs_are_checked_for_sense_on_the_command_line(tmp_path, capsys):
+    """A negative focal length given as a list, a principal point outside the image, frames of two sizes,
+    --depth-scale on a dataset with its own depth and a folder of TIFF depth: each one line saying what is
+    wrong, and nothing written."""
+    import cv2
+
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.datasets.synthetic import write_dataset
+    from vkfpos_filter.workflows.demo import DEMO_MODELS
+
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 6, 23)
+    (tmp_path / "images").mkdir()
+    (tmp_path / "tiff").mkdir()
+    for k, image in enumerate(render_sequence(scene, poses, 128, 96)):
+        image = image if k != 3 else cv2.resize(image, (64, 48))  # frame 3 of another size
+        cv2.imwrite(str(tmp_path / "images" / f"{k:04d}.png"), image[..., ::-1])
+        cv2.imwrite(str(tmp_path / "tiff" / f"{k:04d}.tiff"), scene.depth(poses[k], 128, 96))
+    data = write_dataset(tmp_path / "data", frames=6, sequences=1, size=(128, 96), progress=False)
+    out = ["-o", str(tmp_path / "x.tum")]
+    base = ["run", "--models", str(DEMO_MODELS), "--quiet", "--rpr", "geometric", *out]
+    cases = [
+        ([str(data), "--intrinsics", "-115.2,115.2,64,47.5"], "the focal length must be positive"),
+        ([str(data), "--intrinsics", "115.2,115.2,-500,47.5"], "the principal point (-500, 47.5) lies outside"),
+        ([str(data), "--depth-scale", "5000"], "seq-01 has its own, at its dataset's fixed scale"),
+        ([str(tmp_path / "images"), "--intrinsics", "115,115,64,48"], "frame 3: `image` is 64x48 and the frame before"),
+        ([str(tmp_path / "images"), "--intrinsics", "115,115,64,48", "--depth", str(tmp_path / "tiff")],
+         "no .png depth images (found .tiff files); depth is read from 16-bit PNG only"),
+    ]  # fmt: skip
+    for args, message in cases:
+        assert main([*base, *args]) == 1, args
+        text = capsys.readouterr().err
+        err = [line for line in text.splitlines() if ": error: " in line]
+        assert len(err) == 1 and message in err[0] and "Traceback" not in text, (args, text)
+    assert not (tmp_path / "x.tum").exists()

@@ -7,9 +7,11 @@ May import: every wing (lazily, inside each verb's ``run``).
 """
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
+import re
 import sys
 
 from .. import __version__
@@ -103,9 +105,25 @@ def _verb_parsers(parser):
     return subparsers.choices
 
 
+#: A comma-separated list of numbers that starts with a minus sign (argparse would take it for an option).
+_NEGATIVE_LIST = re.compile(r"^-[0-9.]+(e[-+]?[0-9]+)?(,[-+]?[0-9.]*(e[-+]?[0-9]+)?)+$", re.IGNORECASE)
+
+
+def _joined_negative_lists(argv):
+    """``--option -1,2,3`` as ``--option=-1,2,3``, so that the list reaches the option's own check."""
+    out = []
+    for token in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE_LIST.match(token):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv=None):
     """Entry point of the ``vkfpos`` console script; returns the exit status."""
     parser = build_parser()
+    argv = _joined_negative_lists(sys.argv[1:] if argv is None else list(argv))
     args, unknown = parser.parse_known_args(argv)
     if unknown:  # the verb's own usage, not the top-level one
         verb_parser = _verb_parsers(parser).get(args.verb, parser)
@@ -115,7 +133,8 @@ def main(argv=None):
         return 0
     restore_logging = _log_to_stderr(args.verb, args.verbose)
     try:
-        status = args.run(args)
+        with _opencv_quiet(args.verbose < 2):
+            status = args.run(args)
         sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
         return status
     except BrokenPipeError:  # the reader (head, less) closed the pipe: stop quietly, as the Unix tools do
@@ -148,6 +167,29 @@ def main(argv=None):
         return 2
     finally:
         restore_logging()
+
+
+@contextlib.contextmanager
+def _opencv_quiet(quiet):
+    """OpenCV's own log kept back (shown with -vv): each error it would report is said in one line of ours.
+    Before OpenCV loads, through its ``OPENCV_LOG_LEVEL`` (a level the user set is kept); once loaded, through
+    its log level."""
+    if not quiet:
+        yield
+        return
+    if "cv2" in sys.modules:
+        from .._opencv_log import errors_only
+
+        with errors_only(silent=True):
+            yield
+        return
+    given = os.environ.get("OPENCV_LOG_LEVEL")
+    os.environ["OPENCV_LOG_LEVEL"] = given or "SILENT"
+    try:
+        yield
+    finally:
+        if given is None:
+            os.environ.pop("OPENCV_LOG_LEVEL", None)
 
 
 def _one_line(error):

@@ -137,9 +137,14 @@ def add_camera_options(parser, use="for --rpr geometric"):
         f"order), {use}",
     )
     parser.add_argument(
-        "--depth-scale", type=float, default=1000.0, metavar="S",
-        help="depth image values per metre (default 1000: millimetres; TUM RGB-D's are 5000)",
+        "--depth-scale", type=float, metavar="S",
+        help=f"--depth's image values per metre (default {DEPTH_SCALE:g}: millimetres; TUM RGB-D's are 5000); "
+        "a dataset's own depth has its dataset's scale",
     )  # fmt: skip
+
+
+#: --depth's values per metre where --depth-scale is not given: millimetres.
+DEPTH_SCALE = 1000.0
 
 
 def require_npz(path, flag, what):
@@ -207,20 +212,32 @@ def with_camera(args, sequences):
         K, distortion = read_calibration(args.intrinsics)
         sequences = [dataclasses.replace(s, intrinsics=K, distortion=distortion) for s in sequences]
     if args.depth is None:
+        if args.depth_scale is not None:
+            own = [s.name for s in sequences if s.has_depth]
+            raise InputError(
+                f"--depth-scale applies to the depth images of --depth; {own[0]} has its own, at its dataset's "
+                "fixed scale (TUM RGB-D 5000, 7-Scenes 1000)" if own else
+                "--depth-scale applies to the depth images of --depth, which is not given"
+            )  # fmt: skip
         return sequences
-    if not (math.isfinite(args.depth_scale) and args.depth_scale > 0):
-        raise InputError(f"--depth-scale must be positive and finite, got {args.depth_scale}")
+    scale = DEPTH_SCALE if args.depth_scale is None else args.depth_scale
+    if not (math.isfinite(scale) and scale > 0):
+        raise InputError(f"--depth-scale must be positive and finite, got {scale}")
     folder = Path(args.depth)
     if not folder.is_dir() or len(sequences) != 1:
         raise InputError(f"--depth {folder}: expected the folder of an image folder's or a video's depth images")
     (sequence,) = sequences
     by_name = {p.name: p for p in folder.iterdir() if p.suffix.lower() == ".png"}
+    if not by_name:
+        others = sorted({p.suffix.lower() for p in folder.iterdir() if p.is_file() and p.suffix})
+        found = f" (found {', '.join(others)} files)" if others else ""
+        raise InputError(f"--depth {folder}: no .png depth images{found}; depth is read from 16-bit PNG only")
     paths = [by_name.get(p.name) for p in sequence.image_paths] if sequence.image_paths else [None]
     if None in paths:  # a video's frames, or names that differ: in order
         from ..datasets import natural_key
 
         paths = sorted(by_name.values(), key=natural_key)
-    return [sequence.with_depth(paths, args.depth_scale)]
+    return [sequence.with_depth(paths, scale)]
 
 
 def add_rerun_option(parser, *, stream=False):

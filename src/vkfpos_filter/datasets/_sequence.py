@@ -64,7 +64,7 @@ def read_rgb(path):
         raise ImageReadError(f"{path}: image file not found")
     data = np.fromfile(path, dtype=np.uint8)
     try:  # OpenCV's own warnings on a corrupt file held back: the error says it
-        with errors_only(not log.isEnabledFor(logging.DEBUG)):
+        with errors_only(not log.isEnabledFor(logging.DEBUG), silent=True):
             image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     except (cv2.error, MemoryError) as error:  # e.g. a header claiming a gigantic image
         raise ImageReadError(f"{path}: the image does not decode ({str(error).strip().splitlines()[-1]})") from error
@@ -77,9 +77,16 @@ def read_depth_png(path, scale):
     """A 16-bit depth image as z-depth (H, W) float32 (m): the values over ``scale`` (1000 for millimetres,
     5000 for TUM RGB-D); 0 and 65535 read as unknown (0)."""
     path = Path(path)
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None or raw.ndim != 2 or raw.dtype != np.uint16:
-        raise ImageReadError(f"{path}: not a 16-bit single-channel depth image")
+    if not path.is_file():
+        raise ImageReadError(f"{path}: depth image not found")
+    with errors_only(not log.isEnabledFor(logging.DEBUG), silent=True):  # the error below says it
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise ImageReadError(f"{path}: the depth image does not decode (corrupt, or not a 16-bit PNG)")
+    if raw.ndim != 2 or raw.dtype != np.uint16:
+        raise ImageReadError(f"{path}: a {raw.dtype} image with {1 if raw.ndim == 2 else raw.shape[2]} channel(s); "
+                             "depth is read from 16-bit single-channel PNG only (values per metre: "
+                             "--depth-scale)")  # fmt: skip
     depth = raw.astype(np.float32) / np.float32(scale)
     depth[raw == 65535] = 0.0
     return depth

@@ -238,7 +238,14 @@ class Scene:
         light : (float, float, float)
             RGB gain of the lamp.
         """
-        _, surface, axis, points = self.trace(T_wc, width, height)
+        colour, shade, _ = self.shading(T_wc, width, height)
+        image = colour * (shade[:, None] * np.asarray(light, dtype=np.float32))
+        return np.clip(image, 0.0, 1.0).reshape(height, width, 3)
+
+    def shading(self, T_wc: ArrayLike, width: int, height: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """What :meth:`render` draws before the light: each pixel's texel colour (H*W, 3) float32, the
+        lamp's shading (H*W,) float32 and the z-depth (H*W,) (m), from one cast of the rays."""
+        depth, surface, axis, points = self.trace(T_wc, width, height)
         x, y, z = points
         # texture coordinates: the two world coordinates across the surface normal
         u = np.where(axis == 0, y, x) * TEXELS_PER_METRE
@@ -253,8 +260,7 @@ class Scene:
         normal_sign = np.sign(c[axis] - np.choose(axis, points))
         cosine = np.maximum(normal_sign * np.choose(axis, to_lamp), 0.0) / np.sqrt(distance2)
         shade = (0.35 + 0.9 * cosine / (1.0 + 0.15 * distance2)).astype(np.float32)
-        image = colour * (shade[:, None] * np.asarray(light, dtype=np.float32))
-        return np.clip(image, 0.0, 1.0).reshape(height, width, 3)
+        return colour, shade, depth
 
 
 #: The handheld trajectories keep the camera this far (m) from the walls, floor and ceiling.

@@ -6,10 +6,8 @@ from __future__ import annotations
 import os
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from ..errors import InputError
-from ..vision.camera import Camera, checked_distortion
+from ..vision.camera import Camera, checked_distortion, checked_intrinsics
 
 if TYPE_CHECKING:
     from .._typing import ArrayLike
@@ -63,11 +61,8 @@ def rpr_source(models: Models, rpr: str | None, intrinsics: ArrayLike | Camera |
     if rpr != "geometric":
         return rpr, None
     camera = intrinsics if isinstance(intrinsics, Camera) else Camera(intrinsics)  # type: ignore[arg-type]
-    try:
-        K = np.asarray(camera.K, dtype=float) if camera.K is not None else None
-    except (TypeError, ValueError):
-        K = None
-    if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
-        raise InputError(f"rpr='geometric' needs `intrinsics`, a finite (3, 3) K, got {intrinsics!r}")
+    if camera.K is None:
+        raise InputError("rpr='geometric' needs `intrinsics`, a finite (3, 3) K")
+    K = checked_intrinsics(camera.K, "`intrinsics`")
     distortion = None if camera.distortion is None else checked_distortion(camera.distortion, "`intrinsics`")
     return rpr, Camera(K, distortion)

@@ -21,8 +21,9 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["Camera", "read_calibration", "checked_distortion", "undistort_pixels", "undistort_depth",
-           "EDGE_SHARE", "DISTORTION_SIZES"]  # fmt: skip
+__all__ = ["Camera", "read_calibration", "checked_intrinsics", "checked_camera", "check_principal_point",
+           "checked_distortion",
+           "undistort_pixels", "undistort_depth", "EDGE_SHARE", "DISTORTION_SIZES"]  # fmt: skip
 
 #: A depth edge: the inverse depths of a 2 x 2 block spread by more than this share of their value.
 EDGE_SHARE = 0.02
@@ -40,8 +41,57 @@ class Camera(NamedTuple):
 
 
 def _node(storage, names):
+    """The first of ``names`` in the file as an array: an ``!!opencv-matrix``, a plain YAML map
+    ``{rows, cols, data}`` or a plain sequence of numbers; None where none is there."""
     node = next((storage.getNode(n) for n in names if not storage.getNode(n).empty()), None)
-    return None if node is None else node.mat()
+    if node is None:
+        return None
+    if node.isSeq():
+        return np.array([node.at(i).real() for i in range(node.size())])
+    if not (node.isMap() and node.getNode("dt").empty()):  # an !!opencv-matrix
+        return node.mat()
+    data, rows, cols = node.getNode("data"), node.getNode("rows"), node.getNode("cols")
+    if data.empty() or not data.isSeq():
+        return np.array([])
+    values = np.array([data.at(i).real() for i in range(data.size())])
+    shape = (int(rows.real()), int(cols.real())) if not (rows.empty() or cols.empty()) else (values.size,)
+    return values.reshape(shape) if values.size == np.prod(shape) else values
+
+
+def checked_intrinsics(K: object, where: str) -> np.ndarray:
+    """K as a float (3, 3) array, or an InputError naming ``where`` and what is wrong: its shape, "the focal
+    length" (positive and finite) or "the principal point" (finite)."""
+    try:
+        K = np.asarray(K, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: the camera matrix must be 3x3 numbers, got {type(K).__name__}") from None
+    if K.shape != (3, 3):
+        raise InputError(f"{where}: the camera matrix must be 3x3, got shape {K.shape}")
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not (np.isfinite([fx, fy]).all() and fx > 0 and fy > 0):
+        raise InputError(f"{where}: the focal length must be positive and finite, got fx={fx:g}, fy={fy:g}")
+    if not np.isfinite([cx, cy]).all():
+        raise InputError(f"{where}: the principal point must be finite, got cx={cx:g}, cy={cy:g}")
+    if not np.isfinite(K).all():
+        raise InputError(f"{where}: the camera matrix must hold finite numbers, got {K.tolist()}")
+    return K
+
+
+def checked_camera(K: object, image: object, where: str = "K") -> np.ndarray:
+    """K checked (:func:`checked_intrinsics`) and its principal point inside ``image`` (an (H, W[, C]) array)."""
+    K = checked_intrinsics(K, where)
+    shape = np.shape(image)
+    if len(shape) >= 2:
+        check_principal_point(K, shape[1], shape[0], where)
+    return K
+
+
+def check_principal_point(K: np.ndarray, width: int, height: int, where: str) -> None:
+    """An InputError naming ``where`` unless the principal point of K lies inside the width x height image."""
+    cx, cy = float(K[0, 2]), float(K[1, 2])
+    if not (0.0 <= cx <= width and 0.0 <= cy <= height):
+        raise InputError(f"{where}: the principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} image "
+                         "(cx in 0-width, cy in 0-height pixels)")  # fmt: skip
 
 
 def checked_distortion(coefficients: object, where: str) -> np.ndarray | None:
@@ -74,25 +124,48 @@ def read_calibration(value: str) -> Camera:
     """
     parts = value.split(",")
     distortion = None
-    if len(parts) == 4:
+    if len(parts) == 4 or (len(parts) > 1 and not Path(value).exists()):
+        if len(parts) != 4:
+            raise InputError(f"--intrinsics {value!r}: expected four numbers fx,fy,cx,cy, got {len(parts)}")
         try:
             fx, fy, cx, cy = (float(x) for x in parts)
         except ValueError as error:
             raise InputError(f"--intrinsics {value!r}: expected four numbers fx,fy,cx,cy ({error})") from error
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    else:
-        storage = cv2.FileStorage(value, cv2.FILE_STORAGE_READ) if Path(value).is_file() else None
-        if storage is None or not storage.isOpened():
-            raise InputError(f"--intrinsics {value!r}: expected fx,fy,cx,cy or an OpenCV calibration file")
-        matrix, coefficients = _node(storage, MATRIX_NAMES), _node(storage, DISTORTION_NAMES)
-        storage.release()
-        if matrix is None or np.shape(matrix) != (3, 3):
-            raise InputError(f"{value}: no 3x3 camera_matrix (or K) in the calibration file")
-        K = np.asarray(matrix, dtype=float)
-        distortion = None if coefficients is None else checked_distortion(coefficients, value)
-    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
-        raise InputError(f"--intrinsics {value!r}: the focal lengths must be positive and finite")
+        return Camera(checked_intrinsics(K, f"--intrinsics {value!r}"), None)
+    path = Path(value)
+    if not path.exists():
+        raise InputError(f"--intrinsics {value!r}: no such calibration file (or give fx,fy,cx,cy)")
+    if not path.is_file():
+        raise InputError(f"--intrinsics {value!r}: a folder, not a calibration file")
+    matrix, coefficients = _read_storage(path)
+    if matrix is None or np.shape(matrix) != (3, 3):
+        raise InputError(f"{value}: no 3x3 camera_matrix (or K) in the calibration file")
+    K = checked_intrinsics(matrix, value)
+    distortion = None if coefficients is None else checked_distortion(coefficients, value)
     return Camera(K, distortion)
+
+
+def _read_storage(path):
+    """The camera matrix and distortion coefficients of an OpenCV calibration file (arrays or None), or an
+    InputError naming it where OpenCV cannot parse it (OpenCV's own log kept back)."""
+    from .._opencv_log import errors_only
+
+    try:
+        with errors_only(silent=True):
+            storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+            opened = storage.isOpened()
+            found = (_node(storage, MATRIX_NAMES), _node(storage, DISTORTION_NAMES)) if opened else None
+            storage.release()
+    except SystemError:  # OpenCV's parser failed inside its constructor: an empty or foreign file
+        raise InputError(f"{path}: not a calibration file OpenCV can parse (empty, or not YAML or XML)") from None
+    except (cv2.error, ValueError) as error:
+        reason = str(error).strip().splitlines()[-1]
+        raise InputError(f"{path}: not a calibration file OpenCV can parse (YAML or XML with camera_matrix; "
+                         f"{reason})") from None  # fmt: skip
+    if found is None:
+        raise InputError(f"{path}: not a calibration file OpenCV can parse (YAML or XML with camera_matrix)")
+    return found
 
 
 def undistort_pixels(pixels: np.ndarray, K: np.ndarray, distortion: np.ndarray | None) -> np.ndarray:

@@ -57,11 +57,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..errors import InputError
 from ..lie import _so3
 from ..lie.gaussian import pose_vector_covariance_from_tangent
-from .camera import undistort_pixels
+from .camera import checked_camera, undistort_pixels
 from .rgbd_alignment import projection_jacobian
-from .tracking import TRACKS_COVARIANCE_INFLATION, PairMotion, gray, missing_motion, track_corners
+from .tracking import TRACKS_COVARIANCE_INFLATION, PairMotion, grey_pair, missing_motion, track_corners
 
 __all__ = [
     "monocular_motion", "window_bias", "rotation_from_bearings", "essential_rotation", "MONOCULAR_SPEED",
@@ -174,7 +175,7 @@ def _tracked_rotation(image_i, image_j, K, distortion):
     """The corners of frame i tracked into frame j (undistorted pixels, (n, 2) each) and the rotation alone
     fitted to them (:func:`_fit_rotation`): (u_i, u_j, R, inliers, r, J), or the missing PairMotion saying
     why where too few tracks fit one rotation."""
-    u_i, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(gray(image_i), gray(image_j)))
+    u_i, u_j = (undistort_pixels(u, K, distortion) for u in track_corners(*grey_pair(image_i, image_j)))
     if len(u_i) < MIN_INLIERS:
         return missing_motion(f"{len(u_i)} tracked corners (a textureless view?)")
     R, inliers, r, J = _fit_rotation(_bearings(u_i, K), u_j, K)
@@ -226,6 +227,9 @@ def monocular_motion(
     PairMotion
         ``model`` "rotation", "windowed" (the rotation alone, ``bias`` taken out) or "essential".
     """
+    if not (np.isfinite(dt) and dt > 0):
+        raise InputError(f"`dt` must be positive and finite seconds from frame i to frame j, got {dt!r}")
+    K = checked_camera(K, image_i)
     fit = _tracked_rotation(image_i, image_j, K, distortion)
     if isinstance(fit, PairMotion):  # missing, with its reason
         return fit

@@ -43,10 +43,18 @@ from ..data.predictions import log_var_bounds
 from ..errors import InputError
 from ..lie import _se3, se3
 from ..lie.gaussian import pose_vector_covariance_from_tangent
-from .camera import Camera, undistort_depth, undistort_pixels
+from .camera import Camera, checked_camera, checked_intrinsics, undistort_depth, undistort_pixels
 from .monocular import BIAS_EVERY, BIAS_MEASUREMENTS, BIAS_WINDOW, monocular_motion, window_bias
 from .rgbd_alignment import InverseDepth, Tracks, align
-from .tracking import MAX_TRACK_ERROR, TRACKS_COVARIANCE_INFLATION, PairMotion, gray, missing_motion, track_corners
+from .tracking import (
+    MAX_TRACK_ERROR,
+    TRACKS_COVARIANCE_INFLATION,
+    PairMotion,
+    gray,
+    grey_pair,
+    missing_motion,
+    track_corners,
+)
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -116,7 +124,8 @@ def rgbd_motion(
     -------
     PairMotion
     """
-    gray_i, gray_j = gray(image_i), gray(image_j)
+    gray_i, gray_j = grey_pair(image_i, image_j)
+    K = checked_camera(K, gray_i)
     depth_i = np.asarray(depth_i, dtype=np.float64)
     for depth in (depth_i,) if depth_j is None else (depth_i, np.asarray(depth_j)):
         if depth.shape != gray_i.shape:
@@ -185,7 +194,8 @@ class FrameOdometry:
     """
 
     def __init__(self, camera: Camera, *, depth_noise: float = DEFAULT_DEPTH_NOISE) -> None:
-        self.camera, self.depth_noise = camera, depth_noise
+        self.camera = Camera(checked_intrinsics(camera.K, "the camera's K"), camera.distortion)
+        self.depth_noise = depth_noise
         self._images: deque[np.ndarray] = deque(maxlen=BIAS_WINDOW + 1)  # the window's, the latest last
         self._depth: np.ndarray | None = None  # the latest frame's
         self._biases: deque[np.ndarray] = deque(maxlen=BIAS_MEASUREMENTS)
@@ -206,6 +216,16 @@ class FrameOdometry:
         later; None for the first frame. Both are copied: a caller may reuse its buffers. A depth whose valid
         values do not look like a camera's (:func:`checked_depth`) is an InputError."""
         grey = gray(image)
+        if self._images and grey.shape != self._images[-1].shape:
+            (h, w), (h0, w0) = grey.shape, self._images[-1].shape
+            raise InputError(f"`image` is {w}x{h} and the frame before {w0}x{h0}: the geometric RPR needs frames "
+                             "of one size")  # fmt: skip
+        if not self._images:
+            checked_camera(self.camera.K, grey, "the camera's K")
+        if depth is not None and np.shape(depth) != grey.shape:
+            raise InputError(f"`depth` is {'x'.join(map(str, np.shape(depth)[::-1]))} and `image` "
+                             f"{grey.shape[1]}x{grey.shape[0]}: a depth image is registered to its image, of its "
+                             "size")  # fmt: skip
         image = grey.copy() if grey is image else grey  # (gray converts a colour image into a new array)
         self._images.append(image)
         depth_i, self._depth = self._depth, None if depth is None else np.array(depth)
@@ -286,10 +306,17 @@ def _geometric_terms(sequence, depth_noise, progress, on_pair):
         raise InputError(f"{sequence.name}: frame {k + 1} is not later than frame {k}; the monocular RPR needs "
                          "increasing timestamps (its motion prior is a speed)")  # fmt: skip
     odometry = FrameOdometry(camera, depth_noise=depth_noise)
-    odometry.step(sequence.read_image(0), sequence.read_depth(0) if rgbd else None, 0.0)
+
+    def step(k, dt_k):
+        try:
+            return odometry.step(sequence.read_image(k), sequence.read_depth(k) if rgbd else None, dt_k)
+        except InputError as error:
+            raise InputError(f"{sequence.name}: frame {k}: {error}") from error
+
+    step(0, 0.0)
     mode = "RGB-D" if rgbd else "monocular"
     for k in tqdm(range(n - 1), desc=f"{sequence.name} geometry ({mode})", unit="pair", disable=not progress):
-        motion = odometry.step(sequence.read_image(k + 1), sequence.read_depth(k + 1) if rgbd else None, float(dt[k]))
+        motion = step(k + 1, float(dt[k]))
         assert motion is not None  # every frame after the first has one
         if on_pair is not None:
             on_pair(k + 1, motion)

@@ -13,6 +13,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from ..errors import InputError
+
 __all__ = [
     "PairMotion", "missing_motion", "gray", "track_corners", "MAX_TRACK_ERROR", "MAX_CORNERS", "LK_WINDOW",
     "TRACKS_COVARIANCE_INFLATION",
@@ -69,10 +71,32 @@ def missing_motion(reason: str, inliers: int = 0) -> PairMotion:
     return PairMotion(nothing, np.full((6, 6), np.nan), False, inliers, np.zeros((0, 2, 2)), reason)
 
 
-def gray(image: np.ndarray) -> np.ndarray:
-    """An RGB (H, W, 3) or grey (H, W) uint8 image as grey (H, W)."""
-    image = np.asarray(image)
-    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+def gray(image: np.ndarray, name: str = "image") -> np.ndarray:
+    """An RGB (H, W, 3), RGBA (H, W, 4) or grey (H, W) uint8 image as grey (H, W) (the same array where it is
+    grey); anything else, a float image among them, is an InputError naming ``name``."""
+    try:
+        image = np.asarray(image)
+    except (TypeError, ValueError):
+        raise InputError(f"`{name}` must be an RGB uint8 array (H, W, 3), got {type(image).__name__}") from None
+    if image.dtype != np.uint8:
+        raise InputError(f"`{name}` must be RGB or grey uint8, got dtype {image.dtype}: convert it to 0-255 uint8")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 2 and min(image.shape) > 0:
+        return image
+    if image.ndim == 3 and image.shape[2] in (3, 4) and min(image.shape[:2]) > 0:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY if image.shape[2] == 3 else cv2.COLOR_RGBA2GRAY)
+    raise InputError(f"`{name}` must be RGB uint8 (H, W, 3) (grey (H, W) and RGBA (H, W, 4) are converted), got "
+                     f"shape {image.shape}")  # fmt: skip
+
+
+def grey_pair(image_i: np.ndarray, image_j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both images of a pair as grey (:func:`gray`), or an InputError where they differ in size."""
+    gray_i, gray_j = gray(image_i, "image_i"), gray(image_j, "image_j")
+    if gray_i.shape != gray_j.shape:
+        (h_i, w_i), (h_j, w_j) = gray_i.shape, gray_j.shape
+        raise InputError(f"`image_j` is {w_j}x{h_j} and `image_i` {w_i}x{h_i}: a pair's two frames must be of one size")
+    return gray_i, gray_j
 
 
 def track_corners(gray_i: np.ndarray, gray_j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
