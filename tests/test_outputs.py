@@ -291,3 +291,41 @@ def test_an_outputs_format_follows_its_extension_or_the_name_is_refused(files, t
     assert main(["filter", str(files / "pred.npz"), "-o", str(tmp_path / "f.npz"), "--noise", "fixed"]) == 0
     with np.load(tmp_path / "f.npz") as written:
         assert written["cov"].shape == (40, 6, 6)
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (a device whose writes fail with ENOSPC)")
+def test_outputs_are_written_as_a_set_when_the_disk_is_full(files, tmp_path, capsys):
+    """A command's outputs are all written or none: with one of them on a full disk (/dev/full) the other is
+    never made, and the one line names the path that failed."""
+    cases = [
+        ["filter", str(files / "pred.npz"), "-o", "/dev/full", "--save-npz", str(tmp_path / "b.npz")],
+        ["filter", str(files / "pred.npz"), "-o", str(tmp_path / "a.tum"), "--save-npz", "/dev/full"],
+        ["run", str(files / "data" / "seq-01"), "--models", str(DEMO_MODELS), "-o", str(tmp_path / "a.tum"),
+         "--predictions", "/dev/full", "--quiet"],
+    ]  # fmt: skip
+    for argv in cases:
+        assert main([*argv, "--noise", "fixed"]) == 1, argv
+        text = capsys.readouterr().err
+        errors = [line for line in text.splitlines() if " error: " in line]
+        assert len(errors) == 1 and "No space left on device" in errors[0] and "/dev/full" in errors[0], text
+        assert sorted(os.listdir(tmp_path)) == [], argv  # no output, no temporary
+
+
+def test_synth_removes_what_it_wrote_when_the_disk_fills(tmp_path, monkeypatch):
+    """A write that fails half-way through (the disk full at the 10th image) leaves the folder as it was:
+    no scene.json, no partial sequence, no finished one."""
+    import cv2
+
+    from vkfpos_filter.datasets import synthetic
+
+    calls, write = [], cv2.imwrite
+
+    def full_after_nine(path, image):
+        calls.append(path)
+        return len(calls) < 10 and write(path, image)
+
+    monkeypatch.setattr(synthetic.cv2, "imwrite", full_after_nine)
+    with pytest.raises(OSError, match="is the disk full") as raised:
+        write_dataset(tmp_path / "d", frames=4, sequences=2, size=(32, 24), progress=False)
+    assert raised.value.filename == calls[-1] and len(calls) == 10  # in the second sequence
+    assert os.listdir(tmp_path / "d") == []

@@ -137,28 +137,97 @@ def _remove_stale_temporaries(path):
             stale.unlink(missing_ok=True)
 
 
+class _OutputSet:
+    """The outputs of one :func:`written_together` block: regular files' temporaries and the contents of
+    devices and pipes, committed together."""
+
+    def __init__(self):
+        self.temporaries: list[tuple[str, Path]] = []  # (temporary, target)
+        self.in_place: list[tuple[Path, str, object]] = []  # (target, mode, buffer)
+
+    def commit(self):
+        for path, mode, buffer in self.in_place:  # devices and pipes first: a failure leaves no file renamed
+            with _named(path):
+                with open(path, mode) as file:
+                    file.write(buffer.getvalue())
+        for temporary, path in self.temporaries:
+            os.replace(temporary, path)
+
+    def discard(self):
+        for temporary, _ in self.temporaries:
+            Path(temporary).unlink(missing_ok=True)
+
+
+_OUTPUT_SET: _OutputSet | None = None
+
+
+@contextmanager
+def written_together():
+    """Commit every :func:`atomic_open` of the block together: regular files go to temporaries, devices and
+    pipes to memory; at the end the devices and pipes are written in place, then the files renamed, so a
+    failure anywhere leaves none of the outputs (and its message names the path). Nested blocks join the
+    outermost."""
+    global _OUTPUT_SET
+    if _OUTPUT_SET is not None:
+        yield
+        return
+    _OUTPUT_SET = outputs = _OutputSet()
+    try:
+        yield
+        outputs.commit()
+    except BaseException:
+        outputs.discard()
+        raise
+    finally:
+        _OUTPUT_SET = None
+
+
+@contextmanager
+def _named(path):
+    """An OSError raised in the block re-raised with ``path`` as its file name (ENOSPC names no file)."""
+    try:
+        yield
+    except OSError as error:
+        if error.filename is not None or error.errno is None:
+            raise
+        raise OSError(error.errno, error.strerror or str(error), str(path)) from error
+
+
 @contextmanager
 def atomic_open(path, mode="w"):
     """Open a temporary file beside ``path``; on success it replaces ``path``, on error it vanishes.
 
     Temporary files of earlier writes of ``path`` whose process was killed are deleted first. A device
-    or a pipe is opened and written in place instead: it is never replaced.
+    or a pipe is opened and written in place instead: it is never replaced. Inside
+    :func:`written_together` the rename (and the device's write) waits for the block's end.
     """
+    import io
+
     path = Path(path)
+    pending = _OUTPUT_SET
     if is_special(path):
-        with open(path, mode) as file:
-            yield file
+        if pending is None:
+            with _named(path), open(path, mode) as file:
+                yield file
+            return
+        buffer = io.BytesIO() if "b" in mode else io.StringIO()
+        yield buffer
+        pending.in_place.append((path, mode, buffer))
         return
     _remove_stale_temporaries(path)
     prefix = f".{path.name}{TEMPORARY_TAG}{os.getpid()}-"
-    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")
+    with _named(path):
+        fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")
     try:
-        with os.fdopen(fd, mode) as file:
+        with _named(path), os.fdopen(fd, mode) as file:
             yield file
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(temporary, 0o666 & ~umask)  # as a plainly created file, not mkstemp's 0600
-        os.replace(temporary, path)
+        if pending is None:
+            os.replace(temporary, path)
+        else:
+            pending.temporaries.append((temporary, path))
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise

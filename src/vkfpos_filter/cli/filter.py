@@ -36,6 +36,7 @@ def add_parser(subparsers):
 
 
 def run(args):
+    from .._files import written_together
     from ..data.predictions import load_predictions
     from ..data.trajectory import Trajectory
     from ..data.trajectory_io import output_format, write_trajectory
@@ -55,9 +56,10 @@ def run(args):
     filtered = filter_sequence(predictions, options)
     smoothed = smooth_sequence(predictions, options) if args.smooth or predictions.gt_pose is not None else None
     result = smoothed if args.smooth else filtered
-    write_trajectory(args.output, result)  # in the format of its extension
-    if args.save_npz:
-        result.save_npz(args.save_npz)
+    with written_together():  # both or neither
+        write_trajectory(args.output, result)  # in the format of its extension
+        if args.save_npz:
+            result.save_npz(args.save_npz)
     valid = predictions.apr_valid
     updates = int(valid.sum()) - 1
     rejected = int((valid & ~filtered.accepted).sum())

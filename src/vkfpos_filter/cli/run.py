@@ -239,6 +239,7 @@ def _filter_and_write(args, sequence, p, options, paths, recording, consistency)
     """Filter one sequence's predictions, write its files (``paths``: -o's, --predictions' or None, the
     ground truth's; ``recording``: (Recorder or None, its target)) and print what it did, its consistency
     lines into ``consistency`` (a ConsistencyReport); its error table (str), or None without ground truth."""
+    from .._files import written_together
     from ..data.predictions import save_predictions
     from ..data.trajectory import Trajectory
     from ..data.trajectory_io import write_trajectory
@@ -256,18 +257,18 @@ def _filter_and_write(args, sequence, p, options, paths, recording, consistency)
     methods = ("single_shot", "ekf") + (("smoother",) if smoothed else ()) if len(p) > 1 else ("single_shot",)
     trajectories = run_methods(p, options, methods)
     result = trajectories.get(chosen, trajectories["single_shot"])
-    write_trajectory(output, result)  # in the format of its extension
-    if prediction_path is not None:
-        save_predictions(prediction_path, p)
+    gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
+    with written_together():  # a sequence's files all or none
+        write_trajectory(output, result)  # in the format of its extension
+        if prediction_path is not None:
+            save_predictions(prediction_path, p)
+        if gt is not None:
+            write_trajectory(gt_path, gt)
     note = f", {skipped} unreadable image(s) skipped" if skipped else ""
     note += f", {bridged} step(s) without a geometric motion bridged by the motion prior" if bridged else ""
     if p.rpr_cov is not None:  # the geometric RPR's: say which
         note += ", geometric RPR: " + ("RGB-D" if sequence.has_depth else "monocular")
-    gt = Trajectory(p.timestamps, sequence.poses) if sequence.poses is not None else None
-    also = ""
-    if gt is not None:
-        write_trajectory(gt_path, gt)
-        also = f" and its ground truth {gt_path}"
+    also = "" if gt is None else f" and its ground truth {gt_path}"
     print(f"{sequence.name}: {len(p)} frames{note}; wrote {output} ({label(chosen, options)}){also}")
     if gt is not None and "ekf" in trajectories:
         name = f"{sequence.name} {label('single_shot', options)}"

@@ -18,6 +18,7 @@ orientations stay far from the rotation-vector wrap at pi.
 
 from __future__ import annotations
 
+import errno
 import json
 import shutil
 from dataclasses import dataclass
@@ -395,28 +396,45 @@ def write_dataset(
     info["dataset_from_scene"] = DATASET_FROM_SCENE.tolist()
     info["intrinsics"] = Scene.intrinsics(width, height).tolist()
     info["intrinsics_opencv"] = Scene.opencv_intrinsics(width, height).tolist()
-    (out / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
-    bar = tqdm(total=frames * sequences, desc="rendering", unit="frame", disable=not progress)
-    for n in range(1, sequences + 1):
-        folder = out / f".seq-{n:02d}.partial"  # renamed when complete: a killed run leaves no seq-XX half-written
-        shutil.rmtree(folder, ignore_errors=True)
-        folder.mkdir()
-        trajectory_seed = int(np.random.default_rng([seed, n]).integers(2**31))
-        _, poses = scene_trajectory(scene, frames, trajectory_seed)
-        images = render_sequence(scene, poses, width, height, augmentation=augmentation, seed=trajectory_seed)
-        rng = np.random.default_rng([trajectory_seed, 1])  # the depth's noise
-        for k, (T, image) in enumerate(zip(poses, images, strict=True)):
-            cv2.imwrite(str(folder / f"frame-{k:06d}.color.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-            np.savetxt(folder / f"frame-{k:06d}.pose.txt", DATASET_FROM_SCENE @ T, fmt="%.10f")
-            depth = (
-                scene.sensor_depth(T, width, height, rng, depth_noise) if depth_noise else scene.depth(T, width, height)
-            )
-            cv2.imwrite(str(folder / f"frame-{k:06d}.depth.png"), depth_millimetres(depth))
-            bar.update()
-        folder.rename(out / f"seq-{n:02d}")
-    bar.close()
-    train, test = _split_numbers(sequences)  # the split files last: they mark the dataset complete
-    (out / "pose_stats.txt").write_text("0.0 0.0 0.0\n1.0 1.0 1.0\n")
-    (out / "TrainSplit.txt").write_text("".join(f"sequence{n}\n" for n in train))
-    (out / "TestSplit.txt").write_text("".join(f"sequence{n}\n" for n in test))
+    written = [out / "scene.json"]  # what this run made, removed again where it fails
+    try:
+        (out / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
+        with tqdm(total=frames * sequences, desc="rendering", unit="frame", disable=not progress) as bar:
+            for n in range(1, sequences + 1):
+                written.append(out / f".seq-{n:02d}.partial")  # renamed when complete: a killed run leaves no
+                _write_sequence(written[-1], scene, seed, n, frames, (width, height), augmentation, depth_noise, bar)
+                written[-1] = written[-1].rename(out / f"seq-{n:02d}")  # seq-XX half-written
+        train, test = _split_numbers(sequences)  # the split files last: they mark the dataset complete
+        for name, text in (("pose_stats.txt", "0.0 0.0 0.0\n1.0 1.0 1.0\n"),
+                           ("TrainSplit.txt", "".join(f"sequence{n}\n" for n in train)),
+                           ("TestSplit.txt", "".join(f"sequence{n}\n" for n in test))):  # fmt: skip
+            written.append(out / name)
+            written[-1].write_text(text)
+    except BaseException:  # a full disk, an interrupt: the folder as it was, not a dataset that reads as broken
+        for path in reversed(written):
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
+        raise
     return out
+
+
+def _write_sequence(folder, scene, seed, n, frames, size, augmentation, depth_noise, bar):
+    """Render sequence ``n`` of the dataset into ``folder`` (made new): its images, poses and depth."""
+    width, height = size
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir()
+    trajectory_seed = int(np.random.default_rng([seed, n]).integers(2**31))
+    _, poses = scene_trajectory(scene, frames, trajectory_seed)
+    images = render_sequence(scene, poses, width, height, augmentation=augmentation, seed=trajectory_seed)
+    rng = np.random.default_rng([trajectory_seed, 1])  # the depth's noise
+    for k, (T, image) in enumerate(zip(poses, images, strict=True)):
+        _write_image(folder / f"frame-{k:06d}.color.png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        np.savetxt(folder / f"frame-{k:06d}.pose.txt", DATASET_FROM_SCENE @ T, fmt="%.10f")
+        depth = scene.sensor_depth(T, width, height, rng, depth_noise) if depth_noise else scene.depth(T, width, height)
+        _write_image(folder / f"frame-{k:06d}.depth.png", depth_millimetres(depth))
+        bar.update()
+
+
+def _write_image(path, image):
+    """cv2.imwrite, whose failure (a full disk) is an OSError naming the file rather than a False."""
+    if not cv2.imwrite(str(path), image):
+        raise OSError(errno.EIO, "the image could not be written (is the disk full?)", str(path))
