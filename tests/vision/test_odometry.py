@@ -334,3 +334,29 @@ def test_the_geometric_inputs_are_checked_for_sense_on_the_command_line(tmp_path
         err = [line for line in text.splitlines() if ": error: " in line]
         assert len(err) == 1 and message in err[0] and "Traceback" not in text, (args, text)
     assert not (tmp_path / "x.tum").exists()
+
+
+def test_a_motion_faster_than_the_bound_is_a_missing_step_with_why():
+    """FrameOdometry marks a motion that implies more than ``max_speed`` missing, saying so; the default
+    bound (5 m/s) keeps a hand-held camera's; FilterOptions refuses a bound that is not a positive speed."""
+    from vkfpos_filter.data.motion_prior import DEFAULT_MAX_SPEED
+    from vkfpos_filter.fusion.options import FilterOptions
+    from vkfpos_filter.vision.camera import Camera
+    from vkfpos_filter.vision.odometry import FrameOdometry
+
+    scene = Scene.demo()
+    _, poses = scene_trajectory(scene, 3, 5)
+    images = list(render_sequence(scene, poses, 128, 96))
+    depths = [scene.depth(T, 128, 96) for T in poses]
+    speed = np.linalg.norm((se3.inverse(poses[0]) @ poses[1])[:3, 3]) * 30.0
+    assert 0.05 < speed < DEFAULT_MAX_SPEED
+    for bound, valid in ((DEFAULT_MAX_SPEED, True), (0.5 * speed, False)):
+        odometry = FrameOdometry(Camera(Scene.opencv_intrinsics(128, 96)), max_speed=bound)
+        odometry.step(images[0], depths[0], 0.0)
+        motion = odometry.step(images[1], depths[1], 1 / 30)
+        assert motion.valid == valid
+        if not valid:
+            assert f"faster than the {bound:g} m/s bound (--max-speed)" in motion.reason
+    for bad in (0.0, -1.0, float("nan"), "5"):
+        with pytest.raises(InputError, match="`max_speed` must be a positive speed"):
+            FilterOptions(max_speed=bad)

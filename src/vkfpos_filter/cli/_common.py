@@ -55,6 +55,17 @@ def add_filter_options(parser):
         metavar="K",
         help=f"re-initialize from the APR after K consecutive rejections (0: never; default {defaults.reinit_after})",
     )
+    add_max_speed_option(group)
+
+
+def add_max_speed_option(parser):
+    """--max-speed: the fastest speed a geometric motion may imply (FilterOptions.max_speed)."""
+    default = FilterOptions().max_speed
+    parser.add_argument(
+        "--max-speed", type=float, default=default, metavar="M",
+        help=f"the fastest the camera moves (m/s): a geometric motion implying more is a missing step (default "
+        f"{default:g}, a hand-held camera's; a robot or a car sets its own; inf: no bound)",
+    )  # fmt: skip
 
 
 def filter_options(args):
@@ -67,6 +78,7 @@ def filter_options(args):
         rpr_scale=args.rpr_scale,
         estimator=args.estimator,
         noise=args.noise,
+        max_speed=args.max_speed,
     )
 
 

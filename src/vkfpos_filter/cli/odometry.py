@@ -3,7 +3,14 @@ predictions."""
 
 from .._files import check_outputs
 from ..errors import InputError
-from ._common import add_camera_options, missing_steps_line, monocular_line, require_npz, with_camera
+from ._common import (
+    add_camera_options,
+    add_max_speed_option,
+    missing_steps_line,
+    monocular_line,
+    require_npz,
+    with_camera,
+)
 
 
 def add_parser(subparsers):
@@ -22,6 +29,7 @@ def add_parser(subparsers):
     parser.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="predictions file to write")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_camera_options(parser, use="for the geometric RPR")
+    add_max_speed_option(parser)
     parser.set_defaults(run=run)
 
 
@@ -52,7 +60,7 @@ def run(args):
         if not motion.valid:
             reasons[k - 1] = motion.reason
 
-    joined = with_geometric_rpr(theirs, sequence, progress=not args.quiet, on_pair=seen)
+    joined = with_geometric_rpr(theirs, sequence, progress=not args.quiet, on_pair=seen, max_speed=args.max_speed)
     save_predictions(args.output, joined)
     if reasons:
         print(missing_steps_line(sequence.name, reasons), file=sys.stderr)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+from ..data.motion_prior import DEFAULT_MAX_SPEED
 from ..errors import InputError
 from ..filtering.constant_velocity import DEFAULT_ACCELERATION
 from ..filtering.forward import DEFAULT_GATE, DEFAULT_REINIT_AFTER, check_count, check_policy, gate_threshold
@@ -48,6 +49,10 @@ class FilterOptions:
         Without an RPR (an APR alone): the constant-velocity prior's acceleration densities (q_t m^2/s^3,
         q_r rad^2/s^3, see :mod:`vkfpos_filter.filtering.constant_velocity`); with ``noise="adaptive"`` where the
         search for them starts.
+    max_speed : float
+        The fastest speed (m/s) the camera moves at: a geometric motion that implies more is a missing step
+        (default :data:`~vkfpos_filter.data.motion_prior.DEFAULT_MAX_SPEED`, 5 m/s, for a hand-held camera;
+        ``inf``: no bound).
     """
 
     gate: float | None = DEFAULT_GATE
@@ -59,6 +64,7 @@ class FilterOptions:
     noise: str = "adaptive"
     em_iterations: int = DEFAULT_EM_ITERATIONS
     acceleration: tuple = DEFAULT_ACCELERATION
+    max_speed: float = DEFAULT_MAX_SPEED
 
     def __post_init__(self):
         check_policy(self.gate, self.reinit_after, self.iterations)
@@ -72,6 +78,8 @@ class FilterOptions:
         q = tuple(self.acceleration) if isinstance(self.acceleration, tuple | list) else ()
         if len(q) != 2 or not all(isinstance(x, int | float) and 0 < x < float("inf") for x in q):
             raise InputError(f"`acceleration` must be two positive numbers (q_t, q_r), got {self.acceleration!r}")
+        if not (isinstance(self.max_speed, int | float) and self.max_speed > 0):  # NaN fails too
+            raise InputError(f"`max_speed` must be a positive speed in m/s (inf: no bound), got {self.max_speed!r}")
 
     @property
     def threshold(self) -> float:

@@ -101,7 +101,7 @@ class Localizer:
             raise InputError("Localizer runs the compiled EKF: estimator='ekf'")
         if self.options.noise == "adaptive":
             import scipy.optimize  # noqa: F401  (the refits' fits: imported now, not at the first refit's frame)
-        self.frames = OnlineFrames(models, self.rpr, self.camera)
+        self.frames = OnlineFrames(models, self.rpr, self.camera, self.options.max_speed)
         self.reset()
 
     def reset(self) -> None:

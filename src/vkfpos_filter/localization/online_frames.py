@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 
 from .._images import checked_rgb
+from ..data.motion_prior import DEFAULT_MAX_SPEED
 from ..data.predictions import PRIOR_LOG_VAR, Predictions
 from ..errors import InputError
 from ..fusion.bridging import bridged_motion
@@ -45,10 +46,12 @@ class OnlineFrames:
         Where the relative poses come from.
     camera : Camera or None
         The camera of the geometric RPR.
+    max_speed : float
+        The geometric RPR's bound (m/s): a faster motion is a missing step.
     """
 
-    def __init__(self, models: Models, rpr: str, camera: Camera | None) -> None:
-        self.models, self.rpr, self.camera = models, rpr, camera
+    def __init__(self, models: Models, rpr: str, camera: Camera | None, max_speed: float = DEFAULT_MAX_SPEED) -> None:
+        self.models, self.rpr, self.camera, self.max_speed = models, rpr, camera, max_speed
         self._encoder = models.encoder if models.shared else None  # the models a step runs, and their decoders
         self._apr = cast("OnnxModel", models.apr_head if models.shared else models.apr)  # a set has an APR
         self._rpr = (models.rpr_head if models.shared else models.rpr) if rpr == "network" else None
@@ -68,7 +71,9 @@ class OnlineFrames:
         self.rows: dict[str, list] = {key: [] for key in ROWS}
         self._previous_code: np.ndarray | None = None
         self._first_shape: tuple | None = None  # (H, W) of the first frame
-        self._odometry = FrameOdometry(self.camera) if self.camera is not None else None  # rpr="geometric"
+        self._odometry = (  # rpr="geometric"
+            FrameOdometry(self.camera, max_speed=self.max_speed) if self.camera is not None else None
+        )
 
     def __len__(self) -> int:
         return len(self.rows["timestamps"])

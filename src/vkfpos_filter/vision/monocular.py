@@ -57,6 +57,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..data.motion_prior import HANDHELD_SPEED
 from ..errors import InputError
 from ..lie import _so3
 from ..lie.gaussian import pose_vector_covariance_from_tangent
@@ -71,7 +72,7 @@ __all__ = [
 ]  # fmt: skip
 
 #: The motion prior's speed (m/s, an axis) that the translation of a monocular step is left to.
-MONOCULAR_SPEED = 1.0
+MONOCULAR_SPEED = HANDHELD_SPEED
 #: The median parallax (pixels) under which the rotation alone answers (module notes).
 MIN_PARALLAX = 2.0
 #: Fewest tracks (inliers) a rotation needs.

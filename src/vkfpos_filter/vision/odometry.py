@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from ..data.motion_prior import DEFAULT_MAX_SPEED
 from ..data.predictions import log_var_bounds
 from ..errors import InputError
 from ..lie import _se3, se3
@@ -193,9 +194,11 @@ class FrameOdometry:
     >>> motion = odometry.step(image_1, None, 1 / 30)
     """
 
-    def __init__(self, camera: Camera, *, depth_noise: float = DEFAULT_DEPTH_NOISE) -> None:
+    def __init__(
+        self, camera: Camera, *, depth_noise: float = DEFAULT_DEPTH_NOISE, max_speed: float = DEFAULT_MAX_SPEED
+    ) -> None:  # fmt: skip
         self.camera = Camera(checked_intrinsics(camera.K, "the camera's K"), camera.distortion)
-        self.depth_noise = depth_noise
+        self.depth_noise, self.max_speed = depth_noise, max_speed
         self._images: deque[np.ndarray] = deque(maxlen=BIAS_WINDOW + 1)  # the window's, the latest last
         self._depth: np.ndarray | None = None  # the latest frame's
         self._biases: deque[np.ndarray] = deque(maxlen=BIAS_MEASUREMENTS)
@@ -239,8 +242,13 @@ class FrameOdometry:
             if measured is not None:
                 self._biases.append(measured)
         bias = np.mean(self._biases, axis=0) if self._biases and depth is None else None
-        return pair_motion(image_i, depth_i, image, depth, self.camera, dt, depth_noise=self.depth_noise,
-                           bias=bias)  # fmt: skip
+        motion = pair_motion(image_i, depth_i, image, depth, self.camera, dt, depth_noise=self.depth_noise,
+                             bias=bias)  # fmt: skip
+        speed = float(np.linalg.norm(motion.pose[:3])) / dt if motion.valid and dt > 0 else 0.0
+        if speed > self.max_speed:  # a depth in a wrong unit, a mismatched pair: no camera moves so
+            return missing_motion(f"{speed:.3g} m/s, faster than the {self.max_speed:g} m/s bound (--max-speed)",
+                                  motion.inliers)  # fmt: skip
+        return motion
 
 
 def checked_depth(depth: np.ndarray, name: str = "depth") -> None:
@@ -271,12 +279,13 @@ def file_terms(motion: PairMotion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def geometric_rpr(
     sequence: Sequence, *, depth_noise: float = DEFAULT_DEPTH_NOISE, progress: bool = True,
-    on_pair: Callable[[int, PairMotion], None] | None = None,
+    on_pair: Callable[[int, PairMotion], None] | None = None, max_speed: float = DEFAULT_MAX_SPEED,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """The geometric RPR over every pair of consecutive frames: :func:`rgbd_motion` where the sequence has
     depth, :func:`vkfpos_filter.vision.monocular.monocular_motion` (the rotation; the translation left to the
     motion prior) where it has none; ``on_pair(k, motion)``, where given, sees each pair's
-    :class:`PairMotion` into frame k (a recording of its tracks).
+    :class:`PairMotion` into frame k (a recording of its tracks). A motion faster than ``max_speed`` (m/s) is
+    missing (:class:`FrameOdometry`).
 
     Returns
     -------
@@ -287,10 +296,10 @@ def geometric_rpr(
         :data:`~vkfpos_filter.data.predictions.LOG_VAR_RANGE`; NaN where not valid).
     rpr_valid : ndarray of bool, shape (N - 1,)
     """
-    return _geometric_terms(sequence, depth_noise, progress, on_pair)[:3]
+    return _geometric_terms(sequence, depth_noise, progress, on_pair, max_speed)[:3]
 
 
-def _geometric_terms(sequence, depth_noise, progress, on_pair):
+def _geometric_terms(sequence, depth_noise, progress, on_pair, max_speed):
     """:func:`geometric_rpr`'s arrays and the motions' covariances (N - 1, 6, 6) (:func:`file_terms`)."""
     from tqdm import tqdm
 
@@ -305,7 +314,7 @@ def _geometric_terms(sequence, depth_noise, progress, on_pair):
         k = int(np.argmax(~(dt > 0)))
         raise InputError(f"{sequence.name}: frame {k + 1} is not later than frame {k}; the monocular RPR needs "
                          "increasing timestamps (its motion prior is a speed)")  # fmt: skip
-    odometry = FrameOdometry(camera, depth_noise=depth_noise)
+    odometry = FrameOdometry(camera, depth_noise=depth_noise, max_speed=max_speed)
 
     def step(k, dt_k):
         try:
@@ -327,11 +336,11 @@ def _geometric_terms(sequence, depth_noise, progress, on_pair):
 
 def with_geometric_rpr(
     predictions: Predictions, sequence: Sequence, *, progress: bool = True,
-    on_pair: Callable[[int, PairMotion], None] | None = None,
+    on_pair: Callable[[int, PairMotion], None] | None = None, max_speed: float = DEFAULT_MAX_SPEED,
 ) -> Predictions:  # fmt: skip
     """``predictions`` (of ``sequence``'s frames) with their RPR replaced by :func:`geometric_rpr`'s, its full
-    covariances (``rpr_cov``) with it, the steps it cannot answer marked missing (``rpr_valid``; the filter
-    bridges them)."""
-    pose, log_var, valid, cov = _geometric_terms(sequence, DEFAULT_DEPTH_NOISE, progress, on_pair)
+    covariances (``rpr_cov``) with it, the steps it cannot answer (or faster than ``max_speed``, m/s) marked
+    missing (``rpr_valid``; the filter bridges them)."""
+    pose, log_var, valid, cov = _geometric_terms(sequence, DEFAULT_DEPTH_NOISE, progress, on_pair, max_speed)
     return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid, rpr_cov=cov,
                                source=f"{predictions.source} (geometric RPR)")  # fmt: skip
