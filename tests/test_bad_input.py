@@ -385,3 +385,29 @@ def test_predictions_built_in_code_meet_the_same_checks(sequence):
         bad = p.apr_pose.copy()
         bad[3, 0] = np.nan
         Predictions(p.timestamps, bad, p.apr_log_var, p.rpr_pose, p.rpr_log_var)
+
+
+def test_messages_say_what_is_wrong(tmp_path, sequence, capsys):
+    """Flags of 2, a format_version of 2.5, `view` on a folder and on a pipe, and `--rerun ''`: each one line
+    saying what is wrong (not "must be boolean", "must hold real numbers" or "no such recording")."""
+    p, _, _ = sequence
+    arrays = {k: v for k, v in p.to_dict().items() if v is not None}
+    flags = np.ones(len(p) - 1, np.int64)
+    flags[7] = 2
+    np.savez(tmp_path / "twos.npz", **{**arrays, "rpr_valid": flags})
+    np.savez(tmp_path / "version.npz", **{**arrays, "format_version": np.array(2.5)})
+    pipe = tmp_path / "pipe"
+    os.mkfifo(pipe)
+    save_predictions(tmp_path / "p.npz", p)
+    out = ["-o", str(tmp_path / "a.tum")]
+    cases = [
+        (["filter", str(tmp_path / "twos.npz"), *out], "must be boolean (or 0 and 1), got 2 at index 7"),
+        (["filter", str(tmp_path / "version.npz"), *out], "`format_version` must hold integers"),
+        (["view", str(tmp_path)], "a folder, not a recording"),
+        (["view", str(pipe)], "a device or a pipe, not a recording"),
+        (["filter", str(tmp_path / "p.npz"), "-o", str(tmp_path / "a.tum"), "--rerun", ""], "--rerun '': expected"),
+    ]  # fmt: skip
+    for argv, message in cases:
+        assert main(argv) == 1, argv
+        assert message in _one_line_error(capsys)
+    assert not (tmp_path / "a.tum").exists()

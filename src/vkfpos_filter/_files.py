@@ -319,5 +319,6 @@ def npz_array(archive, key, path, kinds="biuf"):
     except Exception as error:  # zipfile and numpy raise many types on a corrupt entry
         raise FileFormatError(f"{path}: `{key}` cannot be read ({_reason(error)})") from error
     if value.dtype.kind not in kinds:
-        raise FileFormatError(f"{path}: `{key}` must hold real numbers, got dtype {value.dtype}")
+        what = "integers" if set(kinds) <= set("iu") else "real numbers"
+        raise FileFormatError(f"{path}: `{key}` must hold {what}, got dtype {value.dtype}")
     return value

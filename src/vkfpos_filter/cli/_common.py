@@ -267,6 +267,8 @@ def check_rerun(target, inputs, written=()):
     pairs); nothing without a target."""
     if target is None:
         return
+    if not str(target).strip():
+        raise InputError("--rerun '': expected a .rrd file name or a viewer URL")
     from .._files import check_outputs
     from ..evaluation.recording import is_url, require_rerun
 

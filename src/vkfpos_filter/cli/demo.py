@@ -1,5 +1,6 @@
 """`vkfpos demo`: the shipped networks on a held-out synthetic sequence."""
 
+from ..errors import InputError
 from ._common import (
     MODELS_HELP,
     MODELS_METAVAR,
@@ -35,9 +36,11 @@ def add_parser(subparsers):
 def run(args):
     from ..workflows.demo import run_demo
 
-    if args.rerun:  # the SDK before any work; run_demo checks the file against its outputs
+    if args.rerun is not None:  # the SDK before any work; run_demo checks the file against its outputs
         from ..evaluation.recording import require_rerun
 
+        if not args.rerun.strip():
+            raise InputError("--rerun '': expected a .rrd file name or a viewer URL")
         require_rerun()
     announce_compilation()
     report = run_demo(

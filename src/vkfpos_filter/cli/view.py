@@ -29,6 +29,10 @@ def run(args):
     from ..evaluation.recording import VIEWER_EXTRA, require_rerun
 
     path = Path(args.recording)
+    if path.is_dir():
+        raise InputError(f"{path}: a folder, not a recording (an .rrd file)")
+    if path.exists() and not path.is_file():
+        raise InputError(f"{path}: a device or a pipe, not a recording (an .rrd file); save the stream to a file")
     if not path.is_file():
         raise InputError(f"{path}: no such recording")
     with open(path, "rb") as file:
@@ -37,7 +41,7 @@ def run(args):
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise InputError(f"{path}: no display here (DISPLAY and WAYLAND_DISPLAY are unset) for the viewer; open "
                          f"the recording where there is one (`rerun {path.name}`)")  # fmt: skip
-    require_rerun()
+    require_rerun("viewing a recording")
     viewer = shutil.which("rerun")
     if viewer is None:
         raise InputError(f"no Rerun viewer (the `rerun` command) on PATH: {VIEWER_EXTRA} installs one")

@@ -180,6 +180,15 @@ def _fail(source, key, message):
     raise FileFormatError(f"{source}: `{key}` {message}")
 
 
+def _other_than_bits(values):
+    """What makes flags not flags: the dtype, or the first value other than 0 and 1 and its index."""
+    values = np.asarray(values)
+    if values.dtype.kind not in "biuf":
+        return f"dtype {values.dtype}"
+    k = int(np.flatnonzero(~np.isin(values, (0, 1)))[0])
+    return f"{values[k].item()!r} at index {k} (dtype {values.dtype})"
+
+
 def _first_bad_row(mask):
     rows = np.flatnonzero(mask.reshape(len(mask), -1).any(axis=1) if mask.ndim > 1 else mask)
     return int(rows[0])
@@ -254,7 +263,7 @@ def _validate(p, source):
             _fail(source, "apr_valid", f"has shape {valid.shape}, expected ({n},)")
         if valid.dtype != bool:
             if not np.all(np.isin(valid, (0, 1))):
-                _fail(source, "apr_valid", f"must be boolean, got dtype {valid.dtype}")
+                _fail(source, "apr_valid", f"must be boolean (or 0 and 1), got {_other_than_bits(valid)}")
             valid = valid.astype(bool)
     if not valid.any():
         _fail(source, "apr_valid", "is False on every frame: at least one absolute measurement is needed")
@@ -328,7 +337,7 @@ def _rpr_valid(p, source, n):
         _fail(source, "rpr_valid", f"has shape {steps.shape}, expected ({n - 1},)")
     if steps.dtype != bool:
         if not np.all(np.isin(steps, (0, 1))):
-            _fail(source, "rpr_valid", f"must be boolean, got dtype {steps.dtype}")
+            _fail(source, "rpr_valid", f"must be boolean (or 0 and 1), got {_other_than_bits(steps)}")
         steps = steps.astype(bool)
     p.rpr_valid = steps
     return steps

@@ -63,12 +63,12 @@ FRUSTUM_DEPTH = 0.05
 _URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 
 
-def require_rerun() -> ModuleType:
-    """The ``rerun`` module, or an InputError naming the extra to install."""
+def require_rerun(use: str = "recording a run") -> ModuleType:
+    """The ``rerun`` module, or an InputError saying what ``use`` needs it and naming the extra to install."""
     try:
         import rerun
     except ImportError:
-        raise InputError(f"recording a run needs the Rerun SDK: {VIEWER_EXTRA} (rerun-sdk{RERUN_RELEASES})") from None
+        raise InputError(f"{use} needs the Rerun SDK: {VIEWER_EXTRA} (rerun-sdk{RERUN_RELEASES})") from None
     return rerun
 
 

@@ -189,7 +189,8 @@ def consistency_lines(
         noise = None
     if noise is not None and np.isnan(noise.apr_correlation).all():
         lines.append(f"{label}: {len(trajectory)} frames are too few to learn the noise from (it needs "
-                     f"{MIN_LEARNING_FRAMES} with an APR): the networks' variances are taken as given")  # fmt: skip
+                     f"{MIN_LEARNING_FRAMES + 1} with an APR: the first starts the filter, the next "
+                     f"{MIN_LEARNING_FRAMES} update it): the networks' variances are taken as given")  # fmt: skip
     elif noise is not None and noise.identified:
         a, q = noise.apr, noise.rpr
         line = f"{label}: learned noise factors APR x({a[0]:.3g}, {a[1]:.3g}), RPR x({q[0]:.3g}, {q[1]:.3g})"
