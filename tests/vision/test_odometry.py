@@ -360,3 +360,25 @@ def test_a_motion_faster_than_the_bound_is_a_missing_step_with_why():
     for bad in (0.0, -1.0, float("nan"), "5"):
         with pytest.raises(InputError, match="`max_speed` must be a positive speed"):
             FilterOptions(max_speed=bad)
+
+
+def test_skip_unreadable_makes_the_geometric_steps_around_a_corrupt_image_missing(tmp_path, capsys):
+    """With --skip-unreadable a corrupt frame costs the geometric RPR the steps into and out of it (named,
+    bridged); the others keep their motions, and without the flag the run stops at the frame in one line."""
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.data.predictions import load_predictions
+    from vkfpos_filter.datasets.synthetic import write_dataset
+    from vkfpos_filter.workflows.demo import DEMO_MODELS
+
+    data = write_dataset(tmp_path / "data", frames=10, sequences=1, size=(128, 96), scene=Scene.demo(), progress=False)
+    (data / "seq-01" / "frame-000004.color.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    args = ["run", str(data), "--models", str(DEMO_MODELS), "--rpr", "geometric", "--quiet", "--noise", "fixed",
+            "-o", str(tmp_path / "o.tum"), "--predictions", str(tmp_path / "p.npz")]  # fmt: skip
+    assert main(args) == 1
+    err = [line for line in capsys.readouterr().err.splitlines() if " error: " in line]
+    assert len(err) == 1 and "frame-000004.color.png" in err[0]
+    assert main([*args, "--skip-unreadable"]) == 0
+    line = next(x for x in capsys.readouterr().err.splitlines() if "without a geometric motion" in x)
+    assert "2 step(s)" in line and "3 (frame 4 unreadable)" in line and "4 (frame 4 unreadable)" in line
+    p = load_predictions(tmp_path / "p.npz")
+    assert list(np.flatnonzero(~p.rpr_valid)) == [3, 4] and not p.apr_valid[4]

@@ -102,7 +102,7 @@ def _rpr_source(args, models, sequences):
     return source
 
 
-def _with_rpr(p, sequence, source, progress, recorder=None, max_speed=None):
+def _with_rpr(p, sequence, source, progress, recorder=None, max_speed=None, skip_unreadable=False):
     """The predictions with their relative poses from ``source`` (see --rpr); the geometric RPR's tracks
     recorded into ``recorder``, and the steps it cannot answer said in one line, with why."""
     if source == "none":
@@ -119,7 +119,8 @@ def _with_rpr(p, sequence, source, progress, recorder=None, max_speed=None):
             if not motion.valid:
                 reasons[k - 1] = motion.reason
 
-        joined = with_geometric_rpr(p, sequence, progress=progress, on_pair=on_pair, max_speed=max_speed)
+        joined = with_geometric_rpr(p, sequence, progress=progress, on_pair=on_pair, max_speed=max_speed,
+                                    skip_unreadable=skip_unreadable)  # fmt: skip
         if reasons:
             print(missing_steps_line(sequence.name, reasons), file=sys.stderr)
         return joined
@@ -194,7 +195,7 @@ def _run_offline(args):
             p = predict(sequence, models, batch=args.batch, skip_unreadable=args.skip_unreadable,
                         progress=not args.quiet)  # fmt: skip
             recorder = Recorder(recordings[k], application_id="vkfpos_run") if args.rerun else None
-            p = _with_rpr(p, sequence, source, not args.quiet, recorder, options.max_speed)
+            p = _with_rpr(p, sequence, source, not args.quiet, recorder, options.max_speed, args.skip_unreadable)
         except VkfposError as error:
             if k == 0:
                 raise

@@ -299,9 +299,13 @@ def geometric_rpr(
     return _geometric_terms(sequence, depth_noise, progress, on_pair, max_speed)[:3]
 
 
-def _geometric_terms(sequence, depth_noise, progress, on_pair, max_speed):
-    """:func:`geometric_rpr`'s arrays and the motions' covariances (N - 1, 6, 6) (:func:`file_terms`)."""
+def _geometric_terms(sequence, depth_noise, progress, on_pair, max_speed, skip_unreadable=False):
+    """:func:`geometric_rpr`'s arrays and the motions' covariances (N - 1, 6, 6) (:func:`file_terms`). With
+    ``skip_unreadable`` an image that cannot be read makes the steps into and out of it missing, and the
+    odometry starts afresh at the next readable frame."""
     from tqdm import tqdm
+
+    from ..datasets import ImageReadError
 
     if sequence.intrinsics is None:
         raise InputError(f"{sequence.name}: the geometric RPR needs the camera's intrinsics, which it lacks "
@@ -314,33 +318,48 @@ def _geometric_terms(sequence, depth_noise, progress, on_pair, max_speed):
         k = int(np.argmax(~(dt > 0)))
         raise InputError(f"{sequence.name}: frame {k + 1} is not later than frame {k}; the monocular RPR needs "
                          "increasing timestamps (its motion prior is a speed)")  # fmt: skip
-    odometry = FrameOdometry(camera, depth_noise=depth_noise, max_speed=max_speed)
+    odometry, unreadable = None, None  # the odometry since the last unreadable frame, and that frame
 
-    def step(k, dt_k):
+    def step(k):
         try:
-            return odometry.step(sequence.read_image(k), sequence.read_depth(k) if rgbd else None, dt_k)
+            image = sequence.read_image(k)
+        except ImageReadError:
+            if not skip_unreadable:
+                raise
+            return missing_motion(f"frame {k} unreadable")
+        try:
+            return odometry.step(image, sequence.read_depth(k) if rgbd else None, float(dt[k - 1]) if k else 0.0)
         except InputError as error:
             raise InputError(f"{sequence.name}: frame {k}: {error}") from error
 
-    step(0, 0.0)
     mode = "RGB-D" if rgbd else "monocular"
-    for k in tqdm(range(n - 1), desc=f"{sequence.name} geometry ({mode})", unit="pair", disable=not progress):
-        motion = step(k + 1, float(dt[k]))
-        assert motion is not None  # every frame after the first has one
+    for k in tqdm(range(n), desc=f"{sequence.name} geometry ({mode})", unit="frame", disable=not progress):
+        if odometry is None:
+            odometry = FrameOdometry(camera, depth_noise=depth_noise, max_speed=max_speed)
+        motion = step(k)
+        if motion is not None and motion.reason.startswith(f"frame {k} unreadable"):
+            odometry, unreadable = None, k  # afresh after it
+        elif motion is None and k and unreadable == k - 1:  # the first frame after an unreadable one
+            motion = missing_motion(f"frame {k - 1} unreadable")
+        if k == 0 or motion is None:
+            continue
         if on_pair is not None:
-            on_pair(k + 1, motion)
+            on_pair(k, motion)
         if motion.valid:
-            (pose[k], log_var[k], cov[k]), valid[k] = file_terms(motion), True
+            (pose[k - 1], log_var[k - 1], cov[k - 1]), valid[k - 1] = file_terms(motion), True
     return pose, log_var, valid, cov
 
 
 def with_geometric_rpr(
     predictions: Predictions, sequence: Sequence, *, progress: bool = True,
     on_pair: Callable[[int, PairMotion], None] | None = None, max_speed: float = DEFAULT_MAX_SPEED,
+    skip_unreadable: bool = False,
 ) -> Predictions:  # fmt: skip
     """``predictions`` (of ``sequence``'s frames) with their RPR replaced by :func:`geometric_rpr`'s, its full
-    covariances (``rpr_cov``) with it, the steps it cannot answer (or faster than ``max_speed``, m/s) marked
-    missing (``rpr_valid``; the filter bridges them)."""
-    pose, log_var, valid, cov = _geometric_terms(sequence, DEFAULT_DEPTH_NOISE, progress, on_pair, max_speed)
+    covariances (``rpr_cov``) with it, the steps it cannot answer (or faster than ``max_speed``, m/s; or, with
+    ``skip_unreadable``, into and out of an unreadable image) marked missing (``rpr_valid``; the filter
+    bridges them)."""
+    pose, log_var, valid, cov = _geometric_terms(sequence, DEFAULT_DEPTH_NOISE, progress, on_pair, max_speed,
+                                                 skip_unreadable)  # fmt: skip
     return dataclasses.replace(predictions, rpr_pose=pose, rpr_log_var=log_var, rpr_valid=valid, rpr_cov=cov,
                                source=f"{predictions.source} (geometric RPR)")  # fmt: skip
