@@ -2,6 +2,9 @@
 
 from ..errors import InputError
 
+#: Image size (width, height) of `synth` without --size, outside the demo room.
+DEFAULT_SIZE = (160, 120)
+
 
 def _size(text):
     import argparse
@@ -27,7 +30,10 @@ def add_parser(subparsers):
     parser.add_argument("--frames", type=int, default=300, metavar="N", help="frames per sequence (default 300)")
     parser.add_argument("--sequences", type=int, default=4, metavar="K", help="number of sequences (default 4)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
-    parser.add_argument("--size", type=_size, default=(160, 120), metavar="WxH", help="image size (default 160x120)")
+    parser.add_argument(
+        "--size", type=_size, metavar="WxH",
+        help=f"image size (default: with --scene demo the demo models' size, else {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})",
+    )  # fmt: skip
     parser.add_argument(
         "--scene",
         default="seed",
@@ -58,6 +64,11 @@ def add_parser(subparsers):
 
 def run(args):
     from ..datasets.synthetic import Augmentation, Scene, write_dataset
+    from ..localization.trained_on import trained_size
+    from ..networks.onnx_models import SHIPPED_MODELS
+
+    if args.size is None:  # the demo room at the size its models take: `synth --scene demo` then `run` as pasted
+        args.size = (trained_size(SHIPPED_MODELS["demo"]) if args.scene == "demo" else None) or DEFAULT_SIZE
 
     if args.scene == "seed":
         scene = Scene(args.seed)

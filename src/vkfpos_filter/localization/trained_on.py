@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from ..datasets import Sequence
     from ..networks.onnx_models import Models
 
-__all__ = ["training_mismatches", "trained_scene", "rendered_scene"]
+__all__ = ["training_mismatches", "trained_scene", "trained_size", "rendered_scene"]
 
 
 def trained_scene(models: Models) -> int | None:
@@ -40,6 +40,18 @@ def trained_scene(models: Models) -> int | None:
         return int(scene) if scene not in (None, "") else None
     except (TypeError, ValueError):
         return None
+
+
+def trained_size(folder: PathLike) -> tuple[int, int] | None:
+    """(width, height) of the renders the models in ``folder`` were trained on (their ``training.json``'s
+    exact resize), or None where they take another size or nothing is recorded."""
+    try:
+        resize = json.loads((Path(folder) / "training.json").read_text())["stats"]["resize"]
+        kind, _, value = resize.partition("=")
+        height, width = (int(x) for x in value.lower().split("x"))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return (width, height) if kind == "exact" else None
 
 
 def rendered_scene(path: PathLike) -> int | None:
