@@ -201,3 +201,31 @@ def test_a_real_path_is_placed_in_the_room_with_its_own_motion():
     far[7] = path[0] @ se3.exp(np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0]))  # 5 m ahead of its start
     with pytest.raises(InputError, match="the path leaves the 4 x 4 x 2.6 m room at pose 7"):
         path_in_scene(scene, far)
+
+
+def test_bilinear_textures_are_smooth_where_point_sampling_steps(scene):
+    """A bilinearly filtered render is the point-sampled one smoothed: close to it, with smaller steps
+    between neighbouring pixels where texels are larger than pixels, and a sub-texel move of the camera
+    changes it gradually (point sampling moves whole texel edges)."""
+    smooth = Scene(seed=5, textures="bilinear")
+    T = _pose(LOOK_X, [0.6, 2.0, 1.3])  # near the x = 0 wall: a texel spans a few pixels
+    nearest, bilinear = scene.render(T, 160, 120), smooth.render(T, 160, 120)
+    assert np.abs(nearest - bilinear).mean() < 0.03
+    steps = [np.abs(np.diff(image, axis=1)).mean() for image in (nearest, bilinear)]
+    assert steps[1] < 0.8 * steps[0]
+    moved = _pose(LOOK_X, [0.6, 2.0 + 0.002, 1.3])  # an eighth of a texel sideways
+    changes = [np.abs(s.render(moved, 160, 120) - s.render(T, 160, 120)).mean() for s in (scene, smooth)]
+    assert changes[1] < changes[0]
+    with pytest.raises(InputError, match="unknown texture filter 'cubic'"):
+        Scene(seed=5, textures="cubic")
+
+
+def test_synth_records_the_textures(tmp_path, capsys):
+    import json
+
+    assert main(["synth", str(tmp_path / "a"), "--frames", "2", "--sequences", "1", "--size", "40x30",
+                 "--textures", "bilinear", "--quiet"]) == 0  # fmt: skip
+    assert json.loads((tmp_path / "a" / "scene.json").read_text())["textures"] == "bilinear"
+    with pytest.raises(SystemExit):
+        main(["synth", str(tmp_path / "b"), "--frames", "2", "--size", "40x30", "--textures", "smooth"])
+    assert "invalid choice: 'smooth'" in capsys.readouterr().err

@@ -42,6 +42,11 @@ def add_parser(subparsers):
         "only the trajectories) or an integer scene seed",
     )
     parser.add_argument(
+        "--textures", choices=("nearest", "bilinear"),
+        help="how a pixel samples the textures: the nearest texel or the four around it, bilinearly (default: "
+        "with --scene demo the demo models', else nearest)",
+    )  # fmt: skip
+    parser.add_argument(
         "--lighting", type=float, default=0.0, metavar="A", help="lighting change amplitude in [0, 1) (default 0)"
     )
     parser.add_argument(
@@ -64,19 +69,20 @@ def add_parser(subparsers):
 
 def run(args):
     from ..datasets.synthetic import Augmentation, Scene, write_dataset
-    from ..localization.trained_on import trained_size
+    from ..localization.trained_on import trained_size, trained_textures
     from ..networks.onnx_models import SHIPPED_MODELS
 
-    if args.size is None:  # the demo room at the size its models take: `synth --scene demo` then `run` as pasted
-        args.size = (trained_size(SHIPPED_MODELS["demo"]) if args.scene == "demo" else None) or DEFAULT_SIZE
+    demo = SHIPPED_MODELS["demo"] if args.scene == "demo" else None  # the demo room as its models know it
+    size = args.size or (trained_size(demo) if demo else None) or DEFAULT_SIZE  # `synth --scene demo`, `run`
+    textures = args.textures or (trained_textures(demo) if demo else None) or "nearest"
 
     if args.scene == "seed":
-        scene = Scene(args.seed)
+        scene = Scene(args.seed, textures=textures)
     elif args.scene == "demo":
-        scene = Scene.demo()
+        scene = Scene.demo(textures)
     else:
         try:
-            scene = Scene(int(args.scene))
+            scene = Scene(int(args.scene), textures=textures)
         except ValueError as error:
             raise InputError(f"--scene must be 'seed', 'demo' or an integer, got {args.scene!r}") from error
     augmentation = Augmentation(lighting=args.lighting, motion_blur=args.motion_blur, noise=args.noise)
@@ -85,7 +91,7 @@ def run(args):
         frames=args.frames,
         sequences=args.sequences,
         seed=args.seed,
-        size=args.size,
+        size=size,
         scene=scene,
         augmentation=augmentation,
         overwrite=args.overwrite,
@@ -93,5 +99,5 @@ def run(args):
         progress=not args.quiet,
     )
     kind = "sequence" if args.sequences == 1 else "sequences"
-    print(f"wrote {args.sequences} {kind} of {args.frames} frames ({args.size[0]}x{args.size[1]}) to {out}")
+    print(f"wrote {args.sequences} {kind} of {args.frames} frames ({size[0]}x{size[1]}) to {out}")
     return 0

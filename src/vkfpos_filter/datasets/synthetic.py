@@ -50,6 +50,8 @@ __all__ = [
     "write_dataset",
 ]
 
+#: How a pixel samples a texture: the nearest texel, or the four around it weighted bilinearly.
+TEXTURE_FILTERS = ("nearest", "bilinear")
 #: Seed of the scene the shipped demo models were trained in.
 DEMO_SCENE_SEED = 2025
 TEXELS_PER_METRE = 64.0
@@ -104,10 +106,19 @@ class Scene:
         Room width, depth and height (m).
     boxes : int
         Number of boxes on the floor (0.3-0.9 m tall, below the camera path).
+    textures : {"nearest", "bilinear"}
+        How a pixel samples its surface's texture (:data:`TEXTURE_FILTERS`): the nearest texel (point
+        sampling, whose texel edges alias), or the four around, weighted bilinearly (the filtering a GPU
+        does; the demo models' renders).
     """
 
-    def __init__(self, seed: int = 0, size: tuple[float, float, float] = (4.0, 4.0, 2.6), boxes: int = 4) -> None:
-        self.seed = int(seed)
+    def __init__(
+        self, seed: int = 0, size: tuple[float, float, float] = (4.0, 4.0, 2.6), boxes: int = 4,
+        textures: str = "nearest",
+    ) -> None:  # fmt: skip
+        if textures not in TEXTURE_FILTERS:
+            raise InputError(f"unknown texture filter {textures!r}; choose one of {', '.join(TEXTURE_FILTERS)}")
+        self.seed, self.texture_filter = int(seed), textures
         self.size = np.asarray(size, dtype=np.float64)
         rng = np.random.default_rng(self.seed)
         W, D, _ = self.size
@@ -129,9 +140,9 @@ class Scene:
         self._rays: dict[tuple[int, int], np.ndarray] = {}
 
     @classmethod
-    def demo(cls) -> Scene:
-        """The scene of the shipped demo models."""
-        return cls(DEMO_SCENE_SEED)
+    def demo(cls, textures: str = "nearest") -> Scene:
+        """The scene of the shipped demo models (``textures``: the texture filter, as :class:`Scene`'s)."""
+        return cls(DEMO_SCENE_SEED, textures=textures)
 
     @staticmethod
     def intrinsics(width: int, height: int) -> FloatArray:
@@ -243,6 +254,21 @@ class Scene:
         image = colour * (shade[:, None] * np.asarray(light, dtype=np.float32))
         return np.clip(image, 0.0, 1.0).reshape(height, width, 3)
 
+    def _texels(self, surface, u, v):
+        """The texture colours (P, 3) at texel coordinates (u, v) (P,) of each pixel's surface."""
+        if self.texture_filter == "nearest":
+            return self.textures[surface, np.floor(v).astype(np.intp) % TEXTURE_SIZE,
+                                 np.floor(u).astype(np.intp) % TEXTURE_SIZE]  # fmt: skip
+        u, v = u - 0.5, v - 0.5  # texel centres at half coordinates
+        u0, v0 = np.floor(u), np.floor(v)
+        a, b = (u - u0).astype(np.float32)[:, None], (v - v0).astype(np.float32)[:, None]
+        iu, iv = u0.astype(np.intp) % TEXTURE_SIZE, v0.astype(np.intp) % TEXTURE_SIZE
+        ju, jv = (iu + 1) % TEXTURE_SIZE, (iv + 1) % TEXTURE_SIZE
+        t = self.textures
+        top = (1 - a) * t[surface, iv, iu] + a * t[surface, iv, ju]
+        bottom = (1 - a) * t[surface, jv, iu] + a * t[surface, jv, ju]
+        return (1 - b) * top + b * bottom
+
     def shading(self, T_wc: ArrayLike, width: int, height: int) -> tuple[FloatArray, FloatArray, FloatArray]:
         """What :meth:`render` draws before the light: each pixel's texel colour (H*W, 3) float32, the
         lamp's shading (H*W,) float32 and the z-depth (H*W,) (m), from one cast of the rays."""
@@ -251,9 +277,7 @@ class Scene:
         # texture coordinates: the two world coordinates across the surface normal
         u = np.where(axis == 0, y, x) * TEXELS_PER_METRE
         v = np.where(axis == 2, y, z) * TEXELS_PER_METRE
-        iu = np.floor(u).astype(np.intp) % TEXTURE_SIZE
-        iv = np.floor(v).astype(np.intp) % TEXTURE_SIZE
-        colour = self.textures[surface, iv, iu]
+        colour = self._texels(surface, u, v)
         # Lambert shading from the lamp, with the normal on the side the camera sees
         to_lamp = self.lamp[:, None] - points
         distance2 = np.einsum("ij,ij->j", to_lamp, to_lamp)
@@ -392,7 +416,8 @@ def write_dataset(
     out = Path(out_dir)
     check_size(out, frames, sequences, width, height)
     prepare_folder(out, overwrite)
-    info = {"scene_seed": scene.seed, "trajectory_seed": seed, "size": [width, height], "fps": 30.0}
+    info = {"scene_seed": scene.seed, "trajectory_seed": seed, "size": [width, height], "fps": 30.0,
+            "textures": scene.texture_filter}  # fmt: skip
     info["dataset_from_scene"] = DATASET_FROM_SCENE.tolist()
     info["intrinsics"] = Scene.intrinsics(width, height).tolist()
     info["intrinsics_opencv"] = Scene.opencv_intrinsics(width, height).tolist()

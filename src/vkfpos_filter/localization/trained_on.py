@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from ..datasets import Sequence
     from ..networks.onnx_models import Models
 
-__all__ = ["training_mismatches", "trained_scene", "trained_size", "rendered_scene"]
+__all__ = ["training_mismatches", "trained_scene", "trained_size", "trained_textures", "rendered_scene"]
 
 
 def trained_scene(models: Models) -> int | None:
@@ -54,15 +54,36 @@ def trained_size(folder: PathLike) -> tuple[int, int] | None:
     return (width, height) if kind == "exact" else None
 
 
+def trained_textures(folder: PathLike) -> str | None:
+    """The texture filter of the renders the models in ``folder`` were trained on (their ``training.json``),
+    or None where nothing is recorded."""
+    try:
+        textures = json.loads((Path(folder) / "training.json").read_text())["args"].get("textures")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return textures if isinstance(textures, str) else None
+
+
 def rendered_scene(path: PathLike) -> int | None:
     """The seed of the synthetic scene a dataset was rendered in (``scene.json`` in the dataset's folder or
     the one above a sequence's), or None where it is not a synthetic dataset."""
+    seed = _scene_record(path).get("scene_seed")
+    try:
+        return int(seed) if seed is not None else None
+    except (TypeError, ValueError):
+        return None
+
+
+def _scene_record(path):
+    """The ``scene.json`` of a synthetic dataset at ``path`` (or of the dataset above a sequence), or {}."""
     for folder in (Path(path), Path(path).parent):
         try:
-            return int(json.loads((folder / "scene.json").read_text())["scene_seed"])
-        except (OSError, ValueError, KeyError, TypeError):
+            record = json.loads((folder / "scene.json").read_text())
+        except (OSError, ValueError):
             continue
-    return None
+        if isinstance(record, dict):
+            return record
+    return {}
 
 
 def training_mismatches(models: Models, sequences: list[Sequence], path: PathLike) -> str | None:
@@ -76,6 +97,12 @@ def training_mismatches(models: Models, sequences: list[Sequence], path: PathLik
         room = "the demo room" if trained == DEMO_SCENE_SEED else f"scene {trained}"
         differences.append(f"rendered in synthetic scene {rendered}, the models trained on {room}")
         flags.append("--scene demo" if trained == DEMO_SCENE_SEED else f"--scene {trained}")
+    model = models.encoder or models.apr
+    textures = trained_textures(Path(model.path).parent) if model is not None else None
+    rendered_textures = _scene_record(path).get("textures", "nearest") if rendered is not None else None
+    if textures is not None and rendered_textures is not None and textures != rendered_textures:
+        differences.append(f"its textures sampled {rendered_textures}, the models' {textures}")
+        flags.append(f"--textures {textures}")
     spec = models.image_spec
     if trained is not None and spec.resize[0] == "exact" and sequences:  # trained on renders of that size
         height, width = spec.resize[1]

@@ -28,6 +28,7 @@ from ..evaluation.recording import Recorder, is_url, record_sequence
 from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
 from ..fusion.options import FilterOptions
 from ..localization.pipeline import predict
+from ..localization.trained_on import trained_textures
 from ..networks.onnx_models import SHIPPED_MODELS, load_models
 from ..vision.odometry import with_geometric_rpr
 
@@ -42,25 +43,26 @@ DEMO_MODELS = SHIPPED_MODELS["demo"]
 
 def demo_sequence(
     frames: int = 300, seed: int = 2026, size: tuple[int, int] = (128, 96), depth_noise: float = 0.0,
-    depth_offset: float = 0.0,
+    depth_offset: float = 0.0, textures: str = "nearest",
 ) -> Sequence:  # fmt: skip
     """A held-out sequence of the demo scene, rendered in memory with its depth (exact, or Kinect-like with
     ``depth_noise`` c: :meth:`~vkfpos_filter.datasets.synthetic.Scene.sensor_depth`) and intrinsics; poses in
     the dataset frame. ``depth_offset`` (m) puts the depth camera that far along the colour camera's x axis,
-    its depth left unregistered to the colour images (as 7-Scenes' Kinect depth is)."""
+    its depth left unregistered to the colour images (as 7-Scenes' Kinect depth is). ``textures``: the
+    scene's texture filter (:class:`~vkfpos_filter.datasets.synthetic.Scene`)."""
     timestamps, poses = scene_trajectory(Scene.demo(), frames, int(np.random.default_rng([seed, 0]).integers(2**31)))
     return rendered_sequence(f"demo-seed{seed}", timestamps, poses, size=size, depth_noise=depth_noise,
-                             depth_offset=depth_offset, seed=seed)  # fmt: skip
+                             depth_offset=depth_offset, seed=seed, textures=textures)  # fmt: skip
 
 
 def rendered_sequence(
     name: str, timestamps: np.ndarray, poses: np.ndarray, *, size: tuple[int, int] = (128, 96),
-    depth_noise: float = 0.0, depth_offset: float = 0.0, seed: int = 0,
+    depth_noise: float = 0.0, depth_offset: float = 0.0, seed: int = 0, textures: str = "nearest",
 ) -> Sequence:  # fmt: skip
     """The demo scene rendered in memory along scene-frame poses (N, 4, 4) at ``timestamps`` (N,), with depth
     and intrinsics as :func:`demo_sequence`'s (``seed`` draws the depth's noise); poses in the dataset
     frame. A real path goes in with :func:`vkfpos_filter.datasets.synthetic.path_in_scene`."""
-    scene = Scene.demo()
+    scene = Scene.demo(textures)
     images = list(render_sequence(scene, poses, *size))
     rng = np.random.default_rng([seed, 1])
     offset = np.eye(4)
@@ -99,7 +101,7 @@ def run_demo(
     recorder = Recorder(rerun, application_id="vkfpos_demo") if rerun is not None else None
     model_set = load_models(folder, spinning=True)
     size = model_set.image_spec.resize[1][::-1] if model_set.image_spec.resize[0] == "exact" else (128, 96)
-    sequence = demo_sequence(frames, seed, size)
+    sequence = demo_sequence(frames, seed, size, textures=trained_textures(folder) or "nearest")
     predictions = predict(sequence, model_set, progress=progress)
     save_predictions(out / "predictions.npz", predictions)
     trajectories = run_methods(predictions, options)
