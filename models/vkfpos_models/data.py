@@ -180,27 +180,36 @@ class SyntheticPairs(torch.utils.data.Dataset):
         image = image + rng.normal(0.0, self.noise, size=image.shape).astype(np.float32)
         return preprocess((np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), self.spec)
 
-    def __getitem__(self, index):
-        from vkfpos_filter.datasets.synthetic import DATASET_FROM_SCENE
-
-        rng = np.random.default_rng([self.seed, self.epoch, index])
+    def pair_poses(self, rng):
+        """The two scene-frame camera poses (4, 4) of a pair: a random view and the view a handheld motion
+        away (the first one again where that motion would leave the room)."""
         T_i = self.sample_pose(rng)
         T_j = T_i @ self.motion(rng)
-        W, D, H = self.scene.size
         if not (np.all(T_j[:3, 3] > 0.3) and np.all(T_j[:3, 3] < self.scene.size - 0.3)):
             T_j = T_i
+        return T_i, T_j
+
+    def lights(self, rng):
+        """The RGB gains (3,) of the pair's two frames: a random light, and the same up to a few frames' drift."""
+        light_i = rng.uniform(1.0 - self.lighting, 1.0 + self.lighting, size=3)
+        light_j = light_i * (1.0 + rng.normal(0.0, self.lighting * LIGHT_DRIFT_PER_FRAME * self.max_skip, size=3))
+        return light_i, light_j
+
+    def targets(self, T_i, T_j):
+        """The APR targets of both frames (dataset frame) and the RPR target of the pair, pose vectors (6,)."""
+        from vkfpos_filter.datasets.synthetic import DATASET_FROM_SCENE
+
         pose_i = se3.to_pose_vector(DATASET_FROM_SCENE @ T_i)
         pose_j = se3.to_pose_vector(DATASET_FROM_SCENE @ T_j)
         relative = se3.to_pose_vector(se3.inverse(T_i) @ T_j)  # the same in either world frame
-        light_i = rng.uniform(1.0 - self.lighting, 1.0 + self.lighting, size=3)
-        light_j = light_i * (1.0 + rng.normal(0.0, self.lighting * LIGHT_DRIFT_PER_FRAME * self.max_skip, size=3))
-        return (
-            torch.from_numpy(self.render(T_i, light_i, rng)),
-            torch.from_numpy(self.render(T_j, light_j, rng)),
-            torch.from_numpy(pose_i.astype(np.float32)),
-            torch.from_numpy(pose_j.astype(np.float32)),
-            torch.from_numpy(relative.astype(np.float32)),
-        )
+        return tuple(torch.from_numpy(x.astype(np.float32)) for x in (pose_i, pose_j, relative))
+
+    def __getitem__(self, index):
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        T_i, T_j = self.pair_poses(rng)
+        light_i, light_j = self.lights(rng)
+        image_i, image_j = self.render(T_i, light_i, rng), self.render(T_j, light_j, rng)
+        return (torch.from_numpy(image_i), torch.from_numpy(image_j), *self.targets(T_i, T_j))
 
     def statistics(self, samples=4000):
         """Translation statistics of the views and motions (as translation_stats) and the RPR rotation RMS."""
@@ -213,3 +222,82 @@ class SyntheticPairs(torch.utils.data.Dataset):
         absolute = (positions.mean(0), np.maximum(positions.std(0), floor))
         relative = (motions[:, :3].mean(0), np.maximum(motions[:, :3].std(0), floor))
         return absolute, relative, float(np.sqrt(np.mean(motions[:, 3:] ** 2)))
+
+
+_BANK = {}
+"""The :class:`RenderedPairs` whose bank the forked workers render (inherited, never pickled)."""
+
+
+def _render_bank_pair(index):
+    """Worker of :class:`RenderedPairs`: the pair ``index``'s poses, radiance (2, H, W, 3) float16 and
+    inverse depth on the cell grid (2, h, w) float32."""
+    pairs = _BANK["pairs"]
+    rng = np.random.default_rng([pairs.seed, 2**20, index])
+    T_i, T_j = pairs.pair_poses(rng)
+    width, height = pairs.size
+    radiance, inverse_depth = [], []
+    for T in (T_i, T_j):
+        colour, shade, depth = pairs.scene.shading(T, width, height)
+        radiance.append((colour * shade[:, None]).reshape(height, width, 3).astype(np.float16))
+        cells = (1.0 / depth).reshape(height // pairs.cell, pairs.cell, width // pairs.cell, pairs.cell)
+        inverse_depth.append(cells.mean(axis=(1, 3)).astype(np.float32))
+    return T_i, T_j, np.stack(radiance), np.stack(inverse_depth)
+
+
+class RenderedPairs(SyntheticPairs):
+    """:class:`SyntheticPairs` from a bank of ``bank`` pairs rendered once (in ``workers`` processes); each
+    epoch takes the next ``pairs`` of them, under a new light and new pixel noise. Each item also carries
+    both frames' inverse depth (1/m) over ``cell`` x ``cell`` pixel cells, the targets of the direct motion
+    layer's depth.
+
+    Rendering at 256x192 costs about 4.5 times 128x96; the bank keeps an epoch to the network's cost
+    (295 kB a frame at 256x192).
+    """
+
+    def __init__(self, scene, spec, *, bank=None, cell=8, workers=2, progress=True, **kwargs):
+        super().__init__(scene, spec, **kwargs)
+        width, height = self.size
+        if width % cell or height % cell:
+            raise ValueError(f"the image size {width}x{height} is not a multiple of the depth cell {cell}")
+        self.cell, self.bank, self.workers, self.progress = cell, int(bank or self.pairs), workers, progress
+        self.bank_poses: list = []  # rendered at the first item (a resumed run that is done renders nothing)
+
+    def render_bank(self):
+        """Render the bank's pairs, in ``workers`` forked processes."""
+        import multiprocessing
+
+        width, height = self.size
+        _ = self.motions  # drawn once, before the workers fork
+        self.radiance = np.empty((self.bank, 2, height, width, 3), np.float16)
+        self.inverse_depth = torch.empty((self.bank, 2, height // self.cell, width // self.cell))
+        _BANK["pairs"] = self
+        with tqdm(total=self.bank, desc="rendering pairs", unit="pair", disable=not self.progress) as bar:
+            with multiprocessing.get_context("fork").Pool(self.workers) as pool:
+                for k, (T_i, T_j, radiance, depth) in enumerate(
+                    pool.imap(_render_bank_pair, range(self.bank), chunksize=16)
+                ):
+                    self.bank_poses.append((T_i, T_j))
+                    self.radiance[k] = radiance
+                    self.inverse_depth[k] = torch.from_numpy(depth)
+                    bar.update()
+        _BANK.clear()
+
+    def __getitem__(self, index):
+        if not self.bank_poses:
+            self.render_bank()
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        index = (self.epoch * self.pairs + index) % self.bank
+        T_i, T_j = self.bank_poses[index]
+        images = []
+        for radiance, light in zip(self.radiance[index], self.lights(rng), strict=True):
+            image = radiance.astype(np.float32) * light.astype(np.float32)
+            image = image + rng.normal(0.0, self.noise, size=image.shape).astype(np.float32)
+            images.append(preprocess((np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), self.spec))
+        depth_i, depth_j = self.inverse_depth[index]
+        return (
+            torch.from_numpy(images[0]),
+            torch.from_numpy(images[1]),
+            *self.targets(T_i, T_j),
+            depth_i[None],
+            depth_j[None],
+        )

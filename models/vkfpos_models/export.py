@@ -87,6 +87,16 @@ def _parity(path, module, inputs):
     )
 
 
+def example_pair(input_size, seed=0):
+    """Two smooth random images (2, 3, H, W), the second the first moved by one pixel along each axis: a
+    pair the RPR head can align, so that the parity checks its arithmetic, not how it amplifies noise."""
+    generator = torch.Generator().manual_seed(seed)
+    H, W = input_size
+    coarse = torch.randn(2, 3, max(2, H // 4), max(2, W // 4), generator=generator)
+    field = torch.nn.functional.interpolate(coarse, size=(H + 1, W + 1), mode="bilinear", align_corners=False)
+    return 2.0 * field[:, :, :H, :W], 2.0 * field[:, :, 1:, 1:]
+
+
 def export_models(net, out_dir, stats, *, input_size, full=False, seed=0):
     """Write the ONNX models of ``net`` into ``out_dir``; returns {file name: parity max abs diff}.
 
@@ -107,10 +117,7 @@ def export_models(net, out_dir, stats, *, input_size, full=False, seed=0):
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     net = net.eval()
-    generator = torch.Generator().manual_seed(seed)
-    H, W = input_size
-    image = torch.randn(2, 3, H, W, generator=generator)
-    image2 = torch.randn(2, 3, H, W, generator=generator)
+    image, image2 = example_pair(input_size, seed)
     with torch.no_grad():
         feature, feature2 = net.encoder(image), net.encoder(image2)
     if full:

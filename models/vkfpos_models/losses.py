@@ -18,7 +18,7 @@ vectors.
 
 import torch
 
-__all__ = ["gaussian_nll", "pose_nll"]
+__all__ = ["gaussian_nll", "inverse_depth_loss", "pose_nll"]
 
 
 def gaussian_nll(prediction, log_var, target, *, paper_form=False):
@@ -36,3 +36,9 @@ def pose_nll(pose, log_var, target, *, paper_form=False):
     translation = gaussian_nll(pose[:, :3], log_var[:, :1], target[:, :3], paper_form=paper_form)
     rotation = gaussian_nll(pose[:, 3:], log_var[:, 1:], target[:, 3:], paper_form=paper_form)
     return (translation + rotation).mean()
+
+
+def inverse_depth_loss(predicted, target):
+    """Mean |log predicted - log target| of inverse depths (N, 1, h, w), 1/m: the scale-free error the
+    direct motion layer's translation inherits (an inverse depth off by 10 % puts the translation 10 % off)."""
+    return torch.abs(torch.log(predicted) - torch.log(target)).mean()

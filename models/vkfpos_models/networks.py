@@ -83,8 +83,14 @@ class ResNet(nn.Module):
 
     def forward(self, x):
         """Feature map (N, C, h, w) before pooling."""
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        return self.stages(x)[-1]
+
+    def stages(self, x):
+        """The maps of the last three stages: strides 8, 16 and 32."""
+        x = self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))
+        eighth = self.layer2(x)
+        sixteenth = self.layer3(eighth)
+        return eighth, sixteenth, self.layer4(sixteenth)
 
 
 def make_backbone(name):
@@ -220,33 +226,94 @@ class LucasKanadeFlow(nn.Module):
         return torch.cat(out, dim=1)
 
 
+MOTION_LAYERS = ("none", "thumbnail", "direct")
+"""What the RPR head compares between the frames: nothing but the global features, Lucas-Kanade on grey
+thumbnails (:class:`LucasKanadeFlow`), or direct photometric alignment with a predicted inverse depth
+(:class:`vkfpos_models.direct_motion.PhotometricMotion`)."""
+
+DEPTH_STRIDE = 8
+"""The inverse-depth map of the direct motion layer is predicted at 1/8 of the image size."""
+
+
+def motion_layer(motion):
+    """The motion layer's name from ``motion`` (a name, or a bool as older configurations store it)."""
+    if motion is True or motion is False:
+        return "thumbnail" if motion else "none"
+    if motion not in MOTION_LAYERS:
+        raise ValueError(f"unknown motion layer {motion!r}; choose one of {', '.join(MOTION_LAYERS)}")
+    return motion
+
+
+def grey_image(image):
+    """image (N, 3, H, W) -> (N, 1, H, W): the channels' mean, zero mean and unit RMS per image (blind to the
+    light's brightness)."""
+    grey = image.mean(dim=1, keepdim=True)
+    grey = grey - grey.mean(dim=(2, 3), keepdim=True)
+    return grey / torch.sqrt((grey**2).mean(dim=(2, 3), keepdim=True) + 1e-6)
+
+
+class InverseDepth(nn.Module):
+    """The backbone's stride-8 and stride-16 maps -> inverse depth (N, 1, H/8, W/8), 1/m.
+
+    The stride-16 map is upsampled and joined with the stride-8 one, two 3x3 convolutions give the log
+    inverse depth, centred on ``1 / typical_depth``.
+    """
+
+    def __init__(self, channels_8, channels_16, hidden=48, typical_depth=2.0):
+        super().__init__()
+        self.conv1 = nn.Conv2d(channels_8 + channels_16, hidden, 3, 1, 1)
+        self.conv2 = nn.Conv2d(hidden, 1, 3, 1, 1)
+        nn.init.zeros_(self.conv2.weight)
+        nn.init.constant_(self.conv2.bias, -float(torch.log(torch.tensor(typical_depth))))
+
+    def forward(self, eighth, sixteenth):
+        up = F.interpolate(sixteenth, size=eighth.shape[-2:], mode="bilinear", align_corners=False)
+        log_inverse = self.conv2(F.relu(self.conv1(torch.cat((eighth, up), dim=1))))
+        return torch.exp(torch.clamp(log_inverse, -4.0, 2.0))
+
+
 class Encoder(nn.Module):
     """image (N, 3, H, W) -> feature (N, D): backbone, global pooling, projection, attention.
 
     ``pooling="average"`` is the paper's global average pooling; ``"moments"``
-    adds the coordinate-weighted averages of :class:`MomentPooling`. With
-    ``motion=True`` the feature also carries the frame's :class:`GreyThumbnail`
-    (D = feature_dim + h w), which the RPR head compares between frames.
+    adds the coordinate-weighted averages of :class:`MomentPooling`. The motion layer
+    (:data:`MOTION_LAYERS`) decides what else the feature carries for the RPR head: with
+    ``"thumbnail"`` the frame's :class:`GreyThumbnail` (D = feature_dim + h w), with ``"direct"`` the
+    :class:`InverseDepth` map and the full-size :func:`grey_image`, flattened
+    (D = feature_dim + H W / 64 + H W).
     """
 
     def __init__(self, backbone="tiny", feature_dim=256, pooling="average", motion=False):
         super().__init__()
         if pooling not in POOLINGS:
             raise ValueError(f"unknown pooling {pooling!r}; choose one of {', '.join(POOLINGS)}")
+        self.motion = motion_layer(motion)
         self.backbone = make_backbone(backbone)
         self.pool = MomentPooling() if pooling == "moments" else nn.AdaptiveAvgPool2d(1)
         pooled = self.backbone.out_channels * (3 if pooling == "moments" else 1)
         self.project = nn.Linear(pooled, feature_dim)
         self.attention = AttentionBlock(feature_dim)
-        self.thumbnail = GreyThumbnail() if motion else None
+        self.thumbnail = GreyThumbnail() if self.motion == "thumbnail" else None
+        if self.motion == "direct":
+            widths = [layer[-1].conv2.out_channels for layer in (self.backbone.layer2, self.backbone.layer3)]
+            self.inverse_depth = InverseDepth(*widths)
         self.feature_dim = feature_dim
 
     def forward(self, image):
-        pooled = torch.flatten(self.pool(self.backbone(image)), 1)
+        return self.features(image)[0]
+
+    def features(self, image):
+        """The feature (N, D) and, with the direct motion layer, the inverse-depth map (N, 1, H/8, W/8)."""
+        eighth, sixteenth, last = self.backbone.stages(image)
+        pooled = torch.flatten(self.pool(last), 1)
         feature = self.attention(F.relu(self.project(pooled)))
-        if self.thumbnail is None:
-            return feature
-        return torch.cat((feature, self.thumbnail(image)), dim=1)
+        if self.motion == "thumbnail":
+            return torch.cat((feature, self.thumbnail(image)), dim=1), None
+        if self.motion == "direct":
+            inverse_depth = self.inverse_depth(eighth, sixteenth)
+            parts = (feature, torch.flatten(inverse_depth, 1), torch.flatten(grey_image(image), 1))
+            return torch.cat(parts, dim=1), inverse_depth
+        return feature, None
 
 
 class PoseHead(nn.Module):
@@ -288,6 +355,72 @@ class APRHead(nn.Module):
         return self.head(feature[:, : self.feature_dim])
 
 
+class VarianceHead(nn.Module):
+    """x (N, F) -> log-variances (N, 2) of the translation and rotation blocks (the layer names of
+    :class:`PoseHead`, so that calibration and rescaling fold their factors in the same way)."""
+
+    def __init__(self, in_features, dropout=0.5, log_var=(0.0, 0.0)):
+        super().__init__()
+        self.dropout = nn.Dropout(dropout)
+        self.log_var_translation = nn.Linear(in_features, 1)
+        self.log_var_rotation = nn.Linear(in_features, 1)
+        for layer, value in zip((self.log_var_translation, self.log_var_rotation), log_var, strict=True):
+            nn.init.zeros_(layer.weight)
+            nn.init.constant_(layer.bias, float(value))
+
+    def forward(self, x):
+        x = self.dropout(x)
+        return torch.cat((self.log_var_translation(x), self.log_var_rotation(x)), dim=1)
+
+
+class DirectRPRHead(nn.Module):
+    """(feature_prev, feature_curr) -> relative pose of the current frame in the previous one, by
+    :class:`~vkfpos_models.direct_motion.PhotometricMotion` on the features' grey images with the previous
+    frame's inverse depth.
+
+    The pose is the alignment's own (translation normalized by the buffers ``translation_mean`` and
+    ``translation_std``, as the ONNX contract's metadata says); the log-variances come from the fused
+    global features and the alignment's statistics.
+
+    Parameters
+    ----------
+    feature_dim : int
+    image_size : (int, int)
+        (H, W) of the encoder's input, multiples of 8.
+    focal_ratio : float
+        The camera's focal length over the image width (the demo room's 0.9).
+    """
+
+    def __init__(self, feature_dim, image_size, dropout=0.5, focal_ratio=0.9, log_var=(0.0, 0.0)):
+        super().__init__()
+        from .direct_motion import PhotometricMotion
+
+        H, W = (int(x) for x in image_size)
+        if H % DEPTH_STRIDE or W % DEPTH_STRIDE:
+            raise ValueError(f"the direct motion layer needs an image size that 8 divides, got {H}x{W}")
+        self.feature_dim, self.image_size = feature_dim, (H, W)
+        self.depth_size = (H // DEPTH_STRIDE, W // DEPTH_STRIDE)
+        self.align = PhotometricMotion((2.0 * focal_ratio, 2.0 * focal_ratio * W / H), levels=3, iterations=(2, 2, 1))
+        self.fuse = nn.Linear(2 * feature_dim, feature_dim)
+        self.statistics = nn.Linear(8, 32)
+        self.head = VarianceHead(feature_dim + 32, dropout, log_var)
+        self.register_buffer("translation_mean", torch.zeros(3))
+        self.register_buffer("translation_std", torch.ones(3))
+
+    def forward(self, feature_prev, feature_curr):
+        d, (h, w), (H, W) = self.feature_dim, self.depth_size, self.image_size
+        # the depth learns from its own loss alone: the pose's NLL, through the alignment, would trade
+        # the scene's depth for a better fit of each pair's translation
+        inverse_depth = feature_prev[:, d : d + h * w].reshape(-1, 1, h, w).detach()
+        grey_prev = feature_prev[:, d + h * w :].reshape(-1, 1, H, W)
+        grey_curr = feature_curr[:, d + h * w :].reshape(-1, 1, H, W)
+        t, theta, stats = self.align(grey_prev, grey_curr, inverse_depth)
+        x = F.relu(self.fuse(torch.cat((feature_prev[:, :d], feature_curr[:, :d]), dim=1)))
+        x = torch.cat((x, F.relu(self.statistics(stats))), dim=1)
+        pose = torch.cat(((t - self.translation_mean) / self.translation_std, theta), dim=1)
+        return pose, self.head(x)
+
+
 class RPRHead(nn.Module):
     """(feature_prev, feature_curr) -> relative pose of the current frame in the previous one.
 
@@ -318,13 +451,21 @@ class RPRHead(nn.Module):
 
 
 class VKFPosNet(nn.Module):
-    """The shared encoder with both heads."""
+    """The shared encoder with both heads; the direct motion layer needs the ``image_size`` (H, W)."""
 
-    def __init__(self, backbone="tiny", feature_dim=256, dropout=0.5, pooling="average", motion=False):
+    def __init__(
+        self, backbone="tiny", feature_dim=256, dropout=0.5, pooling="average", motion=False, image_size=None
+    ):  # fmt: skip
         super().__init__()
+        motion = motion_layer(motion)
         self.encoder = Encoder(backbone, feature_dim, pooling, motion)
         self.apr_head = APRHead(feature_dim, dropout)
-        self.rpr_head = RPRHead(feature_dim, dropout, motion)
+        if motion == "direct":
+            if image_size is None:
+                raise ValueError("the direct motion layer needs the image size")
+            self.rpr_head = DirectRPRHead(feature_dim, image_size, dropout)
+        else:
+            self.rpr_head = RPRHead(feature_dim, dropout, motion == "thumbnail")
         self.config = {
             "backbone": backbone,
             "feature_dim": feature_dim,
@@ -332,8 +473,30 @@ class VKFPosNet(nn.Module):
             "pooling": pooling,
             "motion": motion,
         }
+        if image_size is not None:
+            self.config["image_size"] = [int(x) for x in image_size]
 
     def forward(self, image_prev, image_curr):
         """APR outputs of both frames and the RPR output of the pair."""
-        f_prev, f_curr = self.encoder(image_prev), self.encoder(image_curr)
-        return self.apr_head(f_prev), self.apr_head(f_curr), self.rpr_head(f_prev, f_curr)
+        return self.outputs(image_prev, image_curr)[:3]
+
+    def outputs(self, image_prev, image_curr):
+        """:meth:`forward`'s outputs and the frames' inverse-depth maps (None without the direct motion
+        layer)."""
+        (f_prev, depth_prev), (f_curr, depth_curr) = (self.encoder.features(x) for x in (image_prev, image_curr))
+        apr = self.apr_head(f_prev), self.apr_head(f_curr)
+        return *apr, self.rpr_head(f_prev, f_curr), (depth_prev, depth_curr)
+
+    def set_statistics(self, stats):
+        """Take the training statistics the RPR head works in: the RPR's translation normalization and
+        rotation scale (rad)."""
+        head = self.rpr_head
+        if isinstance(head, DirectRPRHead):
+            head.translation_mean.copy_(torch.tensor(stats["rpr_translation_mean"]))
+            head.translation_std.copy_(torch.tensor(stats["rpr_translation_std"]))
+            with torch.no_grad():  # a start near the errors the alignment leaves: a fifth of the motion
+                head.head.log_var_translation.bias.fill_(2.0 * float(torch.log(torch.tensor(0.2))))
+                rotation = 0.2 * float(stats["rpr_rotation_scale"])
+                head.head.log_var_rotation.bias.fill_(2.0 * float(torch.log(torch.tensor(rotation))))
+        else:
+            head.head.rotation_scale.fill_(stats["rpr_rotation_scale"])

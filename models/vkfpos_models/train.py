@@ -28,9 +28,9 @@ from vkfpos_filter.networks.preprocessing import preprocess
 from vkfpos_filter.workflows.calibration import CHI2_MEDIAN
 
 from . import networks
-from .data import PairDataset, SyntheticPairs, image_spec, translation_stats
+from .data import PairDataset, RenderedPairs, SyntheticPairs, image_spec, translation_stats
 from .export import export_models
-from .losses import pose_nll
+from .losses import inverse_depth_loss, pose_nll
 
 IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
@@ -62,8 +62,37 @@ def build_parser():
     )
     parser.add_argument(
         "--motion",
+        nargs="?",
+        const="thumbnail",
+        default="none",
+        choices=networks.MOTION_LAYERS,
+        help="what the RPR head compares between the two frames: 'thumbnail' (the bare flag) Lucas-Kanade on "
+        "grey thumbnails (networks.LucasKanadeFlow), 'direct' photometric alignment with a learned inverse "
+        "depth (direct_motion.PhotometricMotion; trained with --synthetic-scene)",
+    )
+    parser.add_argument(
+        "--depth-weight",
+        type=float,
+        default=1.0,
+        metavar="W",
+        help="weight of the inverse-depth loss of the direct motion layer (mean |log error| over 8x8-pixel "
+        "cells; default 1)",
+    )
+    parser.add_argument(
+        "--bank-pairs",
+        type=int,
+        metavar="N",
+        help="with --render-once: pairs rendered in all, of which each epoch takes the next --synthetic-pairs "
+        "(default: --synthetic-pairs)",
+    )
+    parser.add_argument(
+        "--val-every", type=int, default=1, metavar="K", help="validate every K epochs and after the last (default 1)"
+    )
+    parser.add_argument(
+        "--render-once",
         action="store_true",
-        help="give the RPR head Lucas-Kanade image motion between the two frames (see networks.LucasKanadeFlow)",
+        help="with --synthetic-scene: render the --synthetic-pairs pairs once and reuse them every epoch under "
+        "a new light and noise (the direct motion layer always does)",
     )
     parser.add_argument(
         "--no-calibrate",
@@ -104,6 +133,13 @@ def build_parser():
         metavar="SCENE",
         help="train on views of this synthetic scene ('demo' or a seed) rendered afresh each epoch; "
         "--data then serves for validation",
+    )
+    parser.add_argument(
+        "--textures",
+        choices=("nearest", "bilinear"),
+        default="nearest",
+        help="with --synthetic-scene: how the renders sample the textures (vkfpos_filter.datasets.synthetic.Scene; "
+        "default nearest); render the validation data alike (`vkfpos synth --textures`)",
     )
     parser.add_argument(
         "--synthetic-pairs", type=int, default=4000, metavar="N", help="rendered pairs per epoch (default 4000)"
@@ -193,19 +229,24 @@ def _training_data(args, train_sequences, spec, pixel_mean, pixel_std):
     """The pair dataset (rendered afresh with --synthetic-scene) and the statistics the export records."""
     synthetic = None
     if args.synthetic_scene:
-        from vkfpos_filter.datasets.synthetic import Scene
+        from vkfpos_filter.datasets.synthetic import DEMO_SCENE_SEED, Scene
 
-        scene = Scene.demo() if args.synthetic_scene == "demo" else Scene(int(args.synthetic_scene))
+        seed = DEMO_SCENE_SEED if args.synthetic_scene == "demo" else int(args.synthetic_scene)
+        scene = Scene(seed, textures=args.textures)
         width, height = _input_size(train_sequences[0], spec)[::-1]
-        synthetic = SyntheticPairs(
-            scene,
-            spec,
+        options = dict(
             pairs=args.synthetic_pairs,
             size=(width, height),
             max_skip=args.max_skip,
             time_reversal=args.time_reversal,
             seed=args.seed,
         )
+        if args.render_once or args.motion == "direct":
+            synthetic = RenderedPairs(
+                scene, spec, bank=args.bank_pairs, cell=networks.DEPTH_STRIDE, progress=not args.quiet, **options
+            )
+        else:
+            synthetic = SyntheticPairs(scene, spec, **options)
         (apr_mean, apr_std), (rpr_mean, rpr_std), rpr_rotation = synthetic.statistics()
         dataset = synthetic
     else:
@@ -245,10 +286,12 @@ def _training_device(name):
     return device
 
 
-def _network_and_optimizer(args, stats, checkpoint_path):
+def _network_and_optimizer(args, stats, checkpoint_path, input_size):
     """The network (pretrained backbone if asked), its optimizer, and the epoch and history to resume at."""
-    net = networks.VKFPosNet(args.backbone, args.feature_dim, args.dropout, args.pooling, args.motion)
-    net.rpr_head.head.rotation_scale.fill_(stats["rpr_rotation_scale"])
+    net = networks.VKFPosNet(
+        args.backbone, args.feature_dim, args.dropout, args.pooling, args.motion, image_size=input_size
+    )
+    net.set_statistics(stats)
     if args.pretrained:
         missing = networks.load_pretrained(net.encoder.backbone, args.pretrained)
         print(f"loaded {args.pretrained}" + (f"; missing keys: {missing}" if missing else ""))
@@ -266,8 +309,9 @@ def _network_and_optimizer(args, stats, checkpoint_path):
     return net, optimizer, start_epoch, history
 
 
-def _train_epoch(net, optimizer, bar, stats, paper_loss):
-    """One pass over the loader with the APR and RPR Gaussian NLLs: mean (L_APR, L_RPR)."""
+def _train_epoch(net, optimizer, bar, stats, paper_loss, depth_weight=1.0):
+    """One pass over the loader with the APR and RPR Gaussian NLLs (and, where the items carry inverse
+    depths, the direct motion layer's depth loss): mean (L_APR, L_RPR, L_depth)."""
 
     device = _device(net)
 
@@ -276,21 +320,25 @@ def _train_epoch(net, optimizer, bar, stats, paper_loss):
 
     a_mean, a_std = tensor("apr_translation_mean"), tensor("apr_translation_std")
     r_mean, r_std = tensor("rpr_translation_mean"), tensor("rpr_translation_std")
-    totals = np.zeros(2)
+    totals = np.zeros(3)
     for batch in bar:
-        image_i, image_j, pose_i, pose_j, relative = (x.to(device) for x in batch)
-        (p_i, s_i), (p_j, s_j), (p_r, s_r) = net(image_i, image_j)
+        image_i, image_j, pose_i, pose_j, relative, *depths = (x.to(device) for x in batch)
+        (p_i, s_i), (p_j, s_j), (p_r, s_r), predicted_depths = net.outputs(image_i, image_j)
         loss_apr = 0.5 * (
             pose_nll(p_i, s_i, _normalized(pose_i, a_mean, a_std), paper_form=paper_loss)
             + pose_nll(p_j, s_j, _normalized(pose_j, a_mean, a_std), paper_form=paper_loss)
         )
         loss_rpr = pose_nll(p_r, s_r, _normalized(relative, r_mean, r_std), paper_form=paper_loss)
-        loss = loss_apr + loss_rpr
+        loss_depth = torch.zeros((), device=device)
+        if depths and predicted_depths[0] is not None:
+            loss_depth = sum(inverse_depth_loss(p, d) for p, d in zip(predicted_depths, depths, strict=True)) / 2
+        loss = loss_apr + loss_rpr + depth_weight * loss_depth
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        totals += (loss_apr.item(), loss_rpr.item())
-        bar.set_postfix(L_APR=f"{loss_apr.item():.3f}", L_RPR=f"{loss_rpr.item():.3f}")
+        totals += (loss_apr.item(), loss_rpr.item(), loss_depth.item())
+        losses = {"L_APR": loss_apr, "L_RPR": loss_rpr, "L_depth": loss_depth}
+        bar.set_postfix({name: f"{value.item():.3f}" for name, value in losses.items()})
     return totals / len(bar)
 
 
@@ -316,7 +364,8 @@ def train(args):
     spec = image_spec(args.resize, pixel_mean, pixel_std)
     dataset, synthetic, stats = _training_data(args, train_sequences, spec, pixel_mean, pixel_std)
     checkpoint_path = out / "checkpoint.pt"
-    net, optimizer, start_epoch, history = _network_and_optimizer(args, stats, checkpoint_path)
+    input_size = _input_size(train_sequences[0], spec)
+    net, optimizer, start_epoch, history = _network_and_optimizer(args, stats, checkpoint_path, input_size)
     generator = torch.Generator().manual_seed(args.seed + start_epoch)
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=args.batch, shuffle=True, generator=generator, drop_last=len(dataset) > args.batch
@@ -327,9 +376,11 @@ def train(args):
         if synthetic is not None:
             synthetic.epoch = epoch
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{args.epochs}", unit="batch", disable=args.quiet)
-        l_apr, l_rpr = _train_epoch(net, optimizer, bar, stats, args.paper_loss)
+        l_apr, l_rpr, l_depth = _train_epoch(net, optimizer, bar, stats, args.paper_loss, args.depth_weight)
         entry = {"epoch": epoch + 1, "L_APR": l_apr, "L_RPR": l_rpr}
-        if val_sequences:
+        if args.motion == "direct":
+            entry["L_depth"] = l_depth
+        if val_sequences and ((epoch + 1) % args.val_every == 0 or epoch + 1 == args.epochs):
             entry.update(validate(net, val_sequences, spec, stats))
         history.append(entry)
         print(json.dumps(entry), flush=True)
@@ -340,7 +391,7 @@ def train(args):
     if val_sequences and not args.no_calibrate:
         calibration = calibrate_heads(net, val_sequences, spec, stats, rpr_horizon=args.rpr_calibration_horizon)
         print(f"variance scales fitted on the validation split: {json.dumps(calibration)}")
-    parity = _export_all(net.to("cpu"), args, out, stats, _input_size(train_sequences[0], spec))
+    parity = _export_all(net.to("cpu"), args, out, stats, input_size)
     summary = {
         "config": net.config,
         "stats": stats,
@@ -355,13 +406,23 @@ def train(args):
     return summary
 
 
-def _block_scales(pose, log_var, target):
-    """Median-NEES variance scale per block (translation, rotation) of (N, 6) predictions."""
-    scales = []
-    for block, column in ((slice(0, 3), 0), (slice(3, 6), 1)):
-        nees = ((pose[:, block] - target[:, block]) ** 2).sum(1) * np.exp(-log_var[:, column])
-        scales.append(float(np.median(nees) / CHI2_MEDIAN[3]))
-    return scales
+def _block_nees(pose, log_var, target):
+    """NEES per block (translation, rotation) of (N, 6) predictions with block log-variances (N, 2)."""
+    return [
+        ((pose[:, block] - target[:, block]) ** 2).sum(1) * np.exp(-log_var[:, column])
+        for block, column in ((slice(0, 3), 0), (slice(3, 6), 1))
+    ]
+
+
+def median_scale(nees):
+    """The variance factor that puts the NEES's median (3 axes) at the chi-square median: robust to gross
+    errors."""
+    return float(np.median(nees) / CHI2_MEDIAN[3])
+
+
+def nll_scale(nees):
+    """The variance factor that minimizes the Gaussian NLL of errors with these NEES (3 axes): mean / 3."""
+    return float(np.mean(nees) / 3.0)
 
 
 def _chained_nees(pose, log_var, poses, r_mean, r_std, horizon):
@@ -394,16 +455,18 @@ def _chained_nees(pose, log_var, poses, r_mean, r_std, horizon):
 
 
 def calibrate_heads(net, sequences, spec, stats, *, rpr_horizon=1):
-    """Fit per-block variance scales on held-out sequences and fold them into the log-variance biases.
+    """Fit one variance factor per block on held-out sequences and fold them into the log-variance biases.
 
     Learned variances are fitted on training images the network has come to know
     and are overconfident elsewhere; this is temperature scaling on the
-    validation split (median NEES against the chi-square median, robust to gross
-    errors). Targets are in the networks' normalized units. With
-    ``rpr_horizon`` K > 1 the RPR's scales make the RPR chained over K frames
+    validation split. The APR's factors put its median NEES at the chi-square median
+    (:func:`median_scale`, robust to its gross errors); the RPR's minimize the Gaussian NLL
+    (:func:`nll_scale`). Targets are in the networks' normalized units. With
+    ``rpr_horizon`` K > 1 the RPR's factors make the RPR chained over K frames
     consistent instead of each frame alone: an RPR whose errors persist from
     frame to frame (a bias) is overconfident once chained, which is how the filter
-    uses it between APR corrections.
+    uses it between APR corrections. Returns the folded factors (``apr``, ``rpr``) and, for the record,
+    the RPR's frame-by-frame NLL factors (``rpr_frame_by_frame``).
     """
     net.eval()
     a_mean, a_std = np.asarray(stats["apr_translation_mean"]), np.asarray(stats["apr_translation_std"])
@@ -427,9 +490,12 @@ def calibrate_heads(net, sequences, spec, stats, *, rpr_horizon=1):
     result = {}
     for name, head, data in (("apr", net.apr_head.head, apr), ("rpr", net.rpr_head.head, rpr)):
         pose, log_var, target = (np.concatenate(x) for x in zip(*data, strict=True))
-        scales = _block_scales(pose, log_var, target)
-        if name == "rpr" and chained:
-            scales = [float(np.median(np.concatenate(n)) / CHI2_MEDIAN[3]) for n in zip(*chained, strict=True)]
+        nees = _block_nees(pose, log_var, target)
+        scales = [median_scale(n) if name == "apr" else nll_scale(n) for n in nees]
+        if name == "rpr":
+            result["rpr_frame_by_frame"] = list(scales)
+            if chained:
+                scales = [nll_scale(np.concatenate(n)) for n in zip(*chained, strict=True)]
         with torch.no_grad():
             head.log_var_translation.bias += float(np.log(scales[0]))
             head.log_var_rotation.bias += float(np.log(scales[1]))
