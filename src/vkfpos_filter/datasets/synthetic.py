@@ -45,6 +45,7 @@ __all__ = [
     "DEMO_SCENE_SEED",
     "DATASET_FROM_SCENE",
     "render_sequence",
+    "to_uint8",
     "scene_trajectory",
     "path_in_scene",
     "write_dataset",
@@ -250,9 +251,15 @@ class Scene:
         light : (float, float, float)
             RGB gain of the lamp.
         """
-        colour, shade, _ = self.shading(T_wc, width, height)
+        return self.render_with_depth(T_wc, width, height, light=light)[0]
+
+    def render_with_depth(
+        self, T_wc: ArrayLike, width: int, height: int, *, light: ArrayLike = (1.0, 1.0, 1.0)
+    ) -> tuple[np.ndarray, FloatArray]:  # fmt: skip
+        """:meth:`render`'s image and :meth:`depth`'s z-depth (H, W) float32 (m), from one cast of the rays."""
+        colour, shade, depth = self.shading(T_wc, width, height)
         image = colour * (shade[:, None] * np.asarray(light, dtype=np.float32))
-        return np.clip(image, 0.0, 1.0).reshape(height, width, 3)
+        return np.clip(image, 0.0, 1.0).reshape(height, width, 3), depth.reshape(height, width).astype(np.float32)
 
     def _texels(self, surface, u, v):
         """The texture colours (P, 3) at texel coordinates (u, v) (P,) of each pixel's surface."""
@@ -350,7 +357,12 @@ def render_sequence(
             image = scene.render(T, width, height, light=light)
         if augmentation.noise:
             image = image + rng.normal(0.0, augmentation.noise, size=image.shape).astype(np.float32)
-        yield (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        yield to_uint8(image)
+
+
+def to_uint8(image: np.ndarray) -> np.ndarray:
+    """A rendered image (H, W, 3) in [0, 1] (clipped) as RGB uint8, rounded."""
+    return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
 def _split_numbers(sequences):

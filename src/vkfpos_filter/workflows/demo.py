@@ -18,7 +18,7 @@ from ..data.predictions import save_predictions
 from ..data.trajectory import Trajectory
 from ..data.trajectory_io import write_trajectory
 from ..datasets import Sequence
-from ..datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory
+from ..datasets.synthetic import DATASET_FROM_SCENE, Scene, render_sequence, scene_trajectory, to_uint8
 from ..errors import InputError
 from ..evaluation.labels import METHODS, label
 from ..evaluation.methods import comparison, run_methods
@@ -63,13 +63,17 @@ def rendered_sequence(
     and intrinsics as :func:`demo_sequence`'s (``seed`` draws the depth's noise); poses in the dataset
     frame. A real path goes in with :func:`vkfpos_filter.datasets.synthetic.path_in_scene`."""
     scene = Scene.demo(textures)
-    images = list(render_sequence(scene, poses, *size))
-    rng = np.random.default_rng([seed, 1])
-    offset = np.eye(4)
-    offset[0, 3] = depth_offset
-    depth_poses = poses @ offset  # T_wd = T_wc T_cd
-    depths = [scene.sensor_depth(T, *size, rng, depth_noise) if depth_noise else scene.depth(T, *size)
-              for T in depth_poses]  # fmt: skip
+    if depth_noise == 0 and depth_offset == 0:  # the exact, registered depth: one cast of the rays a frame
+        views = [scene.render_with_depth(T, *size) for T in poses]
+        images, depths = [to_uint8(image) for image, _ in views], [depth for _, depth in views]
+    else:
+        images = list(render_sequence(scene, poses, *size))
+        rng = np.random.default_rng([seed, 1])
+        offset = np.eye(4)
+        offset[0, 3] = depth_offset
+        depth_poses = poses @ offset  # T_wd = T_wc T_cd
+        depths = [scene.sensor_depth(T, *size, rng, depth_noise) if depth_noise else scene.depth(T, *size)
+                  for T in depth_poses]  # fmt: skip
     return Sequence(name, np.asarray(timestamps, float), DATASET_FROM_SCENE @ poses, None,
                     _reader=lambda i: images[i], intrinsics=Scene.opencv_intrinsics(*size),
                     _depth_reader=lambda i: depths[i])  # fmt: skip
