@@ -152,3 +152,52 @@ def test_nees_and_calibration_summary():
         assert region["observed"] == pytest.approx(region["ideal"], abs=0.02)
     overconfident = calibration_summary(values * 4)
     assert overconfident["regions"]["1sigma"]["observed"] < 0.4
+
+
+def test_benchmark_presets_compare_strictly_and_count_missing_frames_as_failures(tmp_path, capsys):
+    """hloc's and ACE's thresholds exactly, compared with <; a frame of the ground truth without an estimate
+    fails every threshold and enters the medians as an infinite error (counted under `missing`); without a
+    preset the missing frames are only counted; the upper median is sorted[N // 2]."""
+    import json
+
+    from vkfpos_filter.cli import main
+    from vkfpos_filter.data.trajectory import Trajectory
+    from vkfpos_filter.data.trajectory_io import write_trajectory
+    from vkfpos_filter.evaluation.metrics import THRESHOLD_PRESETS, median, parse_thresholds
+    from vkfpos_filter.evaluation.reports import evaluate
+
+    assert parse_thresholds("hloc") == (((0.01, 1.0), (0.02, 2.0), (0.03, 3.0), (0.05, 5.0), (0.25, 2.0),
+                                         (0.5, 5.0), (5.0, 10.0)), True)  # fmt: skip
+    assert parse_thresholds("ace") == (((0.1, 5.0), (0.05, 5.0), (0.02, 2.0), (0.01, 1.0)), True)
+    assert parse_thresholds("0.05,5;0.1,10") == (((0.05, 5.0), (0.1, 10.0)), False)
+    for bad in ("0.05", "x,y", "-1,5", ""):
+        with pytest.raises(InputError, match="--thresholds"):
+            parse_thresholds(bad)
+    values = np.random.default_rng(0).random(10)
+    assert median(values, "upper") == np.sort(values)[5] and median(values) == np.median(values)
+    t = np.arange(10) / 10.0
+    T = np.tile(np.eye(4), (10, 1, 1))
+    moved = T.copy()
+    moved[:, 0, 3] = [0.01] * 4 + [0.05] * 4 + [0.2] * 2  # errors exactly at thresholds, and beyond
+    gt, est = Trajectory(t, T), Trajectory(t[:8], moved[:8])  # the last two frames have no estimate
+    plain = evaluate(est, gt)
+    assert plain["missing"] == 2 and not plain["missing_are_failures"] and plain["success_rates"]["0.05m,5deg"] == 1.0
+    hloc = evaluate(est, gt, thresholds="hloc")
+    assert set(hloc["success_rates"]) == {f"{m:g}m,{d:g}deg" for m, d in THRESHOLD_PRESETS["hloc"]}
+    assert hloc["success_rates"]["0.05m,5deg"] == pytest.approx(0.4)  # 4 of 10 under 5 cm strictly
+    assert hloc["success_rates"]["0.01m,1deg"] == 0.0  # 0.01 is not < 0.01
+    assert hloc["translation_m"]["median"] == pytest.approx(0.05) and hloc["missing_are_failures"]
+    upper = evaluate(est, gt, thresholds="ace", median="upper")
+    assert upper["translation_m"]["median"] == pytest.approx(0.05) and upper["median"] == "upper"
+    write_trajectory(tmp_path / "gt.tum", gt)
+    write_trajectory(tmp_path / "est.tum", est)
+    assert main(["eval", str(tmp_path / "est.tum"), str(tmp_path / "gt.tum"), "--thresholds", "hloc",
+                 "--median", "upper", "--json", "-"]) == 0  # fmt: skip
+    report = json.loads(capsys.readouterr().out)
+    assert report["missing"] == 2 and report["success_rates"]["5m,10deg"] == pytest.approx(0.8)
+    assert main(["eval", str(tmp_path / "est.tum"), str(tmp_path / "gt.tum"), "--median", "upper"]) == 0
+    out = capsys.readouterr().out
+    assert "2 frame(s) of the ground truth without an estimate: not counted" in out and "sorted[N // 2]" in out
+    assert main(["compare", str(tmp_path / "est.tum"), "--gt", str(tmp_path / "gt.tum"), "--thresholds", "ace",
+                 "--median", "upper"]) == 0  # fmt: skip
+    assert "upper median (m)" in capsys.readouterr().out

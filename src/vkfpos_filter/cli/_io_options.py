@@ -19,6 +19,29 @@ def add_association_options(parser):
     group.add_argument("--est-times", metavar="FILE", help="timestamps file of a KITTI estimate")
 
 
+def add_score_options(parser):
+    """--thresholds and --median: how the success rates and the medians are scored."""
+    from ..evaluation.metrics import MEDIANS, THRESHOLD_PRESETS
+
+    parser.add_argument(
+        "--thresholds", metavar="PRESET|M,DEG;...",
+        help=f"success-rate thresholds: a benchmark's ({', '.join(THRESHOLD_PRESETS)}: compared with <, frames of the "
+        "ground truth without an estimate counted as failures) or a list such as '0.05,5;0.1,10' (<=); default "
+        "0.05,5;0.25,2;0.5,5;5,10",
+    )  # fmt: skip
+    parser.add_argument(
+        "--median", choices=MEDIANS, default="numpy",
+        help="numpy's median (default) or the upper one, sorted[N // 2], as ACE and DSAC* report it",
+    )  # fmt: skip
+
+
+def score_options(args):
+    """evaluate()'s ``thresholds`` and ``median`` keywords from --thresholds and --median."""
+    from ..evaluation.metrics import DEFAULT_THRESHOLDS
+
+    return {"thresholds": args.thresholds or DEFAULT_THRESHOLDS, "median": args.median}
+
+
 def read_inputs(args, estimate_paths, gt_path):
     """The estimates (trajectory files) and the ground truth (a trajectory file, a predictions file's
     ``gt_pose`` or a dataset sequence folder)."""

@@ -5,7 +5,7 @@ from pathlib import Path
 from .._files import check_outputs
 from ..errors import InputError
 from ._common import add_json_option, emit_json, json_file, json_to_stdout
-from ._io_options import GT_HELP, add_association_options
+from ._io_options import GT_HELP, add_association_options, add_score_options, score_options
 
 
 def add_parser(subparsers):
@@ -33,6 +33,7 @@ def add_parser(subparsers):
         help="also draw the error distributions side by side (.png, .pdf, .svg; --plot: the older spelling, "
         "kept as an alias)",
     )
+    add_score_options(parser)
     add_association_options(parser)
     parser.set_defaults(run=run)
 
@@ -52,7 +53,7 @@ def _split_paths(args):
 
 def run(args):
     from ..data.trajectory_io import read_trajectory
-    from ..evaluation.reports import comparison_table, evaluate, read_reference, saved_results
+    from ..evaluation.reports import comparison_table, evaluate, read_reference, rescored, saved_results
 
     gt_path, paths = _split_paths(args)
     names = args.names or [Path(p).stem for p in paths]
@@ -69,14 +70,17 @@ def run(args):
     for name, path in zip(names, paths, strict=True):
         saved = saved_results(path)
         if saved is not None:
-            results[name] = saved
+            results[name] = (
+                rescored(saved, **score_options(args)) if args.thresholds or args.median != "numpy" else saved
+            )
             continue
         if gt is None:
             raise InputError(f"{path} is a trajectory: comparing it needs the ground truth (--gt GT)")
         estimate = read_trajectory(path, args.format, times=args.est_times)
         results[name] = evaluate(
-            estimate, gt, align=args.align, max_diff=args.t_max_diff, offset=args.t_offset, per_frame=True
-        )
+            estimate, gt, align=args.align, max_diff=args.t_max_diff, offset=args.t_offset, per_frame=True,
+            **score_options(args),
+        )  # fmt: skip
     errors_table, rates_table, summary = comparison_table(results)
     if not json_to_stdout(args):
         print(errors_table + "\n\n" + rates_table)

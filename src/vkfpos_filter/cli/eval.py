@@ -3,7 +3,7 @@
 from .._files import check_outputs
 from ..errors import InputError
 from ._common import add_json_option, emit_json, json_file, json_to_stdout, table
-from ._io_options import GT_HELP, add_association_options, read_inputs
+from ._io_options import GT_HELP, add_association_options, add_score_options, read_inputs, score_options
 
 
 def add_parser(subparsers):
@@ -32,6 +32,7 @@ def add_parser(subparsers):
         help="write everything for `vkfpos compare`: per-frame errors, the aligned estimate, the alignment, "
         "the settings and the version (--save-results: the older spelling, kept as an alias)",
     )
+    add_score_options(parser)
     add_association_options(parser)
     parser.set_defaults(run=run)
 
@@ -64,6 +65,7 @@ def run(args):
         rpe_unit=args.rpe_unit,
         n_align=args.n_align,
         per_frame=bool(args.save_results),
+        **score_options(args),
     )
     if not json_to_stdout(args):
         _print_report(result, estimate, gt, args)
@@ -86,6 +88,11 @@ def _print_report(result, estimate, gt, args):
     print(
         f"{result['frames']} matched frames (of {len(estimate)} estimated, {len(gt)} ground truth), align {args.align}"
     )
+    if result["missing"]:
+        counted = "counted as failures" if result["missing_are_failures"] else "not counted (a preset counts them)"
+        print(f"{result['missing']} frame(s) of the ground truth without an estimate: {counted}")
+    if result["median"] == "upper":
+        print("medians: the upper median, sorted[N // 2]")
     rows = [
         ("translation (m)", *(f"{t[k]:.4f}" for k in ("median", "mean", "rmse", "max"))),
         ("rotation (deg)", *(f"{r[k]:.3f}" for k in ("median", "mean", "rmse", "max"))),

@@ -28,7 +28,12 @@ __all__ = [
     "rotation_errors",
     "summarize",
     "success_rates",
+    "median",
+    "parse_thresholds",
     "DEFAULT_THRESHOLDS",
+    "THRESHOLD_PRESETS",
+    "MISSING_ERRORS",
+    "MEDIANS",
     "umeyama",
     "align",
     "alignment",
@@ -43,6 +48,40 @@ __all__ = [
 
 #: (metres, degrees) thresholds of the usual success rates.
 DEFAULT_THRESHOLDS = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+#: The benchmarks' thresholds, compared with ``<`` as they compare them: hloc's (7-Scenes and Cambridge),
+#: ACE's and DSAC*'s, and the map-free benchmark's.
+THRESHOLD_PRESETS = {
+    "hloc": ((0.01, 1.0), (0.02, 2.0), (0.03, 3.0), (0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0)),
+    "ace": ((0.1, 5.0), (0.05, 5.0), (0.02, 2.0), (0.01, 1.0)),
+    "mapfree": ((0.25, 5.0),),
+}
+#: The errors a benchmark gives a frame without an estimate: an infinite translation, 180 degrees.
+MISSING_ERRORS = (float("inf"), 180.0)
+#: numpy's median (the mean of the middle two), or the upper median ``sorted[N // 2]`` of ACE and DSAC*.
+MEDIANS = ("numpy", "upper")
+
+
+def median(values: np.ndarray, kind: str = "numpy") -> float:
+    """The median of a 1-D array: numpy's, or ``"upper"``: ``sorted(values)[N // 2]``."""
+    if kind not in MEDIANS:
+        raise InputError(f"unknown median {kind!r}; choose one of {', '.join(MEDIANS)}")
+    values = np.asarray(values, dtype=np.float64).ravel()
+    return float(np.sort(values)[len(values) // 2]) if kind == "upper" else float(np.median(values))
+
+
+def parse_thresholds(text: str) -> tuple[tuple, bool]:
+    """``--thresholds``: a preset's name (:data:`THRESHOLD_PRESETS`) or a list ``"0.05,5;0.1,10"`` of
+    (metres, degrees); returns the pairs and whether they compare strictly (the presets do)."""
+    if text in THRESHOLD_PRESETS:
+        return THRESHOLD_PRESETS[text], True
+    try:
+        pairs = tuple(tuple(float(x) for x in item.split(",")) for item in text.split(";") if item.strip())
+    except ValueError:
+        pairs = ()
+    if not pairs or any(len(p) != 2 or not all(np.isfinite(p)) or min(p) <= 0 for p in pairs):
+        raise InputError(f"--thresholds {text!r}: expected {', '.join(THRESHOLD_PRESETS)} or a list of positive "
+                         "metres,degrees pairs such as '0.05,5;0.1,10'")  # fmt: skip
+    return pairs, False
 
 
 def _pairs(T_est: np.ndarray, T_true: np.ndarray) -> tuple[FloatArray, FloatArray]:
@@ -83,9 +122,11 @@ def summarize(errors: np.ndarray, percentiles: tuple[float, ...] = (50, 90, 95, 
 
 
 def success_rates(
-    translation_m: np.ndarray, rotation_deg: np.ndarray, thresholds: tuple = DEFAULT_THRESHOLDS
-) -> dict[str, float]:
-    """Share of frames with both errors within each (metres, degrees) threshold.
+    translation_m: np.ndarray, rotation_deg: np.ndarray, thresholds: tuple = DEFAULT_THRESHOLDS, *,
+    strict: bool = False,
+) -> dict[str, float]:  # fmt: skip
+    """Share of frames with both errors within each (metres, degrees) threshold (``<=``; ``<`` where
+    ``strict``, as the benchmarks compare).
 
     Returns
     -------
@@ -93,7 +134,8 @@ def success_rates(
         ``{"0.25m,2deg": fraction, ...}``.
     """
     t, r = np.asarray(translation_m), np.asarray(rotation_deg)
-    return {f"{m:g}m,{d:g}deg": float(np.mean((t <= m) & (r <= d))) for m, d in thresholds}
+    within = np.less if strict else np.less_equal
+    return {f"{m:g}m,{d:g}deg": float(np.mean(within(t, m) & within(r, d))) for m, d in thresholds}
 
 
 def umeyama(

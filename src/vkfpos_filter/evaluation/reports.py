@@ -61,8 +61,9 @@ def evaluate(
     rpe_delta: float = 1,
     rpe_unit: str = "frames",
     n_align: int | None = None,
-    thresholds: tuple = metrics.DEFAULT_THRESHOLDS,
+    thresholds: tuple | str = metrics.DEFAULT_THRESHOLDS,
     per_frame: bool = False,
+    median: str = "numpy",
 ) -> dict:
     """Errors of ``estimate`` against ``reference`` after timestamp association.
 
@@ -78,6 +79,13 @@ def evaluate(
         RPE pair spacing, in frames or metres travelled.
     n_align : int, optional
         Estimate the alignment on the first n matched poses only.
+    thresholds : tuple of (float, float) or str
+        The success rates' (metres, degrees) thresholds (``<=``), or a preset's name or a list's text
+        (:func:`~vkfpos_filter.evaluation.metrics.parse_thresholds`): a preset compares with ``<`` and
+        counts the ground truth's frames without an estimate as failures
+        (:data:`~vkfpos_filter.evaluation.metrics.MISSING_ERRORS`), in its rates and in the medians.
+    median : {"numpy", "upper"}
+        numpy's median or the upper one, ``sorted[N // 2]`` (ACE's, DSAC*'s).
     per_frame : bool
         Also return what each frame gave (see below), for saved results.
 
@@ -85,8 +93,10 @@ def evaluate(
     -------
     dict
         ``frames``, ``translation_m`` and ``rotation_deg`` (median, mean, rmse,
-        max), ``ate_rmse_m``, ``rpe_translation_m`` and ``rpe_rotation_deg``
-        (rmse, median), ``success_rates``, ``alignment`` and, where the estimate has covariances
+        max; mean, rmse and max over the matched frames), ``ate_rmse_m``, ``rpe_translation_m`` and
+        ``rpe_rotation_deg`` (rmse, median), ``success_rates``, ``missing`` (the ground truth's frames
+        without an estimate), ``missing_are_failures``, ``median`` (its kind), ``alignment`` and, where the
+        estimate has covariances
         and the alignment is rigid, ``calibration``. With ``per_frame``: ``per_frame``
         (``timestamps`` of the ground truth, ``translation_m``, ``rotation_deg``, lists),
         ``alignment_transform`` (``rotation`` 3x3, ``translation``, ``scale``: p -> s R p + t) and
@@ -108,14 +118,25 @@ def evaluate(
     def keys(summary, names):
         return {name: summary[name] for name in names}
 
+    pairs, strict = metrics.parse_thresholds(thresholds) if isinstance(thresholds, str) else (thresholds, False)
+    missing = len(reference) - len(np.unique(i_ref))
+    t_all, r_all = t_err, r_err
+    if strict and missing:  # the benchmarks' rule: a frame without an estimate has failed
+        t_all = np.concatenate((t_err, np.full(missing, metrics.MISSING_ERRORS[0])))
+        r_all = np.concatenate((r_err, np.full(missing, metrics.MISSING_ERRORS[1])))
     result = {
         "frames": int(len(i_ref)),
+        "missing": int(missing),
+        "missing_are_failures": bool(strict),
+        "median": median,
         "alignment": align,
         "translation_m": keys(metrics.summarize(t_err), ("median", "mean", "rmse", "max")),
         "rotation_deg": keys(metrics.summarize(r_err), ("median", "mean", "rmse", "max")),
         "ate_rmse_m": float(np.sqrt(np.mean(t_err**2))),
-        "success_rates": metrics.success_rates(t_err, r_err, thresholds),
+        "success_rates": metrics.success_rates(t_all, r_all, pairs, strict=strict),
     }
+    result["translation_m"]["median"] = metrics.median(t_all, median)
+    result["rotation_deg"]["median"] = metrics.median(r_all, median)
     try:
         rpe_t, rpe_r = metrics.rpe(T_est, T_true, rpe_delta, rpe_unit)
         result["rpe_translation_m"] = keys(metrics.summarize(rpe_t), ("rmse", "median"))
@@ -317,6 +338,23 @@ def load_results(path: PathLike) -> dict:
     return document
 
 
+def rescored(result: dict, *, thresholds: tuple | str, median: str = "numpy") -> dict:
+    """Saved results (:func:`save_results`, with their per-frame errors) with their medians and success rates
+    scored again, as :func:`evaluate` scores them with these ``thresholds`` and ``median``."""
+    pairs, strict = metrics.parse_thresholds(thresholds) if isinstance(thresholds, str) else (thresholds, False)
+    t_err = np.asarray(result["per_frame"]["translation_m"], float)
+    r_err = np.asarray(result["per_frame"]["rotation_deg"], float)
+    missing = int(result.get("missing", 0))
+    if strict and missing:
+        t_err = np.concatenate((t_err, np.full(missing, metrics.MISSING_ERRORS[0])))
+        r_err = np.concatenate((r_err, np.full(missing, metrics.MISSING_ERRORS[1])))
+    out = {**result, "median": median, "missing": missing, "missing_are_failures": bool(strict)}
+    out["translation_m"] = {**result["translation_m"], "median": metrics.median(t_err, median)}
+    out["rotation_deg"] = {**result["rotation_deg"], "median": metrics.median(r_err, median)}
+    out["success_rates"] = metrics.success_rates(t_err, r_err, pairs, strict=strict)
+    return out
+
+
 def comparison_table(results: dict[str, dict]) -> tuple[str, str, dict[str, dict]]:
     """Tables of named :func:`evaluate` results (or loaded saved results), side by side.
 
@@ -329,9 +367,11 @@ def comparison_table(results: dict[str, dict]) -> tuple[str, str, dict[str, dict
     summary : dict
         Method name -> the numbers of both tables (for ``--json``).
     """
+    upper = any(r.get("median") == "upper" for r in results.values())  # the header says which median
+    stats = ("upper median" if upper else "median", "mean", "rmse", "max")
     headers = ["method", "frames", "align"]
-    headers += [f"{stat} (m)" for stat in ("median", "mean", "rmse", "max")]
-    headers += [f"{stat} (deg)" for stat in ("median", "mean", "rmse", "max")]
+    headers += [f"{stat} (m)" for stat in stats]
+    headers += [f"{stat} (deg)" for stat in stats]
     headers += ["ATE (m)", "RPE t rmse (m)", "RPE r rmse (deg)"]
     rows, rate_rows, summary = [], [], {}
     thresholds = None
@@ -348,6 +388,7 @@ def comparison_table(results: dict[str, dict]) -> tuple[str, str, dict[str, dict
         rate_rows.append([name] + [f"{100 * r['success_rates'].get(k, float('nan')):.1f} %" for k in thresholds])
         keep = ("frames", "alignment", "translation_m", "rotation_deg", "ate_rmse_m", "rpe_translation_m")
         summary[name] = {k: r[k] for k in keep + ("rpe_rotation_deg", "success_rates")}
+        summary[name].update({k: r[k] for k in ("missing", "missing_are_failures", "median") if k in r})
     return _markdown(headers, rows), _markdown(["method"] + (thresholds or []), rate_rows), summary
 
 
