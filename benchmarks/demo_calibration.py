@@ -8,9 +8,9 @@ of `vkfpos synth demo-data --scene demo --frames 150 --sequences 60 --seed 11 --
 for seeds 100-109: for each pair of factors on the RPR's translation and rotation variances (the APR's
 as they are, noise fixed), the mean over the 25 trajectories of the worse of the two log ratios of the
 filter's median errors to the APR alone's (negative: ahead of the APR in both), how many it beats in
-both medians, and its largest ratios. The shipped RPR head was rescaled by the pair that minimizes the
-EKF's mean (``python -m vkfpos_models.rescale``); its fresh trajectories (7001-7010) are in
-`benchmarks/adaptive.py --part demo`, which no choice here saw.
+both medians, and its largest ratios. The demo models before 0.2 (128x96) had their RPR head rescaled
+by the pair that minimized the EKF's mean (``python -m vkfpos_models.rescale``); the shipped ones need no
+rescaling (their variances are the training's NLL fit: `benchmarks/paper_system.py`).
 """
 
 import argparse

@@ -11,6 +11,16 @@ FIXTURES = ROOT / "tests" / "fixtures"
 SHARED_DATA = ROOT.parent / "shared" / "data"
 
 
+def demo_room():
+    """The demo room as the shipped models know it: (Scene, (width, height)) of their training renders."""
+    from vkfpos_filter.datasets.synthetic import Scene
+    from vkfpos_filter.localization.trained_on import trained_size, trained_textures
+    from vkfpos_filter.networks.onnx_models import SHIPPED_MODELS
+
+    folder = SHIPPED_MODELS["demo"]
+    return Scene.demo(trained_textures(folder) or "nearest"), trained_size(folder) or (128, 96)
+
+
 def numerical_jacobian(f, x, *, eps=1e-6):
     """Central differences of a vector function f at the vector x: column i is
     (f(x + eps e_i) - f(x - eps e_i)) / (2 eps). Manifold Jacobians are taken by

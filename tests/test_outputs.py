@@ -7,6 +7,7 @@ import os
 import stat
 
 import pytest
+from _helpers import demo_room
 
 from vkfpos_filter.cli import main
 from vkfpos_filter.data.predictions import save_predictions
@@ -178,7 +179,8 @@ def test_max_frames_must_be_positive(frames, capsys):
 
 def test_a_corrupt_frame_in_a_later_sequence_keeps_and_names_the_finished_ones(files, tmp_path, capsys):
     data = tmp_path / "data"
-    write_dataset(data, frames=3, sequences=2, size=(128, 96), scene=Scene.demo(), progress=False)  # what they know
+    scene, size = demo_room()
+    write_dataset(data, frames=3, sequences=2, size=size, scene=scene, progress=False)  # what the models know
     (data / "seq-02" / "frame-000001.color.png").write_bytes(b"not a png")
     out = tmp_path / "out" / "est.tum"
     out.parent.mkdir()
@@ -312,8 +314,8 @@ def test_outputs_are_written_as_a_set_when_the_disk_is_full(files, tmp_path, cap
 
 
 def test_synth_removes_what_it_wrote_when_the_disk_fills(tmp_path, monkeypatch):
-    """A write that fails half-way through (the disk full at the 10th image) leaves the folder as it was:
-    no scene.json, no partial sequence, no finished one."""
+    """A write that fails half-way through (the disk full at the 10th image, in the second sequence) leaves
+    the finished sequence, readable, and nothing partial; failing in the first leaves the folder as it was."""
     import cv2
 
     from vkfpos_filter.datasets import synthetic
@@ -328,4 +330,8 @@ def test_synth_removes_what_it_wrote_when_the_disk_fills(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="is the disk full") as raised:
         write_dataset(tmp_path / "d", frames=4, sequences=2, size=(32, 24), progress=False)
     assert raised.value.filename == calls[-1] and len(calls) == 10  # in the second sequence
-    assert os.listdir(tmp_path / "d") == []
+    assert sorted(os.listdir(tmp_path / "d")) == ["scene.json", "seq-01"]
+    calls.clear()
+    with pytest.raises(OSError, match="is the disk full"):
+        write_dataset(tmp_path / "e", frames=8, sequences=2, size=(32, 24), progress=False)
+    assert os.listdir(tmp_path / "e") == []

@@ -7,10 +7,12 @@ import sys
 from pathlib import Path
 
 import pytest
+from _helpers import demo_room
 
 import vkfpos_filter
 from vkfpos_filter.cli import main
 from vkfpos_filter.datasets.synthetic import Scene, write_dataset
+from vkfpos_filter.localization.trained_on import trained_size, trained_textures
 from vkfpos_filter.networks.onnx_models import SHIPPED_MODELS, load_models, models_path
 
 
@@ -28,10 +30,13 @@ def test_run_warns_in_one_line_where_the_images_are_not_what_the_models_know(tmp
     err = capsys.readouterr().err
     warnings = [line for line in err.splitlines() if "not what the models were trained on" in line]
     assert len(warnings) == 1, err
+    width, height = trained_size(SHIPPED_MODELS["demo"])
+    textures = trained_textures(SHIPPED_MODELS["demo"]) or "nearest"
     assert "synthetic scene 0" in warnings[0] and "images of 32x24" in warnings[0]
-    assert "vkfpos synth --scene demo --size 128x96" in warnings[0]
-    known = write_dataset(tmp_path / "demo-room", frames=4, sequences=1, size=(128, 96), scene=Scene.demo(),
-                          progress=False)  # fmt: skip
+    assert "vkfpos synth --scene demo" in warnings[0] and f"--size {width}x{height}" in warnings[0]
+    assert (f"--textures {textures}" in warnings[0]) == (textures != "nearest")
+    known = write_dataset(tmp_path / "demo-room", frames=4, sequences=1, size=(width, height),
+                          scene=Scene.demo(textures), progress=False)  # fmt: skip
     assert main(["run", str(known), "--models", "demo", "-o", str(tmp_path / "b.tum"), "--quiet", "--noise",
                  "fixed"]) == 0  # fmt: skip
     assert "not what the models were trained on" not in capsys.readouterr().err
@@ -126,7 +131,8 @@ def test_json_is_a_file_or_stdout_alike_on_every_verb_and_o_names_the_main_outpu
 
 
 def test_consistency_shows_with_v_and_its_warnings_go_merged_to_stderr(tmp_path, capsys):
-    data = write_dataset(tmp_path / "d", frames=60, sequences=2, size=(128, 96), scene=Scene.demo(), progress=False)
+    scene, size = demo_room()
+    data = write_dataset(tmp_path / "d", frames=60, sequences=2, size=size, scene=scene, progress=False)
     args = ["run", str(data), "--models", "demo", "-o", str(tmp_path / "a.tum"), "--quiet", "--noise", "fixed"]
     assert main(args) == 0
     captured = capsys.readouterr()

@@ -62,17 +62,17 @@ def test_demo_writes_report_and_files(tmp_path, capsys):
 
 
 def test_demo_fusion_and_drift(tmp_path, capsys):
-    """On the default held-out sequence the EKF stays level with the APR alone (within 3 % in either
-    median: the shipped RPR's variances are rescaled so that the causal filter does not follow its
-    drift, which took it up to 29 % behind on fresh trajectories) and the smoother is ahead in median
-    translation, while the RPR alone drifts far beyond both."""
+    """On the default held-out sequence the paper's system (the learned APR and RPR) puts the smoother ahead
+    of the APR alone in both medians and the EKF in rotation (the APR's errors persist over this
+    trajectory, which a causal filter cannot average out: its translation is behind here; over ten fresh
+    trajectories the EKF is ahead in both medians, benchmarks/paper_system.py), while the RPR alone drifts
+    beyond the APR in translation."""
     main(["demo", "--out", str(tmp_path), "--quiet"])
     capsys.readouterr()
     methods = json.loads((tmp_path / "report.json").read_text())["methods"]
     apr, ekf, smoother, rpr = (methods[k] for k in ("single_shot", "ekf", "smoother", "rpr_only"))
     assert ekf["frames"] == apr["frames"] == 300
     for block in ("translation_m", "rotation_deg"):
-        assert ekf[block]["median"] < 1.03 * apr[block]["median"]
-    assert smoother["translation_m"]["median"] < apr["translation_m"]["median"]
-    assert rpr["translation_m"]["median"] > 1.5 * apr["translation_m"]["median"]
-    assert rpr["rotation_deg"]["mean"] > 2 * apr["rotation_deg"]["mean"]
+        assert smoother[block]["median"] < 0.9 * apr[block]["median"]
+    assert ekf["rotation_deg"]["median"] < 0.95 * apr["rotation_deg"]["median"]
+    assert rpr["translation_m"]["median"] > 1.3 * apr["translation_m"]["median"]

@@ -47,7 +47,7 @@ EXAMPLES = {
     "plot": ("vkfpos plot vkfpos-demo/ekf.npz --gt vkfpos-demo/ground_truth.tum -o ekf.png",),
     "view": ("vkfpos view demo.rrd",),
     "compare": ("vkfpos compare vkfpos-demo/single_shot.tum vkfpos-demo/ekf.tum --gt vkfpos-demo/ground_truth.tum",),
-    "synth": ("vkfpos synth room --scene demo --size 128x96", "vkfpos synth room2 --sequences 2 --frames 100"),
+    "synth": ("vkfpos synth room --scene demo", "vkfpos synth room2 --sequences 2 --frames 100 --size 320x240"),
     "run": ("vkfpos run room --models demo -o room.tum", "vkfpos run --camera 0 --models demo -o live.tum"),
     "odometry": ("vkfpos odometry room/seq-01 --apr predictions.npz -o geometric.npz",),
     "inspect": ("vkfpos inspect demo", "vkfpos inspect my_models/apr.onnx"),

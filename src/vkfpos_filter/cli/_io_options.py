@@ -21,7 +21,7 @@ def add_association_options(parser):
 
 def add_score_options(parser):
     """--thresholds and --median: how the success rates and the medians are scored."""
-    from ..evaluation.metrics import MEDIANS, THRESHOLD_PRESETS
+    from ..evaluation.thresholds import MEDIANS, THRESHOLD_PRESETS
 
     parser.add_argument(
         "--thresholds", metavar="PRESET|M,DEG;...",
@@ -37,7 +37,7 @@ def add_score_options(parser):
 
 def score_options(args):
     """evaluate()'s ``thresholds`` and ``median`` keywords from --thresholds and --median."""
-    from ..evaluation.metrics import DEFAULT_THRESHOLDS
+    from ..evaluation.thresholds import DEFAULT_THRESHOLDS
 
     return {"thresholds": args.thresholds or DEFAULT_THRESHOLDS, "median": args.median}
 

@@ -18,7 +18,6 @@ orientations stay far from the rotation-vector wrap at pi.
 
 from __future__ import annotations
 
-import errno
 import json
 import shutil
 from dataclasses import dataclass
@@ -31,8 +30,8 @@ import numpy as np
 from ..errors import InputError
 from ..lie import se3
 from .simulation import R_LOOK_ALONG_X, handheld_trajectory
-from .textures import TEXTURE_SIZE, make_texture
-from .written import check_size, depth_millimetres, prepare_folder
+from .textures import TEXTURE_FILTERS, make_texture, sample_texels
+from .written import check_size, depth_millimetres, prepare_folder, split_numbers, write_image
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -51,8 +50,6 @@ __all__ = [
     "write_dataset",
 ]
 
-#: How a pixel samples a texture: the nearest texel, or the four around it weighted bilinearly.
-TEXTURE_FILTERS = ("nearest", "bilinear")
 #: Seed of the scene the shipped demo models were trained in.
 DEMO_SCENE_SEED = 2025
 TEXELS_PER_METRE = 64.0
@@ -261,21 +258,6 @@ class Scene:
         image = colour * (shade[:, None] * np.asarray(light, dtype=np.float32))
         return np.clip(image, 0.0, 1.0).reshape(height, width, 3), depth.reshape(height, width).astype(np.float32)
 
-    def _texels(self, surface, u, v):
-        """The texture colours (P, 3) at texel coordinates (u, v) (P,) of each pixel's surface."""
-        if self.texture_filter == "nearest":
-            return self.textures[surface, np.floor(v).astype(np.intp) % TEXTURE_SIZE,
-                                 np.floor(u).astype(np.intp) % TEXTURE_SIZE]  # fmt: skip
-        u, v = u - 0.5, v - 0.5  # texel centres at half coordinates
-        u0, v0 = np.floor(u), np.floor(v)
-        a, b = (u - u0).astype(np.float32)[:, None], (v - v0).astype(np.float32)[:, None]
-        iu, iv = u0.astype(np.intp) % TEXTURE_SIZE, v0.astype(np.intp) % TEXTURE_SIZE
-        ju, jv = (iu + 1) % TEXTURE_SIZE, (iv + 1) % TEXTURE_SIZE
-        t = self.textures
-        top = (1 - a) * t[surface, iv, iu] + a * t[surface, iv, ju]
-        bottom = (1 - a) * t[surface, jv, iu] + a * t[surface, jv, ju]
-        return (1 - b) * top + b * bottom
-
     def shading(self, T_wc: ArrayLike, width: int, height: int) -> tuple[FloatArray, FloatArray, FloatArray]:
         """What :meth:`render` draws before the light: each pixel's texel colour (H*W, 3) float32, the
         lamp's shading (H*W,) float32 and the z-depth (H*W,) (m), from one cast of the rays."""
@@ -284,7 +266,7 @@ class Scene:
         # texture coordinates: the two world coordinates across the surface normal
         u = np.where(axis == 0, y, x) * TEXELS_PER_METRE
         v = np.where(axis == 2, y, z) * TEXELS_PER_METRE
-        colour = self._texels(surface, u, v)
+        colour = sample_texels(self.textures, surface, u, v, self.texture_filter)
         # Lambert shading from the lamp, with the normal on the side the camera sees
         to_lamp = self.lamp[:, None] - points
         distance2 = np.einsum("ij,ij->j", to_lamp, to_lamp)
@@ -365,14 +347,6 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
     return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
-def _split_numbers(sequences):
-    """Sequence numbers (1-based) for training and testing: the last quarter (at least one) is held out;
-    a single sequence is a test sequence (nothing is left to train on)."""
-    held_out = max(1, sequences // 4)
-    numbers = list(range(1, sequences + 1))
-    return numbers[: sequences - held_out], numbers[sequences - held_out :]
-
-
 def write_dataset(
     out_dir: PathLike,
     *,
@@ -433,23 +407,23 @@ def write_dataset(
     info["dataset_from_scene"] = DATASET_FROM_SCENE.tolist()
     info["intrinsics"] = Scene.intrinsics(width, height).tolist()
     info["intrinsics_opencv"] = Scene.opencv_intrinsics(width, height).tolist()
-    written = [out / "scene.json"]  # what this run made, removed again where it fails
+    finished = 0
     try:
         (out / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
         with tqdm(total=frames * sequences, desc="rendering", unit="frame", disable=not progress) as bar:
             for n in range(1, sequences + 1):
-                written.append(out / f".seq-{n:02d}.partial")  # renamed when complete: a killed run leaves no
-                _write_sequence(written[-1], scene, seed, n, frames, (width, height), augmentation, depth_noise, bar)
-                written[-1] = written[-1].rename(out / f"seq-{n:02d}")  # seq-XX half-written
-        train, test = _split_numbers(sequences)  # the split files last: they mark the dataset complete
-        for name, text in (("pose_stats.txt", "0.0 0.0 0.0\n1.0 1.0 1.0\n"),
-                           ("TrainSplit.txt", "".join(f"sequence{n}\n" for n in train)),
-                           ("TestSplit.txt", "".join(f"sequence{n}\n" for n in test))):  # fmt: skip
-            written.append(out / name)
-            written[-1].write_text(text)
-    except BaseException:  # a full disk, an interrupt: the folder as it was, not a dataset that reads as broken
-        for path in reversed(written):
-            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
+                partial = out / f".seq-{n:02d}.partial"  # renamed when complete: no seq-XX is ever half-written
+                _write_sequence(partial, scene, seed, n, frames, (width, height), augmentation, depth_noise, bar)
+                partial.rename(out / f"seq-{n:02d}")
+                finished = n
+        train, test = split_numbers(sequences)  # the split files last: they mark the dataset complete
+        (out / "pose_stats.txt").write_text("0.0 0.0 0.0\n1.0 1.0 1.0\n")
+        (out / "TrainSplit.txt").write_text("".join(f"sequence{n}\n" for n in train))
+        (out / "TestSplit.txt").write_text("".join(f"sequence{n}\n" for n in test))
+    except BaseException:  # a full disk, an interrupt: the finished sequences stay, readable; nothing partial
+        shutil.rmtree(out / f".seq-{finished + 1:02d}.partial", ignore_errors=True)
+        if finished == 0:
+            (out / "scene.json").unlink(missing_ok=True)
         raise
     return out
 
@@ -464,14 +438,8 @@ def _write_sequence(folder, scene, seed, n, frames, size, augmentation, depth_no
     images = render_sequence(scene, poses, width, height, augmentation=augmentation, seed=trajectory_seed)
     rng = np.random.default_rng([trajectory_seed, 1])  # the depth's noise
     for k, (T, image) in enumerate(zip(poses, images, strict=True)):
-        _write_image(folder / f"frame-{k:06d}.color.png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        write_image(folder / f"frame-{k:06d}.color.png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         np.savetxt(folder / f"frame-{k:06d}.pose.txt", DATASET_FROM_SCENE @ T, fmt="%.10f")
         depth = scene.sensor_depth(T, width, height, rng, depth_noise) if depth_noise else scene.depth(T, width, height)
-        _write_image(folder / f"frame-{k:06d}.depth.png", depth_millimetres(depth))
+        write_image(folder / f"frame-{k:06d}.depth.png", depth_millimetres(depth))
         bar.update()
-
-
-def _write_image(path, image):
-    """cv2.imwrite, whose failure (a full disk) is an OSError naming the file rather than a False."""
-    if not cv2.imwrite(str(path), image):
-        raise OSError(errno.EIO, "the image could not be written (is the disk full?)", str(path))

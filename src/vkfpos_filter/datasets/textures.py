@@ -4,10 +4,30 @@ grain; deterministic from the random generator given."""
 import cv2
 import numpy as np
 
-__all__ = ["make_texture", "TEXTURE_SIZE"]
+__all__ = ["make_texture", "sample_texels", "TEXTURE_SIZE", "TEXTURE_FILTERS"]
 
 #: Texture side (texels).
 TEXTURE_SIZE = 256
+#: How a pixel samples a texture: the nearest texel, or the four around it weighted bilinearly.
+TEXTURE_FILTERS = ("nearest", "bilinear")
+
+
+def sample_texels(
+    textures: np.ndarray, surface: np.ndarray, u: np.ndarray, v: np.ndarray, texture_filter: str = "nearest"
+) -> np.ndarray:  # fmt: skip
+    """The colours (P, 3) of textures (S, T, T, 3) at texel coordinates (u, v) (P,) on each pixel's
+    ``surface`` (P,), wrapped around: the nearest texel, or with ``"bilinear"`` the four around (texel
+    centres at half coordinates), weighted by their distances."""
+    if texture_filter == "nearest":
+        return textures[surface, np.floor(v).astype(np.intp) % TEXTURE_SIZE, np.floor(u).astype(np.intp) % TEXTURE_SIZE]
+    u, v = u - 0.5, v - 0.5
+    u0, v0 = np.floor(u), np.floor(v)
+    a, b = (u - u0).astype(np.float32)[:, None], (v - v0).astype(np.float32)[:, None]
+    iu, iv = u0.astype(np.intp) % TEXTURE_SIZE, v0.astype(np.intp) % TEXTURE_SIZE
+    ju, jv = (iu + 1) % TEXTURE_SIZE, (iv + 1) % TEXTURE_SIZE
+    top = (1 - a) * textures[surface, iv, iu] + a * textures[surface, iv, ju]
+    bottom = (1 - a) * textures[surface, jv, iu] + a * textures[surface, jv, ju]
+    return (1 - b) * top + b * bottom
 
 
 def _value_noise(rng, size, cells):

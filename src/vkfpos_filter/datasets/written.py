@@ -2,16 +2,19 @@
 what fits on the disk and in memory, what belongs to an earlier dataset there, and the depth images'
 encoding."""
 
+import errno
 import os
 import re
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["check_size", "prepare_folder", "owned", "depth_millimetres", "DATASET_FILES", "DEPTH_UNKNOWN"]
+__all__ = ["check_size", "prepare_folder", "owned", "depth_millimetres", "split_numbers", "write_image",
+           "DATASET_FILES", "DEPTH_UNKNOWN"]  # fmt: skip
 
 #: What :func:`write_dataset` writes at the top of its folder (besides the seq-XX folders).
 DATASET_FILES = ("TrainSplit.txt", "TestSplit.txt", "pose_stats.txt", "scene.json")
@@ -83,3 +86,17 @@ def prepare_folder(out: Path, overwrite: bool) -> None:
             shutil.rmtree(entry)
         else:
             entry.unlink()
+
+
+def split_numbers(sequences: int) -> tuple[list[int], list[int]]:
+    """Sequence numbers (1-based) for training and testing: the last quarter (at least one) is held out;
+    a single sequence is a test sequence (nothing is left to train on)."""
+    held_out = max(1, sequences // 4)
+    numbers = list(range(1, sequences + 1))
+    return numbers[: sequences - held_out], numbers[sequences - held_out :]
+
+
+def write_image(path: Path, image: np.ndarray) -> None:
+    """cv2.imwrite, whose failure (a full disk) is an OSError naming the file rather than a False."""
+    if not cv2.imwrite(str(path), image):
+        raise OSError(errno.EIO, "the image could not be written (is the disk full?)", str(path))

@@ -104,7 +104,7 @@ def training_mismatches(models: Models, sequences: list[Sequence], path: PathLik
         differences.append(f"its textures sampled {rendered_textures}, the models' {textures}")
         flags.append(f"--textures {textures}")
     spec = models.image_spec
-    if trained is not None and spec.resize[0] == "exact" and sequences:  # trained on renders of that size
+    if trained is not None and rendered is not None and spec.resize[0] == "exact" and sequences:  # renders, as trained
         height, width = spec.resize[1]
         image_height, image_width = sequences[0].read_image(0).shape[:2]
         if (image_height, image_width) != (height, width):

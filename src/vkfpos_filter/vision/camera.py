@@ -80,7 +80,7 @@ def checked_intrinsics(K: object, where: str) -> np.ndarray:
 def checked_camera(K: object, image: object, where: str = "K") -> np.ndarray:
     """K checked (:func:`checked_intrinsics`) and its principal point inside ``image`` (an (H, W[, C]) array)."""
     K = checked_intrinsics(K, where)
-    shape = np.shape(image)
+    shape = np.shape(np.asarray(image))
     if len(shape) >= 2:
         check_principal_point(K, shape[1], shape[0], where)
     return K

@@ -117,7 +117,7 @@ def run_demo(
 
     recorded = on_pair if recorder is not None else None
     geometric = with_geometric_rpr(predictions, sequence, progress=progress, on_pair=recorded,
-                                   max_speed=options.max_speed)  # fmt: skip
+                                   max_speed=(options or FilterOptions()).max_speed)  # fmt: skip
     save_predictions(out / "predictions_geometric.npz", geometric)
     trajectories.update({f"{m}_geometric": t for m, t in run_methods(geometric, options, GEOMETRIC_METHODS).items()})
     labelled, results, consistency = _demo_results(trajectories, gt, options)
