@@ -387,6 +387,22 @@ def test_predictions_built_in_code_meet_the_same_checks(sequence):
         Predictions(p.timestamps, bad, p.apr_log_var, p.rpr_pose, p.rpr_log_var)
 
 
+def test_predictions_changed_in_code_name_the_object_not_the_file(tmp_path, sequence):
+    """dataclasses.replace on loaded predictions names the Predictions (and where they came from), not the
+    file as if it held the bad rows; a bad file is still named as the file."""
+    from vkfpos_filter.data.predictions import load_predictions
+
+    p, _, _ = sequence
+    save_predictions(tmp_path / "p.npz", p)
+    loaded = load_predictions(tmp_path / "p.npz")
+    with pytest.raises(FileFormatError, match=r"^Predictions \(source '.*p\.npz'\): `rpr_valid` has shape \(3,\)"):
+        dataclasses.replace(loaded, rpr_valid=np.ones(3, bool))
+    np.savez(tmp_path / "bad.npz", **{**{k: v for k, v in p.to_dict().items() if v is not None},
+                                       "rpr_valid": np.ones(3, bool)})  # fmt: skip
+    with pytest.raises(FileFormatError, match=r"bad\.npz: `rpr_valid` has shape \(3,\)"):
+        load_predictions(tmp_path / "bad.npz")
+
+
 def test_messages_say_what_is_wrong(tmp_path, sequence, capsys):
     """Flags of 2, a format_version of 2.5, `view` on a folder and on a pipe, and `--rerun ''`: each one line
     saying what is wrong (not "must be boolean", "must hold real numbers" or "no such recording")."""

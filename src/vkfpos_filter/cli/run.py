@@ -77,6 +77,7 @@ def add_parser(subparsers):
     parser.add_argument("--split", choices=("train", "test"), help="only this split of the dataset")
     add_rerun_option(parser, stream=True)
     parser.add_argument("--poses", metavar="FILE", help="poses file of an image folder or video (ground truth)")
+    _add_bag_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_filter_options(parser)
     parser.set_defaults(run=run)
@@ -172,6 +173,31 @@ def run(args):
     return _run_offline(args)
 
 
+def _add_bag_options(parser):
+    """--image-topic and --camera-info-topic: what a ROS bag as INPUT is read for."""
+    parser.add_argument(
+        "--image-topic", metavar="TOPIC",
+        help="with a ROS bag as INPUT (.bag, .mcap or a ROS 2 bag folder; the [ros] extra): the topic of its "
+        "images (sensor_msgs/Image or CompressedImage); without it the bag's image topics are named",
+    )  # fmt: skip
+    parser.add_argument(
+        "--camera-info-topic", metavar="TOPIC",
+        help="with a ROS bag: its sensor_msgs/CameraInfo topic, the intrinsics and distortion of --rpr geometric",
+    )  # fmt: skip
+
+
+def _sequences(args, open_dataset):
+    """The sequences of INPUT: a ROS bag's image topic, or anything open_dataset reads."""
+    from ..datasets.rosbag import is_bag, open_bag
+
+    if is_bag(args.input):
+        return [open_bag(args.input, args.image_topic, args.camera_info_topic)]
+    if args.image_topic or args.camera_info_topic:
+        raise InputError(f"{args.input}: --image-topic and --camera-info-topic are for a ROS bag (.bag, .mcap or a "
+                         "ROS 2 bag folder)")  # fmt: skip
+    return open_dataset(args.input, args.split, poses=args.poses)
+
+
 def _run_offline(args):
     from ..datasets import open_dataset
     from ..evaluation.recording import Recorder
@@ -180,7 +206,7 @@ def _run_offline(args):
     from ..networks.onnx_models import load_models
 
     models = load_models(args.models, provider=args.provider, spinning=True)  # recorded frames: throughput
-    sequences = open_dataset(args.input, args.split, poses=args.poses)
+    sequences = _sequences(args, open_dataset)
     outputs, prediction_paths, gt_paths, recordings = _checked_outputs(args, sequences)
     mismatch = training_mismatches(models, sequences, args.input)
     if mismatch is not None:

@@ -33,6 +33,7 @@ AtLoc as exported) leaves its log-variance out; the filter then learns the noise
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -102,7 +103,8 @@ class Predictions:
     rpr_cov: np.ndarray | None = None
 
     def __post_init__(self):
-        _validate(self, self.source)
+        # a file's rows are named by the file; rows built or changed in code (dataclasses.replace) by the object
+        _validate(self, self.source if _READING.get() else f"Predictions (source {self.source!r})")
 
     def __len__(self):
         return len(self.timestamps)
@@ -174,6 +176,10 @@ class Predictions:
 
 #: One Predictions, or a list of equally long ones (a batch).
 PredictionsBatch = Union[Predictions, Sequence[Predictions]]  # noqa: UP007  (a runtime alias for Python 3.10)
+
+
+#: Whether the Predictions being checked are a file's rows being read (then the file is named).
+_READING: contextvars.ContextVar[bool] = contextvars.ContextVar("predictions_reading", default=False)
 
 
 def _fail(source, key, message):
@@ -370,7 +376,11 @@ def load_predictions(path: PathLike) -> Predictions:
             raise FileFormatError(f"{path}: `format_version` {version}: written by a later vkfpos_filter (this one "
                                   f"reads up to {FORMAT_VERSION}); upgrade it")  # fmt: skip
         arrays = {key: npz_array(archive, key, path) if key in archive.files else None for key in _REQUIRED + _OPTIONAL}
-    return Predictions(**arrays, source=str(path))  # type: ignore[arg-type]  # None where absent: checked there
+    token = _READING.set(True)
+    try:
+        return Predictions(**arrays, source=str(path))  # type: ignore[arg-type]  # None where absent: checked there
+    finally:
+        _READING.reset(token)
 
 
 def save_predictions(path: PathLike, predictions: Predictions) -> None:

@@ -2,7 +2,8 @@
 
 :func:`open_dataset` recognizes the layout of a path and returns its sequences;
 each :class:`Sequence` has ``name``, ``timestamps`` (s), ``poses`` (N, 4, 4)
-T_wc in metres or None, ``image_paths`` and ``read_image(i)`` (RGB uint8).
+T_wc in metres or None, ``image_paths`` and ``read_image(i)`` (RGB uint8). A ROS bag's image topic is a
+sequence too (:mod:`.rosbag`, the ``[ros]`` extra).
 
 May import: :mod:`vkfpos_filter.data`, :mod:`vkfpos_filter.lie` and the root's helpers.
 """

@@ -44,7 +44,7 @@ from ..data.predictions import log_var_bounds
 from ..errors import InputError
 from ..lie import _se3, se3
 from ..lie.gaussian import pose_vector_covariance_from_tangent
-from .camera import Camera, checked_camera, checked_intrinsics, undistort_depth, undistort_pixels
+from .camera import Camera, checked_camera, checked_distortion, checked_intrinsics, undistort_depth, undistort_pixels
 from .monocular import BIAS_EVERY, BIAS_MEASUREMENTS, BIAS_WINDOW, monocular_motion, window_bias
 from .rgbd_alignment import InverseDepth, Tracks, align
 from .tracking import (
@@ -197,7 +197,8 @@ class FrameOdometry:
     def __init__(
         self, camera: Camera, *, depth_noise: float = DEFAULT_DEPTH_NOISE, max_speed: float = DEFAULT_MAX_SPEED
     ) -> None:  # fmt: skip
-        self.camera = Camera(checked_intrinsics(camera.K, "the camera's K"), camera.distortion)
+        distortion = None if camera.distortion is None else checked_distortion(camera.distortion, "the camera")
+        self.camera = Camera(checked_intrinsics(camera.K, "the camera's K"), distortion)
         self.depth_noise, self.max_speed = depth_noise, max_speed
         self._images: deque[np.ndarray] = deque(maxlen=BIAS_WINDOW + 1)  # the window's, the latest last
         self._depth: np.ndarray | None = None  # the latest frame's
