@@ -105,3 +105,42 @@ def test_run_takes_a_bag_and_names_its_image_topics(tmp_path, frames, capsys):
     assert main(["run", str(path), "--models", "demo", "-o", str(tmp_path / "x.tum")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "image topics are /cam/image; name one with --image-topic" in err[0]
+
+
+def test_poses_go_out_as_a_bag_of_poses_with_covariance(tmp_path, frames):
+    """`run -o OUT.bag` writes one PoseWithCovarianceStamped a frame, stamped with its image's time, whose
+    pose is the run's and whose covariance is the right-tangent one in the map's fixed axes."""
+    from pathlib import Path
+
+    from rosbags.highlevel import AnyReader
+
+    from vkfpos_filter.data.trajectory_io import read_trajectory
+    from vkfpos_filter.lie import se3
+    from vkfpos_filter.lie.gaussian import world_covariance
+
+    path = _ros2_bag(tmp_path / "log", frames)
+    base = ["run", str(path), "--models", "demo", "--image-topic", "/cam/image", "--quiet", "--noise", "fixed"]
+    assert main([*base, "-o", str(tmp_path / "out.npz")]) == 0 and main([*base, "-o", str(tmp_path / "out.bag")]) == 0
+    reference = read_trajectory(tmp_path / "out.npz")
+    with AnyReader([Path(tmp_path / "out.bag")]) as reader:
+        messages = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()]
+    assert len(messages) == len(frames) and {m.header.frame_id for m in messages} == {"map"}
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in messages]
+    np.testing.assert_allclose(stamps, reference.timestamps, atol=1e-9)
+    p = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for m in messages])
+    q = np.array([[m.pose.pose.orientation.w, m.pose.pose.orientation.x, m.pose.pose.orientation.y,
+                   m.pose.pose.orientation.z] for m in messages])  # fmt: skip
+    np.testing.assert_allclose(se3.from_quaternion(p, q, order="wxyz"), reference.poses, atol=1e-9)
+    covariances = np.array([np.asarray(m.pose.covariance).reshape(6, 6) for m in messages])
+    np.testing.assert_allclose(covariances, world_covariance(reference.poses, reference.covs), rtol=1e-9, atol=1e-15)
+
+
+def test_the_world_covariance_turns_the_tangent_with_the_pose():
+    """A covariance along the camera's optical axis lies along the world axis the camera looks down."""
+    from vkfpos_filter.lie import se3, so3
+    from vkfpos_filter.lie.gaussian import world_covariance
+
+    T = se3.from_rotation_translation(so3.exp([0.0, np.pi / 2, 0.0]), np.array([1.0, 2.0, 3.0]))  # z -> world x
+    C = np.diag([0.0, 0.0, 4.0, 0.0, 0.0, 1.0])[None]
+    W = world_covariance(T[None], C)[0]
+    np.testing.assert_allclose(np.diag(W), [4.0, 0.0, 0.0, 1.0, 0.0, 0.0], atol=1e-12)

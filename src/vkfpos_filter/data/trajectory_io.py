@@ -337,7 +337,7 @@ def _format_rows(rows, fmt):
 
 #: Output extensions -> trajectory formats (no extension, a device or a pipe: TUM).
 OUTPUT_EXTENSIONS = {"": "tum", ".tum": "tum", ".txt": "tum", ".kitti": "kitti", ".euroc": "euroc", ".csv": "csv",
-                     ".npz": "npz"}  # fmt: skip
+                     ".npz": "npz", ".bag": "bag"}  # fmt: skip
 
 
 def output_format(path: PathLike, flag: str = "-o") -> str:
@@ -348,8 +348,8 @@ def output_format(path: PathLike, flag: str = "-o") -> str:
     suffix = path.suffix.lower()
     if suffix not in OUTPUT_EXTENSIONS:
         raise InputError(f"{path} ({flag}): a trajectory is written as TUM (.tum, .txt), KITTI (.kitti), "
-                         "EuRoC (.euroc), CSV (.csv) or .npz (poses and covariances); give one of those "
-                         "extensions")  # fmt: skip
+                         "EuRoC (.euroc), CSV (.csv), .npz (poses and covariances) or a ROS 1 .bag "
+                         "(PoseWithCovarianceStamped); give one of those extensions")  # fmt: skip
     return OUTPUT_EXTENSIONS[suffix]
 
 
@@ -365,8 +365,13 @@ def write_trajectory(path: PathLike, trajectory: Trajectory, format: str | None 
     if format is None:
         suffix = path.suffix.lower()
         format = OUTPUT_EXTENSIONS.get(suffix, suffix.lstrip("."))
+    if format == "bag":
+        from .pose_bag import write_pose_bag
+
+        write_pose_bag(path, trajectory)
+        return
     if format not in FORMATS:
-        raise InputError(f"unknown trajectory format {format!r}; choose one of {', '.join(FORMATS)}")
+        raise InputError(f"unknown trajectory format {format!r}; choose one of {', '.join(FORMATS)} or bag")
     if format == "npz":
         trajectory.save_npz(path)
         return

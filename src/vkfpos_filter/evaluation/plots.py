@@ -21,6 +21,7 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from .. import _chi2  # noqa: E402
 from .._files import atomic_savefig  # noqa: E402
 from ..errors import InputError  # noqa: E402
+from ..lie.gaussian import world_covariance  # noqa: E402
 from .labels import colour  # noqa: E402
 
 if TYPE_CHECKING:
@@ -63,8 +64,7 @@ def _plane(plane):
 
 def position_covariances(poses, covs):
     """World-frame covariance (N, 3, 3) of the camera centre: R P_rho R^T (first order)."""
-    R = poses[:, :3, :3]
-    return R @ covs[:, :3, :3] @ np.swapaxes(R, -1, -2)
+    return world_covariance(poses, covs)[:, :3, :3]
 
 
 def auto_plane(poses: np.ndarray) -> str:

@@ -20,6 +20,7 @@ from . import se3
 from ._arrays import as_float_array
 
 __all__ = [
+    "world_covariance",
     "variances_from_log_var",
     "column_factors",
     "block_ratios",
@@ -144,3 +145,13 @@ def scale_blocks(C: FloatArray, scale: ArrayLike) -> FloatArray:
         return C * scale
     root = np.sqrt(np.repeat(scale, 3))
     return C * root[:, None] * root[None, :]
+
+
+def world_covariance(poses: ArrayLike, covs: ArrayLike) -> FloatArray:
+    """The covariances (N, 6, 6) of poses T_wc (N, 4, 4) with right-tangent covariances (N, 6, 6), (rho, theta),
+    as the position and the rotation about the world's fixed axes (ROS's PoseWithCovariance order: x, y,
+    z, then the rotations about x, y and z): J C J^T with J = blockdiag(R, R), to first order."""
+    R = np.asarray(poses, dtype=np.float64)[:, :3, :3]
+    J = np.zeros((len(R), 6, 6))
+    J[:, :3, :3] = J[:, 3:, 3:] = R
+    return J @ np.asarray(covs, dtype=np.float64) @ np.swapaxes(J, -1, -2)
