@@ -107,9 +107,11 @@ def test_run_takes_a_bag_and_names_its_image_topics(tmp_path, frames, capsys):
     assert len(err) == 1 and "image topics are /cam/image; name one with --image-topic" in err[0]
 
 
-def test_poses_go_out_as_a_bag_of_poses_with_covariance(tmp_path, frames):
-    """`run -o OUT.bag` writes one PoseWithCovarianceStamped a frame, stamped with its image's time, whose
-    pose is the run's and whose covariance is the right-tangent one in the map's fixed axes."""
+@pytest.mark.parametrize("suffix", [".bag", ".mcap"])
+def test_poses_go_out_as_a_bag_of_poses_with_covariance(tmp_path, frames, suffix):
+    """`run -o OUT.bag` (ROS 1) and `-o OUT.mcap` (one MCAP file, ROS 2 profile) write one
+    PoseWithCovarianceStamped a frame, stamped with its image's time, whose pose is the run's and whose
+    covariance is the right-tangent one in the map's fixed axes."""
     from pathlib import Path
 
     from rosbags.highlevel import AnyReader
@@ -120,9 +122,15 @@ def test_poses_go_out_as_a_bag_of_poses_with_covariance(tmp_path, frames):
 
     path = _ros2_bag(tmp_path / "log", frames)
     base = ["run", str(path), "--models", "demo", "--image-topic", "/cam/image", "--quiet", "--noise", "fixed"]
-    assert main([*base, "-o", str(tmp_path / "out.npz")]) == 0 and main([*base, "-o", str(tmp_path / "out.bag")]) == 0
+    assert (
+        main([*base, "-o", str(tmp_path / "out.npz")]) == 0 and main([*base, "-o", str(tmp_path / f"out{suffix}")]) == 0
+    )
     reference = read_trajectory(tmp_path / "out.npz")
-    with AnyReader([Path(tmp_path / "out.bag")]) as reader:
+    if suffix == ".mcap":
+        assert (tmp_path / "out.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n" and b"ros2" in (
+            tmp_path / "out.mcap"
+        ).read_bytes()[:64]
+    with AnyReader([Path(tmp_path / f"out{suffix}")]) as reader:
         messages = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()]
     assert len(messages) == len(frames) and {m.header.frame_id for m in messages} == {"map"}
     stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in messages]

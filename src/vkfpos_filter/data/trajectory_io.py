@@ -337,7 +337,7 @@ def _format_rows(rows, fmt):
 
 #: Output extensions -> trajectory formats (no extension, a device or a pipe: TUM).
 OUTPUT_EXTENSIONS = {"": "tum", ".tum": "tum", ".txt": "tum", ".kitti": "kitti", ".euroc": "euroc", ".csv": "csv",
-                     ".npz": "npz", ".bag": "bag"}  # fmt: skip
+                     ".npz": "npz", ".bag": "bag", ".mcap": "bag"}  # fmt: skip
 
 
 def output_format(path: PathLike, flag: str = "-o") -> str:
@@ -348,7 +348,7 @@ def output_format(path: PathLike, flag: str = "-o") -> str:
     suffix = path.suffix.lower()
     if suffix not in OUTPUT_EXTENSIONS:
         raise InputError(f"{path} ({flag}): a trajectory is written as TUM (.tum, .txt), KITTI (.kitti), "
-                         "EuRoC (.euroc), CSV (.csv), .npz (poses and covariances) or a ROS 1 .bag "
+                         "EuRoC (.euroc), CSV (.csv), .npz (poses and covariances), a ROS 1 .bag or a ROS 2 .mcap "
                          "(PoseWithCovarianceStamped); give one of those extensions")  # fmt: skip
     return OUTPUT_EXTENSIONS[suffix]
 
