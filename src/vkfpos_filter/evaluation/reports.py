@@ -118,25 +118,14 @@ def evaluate(
     def keys(summary, names):
         return {name: summary[name] for name in names}
 
-    pairs, strict = metrics.parse_thresholds(thresholds) if isinstance(thresholds, str) else (thresholds, False)
-    missing = len(reference) - len(np.unique(i_ref))
-    t_all, r_all = t_err, r_err
-    if strict and missing:  # the benchmarks' rule: a frame without an estimate has failed
-        t_all = np.concatenate((t_err, np.full(missing, metrics.MISSING_ERRORS[0])))
-        r_all = np.concatenate((r_err, np.full(missing, metrics.MISSING_ERRORS[1])))
     result = {
         "frames": int(len(i_ref)),
-        "missing": int(missing),
-        "missing_are_failures": bool(strict),
-        "median": median,
         "alignment": align,
         "translation_m": keys(metrics.summarize(t_err), ("median", "mean", "rmse", "max")),
         "rotation_deg": keys(metrics.summarize(r_err), ("median", "mean", "rmse", "max")),
         "ate_rmse_m": float(np.sqrt(np.mean(t_err**2))),
-        "success_rates": metrics.success_rates(t_all, r_all, pairs, strict=strict),
     }
-    result["translation_m"]["median"] = metrics.median(t_all, median)
-    result["rotation_deg"]["median"] = metrics.median(r_all, median)
+    _score(result, t_err, r_err, len(reference) - len(np.unique(i_ref)), thresholds, median)
     try:
         rpe_t, rpe_r = metrics.rpe(T_est, T_true, rpe_delta, rpe_unit)
         result["rpe_translation_m"] = keys(metrics.summarize(rpe_t), ("rmse", "median"))
@@ -341,18 +330,25 @@ def load_results(path: PathLike) -> dict:
 def rescored(result: dict, *, thresholds: tuple | str, median: str = "numpy") -> dict:
     """Saved results (:func:`save_results`, with their per-frame errors) with their medians and success rates
     scored again, as :func:`evaluate` scores them with these ``thresholds`` and ``median``."""
-    pairs, strict = metrics.parse_thresholds(thresholds) if isinstance(thresholds, str) else (thresholds, False)
+    out = {**result, "translation_m": dict(result["translation_m"]), "rotation_deg": dict(result["rotation_deg"])}
     t_err = np.asarray(result["per_frame"]["translation_m"], float)
     r_err = np.asarray(result["per_frame"]["rotation_deg"], float)
-    missing = int(result.get("missing", 0))
+    _score(out, t_err, r_err, int(result.get("missing", 0)), thresholds, median)
+    return out
+
+
+def _score(result, t_err, r_err, missing, thresholds, median):
+    """Put the medians, the success rates and the missing frames' count into ``result``: with a preset's
+    thresholds (compared with <) the ``missing`` frames of the ground truth count as failures, in the rates
+    and the medians, as the benchmarks count them."""
+    pairs, strict = metrics.parse_thresholds(thresholds) if isinstance(thresholds, str) else (thresholds, False)
     if strict and missing:
         t_err = np.concatenate((t_err, np.full(missing, metrics.MISSING_ERRORS[0])))
         r_err = np.concatenate((r_err, np.full(missing, metrics.MISSING_ERRORS[1])))
-    out = {**result, "median": median, "missing": missing, "missing_are_failures": bool(strict)}
-    out["translation_m"] = {**result["translation_m"], "median": metrics.median(t_err, median)}
-    out["rotation_deg"] = {**result["rotation_deg"], "median": metrics.median(r_err, median)}
-    out["success_rates"] = metrics.success_rates(t_err, r_err, pairs, strict=strict)
-    return out
+    result.update(missing=int(missing), missing_are_failures=bool(strict), median=median)
+    result["translation_m"]["median"] = metrics.median(t_err, median)
+    result["rotation_deg"]["median"] = metrics.median(r_err, median)
+    result["success_rates"] = metrics.success_rates(t_err, r_err, pairs, strict=strict)
 
 
 def comparison_table(results: dict[str, dict]) -> tuple[str, str, dict[str, dict]]:

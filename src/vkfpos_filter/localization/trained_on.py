@@ -29,10 +29,9 @@ def trained_scene(models: Models) -> int | None:
     """The seed of the synthetic scene the models were trained on (their folder's ``training.json``), or
     None where that is not known (another dataset, or no record)."""
     model = models.encoder or models.apr
-    record = Path(model.path).parent / "training.json" if model is not None else None
     try:
-        scene = json.loads(record.read_text())["args"]["synthetic_scene"] if record is not None else None
-    except (OSError, ValueError, KeyError, TypeError):
+        scene = _training_record(Path(model.path).parent)["args"]["synthetic_scene"] if model is not None else None
+    except (KeyError, TypeError):
         return None
     if scene == "demo":
         return DEMO_SCENE_SEED
@@ -46,10 +45,9 @@ def trained_size(folder: PathLike) -> tuple[int, int] | None:
     """(width, height) of the renders the models in ``folder`` were trained on (their ``training.json``'s
     exact resize), or None where they take another size or nothing is recorded."""
     try:
-        resize = json.loads((Path(folder) / "training.json").read_text())["stats"]["resize"]
-        kind, _, value = resize.partition("=")
+        kind, _, value = _training_record(folder)["stats"]["resize"].partition("=")
         height, width = (int(x) for x in value.lower().split("x"))
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    except (ValueError, KeyError, TypeError, AttributeError):
         return None
     return (width, height) if kind == "exact" else None
 
@@ -57,11 +55,18 @@ def trained_size(folder: PathLike) -> tuple[int, int] | None:
 def trained_textures(folder: PathLike) -> str | None:
     """The texture filter of the renders the models in ``folder`` were trained on (their ``training.json``),
     or None where nothing is recorded."""
-    try:
-        textures = json.loads((Path(folder) / "training.json").read_text())["args"].get("textures")
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return None
+    args = _training_record(folder).get("args")
+    textures = args.get("textures") if isinstance(args, dict) else None
     return textures if isinstance(textures, str) else None
+
+
+def _training_record(folder):
+    """The models' ``training.json`` in ``folder`` as a dict ({} where there is none or it does not read)."""
+    try:
+        record = json.loads((Path(folder) / "training.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return record if isinstance(record, dict) else {}
 
 
 def rendered_scene(path: PathLike) -> int | None:
