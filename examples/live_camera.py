@@ -14,12 +14,13 @@ import cv2
 import numpy as np
 
 from vkfpos_filter import Localizer, load_models
-from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence, demo_view
 
 
 def demo_video(path, frames=150):
-    sequence = demo_sequence(frames, seed=77, size=(128, 96))
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, (128, 96))
+    size, textures = demo_view()  # the demo room as the shipped models know it
+    sequence = demo_sequence(frames, seed=77, size=size, textures=textures)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, size)
     for i in range(len(sequence)):
         writer.write(cv2.cvtColor(sequence.read_image(i), cv2.COLOR_RGB2BGR))
     writer.release()

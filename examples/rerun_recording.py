@@ -12,14 +12,15 @@ from vkfpos_filter.data.trajectory import Trajectory
 from vkfpos_filter.evaluation.methods import run_methods
 from vkfpos_filter.evaluation.recording import Recorder, record_sequence
 from vkfpos_filter.localization.pipeline import predict
-from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence
+from vkfpos_filter.workflows.demo import DEMO_MODELS, demo_sequence, demo_view
 
 
 def main(out_dir="vkfpos-example-rerun"):
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     models = load_models(DEMO_MODELS)
-    sequence = demo_sequence(120, seed=91, size=(128, 96))
+    size, textures = demo_view()  # the demo room as the shipped models know it
+    sequence = demo_sequence(120, seed=91, size=size, textures=textures)
 
     # a recorded sequence: the APR, the RPR chain, the EKF and the smoother against the ground truth
     predictions = predict(sequence, models, progress=False)

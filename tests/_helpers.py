@@ -14,11 +14,10 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 def demo_room():
     """The demo room as the shipped models know it: (Scene, (width, height)) of their training renders."""
     from vkfpos_filter.datasets.synthetic import Scene
-    from vkfpos_filter.localization.trained_on import trained_size, trained_textures
-    from vkfpos_filter.networks.onnx_models import SHIPPED_MODELS
+    from vkfpos_filter.workflows.demo import demo_view
 
-    folder = SHIPPED_MODELS["demo"]
-    return Scene.demo(trained_textures(folder) or "nearest"), trained_size(folder) or (128, 96)
+    size, textures = demo_view()
+    return Scene.demo(textures), size
 
 
 def numerical_jacobian(f, x, *, eps=1e-6):

@@ -28,17 +28,24 @@ from ..evaluation.recording import Recorder, is_url, record_sequence
 from ..evaluation.reports import apr_consistency_lines, consistency_lines, paper_table
 from ..fusion.options import FilterOptions
 from ..localization.pipeline import predict
-from ..localization.trained_on import trained_textures
+from ..localization.trained_on import trained_size, trained_textures
 from ..networks.onnx_models import SHIPPED_MODELS, load_models
 from ..vision.odometry import with_geometric_rpr
 
 if TYPE_CHECKING:
     from .._typing import PathLike
 
-__all__ = ["DEMO_MODELS", "run_demo", "demo_sequence", "rendered_sequence"]
+__all__ = ["DEMO_MODELS", "run_demo", "demo_sequence", "demo_view", "rendered_sequence"]
 
 #: The shipped demo models: installed with the package, so `vkfpos demo` runs from any install.
 DEMO_MODELS = SHIPPED_MODELS["demo"]
+
+
+def demo_view(models: PathLike = DEMO_MODELS) -> tuple[tuple[int, int], str]:
+    """(width, height) and texture filter of the renders the models in ``models`` were trained on (their
+    ``training.json``; the shipped ones by default), for :func:`demo_sequence`: 128x96 point-sampled where
+    nothing is recorded."""
+    return trained_size(models) or (128, 96), trained_textures(models) or "nearest"
 
 
 def demo_sequence(
